@@ -1,0 +1,1 @@
+"""Q-function approximators: Moving Prototypes and the baselines it is compared with."""

@@ -1,0 +1,976 @@
+"""Compiled hot path of the Moving Prototypes tree (thesis ch. 3, DESIGN.md section 3).
+
+Everything works on integer grid coordinates and on preallocated arrays, in the
+style of scikit-learn's ``_tree``:
+
+``ni`` (int64, one row per node slot)
+    ``LEFT RIGHT PARENT DIM SPLIT ALIVE`` then ``d`` columns of the box's low
+    corner, ``d`` of its high corner and ``2**d`` prototype ids of its corners
+    (leaves only). ``LEFT = RIGHT = DIM = -1`` for a leaf. Boxes are half-open
+    ``[lo, hi)`` in every dimension, closed at the domain's upper bound. Corner
+    ``c`` takes ``hi`` in dimension ``i`` when bit ``i`` of ``c`` is set.
+``pp, pv, prc``
+    prototype table: grid point, value, reference count (leaves that have the
+    point as a corner; 0 = free). ``pfree`` is its free stack.
+``hk, hv``
+    open-addressing hash map from a point's linear grid key to its prototype id
+    (``-1`` empty, ``-2`` deleted), so "is there a prototype at p?" is O(1).
+``meta`` (int64) and ``fp`` (float64)
+    counters, parameters and statistics, indexed by the ``M_*`` / ``FP_*`` names.
+
+Every kernel takes the arrays explicitly so that numba can cache it on disk.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# --- node row columns -------------------------------------------------------------------------
+LEFT = 0
+RIGHT = 1
+PARENT = 2
+DIM = 3
+SPLIT = 4
+ALIVE = 5
+LO = 6  # low corner: LO .. LO+d-1; high corner: LO+d .. LO+2d-1; corner ids: LO+2d ..
+
+# --- meta slots -------------------------------------------------------------------------------
+M_ROOT = 0
+M_NPROTO = 1
+M_PFREE_TOP = 2
+M_NFREE_TOP = 3
+M_NODE_HW = 4  # one past the highest node slot ever used
+M_NLEAVES = 5
+M_CURSOR_NODE = 6
+M_CURSOR_DIR = 7
+M_HLIVE = 8
+M_HTOMB = 9
+M_NSTATE = 10
+M_BUDGET = 11
+M_SCHEDULE = 12
+M_LEFT = 13  # merge attempts left in the current update
+M_RUPTURES = 16
+M_MERGES = 17
+M_SIBLING_MERGES = 18
+M_NONSIBLING_MERGES = 19
+M_REBUILD_FAILS = 20
+M_FALLBACKS = 21
+M_CLIPS = 22
+M_APPLIED = 23
+M_SKIPPED = 24
+M_ATTEMPTS = 25
+M_MAX_PROTO = 26
+M_CORNER_UPDATES = 27
+META_SIZE = 32
+
+STAT_NAMES = (
+    ("ruptures", M_RUPTURES),
+    ("merges", M_MERGES),
+    ("sibling_merges", M_SIBLING_MERGES),
+    ("nonsibling_merges", M_NONSIBLING_MERGES),
+    ("rebuild_failures", M_REBUILD_FAILS),
+    ("fallback_spreads", M_FALLBACKS),
+    ("clipped_points", M_CLIPS),
+    ("updates_applied", M_APPLIED),
+    ("updates_below_threshold", M_SKIPPED),
+    ("merge_attempts", M_ATTEMPTS),
+    ("max_prototypes", M_MAX_PROTO),
+    ("corner_updates", M_CORNER_UPDATES),
+)
+
+# --- float parameters -------------------------------------------------------------------------
+FP_B0 = 0
+FP_M0 = 1
+FP_GAIN = 2
+FP_BTH = 3
+FP_MTH = 4
+FP_SIZE = 8
+
+SCHEDULE_CONSTANT = 0
+SCHEDULE_RISING = 1
+# Keeps the rising schedule finite when the tree is completely full.
+FILL_EPS = 1e-3
+
+_EMPTY = -1
+_DELETED = -2
+_HASH_MUL = -7046029254386353131  # 0x9E3779B97F4A7C15 as a signed 64-bit integer
+
+
+# =============================================================================================
+# hash map: linear grid key -> prototype id
+# =============================================================================================
+@njit(cache=True)
+def point_key(x, dstride):
+    k = 0
+    for i in range(x.shape[0]):
+        k += x[i] * dstride[i]
+    return k
+
+
+@njit(cache=True)
+def _slot(key, mask):
+    h = key * _HASH_MUL
+    h ^= h >> 29
+    return h & mask
+
+
+@njit(cache=True)
+def h_find(hk, hv, key):
+    mask = hk.shape[0] - 1
+    s = _slot(key, mask)
+    while True:
+        k = hk[s]
+        if k == key:
+            return hv[s]
+        if k == _EMPTY:
+            return -1
+        s = (s + 1) & mask
+
+
+@njit(cache=True)
+def _h_rebuild(hk, hv, meta, pp, prc, dstride):
+    hk[:] = _EMPTY
+    meta[M_HLIVE] = 0
+    meta[M_HTOMB] = 0
+    mask = hk.shape[0] - 1
+    for pid in range(prc.shape[0]):
+        if prc[pid] > 0:
+            s = _slot(point_key(pp[pid], dstride), mask)
+            while hk[s] != _EMPTY:
+                s = (s + 1) & mask
+            hk[s] = point_key(pp[pid], dstride)
+            hv[s] = pid
+            meta[M_HLIVE] += 1
+
+
+@njit(cache=True)
+def _h_insert(hk, hv, meta, key, pid):
+    mask = hk.shape[0] - 1
+    s = _slot(key, mask)
+    while hk[s] >= 0:
+        s = (s + 1) & mask
+    if hk[s] == _DELETED:
+        meta[M_HTOMB] -= 1
+    hk[s] = key
+    hv[s] = pid
+    meta[M_HLIVE] += 1
+
+
+@njit(cache=True)
+def _h_delete(hk, hv, meta, key, pp, prc, dstride):
+    mask = hk.shape[0] - 1
+    s = _slot(key, mask)
+    while hk[s] != key:
+        s = (s + 1) & mask
+    hk[s] = _DELETED
+    meta[M_HLIVE] -= 1
+    meta[M_HTOMB] += 1
+    # Deleted slots lengthen probes; rehash once they crowd the table.
+    if 2 * (meta[M_HLIVE] + meta[M_HTOMB]) > hk.shape[0]:
+        _h_rebuild(hk, hv, meta, pp, prc, dstride)
+
+
+# =============================================================================================
+# prototype and node allocation
+# =============================================================================================
+@njit(cache=True)
+def _p_alloc(pp, pv, prc, pfree, meta, hk, hv, dstride, x, value):
+    top = meta[M_PFREE_TOP] - 1
+    pid = pfree[top]
+    meta[M_PFREE_TOP] = top
+    pp[pid, :] = x
+    pv[pid] = value
+    prc[pid] = 0
+    meta[M_NPROTO] += 1
+    if meta[M_NPROTO] > meta[M_MAX_PROTO]:
+        meta[M_MAX_PROTO] = meta[M_NPROTO]
+    _h_insert(hk, hv, meta, point_key(x, dstride), pid)
+    return pid
+
+
+@njit(cache=True)
+def _p_decref(pp, prc, pfree, meta, hk, hv, dstride, pid):
+    prc[pid] -= 1
+    if prc[pid] == 0:
+        _h_delete(hk, hv, meta, point_key(pp[pid], dstride), pp, prc, dstride)
+        pfree[meta[M_PFREE_TOP]] = pid
+        meta[M_PFREE_TOP] += 1
+        meta[M_NPROTO] -= 1
+
+
+@njit(cache=True)
+def _n_alloc(ni, nfree, meta):
+    top = meta[M_NFREE_TOP] - 1
+    nid = nfree[top]
+    meta[M_NFREE_TOP] = top
+    ni[nid, LEFT] = -1
+    ni[nid, RIGHT] = -1
+    ni[nid, DIM] = -1
+    ni[nid, SPLIT] = 0
+    ni[nid, ALIVE] = 1
+    if nid + 1 > meta[M_NODE_HW]:
+        meta[M_NODE_HW] = nid + 1
+    return nid
+
+
+@njit(cache=True)
+def _n_free(ni, nfree, meta, nid):
+    ni[nid, ALIVE] = 0
+    ni[nid, DIM] = -1
+    ni[nid, LEFT] = -1
+    ni[nid, RIGHT] = -1
+    nfree[meta[M_NFREE_TOP]] = nid
+    meta[M_NFREE_TOP] += 1
+
+
+# =============================================================================================
+# look-ups
+# =============================================================================================
+@njit(cache=True)
+def snap(xf, dlow, dres, dtop, out):
+    """Grid indices of the float point ``xf`` into ``out``; True if it had to be clipped."""
+    clipped = False
+    for i in range(xf.shape[0]):
+        k = np.rint((xf[i] - dlow[i]) / dres[i])
+        if k < 0:
+            k = 0.0
+            clipped = True
+        elif k > dtop[i]:
+            k = float(dtop[i])
+            clipped = True
+        out[i] = np.int64(k)
+    return clipped
+
+
+@njit(cache=True)
+def find_leaf(ni, root, x):
+    node = root
+    while ni[node, DIM] >= 0:
+        if x[ni[node, DIM]] < ni[node, SPLIT]:
+            node = ni[node, LEFT]
+        else:
+            node = ni[node, RIGHT]
+    return node
+
+
+@njit(cache=True)
+def interp(ni, pv, d, leaf, x):
+    """Multilinear interpolation of ``leaf``'s corner prototypes at grid point ``x``."""
+    hi0 = LO + d
+    co = LO + 2 * d
+    val = 0.0
+    for c in range(1 << d):
+        w = 1.0
+        for i in range(d):
+            lo = ni[leaf, LO + i]
+            t = (x[i] - lo) / (ni[leaf, hi0 + i] - lo)
+            if (c >> i) & 1:
+                w *= t
+            else:
+                w *= 1.0 - t
+        val += w * pv[ni[leaf, co + c]]
+    return val
+
+
+@njit(cache=True)
+def value_at(ni, pv, meta, x):
+    return interp(ni, pv, x.shape[0], find_leaf(ni, meta[M_ROOT], x), x)
+
+
+@njit(cache=True)
+def values_of(ni, pv, meta, xs, out):
+    for k in range(xs.shape[0]):
+        out[k] = value_at(ni, pv, meta, xs[k])
+
+
+@njit(cache=True)
+def max_over_actions(ni, pv, meta, dtop, x):
+    """Exact ``max_a Q(s, a)`` over the action grid; ``s`` is ``x[:n_state]``.
+
+    Visits only the leaves whose state extent holds ``s``; inside a leaf Q is
+    multilinear in the action coordinates, so its maximum over the grid points
+    that leaf owns is at the extreme owned points. The winning action is
+    written into ``x[n_state:]``; ties go to the lowest flat action index.
+    """
+    d = x.shape[0]
+    ns = meta[M_NSTATE]
+    na = d - ns
+    hi0 = LO + d
+    stack = np.empty(64 + np.sum(dtop), dtype=np.int64)
+    best_a = np.empty(na, dtype=np.int64)
+    best = -np.inf
+    best_idx = -1
+    top = 0
+    stack[0] = meta[M_ROOT]
+    top = 1
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        j = ni[node, DIM]
+        if j >= 0:
+            if j < ns:
+                if x[j] < ni[node, SPLIT]:
+                    stack[top] = ni[node, LEFT]
+                else:
+                    stack[top] = ni[node, RIGHT]
+                top += 1
+            else:
+                stack[top] = ni[node, RIGHT]
+                stack[top + 1] = ni[node, LEFT]
+                top += 2
+            continue
+        for c in range(1 << na):
+            dup = False
+            idx = 0
+            for k in range(na):
+                i = ns + k
+                lo = ni[node, LO + i]
+                hi = ni[node, hi0 + i]
+                if hi != dtop[i]:
+                    hi -= 1  # the leaf owns [lo, hi) only
+                if (c >> k) & 1:
+                    if hi == lo:
+                        dup = True
+                    x[i] = hi
+                else:
+                    x[i] = lo
+                idx = idx * (dtop[i] + 1) + x[i]
+            if dup:
+                continue
+            v = interp(ni, pv, d, node, x)
+            if v > best or (v == best and idx < best_idx):
+                best = v
+                best_idx = idx
+                for k in range(na):
+                    best_a[k] = x[ns + k]
+    for k in range(na):
+        x[ns + k] = best_a[k]
+    return best
+
+
+# =============================================================================================
+# thresholds
+# =============================================================================================
+@njit(cache=True)
+def update_thresholds(fp, meta, capacity):
+    if meta[M_SCHEDULE] == SCHEDULE_RISING:
+        fill = meta[M_NPROTO] / capacity
+        factor = 1.0 + fp[FP_GAIN] * fill / (1.0 - fill + FILL_EPS)
+    else:
+        factor = 1.0
+    fp[FP_BTH] = fp[FP_B0] * factor
+    fp[FP_MTH] = fp[FP_M0] * factor
+
+
+# =============================================================================================
+# rupture
+# =============================================================================================
+@njit(cache=True)
+def _cross_points(ni, leaf, x, d):
+    """Grid points of the full cross through ``x`` that are not corners of ``leaf``."""
+    hi0 = LO + d
+    n_choice = np.empty(d, dtype=np.int64)
+    total = 1
+    for i in range(d):
+        n_choice[i] = 3 if ni[leaf, LO + i] < x[i] < ni[leaf, hi0 + i] else 2
+        total *= n_choice[i]
+    pts = np.empty((total - (1 << d), d), dtype=np.int64)
+    digit = np.zeros(d, dtype=np.int64)
+    y = np.empty(d, dtype=np.int64)
+    n = 0
+    for _ in range(total):
+        inner = False
+        for i in range(d):
+            if n_choice[i] == 3 and digit[i] == 1:
+                inner = True
+                y[i] = x[i]
+            elif digit[i] == 0:
+                y[i] = ni[leaf, LO + i]
+            else:
+                y[i] = ni[leaf, hi0 + i]
+        if inner:
+            pts[n, :] = y
+            n += 1
+        for i in range(d):  # mixed-radix increment
+            digit[i] += 1
+            if digit[i] < n_choice[i]:
+                break
+            digit[i] = 0
+    return pts
+
+
+@njit(cache=True)
+def _count_missing(hk, hv, dstride, pts):
+    missing = 0
+    for k in range(pts.shape[0]):
+        if h_find(hk, hv, point_key(pts[k], dstride)) < 0:
+            missing += 1
+    return missing
+
+
+@njit(cache=True)
+def _set_corners(ni, prc, hk, hv, dstride, leaf, d):
+    hi0 = LO + d
+    co = LO + 2 * d
+    y = np.empty(d, dtype=np.int64)
+    for c in range(1 << d):
+        for i in range(d):
+            y[i] = ni[leaf, hi0 + i] if (c >> i) & 1 else ni[leaf, LO + i]
+        pid = h_find(hk, hv, point_key(y, dstride))
+        ni[leaf, co + c] = pid
+        prc[pid] += 1
+
+
+@njit(cache=True)
+def _rupture(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts):
+    """Full cross of ``leaf`` at ``x`` (dimension-index order); prototype at ``x`` := Q + delta."""
+    d = x.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    q_old = interp(ni, pv, d, leaf, x)
+    for k in range(pts.shape[0]):
+        if h_find(hk, hv, point_key(pts[k], dstride)) < 0:
+            _p_alloc(pp, pv, prc, pfree, meta, hk, hv, dstride, pts[k],
+                     interp(ni, pv, d, leaf, pts[k]))
+    old_corners = ni[leaf, co:co + (1 << d)].copy()
+    pieces = np.empty(1 << d, dtype=np.int64)
+    nxt = np.empty(1 << d, dtype=np.int64)
+    pieces[0] = leaf
+    n_pieces = 1
+    for j in range(d):
+        if not (ni[leaf, LO + j] < x[j] < ni[leaf, hi0 + j]):
+            continue
+        n_next = 0
+        for k in range(n_pieces):
+            p = pieces[k]
+            left = _n_alloc(ni, nfree, meta)
+            right = _n_alloc(ni, nfree, meta)
+            for i in range(d):
+                ni[left, LO + i] = ni[p, LO + i]
+                ni[left, hi0 + i] = ni[p, hi0 + i]
+                ni[right, LO + i] = ni[p, LO + i]
+                ni[right, hi0 + i] = ni[p, hi0 + i]
+            ni[left, hi0 + j] = x[j]
+            ni[right, LO + j] = x[j]
+            ni[left, PARENT] = p
+            ni[right, PARENT] = p
+            ni[p, DIM] = j
+            ni[p, SPLIT] = x[j]
+            ni[p, LEFT] = left
+            ni[p, RIGHT] = right
+            nxt[n_next] = left
+            nxt[n_next + 1] = right
+            n_next += 2
+        for k in range(n_next):
+            pieces[k] = nxt[k]
+        n_pieces = n_next
+    for k in range(n_pieces):
+        _set_corners(ni, prc, hk, hv, dstride, pieces[k], d)
+    for c in range(1 << d):
+        prc[old_corners[c]] -= 1  # each old corner is a corner of exactly one new piece
+        ni[leaf, co + c] = -1
+    meta[M_NLEAVES] += n_pieces - 1
+    meta[M_RUPTURES] += 1
+    pv[h_find(hk, hv, point_key(x, dstride))] = q_old + delta
+
+
+@njit(cache=True)
+def _spread(ni, pv, leaf, x, delta):
+    """Capacity fallback: move Q(x) by delta through the leaf's corners, in proportion to weights."""
+    d = x.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    nc = 1 << d
+    w = np.empty(nc)
+    sumsq = 0.0
+    for c in range(nc):
+        wc = 1.0
+        for i in range(d):
+            lo = ni[leaf, LO + i]
+            t = (x[i] - lo) / (ni[leaf, hi0 + i] - lo)
+            wc *= t if (c >> i) & 1 else 1.0 - t
+        w[c] = wc
+        sumsq += wc * wc
+    for c in range(nc):
+        pv[ni[leaf, co + c]] += delta * w[c] / sumsq
+
+
+# =============================================================================================
+# merging
+# =============================================================================================
+@njit(cache=True)
+def face_neighbor(ni, meta, dtop, leaf, j, side):
+    """The leaf sharing ``leaf``'s whole face on ``side`` (0 low, 1 high) of dimension j, or -1."""
+    d = dtop.shape[0]
+    hi0 = LO + d
+    y = np.empty(d, dtype=np.int64)
+    for i in range(d):
+        y[i] = ni[leaf, LO + i]
+    if side == 1:
+        if ni[leaf, hi0 + j] == dtop[j]:
+            return -1
+        y[j] = ni[leaf, hi0 + j]
+    else:
+        if ni[leaf, LO + j] == 0:
+            return -1
+        y[j] = ni[leaf, LO + j] - 1
+    nb = find_leaf(ni, meta[M_ROOT], y)
+    for i in range(d):
+        if i == j:
+            continue
+        if ni[nb, LO + i] != ni[leaf, LO + i] or ni[nb, hi0 + i] != ni[leaf, hi0 + i]:
+            return -1
+    if side == 1:
+        if ni[nb, LO + j] != ni[leaf, hi0 + j]:
+            return -1
+    elif ni[nb, hi0 + j] != ni[leaf, LO + j]:
+        return -1
+    return nb
+
+
+@njit(cache=True)
+def merge_deviation(ni, pv, d, a, b, j):
+    """Largest |v - M's interpolation| over the corners A and B lose when merged into M.
+
+    ``a`` is the lower leaf in dimension ``j``; those corners are the shared face's.
+    """
+    hi0 = LO + d
+    co = LO + 2 * d
+    lo = ni[a, LO + j]
+    t = (ni[a, hi0 + j] - lo) / (ni[b, hi0 + j] - lo)
+    worst = 0.0
+    bit = 1 << j
+    for c in range(1 << d):
+        if c & bit:
+            continue
+        v_lo = pv[ni[a, co + c]]
+        v_hi = pv[ni[b, co + c + bit]]
+        m = (1.0 - t) * v_lo + t * v_hi
+        dev = abs(pv[ni[a, co + c + bit]] - m)
+        if dev > worst:
+            worst = dev
+    return worst
+
+
+@njit(cache=True)
+def _drop_face(pp, prc, pfree, meta, hk, hv, dstride, ni, a, j, d):
+    """Release A's and B's references to the shared face corners (A is the lower leaf)."""
+    co = LO + 2 * d
+    bit = 1 << j
+    for c in range(1 << d):
+        if c & bit:
+            pid = ni[a, co + c]
+            _p_decref(pp, prc, pfree, meta, hk, hv, dstride, pid)
+            _p_decref(pp, prc, pfree, meta, hk, hv, dstride, pid)
+
+
+@njit(cache=True)
+def _find_cut(glo, ghi, perm, s, e, d):
+    """First dimension (index order) with a guillotine cut; the most balanced one there."""
+    m = e - s
+    keys = np.empty(m, dtype=np.int64)
+    for j in range(d):
+        for k in range(m):
+            keys[k] = glo[perm[s + k], j]
+        order = np.argsort(keys)
+        best_c = -1
+        best_bal = m + 1
+        prefmax = -1
+        prev = -1
+        for k in range(m):
+            b = perm[s + order[k]]
+            lo = glo[b, j]
+            if k > 0 and lo > prev and prefmax <= lo:
+                bal = abs(2 * k - m)
+                if bal < best_bal:
+                    best_bal = bal
+                    best_c = lo
+            if ghi[b, j] > prefmax:
+                prefmax = ghi[b, j]
+            prev = lo
+        if best_c >= 0:
+            return j, best_c
+    return -1, -1
+
+
+@njit(cache=True)
+def _rebuild(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
+    """Merge non-siblings A (lower in j) and B: guillotine rebuild under their smallest common
+    ancestor (thesis 3.6 a-h). Returns False, with the tree untouched, if it is impossible."""
+    d = dstride.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    # smallest common ancestor
+    da = 0
+    n = a
+    while ni[n, PARENT] >= 0:
+        n = ni[n, PARENT]
+        da += 1
+    db = 0
+    n = b
+    while ni[n, PARENT] >= 0:
+        n = ni[n, PARENT]
+        db += 1
+    na_ = a
+    nb_ = b
+    while da > db:
+        na_ = ni[na_, PARENT]
+        da -= 1
+    while db > da:
+        nb_ = ni[nb_, PARENT]
+        db -= 1
+    while na_ != nb_:
+        na_ = ni[na_, PARENT]
+        nb_ = ni[nb_, PARENT]
+    anc = na_
+    # its leaves (A and B replaced by M, which keeps A's id) and internal nodes
+    cap = meta[M_NLEAVES] + 1
+    leaf_ids = np.empty(cap, dtype=np.int64)
+    internals = np.empty(cap, dtype=np.int64)
+    stack = np.empty(cap + 64, dtype=np.int64)
+    n_leaf = 0
+    n_int = 0
+    stack[0] = anc
+    top = 1
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        if ni[node, DIM] >= 0:
+            internals[n_int] = node
+            n_int += 1
+            stack[top] = ni[node, LEFT]
+            stack[top + 1] = ni[node, RIGHT]
+            top += 2
+        elif node != b:
+            leaf_ids[n_leaf] = node
+            n_leaf += 1
+    glo = np.empty((n_leaf, d), dtype=np.int64)
+    ghi = np.empty((n_leaf, d), dtype=np.int64)
+    for k in range(n_leaf):
+        for i in range(d):
+            glo[k, i] = ni[leaf_ids[k], LO + i]
+            ghi[k, i] = ni[leaf_ids[k], hi0 + i]
+        if leaf_ids[k] == a:
+            ghi[k, j] = ni[b, hi0 + j]
+    # recursive guillotine cuts, with an explicit stack of (start, end, temp node)
+    perm = np.arange(n_leaf)
+    n_t = n_leaf - 1
+    tdim = np.empty(n_t, dtype=np.int64)
+    tsplit = np.empty(n_t, dtype=np.int64)
+    tchild = np.empty((n_t, 2), dtype=np.int64)  # >= 0 temp node, < 0 leaf -(k+1)
+    tasks = np.empty((n_t + 1, 3), dtype=np.int64)
+    tasks[0, 0] = 0
+    tasks[0, 1] = n_leaf
+    tasks[0, 2] = 0
+    n_tasks = 1
+    t_used = 1
+    while n_tasks > 0:
+        n_tasks -= 1
+        s = tasks[n_tasks, 0]
+        e = tasks[n_tasks, 1]
+        tn = tasks[n_tasks, 2]
+        cj, cc = _find_cut(glo, ghi, perm, s, e, d)
+        if cj < 0:
+            meta[M_REBUILD_FAILS] += 1
+            return False
+        # partition perm[s:e]: boxes below the cut first
+        lo_i = s
+        hi_i = e - 1
+        while lo_i <= hi_i:
+            if ghi[perm[lo_i], cj] <= cc:
+                lo_i += 1
+            else:
+                tmp = perm[lo_i]
+                perm[lo_i] = perm[hi_i]
+                perm[hi_i] = tmp
+                hi_i -= 1
+        mid = lo_i
+        tdim[tn] = cj
+        tsplit[tn] = cc
+        for side in range(2):
+            ss = s if side == 0 else mid
+            ee = mid if side == 0 else e
+            if ee - ss == 1:
+                tchild[tn, side] = -(perm[ss] + 1)
+            else:
+                tchild[tn, side] = t_used
+                tasks[n_tasks, 0] = ss
+                tasks[n_tasks, 1] = ee
+                tasks[n_tasks, 2] = t_used
+                n_tasks += 1
+                t_used += 1
+    # commit: M takes A's slot; B and the old internal nodes under the ancestor are freed
+    for k in range(n_int):
+        if internals[k] != anc:
+            _n_free(ni, nfree, meta, internals[k])
+    bit = 1 << j
+    _drop_face(pp, prc, pfree, meta, hk, hv, dstride, ni, a, j, d)
+    for c in range(1 << d):
+        if c & bit:
+            ni[a, co + c] = ni[b, co + c]
+    ni[a, hi0 + j] = ni[b, hi0 + j]
+    _n_free(ni, nfree, meta, b)
+    node_of = np.empty(n_t, dtype=np.int64)
+    node_of[0] = anc
+    for t in range(1, n_t):
+        node_of[t] = _n_alloc(ni, nfree, meta)
+    # temp nodes were numbered parent-before-child, so boxes can be set top-down
+    for t in range(n_t):
+        nid = node_of[t]
+        jj = tdim[t]
+        ni[nid, DIM] = jj
+        ni[nid, SPLIT] = tsplit[t]
+        for side in range(2):
+            ch = tchild[t, side]
+            cid = node_of[ch] if ch >= 0 else leaf_ids[-ch - 1]
+            ni[nid, LEFT + side] = cid
+            ni[cid, PARENT] = nid
+            if ch >= 0:
+                for i in range(d):
+                    ni[cid, LO + i] = ni[nid, LO + i]
+                    ni[cid, hi0 + i] = ni[nid, hi0 + i]
+                if side == 0:
+                    ni[cid, hi0 + jj] = tsplit[t]
+                else:
+                    ni[cid, LO + jj] = tsplit[t]
+    meta[M_NLEAVES] -= 1
+    meta[M_NONSIBLING_MERGES] += 1
+    return True
+
+
+@njit(cache=True)
+def try_merge(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride, x_leaf, nb, j):
+    """Merge two face-sharing leaves if the merging threshold allows; the merged leaf or -1."""
+    d = dstride.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    if ni[x_leaf, LO + j] < ni[nb, LO + j]:
+        a = x_leaf
+        b = nb
+    else:
+        a = nb
+        b = x_leaf
+    if merge_deviation(ni, pv, d, a, b, j) > fp[FP_MTH]:
+        return -1
+    parent = ni[a, PARENT]
+    if parent >= 0 and parent == ni[b, PARENT]:
+        bit = 1 << j
+        for c in range(1 << d):
+            ni[parent, co + c] = ni[b, co + c] if c & bit else ni[a, co + c]
+        # parent's references replace A's lower-face and B's upper-face ones
+        _drop_face(pp, prc, pfree, meta, hk, hv, dstride, ni, a, j, d)
+        ni[parent, DIM] = -1
+        ni[parent, LEFT] = -1
+        ni[parent, RIGHT] = -1
+        _n_free(ni, nfree, meta, a)
+        _n_free(ni, nfree, meta, b)
+        meta[M_NLEAVES] -= 1
+        meta[M_SIBLING_MERGES] += 1
+        merged = parent
+    else:
+        if not _rebuild(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
+            return -1
+        merged = a
+    meta[M_MERGES] += 1
+    return merged
+
+
+@njit(cache=True)
+def _try_leaf(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, leaf):
+    """One merge attempt: probe the leaf's faces in order and merge with the first that passes."""
+    d = dtop.shape[0]
+    meta[M_ATTEMPTS] += 1
+    for j in range(d):
+        for side in range(2):
+            nb = face_neighbor(ni, meta, dtop, leaf, j, side)
+            if nb < 0:
+                continue
+            merged = try_merge(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride,
+                               leaf, nb, j)
+            if merged >= 0:
+                return merged
+    return -1
+
+
+@njit(cache=True)
+def _is_leaf(ni, meta, node):
+    return 0 <= node < meta[M_NODE_HW] and ni[node, ALIVE] == 1 and ni[node, DIM] < 0
+
+
+@njit(cache=True)
+def merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n_cand,
+               target):
+    """Spend the update's merge attempts (``meta[M_LEFT]``): first the candidate leaves (cascading
+    into each merged leaf), keeping a quarter of the budget for the round-robin cursor, which
+    then gets everything left. With ``target >= 0`` it stops as soon as at most ``target``
+    prototypes are held. Returns the number of merges."""
+    merges = 0
+    reserve = meta[M_BUDGET] // 4
+    stack = np.empty(n_cand + 2, dtype=np.int64)
+    for k in range(n_cand):
+        stack[k] = cand[n_cand - 1 - k]
+    top = n_cand
+    while top > 0 and meta[M_LEFT] > reserve:
+        if target >= 0 and meta[M_NPROTO] <= target:
+            return merges
+        top -= 1
+        leaf = stack[top]
+        if not _is_leaf(ni, meta, leaf):
+            continue
+        meta[M_LEFT] -= 1
+        merged = _try_leaf(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, leaf)
+        if merged >= 0:
+            merges += 1
+            stack[top] = merged
+            top += 1
+    while meta[M_LEFT] > 0:
+        if target >= 0 and meta[M_NPROTO] <= target:
+            return merges
+        hw = meta[M_NODE_HW]
+        node = meta[M_CURSOR_NODE]
+        if not _is_leaf(ni, meta, node) or meta[M_CURSOR_DIR] != 0:
+            # advance to the next live leaf slot, round robin
+            node = (node + 1) % hw
+            for _ in range(hw):
+                if _is_leaf(ni, meta, node):
+                    break
+                node = (node + 1) % hw
+        meta[M_LEFT] -= 1
+        merged = _try_leaf(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, node)
+        if merged >= 0:
+            merges += 1
+            meta[M_CURSOR_NODE] = merged  # cascade: the merged leaf goes next
+            meta[M_CURSOR_DIR] = 0
+        else:
+            meta[M_CURSOR_NODE] = node
+            meta[M_CURSOR_DIR] = 1
+    return merges
+
+
+@njit(cache=True)
+def leaves_with_corner(ni, meta, dtop, q, out):
+    """Leaves that have grid point ``q`` as a corner, into ``out``; returns how many."""
+    d = q.shape[0]
+    hi0 = LO + d
+    stack = np.empty(64 + np.sum(dtop), dtype=np.int64)
+    stack[0] = meta[M_ROOT]
+    top = 1
+    n = 0
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        j = ni[node, DIM]
+        if j >= 0:
+            c = ni[node, SPLIT]
+            if q[j] <= c:
+                stack[top] = ni[node, LEFT]
+                top += 1
+            if q[j] >= c:
+                stack[top] = ni[node, RIGHT]
+                top += 1
+            continue
+        corner = True
+        for i in range(d):
+            if q[i] != ni[node, LO + i] and q[i] != ni[node, hi0 + i]:
+                corner = False
+                break
+        if corner and n < out.shape[0]:
+            out[n] = node
+            n += 1
+    return n
+
+
+# =============================================================================================
+# one update (DESIGN.md section 3, steps 2-6)
+# =============================================================================================
+@njit(cache=True)
+def adjust(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta):
+    """Apply ``delta`` to Q at grid point ``x``. Returns 1 if the tree changed, else 0."""
+    d = x.shape[0]
+    capacity = prc.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    update_thresholds(fp, meta, capacity)
+    if not abs(delta) > fp[FP_BTH]:
+        meta[M_SKIPPED] += 1
+        return 0
+    meta[M_APPLIED] += 1
+    meta[M_LEFT] = meta[M_BUDGET]
+    cand = np.empty((1 << d) + 1, dtype=np.int64)
+    leaf = find_leaf(ni, meta[M_ROOT], x)
+    corner = 0
+    is_corner = True
+    for i in range(d):
+        if x[i] == ni[leaf, hi0 + i]:
+            corner |= 1 << i
+        elif x[i] != ni[leaf, LO + i]:
+            is_corner = False
+            break
+    if is_corner:
+        pv[ni[leaf, co + corner]] += delta
+        meta[M_CORNER_UPDATES] += 1
+    else:
+        pts = _cross_points(ni, leaf, x, d)
+        need = _count_missing(hk, hv, dstride, pts)
+        if meta[M_NPROTO] + need > capacity:
+            # free prototypes first, then look again: the owning leaf may have merged
+            cand[0] = leaf
+            merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1,
+                       capacity - need)
+            leaf = find_leaf(ni, meta[M_ROOT], x)
+            pts = _cross_points(ni, leaf, x, d)
+            need = _count_missing(hk, hv, dstride, pts)
+        if meta[M_NPROTO] + need > capacity:
+            _spread(ni, pv, leaf, x, delta)
+            meta[M_FALLBACKS] += 1
+            cand[0] = leaf
+            merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1, -1)
+            return 1
+        _rupture(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts)
+    n = leaves_with_corner(ni, meta, dtop, x, cand)
+    merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n, -1)
+    return 1
+
+
+@njit(cache=True)
+def q_update(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
+             s, a, r, s2, terminal, alpha, gamma, out):
+    """One Q-learning experience (thesis 3.7 step 1, then ``adjust``) on float coordinates.
+
+    ``out`` receives ``(delta, applied, Q(s, a) before, max_a' Q(s', a'))``.
+    """
+    d = dtop.shape[0]
+    ns = s.shape[0]
+    x = np.empty(d, dtype=np.int64)
+    xf = np.empty(d)
+    nxt = 0.0
+    if not terminal:
+        for i in range(ns):
+            xf[i] = s2[i]
+        for i in range(ns, d):
+            xf[i] = dlow[i]
+        if snap(xf, dlow, dres, dtop, x):
+            meta[M_CLIPS] += 1
+        nxt = max_over_actions(ni, pv, meta, dtop, x)
+    for i in range(ns):
+        xf[i] = s[i]
+    for i in range(ns, d):
+        xf[i] = a[i - ns]
+    if snap(xf, dlow, dres, dtop, x):
+        meta[M_CLIPS] += 1
+    q = value_at(ni, pv, meta, x)
+    delta = alpha * (r + gamma * nxt - q)
+    out[0] = delta
+    out[1] = adjust(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta)
+    out[2] = q
+    out[3] = nxt
+
+
+@njit(cache=True)
+def q_update_batch(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
+                   S, A, R, S2, T, alpha, gamma, out):
+    """``q_update`` over rows of experiences; ``out`` is ``(n, 4)``."""
+    for k in range(S.shape[0]):
+        q_update(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
+                 S[k], A[k], R[k], S2[k], T[k], alpha, gamma, out[k])

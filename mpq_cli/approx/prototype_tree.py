@@ -1,0 +1,372 @@
+"""The Moving Prototypes regression tree (Soto Santibáñez, "On-line Q-learner using Moving
+Prototypes", ch. 3): a k-d tree whose leaves interpolate value prototypes at their corners,
+ruptured where Q needs detail and merged where it is flat, within a fixed prototype budget.
+
+The arrays and the compiled operations live in ``_tree_kernels``; this class owns them,
+converts between real coordinates and grid indices, and checks the invariants.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from mpq_cli.approx import _tree_kernels as K
+from mpq_cli.domain import Domain
+
+SCHEDULES = {"constant": K.SCHEDULE_CONSTANT, "rising": K.SCHEDULE_RISING}
+
+# Linear grid keys are int64; keep well clear of overflow.
+_MAX_GRID_POINTS = 2**62
+# 2**d corners per leaf: beyond this the per-leaf work is unreasonable.
+_MAX_DIMS = 12
+
+
+class InvariantError(AssertionError):
+    """A soundness rule of thesis 3.6, or a bookkeeping invariant of the tree, is broken."""
+
+
+class PrototypeTree:
+    """Q over a :class:`~mpq_cli.domain.Domain` as a Moving Prototypes tree.
+
+    Parameters
+    ----------
+    domain:
+        The box (state dims then action dims) and its grid.
+    capacity:
+        N, the most prototypes held at any time (thesis 3.2). At least ``2**d``.
+    breaking_threshold:
+        ``b_th``: an update with ``|delta| <= b_th`` changes nothing (thesis 3.7 step 2).
+    merging_threshold:
+        ``m_th``: two face-sharing leaves merge when every prototype they lose is within
+        ``m_th`` of the merged leaf's interpolation.
+    schedule:
+        ``"constant"`` thresholds, or ``"rising"``: ``th = th0 (1 + gain fill / (1 - fill + eps))``
+        with ``fill = prototypes / capacity`` (thesis 3.7, last paragraphs).
+    merge_budget:
+        Most merge attempts per update (0 disables merging); one attempt probes one leaf's
+        faces and merges it with the first neighbour that passes.
+    schedule_gain:
+        ``gain`` of the rising schedule.
+    initial_value:
+        Q everywhere before learning (the thesis initialises to 0).
+    """
+
+    def __init__(
+        self,
+        domain: Domain,
+        capacity: int = 400,
+        breaking_threshold: float = 0.0,
+        merging_threshold: float = 0.01,
+        schedule: str = "constant",
+        merge_budget: int = 8,
+        schedule_gain: float = 1.0,
+        initial_value: float = 0.0,
+    ) -> None:
+        d = domain.d
+        if d > _MAX_DIMS:
+            raise ValueError(f"domain: at most {_MAX_DIMS} dimensions are supported, got {d}")
+        if math.prod(domain.shape) >= _MAX_GRID_POINTS:
+            raise ValueError("domain: the grid has too many points for 64-bit point keys")
+        if not isinstance(capacity, int | np.integer) or isinstance(capacity, bool):
+            raise ValueError(f"capacity must be an integer, got {capacity!r}")
+        if capacity < 2**d:
+            raise ValueError(
+                f"capacity ({capacity}) is too small to hold one leaf's {2**d} corner prototypes"
+            )
+        for name, th in (("breaking_threshold", breaking_threshold),
+                         ("merging_threshold", merging_threshold),
+                         ("schedule_gain", schedule_gain)):
+            if not math.isfinite(th) or th < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {th!r}")
+        if schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {sorted(SCHEDULES)}, got {schedule!r}")
+        if not isinstance(merge_budget, int | np.integer) or merge_budget < 0:
+            raise ValueError(f"merge_budget must be an integer >= 0, got {merge_budget!r}")
+        if not math.isfinite(initial_value):
+            raise ValueError(f"initial_value must be finite, got {initial_value!r}")
+
+        self.domain = domain
+        self.capacity = int(capacity)
+        self.schedule = schedule
+        self.merge_budget = int(merge_budget)
+        self._d = d
+        n = np.array(domain.shape, dtype=np.int64)
+        self._dtop = n - 1
+        self._dstride = np.ones(d, dtype=np.int64)
+        for i in range(d - 2, -1, -1):
+            self._dstride[i] = self._dstride[i + 1] * n[i + 1]
+        self._dlow = domain.lows()
+        self._dres = domain.resolutions()
+
+        # Leaves never outnumber prototypes (each point is a corner of at most 2**d leaves),
+        # so 2N node slots hold any tree; the slack covers one rupture's temporary pieces.
+        n_nodes = 2 * self.capacity + 2 ** (d + 1) + 8
+        self._ni = np.full((n_nodes, K.LO + 2 * d + 2**d), -1, dtype=np.int64)
+        self._ni[:, K.ALIVE] = 0
+        self._nfree = np.arange(n_nodes - 1, -1, -1, dtype=np.int64)
+        self._pp = np.zeros((self.capacity, d), dtype=np.int64)
+        self._pv = np.zeros(self.capacity, dtype=np.float64)
+        self._prc = np.zeros(self.capacity, dtype=np.int64)
+        self._pfree = np.arange(self.capacity - 1, -1, -1, dtype=np.int64)
+        h = 16
+        while h < 4 * self.capacity:
+            h *= 2
+        self._hk = np.full(h, -1, dtype=np.int64)
+        self._hv = np.full(h, -1, dtype=np.int64)
+        self._meta = np.zeros(K.META_SIZE, dtype=np.int64)
+        self._fp = np.zeros(K.FP_SIZE, dtype=np.float64)
+        m = self._meta
+        m[K.M_PFREE_TOP] = self.capacity
+        m[K.M_NFREE_TOP] = n_nodes
+        m[K.M_NSTATE] = domain.n_state
+        m[K.M_BUDGET] = self.merge_budget
+        m[K.M_SCHEDULE] = SCHEDULES[schedule]
+        self._fp[K.FP_B0] = breaking_threshold
+        self._fp[K.FP_M0] = merging_threshold
+        self._fp[K.FP_GAIN] = schedule_gain
+        self._init_root(float(initial_value))
+        self._scratch = np.empty(d, dtype=np.int64)
+        # The argument tuple every mutating kernel takes first.
+        self._arrays = (self._ni, self._pp, self._pv, self._prc, self._pfree, self._nfree,
+                        self._hk, self._hv, self._meta, self._fp, self._dtop, self._dstride)
+
+    def _init_root(self, value: float) -> None:
+        d = self._d
+        root = K._n_alloc(self._ni, self._nfree, self._meta)
+        self._ni[root, K.PARENT] = -1
+        self._ni[root, K.LO:K.LO + d] = 0
+        self._ni[root, K.LO + d:K.LO + 2 * d] = self._dtop
+        for c in range(2**d):
+            corner = np.array([self._dtop[i] if (c >> i) & 1 else 0 for i in range(d)],
+                              dtype=np.int64)
+            K._p_alloc(self._pp, self._pv, self._prc, self._pfree, self._meta, self._hk,
+                       self._hv, self._dstride, corner, value)
+        K._set_corners(self._ni, self._prc, self._hk, self._hv, self._dstride, root, d)
+        self._meta[K.M_ROOT] = root
+        self._meta[K.M_NLEAVES] = 1
+        K.update_thresholds(self._fp, self._meta, self.capacity)
+
+    # ------------------------------------------------------------------------------- look-ups
+    def _index(self, point: Sequence[float]) -> np.ndarray:
+        x, clipped = self.domain.index(point)
+        if clipped:
+            self._meta[K.M_CLIPS] += 1
+        return x
+
+    def value(self, point: Sequence[float]) -> float:
+        """Q at ``point`` (state coords then action coords), snapped to the grid."""
+        return float(K.value_at(self._ni, self._pv, self._meta, self._index(point)))
+
+    def values(self, points: np.ndarray) -> np.ndarray:
+        """Q at each row of ``points`` (``(n, d)`` real coordinates), snapped and clipped."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, self._d)
+        k = np.rint((pts - self._dlow) / self._dres)
+        clipped = np.any((k < 0) | (k > self._dtop), axis=1)
+        self._meta[K.M_CLIPS] += int(clipped.sum())
+        xs = np.clip(k, 0, self._dtop).astype(np.int64)
+        out = np.empty(len(xs))
+        K.values_of(self._ni, self._pv, self._meta, xs, out)
+        return out
+
+    def grid_values(self) -> np.ndarray:
+        """Q at every grid point, shaped like ``domain.shape`` (only sensible on small grids)."""
+        axes = np.meshgrid(*(np.arange(n) for n in self.domain.shape), indexing="ij")
+        xs = np.stack([a.ravel() for a in axes], axis=1).astype(np.int64)
+        out = np.empty(len(xs))
+        K.values_of(self._ni, self._pv, self._meta, xs, out)
+        return out.reshape(self.domain.shape)
+
+    def max_over_actions(self, state: Sequence[float]) -> tuple[tuple[float, ...], float]:
+        """``(action, value)``: the exact maximum of Q(state, .) over the action grid."""
+        s = np.asarray(state, dtype=np.float64)
+        if s.shape != (self.domain.n_state,):
+            raise ValueError(
+                f"a state has {self.domain.n_state} coordinates, got shape {s.shape}"
+            )
+        point = np.concatenate([s, self._dlow[self.domain.n_state:]])
+        x = self._index(point)
+        best = K.max_over_actions(self._ni, self._pv, self._meta, self._dtop, x)
+        ns = self.domain.n_state
+        action = tuple(dim.coord(int(k)) for dim, k in zip(self.domain.action, x[ns:],
+                                                            strict=True))
+        return action, float(best)
+
+    # ------------------------------------------------------------------------------- updates
+    def adjust(self, point: Sequence[float], delta: float) -> bool:
+        """One update of Q at ``point`` by ``delta`` (thesis 3.7 rules 2-6); True if it changed."""
+        if not math.isfinite(delta):
+            raise ValueError(f"delta must be finite, got {delta!r}")
+        return bool(K.adjust(*self._arrays, self._index(point), float(delta)))
+
+    def write(self, point: Sequence[float], value: float) -> bool:
+        """``adjust(point, value - value(point))``."""
+        return self.adjust(point, value - self.value(point))
+
+    def merge_pass(self, budget: int | None = None) -> int:
+        """Spend ``budget`` merge attempts (default ``merge_budget``) on the round-robin cursor,
+        outside any update. Returns the number of merges."""
+        budget = self.merge_budget if budget is None else int(budget)
+        if budget < 0:
+            raise ValueError(f"budget must be >= 0, got {budget}")
+        K.update_thresholds(self._fp, self._meta, self.capacity)
+        self._meta[K.M_LEFT] = budget
+        empty = np.empty(0, dtype=np.int64)
+        return int(K.merge_pass(*self._arrays, empty, 0, -1))
+
+    # ------------------------------------------------------------------------------- reading
+    @property
+    def n_prototypes(self) -> int:
+        return int(self._meta[K.M_NPROTO])
+
+    @property
+    def n_leaves(self) -> int:
+        return int(self._meta[K.M_NLEAVES])
+
+    @property
+    def n_nodes(self) -> int:
+        return 2 * self.n_leaves - 1
+
+    @property
+    def thresholds(self) -> tuple[float, float]:
+        """``(b_th, m_th)`` as the schedule sets them for the current fill."""
+        K.update_thresholds(self._fp, self._meta, self.capacity)
+        return float(self._fp[K.FP_BTH]), float(self._fp[K.FP_MTH])
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters since construction: ruptures, merges (sibling / non-sibling), failed
+        rebuilds, capacity fallbacks, clipped points, updates applied and skipped, ..."""
+        return {name: int(self._meta[slot]) for name, slot in K.STAT_NAMES}
+
+    def _leaf_ids(self) -> list[int]:
+        out = []
+        stack = [int(self._meta[K.M_ROOT])]
+        ni = self._ni
+        while stack:
+            n = stack.pop()
+            if ni[n, K.DIM] >= 0:
+                stack.append(int(ni[n, K.RIGHT]))
+                stack.append(int(ni[n, K.LEFT]))
+            else:
+                out.append(n)
+        return out
+
+    def _coords(self, idx: np.ndarray) -> tuple[float, ...]:
+        return tuple(float(v) for v in self._dlow + idx * self._dres)
+
+    def leaves(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
+        """Every leaf box as ``(low corner, high corner)`` in real coordinates."""
+        d = self._d
+        return [(self._coords(self._ni[n, K.LO:K.LO + d]),
+                 self._coords(self._ni[n, K.LO + d:K.LO + 2 * d])) for n in self._leaf_ids()]
+
+    def prototypes(self) -> list[tuple[tuple[float, ...], float]]:
+        """Every prototype as ``(point, value)`` in real coordinates."""
+        live = np.flatnonzero(self._prc > 0)
+        return [(self._coords(self._pp[p]), float(self._pv[p])) for p in live]
+
+    def snapshot(self) -> dict[str, Any]:
+        """A JSON-serialisable picture of the tree: boxes, prototypes, counts, thresholds."""
+        b_th, m_th = self.thresholds
+        return {
+            "dims": [{"name": d.name, "low": d.low, "high": d.high, "resolution": d.resolution,
+                      "kind": "state" if i < self.domain.n_state else "action"}
+                     for i, d in enumerate(self.domain.dims)],
+            "leaves": [{"low": list(lo), "high": list(hi)} for lo, hi in self.leaves()],
+            "prototypes": [{"point": list(p), "value": v} for p, v in self.prototypes()],
+            "counts": {"prototypes": self.n_prototypes, "leaves": self.n_leaves,
+                       "nodes": self.n_nodes, "capacity": self.capacity},
+            "thresholds": {"breaking": b_th, "merging": m_th, "schedule": self.schedule},
+            "stats": self.stats,
+        }
+
+    # ------------------------------------------------------------------------------- checking
+    def check(self) -> None:
+        """Raise :class:`InvariantError` if any invariant of DESIGN.md section 3 is broken:
+        the three soundness rules of thesis 3.6, parent links, every leaf's corners being live
+        prototypes at those points, reference counts, the hash map and the capacity."""
+        d = self._d
+        ni, pp, prc = self._ni, self._pp, self._prc
+        hi0, co = K.LO + d, K.LO + 2 * d
+
+        def fail(msg: str) -> None:
+            raise InvariantError(msg)
+
+        root = int(self._meta[K.M_ROOT])
+        if ni[root, K.PARENT] != -1:
+            fail(f"root {root} has a parent")
+        if np.any(ni[root, K.LO:hi0] != 0) or np.any(ni[root, hi0:co] != self._dtop):
+            fail("the root's box is not the domain")
+        refs = np.zeros(self.capacity, dtype=np.int64)
+        seen_nodes = 0
+        leaves = 0
+        stack = [root]
+        while stack:
+            n = stack.pop()
+            seen_nodes += 1
+            if ni[n, K.ALIVE] != 1:
+                fail(f"node {n} is in the tree but marked free")
+            lo, hi = ni[n, K.LO:hi0], ni[n, hi0:co]
+            if np.any(lo >= hi):
+                fail(f"node {n} has an empty box {lo.tolist()}..{hi.tolist()}")
+            j = int(ni[n, K.DIM])
+            if j >= 0:
+                left, right, c = int(ni[n, K.LEFT]), int(ni[n, K.RIGHT]), int(ni[n, K.SPLIT])
+                if not lo[j] < c < hi[j]:
+                    fail(f"node {n} splits dim {j} at {c}, outside ({lo[j]}, {hi[j]})")
+                for child, side in ((left, 0), (right, 1)):
+                    if ni[child, K.PARENT] != n:
+                        fail(f"node {child}'s parent is not {n}")
+                    want_lo, want_hi = lo.copy(), hi.copy()
+                    if side == 0:
+                        want_hi[j] = c
+                    else:
+                        want_lo[j] = c
+                    # rules (a)-(c): children are exactly the two halves of their parent
+                    if np.any(ni[child, K.LO:hi0] != want_lo) or np.any(
+                            ni[child, hi0:co] != want_hi):
+                        fail(f"node {child} is not the {'lower' if side == 0 else 'upper'} "
+                             f"half of node {n}")
+                    stack.append(child)
+                continue
+            leaves += 1
+            if ni[n, K.LEFT] != -1 or ni[n, K.RIGHT] != -1:
+                fail(f"leaf {n} has children")
+            for c in range(2**d):
+                pid = int(ni[n, co + c])
+                want = np.where([(c >> i) & 1 for i in range(d)], hi, lo)
+                if not 0 <= pid < self.capacity:
+                    fail(f"leaf {n} corner {c} has no prototype")
+                if np.any(pp[pid] != want):
+                    fail(f"leaf {n} corner {c} points at prototype {pid} at {pp[pid].tolist()}, "
+                         f"not at {want.tolist()}")
+                refs[pid] += 1
+        if leaves != self.n_leaves:
+            fail(f"{leaves} leaves in the tree, {self.n_leaves} counted")
+        if seen_nodes != 2 * leaves - 1:
+            fail(f"{seen_nodes} nodes for {leaves} leaves")
+        if int(np.sum(ni[:, K.ALIVE])) != seen_nodes:
+            fail(f"{int(np.sum(ni[:, K.ALIVE]))} node slots in use, {seen_nodes} in the tree")
+        if np.any(refs != prc):
+            bad = int(np.flatnonzero(refs != prc)[0])
+            fail(f"prototype {bad} has reference count {prc[bad]}, {refs[bad]} leaves use it")
+        live = np.flatnonzero(prc > 0)
+        if len(live) != self.n_prototypes:
+            fail(f"{len(live)} live prototypes, {self.n_prototypes} counted")
+        if self.n_prototypes > self.capacity:
+            fail(f"{self.n_prototypes} prototypes exceed the capacity {self.capacity}")
+        free = self._pfree[: self._meta[K.M_PFREE_TOP]]
+        if len(free) + len(live) != self.capacity or np.any(prc[free] != 0):
+            fail("the prototype free list does not hold exactly the unused prototypes")
+        keys = pp[live] @ self._dstride
+        if len(np.unique(keys)) != len(keys):
+            fail("two live prototypes share a point")
+        for pid, key in zip(live, keys, strict=True):
+            if K.h_find(self._hk, self._hv, key) != pid:
+                fail(f"the point map does not find prototype {pid}")
+        if self._meta[K.M_HLIVE] != len(live):
+            fail(f"the point map holds {self._meta[K.M_HLIVE]} points, {len(live)} are live")

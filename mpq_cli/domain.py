@@ -1,0 +1,147 @@
+"""The box every approximator models Q over: state dimensions, then action dimensions.
+
+Each dimension is a regular grid ``low + k * resolution`` for ``k = 0 .. n - 1``
+(DESIGN.md section 2). Points snap to the nearest grid point; points outside
+the box are clipped into it, and the approximators count how often that happens.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+# How far (in grid steps) a range may be from a whole number of steps and still count as whole.
+_WHOLE_STEPS_TOLERANCE = 1e-6
+
+
+@dataclass(frozen=True)
+class Dim:
+    """One dimension of the domain: a closed range ``[low, high]`` on a grid of ``resolution``."""
+
+    name: str
+    low: float
+    high: float
+    resolution: float
+
+    def __post_init__(self) -> None:
+        for field in ("low", "high", "resolution"):
+            value = getattr(self, field)
+            if not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"dimension {self.name!r}: {field} must be a finite number, got {value!r}")
+        if self.low >= self.high:
+            raise ValueError(
+                f"dimension {self.name!r}: low ({self.low}) must be below high ({self.high})"
+            )
+        if self.resolution <= 0:
+            raise ValueError(
+                f"dimension {self.name!r}: resolution must be positive, got {self.resolution}"
+            )
+        steps = (self.high - self.low) / self.resolution
+        if abs(steps - round(steps)) > _WHOLE_STEPS_TOLERANCE:
+            raise ValueError(
+                f"dimension {self.name!r}: range [{self.low}, {self.high}] is not a whole number "
+                f"of steps of {self.resolution} ({steps:.6g} steps)"
+            )
+
+    @property
+    def n(self) -> int:
+        """Number of grid points, both ends included."""
+        return int(round((self.high - self.low) / self.resolution)) + 1
+
+    def coord(self, k: int) -> float:
+        """The coordinate of grid index ``k``."""
+        return float(self.low + k * self.resolution)
+
+    def grid(self) -> np.ndarray:
+        """All grid coordinates, ascending."""
+        return self.low + np.arange(self.n) * self.resolution
+
+
+class Domain:
+    """The box ``state dims x action dims`` on which Q is modelled.
+
+    A point is the state coordinates followed by the action coordinates.
+    """
+
+    def __init__(self, state: Iterable[Dim], action: Iterable[Dim]) -> None:
+        self.state: tuple[Dim, ...] = tuple(state)
+        self.action: tuple[Dim, ...] = tuple(action)
+        if not self.state:
+            raise ValueError("domain: at least one state dimension is needed")
+        if not self.action:
+            raise ValueError("domain: at least one action dimension is needed")
+        names = [d.name for d in self.dims]
+        duplicated = sorted({n for n in names if names.count(n) > 1})
+        if duplicated:
+            raise ValueError(f"domain: dimension names must be unique, repeated: {duplicated}")
+        for d in self.dims:
+            if not isinstance(d, Dim):
+                raise ValueError(f"domain: expected Dim objects, got {d!r}")
+
+    @property
+    def dims(self) -> tuple[Dim, ...]:
+        return self.state + self.action
+
+    @property
+    def d(self) -> int:
+        """Total number of dimensions (state + action)."""
+        return len(self.state) + len(self.action)
+
+    @property
+    def n_state(self) -> int:
+        return len(self.state)
+
+    @property
+    def n_action_dims(self) -> int:
+        return len(self.action)
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Grid points per dimension."""
+        return tuple(d.n for d in self.dims)
+
+    @property
+    def n_actions(self) -> int:
+        """Number of points of the action grid."""
+        return math.prod(d.n for d in self.action)
+
+    def lows(self) -> np.ndarray:
+        return np.array([d.low for d in self.dims], dtype=np.float64)
+
+    def resolutions(self) -> np.ndarray:
+        return np.array([d.resolution for d in self.dims], dtype=np.float64)
+
+    def index(self, point: Sequence[float]) -> tuple[np.ndarray, bool]:
+        """Grid indices of ``point`` (snapped, clipped into the box) and whether it was clipped."""
+        x = np.asarray(point, dtype=np.float64)
+        if x.shape != (self.d,):
+            raise ValueError(f"domain: a point has {self.d} coordinates, got shape {x.shape}")
+        k = np.rint((x - self.lows()) / self.resolutions())
+        top = np.array(self.shape) - 1
+        clipped = bool(np.any(k < 0) or np.any(k > top))
+        return np.clip(k, 0, top).astype(np.int64), clipped
+
+    def coords(self, index: Sequence[int]) -> tuple[float, ...]:
+        """The coordinates of a grid index vector."""
+        return tuple(dim.coord(int(k)) for dim, k in zip(self.dims, index, strict=True))
+
+    def action_index(self, action_grid_index: Sequence[int]) -> int:
+        """Flat index of an action (C order: the first action dimension varies slowest)."""
+        return int(np.ravel_multi_index(tuple(int(k) for k in action_grid_index),
+                                        tuple(d.n for d in self.action)))
+
+    def action_point(self, flat: int) -> tuple[float, ...]:
+        """The action coordinates of flat action index ``flat``."""
+        ks = np.unravel_index(int(flat), tuple(d.n for d in self.action))
+        return tuple(dim.coord(int(k)) for dim, k in zip(self.action, ks, strict=True))
+
+    def action_grid(self) -> np.ndarray:
+        """All action points, ``(n_actions, n_action_dims)``, in flat-index order."""
+        grids = np.meshgrid(*(d.grid() for d in self.action), indexing="ij")
+        return np.stack([g.ravel() for g in grids], axis=1)
+
+    def __repr__(self) -> str:
+        return f"Domain(state={list(self.state)!r}, action={list(self.action)!r})"
