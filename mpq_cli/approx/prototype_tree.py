@@ -61,7 +61,7 @@ class PrototypeTree:
         capacity: int = 400,
         breaking_threshold: float = 0.0,
         merging_threshold: float = 0.01,
-        schedule: str = "constant",
+        schedule: str = "rising",
         merge_budget: int = 8,
         schedule_gain: float = 1.0,
         initial_value: float = 0.0,

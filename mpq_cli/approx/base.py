@@ -1,0 +1,60 @@
+"""The interface every Q-function approximator shares (DESIGN.md section 4).
+
+Moving Prototypes learns on-line from each experience; the batch-tree and LSPI learners
+store experiences in ``learn`` and fit in ``finish``. The runner only talks to this
+interface, so the same protocol drives all of them.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+from mpq_cli.domain import Domain
+
+
+class Update(NamedTuple):
+    """What one learning experience did."""
+
+    delta: float
+    """The TD step ``alpha (r + gamma max Q(s', .) - Q(s, a))`` (0 for learners that only store)."""
+    applied: bool
+    """Whether the model changed (False below the breaking threshold, or when only stored)."""
+
+
+class Approximator(ABC):
+    """A Q-function over ``domain`` that learns from ``(s, a, r, s', terminal)`` experiences."""
+
+    domain: Domain
+
+    @abstractmethod
+    def value(self, state: Sequence[float], action: Sequence[float]) -> float:
+        """Q(state, action)."""
+
+    @abstractmethod
+    def greedy(self, state: Sequence[float]) -> tuple[tuple[float, ...], float]:
+        """``(action, value)`` maximising Q(state, .) over the action grid (ties: lowest index)."""
+
+    @abstractmethod
+    def learn(
+        self,
+        state: Sequence[float],
+        action: Sequence[float],
+        reward: float,
+        next_state: Sequence[float],
+        terminal: bool,
+    ) -> Update:
+        """Take one learning experience."""
+
+    def finish(self) -> None:  # noqa: B027 - on-line learners have nothing to finish
+        """End of a batch: batch learners fit here; on-line learners do nothing."""
+
+    @property
+    @abstractmethod
+    def tuples(self) -> int:
+        """State-action-value tuples held now (thesis 4.1.4), the memory metric."""
+
+    @abstractmethod
+    def snapshot(self) -> dict[str, Any]:
+        """A JSON-serialisable picture of the model, for the MCAP log."""

@@ -1,0 +1,123 @@
+"""Moving Prototypes Q-learning (Soto Santibáñez, "On-line Q-learner using Moving Prototypes",
+thesis section 3.7): every experience updates a :class:`PrototypeTree` on-line with
+
+    delta = alpha [r + gamma max_a' Q(s', a') - Q(s, a)]      (gamma max = 0 at terminal s')
+
+and the tree ruptures, merges and respects its prototype budget as chapter 3 describes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from mpq_cli.approx import _tree_kernels as K
+from mpq_cli.approx.base import Approximator, Update
+from mpq_cli.approx.prototype_tree import InvariantError, PrototypeTree
+from mpq_cli.domain import Domain
+
+__all__ = ["InvariantError", "MovingConfig", "MovingPrototypes", "PrototypeTree"]
+
+
+@dataclass
+class MovingConfig:
+    """Settings of the Moving Prototypes approximator (``approx=moving``)."""
+
+    capacity: int = 400
+    """N: the most prototypes held at any time (thesis 3.2); at least 2**d."""
+    breaking_threshold: float = 0.0
+    """b_th: updates with |delta| <= b_th change nothing (thesis 3.7, step 2)."""
+    merging_threshold: float = 0.01
+    """m_th: face-sharing leaves merge when no lost prototype is further than m_th from the
+    merged leaf's interpolation (so Q moves by at most m_th anywhere)."""
+    schedule: str = "rising"
+    """How b_th and m_th follow the fill ratio: "constant" or "rising"
+    (th0 * (1 + schedule_gain * fill / (1 - fill + 1e-3)))."""
+    schedule_gain: float = 1.0
+    """Gain of the "rising" schedule."""
+    merge_budget: int = 8
+    """Most merge attempts per update (0 disables merging), so an update never stalls."""
+    initial_value: float = 0.0
+    """Q everywhere before learning (the thesis uses 0)."""
+
+
+def _check_unit(name: str, value: float, low_open: bool) -> float:
+    value = float(value)
+    ok = (0.0 < value <= 1.0) if low_open else (0.0 <= value <= 1.0)
+    if not ok:
+        interval = "(0, 1]" if low_open else "[0, 1]"
+        raise ValueError(f"{name} must be in {interval}, got {value}")
+    return value
+
+
+class MovingPrototypes(Approximator):
+    """Q-learning with a Moving Prototypes tree as the Q-function."""
+
+    def __init__(self, domain: Domain, config: MovingConfig | None = None,
+                 alpha: float = 0.5, gamma: float = 0.7) -> None:
+        cfg = config if config is not None else MovingConfig()
+        self.domain = domain
+        self.config = cfg
+        self.alpha = _check_unit("alpha", alpha, low_open=True)
+        self.gamma = _check_unit("gamma", gamma, low_open=False)
+        self.tree = PrototypeTree(
+            domain, capacity=cfg.capacity, breaking_threshold=cfg.breaking_threshold,
+            merging_threshold=cfg.merging_threshold, schedule=cfg.schedule,
+            merge_budget=cfg.merge_budget, schedule_gain=cfg.schedule_gain,
+            initial_value=cfg.initial_value)
+        t = self.tree
+        self._args = (*t._arrays, t._dlow, t._dres)
+        self._out = np.zeros(4)
+        self._ns = domain.n_state
+        self._na = domain.n_action_dims
+
+    def _vec(self, v: Sequence[float], n: int, what: str) -> np.ndarray:
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+        if a.shape[0] != n:
+            raise ValueError(f"{what} has {n} coordinates, got {a.shape[0]}")
+        return a
+
+    def value(self, state: Sequence[float], action: Sequence[float]) -> float:
+        return self.tree.value(np.concatenate([self._vec(state, self._ns, "a state"),
+                                               self._vec(action, self._na, "an action")]))
+
+    def greedy(self, state: Sequence[float]) -> tuple[tuple[float, ...], float]:
+        return self.tree.max_over_actions(self._vec(state, self._ns, "a state"))
+
+    def learn(self, state: Sequence[float], action: Sequence[float], reward: float,
+              next_state: Sequence[float], terminal: bool) -> Update:
+        out = self._out
+        K.q_update(*self._args, self._vec(state, self._ns, "a state"),
+                   self._vec(action, self._na, "an action"), float(reward),
+                   self._vec(next_state, self._ns, "a next state"), bool(terminal),
+                   self.alpha, self.gamma, out)
+        return Update(float(out[0]), bool(out[1]))
+
+    def learn_batch(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                    next_states: np.ndarray, terminals: np.ndarray) -> np.ndarray:
+        """``learn`` over rows, in order, in one compiled call. Returns ``(n, 4)`` rows of
+        ``(delta, applied, Q(s, a) before, max Q(s', .))``."""
+        s = np.ascontiguousarray(states, dtype=np.float64).reshape(-1, self._ns)
+        n = s.shape[0]
+        a = np.ascontiguousarray(actions, dtype=np.float64).reshape(n, self._na)
+        r = np.ascontiguousarray(rewards, dtype=np.float64).reshape(n)
+        s2 = np.ascontiguousarray(next_states, dtype=np.float64).reshape(n, self._ns)
+        t = np.ascontiguousarray(terminals, dtype=np.bool_).reshape(n)
+        out = np.zeros((n, 4))
+        K.q_update_batch(*self._args, s, a, r, s2, t, self.alpha, self.gamma, out)
+        return out
+
+    @property
+    def tuples(self) -> int:
+        """Prototypes plus the one experience in hand (thesis 4.1.4)."""
+        return self.tree.n_prototypes + 1
+
+    def snapshot(self) -> dict[str, Any]:
+        snap = self.tree.snapshot()
+        snap["approx"] = "moving"
+        snap["config"] = asdict(self.config)
+        snap["tuples"] = self.tuples
+        return snap
