@@ -13,6 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+Point = Sequence[float] | np.ndarray
+"""Coordinates in the domain's units: a sequence or a 1-D array."""
+
 # How far (in grid steps) a range may be from a whole number of steps and still count as whole.
 _WHOLE_STEPS_TOLERANCE = 1e-6
 
@@ -30,7 +33,8 @@ class Dim:
         for field in ("low", "high", "resolution"):
             value = getattr(self, field)
             if not isinstance(value, int | float) or not math.isfinite(value):
-                raise ValueError(f"dimension {self.name!r}: {field} must be a finite number, got {value!r}")
+                raise ValueError(
+                    f"dimension {self.name!r}: {field} must be a finite number, got {value!r}")
         if self.low >= self.high:
             raise ValueError(
                 f"dimension {self.name!r}: low ({self.low}) must be below high ({self.high})"
@@ -114,7 +118,7 @@ class Domain:
     def resolutions(self) -> np.ndarray:
         return np.array([d.resolution for d in self.dims], dtype=np.float64)
 
-    def index(self, point: Sequence[float]) -> tuple[np.ndarray, bool]:
+    def index(self, point: Point) -> tuple[np.ndarray, bool]:
         """Grid indices of ``point`` (snapped, clipped into the box) and whether it was clipped."""
         x = np.asarray(point, dtype=np.float64)
         if x.shape != (self.d,):

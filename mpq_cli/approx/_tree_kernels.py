@@ -477,7 +477,7 @@ def _rupture(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delt
 
 @njit(cache=True)
 def _spread(ni, pv, leaf, x, delta):
-    """Capacity fallback: move Q(x) by delta through the leaf's corners, in proportion to weights."""
+    """Capacity fallback: move Q(x) by delta through the leaf's corners, by their weights."""
     d = x.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
@@ -743,7 +743,6 @@ def _rebuild(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
 def try_merge(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride, x_leaf, nb, j):
     """Merge two face-sharing leaves if the merging threshold allows; the merged leaf or -1."""
     d = dstride.shape[0]
-    hi0 = LO + d
     co = LO + 2 * d
     if ni[x_leaf, LO + j] < ni[nb, LO + j]:
         a = x_leaf

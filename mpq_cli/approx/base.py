@@ -8,10 +8,9 @@ interface, so the same protocol drives all of them.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-from mpq_cli.domain import Domain
+from mpq_cli.domain import Domain, Point
 
 
 class Update(NamedTuple):
@@ -29,20 +28,20 @@ class Approximator(ABC):
     domain: Domain
 
     @abstractmethod
-    def value(self, state: Sequence[float], action: Sequence[float]) -> float:
+    def value(self, state: Point, action: Point) -> float:
         """Q(state, action)."""
 
     @abstractmethod
-    def greedy(self, state: Sequence[float]) -> tuple[tuple[float, ...], float]:
+    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
         """``(action, value)`` maximising Q(state, .) over the action grid (ties: lowest index)."""
 
     @abstractmethod
     def learn(
         self,
-        state: Sequence[float],
-        action: Sequence[float],
+        state: Point,
+        action: Point,
         reward: float,
-        next_state: Sequence[float],
+        next_state: Point,
         terminal: bool,
     ) -> Update:
         """Take one learning experience."""

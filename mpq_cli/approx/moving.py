@@ -8,7 +8,6 @@ and the tree ruptures, merges and respects its prototype budget as chapter 3 des
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -17,7 +16,7 @@ import numpy as np
 from mpq_cli.approx import _tree_kernels as K
 from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.approx.prototype_tree import InvariantError, PrototypeTree
-from mpq_cli.domain import Domain
+from mpq_cli.domain import Domain, Point
 
 __all__ = ["InvariantError", "MovingConfig", "MovingPrototypes", "PrototypeTree"]
 
@@ -74,21 +73,21 @@ class MovingPrototypes(Approximator):
         self._ns = domain.n_state
         self._na = domain.n_action_dims
 
-    def _vec(self, v: Sequence[float], n: int, what: str) -> np.ndarray:
+    def _vec(self, v: Point, n: int, what: str) -> np.ndarray:
         a = np.asarray(v, dtype=np.float64).reshape(-1)
         if a.shape[0] != n:
             raise ValueError(f"{what} has {n} coordinates, got {a.shape[0]}")
         return a
 
-    def value(self, state: Sequence[float], action: Sequence[float]) -> float:
+    def value(self, state: Point, action: Point) -> float:
         return self.tree.value(np.concatenate([self._vec(state, self._ns, "a state"),
                                                self._vec(action, self._na, "an action")]))
 
-    def greedy(self, state: Sequence[float]) -> tuple[tuple[float, ...], float]:
+    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
         return self.tree.max_over_actions(self._vec(state, self._ns, "a state"))
 
-    def learn(self, state: Sequence[float], action: Sequence[float], reward: float,
-              next_state: Sequence[float], terminal: bool) -> Update:
+    def learn(self, state: Point, action: Point, reward: float,
+              next_state: Point, terminal: bool) -> Update:
         out = self._out
         K.q_update(*self._args, self._vec(state, self._ns, "a state"),
                    self._vec(action, self._na, "an action"), float(reward),

@@ -9,13 +9,12 @@ converts between real coordinates and grid indices, and checks the invariants.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from mpq_cli.approx import _tree_kernels as K
-from mpq_cli.domain import Domain
+from mpq_cli.domain import Domain, Point
 
 SCHEDULES = {"constant": K.SCHEDULE_CONSTANT, "rising": K.SCHEDULE_RISING}
 
@@ -151,13 +150,13 @@ class PrototypeTree:
         K.update_thresholds(self._fp, self._meta, self.capacity)
 
     # ------------------------------------------------------------------------------- look-ups
-    def _index(self, point: Sequence[float]) -> np.ndarray:
+    def _index(self, point: Point) -> np.ndarray:
         x, clipped = self.domain.index(point)
         if clipped:
             self._meta[K.M_CLIPS] += 1
         return x
 
-    def value(self, point: Sequence[float]) -> float:
+    def value(self, point: Point) -> float:
         """Q at ``point`` (state coords then action coords), snapped to the grid."""
         return float(K.value_at(self._ni, self._pv, self._meta, self._index(point)))
 
@@ -180,7 +179,7 @@ class PrototypeTree:
         K.values_of(self._ni, self._pv, self._meta, xs, out)
         return out.reshape(self.domain.shape)
 
-    def max_over_actions(self, state: Sequence[float]) -> tuple[tuple[float, ...], float]:
+    def max_over_actions(self, state: Point) -> tuple[tuple[float, ...], float]:
         """``(action, value)``: the exact maximum of Q(state, .) over the action grid."""
         s = np.asarray(state, dtype=np.float64)
         if s.shape != (self.domain.n_state,):
@@ -196,13 +195,13 @@ class PrototypeTree:
         return action, float(best)
 
     # ------------------------------------------------------------------------------- updates
-    def adjust(self, point: Sequence[float], delta: float) -> bool:
+    def adjust(self, point: Point, delta: float) -> bool:
         """One update of Q at ``point`` by ``delta`` (thesis 3.7 rules 2-6); True if it changed."""
         if not math.isfinite(delta):
             raise ValueError(f"delta must be finite, got {delta!r}")
         return bool(K.adjust(*self._arrays, self._index(point), float(delta)))
 
-    def write(self, point: Sequence[float], value: float) -> bool:
+    def write(self, point: Point, value: float) -> bool:
         """``adjust(point, value - value(point))``."""
         return self.adjust(point, value - self.value(point))
 
@@ -359,14 +358,14 @@ class PrototypeTree:
             fail(f"{len(live)} live prototypes, {self.n_prototypes} counted")
         if self.n_prototypes > self.capacity:
             fail(f"{self.n_prototypes} prototypes exceed the capacity {self.capacity}")
-        free = self._pfree[: self._meta[K.M_PFREE_TOP]]
+        free = self._pfree[: int(self._meta[K.M_PFREE_TOP])]
         if len(free) + len(live) != self.capacity or np.any(prc[free] != 0):
             fail("the prototype free list does not hold exactly the unused prototypes")
         keys = pp[live] @ self._dstride
         if len(np.unique(keys)) != len(keys):
             fail("two live prototypes share a point")
-        for pid, key in zip(live, keys, strict=True):
-            if K.h_find(self._hk, self._hv, key) != pid:
-                fail(f"the point map does not find prototype {pid}")
+        for live_id, key in zip(live, keys, strict=True):
+            if K.h_find(self._hk, self._hv, key) != live_id:
+                fail(f"the point map does not find prototype {live_id}")
         if self._meta[K.M_HLIVE] != len(live):
             fail(f"the point map holds {self._meta[K.M_HLIVE]} points, {len(live)} are live")

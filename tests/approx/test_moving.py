@@ -64,7 +64,8 @@ def test_equals_a_q_table_when_every_point_is_a_corner():
 
 def test_below_breaking_threshold_nothing_changes():
     dom = Domain([Dim("s", 0, 4, 1)], [Dim("a", 0, 2, 1)])
-    mp = MovingPrototypes(dom, MovingConfig(breaking_threshold=1.0, schedule="constant"), alpha=0.5, gamma=0.0)
+    cfg = MovingConfig(breaking_threshold=1.0, schedule="constant")
+    mp = MovingPrototypes(dom, cfg, alpha=0.5, gamma=0.0)
     up = mp.learn([2], [1], 1.9, [3], False)  # delta = 0.95 <= 1
     assert not up.applied
     assert mp.value([2], [1]) == 0.0
