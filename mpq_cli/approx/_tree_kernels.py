@@ -255,22 +255,36 @@ def find_leaf(ni, root, x):
 
 
 @njit(cache=True)
-def interp(ni, pv, d, leaf, x):
-    """Multilinear interpolation of ``leaf``'s corner prototypes at grid point ``x``."""
+def _lerp(a, b, t):
+    # a + t (b - a) is monotone in t under rounding and exactly a when a == b: the max over
+    # actions relies on both
+    return a + t * (b - a)
+
+
+@njit(cache=True)
+def _reduce(ni, pv, d, leaf, x, buf, n_reduce):
+    """Load ``leaf``'s corner values into ``buf`` and interpolate away dims ``0 .. n_reduce-1``
+    at ``x``, one dimension at a time; ``buf[:2**(d - n_reduce)]`` then holds the values at the
+    remaining dims' corners (same order as the corner bits)."""
     hi0 = LO + d
     co = LO + 2 * d
-    val = 0.0
-    for c in range(1 << d):
-        w = 1.0
-        for i in range(d):
-            lo = ni[leaf, LO + i]
-            t = (x[i] - lo) / (ni[leaf, hi0 + i] - lo)
-            if (c >> i) & 1:
-                w *= t
-            else:
-                w *= 1.0 - t
-        val += w * pv[ni[leaf, co + c]]
-    return val
+    n = 1 << d
+    for c in range(n):
+        buf[c] = pv[ni[leaf, co + c]]
+    for i in range(n_reduce):
+        lo = ni[leaf, LO + i]
+        t = (x[i] - lo) / (ni[leaf, hi0 + i] - lo)
+        n >>= 1
+        for k in range(n):
+            buf[k] = _lerp(buf[2 * k], buf[2 * k + 1], t)
+
+
+@njit(cache=True)
+def interp(ni, pv, d, leaf, x):
+    """Multilinear interpolation of ``leaf``'s corner prototypes at grid point ``x``."""
+    buf = np.empty(1 << d)
+    _reduce(ni, pv, d, leaf, x, buf, d)
+    return buf[0]
 
 
 @njit(cache=True)
@@ -291,17 +305,19 @@ def max_over_actions(ni, pv, meta, dtop, x):
     Visits only the leaves whose state extent holds ``s``; inside a leaf Q is
     multilinear in the action coordinates, so its maximum over the grid points
     that leaf owns is at the extreme owned points. The winning action is
-    written into ``x[n_state:]``; ties go to the lowest flat action index.
+    written into ``x[n_state:]``; ties go to the lowest flat action index. With
+    one action dimension the result is bitwise that of evaluating every action
+    with ``interp``, ties included (see ``_best_in_leaf_1d``).
     """
     d = x.shape[0]
     ns = meta[M_NSTATE]
     na = d - ns
     hi0 = LO + d
     stack = np.empty(64 + np.sum(dtop), dtype=np.int64)
+    buf = np.empty(1 << d)
     best_a = np.empty(na, dtype=np.int64)
     best = -np.inf
     best_idx = -1
-    top = 0
     stack[0] = meta[M_ROOT]
     top = 1
     while top > 0:
@@ -319,6 +335,14 @@ def max_over_actions(ni, pv, meta, dtop, x):
                 stack[top] = ni[node, RIGHT]
                 stack[top + 1] = ni[node, LEFT]
                 top += 2
+            continue
+        _reduce(ni, pv, d, node, x, buf, ns)  # the state part, shared by every action
+        if na == 1:
+            a, v = _best_in_leaf_1d(ni, node, d, dtop, buf[0], buf[1])
+            if v > best or (v == best and a < best_idx):
+                best = v
+                best_idx = a
+                best_a[0] = a
             continue
         for c in range(1 << na):
             dup = False
@@ -347,6 +371,33 @@ def max_over_actions(ni, pv, meta, dtop, x):
     for k in range(na):
         x[ns + k] = best_a[k]
     return best
+
+
+@njit(cache=True)
+def _best_in_leaf_1d(ni, leaf, d, dtop, v_lo, v_hi):
+    """Lowest-index maximiser of Q(s, .) over the action grid points a leaf owns, for one action
+    dimension, given Q at the leaf's action-low and action-high faces. Q is ``_lerp(v_lo, v_hi,
+    t)``, monotone in ``a`` under rounding, so the maximum is at an end; when it is at the high
+    end, rounding may make a plateau reaching down, whose lowest point a binary search finds."""
+    i = d - 1
+    lo = ni[leaf, LO + i]
+    hi = ni[leaf, LO + d + i]
+    span = hi - lo
+    last = hi if hi == dtop[i] else hi - 1
+    if not v_hi > v_lo or last == lo:
+        return lo, v_lo
+    v_last = _lerp(v_lo, v_hi, (last - lo) / span)
+    if not v_last > v_lo:
+        return lo, v_lo
+    left = lo  # value < v_last
+    right = last  # value == v_last
+    while right - left > 1:
+        mid = (left + right) // 2
+        if _lerp(v_lo, v_hi, (mid - lo) / span) >= v_last:
+            right = mid
+        else:
+            left = mid
+    return right, v_last
 
 
 # =============================================================================================
