@@ -964,11 +964,14 @@ def adjust(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, de
         pts = _cross_points(ni, leaf, x, d)
         need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
-            # free prototypes first, then look again: the owning leaf may have merged
+            # free prototypes first, then look again: the owning leaf may have merged, and
+            # Q(x) with it, so the update keeps its target Q_before(x) + delta
+            target = interp(ni, pv, d, leaf, x) + delta
             cand[0] = leaf
             merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1,
                        capacity - need)
             leaf = find_leaf(ni, meta[M_ROOT], x)
+            delta = target - interp(ni, pv, d, leaf, x)
             pts = _cross_points(ni, leaf, x, d)
             need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
