@@ -126,6 +126,29 @@ def main() -> None:
               f"({mp.tree.n_prototypes} prototypes held at the end)")
     print(f"  ratio 100,000 / 1,000: {per[100_000] / per[1_000]:.2f} (target <= 2)")
 
+    # The seller grid has 10,201 points, so capacity 100,000 never binds there; on 10-cent
+    # prices (1001 x 1001, the thesis's 4.1.6 remark) both capacities fill.
+    print("\ncost per update against capacity, 10-cent seller grid (1001 x 1001)")
+    fine = Domain(state=[Dim("competitor_price", 0, 100, 0.1)], action=[Dim("price", 0, 100, 0.1)])
+    n_fine = 60_000
+    fine_rng = np.random.default_rng(args.seed + 1)
+    s = fine_rng.integers(0, 1001, n_fine) / 10.0
+    a = fine_rng.integers(0, 1001, n_fine) / 10.0
+    m = SellerMarket()
+    s2 = np.clip(a - 0.1, 0.0, 100.0)  # the shape of the myopic reply: undercut by one step
+    r = m.profit(a, s) + m.profit(a, s2)
+    exp_fine = (s.reshape(-1, 1), a.reshape(-1, 1), r, s2.reshape(-1, 1), np.zeros(n_fine, bool))
+    per = {}
+    for capacity in (1_000, 100_000):
+        c = MovingConfig(capacity=capacity)
+        t = best_of(args.repeats, lambda c=c: run_moving_batch(fine, c, exp_fine))
+        per[capacity] = t / n_fine * 1e6
+        mp = MovingPrototypes(fine, c, alpha=ALPHA, gamma=GAMMA)
+        mp.learn_batch(*exp_fine)
+        print(f"  capacity {capacity:>7,}: {per[capacity]:7.2f} us/update "
+              f"({mp.tree.n_prototypes} prototypes held at the end)")
+    print(f"  ratio 100,000 / 1,000: {per[100_000] / per[1_000]:.2f}")
+
     print("\ncost per update against dimensions (11 points per dim, 1 action dim, "
           "capacity 2,000, compiled batch call)")
     n_dim = min(n, 5_000)

@@ -9,6 +9,10 @@ style of scikit-learn's ``_tree``:
     (leaves only). ``LEFT = RIGHT = DIM = -1`` for a leaf. Boxes are half-open
     ``[lo, hi)`` in every dimension, closed at the domain's upper bound. Corner
     ``c`` takes ``hi`` in dimension ``i`` when bit ``i`` of ``c`` is set.
+``nb`` (float64, one per node slot)
+    an upper bound of Q over the node's box: the largest corner value of its leaves
+    (slightly inflated to cover rounding). The max over actions skips subtrees whose
+    bound is below the best value found so far.
 ``pp, pv, prc``
     prototype table: grid point, value, reference count (leaves that have the
     point as a corner; 0 = free). ``pfree`` is its free stack.
@@ -287,6 +291,49 @@ def interp(ni, pv, d, leaf, x):
     return buf[0]
 
 
+# Rounding of the nested lerps may put Q a few ulps above its largest corner; the bound
+# covers that, relative to the corner values' magnitude.
+BOUND_MARGIN = 1e-12
+
+
+@njit(cache=True)
+def leaf_bound(ni, pv, d, leaf):
+    co = LO + 2 * d
+    top = -np.inf
+    mag = 0.0
+    for c in range(1 << d):
+        v = pv[ni[leaf, co + c]]
+        if v > top:
+            top = v
+        if abs(v) > mag:
+            mag = abs(v)
+    return top + BOUND_MARGIN * mag
+
+
+@njit(cache=True)
+def _refresh_up(ni, nb, pv, d, node):
+    """Recompute the bounds from ``node`` up to the root, stopping where one is unchanged
+    (everything above was consistent with it)."""
+    while node >= 0:
+        if ni[node, DIM] < 0:
+            new = leaf_bound(ni, pv, d, node)
+        else:
+            new = max(nb[ni[node, LEFT]], nb[ni[node, RIGHT]])
+        if new == nb[node]:
+            return
+        nb[node] = new
+        node = ni[node, PARENT]
+
+
+@njit(cache=True)
+def _touch_point(ni, nb, pv, meta, dtop, q, scratch):
+    """Refresh the bounds of every leaf with ``q`` as a corner (its value changed)."""
+    n = leaves_with_corner(ni, meta, dtop, q, scratch)
+    for k in range(n):
+        _refresh_up(ni, nb, pv, q.shape[0], scratch[k])
+    return n
+
+
 @njit(cache=True)
 def value_at(ni, pv, meta, x):
     return interp(ni, pv, x.shape[0], find_leaf(ni, meta[M_ROOT], x), x)
@@ -299,10 +346,11 @@ def values_of(ni, pv, meta, xs, out):
 
 
 @njit(cache=True)
-def max_over_actions(ni, pv, meta, dtop, x):
+def max_over_actions(ni, nb, pv, meta, dtop, x):
     """Exact ``max_a Q(s, a)`` over the action grid; ``s`` is ``x[:n_state]``.
 
-    Visits only the leaves whose state extent holds ``s``; inside a leaf Q is
+    Visits only the leaves whose state extent holds ``s`` and whose bound can reach the
+    best value found so far (branch and bound); inside a leaf Q is
     multilinear in the action coordinates, so its maximum over the grid points
     that leaf owns is at the extreme owned points. The winning action is
     written into ``x[n_state:]``; ties go to the lowest flat action index. With
@@ -323,6 +371,8 @@ def max_over_actions(ni, pv, meta, dtop, x):
     while top > 0:
         top -= 1
         node = stack[top]
+        if nb[node] < best:
+            continue  # nothing in this box can reach the best so far, nor tie with it
         j = ni[node, DIM]
         if j >= 0:
             if j < ns:
@@ -332,8 +382,15 @@ def max_over_actions(ni, pv, meta, dtop, x):
                     stack[top] = ni[node, RIGHT]
                 top += 1
             else:
-                stack[top] = ni[node, RIGHT]
-                stack[top + 1] = ni[node, LEFT]
+                # the more promising child is popped first; on equal bounds the lower actions
+                left = ni[node, LEFT]
+                right = ni[node, RIGHT]
+                if nb[right] > nb[left]:
+                    stack[top] = left
+                    stack[top + 1] = right
+                else:
+                    stack[top] = right
+                    stack[top + 1] = left
                 top += 2
             continue
         _reduce(ni, pv, d, node, x, buf, ns)  # the state part, shared by every action
@@ -474,7 +531,7 @@ def _set_corners(ni, prc, hk, hv, dstride, leaf, d):
 
 
 @njit(cache=True)
-def _rupture(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts):
+def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts):
     """Full cross of ``leaf`` at ``x`` (dimension-index order); prototype at ``x`` := Q + delta."""
     d = x.shape[0]
     hi0 = LO + d
@@ -487,6 +544,8 @@ def _rupture(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delt
     old_corners = ni[leaf, co:co + (1 << d)].copy()
     pieces = np.empty(1 << d, dtype=np.int64)
     nxt = np.empty(1 << d, dtype=np.int64)
+    split = np.empty(1 << d, dtype=np.int64)  # pieces that were split, in order
+    n_split = 0
     pieces[0] = leaf
     n_pieces = 1
     for j in range(d):
@@ -506,6 +565,8 @@ def _rupture(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delt
             ni[right, LO + j] = x[j]
             ni[left, PARENT] = p
             ni[right, PARENT] = p
+            split[n_split] = p
+            n_split += 1
             ni[p, DIM] = j
             ni[p, SPLIT] = x[j]
             ni[p, LEFT] = left
@@ -524,10 +585,17 @@ def _rupture(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delt
     meta[M_NLEAVES] += n_pieces - 1
     meta[M_RUPTURES] += 1
     pv[h_find(hk, hv, point_key(x, dstride))] = q_old + delta
+    # bounds: the new leaves, then the split pieces children-first, then up from the leaf
+    for k in range(n_pieces):
+        nb[pieces[k]] = leaf_bound(ni, pv, d, pieces[k])
+    for k in range(n_split - 1, -1, -1):
+        p = split[k]
+        nb[p] = max(nb[ni[p, LEFT]], nb[ni[p, RIGHT]])
+    _refresh_up(ni, nb, pv, d, ni[leaf, PARENT])
 
 
 @njit(cache=True)
-def _spread(ni, pv, leaf, x, delta):
+def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
     """Capacity fallback: move Q(x) by delta through the leaf's corners, by their weights."""
     d = x.shape[0]
     hi0 = LO + d
@@ -545,6 +613,44 @@ def _spread(ni, pv, leaf, x, delta):
         sumsq += wc * wc
     for c in range(nc):
         pv[ni[leaf, co + c]] += delta * w[c] / sumsq
+    _touch_corners_of(ni, nb, pv, meta, dtop, leaf)
+
+
+@njit(cache=True)
+def _touch_corners_of(ni, nb, pv, meta, dtop, leaf):
+    """Refresh the bounds of every leaf sharing a corner point with ``leaf`` (all of whose
+    corner values changed), in one descent over the nodes touching its closed box."""
+    d = dtop.shape[0]
+    hi0 = LO + d
+    stack = np.empty(64 + np.sum(dtop), dtype=np.int64)
+    stack[0] = meta[M_ROOT]
+    top = 1
+    while top > 0:
+        top -= 1
+        node = stack[top]
+        j = ni[node, DIM]
+        if j >= 0:
+            c = ni[node, SPLIT]
+            if ni[leaf, LO + j] <= c:
+                stack[top] = ni[node, LEFT]
+                top += 1
+            if ni[leaf, hi0 + j] >= c:
+                stack[top] = ni[node, RIGHT]
+                top += 1
+            continue
+        # a corner of this leaf is a corner of ``leaf`` iff in every dimension one of its
+        # ends is one of ``leaf``'s ends
+        shares = True
+        for i in range(d):
+            lo = ni[leaf, LO + i]
+            hi = ni[leaf, hi0 + i]
+            a = ni[node, LO + i]
+            b = ni[node, hi0 + i]
+            if a != lo and a != hi and b != lo and b != hi:
+                shares = False
+                break
+        if shares:
+            _refresh_up(ni, nb, pv, d, node)
 
 
 # =============================================================================================
@@ -552,32 +658,39 @@ def _spread(ni, pv, leaf, x, delta):
 # =============================================================================================
 @njit(cache=True)
 def face_neighbor(ni, meta, dtop, leaf, j, side):
-    """The leaf sharing ``leaf``'s whole face on ``side`` (0 low, 1 high) of dimension j, or -1."""
+    """The leaf sharing ``leaf``'s whole face on ``side`` (0 low, 1 high) of dimension j, or -1.
+
+    Climbs to the ancestor whose split makes that face, then descends its other side towards
+    the point just across the face: near neighbours cost a short walk, not a root descent.
+    """
     d = dtop.shape[0]
     hi0 = LO + d
-    y = np.empty(d, dtype=np.int64)
-    for i in range(d):
-        y[i] = ni[leaf, LO + i]
     if side == 1:
-        if ni[leaf, hi0 + j] == dtop[j]:
+        c = ni[leaf, hi0 + j]
+        if c == dtop[j]:
             return -1
-        y[j] = ni[leaf, hi0 + j]
+        probe = c
     else:
-        if ni[leaf, LO + j] == 0:
+        c = ni[leaf, LO + j]
+        if c == 0:
             return -1
-        y[j] = ni[leaf, LO + j] - 1
-    nb = find_leaf(ni, meta[M_ROOT], y)
+        probe = c - 1
+    node = ni[leaf, PARENT]
+    while node >= 0 and not (ni[node, DIM] == j and ni[node, SPLIT] == c):
+        node = ni[node, PARENT]
+    if node < 0:
+        return -1
+    other = ni[node, RIGHT] if side == 1 else ni[node, LEFT]
+    while ni[other, DIM] >= 0:
+        jj = ni[other, DIM]
+        v = probe if jj == j else ni[leaf, LO + jj]
+        other = ni[other, LEFT] if v < ni[other, SPLIT] else ni[other, RIGHT]
     for i in range(d):
         if i == j:
             continue
-        if ni[nb, LO + i] != ni[leaf, LO + i] or ni[nb, hi0 + i] != ni[leaf, hi0 + i]:
+        if ni[other, LO + i] != ni[leaf, LO + i] or ni[other, hi0 + i] != ni[leaf, hi0 + i]:
             return -1
-    if side == 1:
-        if ni[nb, LO + j] != ni[leaf, hi0 + j]:
-            return -1
-    elif ni[nb, hi0 + j] != ni[leaf, LO + j]:
-        return -1
-    return nb
+    return other
 
 
 @njit(cache=True)
@@ -646,7 +759,7 @@ def _find_cut(glo, ghi, perm, s, e, d):
 
 
 @njit(cache=True)
-def _rebuild(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
+def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
     """Merge non-siblings A (lower in j) and B: guillotine rebuild under their smallest common
     ancestor (thesis 3.6 a-h). Returns False, with the tree untouched, if it is impossible."""
     d = dstride.shape[0]
@@ -785,21 +898,27 @@ def _rebuild(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
                     ni[cid, hi0 + jj] = tsplit[t]
                 else:
                     ni[cid, LO + jj] = tsplit[t]
+    # bounds: M, then the new internal nodes children-first (they were numbered parent-first)
+    nb[a] = leaf_bound(ni, pv, d, a)
+    for t in range(n_t - 1, -1, -1):
+        nid = node_of[t]
+        nb[nid] = max(nb[ni[nid, LEFT]], nb[ni[nid, RIGHT]])
+    _refresh_up(ni, nb, pv, d, ni[anc, PARENT])
     meta[M_NLEAVES] -= 1
     meta[M_NONSIBLING_MERGES] += 1
     return True
 
 
 @njit(cache=True)
-def try_merge(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride, x_leaf, nb, j):
+def try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride, x_leaf, other, j):
     """Merge two face-sharing leaves if the merging threshold allows; the merged leaf or -1."""
     d = dstride.shape[0]
     co = LO + 2 * d
-    if ni[x_leaf, LO + j] < ni[nb, LO + j]:
+    if ni[x_leaf, LO + j] < ni[other, LO + j]:
         a = x_leaf
-        b = nb
+        b = other
     else:
-        a = nb
+        a = other
         b = x_leaf
     if merge_deviation(ni, pv, d, a, b, j) > fp[FP_MTH]:
         return -1
@@ -818,8 +937,9 @@ def try_merge(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride, x_leaf, 
         meta[M_NLEAVES] -= 1
         meta[M_SIBLING_MERGES] += 1
         merged = parent
+        _refresh_up(ni, nb, pv, d, parent)
     else:
-        if not _rebuild(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
+        if not _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
             return -1
         merged = a
     meta[M_MERGES] += 1
@@ -827,17 +947,17 @@ def try_merge(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride, x_leaf, 
 
 
 @njit(cache=True)
-def _try_leaf(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, leaf):
+def _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, leaf):
     """One merge attempt: probe the leaf's faces in order and merge with the first that passes."""
     d = dtop.shape[0]
     meta[M_ATTEMPTS] += 1
     for j in range(d):
         for side in range(2):
-            nb = face_neighbor(ni, meta, dtop, leaf, j, side)
-            if nb < 0:
+            other = face_neighbor(ni, meta, dtop, leaf, j, side)
+            if other < 0:
                 continue
-            merged = try_merge(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride,
-                               leaf, nb, j)
+            merged = try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride,
+                               leaf, other, j)
             if merged >= 0:
                 return merged
     return -1
@@ -849,7 +969,7 @@ def _is_leaf(ni, meta, node):
 
 
 @njit(cache=True)
-def merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n_cand,
+def merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n_cand,
                target):
     """Spend the update's merge attempts (``meta[M_LEFT]``): first the candidate leaves (cascading
     into each merged leaf), keeping a quarter of the budget for the round-robin cursor, which
@@ -869,7 +989,7 @@ def merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, c
         if not _is_leaf(ni, meta, leaf):
             continue
         meta[M_LEFT] -= 1
-        merged = _try_leaf(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, leaf)
+        merged = _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, leaf)
         if merged >= 0:
             merges += 1
             stack[top] = merged
@@ -887,7 +1007,7 @@ def merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, c
                     break
                 node = (node + 1) % hw
         meta[M_LEFT] -= 1
-        merged = _try_leaf(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, node)
+        merged = _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, node)
         if merged >= 0:
             merges += 1
             meta[M_CURSOR_NODE] = merged  # cascade: the merged leaf goes next
@@ -935,7 +1055,7 @@ def leaves_with_corner(ni, meta, dtop, q, out):
 # one update (DESIGN.md section 3, steps 2-6)
 # =============================================================================================
 @njit(cache=True)
-def adjust(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta):
+def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta):
     """Apply ``delta`` to Q at grid point ``x``. Returns 1 if the tree changed, else 0."""
     d = x.shape[0]
     capacity = prc.shape[0]
@@ -968,26 +1088,27 @@ def adjust(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, de
             # Q(x) with it, so the update keeps its target Q_before(x) + delta
             target = interp(ni, pv, d, leaf, x) + delta
             cand[0] = leaf
-            merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1,
+            merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1,
                        capacity - need)
             leaf = find_leaf(ni, meta[M_ROOT], x)
             delta = target - interp(ni, pv, d, leaf, x)
             pts = _cross_points(ni, leaf, x, d)
             need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
-            _spread(ni, pv, leaf, x, delta)
+            _spread(ni, nb, pv, meta, dtop, leaf, x, delta)
             meta[M_FALLBACKS] += 1
             cand[0] = leaf
-            merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1, -1)
+            merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1,
+                       -1)
             return 1
-        _rupture(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts)
-    n = leaves_with_corner(ni, meta, dtop, x, cand)
-    merge_pass(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n, -1)
+        _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts)
+    n = _touch_point(ni, nb, pv, meta, dtop, x, cand)
+    merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n, -1)
     return 1
 
 
 @njit(cache=True)
-def q_update(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
+def q_update(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
              s, a, r, s2, terminal, alpha, gamma, out):
     """One Q-learning experience (thesis 3.7 step 1, then ``adjust``) on float coordinates.
 
@@ -1005,7 +1126,7 @@ def q_update(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlo
             xf[i] = dlow[i]
         if snap(xf, dlow, dres, dtop, x):
             meta[M_CLIPS] += 1
-        nxt = max_over_actions(ni, pv, meta, dtop, x)
+        nxt = max_over_actions(ni, nb, pv, meta, dtop, x)
     for i in range(ns):
         xf[i] = s[i]
     for i in range(ns, d):
@@ -1015,15 +1136,15 @@ def q_update(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlo
     q = value_at(ni, pv, meta, x)
     delta = alpha * (r + gamma * nxt - q)
     out[0] = delta
-    out[1] = adjust(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta)
+    out[1] = adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta)
     out[2] = q
     out[3] = nxt
 
 
 @njit(cache=True)
-def q_update_batch(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
+def q_update_batch(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
                    S, A, R, S2, T, alpha, gamma, out):
     """``q_update`` over rows of experiences; ``out`` is ``(n, 4)``."""
     for k in range(S.shape[0]):
-        q_update(ni, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
+        q_update(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
                  S[k], A[k], R[k], S2[k], T[k], alpha, gamma, out[k])

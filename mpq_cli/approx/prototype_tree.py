@@ -107,6 +107,7 @@ class PrototypeTree:
         self._ni = np.full((n_nodes, K.LO + 2 * d + 2**d), -1, dtype=np.int64)
         self._ni[:, K.ALIVE] = 0
         self._nfree = np.arange(n_nodes - 1, -1, -1, dtype=np.int64)
+        self._nb = np.full(n_nodes, np.nan, dtype=np.float64)
         self._pp = np.zeros((self.capacity, d), dtype=np.int64)
         self._pv = np.zeros(self.capacity, dtype=np.float64)
         self._prc = np.zeros(self.capacity, dtype=np.int64)
@@ -130,7 +131,7 @@ class PrototypeTree:
         self._init_root(float(initial_value))
         self._scratch = np.empty(d, dtype=np.int64)
         # The argument tuple every mutating kernel takes first.
-        self._arrays = (self._ni, self._pp, self._pv, self._prc, self._pfree, self._nfree,
+        self._arrays = (self._ni, self._nb, self._pp, self._pv, self._prc, self._pfree, self._nfree,
                         self._hk, self._hv, self._meta, self._fp, self._dtop, self._dstride)
 
     def _init_root(self, value: float) -> None:
@@ -145,6 +146,7 @@ class PrototypeTree:
             K._p_alloc(self._pp, self._pv, self._prc, self._pfree, self._meta, self._hk,
                        self._hv, self._dstride, corner, value)
         K._set_corners(self._ni, self._prc, self._hk, self._hv, self._dstride, root, d)
+        self._nb[root] = K.leaf_bound(self._ni, self._pv, d, root)
         self._meta[K.M_ROOT] = root
         self._meta[K.M_NLEAVES] = 1
         K.update_thresholds(self._fp, self._meta, self.capacity)
@@ -188,7 +190,7 @@ class PrototypeTree:
             )
         point = np.concatenate([s, self._dlow[self.domain.n_state:]])
         x = self._index(point)
-        best = K.max_over_actions(self._ni, self._pv, self._meta, self._dtop, x)
+        best = K.max_over_actions(self._ni, self._nb, self._pv, self._meta, self._dtop, x)
         ns = self.domain.n_state
         action = tuple(dim.coord(int(k)) for dim, k in zip(self.domain.action, x[ns:],
                                                             strict=True))
@@ -287,7 +289,8 @@ class PrototypeTree:
     def check(self) -> None:
         """Raise :class:`InvariantError` if any invariant of DESIGN.md section 3 is broken:
         the three soundness rules of thesis 3.6, parent links, every leaf's corners being live
-        prototypes at those points, reference counts, the hash map and the capacity."""
+        prototypes at those points, reference counts, the hash map, the capacity, and the
+        per-node bounds the max over actions prunes with."""
         d = self._d
         ni, pp, prc = self._ni, self._pp, self._prc
         hi0, co = K.LO + d, K.LO + 2 * d
@@ -315,6 +318,9 @@ class PrototypeTree:
             j = int(ni[n, K.DIM])
             if j >= 0:
                 left, right, c = int(ni[n, K.LEFT]), int(ni[n, K.RIGHT]), int(ni[n, K.SPLIT])
+                if self._nb[n] != max(self._nb[left], self._nb[right]):
+                    fail(f"node {n}'s bound {self._nb[n]} is not its children's "
+                         f"{max(self._nb[left], self._nb[right])}")
                 if not lo[j] < c < hi[j]:
                     fail(f"node {n} splits dim {j} at {c}, outside ({lo[j]}, {hi[j]})")
                 for child, side in ((left, 0), (right, 1)):
@@ -335,6 +341,9 @@ class PrototypeTree:
             leaves += 1
             if ni[n, K.LEFT] != -1 or ni[n, K.RIGHT] != -1:
                 fail(f"leaf {n} has children")
+            if self._nb[n] != K.leaf_bound(ni, self._pv, d, n):
+                fail(f"leaf {n}'s bound {self._nb[n]} is not its corners' "
+                     f"{K.leaf_bound(ni, self._pv, d, n)}")
             for c in range(2**d):
                 pid = int(ni[n, co + c])
                 want = np.where([(c >> i) & 1 for i in range(d)], hi, lo)
