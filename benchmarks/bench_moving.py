@@ -25,11 +25,13 @@ ALPHA = 0.5
 GAMMA = 0.7
 
 
-def seller_experiences(n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+def seller_experiences(n: int, rng: np.random.Generator,
+                       market: SellerMarket | None = None) -> tuple[np.ndarray, ...]:
     """Uniform (competitor price, own price) pairs, as Sridharan and Tesauro trained."""
-    m = SellerMarket()
-    s = rng.integers(0, m.max_price + 1, n).astype(np.float64)
-    a = rng.integers(0, m.max_price + 1, n).astype(np.float64)
+    m = market if market is not None else SellerMarket()
+    prices = m.prices()
+    s = rng.choice(prices, n)
+    a = rng.choice(prices, n)
     s2 = m.myopic_price(a)
     r = m.profit(a, s) + m.profit(a, s2)
     return s.reshape(-1, 1), a.reshape(-1, 1), r, s2.reshape(-1, 1), np.zeros(n, dtype=bool)
@@ -67,6 +69,23 @@ def run_table(exp: tuple[np.ndarray, ...]) -> None:
     for k in range(len(r)):
         target = r[k] + (0.0 if t[k] else GAMMA * q[s2i[k]].max())
         q[si[k], ai[k]] += ALPHA * (target - q[si[k], ai[k]])
+
+
+def capacity_rows(domain: Domain, exp: tuple[np.ndarray, ...], repeats: int,
+                  target: bool) -> None:
+    """Cost per update at capacity 1,000 and 100,000 on the same experiences, and the ratio."""
+    n = len(exp[2])
+    per = {}
+    for capacity in (1_000, 100_000):
+        c = MovingConfig(capacity=capacity)
+        t = best_of(repeats, lambda c=c: run_moving_batch(domain, c, exp))
+        per[capacity] = t / n * 1e6
+        mp = MovingPrototypes(domain, c, alpha=ALPHA, gamma=GAMMA)
+        mp.learn_batch(*exp)
+        print(f"  capacity {capacity:>7,}: {per[capacity]:7.2f} us/update "
+              f"({mp.tree.n_prototypes} prototypes held at the end)")
+    note = " (target <= 2)" if target else ""
+    print(f"  ratio 100,000 / 1,000: {per[100_000] / per[1_000]:.2f}{note}")
 
 
 def random_experiences(domain: Domain, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
@@ -113,41 +132,14 @@ def main() -> None:
         print(f"  {name:<36}{n / t:>12,.0f}{t_table / t:>10.2f}")
 
     print("\ncost per update against capacity (seller grid, compiled batch call)")
-    n_cap = max(n, 30_000)
-    exp_cap = seller_experiences(n_cap, rng)
-    per = {}
-    for capacity in (1_000, 100_000):
-        c = MovingConfig(capacity=capacity)
-        t = best_of(args.repeats, lambda c=c: run_moving_batch(dom, c, exp_cap))
-        per[capacity] = t / n_cap * 1e6
-        mp = MovingPrototypes(dom, c, alpha=ALPHA, gamma=GAMMA)
-        mp.learn_batch(*exp_cap)
-        print(f"  capacity {capacity:>7,}: {per[capacity]:7.2f} us/update "
-              f"({mp.tree.n_prototypes} prototypes held at the end)")
-    print(f"  ratio 100,000 / 1,000: {per[100_000] / per[1_000]:.2f} (target <= 2)")
-
-    # The seller grid has 10,201 points, so capacity 100,000 never binds there; on 10-cent
-    # prices (1001 x 1001, the thesis's 4.1.6 remark) both capacities fill.
+    capacity_rows(dom, seller_experiences(max(n, 30_000), rng), args.repeats, target=True)
+    # The seller grid has 10,201 points, so capacity 100,000 never binds there; with 10-cent
+    # prices (1001 x 1001, the thesis's remark in 4.1.6) both capacities fill.
     print("\ncost per update against capacity, 10-cent seller grid (1001 x 1001)")
-    fine = Domain(state=[Dim("competitor_price", 0, 100, 0.1)], action=[Dim("price", 0, 100, 0.1)])
-    n_fine = 60_000
-    fine_rng = np.random.default_rng(args.seed + 1)
-    s = fine_rng.integers(0, 1001, n_fine) / 10.0
-    a = fine_rng.integers(0, 1001, n_fine) / 10.0
-    m = SellerMarket()
-    s2 = np.clip(a - 0.1, 0.0, 100.0)  # the shape of the myopic reply: undercut by one step
-    r = m.profit(a, s) + m.profit(a, s2)
-    exp_fine = (s.reshape(-1, 1), a.reshape(-1, 1), r, s2.reshape(-1, 1), np.zeros(n_fine, bool))
-    per = {}
-    for capacity in (1_000, 100_000):
-        c = MovingConfig(capacity=capacity)
-        t = best_of(args.repeats, lambda c=c: run_moving_batch(fine, c, exp_fine))
-        per[capacity] = t / n_fine * 1e6
-        mp = MovingPrototypes(fine, c, alpha=ALPHA, gamma=GAMMA)
-        mp.learn_batch(*exp_fine)
-        print(f"  capacity {capacity:>7,}: {per[capacity]:7.2f} us/update "
-              f"({mp.tree.n_prototypes} prototypes held at the end)")
-    print(f"  ratio 100,000 / 1,000: {per[100_000] / per[1_000]:.2f}")
+    fine = Domain(state=[Dim("competitor_price", 0, 100, 0.1)],
+                  action=[Dim("price", 0, 100, 0.1)])
+    exp_fine = seller_experiences(60_000, rng, SellerMarket(price_step=0.1))
+    capacity_rows(fine, exp_fine, args.repeats, target=False)
 
     print("\ncost per update against dimensions (11 points per dim, 1 action dim, "
           "capacity 2,000, compiled batch call)")

@@ -326,15 +326,6 @@ def _refresh_up(ni, nb, pv, d, node):
 
 
 @njit(cache=True)
-def _touch_point(ni, nb, pv, meta, dtop, q, scratch):
-    """Refresh the bounds of every leaf with ``q`` as a corner (its value changed)."""
-    n = leaves_with_corner(ni, meta, dtop, q, scratch)
-    for k in range(n):
-        _refresh_up(ni, nb, pv, q.shape[0], scratch[k])
-    return n
-
-
-@njit(cache=True)
 def value_at(ni, pv, meta, x):
     return interp(ni, pv, x.shape[0], find_leaf(ni, meta[M_ROOT], x), x)
 
@@ -613,44 +604,9 @@ def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
         sumsq += wc * wc
     for c in range(nc):
         pv[ni[leaf, co + c]] += delta * w[c] / sumsq
-    _touch_corners_of(ni, nb, pv, meta, dtop, leaf)
-
-
-@njit(cache=True)
-def _touch_corners_of(ni, nb, pv, meta, dtop, leaf):
-    """Refresh the bounds of every leaf sharing a corner point with ``leaf`` (all of whose
-    corner values changed), in one descent over the nodes touching its closed box."""
-    d = dtop.shape[0]
-    hi0 = LO + d
-    stack = np.empty(64 + np.sum(dtop), dtype=np.int64)
-    stack[0] = meta[M_ROOT]
-    top = 1
-    while top > 0:
-        top -= 1
-        node = stack[top]
-        j = ni[node, DIM]
-        if j >= 0:
-            c = ni[node, SPLIT]
-            if ni[leaf, LO + j] <= c:
-                stack[top] = ni[node, LEFT]
-                top += 1
-            if ni[leaf, hi0 + j] >= c:
-                stack[top] = ni[node, RIGHT]
-                top += 1
-            continue
-        # a corner of this leaf is a corner of ``leaf`` iff in every dimension one of its
-        # ends is one of ``leaf``'s ends
-        shares = True
-        for i in range(d):
-            lo = ni[leaf, LO + i]
-            hi = ni[leaf, hi0 + i]
-            a = ni[node, LO + i]
-            b = ni[node, hi0 + i]
-            if a != lo and a != hi and b != lo and b != hi:
-                shares = False
-                break
-        if shares:
-            _refresh_up(ni, nb, pv, d, node)
+    # every leaf sharing one of these corners needs its bound refreshed
+    corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
+                   np.empty(0, dtype=np.int64), True)
 
 
 # =============================================================================================
@@ -1019,9 +975,12 @@ def merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstrid
 
 
 @njit(cache=True)
-def leaves_with_corner(ni, meta, dtop, q, out):
-    """Leaves that have grid point ``q`` as a corner, into ``out``; returns how many."""
-    d = q.shape[0]
+def corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
+    """Visit every leaf with a corner in ``{lo_i, hi_i}`` in every dimension i (the corners of
+    the box ``[lo, hi]``; with ``lo == hi`` the leaves that have that point as a corner), in
+    one descent over the nodes touching the closed box. Stores the first ``len(out)`` of them
+    in ``out``, refreshes their bounds if ``refresh``, and returns how many it stored."""
+    d = dtop.shape[0]
     hi0 = LO + d
     stack = np.empty(64 + np.sum(dtop), dtype=np.int64)
     stack[0] = meta[M_ROOT]
@@ -1033,19 +992,25 @@ def leaves_with_corner(ni, meta, dtop, q, out):
         j = ni[node, DIM]
         if j >= 0:
             c = ni[node, SPLIT]
-            if q[j] <= c:
+            if lo[j] <= c:
                 stack[top] = ni[node, LEFT]
                 top += 1
-            if q[j] >= c:
+            if hi[j] >= c:
                 stack[top] = ni[node, RIGHT]
                 top += 1
             continue
-        corner = True
+        shares = True
         for i in range(d):
-            if q[i] != ni[node, LO + i] and q[i] != ni[node, hi0 + i]:
-                corner = False
+            a = ni[node, LO + i]
+            b = ni[node, hi0 + i]
+            if a != lo[i] and a != hi[i] and b != lo[i] and b != hi[i]:
+                shares = False
                 break
-        if corner and n < out.shape[0]:
+        if not shares:
+            continue
+        if refresh:
+            _refresh_up(ni, nb, pv, d, node)
+        if n < out.shape[0]:
             out[n] = node
             n += 1
     return n
@@ -1102,7 +1067,8 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
                        -1)
             return 1
         _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts)
-    n = _touch_point(ni, nb, pv, meta, dtop, x, cand)
+    # the leaves around x: their bounds changed, and they are the merge candidates
+    n = corner_sharers(ni, nb, pv, meta, dtop, x, x, cand, True)
     merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n, -1)
     return 1
 

@@ -21,11 +21,14 @@ class SellerMarket:
     """Buyers who pick either store with probability 1/2."""
     cost: float = 0.0
     """C, what a store pays the wholesaler per unit ($)."""
-    max_price: int = 100
-    """Prices run over C + 0 .. C + max_price in steps of 1 ($)."""
+    max_price: float = 100.0
+    """Prices run over C + 0 .. C + max_price ($)."""
+    price_step: float = 1.0
+    """Granularity of prices ($); the thesis uses 1 and remarks on 10 cents (4.1.6)."""
 
     def prices(self) -> np.ndarray:
-        return self.cost + np.arange(self.max_price + 1, dtype=np.float64)
+        n = int(round(self.max_price / self.price_step)) + 1
+        return self.cost + self.price_step * np.arange(n, dtype=np.float64)
 
     def profit(self, own: np.ndarray | float, other: np.ndarray | float) -> np.ndarray:
         """A store's expected profit over one period at price ``own`` against ``other``."""
