@@ -129,7 +129,6 @@ class PrototypeTree:
         self._fp[K.FP_M0] = merging_threshold
         self._fp[K.FP_GAIN] = schedule_gain
         self._init_root(float(initial_value))
-        self._scratch = np.empty(d, dtype=np.int64)
         # The argument tuple every mutating kernel takes first.
         self._arrays = (self._ni, self._nb, self._pp, self._pv, self._prc, self._pfree, self._nfree,
                         self._hk, self._hv, self._meta, self._fp, self._dtop, self._dstride)
