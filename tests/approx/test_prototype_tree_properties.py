@@ -282,21 +282,8 @@ def test_random_operations_keep_every_invariant(sc: Scenario):
     record_events(tree)
 
 
-@given(scenarios(merge_budget=0))
-def test_applied_update_hits_its_target_without_merging(sc: Scenario):
-    tree = sc.tree()
-    dom = sc.domain
-    for op in sc.ops:
-        changed, applied, target, delta, _ = apply(tree, dom, op)
-        tree.check()
-        assert tree.n_prototypes <= tree.capacity
-        if applied:
-            assert tree.value(op.snapped(dom)) == pytest.approx(target, abs=TOL), op
-        assert tree.stats["merges"] == 0
-
-
-@given(scenarios(capacity="tiny", merge_budget=0, kinds=("write",), max_ops=25))
-def test_tiny_capacity_falls_back_and_still_hits_the_target(sc: Scenario):
+def run_hitting_targets(sc: Scenario) -> PrototypeTree:
+    """Apply the scenario; every applied update must land exactly on its target."""
     tree = sc.tree()
     dom = sc.domain
     for op in sc.ops:
@@ -306,6 +293,19 @@ def test_tiny_capacity_falls_back_and_still_hits_the_target(sc: Scenario):
         if applied:
             assert tree.value(op.snapped(dom)) == pytest.approx(target, abs=TOL), op
         assert np.all(np.isfinite(tree.grid_values()))
+    return tree
+
+
+@given(scenarios(merge_budget=0))
+def test_applied_update_hits_its_target_without_merging(sc: Scenario):
+    tree = run_hitting_targets(sc)
+    assert tree.stats["merges"] == 0
+
+
+@given(scenarios(capacity="tiny", merge_budget=0, kinds=("write",), max_ops=25))
+def test_tiny_capacity_falls_back_and_still_hits_the_target(sc: Scenario):
+    tree = run_hitting_targets(sc)
+    dom = sc.domain
     if tree.capacity == 2**dom.d:
         assert tree.n_leaves == 1 and tree.stats["ruptures"] == 0
 
