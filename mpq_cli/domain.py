@@ -128,6 +128,16 @@ class Domain:
         clipped = bool(np.any(k < 0) or np.any(k > top))
         return np.clip(k, 0, top).astype(np.int64), clipped
 
+    def state_index(self, state: Point) -> tuple[np.ndarray, bool]:
+        """Grid indices of a state (snapped, clipped into the box) and whether it was clipped."""
+        s = np.asarray(state, dtype=np.float64).reshape(-1)
+        if s.shape != (self.n_state,):
+            raise ValueError(f"domain: a state has {self.n_state} coordinates, got {s.shape[0]}")
+        k = np.rint((s - self.lows()[:self.n_state]) / self.resolutions()[:self.n_state])
+        top = np.array(self.shape[:self.n_state]) - 1
+        clipped = bool(np.any(k < 0) or np.any(k > top))
+        return np.clip(k, 0, top).astype(np.int64), clipped
+
     def coords(self, index: Sequence[int]) -> tuple[float, ...]:
         """The coordinates of a grid index vector."""
         return tuple(dim.coord(int(k)) for dim, k in zip(self.dims, index, strict=True))

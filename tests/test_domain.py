@@ -138,3 +138,13 @@ def test_action_index_and_point_round_trip():
                                                                       strict=True)]
         assert dom.action_index(ks) == flat
     assert len({tuple(r) for r in grid}) == dom.n_actions
+
+
+def test_state_index_snaps_and_clips_the_state_part():
+    dom = Domain(state=[Dim("s0", 0, 2, 0.5), Dim("s1", -1, 1, 1)], action=[Dim("a", 0, 3, 1)])
+    idx, clipped = dom.state_index([0.7, 5.0])
+    assert idx.tolist() == [1, 2] and clipped
+    idx, clipped = dom.state_index([2.0, -1.0])
+    assert idx.tolist() == [4, 0] and not clipped
+    with pytest.raises(ValueError, match="state"):
+        dom.state_index([1.0])

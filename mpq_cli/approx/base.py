@@ -13,6 +13,16 @@ from typing import Any, NamedTuple
 from mpq_cli.domain import Domain, Point
 
 
+def check_unit(name: str, value: float, low_open: bool) -> float:
+    """``value`` as a float in (0, 1] (``low_open``) or [0, 1], else ValueError naming it."""
+    value = float(value)
+    ok = (0.0 < value <= 1.0) if low_open else (0.0 <= value <= 1.0)
+    if not ok:
+        interval = "(0, 1]" if low_open else "[0, 1]"
+        raise ValueError(f"{name} must be in {interval}, got {value}")
+    return value
+
+
 class Update(NamedTuple):
     """What one learning experience did."""
 

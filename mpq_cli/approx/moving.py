@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from mpq_cli.approx import _tree_kernels as K
-from mpq_cli.approx.base import Approximator, Update
+from mpq_cli.approx.base import Approximator, Update, check_unit
 from mpq_cli.approx.prototype_tree import InvariantError, PrototypeTree
 from mpq_cli.domain import Domain, Point
 
@@ -43,15 +43,6 @@ class MovingConfig:
     """Q everywhere before learning (the thesis uses 0)."""
 
 
-def _check_unit(name: str, value: float, low_open: bool) -> float:
-    value = float(value)
-    ok = (0.0 < value <= 1.0) if low_open else (0.0 <= value <= 1.0)
-    if not ok:
-        interval = "(0, 1]" if low_open else "[0, 1]"
-        raise ValueError(f"{name} must be in {interval}, got {value}")
-    return value
-
-
 class MovingPrototypes(Approximator):
     """Q-learning with a Moving Prototypes tree as the Q-function."""
 
@@ -60,8 +51,8 @@ class MovingPrototypes(Approximator):
         cfg = config if config is not None else MovingConfig()
         self.domain = domain
         self.config = cfg
-        self.alpha = _check_unit("alpha", alpha, low_open=True)
-        self.gamma = _check_unit("gamma", gamma, low_open=False)
+        self.alpha = check_unit("alpha", alpha, low_open=True)
+        self.gamma = check_unit("gamma", gamma, low_open=False)
         self.tree = PrototypeTree(
             domain, capacity=cfg.capacity, breaking_threshold=cfg.breaking_threshold,
             merging_threshold=cfg.merging_threshold, schedule=cfg.schedule,

@@ -1,0 +1,87 @@
+"""The explicit table (thesis 4.1.2.1): one Q value per grid point of the domain, updated by
+standard Q-learning (Watkins 1989; thesis section 2.2):
+
+    Q(s, a) <- Q(s, a) + alpha [r + gamma max_a' Q(s', a') - Q(s, a)]
+
+with gamma max = 0 at terminal s'.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from mpq_cli.approx.base import Approximator, Update, check_unit
+from mpq_cli.domain import Domain, Point
+
+
+@dataclass
+class TableConfig:
+    """Settings of the explicit table (``approx=table``)."""
+
+    initial_value: float = 0.0
+    """Q in every cell before learning (the thesis uses 0)."""
+
+
+class QTable(Approximator):
+    """Q-learning with a dense array over the domain's grid (state dims, then action dims)."""
+
+    def __init__(self, domain: Domain, config: TableConfig | None = None,
+                 alpha: float = 0.5, gamma: float = 0.7) -> None:
+        self.domain = domain
+        self.config = config if config is not None else TableConfig()
+        if not np.isfinite(self.config.initial_value):
+            raise ValueError(f"initial_value must be finite, got {self.config.initial_value!r}")
+        self.alpha = check_unit("alpha", alpha, low_open=True)
+        self.gamma = check_unit("gamma", gamma, low_open=False)
+        self.q = np.full(domain.shape, float(self.config.initial_value))
+        self.clipped = 0
+        self._ns = domain.n_state
+        self._na = domain.n_action_dims
+        self._n_actions = domain.n_actions
+
+    def _cell(self, state: Point, action: Point) -> tuple[int, ...]:
+        point = np.concatenate([np.asarray(state, dtype=np.float64).reshape(-1),
+                                np.asarray(action, dtype=np.float64).reshape(-1)])
+        idx, clipped = self.domain.index(point)
+        self.clipped += int(clipped)
+        return tuple(int(k) for k in idx)
+
+    def _state_cell(self, state: Point) -> tuple[int, ...]:
+        idx, clipped = self.domain.state_index(state)
+        self.clipped += int(clipped)
+        return tuple(int(k) for k in idx)
+
+    def value(self, state: Point, action: Point) -> float:
+        return float(self.q[self._cell(state, action)])
+
+    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
+        row = self.q[self._state_cell(state)].reshape(-1)  # flat action index, C order
+        best = int(np.argmax(row))  # the first maximum: ties go to the lowest index
+        return self.domain.action_point(best), float(row[best])
+
+    def learn(self, state: Point, action: Point, reward: float, next_state: Point,
+              terminal: bool) -> Update:
+        cell = self._cell(state, action)
+        future = 0.0 if terminal else self.gamma * float(self.q[self._state_cell(next_state)].max())
+        delta = self.alpha * (float(reward) + future - float(self.q[cell]))
+        self.q[cell] += delta
+        return Update(delta, True)
+
+    @property
+    def tuples(self) -> int:
+        """Cells plus the one experience in hand (thesis 4.1.4)."""
+        return int(self.q.size) + 1
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "approx": "table",
+            "config": asdict(self.config),
+            "shape": list(self.q.shape),
+            "dims": [d.name for d in self.domain.dims],
+            "values": self.q.tolist(),
+            "tuples": self.tuples,
+            "clipped_points": self.clipped,
+        }
