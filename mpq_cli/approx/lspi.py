@@ -1,0 +1,456 @@
+"""Least-Squares Policy Iteration (Lagoudakis and Parr, "Least-Squares Policy Iteration",
+JMLR 4, 2003): LSTDQ evaluates a policy from a fixed batch of samples with a linear
+architecture ``Q(s, a) = phi(s, a) . w``, and policy iteration repeats it on the greedy
+policy of the last weights until ``||w_new - w_old||_2 < epsilon``.
+
+``phi(s, a)`` is the ``k`` basis features of ``s`` placed in block ``a`` of an
+``n_actions * k`` vector (zeros elsewhere), so ``w`` is laid out action by action. For the
+policy ``pi`` LSTDQ solves ``A w = b`` with
+
+    A = sum_i phi(s_i, a_i) (phi(s_i, a_i) - gamma phi(s'_i, pi(s'_i)))^T
+    b = sum_i phi(s_i, a_i) r_i
+
+and a terminal ``s'`` contributes no future term. Everything is vectorised over samples:
+features are computed once per fit, and ``A`` is assembled block by block with matrix
+products (Python loops only run over actions and action pairs).
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from mpq_cli.approx.base import Approximator, Update, check_unit
+from mpq_cli.domain import Domain, Point
+
+__all__ = [
+    "LSPI",
+    "Basis",
+    "LSPIApproximator",
+    "LSPIConfig",
+    "PolynomialBasis",
+    "RBFBasis",
+    "TabularBasis",
+    "pendulum_basis",
+    "polynomial_basis",
+    "rbf_grid_basis",
+    "tabular_basis",
+]
+
+# Rows per chunk when computing features, so temporaries stay small on millions of samples.
+_CHUNK = 1 << 17
+
+
+# --------------------------------------------------------------------------- basis functions
+
+
+class Basis(ABC):
+    """``k`` features of a state, the same for every action (LSPI puts them in block ``a``)."""
+
+    k: int
+    """Features per action."""
+
+    @abstractmethod
+    def features(self, states: np.ndarray) -> np.ndarray:
+        """``(n, ds)`` states -> ``(n, k)`` features (vectorised)."""
+
+    @abstractmethod
+    def describe(self) -> dict[str, Any]:
+        """A JSON-serialisable description (for snapshots)."""
+
+    def _states(self, states: np.ndarray, ds: int) -> np.ndarray:
+        s = np.asarray(states, dtype=np.float64)
+        if s.ndim == 1:
+            s = s.reshape(-1, ds) if ds > 1 else s.reshape(-1, 1)
+        if s.ndim != 2 or s.shape[1] != ds:
+            raise ValueError(f"basis: states must be (n, {ds}), got shape {np.shape(states)}")
+        return s
+
+
+class RBFBasis(Basis):
+    """A constant 1 plus Gaussian RBFs ``exp(-||s - mu||^2 / (2 sigma^2))``."""
+
+    def __init__(self, centres: np.ndarray, sigma: float) -> None:
+        c = np.asarray(centres, dtype=np.float64)
+        if c.ndim != 2 or c.shape[0] < 1:
+            raise ValueError(f"centres must be a non-empty (m, ds) array, got shape {c.shape}")
+        sigma = float(sigma)
+        if not (sigma > 0 and math.isfinite(sigma)):
+            raise ValueError(f"sigma must be positive and finite, got {sigma}")
+        self.centres = c
+        self.sigma = sigma
+        self.k = 1 + c.shape[0]
+
+    def features(self, states: np.ndarray) -> np.ndarray:
+        s = self._states(states, self.centres.shape[1])
+        out = np.empty((s.shape[0], self.k))
+        out[:, 0] = 1.0
+        for i in range(0, s.shape[0], _CHUNK):
+            d = s[i:i + _CHUNK, None, :] - self.centres[None, :, :]
+            out[i:i + _CHUNK, 1:] = np.exp(np.einsum("nmd,nmd->nm", d, d)
+                                           / (-2.0 * self.sigma ** 2))
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "rbf", "k": self.k, "sigma": self.sigma,
+                "centres": self.centres.tolist()}
+
+
+class PolynomialBasis(Basis):
+    """A constant 1 plus ``s_j ** p`` for each dimension ``j`` and ``p = 1 .. degree``."""
+
+    def __init__(self, degree: int, n_dims: int) -> None:
+        if int(degree) != degree or degree < 1:
+            raise ValueError(f"degree must be an integer >= 1, got {degree}")
+        if int(n_dims) != n_dims or n_dims < 1:
+            raise ValueError(f"n_dims must be an integer >= 1, got {n_dims}")
+        self.degree = int(degree)
+        self.n_dims = int(n_dims)
+        self.k = 1 + self.degree * self.n_dims
+
+    def features(self, states: np.ndarray) -> np.ndarray:
+        s = self._states(states, self.n_dims)
+        powers = np.arange(1, self.degree + 1)
+        # (n, ds, degree) -> (n, ds * degree): dimension 0's powers, then dimension 1's, ...
+        poly = (s[:, :, None] ** powers[None, None, :]).reshape(s.shape[0], -1)
+        return np.concatenate([np.ones((s.shape[0], 1)), poly], axis=1)
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "polynomial", "k": self.k, "degree": self.degree,
+                "n_dims": self.n_dims}
+
+
+class TabularBasis(Basis):
+    """One-hot on an integer state index ``0 .. n_states - 1`` (LSPI then is exact policy
+    iteration on the sampled model)."""
+
+    def __init__(self, n_states: int) -> None:
+        if int(n_states) != n_states or n_states < 1:
+            raise ValueError(f"n_states must be an integer >= 1, got {n_states}")
+        self.k = int(n_states)
+
+    def features(self, states: np.ndarray) -> np.ndarray:
+        s = self._states(states, 1)[:, 0]
+        idx = np.rint(s).astype(np.int64)
+        if np.any(idx != s) or np.any(idx < 0) or np.any(idx >= self.k):
+            raise ValueError(f"tabular basis: states must be integers in [0, {self.k})")
+        out = np.zeros((s.shape[0], self.k))
+        out[np.arange(s.shape[0]), idx] = 1.0
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "tabular", "k": self.k}
+
+
+def rbf_grid_basis(centres: Sequence[Sequence[float]], sigma: float = 1.0) -> RBFBasis:
+    """A constant plus RBFs centred on the grid ``centres[0] x centres[1] x ...`` (the first
+    dimension varies slowest)."""
+    axes = [np.asarray(c, dtype=np.float64).reshape(-1) for c in centres]
+    if not axes or any(a.size == 0 for a in axes):
+        raise ValueError("centres must give at least one centre for each dimension")
+    grids = np.meshgrid(*axes, indexing="ij")
+    return RBFBasis(np.stack([g.ravel() for g in grids], axis=1), sigma)
+
+
+def pendulum_basis() -> RBFBasis:
+    """Lagoudakis and Parr's inverted-pendulum basis: a constant plus 9 Gaussian RBFs with
+    sigma = 1 on {-pi/4, 0, pi/4} x {-1, 0, 1} over (angle, angular velocity); k = 10."""
+    q = math.pi / 4
+    return rbf_grid_basis([[-q, 0.0, q], [-1.0, 0.0, 1.0]], sigma=1.0)
+
+
+def polynomial_basis(degree: int, n_dims: int = 2) -> PolynomialBasis:
+    """A constant plus per-dimension powers ``1 .. degree``; k = 1 + degree * n_dims."""
+    return PolynomialBasis(degree, n_dims)
+
+
+def tabular_basis(n_states: int) -> TabularBasis:
+    """One-hot features of an integer state index (for tests and small discrete MDPs)."""
+    return TabularBasis(n_states)
+
+
+# --------------------------------------------------------------------------- LSTDQ / LSPI
+
+
+def _check_epsilon(epsilon: float) -> float:
+    epsilon = float(epsilon)
+    if not (epsilon > 0 and math.isfinite(epsilon)):
+        raise ValueError(f"epsilon must be positive, got {epsilon}")
+    return epsilon
+
+
+def _check_iterations(max_iterations: int) -> int:
+    if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations \
+            or max_iterations < 1:
+        raise ValueError(f"max_iterations must be an integer >= 1, got {max_iterations}")
+    return int(max_iterations)
+
+
+class LSPI:
+    """Least-Squares Policy Iteration (Lagoudakis and Parr 2003) with per-action blocks.
+
+    ``A w = b`` is solved with ``np.linalg.lstsq``: exact when ``A`` is non-singular, and the
+    minimum-norm solution when it is not (e.g. an action never sampled, whose block of
+    weights then stays 0), so no ridge term is ever added.
+    """
+
+    def __init__(self, basis: Basis, n_actions: int, gamma: float = 0.95,
+                 epsilon: float = 1e-2, max_iterations: int = 20) -> None:
+        if int(n_actions) != n_actions or n_actions < 1:
+            raise ValueError(f"n_actions must be an integer >= 1, got {n_actions}")
+        self.basis = basis
+        self.n_actions = int(n_actions)
+        self.gamma = check_unit("gamma", gamma, low_open=False)
+        self.epsilon = _check_epsilon(epsilon)
+        self.max_iterations = _check_iterations(max_iterations)
+        self.k = int(basis.k)
+        self.weights = np.zeros(self.n_actions * self.k)
+        self.iterations = 0
+        """Policy-iteration steps (LSTDQ solves) done by the last ``fit``."""
+        self.converged = False
+        """Whether the last ``fit`` stopped on ``||w_new - w_old|| < epsilon``."""
+
+    # -- look-ups
+    def q_values(self, states: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """``(n, n_actions)`` Q-values of ``(n, ds)`` states."""
+        return self._q(self.basis.features(states), weights)
+
+    def _q(self, phi: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        w = self.weights if weights is None else np.asarray(weights, dtype=np.float64)
+        return phi @ w.reshape(self.n_actions, self.k).T
+
+    def greedy(self, state: Point) -> int:
+        """The greedy action index of one state (ties go to the lowest index)."""
+        return int(np.argmax(self.q_values(np.asarray(state, dtype=np.float64)
+                                           .reshape(1, -1))[0]))
+
+    def value(self, state: Point, action: int) -> float:
+        """Q(state, action index)."""
+        return float(self.q_values(np.asarray(state, dtype=np.float64).reshape(1, -1))
+                     [0, int(action)])
+
+    # -- learning
+    def _prepare(self, states, actions, rewards, next_states, terminals):
+        phi = self.basis.features(states)
+        n = phi.shape[0]
+        phi_next = self.basis.features(next_states)
+        if phi_next.shape[0] != n:
+            raise ValueError(f"next_states has {phi_next.shape[0]} rows, states has {n}")
+        a = np.asarray(actions).reshape(-1)
+        r = np.asarray(rewards, dtype=np.float64).reshape(-1)
+        t = np.asarray(terminals, dtype=bool).reshape(-1)
+        for name, arr in (("actions", a), ("rewards", r), ("terminals", t)):
+            if arr.shape[0] != n:
+                raise ValueError(f"{name} has {arr.shape[0]} entries, states has {n}")
+        ai = np.rint(a).astype(np.int64)
+        if np.any(ai != a) or np.any(ai < 0) or np.any(ai >= self.n_actions):
+            raise ValueError(f"actions must be integer indices in [0, {self.n_actions})")
+        discount = np.where(t, 0.0, self.gamma)
+        return phi, ai, r, phi_next, discount
+
+    def lstdq_features(self, phi: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                       phi_next: np.ndarray, discount: np.ndarray,
+                       next_actions: np.ndarray) -> np.ndarray:
+        """LSTDQ on precomputed features: ``discount`` is ``gamma`` (0 at terminal ``s'``),
+        ``next_actions`` is ``pi(s')``. Returns the weights of Q^pi."""
+        nA, k = self.n_actions, self.k
+        A = np.zeros((nA * k, nA * k))
+        b = np.zeros(nA * k)
+        for a in range(nA):
+            rows = np.flatnonzero(actions == a)
+            if rows.size == 0:
+                continue
+            blk = slice(a * k, (a + 1) * k)
+            P = phi[rows]
+            A[blk, blk] += P.T @ P
+            b[blk] = P.T @ rewards[rows]
+            D = phi_next[rows] * discount[rows, None]
+            na = next_actions[rows]
+            for c in range(nA):
+                m = na == c
+                if m.any():
+                    A[blk, c * k:(c + 1) * k] -= P[m].T @ D[m]
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+
+    def lstdq(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+              next_states: np.ndarray, terminals: np.ndarray,
+              weights: np.ndarray | None = None,
+              next_actions: np.ndarray | None = None) -> np.ndarray:
+        """One LSTDQ solve for the policy greedy on ``weights`` (default: ``self.weights``),
+        or for the explicit ``next_actions`` = pi(s') when given. Does not change ``self``."""
+        phi, a, r, phi_next, discount = self._prepare(states, actions, rewards,
+                                                      next_states, terminals)
+        if next_actions is None:
+            na = np.argmax(self._q(phi_next, weights), axis=1)
+        else:
+            na = np.asarray(next_actions, dtype=np.int64).reshape(-1)
+        return self.lstdq_features(phi, a, r, phi_next, discount, na)
+
+    def fit(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+            next_states: np.ndarray, terminals: np.ndarray) -> np.ndarray:
+        """Policy iteration from zero weights; returns (and keeps) the final weights."""
+        phi, a, r, phi_next, discount = self._prepare(states, actions, rewards,
+                                                      next_states, terminals)
+        w = np.zeros(self.n_actions * self.k)
+        self.iterations = 0
+        self.converged = False
+        while self.iterations < self.max_iterations:
+            na = np.argmax(self._q(phi_next, w), axis=1)
+            w_new = self.lstdq_features(phi, a, r, phi_next, discount, na)
+            self.iterations += 1
+            done = float(np.linalg.norm(w_new - w)) < self.epsilon
+            w = w_new
+            if done:
+                self.converged = True
+                break
+        self.weights = w
+        return w
+
+
+# --------------------------------------------------------------------------- approximator
+
+
+@dataclass
+class LSPIConfig:
+    """Settings of the LSPI approximator (``approx=lspi``)."""
+
+    basis: str = "pendulum"
+    """Basis functions: "pendulum" (Lagoudakis and Parr's constant + 3x3 Gaussian RBFs, needs
+    a 2-D state), "rbf" (a constant + an RBF grid) or "polynomial"."""
+    rbf_centres: list[list[float]] | None = None
+    """"rbf": the centres along each state dimension; None spreads ``rbf_per_dim`` evenly
+    over each state dimension's range."""
+    rbf_per_dim: int = 3
+    """"rbf": centres per state dimension when ``rbf_centres`` is None."""
+    rbf_sigma: float = 1.0
+    """"rbf": the Gaussian width, in state units."""
+    degree: int = 2
+    """"polynomial": the highest power of each state coordinate."""
+    epsilon: float = 1e-2
+    """Stop when ||w_new - w_old||_2 < epsilon."""
+    max_iterations: int = 20
+    """Most policy-iteration steps per ``finish``."""
+    max_samples: int = 0
+    """Most samples stored (the oldest are dropped beyond it); 0 keeps them all."""
+
+    def __post_init__(self) -> None:
+        if self.basis not in ("pendulum", "rbf", "polynomial"):
+            raise ValueError(f"basis must be 'pendulum', 'rbf' or 'polynomial', "
+                             f"got {self.basis!r}")
+        _check_epsilon(self.epsilon)
+        _check_iterations(self.max_iterations)
+        if int(self.max_samples) != self.max_samples or self.max_samples < 0:
+            raise ValueError(f"max_samples must be an integer >= 0, got {self.max_samples}")
+        if int(self.rbf_per_dim) != self.rbf_per_dim or self.rbf_per_dim < 1:
+            raise ValueError(f"rbf_per_dim must be an integer >= 1, got {self.rbf_per_dim}")
+        if not (float(self.rbf_sigma) > 0):
+            raise ValueError(f"rbf_sigma must be positive, got {self.rbf_sigma}")
+        if int(self.degree) != self.degree or self.degree < 1:
+            raise ValueError(f"degree must be an integer >= 1, got {self.degree}")
+
+
+def make_basis(domain: Domain, cfg: LSPIConfig) -> Basis:
+    """The basis ``cfg`` names, for ``domain``'s state dimensions."""
+    ds = domain.n_state
+    if cfg.basis == "pendulum":
+        if ds != 2:
+            raise ValueError(f"basis 'pendulum' needs 2 state dimensions, the domain has {ds}")
+        return pendulum_basis()
+    if cfg.basis == "rbf":
+        if cfg.rbf_centres is not None:
+            if len(cfg.rbf_centres) != ds:
+                raise ValueError(f"rbf_centres must list centres for {ds} state dimensions, "
+                                 f"got {len(cfg.rbf_centres)}")
+            centres = cfg.rbf_centres
+        else:
+            centres = [np.linspace(d.low, d.high, cfg.rbf_per_dim).tolist()
+                       for d in domain.state]
+        return rbf_grid_basis(centres, cfg.rbf_sigma)
+    return polynomial_basis(cfg.degree, ds)
+
+
+class LSPIApproximator(Approximator):
+    """LSPI (Lagoudakis and Parr 2003) on the approximator interface: ``learn`` stores each
+    sample, ``finish`` runs policy iteration on all stored samples from zero weights."""
+
+    def __init__(self, domain: Domain, config: LSPIConfig | None = None,
+                 gamma: float = 0.95) -> None:
+        cfg = config if config is not None else LSPIConfig()
+        self.domain = domain
+        self.config = cfg
+        self.gamma = check_unit("gamma", gamma, low_open=False)
+        self.basis = make_basis(domain, cfg)
+        self.lspi = LSPI(self.basis, domain.n_actions, gamma=self.gamma,
+                         epsilon=cfg.epsilon, max_iterations=cfg.max_iterations)
+        self._samples: deque[tuple[np.ndarray, int, float, np.ndarray, bool]] = deque(
+            maxlen=cfg.max_samples or None)
+        self._ns = domain.n_state
+        self._alow = np.array([d.low for d in domain.action])
+        self._ares = np.array([d.resolution for d in domain.action])
+        self._atop = np.array([d.n for d in domain.action]) - 1
+        self.clipped = 0
+        """Actions given outside the action box (clipped into it)."""
+
+    def _state(self, v: Point, what: str = "a state") -> np.ndarray:
+        s = np.asarray(v, dtype=np.float64).reshape(-1)
+        if s.shape[0] != self._ns:
+            raise ValueError(f"{what} has {self._ns} coordinates, got {s.shape[0]}")
+        return s
+
+    def action_index(self, action: Point) -> int:
+        """Flat index of the action grid point nearest ``action`` (clipped into the box)."""
+        a = np.asarray(action, dtype=np.float64).reshape(-1)
+        if a.shape[0] != self._alow.shape[0]:
+            raise ValueError(f"an action has {self._alow.shape[0]} coordinates, "
+                             f"got {a.shape[0]}")
+        k = np.rint((a - self._alow) / self._ares)
+        if np.any(k < 0) or np.any(k > self._atop):
+            self.clipped += 1
+        return self.domain.action_index(np.clip(k, 0, self._atop).astype(np.int64))
+
+    def value(self, state: Point, action: Point) -> float:
+        return self.lspi.value(self._state(state), self.action_index(action))
+
+    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
+        q = self.lspi.q_values(self._state(state).reshape(1, -1))[0]
+        i = int(np.argmax(q))
+        return self.domain.action_point(i), float(q[i])
+
+    def learn(self, state: Point, action: Point, reward: float,
+              next_state: Point, terminal: bool) -> Update:
+        self._samples.append((self._state(state), self.action_index(action), float(reward),
+                              self._state(next_state, "a next state"), bool(terminal)))
+        return Update(0.0, False)
+
+    def finish(self) -> None:
+        if not self._samples:
+            return
+        s, a, r, s2, t = zip(*self._samples, strict=True)
+        self.lspi.fit(np.stack(s), np.array(a), np.array(r), np.stack(s2), np.array(t))
+
+    @property
+    def n_samples(self) -> int:
+        return len(self._samples)
+
+    @property
+    def tuples(self) -> int:
+        """Weights plus stored samples (DESIGN.md section 3)."""
+        return int(self.lspi.weights.size) + self.n_samples
+
+    def snapshot(self) -> dict[str, Any]:
+        return {
+            "approx": "lspi",
+            "config": asdict(self.config),
+            "basis": self.basis.describe(),
+            "weights": [float(x) for x in self.lspi.weights],
+            "iterations": int(self.lspi.iterations),
+            "converged": bool(self.lspi.converged),
+            "n_samples": self.n_samples,
+            "tuples": self.tuples,
+        }
