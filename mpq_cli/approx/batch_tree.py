@@ -1,0 +1,545 @@
+"""Batch regression-tree Q-learning (Sridharan and Tesauro; Soto Santibáñez thesis 4.1.2.2 and
+appendix A.4), the batch baseline Moving Prototypes is compared with.
+
+A batch of learning experiences ``(s, a, r, s')`` becomes one prototype ``(s, a, v = r)`` each.
+A regression tree T2 is grown on the prototypes with axis-parallel splits minimising
+``|N1| v1 + |N2| v2`` (the summed squared deviations of both sides); a node is a leaf holding
+the mean of its values when it has fewer than ``min_samples`` cases or its variance is at most
+``variance_fraction`` times the value range of the batch. Then ``sweeps`` times::
+
+    v <- v + alpha [r + gamma max_a' T1(s', a') - v]      (gamma max = 0 at terminal s')
+
+with T1 the tree of the previous sweep, T2 is rebuilt from the new ``v`` and T1 <- T2.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from mpq_cli.approx.base import Approximator, Update, check_unit
+from mpq_cli.approx.prototype_tree import PrototypeTree
+from mpq_cli.domain import Domain, Point
+
+__all__ = ["BatchTreeConfig", "BatchTreeLearner", "RegressionTree", "best_split"]
+
+LEAVES = ("constant", "interpolated")
+SNAPSHOT_LEAVES = 2000
+"""The most leaf boxes a snapshot lists (the counts are always complete)."""
+
+
+# ----------------------------------------------------------------------------- the split search
+def best_split(X: np.ndarray, y: np.ndarray) -> tuple[int, float, float] | None:
+    """The split of ``(X, y)`` minimising ``|N1| v1 + |N2| v2`` (numpy, vectorised).
+
+    Per dimension the cases are sorted once; cumulative sums of the centred ``y`` give, for
+    every position ``k`` between distinct sorted values, ``SSE = S - c_k**2 n / (k (n - k))``
+    with ``S`` the node's total squared deviation and ``c_k`` the sum of the first ``k``
+    centred values. Returns ``(feature, threshold, sse)`` with the threshold half-way between
+    the adjacent distinct values (``x <= threshold`` goes left), the lowest feature and position
+    on ties, or None when every column is constant.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    n = y.shape[0]
+    if n < 2:
+        return None
+    yc = y - y.mean()
+    total = float(np.dot(yc, yc))
+    k = np.arange(1, n, dtype=np.float64)
+    best: tuple[int, float, float] | None = None
+    for j in range(X.shape[1]):
+        order = np.argsort(X[:, j], kind="stable")
+        xs = X[order, j]
+        c = np.cumsum(yc[order])[:-1]
+        gain = c * c * n / (k * (n - k))
+        gain[xs[:-1] >= xs[1:]] = -np.inf
+        p = int(np.argmax(gain))
+        if not np.isfinite(gain[p]):
+            continue
+        sse = max(total - float(gain[p]), 0.0)
+        if best is None or sse < best[2]:
+            best = (j, _midpoint(float(xs[p]), float(xs[p + 1])), sse)
+    return best
+
+
+def _midpoint(a: float, b: float) -> float:
+    t = a + 0.5 * (b - a)
+    return t if a <= t < b else a
+
+
+@njit(cache=True)
+def _fit_kernel(X, y, min_samples, threshold):  # pragma: no cover - compiled
+    n, d = X.shape
+    size = max(2 * n - 1, 1)
+    left = np.full(size, -1, dtype=np.int64)
+    right = np.full(size, -1, dtype=np.int64)
+    feature = np.full(size, -1, dtype=np.int64)
+    thresh = np.zeros(size, dtype=np.float64)
+    value = np.zeros(size, dtype=np.float64)
+    count = np.zeros(size, dtype=np.int64)
+    depth = np.zeros(size, dtype=np.int64)
+    idx = np.arange(n)
+    buf = np.empty(n, dtype=np.int64)
+    xs = np.empty(n, dtype=np.float64)
+    stack = np.empty((size, 3), dtype=np.int64)  # node, start, end
+    stack[0, 0] = 0
+    stack[0, 1] = 0
+    stack[0, 2] = n
+    top = 1
+    n_nodes = 1
+    while top > 0:
+        top -= 1
+        node = stack[top, 0]
+        start = stack[top, 1]
+        end = stack[top, 2]
+        m = end - start
+        count[node] = m
+        s = 0.0
+        lo = np.inf
+        hi = -np.inf
+        for i in range(start, end):
+            v = y[idx[i]]
+            s += v
+            lo = min(lo, v)
+            hi = max(hi, v)
+        mean = s / m
+        value[node] = mean
+        sse = 0.0
+        for i in range(start, end):
+            v = y[idx[i]] - mean
+            sse += v * v
+        if m < min_samples or hi == lo or sse / m <= threshold:
+            continue
+        best_gain = -1.0
+        best_f = -1
+        best_t = 0.0
+        for j in range(d):
+            for i in range(m):
+                xs[i] = X[idx[start + i], j]
+            order = np.argsort(xs[:m])
+            c = 0.0
+            for i in range(m - 1):
+                c += y[idx[start + order[i]]] - mean
+                a = xs[order[i]]
+                b = xs[order[i + 1]]
+                if a < b:
+                    k = i + 1
+                    g = c * c * m / (k * (m - k))
+                    if g > best_gain:
+                        best_gain = g
+                        best_f = j
+                        t = a + 0.5 * (b - a)
+                        if not (a <= t < b):
+                            t = a
+                        best_t = t
+        if best_f < 0:
+            continue
+        # Partition idx[start:end]: x <= threshold first, order kept.
+        nl = 0
+        nr = 0
+        for i in range(start, end):
+            r = idx[i]
+            if X[r, best_f] <= best_t:
+                idx[start + nl] = r
+                nl += 1
+            else:
+                buf[nr] = r
+                nr += 1
+        for i in range(nr):
+            idx[start + nl + i] = buf[i]
+        feature[node] = best_f
+        thresh[node] = best_t
+        lc = n_nodes
+        rc = n_nodes + 1
+        n_nodes += 2
+        left[node] = lc
+        right[node] = rc
+        depth[lc] = depth[node] + 1
+        depth[rc] = depth[node] + 1
+        stack[top, 0] = rc
+        stack[top, 1] = start + nl
+        stack[top, 2] = end
+        top += 1
+        stack[top, 0] = lc
+        stack[top, 1] = start
+        stack[top, 2] = start + nl
+        top += 1
+    return (left[:n_nodes].copy(), right[:n_nodes].copy(), feature[:n_nodes].copy(),
+            thresh[:n_nodes].copy(), value[:n_nodes].copy(), count[:n_nodes].copy(),
+            depth[:n_nodes].copy())
+
+
+@njit(cache=True)
+def _apply_kernel(X, left, right, feature, thresh):  # pragma: no cover - compiled
+    n = X.shape[0]
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        node = 0
+        while left[node] >= 0:
+            if X[i, feature[node]] <= thresh[node]:
+                node = left[node]
+            else:
+                node = right[node]
+        out[i] = node
+    return out
+
+
+# ----------------------------------------------------------------------------- the tree
+class RegressionTree:
+    """A piecewise-constant regression tree in parallel arrays (thesis A.4).
+
+    Node ``i`` has ``left[i]``/``right[i]`` children (-1 for a leaf), splits on
+    ``feature[i]`` at ``threshold[i]`` (``x <= threshold`` goes left) and holds
+    ``value[i]``, the mean of its cases (the prediction at a leaf). Node 0 is the root.
+    """
+
+    def __init__(self, left: np.ndarray, right: np.ndarray, feature: np.ndarray,
+                 threshold: np.ndarray, value: np.ndarray, count: np.ndarray,
+                 node_depth: np.ndarray, n_features: int) -> None:
+        self.left = left
+        self.right = right
+        self.feature = feature
+        self.threshold = threshold
+        self.value = value
+        self.count = count
+        self.node_depth = node_depth
+        self.n_features = int(n_features)
+
+    @classmethod
+    def fit(cls, X: np.ndarray, y: np.ndarray, min_samples: int = 2,
+            variance_fraction: float = 0.1) -> RegressionTree:
+        """Grow a tree on ``X`` ``(n, d)`` and ``y`` ``(n,)``.
+
+        A node is a leaf when it has fewer than ``min_samples`` cases, its variance is at most
+        ``variance_fraction * (max(y) - min(y))`` of the whole batch (the thesis's "0.1, the
+        value range"), or no split exists (all its ``X`` equal, or all its ``y`` equal).
+        """
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
+        if X.ndim != 2 or X.shape[0] != y.shape[0]:
+            raise ValueError(f"X must be (n, d) with n = len(y) = {y.shape[0]}, got {X.shape}")
+        if y.shape[0] == 0:
+            raise ValueError("cannot fit a regression tree on no cases")
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(y))):
+            raise ValueError("X and y must be finite")
+        _check_min_samples(min_samples)
+        _check_variance_fraction(variance_fraction)
+        threshold = float(variance_fraction) * float(y.max() - y.min())
+        left, right, feature, thresholds, value, count, depth = _fit_kernel(
+            X, y, int(min_samples), threshold)
+        return cls(left, right, feature, thresholds, value, count, depth, X.shape[1])
+
+    @classmethod
+    def constant(cls, value: float, n_features: int) -> RegressionTree:
+        """The one-leaf tree predicting ``value`` everywhere."""
+        m1 = np.full(1, -1, dtype=np.int64)
+        return cls(m1, m1.copy(), m1.copy(), np.zeros(1), np.full(1, float(value)),
+                   np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), n_features)
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        """The leaf node index of each row of ``X``."""
+        X = np.ascontiguousarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.n_features:
+            raise ValueError(f"X must be (n, {self.n_features}), got {X.shape}")
+        return _apply_kernel(X, self.left, self.right, self.feature, self.threshold)
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """The leaf mean for each row of ``X`` ``(n, d)``: an ``(n,)`` array."""
+        return self.value[self.apply(X)]
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.left.shape[0])
+
+    @property
+    def n_leaves(self) -> int:
+        return int(np.count_nonzero(self.left < 0))
+
+    @property
+    def depth(self) -> int:
+        """Longest root-to-leaf path in splits (0 for a single leaf)."""
+        return int(self.node_depth.max())
+
+    def leaves(self, low: np.ndarray | None = None,
+               high: np.ndarray | None = None) -> list[tuple[list[float], list[float], float]]:
+        """``(low corner, high corner, value)`` per leaf, inside the box ``[low, high]``
+        (default unbounded). A leaf's box is ``low < x <= high`` along split dimensions."""
+        d = self.n_features
+        lo0 = np.full(d, -np.inf) if low is None else np.asarray(low, dtype=np.float64)
+        hi0 = np.full(d, np.inf) if high is None else np.asarray(high, dtype=np.float64)
+        out = []
+        stack = [(0, lo0.copy(), hi0.copy())]
+        while stack:
+            node, lo, hi = stack.pop()
+            if self.left[node] < 0:
+                out.append((lo.tolist(), hi.tolist(), float(self.value[node])))
+                continue
+            f, t = int(self.feature[node]), float(self.threshold[node])
+            lhi = hi.copy()
+            lhi[f] = min(hi[f], t)
+            rlo = lo.copy()
+            rlo[f] = max(lo[f], t)
+            stack.append((int(self.right[node]), rlo, hi))
+            stack.append((int(self.left[node]), lo, lhi))
+        return out
+
+
+def _check_min_samples(value: Any) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ValueError(f"min_samples must be an integer >= 1, got {value!r}")
+
+
+def _check_variance_fraction(value: Any) -> None:
+    if (isinstance(value, bool) or not isinstance(value, int | float | np.floating)
+            or not math.isfinite(value) or value < 0):
+        raise ValueError(f"variance_fraction must be a finite number >= 0, got {value!r}")
+
+
+# ----------------------------------------------------------------------------- the learner
+@dataclass
+class BatchTreeConfig:
+    """Settings of the batch regression-tree learner (``approx=batch``)."""
+
+    batch_size: int = 10201
+    """Experiences per batch; the procedure runs each time this many are stored (the thesis
+    uses 10201, one per seller grid point, and also 2601 and 441)."""
+    sweeps: int = 10
+    """Sweeps per batch: each updates every prototype's ``v`` with max-Q from T1 and rebuilds
+    T2 (the first sweep of the first batch uses the all-zero T1, so it gives ``v = r``)."""
+    extra_iterations: int = 0
+    """Further batches after the first, each on fresh experiences: the protocol feeds
+    ``batch_size * (1 + extra_iterations)`` experiences (``total_experiences``)."""
+    min_samples: int = 2
+    """A node with fewer cases is a leaf: 2 stops at single cases (the thesis's main runs),
+    6 stops "as soon as 5 or fewer" (the Sridharan-Tesauro convention, thesis table 4.2)."""
+    variance_fraction: float = 0.1
+    """A node whose variance is at most this fraction of the batch's value range
+    ``max(v) - min(v)`` is a leaf (thesis: 0.1)."""
+    leaf: str = "constant"
+    """"constant": leaves predict their mean (Sridharan-Tesauro). "interpolated": the thesis's
+    hybrid (4.1.6), each tree is a Moving Prototypes tree written with the batch's prototypes,
+    so Q interpolates the prototypes multilinearly (min_samples/variance_fraction unused)."""
+    hybrid_capacity: int = 2000
+    """Most prototypes of each Moving Prototypes tree of the "interpolated" hybrid."""
+    hybrid_merging_threshold: float = 0.01
+    """``m_th`` of the hybrid's Moving Prototypes trees."""
+
+    def __post_init__(self) -> None:
+        for name, low in (("batch_size", 1), ("sweeps", 1), ("extra_iterations", 0),
+                          ("hybrid_capacity", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+        _check_min_samples(self.min_samples)
+        _check_variance_fraction(self.variance_fraction)
+        if self.leaf not in LEAVES:
+            raise ValueError(f"leaf must be one of {list(LEAVES)}, got {self.leaf!r}")
+        m = self.hybrid_merging_threshold
+        if not isinstance(m, int | float) or not math.isfinite(m) or m < 0:
+            raise ValueError(f"hybrid_merging_threshold must be a finite number >= 0, got {m!r}")
+
+
+
+class BatchTreeLearner(Approximator):
+    """Sridharan-Tesauro batch Q-learning with regression trees T1 and T2 (thesis A.4).
+
+    ``learn`` only stores the experience; every ``batch_size`` experiences (and in ``finish``
+    for a partial batch) the batch is processed. Points snap to the domain grid and clip into
+    its box, as for every approximator. Q is T1, the tree of the last sweep (0 before any).
+    """
+
+    def __init__(self, domain: Domain, config: BatchTreeConfig | None = None,
+                 alpha: float = 0.5, gamma: float = 0.7) -> None:
+        cfg = config if config is not None else BatchTreeConfig()
+        self.domain = domain
+        self.config = cfg
+        self.alpha = check_unit("alpha", alpha, low_open=True)
+        self.gamma = check_unit("gamma", gamma, low_open=False)
+        if cfg.leaf == "interpolated" and cfg.hybrid_capacity < 2**domain.d:
+            raise ValueError(f"hybrid_capacity must be >= 2**d = {2**domain.d}, "
+                             f"got {cfg.hybrid_capacity}")
+        self._ns = domain.n_state
+        self._na = domain.n_action_dims
+        self._low = domain.lows()
+        self._res = domain.resolutions()
+        self._top = np.array(domain.shape, dtype=np.float64) - 1
+        self._actions = domain.action_grid()
+        self._rows: list[np.ndarray] = []  # s, a, r, s', terminal per row
+        self.t1: RegressionTree | PrototypeTree = self._zero_model()
+        self.t2: RegressionTree | PrototypeTree | None = None
+        self.batches = 0
+        self.clips = 0
+        self.tuples_max = self.tuples
+
+    # ------------------------------------------------------------------------- helpers
+    @property
+    def total_experiences(self) -> int:
+        """Experiences the protocol feeds: ``batch_size * (1 + extra_iterations)``."""
+        return self.config.batch_size * (1 + self.config.extra_iterations)
+
+    def _zero_model(self) -> RegressionTree | PrototypeTree:
+        if self.config.leaf == "constant":
+            return RegressionTree.constant(0.0, self.domain.d)
+        return self._prototype_tree()
+
+    def _prototype_tree(self) -> PrototypeTree:
+        return PrototypeTree(self.domain, capacity=int(self.config.hybrid_capacity),
+                             breaking_threshold=0.0,
+                             merging_threshold=float(self.config.hybrid_merging_threshold),
+                             schedule="rising", merge_budget=8)
+
+    def _snap(self, x: np.ndarray, offset: int) -> np.ndarray:
+        """Snap rows of coordinates (dims ``offset ..``) to the grid, clipping into the box."""
+        n = x.shape[1]
+        low, res = self._low[offset:offset + n], self._res[offset:offset + n]
+        k = np.rint((x - low) / res)
+        top = self._top[offset:offset + n]
+        bad = np.any((k < 0) | (k > top), axis=1)
+        self.clips += int(bad.sum())
+        return low + np.clip(k, 0, top) * res
+
+    def _vec(self, v: Point, n: int, what: str) -> np.ndarray:
+        a = np.asarray(v, dtype=np.float64).reshape(-1)
+        if a.shape[0] != n:
+            raise ValueError(f"{what} has {n} coordinates, got {a.shape[0]}")
+        return a
+
+    @staticmethod
+    def _model_size(model: RegressionTree | PrototypeTree | None) -> int:
+        if model is None:
+            return 0
+        if isinstance(model, RegressionTree):
+            return model.n_leaves
+        return model.n_prototypes
+
+    def _predict(self, model: RegressionTree | PrototypeTree, points: np.ndarray) -> np.ndarray:
+        if isinstance(model, RegressionTree):
+            return model.predict(points)
+        return model.values(points)
+
+    def _fit(self, points: np.ndarray, v: np.ndarray) -> RegressionTree | PrototypeTree:
+        cfg = self.config
+        if cfg.leaf == "constant":
+            return RegressionTree.fit(points, v, cfg.min_samples, cfg.variance_fraction)
+        tree = self._prototype_tree()
+        for p, val in zip(points, v, strict=True):
+            tree.write(p, float(val))
+        return tree
+
+    def q_matrix(self, states: np.ndarray,
+                 model: RegressionTree | PrototypeTree | None = None) -> np.ndarray:
+        """Q(s, a) for each row of ``states`` (snapped) and each action of the grid:
+        ``(n, n_actions)``, evaluated in one vectorised call."""
+        m = self.t1 if model is None else model
+        s = np.asarray(states, dtype=np.float64).reshape(-1, self._ns)
+        na = self._actions.shape[0]
+        pts = np.concatenate([np.repeat(s, na, axis=0), np.tile(self._actions, (len(s), 1))],
+                             axis=1)
+        return self._predict(m, pts).reshape(len(s), na)
+
+    def _max_q(self, model: RegressionTree | PrototypeTree, states: np.ndarray) -> np.ndarray:
+        uniq, inverse = np.unique(states, axis=0, return_inverse=True)
+        return self.q_matrix(uniq, model).max(axis=1)[inverse.reshape(-1)]
+
+    def _note_tuples(self, extra: int) -> None:
+        self.tuples_max = max(self.tuples_max, extra)
+
+    # ------------------------------------------------------------------------- the procedure
+    def _process(self) -> None:
+        """Thesis A.4 on the stored batch; the stored experiences are then dropped."""
+        rows = np.array(self._rows, dtype=np.float64)
+        ns, na = self._ns, self._na
+        s, a = rows[:, :ns], rows[:, ns:ns + na]
+        r = rows[:, ns + na]
+        s2 = rows[:, ns + na + 1:ns + na + 1 + ns]
+        live = rows[:, -1] == 0.0
+        points = np.concatenate([s, a], axis=1)
+        n = len(rows)
+        v = r.copy()
+        t1 = self.t1
+        t2 = self._fit(points, v)
+        self._note_tuples(n + self._model_size(t1) + self._model_size(t2))
+        for _ in range(self.config.sweeps):
+            target = r.copy()
+            if np.any(live) and self.gamma > 0:
+                target[live] += self.gamma * self._max_q(t1, s2[live])
+            v += self.alpha * (target - v)
+            t2 = self._fit(points, v)
+            self._note_tuples(n + self._model_size(t1) + self._model_size(t2))
+            t1 = t2
+        self.t1, self.t2 = t1, t2
+        self._rows = []
+        self.batches += 1
+
+    # ------------------------------------------------------------------------- interface
+    def value(self, state: Point, action: Point) -> float:
+        p = np.concatenate([self._vec(state, self._ns, "a state"),
+                            self._vec(action, self._na, "an action")]).reshape(1, -1)
+        return float(self._predict(self.t1, self._snap(p, 0))[0])
+
+    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
+        s = self._snap(self._vec(state, self._ns, "a state").reshape(1, -1), 0)
+        q = self.q_matrix(s)[0]
+        k = int(np.argmax(q))
+        return tuple(float(c) for c in self._actions[k]), float(q[k])
+
+    def learn(self, state: Point, action: Point, reward: float,
+              next_state: Point, terminal: bool) -> Update:
+        s = self._snap(self._vec(state, self._ns, "a state").reshape(1, -1), 0)[0]
+        a = self._snap(self._vec(action, self._na, "an action").reshape(1, -1), self._ns)[0]
+        s2 = self._snap(self._vec(next_state, self._ns, "a next state").reshape(1, -1), 0)[0]
+        r = float(reward)
+        if not math.isfinite(r):
+            raise ValueError(f"reward must be finite, got {reward!r}")
+        self._rows.append(np.concatenate([s, a, [r], s2, [1.0 if terminal else 0.0]]))
+        self._note_tuples(self.tuples)
+        if len(self._rows) >= self.config.batch_size:
+            self._process()
+        return Update(0.0, False)
+
+    def finish(self) -> None:
+        """Process a partial batch, if any experiences are stored."""
+        if self._rows:
+            self._process()
+
+    @property
+    def tuples(self) -> int:
+        """Stored experiences plus the prototypes of the trees held (thesis 4.1.5); between
+        batches T2 is T1, so its prototypes count once."""
+        held = self._model_size(self.t1)
+        if self.t2 is not None and self.t2 is not self.t1:
+            held += self._model_size(self.t2)
+        return len(self._rows) + held
+
+    def snapshot(self) -> dict[str, Any]:
+        snap: dict[str, Any] = {
+            "approx": "batch",
+            "config": asdict(self.config),
+            "alpha": self.alpha,
+            "gamma": self.gamma,
+            "batches": self.batches,
+            "stored": len(self._rows),
+            "tuples": self.tuples,
+            "tuples_max": self.tuples_max,
+            "clips": self.clips,
+            "dims": [{"name": d.name, "low": d.low, "high": d.high, "resolution": d.resolution,
+                      "kind": "state" if i < self._ns else "action"}
+                     for i, d in enumerate(self.domain.dims)],
+        }
+        t1 = self.t1
+        if isinstance(t1, RegressionTree):
+            leaves = t1.leaves(self._low, self._low + self._top * self._res)
+            snap["counts"] = {"leaves": t1.n_leaves, "nodes": t1.n_nodes, "depth": t1.depth}
+            snap["leaves"] = [{"low": lo, "high": hi, "value": val}
+                              for lo, hi, val in leaves[:SNAPSHOT_LEAVES]]
+            snap["leaves_truncated"] = len(leaves) > SNAPSHOT_LEAVES
+            values = t1.value[t1.left < 0]
+            snap["values"] = {"min": float(values.min()), "max": float(values.max())}
+        else:
+            snap["tree"] = t1.snapshot()
+        return snap
