@@ -15,25 +15,15 @@ Sridharan-Tesauro batch (10,201 experiences, 10 sweeps) with the constant-leaf l
 from __future__ import annotations
 
 import argparse
-import time
-from collections.abc import Callable
 
 import numpy as np
+from timing import best_of
 
 from mpq_cli.approx.batch_tree import BatchTreeConfig, BatchTreeLearner, RegressionTree
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs.seller_market import SellerMarket
 
 TARGET = 3.0
-
-
-def best_of(repeats: int, fn: Callable[[], object]) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def seller_data(rng: np.random.Generator, noise: float) -> tuple[np.ndarray, ...]:

@@ -12,10 +12,9 @@ update at capacity 1,000 vs 100,000, and for 2 to 6 dimensions. Figures are the 
 from __future__ import annotations
 
 import argparse
-import time
-from collections.abc import Callable
 
 import numpy as np
+from timing import best_of
 
 from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
 from mpq_cli.domain import Dim, Domain
@@ -39,15 +38,6 @@ def seller_experiences(n: int, rng: np.random.Generator,
 
 def seller_domain() -> Domain:
     return Domain(state=[Dim("competitor_price", 0, 100, 1)], action=[Dim("price", 0, 100, 1)])
-
-
-def best_of(repeats: int, fn: Callable[[], None]) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
 
 
 def run_moving_loop(domain: Domain, cfg: MovingConfig, exp: tuple[np.ndarray, ...]) -> None:
