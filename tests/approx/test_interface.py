@@ -1,0 +1,60 @@
+"""Every approximator honours the shared interface the runner relies on."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mpq_cli.approx.base import Approximator, Update
+from mpq_cli.approx.batch_tree import BatchTreeConfig, BatchTreeLearner
+from mpq_cli.approx.lspi import LSPIApproximator, LSPIConfig
+from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
+from mpq_cli.approx.table import QTable
+from mpq_cli.domain import Dim, Domain
+
+# a corridor: cells 0..4, actions -1 / 0 / +1; reaching cell 4 pays 1 and ends the episode
+DOMAIN = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("move", -1, 1, 1)])
+
+
+def step(x: float, a: float) -> tuple[float, float, bool]:
+    nxt = float(min(max(x + a, 0), 4))
+    return nxt, (1.0 if nxt == 4 else 0.0), nxt == 4
+
+
+def make(name: str) -> Approximator:
+    if name == "moving":
+        return MovingPrototypes(DOMAIN, MovingConfig(capacity=64), alpha=1.0, gamma=0.9)
+    if name == "table":
+        return QTable(DOMAIN, alpha=1.0, gamma=0.9)
+    if name == "batch":
+        # the thesis's variance rule (variance vs 0.1 x range) would stop at the root on
+        # rewards this sparse (variance 0.0475 < 0.1): see docs/decisions.md D16
+        cfg = BatchTreeConfig(batch_size=60, sweeps=8, variance_fraction=0.0)
+        return BatchTreeLearner(DOMAIN, cfg, alpha=1.0, gamma=0.9)
+    return LSPIApproximator(DOMAIN, LSPIConfig(basis="polynomial", degree=2), gamma=0.9)
+
+
+@pytest.mark.parametrize("name", ["moving", "table", "batch", "lspi"])
+def test_shared_interface(name):
+    ap = make(name)
+    assert isinstance(ap, Approximator)
+    for _ in range(5):  # every (x, a) of the non-terminal cells, a few times over
+        for x in range(4):
+            for a in (-1, 0, 1):
+                nxt, r, done = step(x, a)
+                up = ap.learn([x], [a], r, [nxt], done)
+                assert isinstance(up, Update)
+    ap.finish()
+    assert isinstance(ap.tuples, int) and ap.tuples >= 1
+    for x in range(5):
+        action, value = ap.greedy([x])
+        assert len(action) == 1 and action[0] in (-1.0, 0.0, 1.0)
+        assert value == pytest.approx(ap.value([x], action))
+        values = [ap.value([x], [a]) for a in (-1, 0, 1)]
+        assert value == pytest.approx(max(values))
+    # the lesson of the corridor: next to the goal, step towards it
+    assert ap.greedy([3])[0] == (1.0,)
+    json.dumps(ap.snapshot())
+    assert np.isfinite(ap.value([0], [1]))
