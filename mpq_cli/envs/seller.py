@@ -1,0 +1,150 @@
+"""The seller in a price war (thesis 4.1; Kephart and Tesauro's two-store market)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from mpq_cli.envs.seller_market import SellerMarket
+
+
+class SellerEnv(gym.Env):
+    """## Description
+
+    Two stores sell the same product, bought at cost C, to 100 buyers each period: the
+    shoppers buy from the cheaper store (a tie splits them evenly), the random buyers pick
+    either store. The competitor is *myopic*: it sets the price that maximises its immediate
+    profit against the learner's current price (ties to the higher price). The stores move
+    in turn; one step is the learner's move and the competitor's reply (thesis 4.1.1,
+    DESIGN.md 5b).
+
+    ## Observation space
+
+    `Box([C], [C + max_price], (1,), float64)`: the competitor's current price.
+
+    ## Action space
+
+    `Discrete(n_prices)`: the learner's price index; the price is `C + price_step * index`.
+
+    ## Reward
+
+    The learner's profit over the period: at its new price `a` against the competitor's
+    price `s`, plus at `a` against the competitor's reply `s'`. With
+    `random_buyers="sampled"` the random buyers of each half are drawn (binomial, p = 1/2)
+    instead of counted at their expectation.
+
+    ## Starting state and episode end
+
+    The competitor starts at `start_price` (the thesis's evaluation starts at 100), or at a
+    uniformly drawn price when `start_price` is None, or at `options={"price": p}`. The
+    market never ends; the registration truncates at 300 steps (the thesis's evaluation).
+    """
+
+    metadata: dict[str, Any] = {"render_modes": []}
+
+    def __init__(self, shoppers: int = 90, random_buyers_count: int = 10, cost: float = 0.0,
+                 max_price: float = 100.0, price_step: float = 1.0,
+                 random_buyers: Literal["expected", "sampled"] = "expected",
+                 start_price: float | None = 100.0) -> None:
+        if random_buyers not in ("expected", "sampled"):
+            raise ValueError(
+                f"random_buyers must be 'expected' or 'sampled', got {random_buyers!r}")
+        self.market = SellerMarket(shoppers=shoppers, random_buyers=random_buyers_count,
+                                   cost=cost, max_price=max_price, price_step=price_step)
+        self.random_buyers = random_buyers
+        self.prices = self.market.prices()
+        if start_price is not None and not self.prices[0] <= start_price <= self.prices[-1]:
+            raise ValueError(f"start_price must be within [{self.prices[0]}, {self.prices[-1]}], "
+                             f"got {start_price}")
+        self.start_price = start_price
+        self.observation_space = spaces.Box(self.prices[:1].copy(), self.prices[-1:].copy(),
+                                            shape=(1,), dtype=np.float64)
+        self.action_space = spaces.Discrete(len(self.prices))
+        self._price = float(self.prices[-1])
+
+    def myopic_price(self, learner_price: float) -> float:
+        """The competitor's reply to ``learner_price``."""
+        return float(self.market.myopic_price(learner_price))
+
+    def _profit(self, own: float, other: float) -> float:
+        if self.random_buyers == "expected":
+            return float(self.market.profit(own, other))
+        m = self.market
+        share = 1.0 if own < other else (0.5 if own == other else 0.0)
+        buyers = m.shoppers * share + self.np_random.binomial(m.random_buyers, 0.5)
+        return (own - m.cost) * buyers
+
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        if options and "price" in options:
+            self._price = self._snap(float(options["price"]))
+        elif self.start_price is None:
+            self._price = float(self.np_random.choice(self.prices))
+        else:
+            self._price = self._snap(self.start_price)
+        return np.array([self._price]), {"competitor_price": self._price}
+
+    def _snap(self, price: float) -> float:
+        return float(self.prices[int(np.argmin(np.abs(self.prices - price)))])
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        own = float(self.prices[int(action)])
+        before = self._price
+        reply = self.myopic_price(own)
+        reward = self._profit(own, before) + self._profit(own, reply)
+        self._price = reply
+        info = {"price": own, "competitor_price": reply, "previous_competitor_price": before}
+        return np.array([reply]), reward, False, False, info
+
+
+def expected_rewards(market: SellerMarket) -> tuple[np.ndarray, np.ndarray]:
+    """``R[s, a]``, the expected reward of price index ``a`` against competitor index ``s``,
+    and ``nxt[a]``, the index of the competitor's reply to ``a``."""
+    p = market.prices()
+    reply = market.myopic_price(p)
+    nxt = np.rint((reply - p[0]) / market.price_step).astype(int)
+    rewards = market.profit(p[None, :], p[:, None]) + market.profit(p[None, :], reply[None, :])
+    return rewards, nxt
+
+
+def optimal_q(market: SellerMarket, gamma: float, tol: float = 1e-9,
+              max_iterations: int = 100_000) -> np.ndarray:
+    """The optimal discounted ``Q[s, a]`` of the known model, by value iteration."""
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must be in [0, 1) for an infinite horizon, got {gamma}")
+    rewards, nxt = expected_rewards(market)
+    q = np.zeros_like(rewards)
+    for _ in range(max_iterations):
+        new = rewards + gamma * q.max(axis=1)[nxt][None, :]
+        if np.max(np.abs(new - q)) < tol:
+            return new
+        q = new
+    return q
+
+
+def policy_profit(market: SellerMarket, policy: np.ndarray, start_price: float = 100.0,
+                  steps: int = 300) -> float:
+    """Total expected profit of ``policy`` (price index per competitor index) over ``steps``
+    against the myopic store, from the competitor at ``start_price``."""
+    rewards, nxt = expected_rewards(market)
+    s = int(round((start_price - market.cost) / market.price_step))
+    total = 0.0
+    for _ in range(steps):
+        a = int(policy[s])
+        total += float(rewards[s, a])
+        s = int(nxt[a])
+    return total
+
+
+def best_profit(market: SellerMarket, start_price: float = 100.0, steps: int = 300) -> float:
+    """The best achievable total expected profit over ``steps`` from ``start_price``: finite-
+    horizon dynamic programming on the known model (the reference learners are held to)."""
+    rewards, nxt = expected_rewards(market)
+    v = np.zeros(rewards.shape[0])
+    for _ in range(steps):
+        v = (rewards + v[nxt][None, :]).max(axis=1)
+    return float(v[int(round((start_price - market.cost) / market.price_step))])
