@@ -1,0 +1,231 @@
+"""The inverted pendulum on a cart (thesis 4.2), as Lagoudakis and Parr simulated it
+("Least-Squares Policy Iteration", JMLR 2003, section 9.1). Pure dynamics and an RK4
+integrator on plain Python floats (fast for a 2-D state), and the gymnasium environment
+around them. The thesis's three experiments are configs in ``EXPERIMENTS``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+#: Forces (N) of the three actions, before noise: left, none, right.
+ACTIONS_N: tuple[float, float, float] = (-50.0, 0.0, 50.0)
+
+#: Bound (rad/s) of the observation Box's velocity coordinate (never below the config's
+#: velocity range). The pole never gets near it before it fails; see ``PendulumEnv``.
+OBS_VELOCITY_BOUND = 50.0
+
+
+@dataclass(frozen=True)
+class PendulumConfig:
+    """Constants of the pendulum; every field is also a ``PendulumEnv`` keyword argument."""
+
+    noise: float = 10.0
+    """Half-width (N) of the uniform noise added to the action's force, drawn once a step."""
+    angle_range: tuple[float, float] = (-math.pi / 2, math.pi / 2)
+    """The learner's angle domain (rad); 0 is upright. Not enforced by the dynamics."""
+    velocity_range: tuple[float, float] = (-5.0, 5.0)
+    """The learner's angular-velocity domain (rad/s). Not enforced by the dynamics."""
+    failure_angle: float = math.pi / 3
+    """The episode ends with reward -1 once |angle| exceeds this (rad)."""
+    dt: float = 0.1
+    """Simulated time of one environment step (s); the force is held over it."""
+    substeps: int = 10
+    """RK4 sub-steps per environment step: max error per step < 1e-6 against 1000."""
+    start_range: float = 0.2
+    """Reset draws angle (rad) and angular velocity (rad/s) uniformly in +-start_range."""
+    gravity: float = 9.8
+    """g (m/s^2)."""
+    mass_pole: float = 2.0
+    """m, mass of the pole (kg)."""
+    mass_cart: float = 8.0
+    """M, mass of the cart (kg)."""
+    length: float = 0.5
+    """l, length of the pole (m), as in Lagoudakis and Parr's equation."""
+
+    def __post_init__(self) -> None:
+        # accept lists (e.g. from YAML) but store tuples of floats
+        object.__setattr__(self, "angle_range", tuple(float(x) for x in self.angle_range))
+        object.__setattr__(self, "velocity_range", tuple(float(x) for x in self.velocity_range))
+        if len(self.angle_range) != 2 or len(self.velocity_range) != 2:
+            raise ValueError("angle_range and velocity_range are (low, high) pairs")
+        if self.substeps < 1 or self.dt <= 0 or self.noise < 0 or self.failure_angle <= 0:
+            raise ValueError("need substeps >= 1, dt > 0, noise >= 0, failure_angle > 0")
+
+
+#: The thesis's experiments (4.2.3) as overrides of ``PendulumConfig``. The thesis text lost
+#: experiment 1's ("big") angle range; [-pi/2, pi/2] is our choice (DESIGN.md section 5).
+EXPERIMENTS: dict[str, dict[str, Any]] = {
+    "big": dict(
+        angle_range=(-math.pi / 2, math.pi / 2), velocity_range=(-5.0, 5.0),
+        failure_angle=math.pi / 3,
+    ),
+    "medium": dict(
+        angle_range=(-1.0, 1.0), velocity_range=(-3.0, 3.0), failure_angle=math.pi / 3.4
+    ),
+    "small": dict(
+        angle_range=(-0.6, 0.6), velocity_range=(-3.0, 3.0), failure_angle=math.pi / 6
+    ),
+}
+
+
+def _accel(th: float, om: float, u: float, g: float, m: float, ml: float, a: float,
+           l43: float) -> float:
+    """Angular acceleration; ``ml = m*l``, ``a = 1/(m+M)``, ``l43 = 4l/3`` precomputed."""
+    c = math.cos(th)
+    return (g * math.sin(th) - a * ml * om * om * math.sin(2.0 * th) / 2.0 - a * c * u) / (
+        l43 - a * ml * c * c
+    )
+
+
+def dynamics(state: tuple[float, float], u: float,
+             params: PendulumConfig) -> tuple[float, float]:
+    """Time derivative ``(theta_dot, theta_ddot)`` of ``state = (theta, theta_dot)`` under a
+    force ``u`` (N) on the cart (Lagoudakis and Parr 2003, 9.1):
+
+        theta_ddot = [g sin(th) - a m l th_dot^2 sin(2 th)/2 - a cos(th) u]
+                     / [4l/3 - a m l cos^2(th)],   a = 1/(m + M).
+
+    Sign convention: a positive force accelerates the angle negatively (near upright).
+    """
+    a = 1.0 / (params.mass_pole + params.mass_cart)
+    th, om = float(state[0]), float(state[1])
+    return om, _accel(th, om, float(u), params.gravity, params.mass_pole,
+                      params.mass_pole * params.length, a, 4.0 * params.length / 3.0)
+
+
+def rk4_step(state: tuple[float, float], u: float, dt: float, substeps: int,
+             params: PendulumConfig) -> tuple[float, float]:
+    """The state after ``dt`` seconds under the constant force ``u``: ``substeps`` classic
+    Runge-Kutta 4 steps of ``dynamics``."""
+    g, m = params.gravity, params.mass_pole
+    ml, a, l43 = m * params.length, 1.0 / (m + params.mass_cart), 4.0 * params.length / 3.0
+    th, om = float(state[0]), float(state[1])
+    u = float(u)
+    h = dt / substeps
+    h2 = h / 2.0
+    for _ in range(substeps):
+        k1t, k1w = om, _accel(th, om, u, g, m, ml, a, l43)
+        k2t = om + h2 * k1w
+        k2w = _accel(th + h2 * k1t, k2t, u, g, m, ml, a, l43)
+        k3t = om + h2 * k2w
+        k3w = _accel(th + h2 * k2t, k3t, u, g, m, ml, a, l43)
+        k4t = om + h * k3w
+        k4w = _accel(th + h * k3t, k4t, u, g, m, ml, a, l43)
+        th += h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+        om += h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+    return th, om
+
+
+class PendulumEnv(gymnasium.Env):
+    """
+    ## Description
+
+    An inverted pendulum on a cart (thesis 4.2), with the dynamics, masses and forces of
+    Lagoudakis and Parr ("Least-Squares Policy Iteration", JMLR 2003, section 9.1): pole
+    m = 2 kg, cart M = 8 kg, length l = 0.5 m, g = 9.8 m/s^2. Each step holds one force
+    on the cart for dt = 0.1 s, integrated by RK4 with ``substeps`` sub-steps
+    (``dynamics``, ``rk4_step``). The cart's position is not modelled.
+
+    ## Action Space
+
+    ``Discrete(3)``: 0 pushes -50 N, 1 no force, 2 pushes +50 N; uniform noise in
+    ``[-noise, noise]`` N (default 10) is added, drawn once per step and held over it.
+    A positive force tilts the pole toward negative angles (the ``-a cos(th) u`` term).
+
+    ## Observation Space
+
+    ``Box(2,)`` float64: ``[angle (rad, 0 upright), angular velocity (rad/s)]``, the true
+    state. The Box is ``[-pi, pi] x [-V, V]`` with ``V = max(50, |velocity_range|)``; the
+    pole fails (|angle| > failure_angle) long before leaving it. Should a state set via
+    ``reset(options=...)`` lie outside, only the returned observation is clipped. The
+    learner's domain is ``angle_range`` x ``velocity_range`` (attributes), not the Box.
+
+    ## Rewards
+
+    -1 on the step that takes |angle| beyond ``failure_angle``, else 0.
+
+    ## Starting State
+
+    Angle and angular velocity uniform in ``[-start_range, start_range]`` (default 0.2),
+    or ``options={"state": [angle, velocity]}``.
+
+    ## Episode End
+
+    Terminated when |angle| > ``failure_angle``. Never truncated here (register with
+    ``max_episode_steps`` for a cap).
+
+    ## Arguments
+
+    Any ``PendulumConfig`` field as a keyword (``noise``, ``angle_range``,
+    ``velocity_range``, ``failure_angle``, ``dt``, ``substeps``, ``start_range``,
+    ``gravity``, ``mass_pole``, ``mass_cart``, ``length``); ``experiment="big" |
+    "medium" | "small"`` applies ``EXPERIMENTS`` first; or a whole ``config=``.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: PendulumConfig | None = None, experiment: str | None = None,
+                 render_mode: str | None = None, **overrides: Any) -> None:
+        cfg = config if config is not None else PendulumConfig()
+        if experiment is not None:
+            if experiment not in EXPERIMENTS:
+                raise ValueError(f"unknown experiment {experiment!r}; one of {list(EXPERIMENTS)}")
+            cfg = replace(cfg, **EXPERIMENTS[experiment])
+        if overrides:
+            known = {f.name for f in fields(PendulumConfig)}
+            unknown = set(overrides) - known
+            if unknown:
+                raise TypeError(f"unknown PendulumEnv arguments: {sorted(unknown)}")
+            cfg = replace(cfg, **overrides)
+        self.config = cfg
+        self.render_mode = render_mode
+        self.angle_range = cfg.angle_range
+        self.velocity_range = cfg.velocity_range
+        self.failure_angle = cfg.failure_angle
+        v = max(OBS_VELOCITY_BOUND, *(abs(x) for x in cfg.velocity_range))
+        self.observation_space = spaces.Box(
+            low=np.array([-math.pi, -v]), high=np.array([math.pi, v]), dtype=np.float64
+        )
+        self.action_space = spaces.Discrete(3)
+        self.state: tuple[float, float] = (0.0, 0.0)
+
+    def _obs(self) -> np.ndarray:
+        obs = np.array(self.state, dtype=np.float64)
+        box = self.observation_space
+        assert isinstance(box, spaces.Box)
+        low, high = box.low, box.high
+        if not (low[0] <= obs[0] <= high[0] and low[1] <= obs[1] <= high[1]):
+            obs = np.clip(obs, low, high)
+        return obs
+
+    def reset(self, *, seed: int | None = None,
+              options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        if options is not None and options.get("state") is not None:
+            angle, velocity = options["state"]
+            self.state = (float(angle), float(velocity))
+        else:
+            r = self.config.start_range
+            angle, velocity = self.np_random.uniform(-r, r, size=2)
+            self.state = (float(angle), float(velocity))
+        return self._obs(), {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        cfg = self.config
+        force = ACTIONS_N[int(action)]
+        if cfg.noise > 0.0:
+            force += float(self.np_random.uniform(-cfg.noise, cfg.noise))
+        self.state = rk4_step(self.state, force, cfg.dt, cfg.substeps, cfg)
+        terminated = abs(self.state[0]) > cfg.failure_angle
+        return self._obs(), (-1.0 if terminated else 0.0), terminated, False, {"force": force}
+
+    def config_dict(self) -> dict[str, Any]:
+        """The config as a plain dict (for logs)."""
+        return asdict(self.config)

@@ -1,0 +1,173 @@
+"""The pendulum environment: gymnasium API, seeding, physics signs, integrator accuracy and
+the thesis's experiment configs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from mpq_cli.envs.pendulum import (
+    ACTIONS_N,
+    EXPERIMENTS,
+    PendulumConfig,
+    PendulumEnv,
+    dynamics,
+    rk4_step,
+)
+
+NONE, LEFT, RIGHT = 1, 0, 2
+
+
+def test_check_env_passes():
+    check_env(PendulumEnv(), skip_render_check=True)
+
+
+def test_actions_are_minus_zero_plus_fifty_newtons():
+    assert ACTIONS_N == (-50.0, 0.0, 50.0)
+    env = PendulumEnv(noise=0.0)
+    env.reset(seed=0, options={"state": [0.0, 0.0]})
+    assert [env.step(a)[4]["force"] for a in (LEFT, NONE, RIGHT)] == [-50.0, 0.0, 50.0]
+
+
+def test_noise_is_bounded_and_varies():
+    env = PendulumEnv(noise=10.0)
+    env.reset(seed=3, options={"state": [0.0, 0.0]})
+    forces = [env.step(NONE)[4]["force"] for _ in range(3)]
+    env.reset(seed=3, options={"state": [0.0, 0.0]})
+    forces += [env.step(NONE)[4]["force"] for _ in range(200)]
+    assert all(-10.0 <= f <= 10.0 for f in forces)
+    assert len(set(forces)) > 100
+
+
+def run(env: PendulumEnv, seed: int, actions: list[int]) -> list[np.ndarray]:
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, _, terminated, _, _ = env.step(a)
+        out.append(obs)
+        if terminated:
+            obs, _ = env.reset()
+            out.append(obs)
+    return out
+
+
+def test_same_seed_same_trajectory_with_noise():
+    actions = [i % 3 for i in range(300)]
+    a = run(PendulumEnv(noise=10.0), 7, actions)
+    b = run(PendulumEnv(noise=10.0), 7, actions)
+    c = run(PendulumEnv(noise=10.0), 8, actions)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c, strict=False))
+
+
+def test_reset_from_options_and_start_range():
+    env = PendulumEnv()
+    obs, _ = env.reset(seed=0, options={"state": [0.1, -0.3]})
+    assert obs.tolist() == [0.1, -0.3]
+    for seed in range(20):
+        obs, _ = env.reset(seed=seed)
+        assert np.all(np.abs(obs) <= 0.2)
+
+
+def test_upright_at_rest_stays_upright():
+    env = PendulumEnv(noise=0.0)
+    env.reset(seed=0, options={"state": [0.0, 0.0]})
+    for _ in range(3000):
+        obs, reward, terminated, truncated, _ = env.step(NONE)
+        assert obs.tolist() == [0.0, 0.0]
+        assert (reward, terminated, truncated) == (0.0, False, False)
+
+
+def test_small_positive_tilt_falls_positive_and_fails():
+    env = PendulumEnv(noise=0.0)
+    env.reset(seed=0, options={"state": [0.01, 0.0]})
+    angles, reward, terminated = [0.01], 0.0, False
+    for _ in range(200):
+        obs, reward, terminated, _, _ = env.step(NONE)
+        angles.append(obs[0])
+        if terminated:
+            break
+    assert terminated and reward == -1.0
+    assert np.all(np.diff(angles) > 0)
+    assert angles[-1] > math.pi / 3 and angles[-2] <= math.pi / 3
+
+
+def test_positive_push_from_upright_moves_angle_negative():
+    # theta_ddot has the term -a cos(theta) u: at theta = 0, u = +50 N accelerates it negatively
+    assert dynamics((0.0, 0.0), 50.0, PendulumConfig())[1] < 0
+    env = PendulumEnv(noise=0.0)
+    env.reset(seed=0, options={"state": [0.0, 0.0]})
+    obs, *_ = env.step(RIGHT)
+    assert obs[0] < 0 and obs[1] < 0
+    env.reset(seed=0, options={"state": [0.0, 0.0]})
+    obs, *_ = env.step(LEFT)
+    assert obs[0] > 0 and obs[1] > 0
+
+
+def test_dynamics_matches_the_equation():
+    p = PendulumConfig()
+    th, om, u = 0.4, -1.3, 17.0
+    a = 1.0 / (2.0 + 8.0)
+    want = (9.8 * math.sin(th) - a * 2.0 * 0.5 * om**2 * math.sin(2 * th) / 2 - a * math.cos(th) * u
+            ) / (4 * 0.5 / 3 - a * 2.0 * 0.5 * math.cos(th) ** 2)
+    assert dynamics((th, om), u, p) == pytest.approx((om, want), rel=1e-12)
+
+
+def test_rk4_error_per_step_below_1e_6():
+    p = PendulumConfig()
+    worst = 0.0
+    for th in np.linspace(-math.pi / 2, math.pi / 2, 9):
+        for om in np.linspace(-5, 5, 7):
+            for u in (-60.0, -50.0, -10.0, 0.0, 10.0, 50.0, 60.0):
+                got = rk4_step((th, om), u, p.dt, p.substeps, p)
+                ref = rk4_step((th, om), u, p.dt, 1000, p)
+                worst = max(worst, abs(got[0] - ref[0]), abs(got[1] - ref[1]))
+    assert worst < 1e-6
+    # and the check can fail: one sub-step is far less accurate
+    one = rk4_step((1.0, 5.0), 50.0, p.dt, 1, p)
+    ref = rk4_step((1.0, 5.0), 50.0, p.dt, 1000, p)
+    assert max(abs(one[0] - ref[0]), abs(one[1] - ref[1])) > 1e-6
+
+
+def test_experiment_configs():
+    assert set(EXPERIMENTS) == {"big", "medium", "small"}
+    want = {
+        "big": ((-math.pi / 2, math.pi / 2), (-5.0, 5.0), math.pi / 3),
+        "medium": ((-1.0, 1.0), (-3.0, 3.0), math.pi / 3.4),
+        "small": ((-0.6, 0.6), (-3.0, 3.0), math.pi / 6),
+    }
+    for name, (angles, velocities, failure) in want.items():
+        env = PendulumEnv(experiment=name)
+        assert env.angle_range == angles
+        assert env.velocity_range == velocities
+        assert env.failure_angle == failure
+        assert PendulumEnv(**EXPERIMENTS[name]).config == env.config
+        # the failure angle is the one the env terminates at
+        env.reset(seed=0, options={"state": [failure + 1e-3, 0.0]})
+        assert env.step(NONE)[2]
+        env.reset(seed=0, options={"state": [failure - 0.05, -1.0]})
+        assert not env.step(NONE)[2]
+
+
+def test_default_is_big_experiment_and_kwargs_override():
+    assert PendulumEnv().config == PendulumEnv(experiment="big").config
+    env = PendulumEnv(experiment="small", noise=0.0, failure_angle=0.3)
+    assert env.config.noise == 0.0 and env.failure_angle == 0.3
+    with pytest.raises(TypeError):
+        PendulumEnv(bogus=1)
+    with pytest.raises(ValueError):
+        PendulumEnv(experiment="huge")
+
+
+def test_observation_box_holds_the_state_until_failure():
+    env = PendulumEnv()
+    env.reset(seed=0)
+    for i in range(5000):
+        obs, _, terminated, _, _ = env.step(i % 3 if i % 50 < 25 else RIGHT)
+        assert env.observation_space.contains(obs)
+        assert obs.tolist() == list(env.state)
+        if terminated:
+            env.reset()
