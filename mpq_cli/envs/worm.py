@@ -1,0 +1,409 @@
+"""The swimming worm (thesis 4.3): four sticks joined by three muscles, swimming in water.
+
+The thesis simulated the worm in Framsticks; here it is a planar pymunk model seen from
+above, with resistive-force-theory drag in place of Framsticks' water. ``WormEnv`` is the
+gymnasium environment; ``best_fixed_gaits`` is the exhaustive search over fixed gaits that a
+learned policy is held to (DESIGN.md 5b).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pymunk
+from gymnasium import spaces
+
+N_STICKS = 4
+N_MUSCLES = 3
+N_BINS = 10
+BIN_WIDTH_DEG = 360.0 / N_BINS
+N_ACTIONS = 75
+
+MUSCLE_RANGES_DEG: tuple[tuple[float, float], ...] = ((-120.0, 120.0), (-90.0, 90.0),
+                                                      (-40.0, 40.0))
+"""The three muscles' ranges (thesis 4.3.1), head muscle first."""
+D_RANGES_DEG: tuple[tuple[float, float], ...] = ((-30.0, 120.0), (-120.0, 120.0),
+                                                 (-120.0, 30.0))
+"""Muscle 1's range for D = 0, 1, 2 (thesis 4.3.1)."""
+
+
+@dataclass(frozen=True)
+class WormConfig:
+    """Constants of the worm, the water and the task. Every field is also a ``WormEnv``
+    keyword argument. Units: length in stick lengths' units (m), time in s, mass in kg."""
+
+    offset: float = 0.0
+    """Target direction at reset (degrees, counter-clockwise from +x): 0 = +x, 180 = -x."""
+    offset_rate: float = 0.0
+    """Change of the target direction per step (degrees/step), for the circle task."""
+    lateral_penalty: float = 0.33
+    """The 0.33 in reward = dx - 0.33 |dy| (thesis 4.3.1)."""
+    cycles_per_step: int = 1
+    """Gait cycles per learning step (the thesis: one)."""
+    substeps_per_cycle: int = 40
+    """Physics sub-steps per gait cycle (dt = cycle_period / substeps_per_cycle)."""
+    cycle_period: float = 2.0
+    """Duration of one gait cycle (s)."""
+    stick_length: float = 1.0
+    """Length of each of the four sticks (m)."""
+    stick_mass: float = 1.0
+    """Mass of each stick (kg); the moment of inertia is that of a thin rod, m L^2 / 12."""
+    c_parallel: float = 5.0
+    """Drag per unit length against velocity along a stick (N s / m^2)."""
+    c_perpendicular: float = 10.0
+    """Drag per unit length against velocity across a stick (N s / m^2); twice c_parallel,
+    the slender-body ratio of resistive-force theory. Also sets the angular drag."""
+    muscle_tracking: float = 1.0
+    """Fraction of a joint's angle error (at the start of a sub-step) its servo removes
+    within the sub-step, on top of following the target's motion (1 = dead-beat)."""
+    muscle_max_torque: float = 1.0e3
+    """Strength of a muscle: the largest torque its servo may apply (N m)."""
+    solver_iterations: int = 10
+    """pymunk constraint-solver iterations per sub-step."""
+    mirror: bool = False
+    """Negate every muscle angle: the mirror image of each gait (swims with dy negated)."""
+    render_size: int = 400
+    """Side of the square ``rgb_array`` image (pixels)."""
+    render_scale: float = 50.0
+    """Pixels per metre in the rendered image (centred on the worm's centre of mass)."""
+
+    def __post_init__(self) -> None:
+        if self.cycles_per_step < 1 or self.substeps_per_cycle < 1:
+            raise ValueError("cycles_per_step and substeps_per_cycle must be >= 1")
+        if not 0 < self.c_parallel <= self.c_perpendicular:
+            raise ValueError("need 0 < c_parallel <= c_perpendicular")
+
+
+def decode_action(action: int) -> tuple[int, int, int]:
+    """``D*25 + phase1*5 + phase2`` -> (D, phase1, phase2)."""
+    a = int(action)
+    if not 0 <= a < N_ACTIONS:
+        raise ValueError(f"action {action} outside 0..{N_ACTIONS - 1}")
+    return a // 25, (a // 5) % 5, a % 5
+
+
+def encode_action(d: int, phase1: int, phase2: int) -> int:
+    return int(d) * 25 + int(phase1) * 5 + int(phase2)
+
+
+def heading_bin(relative_deg: float) -> int:
+    """Bin of a heading relative to the target: bin k holds [36k - 18, 36k + 18) degrees,
+    counter-clockwise (bin 0 = on target, 5 = facing away, 1 = 36 degrees to the left)."""
+    return int(math.floor(((relative_deg + BIN_WIDTH_DEG / 2) % 360.0) / BIN_WIDTH_DEG)) % N_BINS
+
+
+def _triangle(u: float) -> float:
+    """Triangle wave of period 1 in [-1, 1]: 0 at u = 0 rising to 1 at 1/4, 0 at 1/2, -1 at
+    3/4."""
+    return 1.0 - 4.0 * abs((u + 0.25) % 1.0 - 0.5)
+
+
+class WormEnv(gym.Env):
+    """
+    ## Description
+
+    The WORM of the thesis (section 4.3): four sticks of length 1 joined end to end by three
+    muscles, seen from above, swimming in water. Framsticks is replaced by a planar pymunk
+    model: each stick is a rigid body, consecutive sticks share a pivot joint, and each
+    joint is driven along its muscle's target angle by a servo: a ``pymunk.SimpleMotor``
+    whose rate, reset every sub-step, is the target's angular speed plus
+    ``muscle_tracking`` times the angle error per sub-step, with its torque capped at
+    ``muscle_max_torque``. There is no gravity in the plane. Water is
+    resistive-force-theory drag applied to every stick at every physics sub-step: with
+    ``t`` the stick's unit direction and ``n`` its normal, a stick of length L moving at
+    ``v`` with angular velocity ``w`` feels
+
+        F = -L (c_parallel (v.t) t + c_perpendicular (v.n) n),
+        torque = -c_perpendicular w L^3 / 12
+
+    (the torque is the across-stick drag integrated along the rotating rod). Drag across a
+    slender body is about twice that along it (``c_perpendicular = 2 c_parallel``, 10 and
+    5 N s/m^2 by default); that anisotropy is what turns undulation into thrust. Stick 0 is
+    the head; muscle 1 joins sticks 0 and 1.
+
+    ## Action Space
+
+    ``Discrete(75)``: ``action = D*25 + phase1*5 + phase2`` (thesis 4.3.1). Over one gait
+    cycle each muscle sweeps its range once as a triangle wave, starting at the middle of
+    its range and rising: muscle 1 with phase 0, muscle 2 delayed by phase1/5 of a cycle,
+    muscle 3 by phase2/5. Ranges are (-90, 90) and (-40, 40) degrees for muscles 2 and 3;
+    D = 0, 1, 2 sets muscle 1's range to [-30, 120], [-120, 120], [-120, 30] degrees.
+    ``mirror=True`` negates every muscle angle (the mirror-image gait).
+
+    ## Observation Space
+
+    ``Discrete(10)``: the worm's heading relative to the target direction, in 10 bins of
+    36 degrees. The heading is the direction from the tail end of stick 3 to the head end
+    of stick 0. Bin k holds relative headings in [36k - 18, 36k + 18) degrees, counting
+    counter-clockwise: bin 0 = heading on target, bin 1 = 36 degrees to the left, bin 5 =
+    facing away, bin 9 = 36 degrees to the right. (The thesis's own table puts bin edges
+    at multiples of 36 degrees with bins 4 and 5 either side of the target; centring bin 0
+    on the target keeps "on course" a single state.)
+
+    ## Rewards
+
+    With the centre of mass measured in the target frame (x along the target direction at
+    the start of the step, y 90 degrees counter-clockwise from it), the reward of a step is
+    ``dx - lateral_penalty |dy|`` (thesis: ``dx - 0.33 |dy|``).
+
+    ## Steps, tasks and termination
+
+    One step runs ``cycles_per_step`` full gait cycles (default 1) of
+    ``substeps_per_cycle`` physics sub-steps each (default 40, dt = 2 s / 40 = 0.05 s;
+    results change by about 0.01 per cycle against 400 sub-steps). Tasks:
+    ``offset=0`` swim towards +x, ``offset=180`` towards -x (the worm must turn round), and
+    the circle: ``offset_rate`` degrees added to the target direction after every step.
+    The worm never terminates (``terminated`` and ``truncated`` are always False); episode
+    length is left to a ``TimeLimit`` wrapper.
+
+    ## Starting State
+
+    ``reset`` puts the worm straight, centre of mass at the origin, at rest, with heading
+    uniform in [-180, 180) degrees drawn from ``self.np_random`` or given as
+    ``options={"heading": degrees}`` (world frame).
+
+    ## Info and rendering
+
+    ``info`` holds ``x``, ``y`` (centre of mass, world frame), ``dx``, ``dy`` (last step, in
+    the target frame), ``heading_deg`` (world frame), ``relative_heading_deg`` and
+    ``offset`` (the target direction the next step is scored in). ``self.trajectory``
+    lists, from reset on, the (5, 2) array of the sticks' end points (head first) after
+    each step. ``render_mode="rgb_array"`` draws the sticks, the head (blue dot) and the
+    past positions (mid-points of head and tail ends) with numpy.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, config: WormConfig | None = None,
+                 **overrides: Any) -> None:
+        base = asdict(config) if config is not None else {}
+        names = {f.name for f in fields(WormConfig)}
+        unknown = set(overrides) - names
+        if unknown:
+            raise TypeError(f"unknown WormEnv arguments: {sorted(unknown)}")
+        self.config = WormConfig(**{**base, **overrides})
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode {render_mode!r} not in {self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self.action_space = spaces.Discrete(N_ACTIONS)
+        self.observation_space = spaces.Discrete(N_BINS)
+        self.trajectory: list[np.ndarray] = []
+        self._space: pymunk.Space | None = None
+        self._sticks: list[pymunk.Body] = []
+        self._motors: list[pymunk.SimpleMotor] = []
+        self._offset = self.config.offset
+        self._last = (0.0, 0.0)
+
+    # ---------------------------------------------------------------- physics set-up
+    def _build(self, heading_deg: float) -> None:
+        c = self.config
+        space = pymunk.Space()
+        space.gravity = (0.0, 0.0)
+        space.iterations = c.solver_iterations
+        L = c.stick_length
+        h = math.radians(heading_deg)
+        ux, uy = math.cos(h), math.sin(h)
+        sticks = []
+        for i in range(N_STICKS):
+            body = pymunk.Body(c.stick_mass, c.stick_mass * L * L / 12.0)
+            s = (1.5 - i) * L  # centre of stick i along the heading, head (i = 0) in front
+            body.position = (s * ux, s * uy)
+            body.angle = h
+            sticks.append(body)
+            space.add(body)
+        motors = []
+        for i in range(N_MUSCLES):
+            a, b = sticks[i], sticks[i + 1]
+            pivot = pymunk.PivotJoint(a, b, (-L / 2, 0.0), (L / 2, 0.0))
+            # SimpleMotor(b, a, rate) holds b.w - a.w = rate: the joint angle's speed
+            motor = pymunk.SimpleMotor(b, a, 0.0)
+            motor.max_force = c.muscle_max_torque
+            space.add(pivot, motor)
+            motors.append(motor)
+        self._space, self._sticks, self._motors = space, sticks, motors
+        self._t = 0.0
+
+    def _muscle_targets(self, action: int, u: float) -> list[float]:
+        """Target angles (rad) of the three muscles at cycle fraction u."""
+        d, p1, p2 = decode_action(action)
+        ranges = (D_RANGES_DEG[d],) + MUSCLE_RANGES_DEG[1:]
+        sign = -1.0 if self.config.mirror else 1.0
+        out = []
+        for (lo, hi), phase in zip(ranges, (0, p1, p2), strict=True):
+            mid, amp = math.radians((lo + hi) / 2), math.radians((hi - lo) / 2)
+            out.append(sign * (mid + amp * _triangle(u - phase / 5.0)))
+        return out
+
+    def _substep(self, dt: float, then: list[float], after: list[float]) -> None:
+        """One physics sub-step of length dt, with the muscles due at targets ``then`` at its
+        end and ``after`` one sub-step later.
+
+        pymunk integrates positions with the velocities of the previous sub-step before it
+        solves the constraints, so the joint speed set now acts over the next sub-step: it
+        is aimed from the angle this sub-step will end at to ``after``."""
+        c = self.config
+        sticks = self._sticks
+        k = c.muscle_tracking
+        for motor, a, b, t1, t2 in zip(self._motors, sticks[:-1], sticks[1:], then, after,
+                                       strict=True):
+            ends_at = b.angle - a.angle + (b.angular_velocity - a.angular_velocity) * dt
+            motor.rate = (t2 - t1 + k * (t1 - ends_at)) / dt
+        L = c.stick_length
+        kpar, kperp = c.c_parallel * L, c.c_perpendicular * L
+        kang = c.c_perpendicular * L ** 3 / 12.0
+        for body in sticks:
+            ca, sa = math.cos(body.angle), math.sin(body.angle)
+            vx, vy = body.velocity
+            vpar = vx * ca + vy * sa
+            vperp = -vx * sa + vy * ca
+            fpar, fperp = -kpar * vpar, -kperp * vperp
+            body.force = (fpar * ca - fperp * sa, fpar * sa + fperp * ca)
+            body.torque = -kang * body.angular_velocity
+        assert self._space is not None, "reset() builds the worm before the first step"
+        self._space.step(dt)
+
+    # ---------------------------------------------------------------- measurements
+    def points(self) -> np.ndarray:
+        """The sticks' end points, head end first: a (5, 2) array (m, world frame)."""
+        half = self.config.stick_length / 2
+        pts = []
+        for body in self._sticks:
+            x, y = body.position
+            pts.append((x + half * math.cos(body.angle), y + half * math.sin(body.angle)))
+        x, y = self._sticks[-1].position
+        a = self._sticks[-1].angle
+        pts.append((x - half * math.cos(a), y - half * math.sin(a)))
+        return np.array(pts, dtype=np.float64)
+
+    def centre_of_mass(self) -> tuple[float, float]:
+        xs = [b.position.x for b in self._sticks]
+        ys = [b.position.y for b in self._sticks]
+        return sum(xs) / N_STICKS, sum(ys) / N_STICKS
+
+    def heading_deg(self) -> float:
+        """Direction from the tail to the head, degrees in [-180, 180) (world frame)."""
+        p = self.points()
+        dx, dy = p[0] - p[-1]
+        return _wrap(math.degrees(math.atan2(dy, dx)))
+
+    def _relative_heading(self) -> float:
+        return _wrap(self.heading_deg() - self._offset)
+
+    def _info(self, dx: float, dy: float) -> dict[str, float]:
+        x, y = self.centre_of_mass()
+        return {"x": x, "y": y, "dx": dx, "dy": dy, "heading_deg": self.heading_deg(),
+                "relative_heading_deg": self._relative_heading(),
+                "offset": float(self._offset)}
+
+    # ---------------------------------------------------------------- gymnasium API
+    def reset(self, *, seed: int | None = None,
+              options: Mapping[str, Any] | None = None) -> tuple[int, dict[str, float]]:
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if "heading" in options:
+            heading = float(options["heading"])
+        else:
+            heading = float(self.np_random.uniform(-180.0, 180.0))
+        self._offset = self.config.offset
+        self._build(heading)
+        self.trajectory = [self.points()]
+        return heading_bin(self._relative_heading()), self._info(0.0, 0.0)
+
+    def step(self, action: int) -> tuple[int, float, bool, bool, dict[str, float]]:
+        if self._space is None:
+            raise RuntimeError("call reset() before step()")
+        action = int(action)
+        decode_action(action)
+        c = self.config
+        n = c.substeps_per_cycle
+        dt = c.cycle_period / n
+        x0, y0 = self.centre_of_mass()
+        targets = [self._muscle_targets(action, k / n) for k in range(n + 2)]
+        for _ in range(c.cycles_per_step):
+            for k in range(n):
+                self._substep(dt, targets[k + 1], targets[k + 2])
+        x1, y1 = self.centre_of_mass()
+        t = math.radians(self._offset)
+        ct, st = math.cos(t), math.sin(t)
+        dx = (x1 - x0) * ct + (y1 - y0) * st
+        dy = -(x1 - x0) * st + (y1 - y0) * ct
+        reward = dx - c.lateral_penalty * abs(dy)
+        self._offset = self._offset + c.offset_rate
+        self.trajectory.append(self.points())
+        obs = heading_bin(self._relative_heading())
+        return obs, float(reward), False, False, self._info(dx, dy)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        if self._space is None:
+            raise RuntimeError("call reset() before render()")
+        c = self.config
+        size = c.render_size
+        img = np.empty((size, size, 3), dtype=np.uint8)
+        img[:] = (200, 225, 255)  # water
+        cx, cy = self.centre_of_mass()
+
+        def to_px(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            col = np.round((xy[:, 0] - cx) * c.render_scale + size / 2).astype(int)
+            row = np.round(size / 2 - (xy[:, 1] - cy) * c.render_scale).astype(int)
+            return row, col
+
+        def stamp(xy: np.ndarray, radius: int, colour: tuple[int, int, int]) -> None:
+            row, col = to_px(xy)
+            for dr in range(-radius, radius + 1):
+                for dc in range(-radius, radius + 1):
+                    if dr * dr + dc * dc > radius * radius:
+                        continue
+                    r, q = row + dr, col + dc
+                    ok = (r >= 0) & (r < size) & (q >= 0) & (q < size)
+                    img[r[ok], q[ok]] = colour
+
+        if len(self.trajectory) > 1:  # past centres of mass, approximated by the mean point
+            trail = np.array([p[[0, -1]].mean(axis=0) for p in self.trajectory])
+            stamp(trail, 1, (120, 120, 160))
+        pts = self.points()
+        s = np.linspace(0.0, 1.0, max(2, int(c.stick_length * c.render_scale)))[:, None]
+        body = np.concatenate([a + s * (b - a) for a, b in zip(pts[:-1], pts[1:], strict=True)])
+        stamp(body, 2, (200, 60, 30))
+        stamp(pts[:1], 5, (0, 0, 255))  # the head
+        return img
+
+
+def _wrap(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+def best_fixed_gaits(env_kwargs: Mapping[str, Any] | None = None, cycles: int = 4,
+                     headings: Iterable[float] | None = None) -> dict[int, tuple[int, float]]:
+    """The best fixed gait per heading bin, by exhaustive search over the 75 actions.
+
+    For each start heading (degrees relative to the target direction; default the centres
+    of the 10 bins, 0, 36, ..., 324) and each action, a straight worm starts with that
+    heading and swims ``cycles`` steps with the action fixed; its speed is the mean reward
+    per step. Speeds are averaged over the start headings that fall into the same bin.
+    Returns ``{bin: (best action, its speed)}`` for every bin with a start heading.
+    """
+    env = WormEnv(**dict(env_kwargs or {}))
+    heads = list(headings) if headings is not None else [BIN_WIDTH_DEG * k for k in range(N_BINS)]
+    totals: dict[int, np.ndarray] = {}
+    counts: dict[int, int] = {}
+    for rel in heads:
+        b = heading_bin(rel)
+        speeds = np.zeros(N_ACTIONS)
+        for action in range(N_ACTIONS):
+            env.reset(options={"heading": env.config.offset + rel})
+            speeds[action] = np.mean([env.step(action)[1] for _ in range(cycles)])
+        totals[b] = totals.get(b, np.zeros(N_ACTIONS)) + speeds
+        counts[b] = counts.get(b, 0) + 1
+    out = {}
+    for b in sorted(totals):
+        mean = totals[b] / counts[b]
+        best = int(np.argmax(mean))
+        out[b] = (best, float(mean[best]))
+    return out
