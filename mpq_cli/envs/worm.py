@@ -92,9 +92,13 @@ def encode_action(d: int, phase1: int, phase2: int) -> int:
 
 
 def heading_bin(relative_deg: float) -> int:
-    """Bin of a heading relative to the target: bin k holds [36k - 18, 36k + 18) degrees,
-    counter-clockwise (bin 0 = on target, 5 = facing away, 1 = 36 degrees to the left)."""
-    return int(math.floor(((relative_deg + BIN_WIDTH_DEG / 2) % 360.0) / BIN_WIDTH_DEG)) % N_BINS
+    """Bin of a heading relative to the target, as thesis 4.3.1 numbers them: bin k holds
+    (-180 + 36k, -144 + 36k] degrees, counter-clockwise (bin 4 = (-36, 0], bin 5 = (0, 36],
+    bin 9 = (144, 180], facing away)."""
+    r = relative_deg % 360.0
+    if r > 180.0:
+        r -= 360.0  # now in (-180, 180]
+    return min(max(math.ceil((r + 180.0) / BIN_WIDTH_DEG) - 1, 0), N_BINS - 1)
 
 
 def _triangle(u: float) -> float:
@@ -139,11 +143,9 @@ class WormEnv(gym.Env):
 
     ``Discrete(10)``: the worm's heading relative to the target direction, in 10 bins of
     36 degrees. The heading is the direction from the tail end of stick 3 to the head end
-    of stick 0. Bin k holds relative headings in [36k - 18, 36k + 18) degrees, counting
-    counter-clockwise: bin 0 = heading on target, bin 1 = 36 degrees to the left, bin 5 =
-    facing away, bin 9 = 36 degrees to the right. (The thesis's own table puts bin edges
-    at multiples of 36 degrees with bins 4 and 5 either side of the target; centring bin 0
-    on the target keeps "on course" a single state.)
+    of stick 0. As in thesis 4.3.1, bin k holds relative headings in
+    (-180 + 36k, -144 + 36k] degrees, counting counter-clockwise: bins 4 and 5 lie either
+    side of the target ((-36, 0] and (0, 36]), bin 9 is facing away ((144, 180]).
 
     ## Rewards
 
@@ -384,13 +386,14 @@ def best_fixed_gaits(env_kwargs: Mapping[str, Any] | None = None, cycles: int = 
     """The best fixed gait per heading bin, by exhaustive search over the 75 actions.
 
     For each start heading (degrees relative to the target direction; default the centres
-    of the 10 bins, 0, 36, ..., 324) and each action, a straight worm starts with that
+    of the 10 bins, -162, -126, ..., 162) and each action, a straight worm starts with that
     heading and swims ``cycles`` steps with the action fixed; its speed is the mean reward
     per step. Speeds are averaged over the start headings that fall into the same bin.
     Returns ``{bin: (best action, its speed)}`` for every bin with a start heading.
     """
     env = WormEnv(**dict(env_kwargs or {}))
-    heads = list(headings) if headings is not None else [BIN_WIDTH_DEG * k for k in range(N_BINS)]
+    heads = (list(headings) if headings is not None
+             else [BIN_WIDTH_DEG * k - 162.0 for k in range(N_BINS)])
     totals: dict[int, np.ndarray] = {}
     counts: dict[int, int] = {}
     for rel in heads:

@@ -70,7 +70,7 @@ def test_reset_places_the_worm_straight_at_the_origin():
     steps = np.diff(p, axis=0)
     assert np.allclose(steps, steps[0]) and np.isclose(np.hypot(*steps[0]), 1.0)
     assert info["heading_deg"] == pytest.approx(30.0)
-    assert obs == 1
+    assert obs == 5  # (0, 36]
 
 
 def test_some_gait_swims_forward():
@@ -101,10 +101,9 @@ def test_mirrored_gait_mirrors_dy():
 
 @pytest.mark.parametrize(
     ("offset", "heading", "expected"),
-    [(0, 0, 0), (0, 17.9, 0), (0, -17.9, 0), (0, -18.1, 9), (0, 18.1, 1), (0, 36, 1),
-     (0, 89, 2), (0, 91, 3), (0, 180, 5), (0, -180, 5), (0, -89, 8), (0, -91, 7),
-     (0, -36, 9), (0, 162.5, 5), (180, 180, 0), (180, 0, 5), (180, 216, 1), (90, 90, 0),
-     (90, 0, 8)],
+    [(0, -0.1, 4), (0, 0.1, 5), (0, 35.9, 5), (0, 36.1, 6), (0, -36.1, 3), (0, -35.9, 4),
+     (0, 179.9, 9), (0, -179.9, 0), (0, 143.9, 8), (0, 144.1, 9), (0, 89, 7), (0, -89, 2),
+     (180, 179.9, 4), (180, 0.1, 0), (180, 216.1, 6), (90, 90.1, 5), (90, 0, 2)],
 )
 def test_headings_map_to_bins(offset, heading, expected):
     env = WormEnv(offset=offset)
@@ -113,8 +112,19 @@ def test_headings_map_to_bins(offset, heading, expected):
     assert heading_bin(info["relative_heading_deg"]) == expected
 
 
+def test_bin_edges_are_the_thesis_table():
+    # thesis 4.3.1: 0 -> (-180, -144], 1 -> (-144, -108], ..., 4 -> (-36, 0], 5 -> (0, 36],
+    # ..., 9 -> (144, 180]
+    for k in range(N_BINS):
+        low, high = -180 + 36 * k, -144 + 36 * k
+        assert heading_bin(high) == k
+        assert heading_bin(low + 1e-9) == k
+        assert heading_bin(high + 360) == k  # headings wrap
+    assert heading_bin(-180) == 9  # -180 is 180
+
+
 def test_bins_cover_the_circle_counter_clockwise():
-    bins = [heading_bin(h) for h in np.arange(-18.0, 342.0, 1.0)]
+    bins = [heading_bin(h) for h in np.arange(-179.5, 180.5, 1.0)]
     assert bins == sorted(bins) and set(bins) == set(range(N_BINS))
     assert all(bins.count(b) == 36 for b in range(N_BINS))
 
@@ -149,12 +159,13 @@ def test_render_draws_the_worm():
 
 
 def test_best_fixed_gaits_finds_the_best_forward_gait():
-    ref = best_fixed_gaits({}, cycles=3, headings=[0.0, 180.0])
+    # the centres of bin 5 ((0, 36]) and bin 0 ((-180, -144])
+    ref = best_fixed_gaits({}, cycles=3, headings=[18.0, -162.0])
     assert set(ref) == {0, 5}
-    action, speed = ref[0]
+    action, speed = ref[5]
     assert 0 <= action < N_ACTIONS
     # no wave tried above does better than the exhaustive search's pick
     env = WormEnv()
-    assert all(swim(env, a, 3, 0.0)[2] / 3 <= speed + 1e-12 for a in WAVES)
-    assert swim(env, action, 3, 0.0)[2] / 3 == pytest.approx(speed)
+    assert all(swim(env, a, 3, 18.0)[2] / 3 <= speed + 1e-12 for a in WAVES)
+    assert swim(env, action, 3, 18.0)[2] / 3 == pytest.approx(speed)
     assert speed > 0.1
