@@ -7,12 +7,14 @@ around them. The thesis's three experiments are configs in ``EXPERIMENTS``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+
+from mpq_cli.envs._config import with_overrides
 
 #: Forces (N) of the three actions, before noise: left, none, right.
 ACTIONS_N: tuple[float, float, float] = (-50.0, 0.0, 50.0)
@@ -178,12 +180,7 @@ class PendulumEnv(gymnasium.Env):
             if experiment not in EXPERIMENTS:
                 raise ValueError(f"unknown experiment {experiment!r}; one of {list(EXPERIMENTS)}")
             cfg = replace(cfg, **EXPERIMENTS[experiment])
-        if overrides:
-            known = {f.name for f in fields(PendulumConfig)}
-            unknown = set(overrides) - known
-            if unknown:
-                raise TypeError(f"unknown PendulumEnv arguments: {sorted(unknown)}")
-            cfg = replace(cfg, **overrides)
+        cfg = with_overrides(cfg, overrides, "PendulumEnv")
         self.config = cfg
         self.render_mode = render_mode
         self.angle_range = cfg.angle_range

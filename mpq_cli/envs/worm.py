@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pymunk
 from gymnasium import spaces
+
+from mpq_cli.envs._config import with_overrides
 
 N_STICKS = 4
 N_MUSCLES = 3
@@ -183,12 +185,8 @@ class WormEnv(gym.Env):
 
     def __init__(self, render_mode: str | None = None, config: WormConfig | None = None,
                  **overrides: Any) -> None:
-        base = asdict(config) if config is not None else {}
-        names = {f.name for f in fields(WormConfig)}
-        unknown = set(overrides) - names
-        if unknown:
-            raise TypeError(f"unknown WormEnv arguments: {sorted(unknown)}")
-        self.config = WormConfig(**{**base, **overrides})
+        self.config = with_overrides(config if config is not None else WormConfig(), overrides,
+                                     "WormEnv")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} not in {self.metadata['render_modes']}")
         self.render_mode = render_mode
