@@ -16,6 +16,12 @@ def _demo(_args: argparse.Namespace) -> int:
     return 0
 
 
+def _inspect(args: argparse.Namespace) -> int:
+    from mpq_cli.mcaplog import inspect_main
+
+    return inspect_main([args.file] + (["--json"] if args.json else []))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mpq",
@@ -26,6 +32,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser(
         "demo", help="replay the thesis's figure 3.9-3.13 walk-through on a live tree")
     demo.set_defaults(func=_demo)
+    insp = sub.add_parser(
+        "inspect", help="summarise a run's MCAP log (topics, counts, time span, metadata)")
+    insp.add_argument("file", help="run.mcap or a run directory")
+    insp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    insp.set_defaults(func=_inspect)
     return parser
 
 

@@ -39,3 +39,22 @@ def test_demo_replays_the_walkthrough():
     text = "\n".join(lines)
     assert "2 leaves" in text and "6 prototypes" in text
     assert text.rstrip().endswith("1 leaves ([0,2]x[0,1]), 4 prototypes")
+
+
+def test_inspect_summarises_a_log(tmp_path, capsys):
+    from mpq_cli.mcaplog import RunLog
+
+    with RunLog(tmp_path, config={"env": "seller"}) as log:
+        for i in range(5):
+            log.experience(i, 0, [1.0], [2.0], 3.0, [4.0], False, 0.5, True)
+        log.eval(5, {"profit": 1.0})
+    assert main(["inspect", str(tmp_path / "run.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "/experience" in out and "/eval" in out
+
+
+def test_inspect_of_a_missing_file_is_one_line_and_exit_2(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "mpq_cli.cli", "inspect",
+                           str(tmp_path / "nope.mcap")], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1

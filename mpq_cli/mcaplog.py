@@ -1,0 +1,505 @@
+"""The run's MCAP log (DESIGN.md section 7): one ``run.mcap`` per run, and ``mpq inspect``.
+
+Every message is JSON (message encoding ``"json"``) on a channel with a JSON Schema (schema
+encoding ``"jsonschema"``), so Foxglove and any MCAP reader decode it. Topics:
+
+``/experience``       one learning experience: index, episode, s, a, r, s_next, terminal,
+                      delta, applied (thinned by ``every``; ``every=0`` turns it off)
+``/approx/snapshot``  ``{"index": i, **approximator.snapshot()}``
+``/approx/stats``     ``{"index": i, **counters}`` (tuples, leaves, splits, merges, ...)
+``/eval``             ``{"index": experiences, **results}``
+
+Metadata records: ``"mpq_log"`` (how the file was written: time source, thinning, chunking)
+and, through :meth:`RunLog.metadata` / :meth:`RunLog.config`, the resolved config as
+``"config"`` (nested keys flattened to dotted names; non-string values JSON-dumped).
+
+Log times: ``time_source="monotonic"`` (default) stamps each message with a monotonic clock in
+nanoseconds, anchored at the wall-clock time the log was opened (so it never runs backwards and
+Foxglove shows real dates); ``time_source="index"`` stamps it with the experience index instead
+(reproducible files; the time span is then in experiences).
+
+Chunks are compressed (``zstd`` default, ``lz4`` or ``none``), small (``chunk_size`` bytes of
+uncompressed records, 128 KiB default), written to the OS as soon as they close, and closed at
+least every ``flush_interval_s`` seconds and after every ``/eval``, so a killed run loses at
+most its last chunk. :func:`summarise` reads such an unfinished file record by record.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+MAGIC = b"\x89MCAP0\r\n"
+PROFILE = ""  # no ROS profile: plain JSON messages
+LOG_METADATA = "mpq_log"
+UNFINISHED_NOTE = "no summary (unfinished file)"
+
+TOPIC_EXPERIENCE = "/experience"
+TOPIC_SNAPSHOT = "/approx/snapshot"
+TOPIC_STATS = "/approx/stats"
+TOPIC_EVAL = "/eval"
+
+_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}
+_TIME_SOURCES = ("monotonic", "index")
+
+_NUM = {"type": ["number", "null"]}  # non-finite floats are logged as null
+_VEC = {"type": "array", "items": _NUM}
+_INDEX = {"type": "integer", "minimum": 0, "description": "learning experiences so far"}
+
+
+def _permissive(title: str, description: str) -> dict[str, Any]:
+    return {"$schema": "http://json-schema.org/draft-07/schema#", "title": title,
+            "description": description, "type": "object",
+            "properties": {"index": _INDEX}, "required": ["index"],
+            "additionalProperties": True}
+
+
+SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
+    TOPIC_EXPERIENCE: ("mpq.Experience", {
+        "$schema": "http://json-schema.org/draft-07/schema#",
+        "title": "mpq.Experience",
+        "description": "One learning experience (s, a, r, s', terminal) and what it did.",
+        "type": "object",
+        "properties": {
+            "index": _INDEX,
+            "episode": {"type": "integer", "minimum": 0},
+            "s": _VEC,
+            "a": _VEC,
+            "r": _NUM,
+            "s_next": _VEC,
+            "terminal": {"type": "boolean"},
+            "delta": _NUM,
+            "applied": {"type": "boolean"},
+        },
+        "required": ["index", "episode", "s", "a", "r", "s_next", "terminal", "delta",
+                     "applied"],
+        "additionalProperties": False,
+    }),
+    TOPIC_SNAPSHOT: ("mpq.ApproxSnapshot", _permissive(
+        "mpq.ApproxSnapshot", "The approximator's snapshot(): leaves, prototypes, counts...")),
+    TOPIC_STATS: ("mpq.ApproxStats", _permissive(
+        "mpq.ApproxStats", "Approximator counters: tuples, leaves, splits, merges...")),
+    TOPIC_EVAL: ("mpq.Eval", _permissive(
+        "mpq.Eval", "Evaluation results after `index` learning experiences.")),
+}
+
+
+# ------------------------------------------------------------------------------ JSON helpers
+def jsonable(obj: Any) -> Any:
+    """``obj`` with numpy scalars/arrays, tuples and non-string keys made JSON-able.
+
+    Non-finite floats become ``None`` (JSON has no NaN/inf); unknown objects become ``str``.
+    """
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, int):
+        return int(obj)
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    if isinstance(obj, Mapping):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return [jsonable(v) for v in obj]
+    return str(obj)
+
+
+def _to_container(cfg: Any) -> Any:
+    """An OmegaConf config as plain dicts/lists (resolved); anything else unchanged."""
+    if type(cfg).__name__ in ("DictConfig", "ListConfig"):
+        from omegaconf import OmegaConf  # only present with Hydra
+
+        return OmegaConf.to_container(cfg, resolve=True)
+    return cfg
+
+
+def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested mapping to ``{"a.b.c": "value"}``: strings kept, everything else JSON-dumped."""
+    out: dict[str, str] = {}
+    for key, value in _to_container(data).items():
+        name = f"{prefix}{key}"
+        value = _to_container(value)
+        if isinstance(value, Mapping) and value:
+            out.update(flatten(value, name + "."))
+        elif isinstance(value, str):
+            out[name] = value
+        else:
+            out[name] = json.dumps(jsonable(value), sort_keys=True)
+    return out
+
+
+# ------------------------------------------------------------------------------------ writer
+class RunLog:
+    """Writes one run's MCAP file; use as a context manager (closing writes the summary).
+
+    ``path`` is the file, or a directory to write ``run.mcap`` in. ``every``: log every k-th
+    experience (``index % every == 0``); 0 turns ``/experience`` off. See the module docstring
+    for ``time_source``, ``compression``, ``chunk_size`` and ``flush_interval_s``.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        every: int = 1,
+        compression: str = "zstd",
+        chunk_size: int = 128 * 1024,
+        time_source: str = "monotonic",
+        flush_interval_s: float | None = 5.0,
+        config: Mapping[str, Any] | None = None,
+    ) -> None:
+        if compression not in _COMPRESSION:
+            raise ValueError(f"compression must be one of {sorted(_COMPRESSION)}, "
+                             f"got {compression!r}")
+        if time_source not in _TIME_SOURCES:
+            raise ValueError(f"time_source must be one of {_TIME_SOURCES}, got {time_source!r}")
+        if int(every) < 0:
+            raise ValueError(f"every must be >= 0, got {every}")
+        if int(chunk_size) <= 0:
+            raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+        p = Path(path)
+        self.path = p / "run.mcap" if p.is_dir() else p
+        self.every = int(every)
+        self.time_source = time_source
+        self.flush_interval_s = flush_interval_s
+        self._wall0 = time.time_ns()
+        self._mono0 = time.monotonic_ns()
+        self._last_flush = time.monotonic()
+        self._fh: io.BufferedWriter | None = open(self.path, "wb")
+        self._writer = Writer(self._fh, chunk_size=int(chunk_size),
+                              compression=_COMPRESSION[compression])
+        self._writer.start(profile=PROFILE, library=f"mpq mcaplog / {self._library()}")
+        self._channels: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        for topic, (name, schema) in SCHEMAS.items():
+            schema_id = self._writer.register_schema(
+                name=name, encoding="jsonschema",
+                data=json.dumps(schema, sort_keys=True).encode())
+            self._channels[topic] = self._writer.register_channel(
+                topic=topic, message_encoding="json", schema_id=schema_id)
+            self._sequence[topic] = 0
+        self.metadata(LOG_METADATA, {
+            "time_source": "index" if time_source == "index" else "monotonic_ns",
+            "wall_start_ns": self._wall0, "every": self.every, "compression": compression,
+            "chunk_size": int(chunk_size)})
+        if config is not None:
+            self.config(config)
+        self._fh.flush()  # the header is on disk even if the run dies at once
+
+    @staticmethod
+    def _library() -> str:
+        from mcap.writer import LIBRARY_IDENTIFIER
+
+        return LIBRARY_IDENTIFIER
+
+    # -- context manager
+    def __enter__(self) -> RunLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._fh is None
+
+    def close(self) -> None:
+        """Write the last chunk and the summary section, and close the file (idempotent)."""
+        if self._fh is None:
+            return
+        try:
+            self._writer.finish()
+        finally:
+            self._fh.close()
+            self._fh = None
+
+    # -- messages
+    def _log_time(self, index: int) -> int:
+        if self.time_source == "index":
+            return int(index)
+        return self._wall0 + (time.monotonic_ns() - self._mono0)
+
+    def _write(self, topic: str, index: int, message: Mapping[str, Any]) -> None:
+        if self._fh is None:
+            raise ValueError(f"{self.path}: the log is closed")
+        data = json.dumps(jsonable(message), separators=(",", ":"), allow_nan=False).encode()
+        t = self._log_time(index)
+        seq = self._sequence[topic]
+        self._sequence[topic] = seq + 1
+        self._writer.add_message(channel_id=self._channels[topic], log_time=t, data=data,
+                                 publish_time=t, sequence=seq)
+        if (self.flush_interval_s is not None
+                and time.monotonic() - self._last_flush >= self.flush_interval_s):
+            self.flush()
+        else:
+            self._fh.flush()  # a chunk that just closed goes to the OS now
+
+    def flush(self) -> None:
+        """Close the chunk in progress and hand everything to the OS (no fsync)."""
+        if self._fh is None:
+            return
+        self._writer.flush()
+        self._fh.flush()
+        self._last_flush = time.monotonic()
+
+    def experience(
+        self,
+        index: int,
+        episode: int,
+        s: Any,
+        a: Any,
+        r: float,
+        s_next: Any,
+        terminal: bool,
+        delta: float = 0.0,
+        applied: bool = False,
+    ) -> bool:
+        """Log one experience on ``/experience`` if ``every`` selects it; True if logged.
+
+        ``delta, applied`` are an :class:`~mpq_cli.approx.base.Update`'s fields, so
+        ``log.experience(i, ep, s, a, r, s2, term, *update)`` works.
+        """
+        if self.every == 0 or int(index) % self.every != 0:
+            return False
+        self._write(TOPIC_EXPERIENCE, index, {
+            "index": int(index), "episode": int(episode),
+            "s": list(np.atleast_1d(np.asarray(s, dtype=float))),
+            "a": list(np.atleast_1d(np.asarray(a, dtype=float))),
+            "r": float(r),
+            "s_next": list(np.atleast_1d(np.asarray(s_next, dtype=float))),
+            "terminal": bool(terminal), "delta": float(delta), "applied": bool(applied)})
+        return True
+
+    def _indexed(self, topic: str, index: int, data: Mapping[str, Any]) -> None:
+        data = _to_container(data)
+        if "index" in data and data["index"] != index:
+            raise ValueError(f"{topic}: the message's 'index' ({data['index']}) "
+                             f"differs from index={index}")
+        self._write(topic, index, {**data, "index": int(index)})
+
+    def snapshot(self, index: int, snapshot: Mapping[str, Any]) -> None:
+        """Log ``approximator.snapshot()`` on ``/approx/snapshot``."""
+        self._indexed(TOPIC_SNAPSHOT, index, snapshot)
+
+    def stats(self, index: int, counters: Mapping[str, Any]) -> None:
+        """Log counters (tuples, leaves, splits, merges, ...) on ``/approx/stats``."""
+        self._indexed(TOPIC_STATS, index, counters)
+
+    def eval(self, index: int, results: Mapping[str, Any]) -> None:
+        """Log evaluation results after ``index`` learning experiences on ``/eval``; flushes."""
+        self._indexed(TOPIC_EVAL, index, results)
+        self.flush()
+
+    def metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        """Write an MCAP metadata record (nested values flattened, see :func:`flatten`)."""
+        if self._fh is None:
+            raise ValueError(f"{self.path}: the log is closed")
+        self._writer.add_metadata(name, flatten(data))
+        self._fh.flush()
+
+    def config(self, cfg: Mapping[str, Any]) -> None:
+        """The resolved config as metadata ``"config"`` (a dict or an OmegaConf config)."""
+        self.metadata("config", cfg)
+
+
+# ------------------------------------------------------------------------------------ reader
+def _not_mcap(path: Any, why: str) -> ValueError:
+    return ValueError(f"{path}: not an MCAP file ({why})")
+
+
+def summarise(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """What a ``run.mcap`` holds, as a dict:
+
+    ``path``, ``finished`` (False for a run killed before closing), ``note`` (why the summary
+    section was not used, else None), ``topics`` (``{topic: {"count", "schema",
+    "message_encoding"}}``), ``messages``, ``chunks``, ``compression`` (set as a sorted list),
+    ``start_time``/``end_time`` (log times, ns or experience index, None without messages),
+    ``time_source`` (``"monotonic_ns"``, ``"index"`` or None if unknown), ``metadata`` (names,
+    in file order) and ``library``.
+
+    Raises :class:`FileNotFoundError` for a missing file and ``ValueError("PATH: not an MCAP
+    file (...)")`` for anything that is not MCAP.
+    """
+    path = Path(path)
+    with open(path, "rb") as fh:
+        head = fh.read(len(MAGIC))
+        if len(head) == 0:
+            raise _not_mcap(path, "empty file")
+        if head != MAGIC:
+            raise _not_mcap(path, "bad magic bytes")
+        fh.seek(-len(MAGIC), io.SEEK_END)
+        tail_ok = fh.tell() > len(MAGIC) and fh.read(len(MAGIC)) == MAGIC
+        fh.seek(0)
+        result: dict[str, Any] | None = None
+        note = None
+        if tail_ok:
+            try:
+                result = _from_summary(fh)
+                if result is None:
+                    note = "no summary section"
+            except Exception as exc:  # a damaged summary: read the records instead
+                note = f"summary unreadable ({type(exc).__name__})"
+        else:
+            note = UNFINISHED_NOTE
+        if result is None:
+            fh.seek(0)
+            result = _from_records(fh, path)
+            if result["finished"] and note == UNFINISHED_NOTE:
+                note = "no summary section"
+        result["note"] = note
+    result["path"] = str(path)
+    return result
+
+
+def _from_summary(fh: io.BufferedReader) -> dict[str, Any] | None:
+    reader = make_reader(fh)
+    header = reader.get_header()
+    summary = reader.get_summary()
+    if summary is None or summary.statistics is None:
+        return None
+    st = summary.statistics
+    topics = {}
+    for cid, ch in sorted(summary.channels.items()):
+        schema = summary.schemas.get(ch.schema_id)
+        topics[ch.topic] = {"count": int(st.channel_message_counts.get(cid, 0)),
+                            "schema": schema.name if schema else None,
+                            "message_encoding": ch.message_encoding}
+    names = [m.name for m in summary.metadata_indexes]
+    time_source = None
+    if LOG_METADATA in names:
+        for m in reader.iter_metadata():
+            if m.name == LOG_METADATA:
+                time_source = m.metadata.get("time_source")
+                break
+    has = st.message_count > 0
+    return {"finished": True, "topics": topics, "messages": int(st.message_count),
+            "chunks": int(st.chunk_count),
+            "compression": sorted({c.compression or "none" for c in summary.chunk_indexes}),
+            "start_time": int(st.message_start_time) if has else None,
+            "end_time": int(st.message_end_time) if has else None,
+            "time_source": time_source, "metadata": names, "library": header.library}
+
+
+def _from_records(fh: io.BufferedReader, path: Path) -> dict[str, Any]:
+    """Stream the records, stopping quietly at a truncated or damaged tail."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    counts: dict[int, int] = {}
+    names: list[str] = []
+    compression: set[str] = set()
+    chunks = 0
+    start = end = None
+    library = None
+    time_source = None
+    finished = False
+    records = StreamReader(fh, emit_chunks=True).records
+    try:
+        for record in records:
+            if isinstance(record, Header):
+                library = record.library
+            elif library is None:
+                raise _not_mcap(path, "no header record")
+            if isinstance(record, Chunk):
+                chunk_records = breakup_chunk(record, validate_crc=True)  # all or nothing
+                chunks += 1
+                compression.add(record.compression or "none")
+            else:
+                chunk_records = [record]
+            for rec in chunk_records:
+                if isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Message):
+                    counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+                    start = rec.log_time if start is None else min(start, rec.log_time)
+                    end = rec.log_time if end is None else max(end, rec.log_time)
+                elif isinstance(rec, Metadata):
+                    names.append(rec.name)
+                    if rec.name == LOG_METADATA:
+                        time_source = rec.metadata.get("time_source")
+                elif isinstance(rec, Footer):
+                    finished = True
+    except ValueError as exc:
+        if library is None:
+            raise exc from None
+    except Exception as exc:  # truncated/damaged tail: keep what was read
+        if library is None:
+            raise _not_mcap(path, f"unreadable header: {type(exc).__name__}") from None
+    topics = {}
+    for cid, ch in sorted(channels.items()):
+        schema = schemas.get(ch.schema_id)
+        topics[ch.topic] = {"count": counts.get(cid, 0),
+                            "schema": schema.name if schema else None,
+                            "message_encoding": ch.message_encoding}
+    return {"finished": finished, "topics": topics, "messages": sum(counts.values()),
+            "chunks": chunks, "compression": sorted(compression), "start_time": start,
+            "end_time": end, "time_source": time_source, "metadata": names,
+            "library": library}
+
+
+# ------------------------------------------------------------------------------- mpq inspect
+def format_summary(s: dict[str, Any]) -> str:
+    """The human-readable table ``mpq inspect`` prints."""
+    state = "finished" if s["finished"] else "UNFINISHED"
+    if s["note"]:
+        state += f"; {s['note']}"
+    comp = ", ".join(s["compression"]) or "-"
+    lines = [f"{s['path']}  ({state}; {s['chunks']} chunks, compression {comp})"]
+    t0, t1 = s["start_time"], s["end_time"]
+    if t0 is None:
+        lines.append("time span: no messages")
+    elif s["time_source"] == "index":
+        lines.append(f"time span: experience {t0} .. {t1} (log time = experience index)")
+    else:
+        lines.append(f"time span: {(t1 - t0) / 1e9:.3f} s")
+    width = max([len("topic")] + [len(t) for t in s["topics"]])
+    lines.append(f"{'topic':<{width}}  {'messages':>8}  schema")
+    for topic, info in s["topics"].items():
+        lines.append(f"{topic:<{width}}  {info['count']:>8}  {info['schema'] or '-'}")
+    lines.append(f"{'total':<{width}}  {s['messages']:>8}")
+    lines.append("metadata: " + (", ".join(s["metadata"]) or "-"))
+    return "\n".join(lines)
+
+
+def inspect_main(argv: Sequence[str] | None = None) -> int:
+    """``mpq inspect FILE [--json]``: summarise an MCAP log. 0 on success, 2 on a bad file."""
+    parser = argparse.ArgumentParser(prog="mpq inspect",
+                                     description="Summarise a run's MCAP log.")
+    parser.add_argument("file", help="a run.mcap (or the run directory holding it)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    try:
+        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    except SystemExit as exc:
+        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    path = Path(args.file)
+    if path.is_dir():
+        path = path / "run.mcap"
+    try:
+        s = summarise(path)
+    except FileNotFoundError:
+        print(f"mpq inspect: {path}: no such file", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:
+        print(f"mpq inspect: {exc}".splitlines()[0], file=sys.stderr)
+        return 2
+    print(json.dumps(s, indent=2) if args.json else format_summary(s))
+    return 0
