@@ -1,0 +1,49 @@
+"""What every protocol shares: where its events go, and what it returns."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from mpq_cli.approx.base import Update
+from mpq_cli.domain import Dim
+
+
+class Recorder(Protocol):
+    """Receives a protocol's events (the runner logs them to MCAP and shows progress)."""
+
+    def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
+                   s_next: np.ndarray, terminal: bool, update: Update) -> None: ...
+
+    def evaluation(self, index: int, results: dict[str, Any]) -> None: ...
+
+
+class NullRecorder:
+    """A recorder that keeps nothing."""
+
+    def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
+                   s_next: np.ndarray, terminal: bool, update: Update) -> None:
+        pass
+
+    def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        pass
+
+
+@dataclass
+class Outcome:
+    """What a protocol run found: the figures ``summary.json`` needs."""
+
+    experiences: int
+    """Learning experiences used."""
+    eval: dict[str, Any]
+    """The final evaluation (seller: ``profit``; pendulum: ``balance_steps``,
+    ``solved_after``; worm: ``speed``), JSON-serialisable."""
+    history: list[dict[str, Any]] = field(default_factory=list)
+    """Every evaluation on the way, each with the experiences used so far (``index``)."""
+
+
+def action_index(dim: Dim, coordinate: float) -> int:
+    """The grid index of an action coordinate on a one-dimensional action grid."""
+    return int(round((float(coordinate) - dim.low) / dim.resolution))
