@@ -1,0 +1,141 @@
+"""The pendulum protocol (thesis 4.2; DESIGN.md section 5b).
+
+Experiences come from random-action episodes that start near upright and end when the pole
+falls (reward -1). In round mode the learner is fitted (``finish``) and its greedy policy
+evaluated after every round of 108 experiences (thesis 4.2.4.1), stopping as soon as every
+evaluation episode balances for ``eval_cap`` steps or the budget is spent. In the LSPI mode
+(``samples > 0``) exactly ``samples`` experiences are collected, fitted once and evaluated
+once. Every evaluation replays the same starts with the same noise seeds, so rounds compare.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mpq_cli.approx.base import Approximator
+from mpq_cli.domain import Dim, Domain
+from mpq_cli.envs.pendulum import PendulumConfig, PendulumEnv
+from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
+
+__all__ = ["PendulumProtocolConfig", "evaluate", "pendulum_domain", "run_pendulum"]
+
+
+@dataclass
+class PendulumProtocolConfig:
+    """Settings of the pendulum protocol (``protocol=pendulum``)."""
+
+    round_size: int = 108
+    """Learning experiences per round; evaluation follows each round (thesis 4.2.4.1)."""
+    budget: int = 10_800
+    """Most learning experiences in round mode before giving up."""
+    samples: int = 0
+    """If > 0, the LSPI mode: collect exactly this many samples, learn them all, ``finish``
+    once and evaluate once (round_size and budget are then unused)."""
+    start_range: float = 0.2
+    """Learning and evaluation episodes start with angle (rad) and angular velocity (rad/s)
+    uniform in +-start_range."""
+    eval_episodes: int = 10
+    """Greedy-policy episodes per evaluation."""
+    eval_cap: int = 3000
+    """Steps at which an evaluation episode stops; "balanced indefinitely" means every
+    evaluation episode reaches it (3000 steps = 5 simulated minutes)."""
+
+    def __post_init__(self) -> None:
+        if self.round_size < 1 or self.budget < 1 or self.samples < 0:
+            raise ValueError("need round_size >= 1, budget >= 1 and samples >= 0")
+        if self.eval_episodes < 1 or self.eval_cap < 1 or self.start_range < 0:
+            raise ValueError("need eval_episodes >= 1, eval_cap >= 1 and start_range >= 0")
+
+
+def pendulum_domain(env_config: PendulumConfig, angle_bins: int = 100,
+                    velocity_bins: int = 100) -> Domain:
+    """The approximator's domain for a pendulum: angle over ``angle_range`` and angular
+    velocity over ``velocity_range``, each split into a whole number of ``*_bins`` steps
+    (resolution = range / bins), and the action index 0..2 (resolution 1)."""
+    if angle_bins < 1 or velocity_bins < 1:
+        raise ValueError("angle_bins and velocity_bins must be >= 1")
+    alo, ahi = env_config.angle_range
+    vlo, vhi = env_config.velocity_range
+    return Domain(
+        [Dim("angle", alo, ahi, (ahi - alo) / angle_bins),
+         Dim("velocity", vlo, vhi, (vhi - vlo) / velocity_bins)],
+        [Dim("action", 0, 2, 1)],
+    )
+
+
+def _greedy_index(approx: Approximator, state: np.ndarray) -> int:
+    coords, _ = approx.greedy(list(state))
+    return action_index(approx.domain.action[0], coords[0])
+
+
+def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: list[int],
+             cap: int) -> dict[str, Any]:
+    """Run the greedy policy from each start (with its noise seed) for at most ``cap`` steps:
+    ``steps`` per episode, their mean ``balance_steps`` and ``episodes_balanced`` (at cap)."""
+    steps: list[int] = []
+    for start, seed in zip(starts, seeds, strict=True):
+        s, _ = env.reset(seed=seed, options={"state": [float(start[0]), float(start[1])]})
+        n = 0
+        while n < cap:
+            s, _, terminated, _, _ = env.step(_greedy_index(approx, s))
+            n += 1
+            if terminated:
+                break
+        steps.append(n)
+    return {
+        "balance_steps": float(np.mean(steps)),
+        "episodes_balanced": sum(1 for n in steps if n >= cap),
+        "steps": steps,
+    }
+
+
+def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolConfig,
+                 rng: np.random.Generator, recorder: Recorder | None = None) -> Outcome:
+    """Train ``approx`` on random-action pendulum episodes and judge its greedy policy
+    (module docstring). ``Outcome.eval``: ``balance_steps`` (mean steps of the last
+    evaluation), ``solved_after`` (experiences when every episode first reached the cap,
+    else None) and ``episodes_balanced``; ``history`` holds every evaluation."""
+    rec: Recorder = recorder if recorder is not None else NullRecorder()
+    r = cfg.start_range
+    env.reset(seed=int(rng.integers(2**31)))
+    eval_rng = np.random.default_rng(int(rng.integers(2**63)))
+    eval_starts = eval_rng.uniform(-r, r, size=(cfg.eval_episodes, 2))
+    eval_seeds = [int(x) for x in eval_rng.integers(2**31, size=cfg.eval_episodes)]
+    eval_env = PendulumEnv(config=env.config)
+
+    lspi_mode = cfg.samples > 0
+    limit = cfg.samples if lspi_mode else cfg.budget
+    history: list[dict[str, Any]] = []
+    solved_after: int | None = None
+    last: dict[str, Any] = {}
+    episode, i = 0, 0
+    s, _ = env.reset(options={"state": rng.uniform(-r, r, size=2).tolist()})
+    while i < limit:
+        a = int(rng.integers(3))
+        s2, reward, terminated, _, _ = env.step(a)
+        update = approx.learn(list(s), [a], reward, list(s2), terminated)
+        rec.experience(i, episode, s, np.array([a]), reward, s2, terminated, update)
+        i += 1
+        if terminated:
+            episode += 1
+            s, _ = env.reset(options={"state": rng.uniform(-r, r, size=2).tolist()})
+        else:
+            s = s2
+        if (not lspi_mode and i % cfg.round_size == 0) or i == limit:
+            approx.finish()
+            last = evaluate(approx, eval_env, eval_starts, eval_seeds, cfg.eval_cap)
+            last["index"] = i
+            history.append(last)
+            rec.evaluation(i, last)
+            if last["episodes_balanced"] == cfg.eval_episodes:
+                solved_after = i
+                break
+    return Outcome(
+        experiences=i,
+        eval={"balance_steps": last["balance_steps"], "solved_after": solved_after,
+              "episodes_balanced": last["episodes_balanced"]},
+        history=history,
+    )

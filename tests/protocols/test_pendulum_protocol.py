@@ -1,0 +1,152 @@
+"""The pendulum protocol: rounds, stopping, the LSPI mode, determinism and the recorder."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from mpq_cli.approx.base import Approximator, Update
+from mpq_cli.approx.lspi import LSPIApproximator, LSPIConfig
+from mpq_cli.approx.moving import MovingPrototypes
+from mpq_cli.domain import Domain, Point
+from mpq_cli.envs.pendulum import PendulumEnv
+from mpq_cli.protocols.pendulum import (
+    PendulumProtocolConfig,
+    pendulum_domain,
+    run_pendulum,
+)
+
+SMALL = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, budget=540)
+
+
+class Scripted(Approximator):
+    """Learns nothing; its greedy action comes from a fixed rule on (angle, velocity)."""
+
+    def __init__(self, domain: Domain, rule: str) -> None:
+        self.domain = domain
+        self.rule = rule
+        self.learned = 0
+        self.finished = 0
+
+    def _action(self, state: Point) -> float:
+        if self.rule == "push":
+            return 2.0
+        u = float(state[0]) + 0.3 * float(state[1])  # +50 N drives the angle negative
+        return 2.0 if u > 0.02 else (0.0 if u < -0.02 else 1.0)
+
+    def value(self, state: Point, action: Point) -> float:
+        return 0.0
+
+    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
+        return (self._action(state),), 0.0
+
+    def learn(self, state: Point, action: Point, reward: float, next_state: Point,
+              terminal: bool) -> Update:
+        self.learned += 1
+        return Update(0.0, False)
+
+    def finish(self) -> None:
+        self.finished += 1
+
+    @property
+    def tuples(self) -> int:
+        return 0
+
+    def snapshot(self) -> dict[str, Any]:
+        return {}
+
+
+class Counting:
+    def __init__(self) -> None:
+        self.experiences = 0
+        self.evaluations: list[int] = []
+        self.episodes: set[int] = set()
+
+    def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
+                   s_next: np.ndarray, terminal: bool, update: Update) -> None:
+        assert index == self.experiences
+        self.experiences += 1
+        self.episodes.add(episode)
+
+    def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        self.evaluations.append(index)
+
+
+def test_domain_ranges_are_whole_steps() -> None:
+    env = PendulumEnv(experiment="big")
+    d = pendulum_domain(env.config)
+    assert [x.n for x in d.dims] == [101, 101, 3]
+    assert math.isclose(d.state[0].low, -math.pi / 2)
+    assert d.n_actions == 3
+
+
+def test_perfect_policy_is_solved_after_one_round() -> None:
+    env = PendulumEnv(experiment="small", noise=0.0)
+    approx = Scripted(pendulum_domain(env.config), "pd")
+    out = run_pendulum(approx, env, SMALL, np.random.default_rng(0))
+    assert out.eval["solved_after"] == SMALL.round_size
+    assert out.experiences == SMALL.round_size
+    assert out.eval["balance_steps"] == SMALL.eval_cap
+    assert out.eval["episodes_balanced"] == SMALL.eval_episodes
+    assert len(out.history) == 1 and out.history[0]["index"] == SMALL.round_size
+    assert approx.learned == SMALL.round_size and approx.finished == 1
+
+
+def test_one_way_pusher_fails_and_spends_budget() -> None:
+    env = PendulumEnv(experiment="small")
+    approx = Scripted(pendulum_domain(env.config), "push")
+    rec = Counting()
+    out = run_pendulum(approx, env, SMALL, np.random.default_rng(1), rec)
+    assert out.eval["solved_after"] is None
+    assert out.experiences == SMALL.budget == approx.learned
+    assert out.eval["balance_steps"] < 20
+    assert out.eval["episodes_balanced"] == 0
+    assert len(out.history) == SMALL.budget // SMALL.round_size
+    assert rec.experiences == out.experiences
+    assert rec.evaluations == [h["index"] for h in out.history]
+    assert len(rec.episodes) > 1  # random-action episodes do fall and restart
+
+
+def test_lspi_mode_learns_all_samples_then_evaluates_once() -> None:
+    env = PendulumEnv(experiment="small")
+    approx = Scripted(pendulum_domain(env.config), "push")
+    cfg = PendulumProtocolConfig(samples=500, eval_cap=200, eval_episodes=3)
+    rec = Counting()
+    out = run_pendulum(approx, env, cfg, np.random.default_rng(2), rec)
+    assert approx.learned == 500 and approx.finished == 1
+    assert out.experiences == 500 and rec.experiences == 500
+    assert len(out.history) == 1 and rec.evaluations == [500]
+
+
+def test_lspi_approximator_runs_in_lspi_mode() -> None:
+    env = PendulumEnv(experiment="small")
+    approx = LSPIApproximator(pendulum_domain(env.config), LSPIConfig(basis="pendulum"))
+    cfg = PendulumProtocolConfig(samples=500, eval_cap=200, eval_episodes=3)
+    out = run_pendulum(approx, env, cfg, np.random.default_rng(3))
+    assert out.experiences == 500
+    assert 1 <= out.eval["balance_steps"] <= 200
+
+
+def test_same_seed_same_outcome() -> None:
+    def run(seed: int) -> Any:
+        env = PendulumEnv(experiment="small")
+        approx = MovingPrototypes(pendulum_domain(env.config))
+        return run_pendulum(approx, env, PendulumProtocolConfig(
+            eval_cap=100, eval_episodes=3, budget=216), np.random.default_rng(seed))
+
+    a, b = run(7), run(7)
+    assert a == b
+
+
+def test_moving_prototypes_runs_rounds() -> None:
+    env = PendulumEnv(experiment="small")
+    approx = MovingPrototypes(pendulum_domain(env.config))
+    rec = Counting()
+    cfg = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, budget=216)
+    out = run_pendulum(approx, env, cfg, np.random.default_rng(4), rec)
+    assert rec.experiences == out.experiences <= 216
+    assert 1 <= len(out.history) <= 2
+    assert math.isfinite(out.eval["balance_steps"]) and out.eval["balance_steps"] >= 1
+    assert approx.tuples > 0
