@@ -1,0 +1,116 @@
+"""The seller protocol (DESIGN.md 5b): learn Q over (competitor price, own price) from
+experiences the market generates, then judge the greedy policy's profit against the myopic
+store."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from mpq_cli.approx.base import Approximator
+from mpq_cli.envs.seller import SellerEnv, best_profit
+from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
+
+Sampling = Literal["uniform", "sweep", "online"]
+
+
+@dataclass
+class SellerProtocolConfig:
+    """Settings of the seller protocol (``protocol.*`` for ``env=seller``)."""
+
+    experiences: int = 10_800
+    """Learning experiences to feed the approximator (the thesis: 10,800)."""
+    sampling: Sampling = "uniform"
+    """How experiences are chosen: "uniform" draws (competitor price, own price) uniformly
+    over the grid (Sridharan-Tesauro); "sweep" visits every grid pair in order (competitor
+    price outer, own price inner), repeated until ``experiences`` are used; "online" follows
+    one epsilon-greedy trajectory from ``eval_start``."""
+    epsilon: float = 0.1
+    """Probability of a uniformly random price in "online" sampling."""
+    eval_steps: int = 300
+    """Steps of the greedy policy's evaluation against the myopic store."""
+    eval_start: float = 100.0
+    """The competitor's price at the start of the evaluation (and of "online" sampling)."""
+
+    def __post_init__(self) -> None:
+        if self.sampling not in ("uniform", "sweep", "online"):
+            raise ValueError(
+                f"sampling must be 'uniform', 'sweep' or 'online', got {self.sampling!r}")
+        if self.experiences < 0 or self.eval_steps < 1:
+            raise ValueError("experiences must be >= 0 and eval_steps >= 1")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
+
+
+def _greedy_index(approx: Approximator, price: float) -> int:
+    action, _ = approx.greedy([price])
+    return action_index(approx.domain.action[0], action[0])
+
+
+def evaluate_seller(approx: Approximator, env: SellerEnv,
+                    cfg: SellerProtocolConfig) -> dict[str, Any]:
+    """The greedy policy's total profit over ``eval_steps`` from ``eval_start``, and that as
+    a fraction of the best achievable (finite-horizon DP on the known model)."""
+    obs, _ = env.reset(options={"price": cfg.eval_start})
+    profit = 0.0
+    for _ in range(cfg.eval_steps):
+        obs, r, _, _, _ = env.step(_greedy_index(approx, float(obs[0])))
+        profit += float(r)
+    best = best_profit(env.market, cfg.eval_start, cfg.eval_steps)
+    fraction = profit / best if best != 0 else float("nan")
+    return {"profit": profit, "fraction_of_best": fraction, "best_profit": best}
+
+
+def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
+               rng: np.random.Generator, recorder: Recorder | None = None,
+               eval_every: int = 0) -> Outcome:
+    """Feed ``cfg.experiences`` experiences to ``approx`` and evaluate its greedy policy:
+    every ``eval_every`` experiences (if > 0) and at the end (``approx.finish()`` first)."""
+    rec: Recorder = recorder if recorder is not None else NullRecorder()
+    prices = env.prices
+    n = len(prices)
+    history: list[dict[str, Any]] = []
+
+    def evaluate(index: int) -> dict[str, Any]:
+        approx.finish()
+        results = evaluate_seller(approx, env, cfg)
+        rec.evaluation(index, results)
+        history.append({"index": index, **results})
+        return results
+
+    online_state = 0.0
+    if cfg.sampling == "online":
+        obs, _ = env.reset(options={"price": cfg.eval_start})
+        online_state = float(obs[0])
+
+    for i in range(cfg.experiences):
+        if cfg.sampling == "online":
+            s = online_state
+            if rng.random() < cfg.epsilon:
+                a_idx = int(rng.integers(n))
+            else:
+                a_idx = _greedy_index(approx, s)
+        else:
+            if cfg.sampling == "uniform":
+                s_idx, a_idx = int(rng.integers(n)), int(rng.integers(n))
+            else:  # sweep
+                s_idx, a_idx = divmod(i % (n * n), n)
+            s = float(prices[s_idx])
+            env.reset(options={"price": s})
+        obs, r, _, _, _ = env.step(a_idx)
+        s_next = float(obs[0])
+        a = float(prices[a_idx])
+        update = approx.learn([s], [a], float(r), [s_next], False)
+        rec.experience(i, 0, np.array([s]), np.array([a]), float(r), np.array([s_next]),
+                       False, update)
+        online_state = s_next
+        done = i + 1
+        if eval_every > 0 and done % eval_every == 0 and done < cfg.experiences:
+            evaluate(done)
+            if cfg.sampling == "online":  # the evaluation moved the market: put it back
+                env.reset(options={"price": online_state})
+
+    final = evaluate(cfg.experiences)
+    return Outcome(experiences=cfg.experiences, eval=final, history=history)

@@ -1,0 +1,111 @@
+"""The seller protocol: sampling modes, evaluation and the DP reference."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from mpq_cli.approx.base import Update
+from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
+from mpq_cli.approx.table import QTable
+from mpq_cli.domain import Dim, Domain
+from mpq_cli.envs.seller import SellerEnv, best_profit, optimal_q, policy_profit
+from mpq_cli.protocols.seller import SellerProtocolConfig, run_seller
+
+N = 101
+
+
+class CountingRecorder:
+    def __init__(self) -> None:
+        self.experiences: list[tuple[int, float, float, float]] = []
+        self.evaluations: list[tuple[int, dict[str, Any]]] = []
+
+    def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
+                   s_next: np.ndarray, terminal: bool, update: Update) -> None:
+        self.experiences.append((index, float(s[0]), float(a[0]), float(s_next[0])))
+
+    def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        self.evaluations.append((index, results))
+
+
+def domain() -> Domain:
+    return Domain([Dim("competitor_price", 0, 100, 1)], [Dim("price", 0, 100, 1)])
+
+
+def test_four_sweeps_reach_the_dp_optimum_policy_profit() -> None:
+    env = SellerEnv()
+    q = QTable(domain(), alpha=1.0, gamma=0.7)
+    cfg = SellerProtocolConfig(experiences=4 * N * N, sampling="sweep")
+    out = run_seller(q, env, cfg, np.random.default_rng(0))
+    reference = policy_profit(env.market, optimal_q(env.market, 0.7).argmax(1))
+    assert out.experiences == 4 * N * N
+    assert out.eval["profit"] == pytest.approx(reference, rel=1e-9)
+    assert out.eval["best_profit"] == pytest.approx(best_profit(env.market, 100.0, 300))
+    assert 0 < out.eval["fraction_of_best"] <= 1.0
+
+
+def test_sweep_visits_pairs_in_order() -> None:
+    rec = CountingRecorder()
+    cfg = SellerProtocolConfig(experiences=N + 3, sampling="sweep", eval_steps=5)
+    run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(0), rec)
+    pairs = [(s, a) for _, s, a, _ in rec.experiences]
+    assert pairs[:3] == [(0.0, 0.0), (0.0, 1.0), (0.0, 2.0)]
+    assert pairs[N] == (1.0, 0.0)
+    assert [i for i, *_ in rec.experiences] == list(range(N + 3))
+
+
+def test_uniform_uses_exactly_the_budget_and_records_each_experience() -> None:
+    env = SellerEnv()
+    rec = CountingRecorder()
+    cfg = SellerProtocolConfig(experiences=500, sampling="uniform", eval_steps=20)
+    out = run_seller(QTable(domain()), env, cfg, np.random.default_rng(1), rec)
+    assert out.experiences == 500
+    assert len(rec.experiences) == 500
+    assert [i for i, *_ in rec.experiences] == list(range(500))
+    for _, s, a, s_next in rec.experiences:
+        assert s_next == env.myopic_price(a)  # the next state is the competitor's reply
+        assert s in env.prices and a in env.prices
+    assert len(rec.evaluations) == 1 and rec.evaluations[0][0] == 500
+    assert out.eval["fraction_of_best"] <= 1.0
+
+
+def test_online_follows_one_trajectory_within_the_grid() -> None:
+    env = SellerEnv()
+    rec = CountingRecorder()
+    cfg = SellerProtocolConfig(experiences=400, sampling="online", epsilon=0.3, eval_steps=10)
+    run_seller(QTable(domain()), env, cfg, np.random.default_rng(2), rec, eval_every=100)
+    assert rec.experiences[0][1] == 100.0  # starts at eval_start
+    for (_, _, _, s_next), (_, s, _, _) in zip(rec.experiences, rec.experiences[1:],
+                                               strict=False):
+        assert s == s_next  # a single trajectory, even across evaluations
+    for _, s, a, s_next in rec.experiences:
+        for p in (s, a, s_next):
+            assert 0.0 <= p <= 100.0 and p == round(p)
+
+
+def test_eval_every_makes_history_at_the_right_indices() -> None:
+    rec = CountingRecorder()
+    cfg = SellerProtocolConfig(experiences=250, sampling="uniform", eval_steps=10)
+    out = run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(3), rec,
+                     eval_every=100)
+    assert [h["index"] for h in out.history] == [100, 200, 250]
+    assert [i for i, _ in rec.evaluations] == [100, 200, 250]
+    assert out.eval == {k: out.history[-1][k] for k in ("profit", "fraction_of_best",
+                                                        "best_profit")}
+    for h in out.history:
+        assert h["fraction_of_best"] <= 1.0
+
+
+def test_runs_with_moving_prototypes() -> None:
+    approx = MovingPrototypes(domain(), MovingConfig(capacity=64), alpha=0.5, gamma=0.7)
+    cfg = SellerProtocolConfig(experiences=300, sampling="uniform", eval_steps=20)
+    out = run_seller(approx, SellerEnv(), cfg, np.random.default_rng(4))
+    assert np.isfinite(out.eval["profit"]) and out.eval["fraction_of_best"] <= 1.0
+    assert approx.tuples <= 64 + 1
+
+
+def test_bad_sampling_is_rejected() -> None:
+    with pytest.raises(ValueError, match="sampling"):
+        SellerProtocolConfig(sampling="random")  # type: ignore[arg-type]
