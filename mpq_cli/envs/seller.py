@@ -81,14 +81,15 @@ class SellerEnv(gym.Env):
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if options and "price" in options:
-            self._price = self._snap(float(options["price"]))
+            self._price = self.snap(float(options["price"]))
         elif self.start_price is None:
             self._price = float(self.np_random.choice(self.prices))
         else:
-            self._price = self._snap(self.start_price)
+            self._price = self.snap(self.start_price)
         return np.array([self._price]), {"competitor_price": self._price}
 
-    def _snap(self, price: float) -> float:
+    def snap(self, price: float) -> float:
+        """The grid price nearest ``price``."""
         return float(self.prices[int(np.argmin(np.abs(self.prices - price)))])
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

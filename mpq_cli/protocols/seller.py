@@ -52,12 +52,19 @@ def _greedy_index(approx: Approximator, price: float) -> int:
 def evaluate_seller(approx: Approximator, env: SellerEnv,
                     cfg: SellerProtocolConfig) -> dict[str, Any]:
     """The greedy policy's total profit over ``eval_steps`` from ``eval_start``, and that as
-    a fraction of the best achievable (finite-horizon DP on the known model)."""
-    obs, _ = env.reset(options={"price": cfg.eval_start})
+    a fraction of the best achievable (finite-horizon DP on the known model).
+
+    The profit is the expected one (random buyers at their expectation), computed on the
+    market model, so judging a policy is deterministic and leaves the environment, and its
+    random stream, untouched."""
+    m = env.market
+    s = env.snap(cfg.eval_start)
     profit = 0.0
     for _ in range(cfg.eval_steps):
-        obs, r, _, _, _ = env.step(_greedy_index(approx, float(obs[0])))
-        profit += float(r)
+        own = float(env.prices[_greedy_index(approx, s)])
+        reply = float(m.myopic_price(own))
+        profit += float(m.profit(own, s) + m.profit(own, reply))
+        s = reply
     best = best_profit(env.market, cfg.eval_start, cfg.eval_steps)
     fraction = profit / best if best != 0 else float("nan")
     return {"profit": profit, "fraction_of_best": fraction, "best_profit": best}
@@ -109,8 +116,6 @@ def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
         done = i + 1
         if eval_every > 0 and done % eval_every == 0 and done < cfg.experiences:
             evaluate(done)
-            if cfg.sampling == "online":  # the evaluation moved the market: put it back
-                env.reset(options={"price": online_state})
 
     final = evaluate(cfg.experiences)
     return Outcome(experiences=cfg.experiences, eval=final, history=history)

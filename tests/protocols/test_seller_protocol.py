@@ -109,3 +109,18 @@ def test_runs_with_moving_prototypes() -> None:
 def test_bad_sampling_is_rejected() -> None:
     with pytest.raises(ValueError, match="sampling"):
         SellerProtocolConfig(sampling="random")  # type: ignore[arg-type]
+
+
+def test_evaluation_is_the_expected_profit_and_leaves_the_env_alone() -> None:
+    from mpq_cli.protocols.seller import evaluate_seller
+
+    q = QTable(domain(), alpha=1.0, gamma=0.7)
+    q.q[:] = optimal_q(SellerEnv().market, 0.7)  # the DP policy, by hand
+    env = SellerEnv(random_buyers="sampled")
+    env.reset(seed=5)
+    state = env.np_random.bit_generator.state
+    cfg = SellerProtocolConfig()
+    first = evaluate_seller(q, env, cfg)
+    assert env.np_random.bit_generator.state == state  # no buyers were sampled
+    assert evaluate_seller(q, env, cfg) == first
+    assert first["profit"] == 2_421_120  # DESIGN.md section 9, expected buyers
