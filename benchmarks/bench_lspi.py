@@ -14,9 +14,9 @@ of both together (target <= 5 s); then, as a reference in the same run, one plai
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
+from timing import best_of_with_result
 
 from mpq_cli.approx.lspi import LSPI, pendulum_basis
 
@@ -32,15 +32,6 @@ def pendulum_samples(n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]
     return s, a, r, s2, t
 
 
-def best(fn, repeats: int) -> tuple[float, object]:
-    out, times = None, []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=1_902_621)
@@ -53,21 +44,21 @@ def main() -> None:
     lspi = LSPI(pendulum_basis(), n_actions=3, gamma=0.95, epsilon=1e-2, max_iterations=20)
     w = rng.normal(size=lspi.n_actions * lspi.k)  # a non-trivial policy to evaluate
 
-    t_feat, prep = best(lambda: lspi._prepare(s, a, r, s2, t), args.repeats)
+    t_feat, prep = best_of_with_result(args.repeats, lambda: lspi._prepare(s, a, r, s2, t))
     phi, ai, rr, phi2, disc = prep
 
     def one_iteration() -> np.ndarray:
         na = np.argmax(lspi._q(phi2, w), axis=1)
         return lspi.lstdq_features(phi, ai, rr, phi2, disc, na)
 
-    t_iter, w_new = best(one_iteration, args.repeats)
+    t_iter, w_new = best_of_with_result(args.repeats, one_iteration)
     assert np.all(np.isfinite(w_new))
     total = t_feat + t_iter
 
     k, nA = lspi.k, lspi.n_actions
     X = np.zeros((n, nA * k))
     X[np.arange(n)[:, None], ai[:, None] * k + np.arange(k)] = phi
-    t_ref, _ = best(lambda: X.T @ X, args.repeats)
+    t_ref, _ = best_of_with_result(args.repeats, lambda: X.T @ X)
 
     print(f"LSPI one LSTDQ iteration, {n:,} pendulum samples, k = {k}, {nA} actions "
           f"(best of {args.repeats})")

@@ -118,31 +118,44 @@ class Domain:
     def resolutions(self) -> np.ndarray:
         return np.array([d.resolution for d in self.dims], dtype=np.float64)
 
+    def grid_index(self, points: np.ndarray | Point,
+                   first: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Grid indices of rows of coordinates for dimensions ``first, first + 1, ...``
+        (snapped to the nearest grid point, clipped into the box), and which rows were
+        clipped. A single row gives ``(k,)`` indices and a 0-d flag."""
+        x = np.asarray(points, dtype=np.float64)
+        rows = np.atleast_2d(x)
+        k = rows.shape[1]
+        if first < 0 or first + k > self.d:
+            raise ValueError(f"domain: dimensions {first}..{first + k - 1} are not among its "
+                             f"{self.d}")
+        q = np.rint((rows - self.lows()[first:first + k]) / self.resolutions()[first:first + k])
+        top = np.array(self.shape[first:first + k]) - 1
+        clipped = np.any((q < 0) | (q > top), axis=1)
+        idx = np.clip(q, 0, top).astype(np.int64)
+        return (idx[0], clipped[0]) if x.ndim == 1 else (idx, clipped)
+
     def index(self, point: Point) -> tuple[np.ndarray, bool]:
         """Grid indices of ``point`` (snapped, clipped into the box) and whether it was clipped."""
         x = np.asarray(point, dtype=np.float64)
         if x.shape != (self.d,):
             raise ValueError(f"domain: a point has {self.d} coordinates, got shape {x.shape}")
-        k = np.rint((x - self.lows()) / self.resolutions())
-        top = np.array(self.shape) - 1
-        clipped = bool(np.any(k < 0) or np.any(k > top))
-        return np.clip(k, 0, top).astype(np.int64), clipped
+        idx, clipped = self.grid_index(x)
+        return idx, bool(clipped)
 
     def state_index(self, state: Point) -> tuple[np.ndarray, bool]:
         """Grid indices of a state (snapped, clipped into the box) and whether it was clipped."""
         s = np.asarray(state, dtype=np.float64).reshape(-1)
         if s.shape != (self.n_state,):
             raise ValueError(f"domain: a state has {self.n_state} coordinates, got {s.shape[0]}")
-        k = np.rint((s - self.lows()[:self.n_state]) / self.resolutions()[:self.n_state])
-        top = np.array(self.shape[:self.n_state]) - 1
-        clipped = bool(np.any(k < 0) or np.any(k > top))
-        return np.clip(k, 0, top).astype(np.int64), clipped
+        idx, clipped = self.grid_index(s)
+        return idx, bool(clipped)
 
     def coords(self, index: Sequence[int]) -> tuple[float, ...]:
         """The coordinates of a grid index vector."""
         return tuple(dim.coord(int(k)) for dim, k in zip(self.dims, index, strict=True))
 
-    def action_index(self, action_grid_index: Sequence[int]) -> int:
+    def action_index(self, action_grid_index: Sequence[int] | np.ndarray) -> int:
         """Flat index of an action (C order: the first action dimension varies slowest)."""
         return int(np.ravel_multi_index(tuple(int(k) for k in action_grid_index),
                                         tuple(d.n for d in self.action)))

@@ -396,12 +396,9 @@ class BatchTreeLearner(Approximator):
     def _snap(self, x: np.ndarray, offset: int) -> np.ndarray:
         """Snap rows of coordinates (dims ``offset ..``) to the grid, clipping into the box."""
         n = x.shape[1]
-        low, res = self._low[offset:offset + n], self._res[offset:offset + n]
-        k = np.rint((x - low) / res)
-        top = self._top[offset:offset + n]
-        bad = np.any((k < 0) | (k > top), axis=1)
-        self.clips += int(bad.sum())
-        return low + np.clip(k, 0, top) * res
+        k, clipped = self.domain.grid_index(x, offset)
+        self.clips += int(clipped.sum())
+        return self._low[offset:offset + n] + k * self._res[offset:offset + n]
 
     def _vec(self, v: Point, n: int, what: str) -> np.ndarray:
         a = np.asarray(v, dtype=np.float64).reshape(-1)

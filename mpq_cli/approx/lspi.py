@@ -391,9 +391,6 @@ class LSPIApproximator(Approximator):
         self._samples: deque[tuple[np.ndarray, int, float, np.ndarray, bool]] = deque(
             maxlen=cfg.max_samples or None)
         self._ns = domain.n_state
-        self._alow = np.array([d.low for d in domain.action])
-        self._ares = np.array([d.resolution for d in domain.action])
-        self._atop = np.array([d.n for d in domain.action]) - 1
         self.clipped = 0
         """Actions given outside the action box (clipped into it)."""
 
@@ -406,13 +403,12 @@ class LSPIApproximator(Approximator):
     def action_index(self, action: Point) -> int:
         """Flat index of the action grid point nearest ``action`` (clipped into the box)."""
         a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape[0] != self._alow.shape[0]:
-            raise ValueError(f"an action has {self._alow.shape[0]} coordinates, "
+        if a.shape[0] != self.domain.n_action_dims:
+            raise ValueError(f"an action has {self.domain.n_action_dims} coordinates, "
                              f"got {a.shape[0]}")
-        k = np.rint((a - self._alow) / self._ares)
-        if np.any(k < 0) or np.any(k > self._atop):
-            self.clipped += 1
-        return self.domain.action_index(np.clip(k, 0, self._atop).astype(np.int64))
+        k, clipped = self.domain.grid_index(a, self.domain.n_state)
+        self.clipped += int(clipped)
+        return self.domain.action_index(k)
 
     def value(self, state: Point, action: Point) -> float:
         return self.lspi.value(self._state(state), self.action_index(action))

@@ -164,10 +164,8 @@ class PrototypeTree:
     def values(self, points: np.ndarray) -> np.ndarray:
         """Q at each row of ``points`` (``(n, d)`` real coordinates), snapped and clipped."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, self._d)
-        k = np.rint((pts - self._dlow) / self._dres)
-        clipped = np.any((k < 0) | (k > self._dtop), axis=1)
+        xs, clipped = self.domain.grid_index(pts)
         self._meta[K.M_CLIPS] += int(clipped.sum())
-        xs = np.clip(k, 0, self._dtop).astype(np.int64)
         out = np.empty(len(xs))
         K.values_of(self._ni, self._pv, self._meta, xs, out)
         return out
