@@ -152,7 +152,7 @@ def test_state_index_snaps_and_clips_the_state_part():
 
 def test_grid_index_on_rows_and_a_range_of_dimensions():
     dom = Domain(state=[Dim("s", 0, 2, 0.5)], action=[Dim("a0", -1, 1, 1), Dim("a1", 0, 4, 2)])
-    idx, clipped = dom.grid_index([[0.2, 3.0], [-1.0, 2.9]], first=1)  # the action dims
+    idx, clipped = dom.grid_index([[0.2, 6.0], [-1.0, 2.9]], first=1)  # the action dims
     assert idx.tolist() == [[1, 2], [0, 1]] and clipped.tolist() == [True, False]
     idx, clipped = dom.grid_index([1.3])
     assert idx.tolist() == [3] and not clipped
