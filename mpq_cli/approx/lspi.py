@@ -148,6 +148,23 @@ class TabularBasis(Basis):
         return {"kind": "tabular", "k": self.k}
 
 
+class GridTabularBasis(TabularBasis):
+    """One-hot on the grid index of a one-dimensional state grid ``low + k * resolution``."""
+
+    def __init__(self, low: float, resolution: float, n_states: int) -> None:
+        super().__init__(n_states)
+        self.low = float(low)
+        self.resolution = float(resolution)
+
+    def features(self, states: np.ndarray) -> np.ndarray:
+        s = self._states(states, 1)
+        return super().features(np.rint((s - self.low) / self.resolution))
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": "tabular", "k": self.k, "low": self.low,
+                "resolution": self.resolution}
+
+
 def rbf_grid_basis(centres: Sequence[Sequence[float]], sigma: float = 1.0) -> RBFBasis:
     """A constant plus RBFs centred on the grid ``centres[0] x centres[1] x ...`` (the first
     dimension varies slowest)."""
@@ -322,7 +339,8 @@ class LSPIConfig:
 
     basis: str = "pendulum"
     """Basis functions: "pendulum" (Lagoudakis and Parr's constant + 3x3 Gaussian RBFs, needs
-    a 2-D state), "rbf" (a constant + an RBF grid) or "polynomial"."""
+    a 2-D state), "rbf" (a constant + an RBF grid), "polynomial", or "tabular" (one-hot on
+    the grid index of a single state dimension: exact policy iteration on the samples)."""
     rbf_centres: list[list[float]] | None = None
     """"rbf": the centres along each state dimension; None spreads ``rbf_per_dim`` evenly
     over each state dimension's range."""
@@ -340,8 +358,8 @@ class LSPIConfig:
     """Most samples stored (the oldest are dropped beyond it); 0 keeps them all."""
 
     def __post_init__(self) -> None:
-        if self.basis not in ("pendulum", "rbf", "polynomial"):
-            raise ValueError(f"basis must be 'pendulum', 'rbf' or 'polynomial', "
+        if self.basis not in ("pendulum", "rbf", "polynomial", "tabular"):
+            raise ValueError(f"basis must be 'pendulum', 'rbf', 'polynomial' or 'tabular', "
                              f"got {self.basis!r}")
         _check_epsilon(self.epsilon)
         _check_iterations(self.max_iterations)
@@ -362,6 +380,11 @@ def make_basis(domain: Domain, cfg: LSPIConfig) -> Basis:
         if ds != 2:
             raise ValueError(f"basis 'pendulum' needs 2 state dimensions, the domain has {ds}")
         return pendulum_basis()
+    if cfg.basis == "tabular":
+        if ds != 1:
+            raise ValueError(f"basis 'tabular' needs 1 state dimension, the domain has {ds}")
+        d = domain.state[0]
+        return GridTabularBasis(d.low, d.resolution, d.n)
     if cfg.basis == "rbf":
         if cfg.rbf_centres is not None:
             if len(cfg.rbf_centres) != ds:

@@ -8,6 +8,7 @@ and the tree ruptures, merges and respects its prototype budget as chapter 3 des
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from mpq_cli.approx import _tree_kernels as K
 from mpq_cli.approx.base import Approximator, Update, check_unit
-from mpq_cli.approx.prototype_tree import InvariantError, PrototypeTree
+from mpq_cli.approx.prototype_tree import SCHEDULES, InvariantError, PrototypeTree
 from mpq_cli.domain import Domain, Point
 
 __all__ = ["InvariantError", "MovingConfig", "MovingPrototypes", "PrototypeTree"]
@@ -41,6 +42,22 @@ class MovingConfig:
     """Most merge attempts per update (0 disables merging), so an update never stalls."""
     initial_value: float = 0.0
     """Q everywhere before learning (the thesis uses 0)."""
+
+    def __post_init__(self) -> None:
+        # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree
+        for name in ("capacity", "merge_budget"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+        for name in ("breaking_threshold", "merging_threshold", "schedule_gain"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {sorted(SCHEDULES)}, "
+                             f"got {self.schedule!r}")
+        if not math.isfinite(self.initial_value):
+            raise ValueError(f"initial_value must be finite, got {self.initial_value!r}")
 
 
 class MovingPrototypes(Approximator):

@@ -268,3 +268,18 @@ def test_bad_actions_are_rejected():
     with pytest.raises(ValueError, match="actions"):
         lspi.fit(np.array([[0.0]]), np.array([2]), np.array([0.0]), np.array([[1.0]]),
                  np.array([False]))
+
+
+def test_tabular_basis_on_a_grid_state_is_one_hot_on_the_grid_index() -> None:
+    from mpq_cli.approx.lspi import LSPIApproximator, LSPIConfig
+    from mpq_cli.domain import Dim, Domain
+
+    dom = Domain([Dim("cell", 1, 20, 1)], [Dim("a", 0, 3, 1)])
+    approx = LSPIApproximator(dom, LSPIConfig(basis="tabular"), gamma=0.5)
+    phi = approx.basis.features(np.array([[1.0], [7.0], [20.0]]))
+    assert phi.shape == (3, 20)
+    assert np.argmax(phi, axis=1).tolist() == [0, 6, 19]
+    assert phi.sum() == 3.0
+    two_d = Domain([Dim("x", 0, 1, 1), Dim("y", 0, 1, 1)], [Dim("a", 0, 1, 1)])
+    with pytest.raises(ValueError, match="tabular"):
+        LSPIApproximator(two_d, LSPIConfig(basis="tabular"))
