@@ -1,0 +1,102 @@
+"""The learning agent's settings (``agent.*``): step size, discount, experience budget and
+how on-line protocols explore (uniform random actions, or epsilon-greedy with a schedule).
+
+Q-learning itself (Watkins 1989; thesis 2.2) lives in each approximator's ``learn``; the
+protocols decide where experiences come from and use an :class:`Explorer` wherever they
+follow the agent's own choices on-line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mpq_cli.approx.base import Approximator, check_unit
+from mpq_cli.domain import Point
+
+__all__ = ["AgentConfig", "ExplorationConfig", "Explorer"]
+
+EXPLORATION_KINDS = ("uniform", "epsilon_greedy")
+
+
+@dataclass
+class ExplorationConfig:
+    """How an on-line protocol picks actions (``agent.exploration.*``)."""
+
+    kind: str = "epsilon_greedy"
+    """"uniform": every action uniformly at random; "epsilon_greedy": a random action with
+    probability epsilon, else the greedy one (ties: lowest index)."""
+    epsilon: float = 0.1
+    """The exploration probability at the first experience."""
+    epsilon_end: float | None = None
+    """The probability after ``decay_experiences`` experiences (linear in between);
+    None keeps ``epsilon`` throughout."""
+    decay_experiences: int = 0
+    """Experiences over which epsilon moves linearly to ``epsilon_end`` (0: no schedule)."""
+
+    def __post_init__(self) -> None:
+        if self.kind not in EXPLORATION_KINDS:
+            raise ValueError(f"kind must be one of {', '.join(EXPLORATION_KINDS)}, "
+                             f"got {self.kind!r}")
+        check_unit("epsilon", self.epsilon, low_open=False)
+        if self.epsilon_end is not None:
+            check_unit("epsilon_end", self.epsilon_end, low_open=False)
+        if int(self.decay_experiences) != self.decay_experiences or self.decay_experiences < 0:
+            raise ValueError(f"decay_experiences must be an integer >= 0, "
+                             f"got {self.decay_experiences}")
+
+
+@dataclass
+class AgentConfig:
+    """The learner's settings shared by every protocol (``agent.*``)."""
+
+    alpha: float = 0.5
+    """Step size of the Q-learning update, in (0, 1] (unused by LSPI)."""
+    gamma: float = 0.7
+    """Discount rate, in [0, 1]."""
+    experiences: int | None = None
+    """Learning-experience budget; None uses the protocol's own (seller 10,800 experiences,
+    pendulum a 10,800 budget in rounds, worm 25,000 steps)."""
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    """Action choice in on-line protocols (worm, gridworld, gym, seller sampling=online)."""
+
+    def __post_init__(self) -> None:
+        check_unit("alpha", self.alpha, low_open=True)
+        check_unit("gamma", self.gamma, low_open=False)
+        if self.experiences is not None and (
+                int(self.experiences) != self.experiences or self.experiences < 0):
+            raise ValueError(f"experiences must be an integer >= 0 or null, "
+                             f"got {self.experiences}")
+        if isinstance(self.exploration, dict):  # built from plain data
+            self.exploration = ExplorationConfig(**self.exploration)
+
+
+class Explorer:
+    """Chooses actions for an on-line protocol under an :class:`ExplorationConfig`."""
+
+    def __init__(self, cfg: ExplorationConfig, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+
+    def epsilon(self, index: int) -> float:
+        """The exploration probability at experience ``index`` (0-based)."""
+        c = self.cfg
+        if c.kind == "uniform":
+            return 1.0
+        if c.epsilon_end is None or c.decay_experiences == 0:
+            return c.epsilon
+        f = min(1.0, index / c.decay_experiences)
+        return c.epsilon + f * (c.epsilon_end - c.epsilon)
+
+    def choose(self, approx: Approximator, state: Point, index: int) -> int:
+        """An action index for ``state`` at experience ``index``: random with probability
+        ``epsilon(index)``, else the approximator's greedy action."""
+        dom = approx.domain
+        eps = self.epsilon(index)
+        # the random draw happens even when eps is 0 or 1, so a schedule never shifts the stream
+        if self.rng.random() < eps:
+            return int(self.rng.integers(dom.n_actions))
+        coords, _ = approx.greedy(state)
+        k, _ = dom.grid_index(np.asarray(coords, dtype=np.float64), dom.n_state)
+        return int(dom.action_index(k))
