@@ -17,6 +17,11 @@ class Recorder(Protocol):
     def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
                    s_next: np.ndarray, terminal: bool, update: Update) -> None: ...
 
+    def evaluating(self, index: int) -> None:
+        """An evaluation after ``index`` experiences starts now (before ``approx.finish()``):
+        the runner's moment to flush its log ahead of a possibly long fit and evaluation."""
+        ...
+
     def evaluation(self, index: int, results: dict[str, Any]) -> None: ...
 
 
@@ -25,6 +30,9 @@ class NullRecorder:
 
     def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
                    s_next: np.ndarray, terminal: bool, update: Update) -> None:
+        pass
+
+    def evaluating(self, index: int) -> None:
         pass
 
     def evaluation(self, index: int, results: dict[str, Any]) -> None:
@@ -39,9 +47,14 @@ class Outcome:
     """Learning experiences used."""
     eval: dict[str, Any]
     """The final evaluation (seller: ``profit``; pendulum: ``balance_steps``,
-    ``solved_after``; worm: ``speed``), JSON-serialisable."""
+    ``solved_after``; worm: ``speed``, ``speed_minus_x``, ``speed_circle``; gridworld:
+    ``return``, ``steps``, ``reached_bridge``; gym: ``return``, ``returns``, ``steps``),
+    JSON-serialisable."""
     history: list[dict[str, Any]] = field(default_factory=list)
     """Every evaluation on the way, each with the experiences used so far (``index``)."""
+    trajectories: dict[str, list[list[float]]] = field(default_factory=dict)
+    """Paths of the final greedy policy, ``[[x, y], ...]`` per task (worm: the centre of mass
+    on the "x", "minus_x" and "circle" tasks); empty where a protocol records none."""
 
 
 def action_index(dim: Dim, coordinate: float) -> int:

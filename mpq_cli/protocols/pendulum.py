@@ -1,9 +1,10 @@
 """The pendulum protocol (thesis 4.2; DESIGN.md section 5b).
 
 Experiences come from random-action episodes that start near upright and end when the pole
-falls (reward -1). In round mode the learner is fitted (``finish``) and its greedy policy
-evaluated after every round of 108 experiences (thesis 4.2.4.1), stopping as soon as every
-evaluation episode balances for ``eval_cap`` steps or the budget is spent. In the LSPI mode
+falls (reward -1); ``actions="agent"`` lets the explorer choose the actions instead. In
+round mode the learner is fitted (``finish``) and its greedy policy evaluated after every
+round of 108 experiences (thesis 4.2.4.1), stopping as soon as every evaluation episode
+balances for ``eval_cap`` steps or the budget is spent. In the LSPI mode
 (``samples > 0``) exactly ``samples`` experiences are collected, fitted once and evaluated
 once. Every evaluation replays the same starts with the same noise seeds, so rounds compare.
 """
@@ -15,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs.pendulum import PendulumConfig, PendulumEnv
@@ -42,8 +44,13 @@ class PendulumProtocolConfig:
     eval_cap: int = 3000
     """Steps at which an evaluation episode stops; "balanced indefinitely" means every
     evaluation episode reaches it (3000 steps = 5 simulated minutes)."""
+    actions: str = "random"
+    """How learning actions are chosen: "random" uniformly at random from the protocol's
+    generator (the thesis, 4.2.4.1), "agent" by the explorer (``agent.exploration``)."""
 
     def __post_init__(self) -> None:
+        if self.actions not in ("random", "agent"):
+            raise ValueError(f"actions must be 'random' or 'agent', got {self.actions!r}")
         if self.round_size < 1 or self.budget < 1 or self.samples < 0:
             raise ValueError("need round_size >= 1, budget >= 1 and samples >= 0")
         if self.eval_episodes < 1 or self.eval_cap < 1 or self.start_range < 0:
@@ -93,11 +100,13 @@ def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: 
 
 
 def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolConfig,
-                 rng: np.random.Generator, recorder: Recorder | None = None) -> Outcome:
-    """Train ``approx`` on random-action pendulum episodes and judge its greedy policy
-    (module docstring). ``Outcome.eval``: ``balance_steps`` (mean steps of the last
-    evaluation), ``solved_after`` (experiences when every episode first reached the cap,
-    else None) and ``episodes_balanced``; ``history`` holds every evaluation."""
+                 rng: np.random.Generator, explorer: Explorer,
+                 recorder: Recorder | None = None) -> Outcome:
+    """Train ``approx`` on random-action pendulum episodes (or the explorer's actions, if
+    ``cfg.actions == "agent"``) and judge its greedy policy (module docstring).
+    ``Outcome.eval``: ``balance_steps`` (mean steps of the last evaluation),
+    ``solved_after`` (experiences when every episode first reached the cap, else None) and
+    ``episodes_balanced``; ``history`` holds every evaluation."""
     rec: Recorder = recorder if recorder is not None else NullRecorder()
     r = cfg.start_range
     env.reset(seed=int(rng.integers(2**31)))
@@ -114,10 +123,14 @@ def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolCo
     episode, i = 0, 0
     s, _ = env.reset(options={"state": rng.uniform(-r, r, size=2).tolist()})
     while i < limit:
-        a = int(rng.integers(3))
+        if cfg.actions == "agent":
+            a = explorer.choose(approx, list(s), i)
+        else:
+            a = int(rng.integers(3))
         s2, reward, terminated, _, _ = env.step(a)
-        update = approx.learn(list(s), [a], reward, list(s2), terminated)
-        rec.experience(i, episode, s, np.array([a]), reward, s2, terminated, update)
+        coord = approx.domain.action_point(a)  # the action index as the learner's coordinate
+        update = approx.learn(list(s), coord, reward, list(s2), terminated)
+        rec.experience(i, episode, s, np.array(coord), reward, s2, terminated, update)
         i += 1
         if terminated:
             episode += 1
@@ -125,6 +138,7 @@ def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolCo
         else:
             s = s2
         if (not lspi_mode and i % cfg.round_size == 0) or i == limit:
+            rec.evaluating(i)
             approx.finish()
             last = evaluate(approx, eval_env, eval_starts, eval_seeds, cfg.eval_cap)
             last["index"] = i

@@ -9,6 +9,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.envs.seller import SellerEnv, best_profit
 from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
@@ -22,13 +23,11 @@ class SellerProtocolConfig:
 
     experiences: int = 10_800
     """Learning experiences to feed the approximator (the thesis: 10,800)."""
-    sampling: Sampling = "uniform"
+    sampling: str = "uniform"  # Literal is not an OmegaConf type; checked below
     """How experiences are chosen: "uniform" draws (competitor price, own price) uniformly
     over the grid (Sridharan-Tesauro); "sweep" visits every grid pair in order (competitor
     price outer, own price inner), repeated until ``experiences`` are used; "online" follows
-    one epsilon-greedy trajectory from ``eval_start``."""
-    epsilon: float = 0.1
-    """Probability of a uniformly random price in "online" sampling."""
+    one trajectory from ``eval_start`` with prices chosen by the explorer."""
     eval_steps: int = 300
     """Steps of the greedy policy's evaluation against the myopic store."""
     eval_start: float = 100.0
@@ -40,8 +39,6 @@ class SellerProtocolConfig:
                 f"sampling must be 'uniform', 'sweep' or 'online', got {self.sampling!r}")
         if self.experiences < 0 or self.eval_steps < 1:
             raise ValueError("experiences must be >= 0 and eval_steps >= 1")
-        if not 0.0 <= self.epsilon <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
 
 
 def _greedy_index(approx: Approximator, price: float) -> int:
@@ -71,16 +68,22 @@ def evaluate_seller(approx: Approximator, env: SellerEnv,
 
 
 def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
-               rng: np.random.Generator, recorder: Recorder | None = None,
+               rng: np.random.Generator, explorer: Explorer, recorder: Recorder | None = None,
                eval_every: int = 0) -> Outcome:
     """Feed ``cfg.experiences`` experiences to ``approx`` and evaluate its greedy policy:
-    every ``eval_every`` experiences (if > 0) and at the end (``approx.finish()`` first)."""
+    every ``eval_every`` experiences (if > 0) and at the end (``approx.finish()`` first).
+
+    ``rng`` draws the "uniform" pairs; ``explorer`` chooses the prices of "online" sampling
+    (the other modes do not use it)."""
     rec: Recorder = recorder if recorder is not None else NullRecorder()
     prices = env.prices
     n = len(prices)
+    if eval_every < 0:
+        raise ValueError(f"eval_every must be >= 0, got {eval_every}")
     history: list[dict[str, Any]] = []
 
     def evaluate(index: int) -> dict[str, Any]:
+        rec.evaluating(index)
         approx.finish()
         results = evaluate_seller(approx, env, cfg)
         rec.evaluation(index, results)
@@ -95,10 +98,7 @@ def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
     for i in range(cfg.experiences):
         if cfg.sampling == "online":
             s = online_state
-            if rng.random() < cfg.epsilon:
-                a_idx = int(rng.integers(n))
-            else:
-                a_idx = _greedy_index(approx, s)
+            a_idx = explorer.choose(approx, [s], i)
         else:
             if cfg.sampling == "uniform":
                 s_idx, a_idx = int(rng.integers(n)), int(rng.integers(n))

@@ -1,16 +1,26 @@
-"""The worm protocol (DESIGN.md 5b): on-line epsilon-greedy Q-learning over heading bin x gait,
-with the greedy policy's speed measured on a separate worm every ``eval_every`` steps."""
+"""The worm protocol (thesis 4.3; DESIGN.md 5b): on-line Q-learning over heading bin x gait
+with the explorer choosing every gait, the greedy policy's speed measured on a separate worm
+every ``eval_every`` steps, and at the end the same greedy policy also judged on the thesis's
+other two tasks: swimming towards -x (an offset of 180 in the input signal, so the worm must
+turn round first) and swimming in a circle (the offset slowly increasing)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.envs.worm import N_ACTIONS, WormEnv
+from mpq_cli.envs.worm import WormConfig, WormEnv
 from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
+
+__all__ = ["VARIANTS", "WormProtocolConfig", "evaluate_worm", "run_worm", "task_config",
+           "trajectory"]
+
+VARIANTS = ("minus_x", "circle")
+"""The evaluation variants of the trained agent (thesis 4.3.2), besides the +x task."""
 
 
 @dataclass
@@ -19,22 +29,64 @@ class WormProtocolConfig:
 
     steps: int = 25_000
     """On-line learning steps (one experience each; the thesis: 25,000)."""
-    epsilon: float = 0.1
-    """Probability of a uniformly random gait at each learning step."""
     eval_every: int = 2_500
     """Learning steps between evaluations of the greedy policy (0: only at the end)."""
     eval_steps: int = 100
-    """Steps the greedy policy swims from each evaluation heading."""
+    """Steps the greedy policy swims from each evaluation heading (and on each recorded
+    trajectory)."""
     eval_headings: int = 5
     """Random start headings per evaluation (uniform in [-180, 180) about the target)."""
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    """Tasks the final greedy policy is also judged on, besides +x (thesis 4.3.2):
+    "minus_x" (the target turned by 180 degrees: the worm must turn round first) and
+    "circle" (the target turning by ``circle_rate`` degrees after every step)."""
+    circle_rate: float = 3.6
+    """Degrees the target direction turns (counter-clockwise) after each step of the circle
+    task. The thesis only says it "slowly increas[ed] the offset on the input signal" and
+    the worm "moved in a practically perfect circle". 3.6 = 360 / 100 closes one full circle
+    in the default 100 evaluation steps, moves the target across one 36-degree heading bin
+    every 10 steps, and is about a quarter of the fastest turn our worm makes with a fixed
+    gait (15-18 degrees per step), so a policy that keeps to the target can follow it; at
+    about 0.37 m per step the circle's radius is about 6 m, 1.5 worm lengths."""
+    trajectory_heading: float = 0.0
+    """World-frame heading (degrees, counter-clockwise from +x) the worm starts each recorded
+    trajectory with. 0 is the thesis's start for the -x task, "its head pointed in the
+    positive x direction" (figure 4.11), so -x begins with the turn round, +x swims straight
+    on and the circle starts on target."""
 
     def __post_init__(self) -> None:
-        if self.steps < 0 or self.eval_every < 0:
-            raise ValueError("steps and eval_every must be >= 0")
-        if self.eval_steps < 1 or self.eval_headings < 1:
-            raise ValueError("eval_steps and eval_headings must be >= 1")
-        if not 0.0 <= self.epsilon <= 1.0:
-            raise ValueError(f"epsilon must be in [0, 1], got {self.epsilon}")
+        if self.steps < 0:
+            raise ValueError(f"steps must be >= 0, got {self.steps}")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
+        if self.eval_steps < 1:
+            raise ValueError(f"eval_steps must be >= 1, got {self.eval_steps}")
+        if self.eval_headings < 1:
+            raise ValueError(f"eval_headings must be >= 1, got {self.eval_headings}")
+        self.variants = list(self.variants)  # a Hydra ListConfig becomes a plain list
+        unknown = [v for v in self.variants if v not in VARIANTS]
+        if unknown:
+            raise ValueError(f"variants must be among {', '.join(VARIANTS)}, got {unknown}")
+        if len(set(self.variants)) != len(self.variants):
+            raise ValueError(f"variants must not repeat, got {self.variants}")
+        if not np.isfinite(self.circle_rate) or self.circle_rate == 0:
+            raise ValueError(f"circle_rate must be a finite non-zero number of degrees, "
+                             f"got {self.circle_rate}")
+        if not np.isfinite(self.trajectory_heading):
+            raise ValueError(f"trajectory_heading must be finite, got {self.trajectory_heading}")
+
+
+def task_config(base: WormConfig, task: str, cfg: WormProtocolConfig) -> WormConfig:
+    """The worm config of a task relative to the training worm ``base``: "x" is ``base``
+    itself, "minus_x" turns its target by 180 degrees, "circle" turns the target by
+    ``cfg.circle_rate`` degrees after every step."""
+    if task == "x":
+        return base
+    if task == "minus_x":
+        return replace(base, offset=base.offset + 180.0, offset_rate=0.0)
+    if task == "circle":
+        return replace(base, offset_rate=cfg.circle_rate)
+    raise ValueError(f"unknown worm task {task!r}")
 
 
 def _greedy_gait(approx: Approximator, heading_bin: int) -> int:
@@ -43,11 +95,15 @@ def _greedy_gait(approx: Approximator, heading_bin: int) -> int:
 
 
 def evaluate_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
-                  rng: np.random.Generator) -> dict[str, Any]:
+                  rng: np.random.Generator,
+                  headings: np.ndarray | None = None) -> dict[str, Any]:
     """Mean reward per step of the greedy policy over ``eval_steps`` steps from each of
-    ``eval_headings`` random headings (``env`` should not be the learning worm)."""
+    ``eval_headings`` random headings about the target (``env`` should not be the learning
+    worm); ``headings`` (degrees relative to the target) replaces the random ones."""
+    if headings is None:
+        headings = rng.uniform(-180.0, 180.0, size=cfg.eval_headings)
     speeds: list[float] = []
-    for h in rng.uniform(-180.0, 180.0, size=cfg.eval_headings):
+    for h in headings:
         obs, _ = env.reset(options={"heading": env.config.offset + float(h)})
         total = 0.0
         for _ in range(cfg.eval_steps):
@@ -57,37 +113,66 @@ def evaluate_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
     return {"speed": float(np.mean(speeds)), "speeds": speeds}
 
 
+def trajectory(approx: Approximator, env: WormEnv, heading: float,
+               steps: int) -> list[list[float]]:
+    """The centre of mass ``[x, y]`` of the greedy policy's worm at the start (world-frame
+    ``heading``) and after each of ``steps`` steps: ``steps + 1`` points."""
+    obs, info = env.reset(options={"heading": float(heading)})
+    path = [[float(info["x"]), float(info["y"])]]
+    for _ in range(steps):
+        obs, _, _, _, info = env.step(_greedy_gait(approx, obs))
+        path.append([float(info["x"]), float(info["y"])])
+    return path
+
+
 def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
-             rng: np.random.Generator, recorder: Recorder | None = None) -> Outcome:
-    """On-line epsilon-greedy Q-learning on ``env`` for ``cfg.steps`` steps, evaluating on a
-    separate worm of the same config every ``eval_every`` steps and at the end."""
+             rng: np.random.Generator, explorer: Explorer,
+             recorder: Recorder | None = None) -> Outcome:
+    """On-line Q-learning on ``env`` for ``cfg.steps`` steps with ``explorer`` choosing every
+    gait, evaluating on a separate worm of the same config every ``eval_every`` steps and at
+    the end. The final evaluation also judges the greedy policy on ``cfg.variants``
+    (``speed_minus_x``, ``speed_circle``, each from the same relative start headings as
+    ``speed``) and records one trajectory per task from ``cfg.trajectory_heading``
+    (``Outcome.trajectories``: "x" and each variant)."""
     rec: Recorder = recorder if recorder is not None else NullRecorder()
     judge = WormEnv(config=env.config)
     history: list[dict[str, Any]] = []
+    trajectories: dict[str, list[list[float]]] = {}
 
-    def evaluate(index: int) -> dict[str, Any]:
+    def evaluate(index: int, final: bool) -> dict[str, Any]:
+        rec.evaluating(index)
         approx.finish()
-        results = evaluate_worm(approx, judge, cfg, rng)
+        headings = rng.uniform(-180.0, 180.0, size=cfg.eval_headings)
+        results = evaluate_worm(approx, judge, cfg, rng, headings)
+        if final:
+            for task in cfg.variants:
+                variant = WormEnv(config=task_config(env.config, task, cfg))
+                got = evaluate_worm(approx, variant, cfg, rng, headings)
+                results[f"speed_{task}"] = got["speed"]
+                results[f"speeds_{task}"] = got["speeds"]
+            for task in ("x", *cfg.variants):
+                trajectories[task] = trajectory(
+                    approx, WormEnv(config=task_config(env.config, task, cfg)),
+                    cfg.trajectory_heading, cfg.eval_steps)
         rec.evaluation(index, results)
         history.append({"index": index, **results})
         return results
 
     s, _ = env.reset(seed=int(rng.integers(2**31)))
+    gait_dim = approx.domain.action[0]
     for i in range(cfg.steps):
-        if rng.random() < cfg.epsilon:
-            a = int(rng.integers(N_ACTIONS))
-        else:
-            a = _greedy_gait(approx, s)
+        a = explorer.choose(approx, [float(s)], i)
         s_next, r, _, _, _ = env.step(a)
-        gait = approx.domain.action[0].coord(a)
+        gait = gait_dim.coord(a)
         update = approx.learn([float(s)], [gait], float(r), [float(s_next)], False)
         rec.experience(i, 0, np.array([float(s)]), np.array([gait]), float(r),
                        np.array([float(s_next)]), False, update)
         s = s_next
         done = i + 1
         if cfg.eval_every > 0 and done % cfg.eval_every == 0 and done < cfg.steps:
-            evaluate(done)
+            evaluate(done, final=False)
 
-    final = evaluate(cfg.steps)
-    return Outcome(experiences=cfg.steps, eval={"speed": final["speed"],
-                                                "speeds": final["speeds"]}, history=history)
+    final = evaluate(cfg.steps, final=True)
+    keys = ["speed", "speeds"] + [f"{k}_{t}" for t in cfg.variants for k in ("speed", "speeds")]
+    return Outcome(experiences=cfg.steps, eval={k: final[k] for k in keys}, history=history,
+                   trajectories=trajectories)

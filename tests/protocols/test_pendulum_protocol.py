@@ -6,7 +6,9 @@ import math
 from typing import Any
 
 import numpy as np
+import pytest
 
+from mpq_cli.agent import ExplorationConfig, Explorer
 from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.approx.lspi import LSPIApproximator, LSPIConfig
 from mpq_cli.approx.moving import MovingPrototypes
@@ -19,6 +21,10 @@ from mpq_cli.protocols.pendulum import (
 )
 
 SMALL = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, budget=540)
+
+
+def explorer(seed: int = 0, epsilon: float = 0.1, kind: str = "epsilon_greedy") -> Explorer:
+    return Explorer(ExplorationConfig(kind=kind, epsilon=epsilon), np.random.default_rng(seed))
 
 
 class Scripted(Approximator):
@@ -62,15 +68,22 @@ class Counting:
     def __init__(self) -> None:
         self.experiences = 0
         self.evaluations: list[int] = []
+        self.evaluating_calls: list[int] = []
         self.episodes: set[int] = set()
+        self.actions: list[float] = []
 
     def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
                    s_next: np.ndarray, terminal: bool, update: Update) -> None:
         assert index == self.experiences
         self.experiences += 1
         self.episodes.add(episode)
+        self.actions.append(float(a[0]))
+
+    def evaluating(self, index: int) -> None:
+        self.evaluating_calls.append(index)
 
     def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        assert self.evaluating_calls[-1:] == [index]  # announced before it ran
         self.evaluations.append(index)
 
 
@@ -85,7 +98,7 @@ def test_domain_ranges_are_whole_steps() -> None:
 def test_perfect_policy_is_solved_after_one_round() -> None:
     env = PendulumEnv(experiment="small", noise=0.0)
     approx = Scripted(pendulum_domain(env.config), "pd")
-    out = run_pendulum(approx, env, SMALL, np.random.default_rng(0))
+    out = run_pendulum(approx, env, SMALL, np.random.default_rng(0), explorer())
     assert out.eval["solved_after"] == SMALL.round_size
     assert out.experiences == SMALL.round_size
     assert out.eval["balance_steps"] == SMALL.eval_cap
@@ -98,7 +111,7 @@ def test_one_way_pusher_fails_and_spends_budget() -> None:
     env = PendulumEnv(experiment="small")
     approx = Scripted(pendulum_domain(env.config), "push")
     rec = Counting()
-    out = run_pendulum(approx, env, SMALL, np.random.default_rng(1), rec)
+    out = run_pendulum(approx, env, SMALL, np.random.default_rng(1), explorer(), rec)
     assert out.eval["solved_after"] is None
     assert out.experiences == SMALL.budget == approx.learned
     assert out.eval["balance_steps"] < 20
@@ -114,7 +127,7 @@ def test_lspi_mode_learns_all_samples_then_evaluates_once() -> None:
     approx = Scripted(pendulum_domain(env.config), "push")
     cfg = PendulumProtocolConfig(samples=500, eval_cap=200, eval_episodes=3)
     rec = Counting()
-    out = run_pendulum(approx, env, cfg, np.random.default_rng(2), rec)
+    out = run_pendulum(approx, env, cfg, np.random.default_rng(2), explorer(), rec)
     assert approx.learned == 500 and approx.finished == 1
     assert out.experiences == 500 and rec.experiences == 500
     assert len(out.history) == 1 and rec.evaluations == [500]
@@ -124,7 +137,7 @@ def test_lspi_approximator_runs_in_lspi_mode() -> None:
     env = PendulumEnv(experiment="small")
     approx = LSPIApproximator(pendulum_domain(env.config), LSPIConfig(basis="pendulum"))
     cfg = PendulumProtocolConfig(samples=500, eval_cap=200, eval_episodes=3)
-    out = run_pendulum(approx, env, cfg, np.random.default_rng(3))
+    out = run_pendulum(approx, env, cfg, np.random.default_rng(3), explorer())
     assert out.experiences == 500
     assert 1 <= out.eval["balance_steps"] <= 200
 
@@ -134,7 +147,7 @@ def test_same_seed_same_outcome() -> None:
         env = PendulumEnv(experiment="small")
         approx = MovingPrototypes(pendulum_domain(env.config))
         return run_pendulum(approx, env, PendulumProtocolConfig(
-            eval_cap=100, eval_episodes=3, budget=216), np.random.default_rng(seed))
+            eval_cap=100, eval_episodes=3, budget=216), np.random.default_rng(seed), explorer())
 
     a, b = run(7), run(7)
     assert a == b
@@ -145,8 +158,42 @@ def test_moving_prototypes_runs_rounds() -> None:
     approx = MovingPrototypes(pendulum_domain(env.config))
     rec = Counting()
     cfg = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, budget=216)
-    out = run_pendulum(approx, env, cfg, np.random.default_rng(4), rec)
+    out = run_pendulum(approx, env, cfg, np.random.default_rng(4), explorer(), rec)
     assert rec.experiences == out.experiences <= 216
     assert 1 <= len(out.history) <= 2
     assert math.isfinite(out.eval["balance_steps"]) and out.eval["balance_steps"] >= 1
     assert approx.tuples > 0
+
+
+def test_agent_actions_follow_the_explorer() -> None:
+    env = PendulumEnv(experiment="small")
+    approx = Scripted(pendulum_domain(env.config), "push")
+    cfg = PendulumProtocolConfig(samples=300, eval_cap=50, eval_episodes=1, actions="agent")
+    rec = Counting()
+    run_pendulum(approx, env, cfg, np.random.default_rng(5), explorer(5, 0.0), rec)
+    assert rec.actions == [2.0] * 300  # epsilon 0: always the greedy push
+    rec = Counting()
+    run_pendulum(approx, env, cfg, np.random.default_rng(5), explorer(5, kind="uniform"), rec)
+    assert min(rec.actions.count(a) for a in (0.0, 1.0, 2.0)) > 50  # every action, often
+
+
+def test_random_actions_ignore_the_explorer() -> None:
+    def run(explorer_seed: int) -> tuple[list[float], Any]:
+        env = PendulumEnv(experiment="small")
+        approx = Scripted(pendulum_domain(env.config), "push")
+        cfg = PendulumProtocolConfig(samples=300, eval_cap=50, eval_episodes=1)
+        rec = Counting()
+        ex = explorer(explorer_seed, 0.0)
+        state = ex.rng.bit_generator.state
+        out = run_pendulum(approx, env, cfg, np.random.default_rng(6), ex, rec)
+        assert ex.rng.bit_generator.state == state
+        return rec.actions, out
+
+    a, b = run(1), run(2)
+    assert a == b
+    assert set(a[0]) == {0.0, 1.0, 2.0}  # uniformly random, not the scripted push
+
+
+def test_bad_actions_mode_is_rejected() -> None:
+    with pytest.raises(ValueError, match="actions"):
+        PendulumProtocolConfig(actions="greedy")

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from mpq_cli.agent import ExplorationConfig, Explorer
 from mpq_cli.approx.base import Update
 from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
 from mpq_cli.approx.table import QTable
@@ -21,13 +22,22 @@ class CountingRecorder:
     def __init__(self) -> None:
         self.experiences: list[tuple[int, float, float, float]] = []
         self.evaluations: list[tuple[int, dict[str, Any]]] = []
+        self.evaluating_calls: list[int] = []
 
     def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
                    s_next: np.ndarray, terminal: bool, update: Update) -> None:
         self.experiences.append((index, float(s[0]), float(a[0]), float(s_next[0])))
 
+    def evaluating(self, index: int) -> None:
+        self.evaluating_calls.append(index)
+
     def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        assert self.evaluating_calls[-1:] == [index]  # announced before it ran
         self.evaluations.append((index, results))
+
+
+def explorer(seed: int = 0, epsilon: float = 0.1, kind: str = "epsilon_greedy") -> Explorer:
+    return Explorer(ExplorationConfig(kind=kind, epsilon=epsilon), np.random.default_rng(seed))
 
 
 def domain() -> Domain:
@@ -38,7 +48,7 @@ def test_four_sweeps_reach_the_dp_optimum_policy_profit() -> None:
     env = SellerEnv()
     q = QTable(domain(), alpha=1.0, gamma=0.7)
     cfg = SellerProtocolConfig(experiences=4 * N * N, sampling="sweep")
-    out = run_seller(q, env, cfg, np.random.default_rng(0))
+    out = run_seller(q, env, cfg, np.random.default_rng(0), explorer())
     reference = policy_profit(env.market, optimal_q(env.market, 0.7).argmax(1))
     assert out.experiences == 4 * N * N
     assert out.eval["profit"] == pytest.approx(reference, rel=1e-9)
@@ -49,7 +59,7 @@ def test_four_sweeps_reach_the_dp_optimum_policy_profit() -> None:
 def test_sweep_visits_pairs_in_order() -> None:
     rec = CountingRecorder()
     cfg = SellerProtocolConfig(experiences=N + 3, sampling="sweep", eval_steps=5)
-    run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(0), rec)
+    run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(0), explorer(), rec)
     pairs = [(s, a) for _, s, a, _ in rec.experiences]
     assert pairs[:3] == [(0.0, 0.0), (0.0, 1.0), (0.0, 2.0)]
     assert pairs[N] == (1.0, 0.0)
@@ -60,7 +70,7 @@ def test_uniform_uses_exactly_the_budget_and_records_each_experience() -> None:
     env = SellerEnv()
     rec = CountingRecorder()
     cfg = SellerProtocolConfig(experiences=500, sampling="uniform", eval_steps=20)
-    out = run_seller(QTable(domain()), env, cfg, np.random.default_rng(1), rec)
+    out = run_seller(QTable(domain()), env, cfg, np.random.default_rng(1), explorer(), rec)
     assert out.experiences == 500
     assert len(rec.experiences) == 500
     assert [i for i, *_ in rec.experiences] == list(range(500))
@@ -74,8 +84,9 @@ def test_uniform_uses_exactly_the_budget_and_records_each_experience() -> None:
 def test_online_follows_one_trajectory_within_the_grid() -> None:
     env = SellerEnv()
     rec = CountingRecorder()
-    cfg = SellerProtocolConfig(experiences=400, sampling="online", epsilon=0.3, eval_steps=10)
-    run_seller(QTable(domain()), env, cfg, np.random.default_rng(2), rec, eval_every=100)
+    cfg = SellerProtocolConfig(experiences=400, sampling="online", eval_steps=10)
+    run_seller(QTable(domain()), env, cfg, np.random.default_rng(2), explorer(2, 0.3), rec,
+               eval_every=100)
     assert rec.experiences[0][1] == 100.0  # starts at eval_start
     for (_, _, _, s_next), (_, s, _, _) in zip(rec.experiences, rec.experiences[1:],
                                                strict=False):
@@ -88,8 +99,8 @@ def test_online_follows_one_trajectory_within_the_grid() -> None:
 def test_eval_every_makes_history_at_the_right_indices() -> None:
     rec = CountingRecorder()
     cfg = SellerProtocolConfig(experiences=250, sampling="uniform", eval_steps=10)
-    out = run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(3), rec,
-                     eval_every=100)
+    out = run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(3), explorer(),
+                     rec, eval_every=100)
     assert [h["index"] for h in out.history] == [100, 200, 250]
     assert [i for i, _ in rec.evaluations] == [100, 200, 250]
     assert out.eval == {k: out.history[-1][k] for k in ("profit", "fraction_of_best",
@@ -101,7 +112,7 @@ def test_eval_every_makes_history_at_the_right_indices() -> None:
 def test_runs_with_moving_prototypes() -> None:
     approx = MovingPrototypes(domain(), MovingConfig(capacity=64), alpha=0.5, gamma=0.7)
     cfg = SellerProtocolConfig(experiences=300, sampling="uniform", eval_steps=20)
-    out = run_seller(approx, SellerEnv(), cfg, np.random.default_rng(4))
+    out = run_seller(approx, SellerEnv(), cfg, np.random.default_rng(4), explorer())
     assert np.isfinite(out.eval["profit"]) and out.eval["fraction_of_best"] <= 1.0
     assert approx.tuples <= 64 + 1
 
@@ -124,3 +135,46 @@ def test_evaluation_is_the_expected_profit_and_leaves_the_env_alone() -> None:
     assert env.np_random.bit_generator.state == state  # no buyers were sampled
     assert evaluate_seller(q, env, cfg) == first
     assert first["profit"] == 2_421_120  # DESIGN.md section 9, expected buyers
+
+
+class Frozen(QTable):
+    """A table that never learns: its greedy policy stays the one it was given."""
+
+    def learn(self, state: Any, action: Any, reward: float, next_state: Any,
+              terminal: bool) -> Update:
+        return Update(0.0, False)
+
+
+def test_online_with_epsilon_zero_follows_the_greedy_policy() -> None:
+    env = SellerEnv()
+    q = Frozen(domain())
+    q.q[:] = optimal_q(env.market, 0.7)
+    greedy = q.q.argmax(axis=1)
+    rec = CountingRecorder()
+    cfg = SellerProtocolConfig(experiences=200, sampling="online", eval_steps=5)
+    run_seller(q, env, cfg, np.random.default_rng(5), explorer(5, 0.0), rec)
+    assert [a for _, _, a, _ in rec.experiences] == [float(greedy[int(s)])
+                                                      for _, s, _, _ in rec.experiences]
+
+
+def test_online_uniform_exploration_spreads_prices() -> None:
+    q = Frozen(domain())
+    q.q[:] = optimal_q(SellerEnv().market, 0.7)
+    rec = CountingRecorder()
+    cfg = SellerProtocolConfig(experiences=400, sampling="online", eval_steps=5)
+    run_seller(q, SellerEnv(), cfg, np.random.default_rng(6), explorer(6, kind="uniform"), rec)
+    assert len({a for _, _, a, _ in rec.experiences}) > 80  # of 101; greedy would use few
+
+
+def test_offline_sampling_leaves_the_explorer_alone() -> None:
+    ex = explorer(7)
+    state = ex.rng.bit_generator.state
+    for sampling in ("uniform", "sweep"):
+        cfg = SellerProtocolConfig(experiences=50, sampling=sampling, eval_steps=5)
+        run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(7), ex)
+    assert ex.rng.bit_generator.state == state
+
+
+def test_epsilon_is_no_longer_a_protocol_field() -> None:
+    with pytest.raises(TypeError):
+        SellerProtocolConfig(epsilon=0.1)  # type: ignore[call-arg]

@@ -1,0 +1,111 @@
+"""The bridge grid-world protocol (thesis 2.2, figures 2.1-2.8): on-line Q-learning episodes
+from A (cell 12) with the explorer choosing every move, each ending at the bridge, in the
+water or after ``max_episode_steps``; the greedy policy is judged by driving it once from A
+(the world is deterministic, so once is enough)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from mpq_cli.agent import Explorer
+from mpq_cli.approx.base import Approximator
+from mpq_cli.domain import Dim, Domain
+from mpq_cli.envs.gridworld import BRIDGE, COLUMNS, ROWS, GridWorldEnv
+from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder
+
+__all__ = ["GridWorldProtocolConfig", "evaluate_gridworld", "gridworld_domain",
+           "run_gridworld"]
+
+
+@dataclass
+class GridWorldProtocolConfig:
+    """Settings of the grid-world protocol (``protocol.*`` for ``env=gridworld``)."""
+
+    experiences: int = 2000
+    """On-line learning experiences (moves), over as many episodes as they make."""
+    eval_every: int = 0
+    """Experiences between evaluations of the greedy policy (0: only at the end)."""
+    max_episode_steps: int = 100
+    """Moves after which a learning episode is cut (not terminal: the last move learns a
+    bootstrapped target) and the agent starts again from A; the same cap stops the
+    evaluation, whose greedy policy may walk in circles."""
+
+    def __post_init__(self) -> None:
+        if self.experiences < 0:
+            raise ValueError(f"experiences must be >= 0, got {self.experiences}")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
+        if self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+
+
+def gridworld_domain() -> Domain:
+    """The table-sized domain of the grid world: the cell number 1..20 and the move 0..3
+    (N, S, W, E), both on unit grids."""
+    return Domain([Dim("cell", 1, COLUMNS * ROWS, 1)], [Dim("move", 0, 3, 1)])
+
+
+def _greedy_move(approx: Approximator, cell: int) -> int:
+    coords, _ = approx.greedy([float(cell)])
+    return int(round(coords[0]))
+
+
+def evaluate_gridworld(approx: Approximator, cap: int) -> dict[str, Any]:
+    """Drive the greedy policy from A for at most ``cap`` moves on a fresh grid world:
+    ``return`` (total reward), ``steps`` (moves made) and ``reached_bridge``."""
+    env = GridWorldEnv()
+    cell, _ = env.reset()
+    total, steps, terminated = 0.0, 0, False
+    while steps < cap and not terminated:
+        cell, r, terminated, _, _ = env.step(_greedy_move(approx, cell))
+        total += float(r)
+        steps += 1
+    return {"return": total, "steps": steps,
+            "reached_bridge": bool(terminated and cell == BRIDGE)}
+
+
+def run_gridworld(approx: Approximator, env: gym.Env, cfg: GridWorldProtocolConfig,
+                  rng: np.random.Generator, explorer: Explorer,
+                  recorder: Recorder | None = None) -> Outcome:
+    """On-line Q-learning on ``env`` (a ``GridWorldEnv``, possibly wrapped) for
+    ``cfg.experiences`` moves, evaluating the greedy policy every ``eval_every`` experiences
+    and at the end. ``approx.domain`` must have the cell number as its state and the move
+    index as its action (``gridworld_domain()``). The world is deterministic; ``rng`` only
+    seeds it, ``explorer`` makes every choice."""
+    rec: Recorder = recorder if recorder is not None else NullRecorder()
+    history: list[dict[str, Any]] = []
+
+    def evaluate(index: int) -> dict[str, Any]:
+        rec.evaluating(index)
+        approx.finish()
+        results = evaluate_gridworld(approx, cfg.max_episode_steps)
+        rec.evaluation(index, results)
+        history.append({"index": index, **results})
+        return results
+
+    s, _ = env.reset(seed=int(rng.integers(2**31)))
+    episode, length = 0, 0
+    for i in range(cfg.experiences):
+        a = explorer.choose(approx, [float(s)], i)
+        move = approx.domain.action_point(a)
+        s_next, r, terminated, truncated, _ = env.step(int(round(move[0])))
+        update = approx.learn([float(s)], move, float(r), [float(s_next)], bool(terminated))
+        rec.experience(i, episode, np.array([float(s)]), np.array(move), float(r),
+                       np.array([float(s_next)]), bool(terminated), update)
+        length += 1
+        if terminated or truncated or length >= cfg.max_episode_steps:
+            episode += 1
+            length = 0
+            s, _ = env.reset()
+        else:
+            s = s_next
+        done = i + 1
+        if cfg.eval_every > 0 and done % cfg.eval_every == 0 and done < cfg.experiences:
+            evaluate(done)
+
+    final = evaluate(cfg.experiences)
+    return Outcome(experiences=cfg.experiences, eval=final, history=history)

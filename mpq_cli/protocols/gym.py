@@ -1,0 +1,145 @@
+"""A generic on-line protocol for any gymnasium environment with a 1-D Box observation and a
+Discrete action space (``env=gym``; domain from ``mpq_cli.envs.gym_adapter.gym_domain``):
+Q-learning episodes with the explorer choosing every action, and the greedy policy judged
+every ``eval_every`` experiences on a separate instance of the environment, always on the
+same episode seeds so evaluations compare."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium
+import numpy as np
+
+from mpq_cli.agent import Explorer
+from mpq_cli.approx.base import Approximator
+from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder
+
+__all__ = ["GymProtocolConfig", "evaluate_gym", "make_eval_env", "run_gym"]
+
+
+@dataclass
+class GymProtocolConfig:
+    """Settings of the gymnasium protocol (``protocol.*`` for ``env=gym``)."""
+
+    experiences: int = 20_000
+    """On-line learning experiences (environment steps), over as many episodes as they make."""
+    eval_every: int = 5_000
+    """Experiences between evaluations of the greedy policy (0: only at the end)."""
+    eval_episodes: int = 5
+    """Greedy-policy episodes per evaluation, on seeds drawn once per run."""
+    max_episode_steps: int | None = None
+    """Steps after which an episode (learning or evaluation) is cut, as a truncation (the
+    last experience is not terminal); None leaves it to the environment's own TimeLimit,
+    which must then exist."""
+
+    def __post_init__(self) -> None:
+        if self.experiences < 0:
+            raise ValueError(f"experiences must be >= 0, got {self.experiences}")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
+        if self.eval_episodes < 1:
+            raise ValueError(f"eval_episodes must be >= 1, got {self.eval_episodes}")
+        if self.max_episode_steps is not None and self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be >= 1 or null, "
+                             f"got {self.max_episode_steps}")
+
+
+def make_eval_env(env: gymnasium.Env) -> gymnasium.Env:
+    """A separate instance of ``env``, made again from its spec (same id, keyword arguments
+    and TimeLimit), so evaluating never disturbs the learning episode or its random stream."""
+    spec = env.spec
+    if spec is None:
+        raise ValueError("env: cannot make an evaluation copy of an environment without a "
+                         "spec (not made by gymnasium.make); pass eval_env")
+    return gymnasium.make(spec)
+
+
+def _time_limit(env: gymnasium.Env) -> int | None:
+    return env.spec.max_episode_steps if env.spec is not None else None
+
+
+def _state(obs: Any) -> list[float]:
+    return [float(x) for x in np.asarray(obs, dtype=np.float64).reshape(-1)]
+
+
+def _greedy_action(approx: Approximator, state: list[float]) -> int:
+    coords, _ = approx.greedy(state)
+    return int(round(coords[0]))
+
+
+def evaluate_gym(approx: Approximator, env: gymnasium.Env, seeds: list[int],
+                 cap: int | None) -> dict[str, Any]:
+    """One greedy episode per seed: ``return`` (mean total reward), ``returns`` (each) and
+    ``steps`` (mean length). Episodes end when terminated, truncated or after ``cap`` steps."""
+    returns: list[float] = []
+    lengths: list[int] = []
+    for seed in seeds:
+        obs, _ = env.reset(seed=seed)
+        total, n = 0.0, 0
+        while cap is None or n < cap:
+            obs, r, terminated, truncated, _ = env.step(_greedy_action(approx, _state(obs)))
+            total += float(r)
+            n += 1
+            if terminated or truncated:
+                break
+        returns.append(total)
+        lengths.append(n)
+    return {"return": float(np.mean(returns)), "returns": returns,
+            "steps": float(np.mean(lengths))}
+
+
+def run_gym(approx: Approximator, env: gymnasium.Env, cfg: GymProtocolConfig,
+            rng: np.random.Generator, explorer: Explorer, recorder: Recorder | None = None,
+            eval_env: gymnasium.Env | None = None) -> Outcome:
+    """On-line Q-learning on ``env`` for ``cfg.experiences`` steps with ``explorer`` choosing
+    every action, evaluating the greedy policy every ``eval_every`` experiences and at the end
+    on ``eval_env`` (default: ``make_eval_env(env)``). ``approx.domain`` must be
+    ``gym_domain(env, ...)``: its action coordinate is the environment's action. Learning
+    sees ``terminated`` as terminal, never a truncation. ``rng`` seeds the learning
+    environment and draws the evaluation seeds, once."""
+    rec: Recorder = recorder if recorder is not None else NullRecorder()
+    judge = eval_env if eval_env is not None else make_eval_env(env)
+    if cfg.max_episode_steps is None and (_time_limit(env) is None or
+                                          _time_limit(judge) is None):
+        # without any limit an evaluation episode of a policy that never terminates never ends
+        raise ValueError("max_episode_steps: the environment has no TimeLimit of its own; "
+                         "give protocol.max_episode_steps")
+    seeds = [int(x) for x in rng.integers(2**31, size=cfg.eval_episodes)]
+    history: list[dict[str, Any]] = []
+
+    def evaluate(index: int) -> dict[str, Any]:
+        rec.evaluating(index)
+        approx.finish()
+        results = evaluate_gym(approx, judge, seeds, cfg.max_episode_steps)
+        rec.evaluation(index, results)
+        history.append({"index": index, **results})
+        return results
+
+    obs, _ = env.reset(seed=int(rng.integers(2**31)))
+    s = _state(obs)
+    episode, length = 0, 0
+    for i in range(cfg.experiences):
+        a = explorer.choose(approx, s, i)
+        action = approx.domain.action_point(a)
+        obs, r, terminated, truncated, _ = env.step(int(round(action[0])))
+        s_next = _state(obs)
+        update = approx.learn(s, action, float(r), s_next, bool(terminated))
+        rec.experience(i, episode, np.array(s), np.array(action), float(r), np.array(s_next),
+                       bool(terminated), update)
+        length += 1
+        cut = cfg.max_episode_steps is not None and length >= cfg.max_episode_steps
+        if terminated or truncated or cut:
+            episode += 1
+            length = 0
+            obs, _ = env.reset()  # continues the seeded stream
+            s = _state(obs)
+        else:
+            s = s_next
+        done = i + 1
+        if cfg.eval_every > 0 and done % cfg.eval_every == 0 and done < cfg.experiences:
+            evaluate(done)
+
+    final = evaluate(cfg.experiences)
+    return Outcome(experiences=cfg.experiences, eval=final, history=history)
