@@ -122,6 +122,15 @@ def jsonable(obj: Any) -> Any:
     return str(obj)
 
 
+def _vec(v: Any) -> str:
+    """A vector as a JSON array of floats."""
+    if type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1:
+        values = v.tolist()  # the common case, without a copy
+    else:
+        values = np.asarray(v, dtype=np.float64).ravel().tolist()
+    return "[" + ",".join(map(repr, values)) + "]"
+
+
 def _to_container(cfg: Any) -> Any:
     """An OmegaConf config as plain dicts/lists (resolved); anything else unchanged."""
     if type(cfg).__name__ in ("DictConfig", "ListConfig"):
@@ -238,9 +247,12 @@ class RunLog:
         return self._wall0 + (time.monotonic_ns() - self._mono0)
 
     def _write(self, topic: str, index: int, message: Mapping[str, Any]) -> None:
+        data = json.dumps(jsonable(message), separators=(",", ":"), allow_nan=False).encode()
+        self._write_bytes(topic, index, data)
+
+    def _write_bytes(self, topic: str, index: int, data: bytes) -> None:
         if self._fh is None:
             raise ValueError(f"{self.path}: the log is closed")
-        data = json.dumps(jsonable(message), separators=(",", ":"), allow_nan=False).encode()
         t = self._log_time(index)
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
@@ -279,13 +291,23 @@ class RunLog:
         """
         if self.every == 0 or int(index) % self.every != 0:
             return False
-        self._write(TOPIC_EXPERIENCE, index, {
-            "index": int(index), "episode": int(episode),
-            "s": list(np.atleast_1d(np.asarray(s, dtype=float))),
-            "a": list(np.atleast_1d(np.asarray(a, dtype=float))),
-            "r": float(r),
-            "s_next": list(np.atleast_1d(np.asarray(s_next, dtype=float))),
-            "terminal": bool(terminal), "delta": float(delta), "applied": bool(applied)})
+        # the hot path: one message per experience, formatted directly (repr of a float is
+        # its shortest round-trip form; "n" only appears in nan and inf, which JSON lacks)
+        nums = (_vec(s), _vec(a), repr(float(r)), _vec(s_next), repr(float(delta)))
+        if any("n" in x for x in nums):
+            self._write(TOPIC_EXPERIENCE, index, {
+                "index": int(index), "episode": int(episode),
+                "s": list(np.atleast_1d(np.asarray(s, dtype=float))),
+                "a": list(np.atleast_1d(np.asarray(a, dtype=float))), "r": float(r),
+                "s_next": list(np.atleast_1d(np.asarray(s_next, dtype=float))),
+                "terminal": bool(terminal), "delta": float(delta), "applied": bool(applied)})
+            return True
+        t = "true" if terminal else "false"
+        ap = "true" if applied else "false"
+        self._write_bytes(TOPIC_EXPERIENCE, index, (
+            f'{{"index":{index:d},"episode":{episode:d},"s":{nums[0]},"a":{nums[1]},'
+            f'"r":{nums[2]},"s_next":{nums[3]},"terminal":{t},"delta":{nums[4]},'
+            f'"applied":{ap}}}').encode())
         return True
 
     def _indexed(self, topic: str, index: int, data: Mapping[str, Any]) -> None:
