@@ -22,6 +22,7 @@ def _inspect(args: argparse.Namespace) -> int:
     return inspect_main([args.file] + (["--json"] if args.json else []))
 
 
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mpq",
@@ -29,6 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"mpq {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.add_parser(
+        "run", help="run an experiment (a Hydra app: mpq run env=pendulum approx=moving; "
+        "mpq run --help for its options)", add_help=False)
     demo = sub.add_parser(
         "demo", help="replay the thesis's figure 3.9-3.13 walk-through on a live tree")
     demo.set_defaults(func=_demo)
@@ -41,8 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list and args_list[0] == "run":
+        # everything after "run" belongs to Hydra (overrides, -m, --cfg, --help, ...)
+        from mpq_cli.app import main as run_main
+
+        return run_main(args_list[1:])
     parser = build_parser()
-    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    args = parser.parse_args(args_list)
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2

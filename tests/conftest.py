@@ -19,3 +19,23 @@ _COMMON = dict(
 settings.register_profile("default", max_examples=100, **_COMMON)
 settings.register_profile("thorough", max_examples=1000, **_COMMON)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+
+# ------------------------------------------------------------------------ composing run configs
+from collections.abc import Callable, Iterator  # noqa: E402
+
+import pytest  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+
+@pytest.fixture
+def compose_run() -> Iterator[Callable[..., DictConfig]]:
+    """``compose_run("env=seller", ...)``: the config ``mpq run env=seller ...`` would run."""
+    from hydra import compose, initialize_config_dir
+
+    from mpq_cli.app import CONF_DIR
+    from mpq_cli.config import register
+
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="test"):
+        yield lambda *overrides: compose("config", overrides=list(overrides))

@@ -1,0 +1,3 @@
+defaults:
+  - /schema/approx/batch@_here_
+  - _self_

@@ -1,0 +1,3 @@
+defaults:
+  - /schema/approx/lspi@_here_
+  - _self_

@@ -1,0 +1,3 @@
+defaults:
+  - /schema/approx/moving@_here_
+  - _self_

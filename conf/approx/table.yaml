@@ -1,0 +1,3 @@
+defaults:
+  - /schema/approx/table@_here_
+  - _self_

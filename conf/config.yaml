@@ -1,0 +1,37 @@
+# mpq run: the primary config. Groups: env, approx, protocol (follows env), agent (per env
+# defaults), logger, experiment (files in experiments/). Every group option starts from its
+# structured-config schema in mpq_cli/config.py, which documents and validates each field.
+defaults:
+  - /schema/config@_here_
+  - env: pendulum
+  - approx: moving
+  - protocol: ${env}
+  - agent: ${env}
+  - logger: default
+  - experiment: null
+  - override hydra/job_logging: mpq
+  - override hydra/launcher: joblib
+  - _self_
+
+seed: 0
+
+hydra:
+  job:
+    name: mpq
+    chdir: false
+  run:
+    dir: results/runs/${now:%Y-%m-%d_%H-%M-%S-%f}_${hydra:runtime.choices.env}_${hydra:runtime.choices.approx}_s${seed}
+  sweep:
+    dir: results/sweeps/${now:%Y-%m-%d_%H-%M-%S-%f}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  help:
+    app_name: mpq run
+    header: |
+      mpq run: on-line Q-learning experiments (Moving Prototypes and its baselines).
+      Examples:
+        mpq run env=pendulum approx=moving
+        mpq run -m env=seller approx=moving,table,batch seed=0,1,2,3,4
+        mpq run experiment=table4_1
+    footer: |
+      Every run writes config.yaml, run.mcap, summary.json and run.log to its own
+      directory under results/ (sweeps: results/sweeps/<time>/<job>). See the README.

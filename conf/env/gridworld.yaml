@@ -1,0 +1,3 @@
+defaults:
+  - /schema/env/gridworld@_here_
+  - _self_

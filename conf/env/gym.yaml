@@ -1,0 +1,4 @@
+defaults:
+  - /schema/env/gym@_here_
+  - _self_
+id: MountainCar-v0

@@ -1,0 +1,3 @@
+defaults:
+  - /schema/env/pendulum@_here_
+  - _self_

@@ -1,0 +1,3 @@
+defaults:
+  - /schema/env/seller@_here_
+  - _self_

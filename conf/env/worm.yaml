@@ -1,0 +1,3 @@
+defaults:
+  - /schema/env/worm@_here_
+  - _self_

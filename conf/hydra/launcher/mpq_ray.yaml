@@ -1,0 +1,11 @@
+# A Ray sweep: mpq run -m hydra/launcher=mpq_ray env=seller approx=moving,table seed=0,1,2
+# Needs the [cluster] extra (hydra-ray-launcher). address: null starts a local Ray; set it to
+# your cluster's head ("auto" when launched on a node of the cluster).
+defaults:
+  - ray
+
+ray:
+  init:
+    address: null
+  remote:
+    num_cpus: 1

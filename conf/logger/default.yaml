@@ -1,0 +1,3 @@
+defaults:
+  - /schema/logger/logger@_here_
+  - _self_

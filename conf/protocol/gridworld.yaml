@@ -1,0 +1,3 @@
+defaults:
+  - /schema/protocol/gridworld@_here_
+  - _self_

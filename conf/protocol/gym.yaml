@@ -1,0 +1,3 @@
+defaults:
+  - /schema/protocol/gym@_here_
+  - _self_

@@ -1,0 +1,3 @@
+defaults:
+  - /schema/protocol/pendulum@_here_
+  - _self_

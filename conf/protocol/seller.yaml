@@ -1,0 +1,3 @@
+defaults:
+  - /schema/protocol/seller@_here_
+  - _self_

@@ -1,0 +1,3 @@
+defaults:
+  - /schema/protocol/worm@_here_
+  - _self_

@@ -1,0 +1,172 @@
+"""``mpq run``: the ``@hydra.main`` application, reached from the ``mpq`` console script.
+
+Every Hydra flag works (overrides, ``-m``, ``--cfg job``, ``--help``, ``--info``, launchers,
+sweepers). Before Hydra starts, every job the command line describes (each combination of a
+sweep, including an experiment file's ``hydra.sweeper.params``) is composed, validated and
+built once, so a bad value stops the command with exit code 2 and one line naming the key,
+before any run directory exists.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import shutil
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig
+
+from mpq_cli.config import ConfigError, one_line, register
+
+CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
+"""The config tree: ``conf/`` of the checkout the package is installed from."""
+
+EXIT_CONFIG = 2
+EXIT_INTERRUPTED = 130
+
+# Hydra flags that print and exit without running anything: no pre-flight needed.
+_INFO_FLAGS = ("help", "hydra_help", "info", "shell_completion")
+
+
+def _fail(msg: str) -> None:
+    sys.stderr.write(f"mpq run: error: {msg}\n")
+    raise SystemExit(EXIT_CONFIG)
+
+
+# ------------------------------------------------------------------------------ pre-flight
+def _hydra_message(exc: BaseException) -> str:
+    """One line for a Hydra composition error: the key (or group) first, then what is wrong
+    and, for an unknown key or option, what is allowed."""
+    from hydra.errors import MissingConfigException
+
+    if isinstance(exc, MissingConfigException):
+        m = re.search(r"Could not find '([^']+)/([^'/]+)'", str(exc))
+        if m:
+            group, name = m.groups()
+            options = sorted(o for o in (exc.options or []) if not o.startswith("base_"))
+            where = (f"choose one of {', '.join(options)}" if options
+                     else f"no {group} options are installed")
+            return f"{group}: unknown option {name!r}; {where}"
+    cause = exc.__cause__
+    if cause is not None and "full_key:" in str(cause):
+        msg = one_line(cause)
+        obj = getattr(cause, "object_type", None)
+        if "not in" in msg and dataclasses.is_dataclass(obj):
+            allowed = ", ".join(f.name for f in dataclasses.fields(obj))
+            return f"{msg.split(':', 1)[0]}: unknown key; allowed here: {allowed}"
+        return msg
+    return one_line(exc)
+
+
+def _sweep_params(primary: DictConfig) -> list[str]:
+    """An experiment's ``hydra.sweeper.params`` as ``key=value`` overrides."""
+    try:
+        params = primary.hydra.sweeper.get("params") or {}
+    except Exception:  # noqa: BLE001 - a sweeper without params
+        return []
+    return [f"{k}={v}" for k, v in params.items()]
+
+
+def _jobs(overrides: list[str], multirun: bool, config_name: str) -> list[list[str]]:
+    """The override list of every job the command line describes."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.types import RunMode
+
+    parser = OverridesParser.create()
+    parsed = parser.parse_overrides(overrides)
+    if not multirun:
+        sweeps = [o.input_line for o in parsed if o.is_sweep_override()]
+        if sweeps:
+            raise ConfigError(f"{sweeps[0]}: a sweep needs -m (--multirun)")
+        return [overrides]
+    loader = GlobalHydra.instance().config_loader()
+    primary = loader.load_configuration(config_name, overrides, run_mode=RunMode.MULTIRUN)
+    combined = parser.parse_overrides(_sweep_params(primary) + overrides)
+    batches = BasicSweeper.split_arguments(combined, None)
+    return [list(job) for batch in batches for job in batch]
+
+
+def preflight(argv: Sequence[str]) -> int:
+    """Compose, validate and build every job ``argv`` describes; the number of jobs.
+    A problem exits with code 2 and one line on stderr."""
+    from hydra import compose, initialize_config_dir
+    from hydra._internal.utils import get_args_parser
+
+    from mpq_cli.config import validate
+    from mpq_cli.runner import build
+
+    args = get_args_parser().parse_args(list(argv))
+    if any(getattr(args, f, False) for f in _INFO_FLAGS):
+        return 0
+    conf = Path(args.config_dir).resolve() if args.config_dir else CONF_DIR
+    name = args.config_name or "config"
+    seen: set[tuple[str, ...]] = set()
+    try:
+        with initialize_config_dir(config_dir=str(conf), version_base="1.3", job_name="mpq"):
+            jobs = _jobs(list(args.overrides), bool(args.multirun), name)
+            for job in jobs:
+                cfg = compose(name, overrides=job)
+                key = tuple(sorted(o for o in job if not o.startswith("seed=")))
+                if key in seen:  # only the seed differs from a job already built
+                    validate(cfg)
+                    continue
+                seen.add(key)
+                build(validate(cfg))
+    except ConfigError as exc:
+        _fail(str(exc))
+    except Exception as exc:  # noqa: BLE001 - Hydra's composition errors, one line each
+        _fail(_hydra_message(exc))
+    return len(jobs)
+
+
+# ------------------------------------------------------------------------------ the app
+def _remove_if_empty(out: Path) -> None:
+    """Remove a run directory that holds nothing but Hydra's own files."""
+    if not out.is_dir():
+        return
+    if all(p.name in (".hydra", "run.log") or p.name.endswith(".log") for p in out.iterdir()):
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def task(cfg: DictConfig) -> dict[str, Any]:
+    """The body of one Hydra job: :func:`mpq_cli.runner.run` into Hydra's output directory."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    from mpq_cli.runner import RunDirError, run
+
+    hc = HydraConfig.get()
+    out = Path(hc.runtime.output_dir)
+    try:
+        summary = run(cfg, out)
+    except ConfigError as exc:
+        # reached only when pre-flight could not see the job (e.g. a custom sweeper)
+        _remove_if_empty(out)
+        _fail(str(exc))
+    except RunDirError as exc:
+        _fail(str(exc))
+    if summary["status"] == "interrupted" and hc.mode == RunMode.RUN:
+        raise SystemExit(EXIT_INTERRUPTED)
+    return summary
+
+
+def main(argv: Sequence[str]) -> int:
+    """``mpq run ARGS``: pre-flight, then hand ``ARGS`` to Hydra as its command line."""
+    import hydra
+
+    register()
+    preflight(argv)
+    app = hydra.main(config_path=str(CONF_DIR), config_name="config",
+                     version_base="1.3")(task)
+    saved = sys.argv
+    sys.argv = ["mpq run", *argv]
+    try:
+        app()
+    finally:
+        sys.argv = saved
+    return 0

@@ -1,0 +1,438 @@
+"""One ``mpq run``: build the environment, domain and approximator a config names, feed the
+protocol's experiences, log them to ``run.mcap`` and write ``summary.json``.
+
+:func:`run` is the plain function behind the ``@hydra.main`` entry point (``mpq_cli.app``);
+tests compose a config and call it with a directory of their own.
+
+A run directory holds ``config.yaml`` (the resolved config), ``run.mcap``, ``summary.json``
+and ``run.log``. ``summary.json`` is written with status ``"running"`` before the first
+experience and replaced (atomically) at the end with ``"complete"``, ``"interrupted"``
+(SIGINT or SIGTERM: the file is finished cleanly) or ``"failed: <why>"``; a run killed
+outright keeps ``"running"`` and an MCAP file without its summary section.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from mpq_cli import __version__
+from mpq_cli.agent import Explorer
+from mpq_cli.approx.base import Approximator, Update
+from mpq_cli.config import ConfigError, Settings, validate
+from mpq_cli.domain import Dim, Domain
+from mpq_cli.protocols.base import Outcome
+
+__all__ = ["Interrupted", "RunDirError", "build", "run"]
+
+log = logging.getLogger(__name__)
+
+SUMMARY = "summary.json"
+CONFIG = "config.yaml"
+MCAP = "run.mcap"
+LOG = "run.log"
+
+#: Where each protocol keeps its experience budget (``agent.experiences`` overrides it).
+BUDGET_FIELD = {"seller": "experiences", "pendulum": "budget", "worm": "steps",
+                "gridworld": "experiences", "gym": "experiences"}
+
+
+class Interrupted(Exception):
+    """Raised inside the protocol loop after SIGINT or SIGTERM."""
+
+
+class RunDirError(RuntimeError):
+    """The run directory already holds a run (runs are never overwritten)."""
+
+
+# ------------------------------------------------------------------------------ building
+@dataclass
+class Built:
+    """What a validated config builds."""
+
+    env: Any
+    domain: Domain
+    approx: Approximator
+    protocol: Any
+    """The protocol's config with the agent's budget applied."""
+    budget: int
+    """The most learning experiences the protocol will feed."""
+
+
+def _env_and_domain(s: Settings) -> tuple[Any, Domain]:
+    e = s.env
+    if s.env_name == "seller":
+        from mpq_cli.envs.seller import SellerEnv
+
+        env = SellerEnv(shoppers=e.shoppers, random_buyers_count=e.random_buyers_count,
+                        cost=e.cost, max_price=e.max_price, price_step=e.price_step,
+                        random_buyers=e.random_buyers)
+        p = env.prices
+        step = float(p[1] - p[0])
+        return env, Domain([Dim("competitor_price", float(p[0]), float(p[-1]), step)],
+                           [Dim("price", float(p[0]), float(p[-1]), step)])
+    if s.env_name == "pendulum":
+        from mpq_cli.envs.pendulum import PendulumEnv
+        from mpq_cli.protocols.pendulum import pendulum_domain
+
+        physics = e.physics()
+        return PendulumEnv(config=physics), pendulum_domain(physics, e.angle_bins,
+                                                            e.velocity_bins)
+    if s.env_name == "worm":
+        from mpq_cli.envs.worm import N_ACTIONS, N_BINS, WormConfig, WormEnv
+
+        wc = WormConfig(**{f.name: getattr(e, f.name) for f in fields(WormConfig)})
+        return WormEnv(config=wc), Domain([Dim("heading_bin", 0, N_BINS - 1, 1)],
+                                          [Dim("gait", 0, N_ACTIONS - 1, 1)])
+    if s.env_name == "gridworld":
+        from mpq_cli.envs.gridworld import COLUMNS, ROWS, GridWorldEnv
+
+        return GridWorldEnv(), Domain([Dim("cell", 1, COLUMNS * ROWS, 1)],
+                                      [Dim("move", 0, 3, 1)])
+    from mpq_cli.envs.gym_adapter import GymConfig, make_gym
+
+    return make_gym(GymConfig(id=e.id, bounds=e.bounds, bins=e.bins, kwargs=dict(e.kwargs)))
+
+
+def _approx(s: Settings, domain: Domain) -> Approximator:
+    a, alpha, gamma = s.approx, s.agent.alpha, s.agent.gamma
+    if s.approx_name == "moving":
+        from mpq_cli.approx.moving import MovingPrototypes
+
+        return MovingPrototypes(domain, a, alpha=alpha, gamma=gamma)
+    if s.approx_name == "table":
+        from mpq_cli.approx.table import QTable
+
+        return QTable(domain, a, alpha=alpha, gamma=gamma)
+    if s.approx_name == "batch":
+        from mpq_cli.approx.batch_tree import BatchTreeLearner
+
+        return BatchTreeLearner(domain, a, alpha=alpha, gamma=gamma)
+    from mpq_cli.approx.lspi import LSPIApproximator
+
+    return LSPIApproximator(domain, a, gamma=gamma)
+
+
+def build(s: Settings) -> Built:
+    """Environment, domain, approximator and protocol settings for ``s``; a value that only
+    fails here (a capacity below 2**d, an unknown gymnasium id, ...) is a ConfigError."""
+    try:
+        env, domain = _env_and_domain(s)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(_prefixed("env", exc)) from None
+    try:
+        approx = _approx(s, domain)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(_prefixed("approx", exc, s.approx)) from None
+    proto = s.protocol
+    field_name = BUDGET_FIELD[s.env_name]
+    if s.env_name == "pendulum" and proto.samples > 0:
+        field_name = "samples"  # the LSPI mode's budget is its sample count
+    if s.agent.experiences is not None:
+        proto = replace(proto, **{field_name: int(s.agent.experiences)})
+    return Built(env, domain, approx, proto, int(getattr(proto, field_name)))
+
+
+def _prefixed(group: str, exc: BaseException, section: Any = None) -> str:
+    """``group.field: message`` when the message starts with one of ``section``'s fields."""
+    msg = " ".join(str(exc).split())
+    if msg.startswith(f"{group}."):
+        return msg
+    first = msg.split(" ", 1)[0].rstrip(":")
+    if section is not None and first in {f.name for f in fields(section)}:
+        return f"{group}.{first}: {msg}"
+    return f"{group}: {msg}"
+
+
+# ------------------------------------------------------------------------------ recording
+def _stats(approx: Approximator) -> dict[str, Any]:
+    out: dict[str, Any] = {"tuples": int(approx.tuples)}
+    tree = getattr(approx, "tree", None)
+    if tree is not None:
+        out["prototypes"] = int(tree.n_prototypes)
+        out["leaves"] = int(tree.n_leaves)
+        out.update(tree.stats)
+    return out
+
+
+class RunRecorder:
+    """The protocols' Recorder for a run: MCAP log, tuples high-water mark, progress bar and
+    the interrupt check (one flag read per experience)."""
+
+    def __init__(self, approx: Approximator, settings: Settings, budget: int,
+                 runlog: Any | None, explorer: Explorer, progress: Any | None) -> None:
+        self.approx = approx
+        self.log = runlog
+        self.lg = settings.logger
+        self.explorer = explorer
+        self.progress = progress
+        self.budget = budget
+        self.tuples_max = int(approx.tuples)
+        self.last_eval: dict[str, Any] | None = None
+        self.interrupted = False
+        self.experiences = 0
+        self._shown = 0
+
+    def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
+                   s_next: np.ndarray, terminal: bool, update: Update) -> None:
+        if self.interrupted:
+            raise Interrupted
+        self.experiences = index + 1
+        t = self.approx.tuples
+        if t > self.tuples_max:
+            self.tuples_max = t
+        lg, runlog = self.lg, self.log
+        if runlog is not None:
+            runlog.experience(index, episode, s, a, r, s_next, terminal, *update)
+            if lg.stats_every and self.experiences % lg.stats_every == 0:
+                runlog.stats(index, _stats(self.approx))
+            if lg.snapshot_every and self.experiences % lg.snapshot_every == 0:
+                runlog.snapshot(index, self.approx.snapshot())
+        if self.progress is not None and self.experiences - self._shown >= 256:
+            self._show()
+
+    def evaluating(self, index: int) -> None:
+        if self.log is not None:
+            self.log.flush()  # an evaluation can be long: what came before is on disk now
+        if self.progress is not None:
+            self._show("evaluating")
+
+    def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        self.tuples_max = max(self.tuples_max, int(self.approx.tuples),
+                              int(getattr(self.approx, "tuples_max", 0)))
+        self.last_eval = {k: v for k, v in results.items() if k != "index"}
+        if self.log is not None:
+            self.log.stats(index, _stats(self.approx))
+            self.log.snapshot(index, self.approx.snapshot())
+            self.log.eval(index, results)
+        log.info("evaluation after %d experiences: %s", index, _headline(results))
+        if self.progress is not None:
+            self._show()
+
+    def _show(self, state: str = "") -> None:
+        bar = self.progress
+        if bar is None:
+            return
+        bar.update(self.experiences - self._shown)
+        self._shown = self.experiences
+        post = {"eps": f"{self.explorer.epsilon(self.experiences):.3g}",
+                "tuples": int(self.approx.tuples)}
+        if self.last_eval is not None:
+            post["eval"] = _headline(self.last_eval)
+        if state:
+            post["now"] = state
+        bar.set_postfix(post, refresh=False)
+
+
+def _headline(results: dict[str, Any]) -> str:
+    for key in ("fraction_of_best", "balance_steps", "speed", "return"):
+        if key in results:
+            v = results[key]
+            return f"{key}={v:.4g}" if isinstance(v, float) else f"{key}={v}"
+    return ""
+
+
+# ------------------------------------------------------------------------------ the run
+def _atomic_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, allow_nan=False, default=_jsonable) + "\n")
+    os.replace(tmp, path)
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return None if not np.isfinite(obj) else float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+
+
+def _finite(obj: Any) -> Any:
+    """NaN and infinity as null (JSON has neither)."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+@contextmanager
+def _interrupts(on_signal: Callable[[], None]) -> Iterator[None]:
+    """SIGINT and SIGTERM call ``on_signal`` instead of killing the run (main thread only)."""
+    previous: dict[signal.Signals, Any] = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: on_signal())
+    except ValueError:  # not the main thread: leave signals alone
+        pass
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _progress_bar(mode: str, total: int, desc: str) -> Any | None:
+    if mode == "off" or (mode == "auto" and not sys.stderr.isatty()):
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="exp", dynamic_ncols=True, leave=True)
+
+
+def _run_protocol(s: Settings, b: Built, rng: np.random.Generator, explorer: Explorer,
+                  rec: RunRecorder) -> Outcome:
+    name = s.env_name
+    if name == "seller":
+        from mpq_cli.protocols.seller import run_seller
+
+        return run_seller(b.approx, b.env, b.protocol, rng, explorer, rec,
+                          eval_every=b.protocol.eval_every)
+    if name == "pendulum":
+        from mpq_cli.protocols.pendulum import run_pendulum
+
+        return run_pendulum(b.approx, b.env, b.protocol, rng, explorer, rec)
+    if name == "worm":
+        from mpq_cli.protocols.worm import run_worm
+
+        return run_worm(b.approx, b.env, b.protocol, rng, explorer, rec)
+    if name == "gridworld":
+        from mpq_cli.protocols.gridworld import run_gridworld
+
+        return run_gridworld(b.approx, b.env, b.protocol, rng, explorer, rec)
+    from mpq_cli.protocols.gym import run_gym
+
+    return run_gym(b.approx, b.env, b.protocol, rng, explorer, rec)
+
+
+def run(cfg: DictConfig, out_dir: str | os.PathLike[str]) -> dict[str, Any]:
+    """Run the experiment ``cfg`` describes into ``out_dir`` and return its summary.
+
+    Raises :class:`ConfigError` (before anything is written) for a config the run cannot
+    start with and :class:`RunDirError` if ``out_dir`` already holds a run."""
+    settings = validate(cfg)
+    built = build(settings)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    for name in (SUMMARY, MCAP):
+        if (out / name).exists():
+            raise RunDirError(f"{out / name}: the directory already holds a run; runs are "
+                              f"never overwritten")
+    container = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(container, dict)
+    resolved = {str(k): v for k, v in container.items() if k != "hydra"}
+    (out / CONFIG).write_text(OmegaConf.to_yaml(OmegaConf.create(resolved)))
+
+    handler = logging.FileHandler(out / LOG)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger("mpq_cli")
+    root.addHandler(handler)
+    if root.level == logging.NOTSET or root.level > logging.INFO:
+        root.setLevel(logging.INFO)
+    try:
+        return _execute(settings, built, resolved, out)
+    finally:
+        root.removeHandler(handler)
+        handler.close()
+
+
+def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path) -> dict[str, Any]:
+    summary: dict[str, Any] = {
+        "env": s.env_name, "approx": s.approx_name, "seed": s.seed, "experiences": 0,
+        "tuples_max": int(b.approx.tuples), "wall_time_s": 0.0, "status": "running",
+        "eval": None, "mpq_version": __version__,
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    _atomic_json(out / SUMMARY, summary)
+    log.info("run %s x %s, seed %d, budget %d experiences -> %s", s.env_name, s.approx_name,
+             s.seed, b.budget, out)
+
+    rng = np.random.default_rng(s.seed)
+    explorer = Explorer(s.agent.exploration, np.random.default_rng([s.seed, 1]))
+    lg = s.logger
+    runlog = None
+    if lg.enabled:
+        from mpq_cli.mcaplog import RunLog
+
+        runlog = RunLog(out / MCAP, every=lg.every, compression=lg.compression,
+                        chunk_size=lg.chunk_size, time_source=lg.time_source,
+                        flush_interval_s=lg.flush_interval_s, config=resolved)
+    bar = _progress_bar(lg.progress, b.budget, f"{s.env_name}/{s.approx_name} seed {s.seed}")
+    rec = RunRecorder(b.approx, s, b.budget, runlog, explorer, bar)
+
+    def stop() -> None:
+        rec.interrupted = True
+
+    t0 = time.perf_counter()
+    outcome: Outcome | None = None
+    status = "complete"
+    try:
+        with _interrupts(stop):
+            outcome = _run_protocol(s, b, rng, explorer, rec)
+    except Interrupted:
+        status = "interrupted"
+        log.warning("interrupted after %d experiences", rec.experiences)
+    except BaseException as exc:  # record why, finish the files, then let it propagate
+        summary.update(status=f"failed: {' '.join(str(exc).split()) or type(exc).__name__}",
+                       experiences=rec.experiences, tuples_max=rec.tuples_max,
+                       wall_time_s=time.perf_counter() - t0, eval=rec.last_eval)
+        _close(runlog, bar)
+        _atomic_json(out / SUMMARY, _finite(summary))
+        raise
+    wall = time.perf_counter() - t0
+
+    ev: dict[str, Any] | None
+    if outcome is not None:
+        experiences, ev, history = outcome.experiences, outcome.eval, outcome.history
+        trajectories = outcome.trajectories
+    else:
+        experiences, ev, history, trajectories = rec.experiences, rec.last_eval, [], {}
+    if runlog is not None:
+        stats = _stats(b.approx)
+        runlog.stats(experiences, stats)
+        runlog.snapshot(experiences, b.approx.snapshot())
+        if trajectories:
+            runlog.eval(experiences, {"final": True, "trajectories": trajectories})
+    _close(runlog, bar)
+    summary.update(
+        experiences=int(experiences),
+        tuples_max=max(rec.tuples_max, int(b.approx.tuples),
+                       int(getattr(b.approx, "tuples_max", 0))),
+        tuples_final=int(b.approx.tuples), wall_time_s=wall, status=status, eval=ev,
+        history=[{k: v for k, v in h.items() if k not in ("speeds", "steps", "returns")}
+                 for h in history],
+        stats=_stats(b.approx), finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    )
+    _atomic_json(out / SUMMARY, _finite(summary))
+    log.info("%s in %.2f s: %d experiences, %d tuples at most, %s", status, wall, experiences,
+             summary["tuples_max"], _headline(ev or {}))
+    return summary
+
+
+def _close(runlog: Any | None, bar: Any | None) -> None:
+    if bar is not None:
+        bar.close()
+    if runlog is not None:
+        runlog.close()
+
+
+def settings_dict(s: Settings) -> dict[str, Any]:
+    """The validated settings as plain data (for tests and the report)."""
+    return {f.name: (asdict(getattr(s, f.name)) if f.name != "seed" else s.seed)
+            for f in fields(s)}

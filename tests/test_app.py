@@ -1,0 +1,168 @@
+"""``mpq run`` through the console script: Hydra flags, one-line errors with exit code 2,
+joblib sweeps, and what SIGKILL and SIGINT leave behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+
+MPQ = [shutil.which("mpq")] if shutil.which("mpq") else [sys.executable, "-m", "mpq_cli.cli"]
+QUIET = ["logger.progress=off"]
+
+
+def mpq(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*MPQ, "run", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def run_dirs(root: Path) -> list[Path]:
+    return sorted(p.parent for p in root.rglob("config.yaml") if p.parent.name != ".hydra")
+
+
+def test_a_run_writes_its_own_directory_under_results(tmp_path):
+    for _ in range(2):
+        proc = mpq("env=gridworld", "approx=table", "agent.experiences=100", *QUIET,
+                   cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+    dirs = run_dirs(tmp_path / "results" / "runs")
+    assert len(dirs) == 2  # a second run never reuses the first one's directory
+    for d in dirs:
+        s = json.loads((d / "summary.json").read_text())
+        assert s["status"] == "complete" and s["experiences"] == 100
+        assert (d / "run.mcap").stat().st_size > 0 and (d / "run.log").read_text()
+        assert yaml.safe_load((d / "config.yaml").read_text())["env"]["name"] == "gridworld"
+
+
+BAD = [
+    (["env=nowhere"], "env: unknown option 'nowhere'"),
+    (["approx=nothing"], "approx: unknown option"),
+    (["agent.alpha=0"], "agent.alpha:"),
+    (["agent.alpha=1.5"], "agent.alpha:"),
+    (["agent.alpha=fast"], "agent.alpha:"),
+    (["agent.gamma=2"], "agent.gamma:"),
+    (["approx.capacity=-1"], "approx.capacity:"),
+    (["approx.capacity=4"], "approx.capacity:"),
+    (["agent.experiences=-5"], "agent.experiences:"),
+    (["agent.speed=3"], "agent.speed: unknown key"),
+    (["+colour=red"], "colour: unknown key"),
+    (["seed=-2"], "seed:"),
+    (["seed=0,1"], "a sweep needs -m"),
+    (["-m", "seed=0,1", "agent.gamma=7"], "agent.gamma:"),
+    (["experiment=no_such_table"], "experiment: unknown option"),
+    (["env=gym", "env.id=Nope-v9"], "env.id:"),
+    (["logger.compression=rar"], "logger.compression:"),
+]
+
+
+@pytest.mark.parametrize("args, expected", BAD)
+def test_bad_overrides_are_one_line_and_exit_2(tmp_path, args, expected):
+    proc = mpq(*args, cwd=tmp_path)
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr + proc.stdout
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("mpq run: error: ") and expected in lines[0], lines[0]
+    assert not (tmp_path / "results").exists()  # nothing half-made
+
+
+def test_hydra_flags_pass_through(tmp_path):
+    job = mpq("env=seller", "agent.alpha=0.3", "--cfg", "job", cwd=tmp_path)
+    assert job.returncode == 0, job.stderr
+    cfg = yaml.safe_load(job.stdout)
+    assert cfg["agent"]["alpha"] == 0.3 and cfg["env"]["name"] == "seller"
+    assert cfg["protocol"]["name"] == "seller"
+    helped = mpq("--help", cwd=tmp_path)
+    assert helped.returncode == 0 and "mpq run" in helped.stdout
+    assert "env: gridworld, gym, pendulum, seller, worm" in helped.stdout
+    info = mpq("--info", cwd=tmp_path)
+    assert info.returncode == 0 and "Config search path" in info.stdout
+    assert not (tmp_path / "results").exists()
+
+
+def test_joblib_multirun_over_two_seeds(tmp_path):
+    proc = mpq("-m", "env=seller", "approx=table", "seed=0,1", "agent.experiences=200",
+               "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", *QUIET, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "Joblib.Parallel(n_jobs=2" in proc.stdout + proc.stderr
+    sweeps = list((tmp_path / "results" / "sweeps").iterdir())
+    assert len(sweeps) == 1
+    dirs = run_dirs(sweeps[0])
+    assert len(dirs) == 2
+    summaries = [json.loads((d / "summary.json").read_text()) for d in dirs]
+    assert sorted(s["seed"] for s in summaries) == [0, 1]
+    assert all(s["status"] == "complete" for s in summaries)
+
+
+def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
+    # the worm learns about 1,000 steps/s: a 10^6-step budget runs until we stop it
+    proc = subprocess.Popen(
+        [*MPQ, "run", "env=worm", "approx=moving", "agent.experiences=1000000",
+         "protocol.eval_every=0", "hydra.run.dir=run", *QUIET],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    summary = tmp_path / "run" / "summary.json"
+    deadline = time.monotonic() + 90
+    while not summary.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.1)
+    time.sleep(3.0)  # about three flush intervals of experiences
+    return proc, tmp_path / "run"
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path):
+    proc, d = _start_long_run(tmp_path)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    indices = []
+    with open(d / "run.mcap", "rb") as fh:
+        channels = {}
+        try:
+            for record in StreamReader(fh, skip_magic=False).records:
+                kind = type(record).__name__
+                if kind == "Channel":
+                    channels[record.id] = record.topic
+                elif kind == "Message" and channels.get(record.channel_id) == "/experience":
+                    indices.append(json.loads(record.data)["index"])
+        except Exception:  # noqa: BLE001 - the file ends mid-chunk: that is the point
+            pass
+    assert len(indices) > 500, len(indices)  # ~3 s of learning at ~1,000 steps/s
+    assert indices == list(range(len(indices)))
+    assert json.loads((d / "summary.json").read_text())["status"] == "running"
+    inspected = subprocess.run([*MPQ, "inspect", str(d / "run.mcap")], capture_output=True,
+                               text=True)
+    assert inspected.returncode == 0 and "unfinished" in inspected.stdout
+
+
+def test_sigint_finishes_the_file_and_says_interrupted(tmp_path):
+    proc, d = _start_long_run(tmp_path)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    summary = json.loads((d / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    assert 500 < summary["experiences"] < 1_000_000
+    with open(d / "run.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        assert reader.get_summary() is not None  # a finished file, with its summary section
+        n = sum(1 for _, ch, _ in reader.iter_messages() if ch.topic == "/experience")
+    assert n == summary["experiences"]
+
+
+@pytest.mark.skipif(os.name != "posix", reason="signals")
+def test_sigterm_is_an_interrupt_too(tmp_path):
+    proc, d = _start_long_run(tmp_path)
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=60)
+    assert json.loads((d / "summary.json").read_text())["status"] == "interrupted"

@@ -1,0 +1,84 @@
+"""Structured configs: every composed config validates to typed settings, and a bad value is
+a one-line ConfigError naming its key."""
+
+from __future__ import annotations
+
+import pytest
+
+from mpq_cli.agent import AgentConfig
+from mpq_cli.approx.moving import MovingConfig
+from mpq_cli.config import ConfigError, validate
+from mpq_cli.runner import build
+
+ENVS = ["seller", "pendulum", "worm", "gridworld", "gym"]
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_each_env_composes_with_its_own_protocol_and_agent(compose_run, env):
+    s = validate(compose_run(f"env={env}"))
+    assert s.env_name == env and s.protocol.name == env
+    assert isinstance(s.agent, AgentConfig)
+    assert s.approx_name == "moving" and isinstance(s.approx, MovingConfig)
+
+
+def test_defaults_are_the_documented_ones(compose_run):
+    s = validate(compose_run())
+    assert (s.env_name, s.approx_name, s.seed) == ("pendulum", "moving", 0)
+    seller = validate(compose_run("env=seller"))
+    assert (seller.agent.alpha, seller.agent.gamma) == (1.0, 0.7)  # DESIGN.md section 9
+    assert seller.protocol.experiences == 10_800
+    assert validate(compose_run("env=worm")).protocol.steps == 25_000
+
+
+def test_stable_overrides_reach_the_settings(compose_run):
+    s = validate(compose_run("env=seller", "approx=table", "seed=7", "agent.alpha=0.25",
+                             "agent.gamma=0.9", "agent.experiences=123"))
+    assert (s.approx_name, s.seed, s.agent.alpha, s.agent.gamma) == ("table", 7, 0.25, 0.9)
+    assert build(s).budget == 123
+    m = validate(compose_run("approx.capacity=999"))
+    assert m.approx.capacity == 999
+
+
+@pytest.mark.parametrize("overrides, key", [
+    (["agent.alpha=0"], "agent.alpha"),
+    (["agent.alpha=1.5"], "agent.alpha"),
+    (["agent.gamma=-0.1"], "agent.gamma"),
+    (["agent.experiences=-1"], "agent.experiences"),
+    (["approx.capacity=-3"], "approx.capacity"),
+    (["approx.schedule=sideways"], "approx.schedule"),
+    (["approx=batch", "approx.min_samples=0"], "approx.min_samples"),
+    (["approx=lspi", "approx.basis=fourier"], "approx.basis"),
+    (["env=seller", "protocol.sampling=random"], "protocol.sampling"),
+    (["logger.every=-1"], "logger.every"),
+    (["logger.compression=gzip"], "logger.compression"),
+    (["agent.exploration.kind=boltzmann"], "agent.exploration.kind"),
+    (["env.preset=huge"], "env.preset"),
+])
+def test_out_of_range_values_name_their_key(compose_run, overrides, key):
+    with pytest.raises(ConfigError) as exc:
+        validate(compose_run(*overrides))
+    msg = str(exc.value)
+    assert msg.startswith(f"{key}:"), msg
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize("overrides, key", [
+    (["approx.capacity=4"], "approx.capacity"),  # the pendulum's 3-D domain needs 8 corners
+    (["env=gym", "env.id=NoSuchEnv-v0"], "env.id"),
+    (["env=seller", "approx=lspi"], "approx.basis"),  # the pendulum basis needs a 2-D state
+])
+def test_values_that_only_fail_when_built_name_their_key(compose_run, overrides, key):
+    with pytest.raises(ConfigError) as exc:
+        build(validate(compose_run(*overrides)))
+    assert str(exc.value).startswith(f"{key}:"), str(exc.value)
+
+
+def test_a_protocol_must_fit_its_env(compose_run):
+    with pytest.raises(ConfigError, match="^protocol:"):
+        validate(compose_run("env=seller", "protocol=worm"))
+
+
+def test_pendulum_preset_and_overrides(compose_run):
+    s = validate(compose_run("env.preset=small", "env.failure_angle=0.4"))
+    p = s.env.physics()
+    assert p.angle_range == (-0.6, 0.6) and p.failure_angle == 0.4

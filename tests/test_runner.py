@@ -1,0 +1,147 @@
+"""``run(cfg, dir)`` end to end: every env x approximator pair that makes sense, the files a
+run directory holds, reproducibility, and never overwriting a run."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from mcap.reader import make_reader
+
+from mpq_cli.config import ConfigError
+from mpq_cli.runner import RunDirError, run
+
+# Small budgets per env; each pair below runs through the real protocol.
+SMALL = {
+    "seller": ["agent.experiences=300"],
+    "pendulum": ["agent.experiences=216", "protocol.eval_episodes=2", "protocol.eval_cap=50"],
+    "worm": ["agent.experiences=30", "protocol.eval_every=15", "protocol.eval_steps=5",
+             "protocol.eval_headings=1", "env.substeps_per_cycle=10"],
+    "gridworld": ["agent.experiences=200"],
+    "gym": ["agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
+            "protocol.max_episode_steps=50"],
+}
+APPROX = {
+    "moving": [],
+    "table": [],
+    "batch": ["approx.batch_size=50", "approx.sweeps=2"],
+    "lspi": [],
+}
+LSPI_BASIS = {"seller": "polynomial", "pendulum": "pendulum", "worm": "tabular",
+              "gridworld": "tabular", "gym": "rbf"}
+EVAL_KEY = {"seller": "profit", "pendulum": "balance_steps", "worm": "speed",
+            "gridworld": "return", "gym": "return"}
+
+
+def overrides(env: str, approx: str, *more: str) -> list[str]:
+    out = [f"env={env}", f"approx={approx}", *SMALL[env], *APPROX[approx], *more,
+           "logger.progress=off"]
+    if approx == "lspi":
+        out.append(f"approx.basis={LSPI_BASIS[env]}")
+    return out
+
+
+def messages(path, topic):
+    with open(path, "rb") as fh:
+        return [json.loads(m.data) for _, ch, m in make_reader(fh).iter_messages()
+                if ch.topic == topic]
+
+
+@pytest.mark.parametrize("approx", list(APPROX))
+@pytest.mark.parametrize("env", list(SMALL))
+def test_every_env_and_approximator_runs_end_to_end(compose_run, tmp_path, env, approx):
+    summary = run(compose_run(*overrides(env, approx)), tmp_path / "run")
+    d = tmp_path / "run"
+    assert sorted(p.name for p in d.iterdir()) == ["config.yaml", "run.log", "run.mcap",
+                                                   "summary.json"]
+    on_disk = json.loads((d / "summary.json").read_text())
+    assert on_disk == json.loads(json.dumps(summary))
+    assert on_disk["status"] == "complete"
+    assert (on_disk["env"], on_disk["approx"], on_disk["seed"]) == (env, approx, 0)
+    budget = int(next(o for o in SMALL[env] if o.startswith("agent.experiences")).split("=")[1])
+    if env == "pendulum":
+        assert 0 < on_disk["experiences"] <= budget
+        assert on_disk["experiences"] % 108 == 0 or on_disk["experiences"] == budget
+    else:
+        assert on_disk["experiences"] == budget
+    assert EVAL_KEY[env] in on_disk["eval"]
+    assert on_disk["tuples_max"] >= on_disk["tuples_final"] >= 1
+    assert on_disk["wall_time_s"] > 0
+    # every experience is on /experience, in order, and the evaluations on /eval
+    exp = messages(d / "run.mcap", "/experience")
+    assert [m["index"] for m in exp] == list(range(on_disk["experiences"]))
+    evals = [m for m in messages(d / "run.mcap", "/eval") if "trajectories" not in m]
+    assert [m["index"] for m in evals] == [h["index"] for h in on_disk["history"]]
+    assert messages(d / "run.mcap", "/approx/snapshot")  # at least the final one
+
+
+def test_summary_has_the_stable_fields(compose_run, tmp_path):
+    s = run(compose_run(*overrides("pendulum", "moving")), tmp_path / "r")
+    for key in ("env", "approx", "seed", "experiences", "tuples_max", "wall_time_s", "status",
+                "eval"):
+        assert key in s
+    assert set(s["eval"]) >= {"balance_steps", "solved_after"}
+    assert s["eval"]["balance_steps"] <= 50
+
+
+def test_worm_summary_has_the_variants(compose_run, tmp_path):
+    s = run(compose_run(*overrides("worm", "table")), tmp_path / "r")
+    assert {"speed", "speed_minus_x", "speed_circle"} <= set(s["eval"])
+    final = [m for m in messages(tmp_path / "r" / "run.mcap", "/eval") if "trajectories" in m]
+    assert set(final[0]["trajectories"]) == {"x", "minus_x", "circle"}
+
+
+def test_same_seed_same_run_other_seed_other_run(compose_run, tmp_path):
+    ov = overrides("seller", "moving", "logger.time_source=index")
+    a = run(compose_run(*ov), tmp_path / "a")
+    b = run(compose_run(*ov), tmp_path / "b")
+    run(compose_run(*ov, "seed=1"), tmp_path / "c")
+    assert a["eval"] == b["eval"] and a["history"] == b["history"]
+    ea, eb = (messages(tmp_path / x / "run.mcap", "/experience") for x in "ab")
+    assert ea == eb
+    assert messages(tmp_path / "c" / "run.mcap", "/experience") != ea
+
+
+def test_pendulum_and_worm_reproduce_too(compose_run, tmp_path):
+    for env in ("pendulum", "worm"):
+        ov = overrides(env, "moving")
+        a = run(compose_run(*ov), tmp_path / f"{env}a")
+        b = run(compose_run(*ov), tmp_path / f"{env}b")
+        assert a["eval"] == b["eval"]
+        assert (messages(tmp_path / f"{env}a" / "run.mcap", "/experience")
+                == messages(tmp_path / f"{env}b" / "run.mcap", "/experience"))
+
+
+def test_a_run_never_overwrites_another(compose_run, tmp_path):
+    cfg = compose_run(*overrides("gridworld", "table"))
+    run(cfg, tmp_path / "r")
+    before = (tmp_path / "r" / "summary.json").read_bytes()
+    with pytest.raises(RunDirError, match="never overwritten"):
+        run(cfg, tmp_path / "r")
+    assert (tmp_path / "r" / "summary.json").read_bytes() == before
+
+
+def test_thinning_and_logging_off(compose_run, tmp_path):
+    run(compose_run(*overrides("seller", "table", "logger.every=10")), tmp_path / "thin")
+    exp = messages(tmp_path / "thin" / "run.mcap", "/experience")
+    assert [m["index"] for m in exp] == list(range(0, 300, 10))
+    run(compose_run(*overrides("seller", "table", "logger=off")), tmp_path / "off")
+    assert not (tmp_path / "off" / "run.mcap").exists()
+    assert json.loads((tmp_path / "off" / "summary.json").read_text())["status"] == "complete"
+
+
+def test_a_bad_config_writes_nothing(compose_run, tmp_path):
+    with pytest.raises(ConfigError):
+        run(compose_run(*overrides("pendulum", "moving", "approx.capacity=4")), tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+
+
+def test_the_experience_message_matches_what_was_learned(compose_run, tmp_path):
+    run(compose_run(*overrides("gridworld", "table")), tmp_path / "r")
+    exp = messages(tmp_path / "r" / "run.mcap", "/experience")
+    first = exp[0]
+    assert first["s"] == [12.0] and first["episode"] == 0  # every episode starts at A
+    assert set(first) == {"index", "episode", "s", "a", "r", "s_next", "terminal", "delta",
+                          "applied"}
+    ends = [m for m in exp if m["terminal"]]
+    assert ends and all(m["r"] in (8.0, -8.0) for m in ends)
