@@ -33,7 +33,7 @@ class MovingConfig:
     merging_threshold: float = 0.01
     """m_th: face-sharing leaves merge when no lost prototype is further than m_th from the
     merged leaf's interpolation (so Q moves by at most m_th anywhere)."""
-    schedule: str = "rising"
+    schedule: str = "constant"
     """How b_th and m_th follow the fill ratio: "constant" or "rising"
     (th0 * (1 + schedule_gain * fill / (1 - fill + 1e-3)))."""
     schedule_gain: float = 1.0

@@ -60,7 +60,7 @@ class PrototypeTree:
         capacity: int = 400,
         breaking_threshold: float = 0.0,
         merging_threshold: float = 0.01,
-        schedule: str = "rising",
+        schedule: str = "constant",
         merge_budget: int = 8,
         schedule_gain: float = 1.0,
         initial_value: float = 0.0,
