@@ -74,9 +74,15 @@ def main() -> None:
     base = [f"env={args.env}", f"approx={args.approx}", "logger.progress=off"]
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         timed_run(base, 1)  # warm-up: numba's cache, imports
-        full_wall, full_call, summary = timed_run(base + ["logger.every=1"], args.repeats)
-        off_wall, off_call, _ = timed_run(base + ["logger=off"], args.repeats)
-        bare_s = bare(base, args.repeats)
+        # interleaved, so a burst of other load on the machine hits both alike
+        full, off, bares = [], [], []
+        for _ in range(args.repeats):
+            full.append(timed_run(base + ["logger.every=1"], 1))
+            off.append(timed_run(base + ["logger=off"], 1))
+            bares.append(bare(base, 1))
+        full_wall, full_call = min(f[0] for f in full), min(f[1] for f in full)
+        off_wall, off_call = min(f[0] for f in off), min(f[1] for f in off)
+        bare_s, summary = min(bares), full[-1][2]
     n = summary["experiences"]
     print(f"{args.env} x {args.approx}, {n} experiences, best of {args.repeats}:")
     print(f"  full logging (every=1): run {full_wall:.3f} s, whole call {full_call:.3f} s "

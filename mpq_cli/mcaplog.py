@@ -122,13 +122,24 @@ def jsonable(obj: Any) -> Any:
     return str(obj)
 
 
-def _vec(v: Any) -> str:
-    """A vector as a JSON array of floats."""
+_BATCH = 512
+"""Experiences buffered before they are formatted and written together."""
+
+
+def _floats(v: Any) -> list[float]:
+    """A vector's coordinates as Python floats."""
     if type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1:
-        values = v.tolist()  # the common case, without a copy
-    else:
-        values = np.asarray(v, dtype=np.float64).ravel().tolist()
-    return "[" + ",".join(map(repr, values)) + "]"
+        return v.tolist()  # type: ignore[no-any-return]  # the common case, no copy
+    return [float(x) for x in np.asarray(v, dtype=np.float64).ravel().tolist()]
+
+
+def _experience_template(ns: int, na: int, ns2: int) -> str:
+    """A %-format for an /experience message with vectors of these lengths."""
+    def vec(n: int) -> str:
+        return "[" + ",".join(["%r"] * n) + "]"
+
+    return ('{"index":%d,"episode":%d,"s":' + vec(ns) + ',"a":' + vec(na) + ',"r":%r,'
+            '"s_next":' + vec(ns2) + ',"terminal":%s,"delta":%r,"applied":%s}')
 
 
 def _to_container(cfg: Any) -> Any:
@@ -197,6 +208,8 @@ class RunLog:
                               compression=_COMPRESSION[compression])
         self._writer.start(profile=PROFILE, library=f"mpq mcaplog / {self._library()}")
         self._channels: dict[str, int] = {}
+        self._templates: dict[tuple[int, int, int], str] = {}
+        self._pending: list[tuple[Any, ...]] = []
         self._sequence: dict[str, int] = {}
         for topic, (name, schema) in SCHEMAS.items():
             schema_id = self._writer.register_schema(
@@ -235,6 +248,8 @@ class RunLog:
         if self._fh is None:
             return
         try:
+            if self._pending:
+                self._drain()
             self._writer.finish()
         finally:
             self._fh.close()
@@ -247,12 +262,18 @@ class RunLog:
         return self._wall0 + (time.monotonic_ns() - self._mono0)
 
     def _write(self, topic: str, index: int, message: Mapping[str, Any]) -> None:
-        data = json.dumps(jsonable(message), separators=(",", ":"), allow_nan=False).encode()
+        try:  # plain data (the usual case) needs no conversion
+            text = json.dumps(message, separators=(",", ":"), allow_nan=False)
+        except (TypeError, ValueError):  # numpy values, tuples as keys, nan or inf
+            text = json.dumps(jsonable(message), separators=(",", ":"), allow_nan=False)
+        data = text.encode()
         self._write_bytes(topic, index, data)
 
     def _write_bytes(self, topic: str, index: int, data: bytes) -> None:
         if self._fh is None:
             raise ValueError(f"{self.path}: the log is closed")
+        if self._pending:
+            self._drain()  # keep the file in the order things happened
         t = self._log_time(index)
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
@@ -268,6 +289,8 @@ class RunLog:
         """Close the chunk in progress and hand everything to the OS (no fsync)."""
         if self._fh is None:
             return
+        if self._pending:
+            self._drain()
         self._writer.flush()
         self._fh.flush()
         self._last_flush = time.monotonic()
@@ -291,24 +314,51 @@ class RunLog:
         """
         if self.every == 0 or int(index) % self.every != 0:
             return False
-        # the hot path: one message per experience, formatted directly (repr of a float is
-        # its shortest round-trip form; "n" only appears in nan and inf, which JSON lacks)
-        nums = (_vec(s), _vec(a), repr(float(r)), _vec(s_next), repr(float(delta)))
-        if any("n" in x for x in nums):
-            self._write(TOPIC_EXPERIENCE, index, {
-                "index": int(index), "episode": int(episode),
-                "s": list(np.atleast_1d(np.asarray(s, dtype=float))),
-                "a": list(np.atleast_1d(np.asarray(a, dtype=float))), "r": float(r),
-                "s_next": list(np.atleast_1d(np.asarray(s_next, dtype=float))),
-                "terminal": bool(terminal), "delta": float(delta), "applied": bool(applied)})
-            return True
-        t = "true" if terminal else "false"
-        ap = "true" if applied else "false"
-        self._write_bytes(TOPIC_EXPERIENCE, index, (
-            f'{{"index":{index:d},"episode":{episode:d},"s":{nums[0]},"a":{nums[1]},'
-            f'"r":{nums[2]},"s_next":{nums[3]},"terminal":{t},"delta":{nums[4]},'
-            f'"applied":{ap}}}').encode())
+        if self._fh is None:
+            raise ValueError(f"{self.path}: the log is closed")
+        # the hot path: copy the values now, format and write in batches (see _drain), and
+        # never hold them longer than flush_interval_s
+        self._pending.append((int(index), int(episode), _floats(s), _floats(a), float(r),
+                              _floats(s_next), bool(terminal), float(delta), bool(applied),
+                              self._log_time(index)))
+        if len(self._pending) >= _BATCH or (
+                self.flush_interval_s is not None
+                and time.monotonic() - self._last_flush >= self.flush_interval_s):
+            self._drain()
         return True
+
+    def _drain(self) -> None:
+        """Write the buffered experiences, each as its own /experience message, formatted
+        from a template made for its vector lengths (%r of a float is its shortest
+        round-trip form); nan and inf go the slow way, as JSON null."""
+        pending, self._pending = self._pending, []
+        if not pending:
+            return
+        writer, channel = self._writer, self._channels[TOPIC_EXPERIENCE]
+        seq = self._sequence[TOPIC_EXPERIENCE]
+        templates = self._templates
+        for (index, episode, sv, av, r, s2v, terminal, delta, applied, t) in pending:
+            if not math.isfinite(sum(sv) + sum(av) + sum(s2v) + r + delta):
+                data = json.dumps(jsonable({
+                    "index": index, "episode": episode, "s": sv, "a": av, "r": r,
+                    "s_next": s2v, "terminal": terminal, "delta": delta, "applied": applied}),
+                    separators=(",", ":"), allow_nan=False).encode()
+            else:
+                shape = (len(sv), len(av), len(s2v))
+                template = templates.get(shape)
+                if template is None:
+                    template = templates[shape] = _experience_template(*shape)
+                data = (template % (index, episode, *sv, *av, r, *s2v,
+                                    "true" if terminal else "false", delta,
+                                    "true" if applied else "false")).encode()
+            writer.add_message(channel, t, data, t, seq)
+            seq += 1
+        self._sequence[TOPIC_EXPERIENCE] = seq
+        if (self.flush_interval_s is not None
+                and time.monotonic() - self._last_flush >= self.flush_interval_s):
+            self.flush()
+        else:
+            self._fh.flush()  # type: ignore[union-attr]  # a chunk that just closed goes out
 
     def _indexed(self, topic: str, index: int, data: Mapping[str, Any]) -> None:
         data = _to_container(data)

@@ -195,7 +195,7 @@ class RunRecorder:
             self.tuples_max = t
         lg, runlog = self.lg, self.log
         if runlog is not None:
-            runlog.experience(index, episode, s, a, r, s_next, terminal, *update)
+            runlog.experience(index, episode, s, a, r, s_next, terminal, update[0], update[1])
             if lg.stats_every and self.experiences % lg.stats_every == 0:
                 runlog.stats(index, _stats(self.approx))
             if lg.snapshot_every and self.experiences % lg.snapshot_every == 0:
