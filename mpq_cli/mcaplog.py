@@ -261,20 +261,22 @@ class RunLog:
             return int(index)
         return self._wall0 + (time.monotonic_ns() - self._mono0)
 
-    def _write(self, topic: str, index: int, message: Mapping[str, Any]) -> None:
+    def _write(self, topic: str, index: int, message: Mapping[str, Any],
+               t: int | None = None) -> None:
         try:  # plain data (the usual case) needs no conversion
             text = json.dumps(message, separators=(",", ":"), allow_nan=False)
         except (TypeError, ValueError):  # numpy values, tuples as keys, nan or inf
             text = json.dumps(jsonable(message), separators=(",", ":"), allow_nan=False)
-        data = text.encode()
-        self._write_bytes(topic, index, data)
+        self._write_bytes(topic, index, text.encode(), t)
 
-    def _write_bytes(self, topic: str, index: int, data: bytes) -> None:
+    def _write_bytes(self, topic: str, index: int, data: bytes, t: int | None = None) -> None:
+        """Add one message; ``t`` is its log time (default: now, or the index)."""
         if self._fh is None:
             raise ValueError(f"{self.path}: the log is closed")
         if self._pending:
             self._drain()  # keep the file in the order things happened
-        t = self._log_time(index)
+        if t is None:
+            t = self._log_time(index)
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
         self._writer.add_message(channel_id=self._channels[topic], log_time=t, data=data,
@@ -361,11 +363,7 @@ class RunLog:
             self._fh.flush()  # type: ignore[union-attr]  # a chunk that just closed goes out
 
     def _indexed(self, topic: str, index: int, data: Mapping[str, Any]) -> None:
-        data = _to_container(data)
-        if "index" in data and data["index"] != index:
-            raise ValueError(f"{topic}: the message's 'index' ({data['index']}) "
-                             f"differs from index={index}")
-        self._write(topic, index, {**data, "index": int(index)})
+        self._write(topic, index, indexed(topic, index, data))
 
     def snapshot(self, index: int, snapshot: Mapping[str, Any]) -> None:
         """Log ``approximator.snapshot()`` on ``/approx/snapshot``."""
@@ -393,6 +391,16 @@ class RunLog:
 
 
 # ------------------------------------------------------------------------------------ reader
+def indexed(topic: str, index: int, data: Mapping[str, Any]) -> dict[str, Any]:
+    """``{**data, "index": index}`` as plain data; a different ``index`` in ``data`` is an
+    error."""
+    data = _to_container(data)
+    if "index" in data and data["index"] != index:
+        raise ValueError(f"{topic}: the message's 'index' ({data['index']}) "
+                         f"differs from index={index}")
+    return {**data, "index": int(index)}
+
+
 def _not_mcap(path: Any, why: str) -> ValueError:
     return ValueError(f"{path}: not an MCAP file ({why})")
 

@@ -1,0 +1,231 @@
+"""The run's MCAP log written by a helper process, so that a run's learning loop only copies
+each experience's numbers (about 2 µs) while the formatting and the ``mcap`` writer (about
+8 µs of pure Python an experience) run on another core.
+
+:class:`ProcessRunLog` has the methods of :class:`~mpq_cli.mcaplog.RunLog` the runner uses and
+produces the same file: the helper runs a ``RunLog``, and every message goes to it through one
+pipe, in order, stamped with its log time in this process. Experiences are sent in batches of
+up to 512, and at least every half ``flush_interval_s``; the helper closes the open chunk at
+least every half ``flush_interval_s`` too (also when nothing arrives), so a run killed with
+SIGKILL loses at most about ``flush_interval_s`` of its log. If only the run is killed, the
+helper sees the pipe close, writes what it has and finishes the file (summary section and
+all). The helper ignores SIGINT and SIGTERM: the run decides when the log ends.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import sys
+import time
+from collections.abc import Mapping
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from mpq_cli.mcaplog import (
+    TOPIC_EVAL,
+    TOPIC_SNAPSHOT,
+    TOPIC_STATS,
+    RunLog,
+    _floats,
+    _to_container,
+    indexed,
+)
+
+__all__ = ["LogWriterError", "ProcessRunLog"]
+
+_BATCH = 512
+
+
+class LogWriterError(RuntimeError):
+    """The helper process could not write the log."""
+
+
+def _serve(conn: Connection, run_end: Connection, path: str, kwargs: dict[str, Any]) -> None:
+    """The helper's loop: open the RunLog, apply every request, finish the file."""
+    run_end.close()  # a forked copy of the run's end would keep the pipe from ever closing
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        log = RunLog(path, **kwargs)
+    except Exception as exc:  # noqa: BLE001 - reported to the run, which raises it
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", None))
+    half = (kwargs.get("flush_interval_s") or 2.0) / 2
+    error: str | None = None
+    try:
+        while True:
+            if not conn.poll(half):
+                log.flush()  # nothing arrived for a while: what we have goes to disk
+                continue
+            try:
+                item = conn.recv()
+            except (EOFError, OSError):
+                break  # the run is gone: finish the file with what arrived
+            kind = item[0]
+            if kind == "exp":
+                log._pending.extend(item[1])
+                log._drain()
+            elif kind == "msg":
+                _, topic, index, message, t = item
+                log._write(topic, index, message, t)
+                if topic == TOPIC_EVAL:
+                    log.flush()
+            elif kind == "meta":
+                log.metadata(item[1], item[2])
+            elif kind == "flush":
+                log.flush()
+            elif kind == "close":
+                break
+    except Exception as exc:  # noqa: BLE001 - e.g. the disk is full
+        error = f"{type(exc).__name__}: {exc}"
+    finally:
+        try:
+            log.close()
+        except Exception as exc:  # noqa: BLE001
+            error = error or f"{type(exc).__name__}: {exc}"
+    try:
+        conn.send(("closed", error))
+    except (BrokenPipeError, OSError):
+        pass
+
+
+def _context() -> Any:
+    # fork starts in milliseconds; elsewhere (macOS, Windows) spawn is the safe default
+    return mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+
+
+class ProcessRunLog:
+    """A :class:`~mpq_cli.mcaplog.RunLog` in a helper process (module docstring); same
+    arguments. Raises :class:`LogWriterError` if the helper cannot open or write the file."""
+
+    def __init__(self, path: str | os.PathLike[str], *, every: int = 1,
+                 compression: str = "zstd", chunk_size: int = 128 * 1024,
+                 time_source: str = "monotonic", flush_interval_s: float | None = 1.0,
+                 config: Mapping[str, Any] | None = None) -> None:
+        if int(every) < 0:
+            raise ValueError(f"every must be >= 0, got {every}")
+        p = Path(path)
+        self.path = p / "run.mcap" if p.is_dir() else p
+        self.every = int(every)
+        self.time_source = time_source
+        self.flush_interval_s = flush_interval_s
+        self._send_every = (flush_interval_s or 2.0) / 2
+        self._wall0 = time.time_ns()
+        self._mono0 = time.monotonic_ns()
+        self._pending: list[tuple[Any, ...]] = []
+        self._last_send = time.monotonic()
+        kwargs = dict(every=every, compression=compression, chunk_size=chunk_size,
+                      time_source=time_source, flush_interval_s=flush_interval_s,
+                      config=_to_container(config) if config is not None else None)
+        ctx = _context()
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, self._conn, str(self.path), kwargs),
+                                 name="mpq-log-writer", daemon=True)
+        self._proc.start()
+        child.close()
+        kind, msg = self._conn.recv()
+        if kind != "ready":
+            self._proc.join(5)
+            raise LogWriterError(f"{self.path}: {msg}")
+        self._open = True
+
+    # -- context manager, state
+    def __enter__(self) -> ProcessRunLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return not self._open
+
+    def _log_time(self, index: int) -> int:
+        if self.time_source == "index":
+            return int(index)
+        return self._wall0 + (time.monotonic_ns() - self._mono0)
+
+    def _send(self, item: tuple[Any, ...]) -> None:
+        if not self._open:
+            raise ValueError(f"{self.path}: the log is closed")
+        try:
+            self._conn.send(item)
+        except (BrokenPipeError, OSError) as exc:
+            self._open = False
+            raise LogWriterError(f"{self.path}: the log writer stopped ({exc})") from None
+
+    def _send_pending(self) -> None:
+        if self._pending:
+            batch, self._pending = self._pending, []
+            self._send(("exp", batch))
+        self._last_send = time.monotonic()
+
+    # -- messages
+    def experience(self, index: int, episode: int, s: Any, a: Any, r: float, s_next: Any,
+                   terminal: bool, delta: float = 0.0, applied: bool = False) -> bool:
+        """As :meth:`RunLog.experience`: copy the numbers now, send them in a batch."""
+        if self.every == 0 or int(index) % self.every != 0:
+            return False
+        if not self._open:
+            raise ValueError(f"{self.path}: the log is closed")
+        self._pending.append((int(index), int(episode), _floats(s), _floats(a), float(r),
+                              _floats(s_next), bool(terminal), float(delta), bool(applied),
+                              self._log_time(index)))
+        if (len(self._pending) >= _BATCH
+                or time.monotonic() - self._last_send >= self._send_every):
+            self._send_pending()
+        return True
+
+    def _message(self, topic: str, index: int, data: Mapping[str, Any]) -> None:
+        message = indexed(topic, index, data)  # checked and made plain here
+        self._send_pending()
+        self._send(("msg", topic, int(index), message, self._log_time(index)))
+
+    def snapshot(self, index: int, snapshot: Mapping[str, Any]) -> None:
+        self._message(TOPIC_SNAPSHOT, index, snapshot)
+
+    def stats(self, index: int, counters: Mapping[str, Any]) -> None:
+        self._message(TOPIC_STATS, index, counters)
+
+    def eval(self, index: int, results: Mapping[str, Any]) -> None:
+        self._message(TOPIC_EVAL, index, results)
+
+    def metadata(self, name: str, data: Mapping[str, Any]) -> None:
+        self._send_pending()
+        self._send(("meta", name, dict(data)))
+
+    def config(self, cfg: Mapping[str, Any]) -> None:
+        self.metadata("config", cfg)
+
+    def flush(self) -> None:
+        """Send what is buffered and have the helper close its chunk."""
+        if self._open:
+            self._send_pending()
+            self._send(("flush",))
+
+    def close(self, timeout: float = 60.0) -> None:
+        """Send the rest, let the helper finish the file, and wait for it (idempotent)."""
+        if not self._open:
+            return
+        error: str | None = None
+        try:
+            self._send_pending()
+            self._send(("close",))
+            if self._conn.poll(timeout):
+                kind, error = self._conn.recv()
+            else:
+                error = f"the log writer did not finish within {timeout:.0f} s"
+        except (EOFError, OSError, LogWriterError) as exc:
+            error = f"the log writer stopped ({exc})"
+        finally:
+            self._open = False
+            self._conn.close()
+            self._proc.join(timeout)
+            if self._proc.is_alive():
+                self._proc.kill()
+        if error:
+            raise LogWriterError(f"{self.path}: {error}")

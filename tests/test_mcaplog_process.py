@@ -1,0 +1,78 @@
+"""The helper-process MCAP writer gives the same file contents as the in-process RunLog."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from mpq_cli.mcaplog import RunLog
+from mpq_cli.mcaplog_process import LogWriterError, ProcessRunLog
+
+
+def feed(log, n: int = 1500) -> None:
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        s, s2 = rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)
+        r = float("nan") if i == 7 else float(rng.normal())
+        log.experience(i, i // 100, s, [i % 3], r, s2, i % 100 == 99, 0.5 * r, i % 2 == 0)
+        if i % 500 == 499:
+            log.stats(i, {"tuples": i, "leaves": np.int64(3)})
+            log.snapshot(i, {"prototypes": [{"point": (1.0, 2.0), "value": 0.5}]})
+            log.eval(i + 1, {"balance_steps": 12.5, "steps": [1, 2]})
+    log.metadata("extra", {"a": {"b": 1}})
+
+
+def contents(path):
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        msgs = [(ch.topic, m.log_time, json.loads(m.data)) for _, ch, m in
+                reader.iter_messages(log_time_order=False)]
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    return msgs, meta
+
+
+@pytest.mark.parametrize("every", [1, 3])
+def test_same_messages_as_the_inline_writer(tmp_path, every):
+    kw = dict(every=every, time_source="index", flush_interval_s=1.0,
+              config={"seed": 3, "agent": {"alpha": 0.5}})
+    with RunLog(tmp_path / "inline.mcap", **kw) as a:
+        feed(a)
+    with ProcessRunLog(tmp_path / "process.mcap", **kw) as b:
+        feed(b)
+    ma, meta_a = contents(tmp_path / "inline.mcap")
+    mb, meta_b = contents(tmp_path / "process.mcap")
+    assert mb == ma
+    assert len([m for m in mb if m[0] == "/experience"]) == len(range(0, 1500, every))
+    if every == 1:
+        nan_row = next(m[2] for m in mb if m[0] == "/experience" and m[2]["index"] == 7)
+        assert nan_row["r"] is None and nan_row["delta"] is None
+    assert meta_b["config"] == meta_a["config"] and meta_b["extra"] == meta_a["extra"]
+
+
+def test_monotonic_log_times_come_from_the_run(tmp_path):
+    import time
+
+    before = time.time_ns()
+    with ProcessRunLog(tmp_path / "t.mcap") as log:
+        for i in range(10):
+            log.experience(i, 0, [0.0], [1.0], 0.0, [0.0], False)
+    after = time.time_ns()
+    msgs, _ = contents(tmp_path / "t.mcap")
+    times = [t for topic, t, _ in msgs if topic == "/experience"]
+    assert times == sorted(times) and before - 1e8 <= times[0] <= times[-1] <= after + 1e8
+
+
+def test_errors(tmp_path):
+    with pytest.raises(LogWriterError, match="No such file"):
+        ProcessRunLog(tmp_path / "missing" / "run.mcap")
+    log = ProcessRunLog(tmp_path / "c.mcap")
+    log.close()
+    log.close()  # idempotent
+    assert log.closed
+    with pytest.raises(ValueError, match="closed"):
+        log.experience(0, 0, [0.0], [0.0], 0.0, [0.0], False)
+    with pytest.raises(ValueError, match="every"):
+        ProcessRunLog(tmp_path / "d.mcap", every=-1)
