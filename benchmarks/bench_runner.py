@@ -4,7 +4,8 @@
 
 Composes the run's config exactly as ``mpq run env=seller approx=moving`` does and calls
 ``mpq_cli.runner.run`` into a fresh temporary directory, three ways:
-- full logging (``logger.every=1``: every experience on /experience, stats every 100);
+- full logging (``logger.every=1``: every experience on /experience, stats every 100),
+  written by the helper process (the default, ``logger.writer=process``) and inline;
 - logging off (``logger=off``: no run.mcap; summary.json, config.yaml and run.log only);
 - the bare protocol: the same approximator, environment and protocol with no recorder.
 The run's own ``wall_time_s`` (the protocol loop, evaluation included) and the whole call
@@ -75,22 +76,27 @@ def main() -> None:
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         timed_run(base, 1)  # warm-up: numba's cache, imports
         # interleaved, so a burst of other load on the machine hits both alike
-        full, off, bares = [], [], []
+        full, inline, off, bares = [], [], [], []
         for _ in range(args.repeats):
             full.append(timed_run(base + ["logger.every=1"], 1))
+            inline.append(timed_run(base + ["logger.every=1", "logger.writer=inline"], 1))
             off.append(timed_run(base + ["logger=off"], 1))
             bares.append(bare(base, 1))
         full_wall, full_call = min(f[0] for f in full), min(f[1] for f in full)
+        in_wall, in_call = min(f[0] for f in inline), min(f[1] for f in inline)
         off_wall, off_call = min(f[0] for f in off), min(f[1] for f in off)
         bare_s, summary = min(bares), full[-1][2]
     n = summary["experiences"]
     print(f"{args.env} x {args.approx}, {n} experiences, best of {args.repeats}:")
     print(f"  full logging (every=1): run {full_wall:.3f} s, whole call {full_call:.3f} s "
           f"({n / full_wall:,.0f} exp/s)   target < {TARGET_S:.0f} s")
+    print(f"  same, writer inline   : run {in_wall:.3f} s, whole call {in_call:.3f} s")
     print(f"  logging off           : run {off_wall:.3f} s, whole call {off_call:.3f} s")
     print(f"  bare protocol         : {bare_s:.3f} s (no recorder at all)")
     print(f"  logging overhead full/off: {full_wall / off_wall:.3f}x (whole call "
           f"{full_call / off_call:.3f}x)   target <= {TARGET_OVERHEAD:.2f}x")
+    print(f"  inline writer overhead: {in_wall / off_wall:.3f}x (whole call "
+          f"{in_call / off_call:.3f}x)")
     print(f"  recorder overhead off/bare: {off_wall / bare_s:.3f}x")
 
 

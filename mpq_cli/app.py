@@ -103,6 +103,11 @@ def preflight(argv: Sequence[str]) -> int:
     args = get_args_parser().parse_args(list(argv))
     if any(getattr(args, f, False) for f in _INFO_FLAGS):
         return 0
+    modes = [flag for flag, on in (("--run", args.run), ("-m/--multirun", args.multirun),
+                                   ("--cfg", args.cfg), ("--info", args.info)) if on]
+    if len(modes) > 1:
+        _fail(f"{' and '.join(modes)} cannot be combined (Hydra runs one mode at a time; "
+              f"--cfg shows one job's config: give it a single value per key, without -m)")
     conf = Path(args.config_dir).resolve() if args.config_dir else CONF_DIR
     name = args.config_name or "config"
     seen: set[tuple[str, ...]] = set()

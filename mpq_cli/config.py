@@ -166,6 +166,22 @@ class GymEnvSchema(GymConfig):
 
     name: str = "gym"
     """The option's name (fixed)."""
+    # OmegaConf rejects an int inside a typed nested list (``[[-3, 3]]`` as
+    # list[list[float]]), so the schema takes any list and the adapter checks the numbers
+    bounds: list[Any] | None = None
+    """``[low, high]`` per observation dimension (null entries keep the Box's)."""
+
+    def __post_init__(self) -> None:
+        for i, b in enumerate(self.bounds or []):
+            if b is None:
+                continue
+            try:
+                low, high = (float(x) for x in b)
+            except (TypeError, ValueError):
+                raise ValueError(f"bounds[{i}] must be [low, high] numbers or null, "
+                                 f"got {b!r}") from None
+            if not low < high:
+                raise ValueError(f"bounds[{i}] needs low < high, got {b!r}")
 
 
 # --------------------------------------------------------------------------- approx schemas
@@ -191,6 +207,8 @@ class BatchSchema(BatchTreeConfig):
 class LSPISchema(LSPIConfig):
     name: str = "lspi"
     """The option's name (fixed)."""
+    rbf_centres: list[Any] | None = None  # any list: see GymEnvSchema.bounds
+    """"rbf": the centres along each state dimension; null spreads ``rbf_per_dim`` evenly."""
 
 
 # ------------------------------------------------------------------------- protocol schemas
@@ -225,6 +243,22 @@ class GridWorldProtocolSchema(GridWorldProtocolConfig):
 class GymProtocolSchema(GymProtocolConfig):
     name: str = "gym"
     """The option's name (fixed)."""
+    # OmegaConf rejects an int inside a typed nested list (``[[-3, 3]]`` as
+    # list[list[float]]), so the schema takes any list and the adapter checks the numbers
+    bounds: list[Any] | None = None
+    """``[low, high]`` per observation dimension (null entries keep the Box's)."""
+
+    def __post_init__(self) -> None:
+        for i, b in enumerate(self.bounds or []):
+            if b is None:
+                continue
+            try:
+                low, high = (float(x) for x in b)
+            except (TypeError, ValueError):
+                raise ValueError(f"bounds[{i}] must be [low, high] numbers or null, "
+                                 f"got {b!r}") from None
+            if not low < high:
+                raise ValueError(f"bounds[{i}] needs low < high, got {b!r}")
 
 
 # --------------------------------------------------------------------------- logger, run
@@ -253,6 +287,9 @@ class LoggerConfig:
     index: byte-identical files for the same seed)."""
     progress: str = "auto"
     """The progress bar: "auto" (only on a terminal), "on" or "off"."""
+    writer: str = "process"
+    """Who writes run.mcap: "process" (a helper process, so formatting and the mcap writer
+    run beside the learning loop) or "inline" (the run's own process)."""
 
     def __post_init__(self) -> None:
         for name in ("every", "stats_every", "snapshot_every"):
@@ -270,6 +307,8 @@ class LoggerConfig:
                              f"got {self.time_source!r}")
         if self.progress not in ("auto", "on", "off"):
             raise ValueError(f"progress must be 'auto', 'on' or 'off', got {self.progress!r}")
+        if self.writer not in ("process", "inline"):
+            raise ValueError(f"writer must be 'process' or 'inline', got {self.writer!r}")
 
 
 @dataclass

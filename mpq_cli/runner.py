@@ -288,6 +288,24 @@ def _interrupts(on_signal: Callable[[], None]) -> Iterator[None]:
             signal.signal(sig, handler)
 
 
+def _open_log(path: Path, lg: Any, resolved: dict[str, Any]) -> Any:
+    """The run's MCAP log, written by a helper process unless ``logger.writer=inline`` (or a
+    helper cannot be started here: a daemonic worker may not have children)."""
+    from mpq_cli.mcaplog import RunLog
+
+    kw = dict(every=lg.every, compression=lg.compression, chunk_size=lg.chunk_size,
+              time_source=lg.time_source, flush_interval_s=lg.flush_interval_s,
+              config=resolved)
+    if lg.writer == "process":
+        from mpq_cli.mcaplog_process import ProcessRunLog
+
+        try:
+            return ProcessRunLog(path, **kw)
+        except (AssertionError, OSError) as exc:
+            log.warning("writing run.mcap in this process (no helper process: %s)", exc)
+    return RunLog(path, **kw)
+
+
 def _progress_bar(mode: str, total: int, desc: str) -> Any | None:
     if mode == "off" or (mode == "auto" and not sys.stderr.isatty()):
         return None
@@ -368,11 +386,7 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path) -> dict
     lg = s.logger
     runlog = None
     if lg.enabled:
-        from mpq_cli.mcaplog import RunLog
-
-        runlog = RunLog(out / MCAP, every=lg.every, compression=lg.compression,
-                        chunk_size=lg.chunk_size, time_source=lg.time_source,
-                        flush_interval_s=lg.flush_interval_s, config=resolved)
+        runlog = _open_log(out / MCAP, lg, resolved)
     bar = _progress_bar(lg.progress, b.budget, f"{s.env_name}/{s.approx_name} seed {s.seed}")
     rec = RunRecorder(b.approx, s, b.budget, runlog, explorer, bar)
 

@@ -62,6 +62,7 @@ BAD = [
     (["experiment=no_such_table"], "experiment: unknown option"),
     (["env=gym", "env.id=Nope-v9"], "env.id:"),
     (["logger.compression=rar"], "logger.compression:"),
+    (["-m", "seed=0,1", "--cfg", "job"], "-m/--multirun and --cfg cannot be combined"),
 ]
 
 
@@ -104,12 +105,13 @@ def test_joblib_multirun_over_two_seeds(tmp_path):
     assert all(s["status"] == "complete" for s in summaries)
 
 
-def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
+def _start_long_run(tmp_path: Path, *more: str) -> tuple[subprocess.Popen[str], Path]:
     # the worm learns about 1,000 steps/s: a 10^6-step budget runs until we stop it
     proc = subprocess.Popen(
         [*MPQ, "run", "env=worm", "approx=moving", "agent.experiences=1000000",
-         "protocol.eval_every=0", "hydra.run.dir=run", *QUIET],
-        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+         "protocol.eval_every=0", "hydra.run.dir=run", *more, *QUIET],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)  # its own process group, as a terminal's job would be
     summary = tmp_path / "run" / "summary.json"
     deadline = time.monotonic() + 90
     while not summary.exists():
@@ -120,13 +122,11 @@ def _start_long_run(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
     return proc, tmp_path / "run"
 
 
-def test_sigkill_loses_at_most_the_last_second(tmp_path):
-    proc, d = _start_long_run(tmp_path)
-    proc.send_signal(signal.SIGKILL)
-    proc.communicate(timeout=30)
-    indices = []
-    with open(d / "run.mcap", "rb") as fh:
-        channels = {}
+def _stream_experiences(path: Path) -> tuple[list[int], list[int]]:
+    """Indices and log times of the /experience messages mcap's stream reader gets through
+    (a killed run's file ends mid-record: reading stops there)."""
+    indices, times, channels = [], [], {}
+    with open(path, "rb") as fh:
         try:
             for record in StreamReader(fh, skip_magic=False).records:
                 kind = type(record).__name__
@@ -134,19 +134,53 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path):
                     channels[record.id] = record.topic
                 elif kind == "Message" and channels.get(record.channel_id) == "/experience":
                     indices.append(json.loads(record.data)["index"])
+                    times.append(record.log_time)
         except Exception:  # noqa: BLE001 - the file ends mid-chunk: that is the point
             pass
+    return indices, times
+
+
+@pytest.mark.parametrize("writer", ["process", "inline"])
+def test_sigkill_loses_at_most_the_last_second(tmp_path, writer):
+    proc, d = _start_long_run(tmp_path, f"logger.writer={writer}")
+    killed_ns = time.time_ns()
+    os.killpg(proc.pid, signal.SIGKILL)  # the run and its log writer, all at once
+    proc.communicate(timeout=30)
+    indices, times = _stream_experiences(d / "run.mcap")
     assert len(indices) > 500, len(indices)  # ~3 s of learning at ~1,000 steps/s
     assert indices == list(range(len(indices)))
+    lost_s = (killed_ns - max(times)) / 1e9
+    assert lost_s < 1.5, f"the last logged experience is {lost_s:.2f} s old"
     assert json.loads((d / "summary.json").read_text())["status"] == "running"
     inspected = subprocess.run([*MPQ, "inspect", str(d / "run.mcap")], capture_output=True,
                                text=True)
     assert inspected.returncode == 0 and "unfinished" in inspected.stdout
 
 
+def test_sigkill_of_the_run_alone_lets_the_writer_finish_the_file(tmp_path):
+    proc, d = _start_long_run(tmp_path)
+    killed_ns = time.time_ns()
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    deadline = time.monotonic() + 30
+    while True:  # the writer notices the closed pipe and finishes the file
+        with open(d / "run.mcap", "rb") as fh:
+            try:
+                summary = make_reader(fh).get_summary()
+            except Exception:  # noqa: BLE001 - not finished yet
+                summary = None
+        if summary is not None or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    assert summary is not None
+    indices, times = _stream_experiences(d / "run.mcap")
+    assert indices == list(range(len(indices))) and len(indices) > 500
+    assert (killed_ns - max(times)) / 1e9 < 1.5
+
+
 def test_sigint_finishes_the_file_and_says_interrupted(tmp_path):
     proc, d = _start_long_run(tmp_path)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole foreground group
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
@@ -166,3 +200,29 @@ def test_sigterm_is_an_interrupt_too(tmp_path):
     proc.send_signal(signal.SIGTERM)
     proc.communicate(timeout=60)
     assert json.loads((d / "summary.json").read_text())["status"] == "interrupted"
+
+
+# One command per env through the console script, the approximators rotated so that each
+# appears (every pair also runs in-process in tests/test_runner.py).
+COMMANDS = {
+    "seller": ["approx=batch", "approx.batch_size=100", "approx.sweeps=2",
+               "agent.experiences=300"],
+    "pendulum": ["approx=lspi", "agent.experiences=216", "protocol.eval_episodes=2",
+                 "protocol.eval_cap=50"],
+    "worm": ["approx=moving", "agent.experiences=20", "protocol.eval_every=10",
+             "protocol.eval_steps=5", "protocol.eval_headings=1", "env.substeps_per_cycle=10"],
+    "gridworld": ["approx=table", "agent.experiences=200"],
+    "gym": ["approx=moving", "env.id=CartPole-v1",
+            "env.bounds=[[-2.4,2.4],[-3,3],[-0.21,0.21],[-3,3]]", "env.bins=6",
+            "agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1"],
+}
+
+
+@pytest.mark.parametrize("env", list(COMMANDS))
+def test_each_env_runs_through_the_console_script(tmp_path, env):
+    proc = mpq(f"env={env}", *COMMANDS[env], "hydra.run.dir=out", *QUIET, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["status"] == "complete" and s["env"] == env
+    assert s["approx"] == COMMANDS[env][0].split("=")[1]
+    assert s["experiences"] > 0 and s["eval"]

@@ -145,3 +145,14 @@ def test_the_experience_message_matches_what_was_learned(compose_run, tmp_path):
                           "applied"}
     ends = [m for m in exp if m["terminal"]]
     assert ends and all(m["r"] in (8.0, -8.0) for m in ends)
+
+
+def test_progress_bar_on_and_off(compose_run, tmp_path, capsys):
+    run(compose_run(*overrides("seller", "table")[:-1], "logger.progress=on"), tmp_path / "on")
+    shown = capsys.readouterr().err
+    assert "seller/table seed 0" in shown and "300/300" in shown and "tuples=" in shown
+    assert "eval=fraction_of_best=" in shown
+    # "auto" shows nothing when stderr is not a terminal (as under pytest)
+    run(compose_run(*overrides("seller", "table")[:-1], "logger.progress=auto"),
+        tmp_path / "auto")
+    assert "300/300" not in capsys.readouterr().err
