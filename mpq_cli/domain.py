@@ -84,6 +84,10 @@ class Domain:
         for d in self.dims:
             if not isinstance(d, Dim):
                 raise ValueError(f"domain: expected Dim objects, got {d!r}")
+        # the grid as arrays, once: snapping is on every look-up's path
+        self._lows = np.array([d.low for d in self.dims], dtype=np.float64)
+        self._res = np.array([d.resolution for d in self.dims], dtype=np.float64)
+        self._top = np.array([d.n - 1 for d in self.dims], dtype=np.float64)
 
     @property
     def dims(self) -> tuple[Dim, ...]:
@@ -113,10 +117,10 @@ class Domain:
         return math.prod(d.n for d in self.action)
 
     def lows(self) -> np.ndarray:
-        return np.array([d.low for d in self.dims], dtype=np.float64)
+        return self._lows.copy()
 
     def resolutions(self) -> np.ndarray:
-        return np.array([d.resolution for d in self.dims], dtype=np.float64)
+        return self._res.copy()
 
     def grid_index(self, points: np.ndarray | Point,
                    first: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -129,8 +133,8 @@ class Domain:
         if first < 0 or first + k > self.d:
             raise ValueError(f"domain: dimensions {first}..{first + k - 1} are not among its "
                              f"{self.d}")
-        q = np.rint((rows - self.lows()[first:first + k]) / self.resolutions()[first:first + k])
-        top = np.array(self.shape[first:first + k]) - 1
+        q = np.rint((rows - self._lows[first:first + k]) / self._res[first:first + k])
+        top = self._top[first:first + k]
         clipped = np.any((q < 0) | (q > top), axis=1)
         idx = np.clip(q, 0, top).astype(np.int64)
         return (idx[0], clipped[0]) if x.ndim == 1 else (idx, clipped)

@@ -100,6 +100,11 @@ class PrototypeTree:
             self._dstride[i] = self._dstride[i + 1] * n[i + 1]
         self._dlow = domain.lows()
         self._dres = domain.resolutions()
+        # plain-float copies for max_over_actions' snapping, and its index buffer
+        self._lo = [float(v) for v in self._dlow]
+        self._res = [float(v) for v in self._dres]
+        self._top = [int(v) for v in self._dtop]
+        self._xbuf = np.zeros(d, dtype=np.int64)
 
         # Leaves never outnumber prototypes (each point is a corner of at most 2**d leaves),
         # so 2N node slots hold any tree; the slack covers one rupture's temporary pieces.
@@ -180,15 +185,28 @@ class PrototypeTree:
 
     def max_over_actions(self, state: Point) -> tuple[tuple[float, ...], float]:
         """``(action, value)``: the exact maximum of Q(state, .) over the action grid."""
-        s = np.asarray(state, dtype=np.float64)
-        if s.shape != (self.domain.n_state,):
-            raise ValueError(
-                f"a state has {self.domain.n_state} coordinates, got shape {s.shape}"
-            )
-        point = np.concatenate([s, self._dlow[self.domain.n_state:]])
-        x = self._index(point)
-        best = K.max_over_actions(self._ni, self._nb, self._pv, self._meta, self._dtop, x)
         ns = self.domain.n_state
+        if (isinstance(state, np.ndarray) and state.ndim != 1) or len(state) != ns:
+            shape = np.shape(state)
+            raise ValueError(f"a state has {ns} coordinates, got shape {shape}")
+        # snap in plain floats (a greedy step is on every evaluation step's path); round()
+        # rounds half to even, as np.rint in Domain.grid_index does
+        x = self._xbuf
+        clipped = False
+        for i in range(ns):
+            c = float(state[i])
+            if not math.isfinite(c):
+                raise ValueError(f"state coordinate {i} must be finite, got {c!r}")
+            k = round((c - self._lo[i]) / self._res[i])
+            if k < 0:
+                k, clipped = 0, True
+            elif k > self._top[i]:
+                k, clipped = self._top[i], True
+            x[i] = k
+        x[ns:] = 0
+        if clipped:
+            self._meta[K.M_CLIPS] += 1
+        best = K.max_over_actions(self._ni, self._nb, self._pv, self._meta, self._dtop, x)
         action = tuple(dim.coord(int(k)) for dim, k in zip(self.domain.action, x[ns:],
                                                             strict=True))
         return action, float(best)

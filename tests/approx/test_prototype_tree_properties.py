@@ -278,6 +278,13 @@ def test_random_operations_keep_every_invariant(sc: Scenario):
         assert tree.value(op.point(dom)) == tree.value(op.snapped(dom))
         outside = op.grid_index(dom) != op.index
         assert (tree.stats["clipped_points"] > clips) == outside
+        # the max over actions snaps (and clips, and counts) the state the same way
+        ns = dom.n_state
+        clips = tree.stats["clipped_points"]
+        jittered, snapped = op.point(dom)[:ns], op.snapped(dom)[:ns]
+        assert tree.max_over_actions(np.array(jittered)) == tree.max_over_actions(snapped)
+        state_outside = op.grid_index(dom)[:ns] != op.index[:ns]
+        assert (tree.stats["clipped_points"] == clips + 1) == state_outside
         grid = new_grid
     record_events(tree)
 
