@@ -142,6 +142,10 @@ def build(s: Settings) -> Built:
         field_name = "samples"  # the LSPI mode's budget is its sample count
     if s.agent.experiences is not None:
         proto = replace(proto, **{field_name: int(s.agent.experiences)})
+    elif s.approx_name == "batch" and field_name in ("experiences", "steps"):
+        # a batch learner's budget is whole batches (thesis A.4): a partial last batch
+        # would replace the model with a tree fitted on the remainder alone
+        proto = replace(proto, **{field_name: int(approx.total_experiences)})  # type: ignore[attr-defined]
     return Built(env, domain, approx, proto, int(getattr(proto, field_name)))
 
 

@@ -156,3 +156,14 @@ def test_progress_bar_on_and_off(compose_run, tmp_path, capsys):
     run(compose_run(*overrides("seller", "table")[:-1], "logger.progress=auto"),
         tmp_path / "auto")
     assert "300/300" not in capsys.readouterr().err
+
+
+def test_a_batch_learner_gets_whole_batches(compose_run, tmp_path):
+    s = run(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
+                        "approx.extra_iterations=2", "approx.sweeps=2", "logger=off",
+                        "logger.progress=off"), tmp_path / "r")
+    assert s["experiences"] == 360  # 120 x (1 + 2), not the protocol's 10,800
+    s = run(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
+                        "agent.experiences=200", "approx.sweeps=2", "logger=off",
+                        "logger.progress=off"), tmp_path / "given")
+    assert s["experiences"] == 200  # an explicit budget wins
