@@ -148,7 +148,9 @@ def task(cfg: DictConfig) -> dict[str, Any]:
     hc = HydraConfig.get()
     out = Path(hc.runtime.output_dir)
     try:
-        summary = run(cfg, out)
+        labels = {"experiment": hc.runtime.choices.get("experiment"),
+                  "overrides": list(hc.overrides.task)}
+        summary = run(cfg, out, labels)
     except ConfigError as exc:
         # reached only when pre-flight could not see the job (e.g. a custom sweeper)
         _remove_if_empty(out)

@@ -343,8 +343,12 @@ def _run_protocol(s: Settings, b: Built, rng: np.random.Generator, explorer: Exp
     return run_gym(b.approx, b.env, b.protocol, rng, explorer, rec)
 
 
-def run(cfg: DictConfig, out_dir: str | os.PathLike[str]) -> dict[str, Any]:
+def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
+        labels: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run the experiment ``cfg`` describes into ``out_dir`` and return its summary.
+
+    ``labels`` go into ``summary.json`` as they are (the app adds ``experiment``, the chosen
+    experiment file or null, and ``overrides``, the command line's overrides).
 
     Raises :class:`ConfigError` (before anything is written) for a config the run cannot
     start with and :class:`RunDirError` if ``out_dir`` already holds a run."""
@@ -368,17 +372,18 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str]) -> dict[str, Any]:
     if root.level == logging.NOTSET or root.level > logging.INFO:
         root.setLevel(logging.INFO)
     try:
-        return _execute(settings, built, resolved, out)
+        return _execute(settings, built, resolved, out, labels or {})
     finally:
         root.removeHandler(handler)
         handler.close()
 
 
-def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path) -> dict[str, Any]:
+def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
+             labels: dict[str, Any]) -> dict[str, Any]:
     summary: dict[str, Any] = {
         "env": s.env_name, "approx": s.approx_name, "seed": s.seed, "experiences": 0,
         "tuples_max": int(b.approx.tuples), "wall_time_s": 0.0, "status": "running",
-        "eval": None, "mpq_version": __version__,
+        "eval": None, "experiment": None, **labels, "mpq_version": __version__,
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     _atomic_json(out / SUMMARY, summary)

@@ -1,0 +1,1 @@
+"""``mpq report``: the thesis's tables and figures rebuilt from a directory of runs."""

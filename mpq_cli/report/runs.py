@@ -1,0 +1,178 @@
+"""Finding and reading the runs under a directory, safely.
+
+A run is a directory holding ``summary.json`` (written by :mod:`mpq_cli.runner`). Reading one
+never executes anything from it: ``summary.json`` is parsed with :mod:`json`, ``config.yaml``
+with ``yaml.safe_load`` (plain data; no config object is instantiated), and ``run.mcap`` only
+through the ``mcap`` reader. A run that cannot be used — unreadable or invalid
+``summary.json``, a status other than ``complete``, missing fields — becomes a
+:class:`Problem` with its path and the reason, and is left out of the numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = ["Problem", "Run", "load_runs", "mcap_messages"]
+
+REQUIRED = ("env", "approx", "seed", "experiences", "tuples_max", "wall_time_s", "status",
+            "eval")
+
+
+@dataclass
+class Run:
+    """One finished run: its directory, ``summary.json`` and resolved ``config.yaml``."""
+
+    path: Path
+    """The run directory."""
+    summary: dict[str, Any]
+    config: dict[str, Any] = field(default_factory=dict)
+    """``config.yaml`` as plain data ({} if absent)."""
+
+    @property
+    def env(self) -> str:
+        return str(self.summary["env"])
+
+    @property
+    def approx(self) -> str:
+        return str(self.summary["approx"])
+
+    @property
+    def seed(self) -> int:
+        return int(self.summary["seed"])
+
+    @property
+    def experiment(self) -> str | None:
+        e = self.summary.get("experiment")
+        return None if e is None else str(e)
+
+    @property
+    def eval(self) -> dict[str, Any]:
+        return dict(self.summary.get("eval") or {})
+
+    def setting(self, dotted: str, default: Any = None) -> Any:
+        """A value of the resolved config by dotted key (``"approx.batch_size"``)."""
+        node: Any = self.config
+        for part in dotted.split("."):
+            if not isinstance(node, dict) or part not in node:
+                return default
+            node = node[part]
+        return node
+
+    @property
+    def mcap(self) -> Path | None:
+        p = self.path / "run.mcap"
+        return p if p.is_file() else None
+
+
+@dataclass
+class Problem:
+    """A run left out of the report, and why."""
+
+    path: Path
+    reason: str
+
+
+def _summaries(root: Path) -> Iterator[Path]:
+    for p in sorted(root.rglob("summary.json")):
+        if ".hydra" not in p.parts:
+            yield p
+
+
+def _check(summary: Any) -> str | None:
+    if not isinstance(summary, dict):
+        return "summary.json is not a JSON object"
+    missing = [k for k in REQUIRED if k not in summary]
+    if missing:
+        return f"summary.json lacks {', '.join(missing)}"
+    status = summary["status"]
+    if status != "complete":
+        return f"unfinished: status {status!r}"
+    if not isinstance(summary["eval"], dict):
+        return "summary.json has no evaluation"
+    for k in ("experiences", "tuples_max", "wall_time_s", "seed"):
+        v = summary[k]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            return f"summary.json: {k} is not a number ({v!r})"
+    return None
+
+
+def load_runs(root: str | Path) -> tuple[list[Run], list[Problem]]:
+    """Every usable run under ``root`` (sorted by path) and every run left out, with why.
+    A directory with ``run.mcap`` or ``config.yaml`` but no ``summary.json`` is a problem
+    too (a run that never started or lost its summary)."""
+    base = Path(root)
+    runs: list[Run] = []
+    problems: list[Problem] = []
+    seen: set[Path] = set()
+    for path in _summaries(base):
+        d = path.parent
+        seen.add(d)
+        try:
+            summary = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            problems.append(Problem(d, f"summary.json is unreadable ({type(exc).__name__}: "
+                                       f"{' '.join(str(exc).split())})"))
+            continue
+        why = _check(summary)
+        if why:
+            problems.append(Problem(d, why))
+            continue
+        config: dict[str, Any] = {}
+        cfg_path = d / "config.yaml"
+        if cfg_path.is_file():
+            try:
+                loaded = yaml.safe_load(cfg_path.read_text())
+                config = loaded if isinstance(loaded, dict) else {}
+            except (OSError, yaml.YAMLError) as exc:
+                problems.append(Problem(d, f"config.yaml is unreadable ({type(exc).__name__})"))
+                continue
+        runs.append(Run(d, summary, config))
+    for marker in ("run.mcap", "config.yaml"):
+        for p in sorted(base.rglob(marker)):
+            d = p.parent
+            if ".hydra" in p.parts or d in seen:
+                continue
+            seen.add(d)
+            problems.append(Problem(d, "no summary.json (the run never finished starting)"))
+    return runs, problems
+
+
+def mcap_messages(path: Path, topics: set[str]) -> tuple[dict[str, list[dict[str, Any]]],
+                                                          str | None]:
+    """The decoded JSON messages of ``topics`` in a ``run.mcap``, in file order, and None;
+    or what could be read and why the rest could not (a truncated or corrupt file)."""
+    from mcap.reader import make_reader
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    out: dict[str, list[dict[str, Any]]] = {t: [] for t in topics}
+    try:  # a finished file: the index lets the reader skip chunks without these topics
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            if reader.get_summary() is not None:
+                for _, channel, message in reader.iter_messages(topics=sorted(topics),
+                                                                log_time_order=False):
+                    out[channel.topic].append(json.loads(message.data))
+                return out, None
+    except Exception:  # noqa: BLE001 - fall through to reading record by record
+        out = {t: [] for t in topics}
+    channels: dict[int, str] = {}
+    try:
+        with open(path, "rb") as fh:
+            for record in StreamReader(fh, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record.topic
+                elif isinstance(record, Message):
+                    topic = channels.get(record.channel_id)
+                    if topic in out:
+                        out[topic].append(json.loads(record.data))
+    except Exception as exc:  # noqa: BLE001 - any damage: keep what was read, say why
+        return out, f"{path.name}: {type(exc).__name__}: {' '.join(str(exc).split())}"
+    return out, f"{path.name}: unfinished (no summary section); read record by record"
