@@ -16,7 +16,8 @@ SMALL = {
     "seller": ["agent.experiences=300"],
     "pendulum": ["agent.experiences=216", "protocol.eval_episodes=2", "protocol.eval_cap=50"],
     "worm": ["agent.experiences=30", "protocol.eval_every=15", "protocol.eval_steps=5",
-             "protocol.eval_headings=1", "env.substeps_per_cycle=10"],
+             "protocol.eval_headings=1", "env.substeps_per_cycle=10",
+             "protocol.reference_cycles=1"],
     "gridworld": ["agent.experiences=200"],
     "gym": ["agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
             "protocol.max_episode_steps=50"],
@@ -86,7 +87,8 @@ def test_summary_has_the_stable_fields(compose_run, tmp_path):
 
 def test_worm_summary_has_the_variants(compose_run, tmp_path):
     s = run(compose_run(*overrides("worm", "table")), tmp_path / "r")
-    assert {"speed", "speed_minus_x", "speed_circle"} <= set(s["eval"])
+    assert {"speed", "speed_minus_x", "speed_circle", "reference_speed"} <= set(s["eval"])
+    assert len(s["eval"]["reference_gaits"]) == 10
     final = [m for m in messages(tmp_path / "r" / "run.mcap", "/eval") if "trajectories" in m]
     assert set(final[0]["trajectories"]) == {"x", "minus_x", "circle"}
 

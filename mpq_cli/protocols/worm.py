@@ -6,14 +6,15 @@ turn round first) and swimming in a circle (the offset slowly increasing)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.envs.worm import WormConfig, WormEnv
+from mpq_cli.envs.worm import WormConfig, WormEnv, best_fixed_gaits
 from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
 
 __all__ = ["VARIANTS", "WormProtocolConfig", "evaluate_worm", "run_worm", "task_config",
@@ -54,7 +55,17 @@ class WormProtocolConfig:
     positive x direction" (figure 4.11), so -x begins with the turn round, +x swims straight
     on and the circle starts on target."""
 
+    reference: bool = True
+    """Also judge, at the end, the best fixed gait per heading bin (exhaustive search,
+    ``mpq_cli.envs.worm.best_fixed_gaits``) from the same start headings: the reference a
+    learned policy is held to (``reference_speed``; DESIGN.md 5b). Costs about 3,000 extra
+    worm steps."""
+    reference_cycles: int = 4
+    """Steps each gait swims per heading in the exhaustive search."""
+
     def __post_init__(self) -> None:
+        if self.reference_cycles < 1:
+            raise ValueError(f"reference_cycles must be >= 1, got {self.reference_cycles}")
         if self.steps < 0:
             raise ValueError(f"steps must be >= 0, got {self.steps}")
         if self.eval_every < 0:
@@ -102,12 +113,19 @@ def evaluate_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
     worm); ``headings`` (degrees relative to the target) replaces the random ones."""
     if headings is None:
         headings = rng.uniform(-180.0, 180.0, size=cfg.eval_headings)
+    return evaluate_policy(lambda b: _greedy_gait(approx, b), env, cfg, headings)
+
+
+def evaluate_policy(policy: Callable[[int], int], env: WormEnv, cfg: WormProtocolConfig,
+                    headings: np.ndarray) -> dict[str, Any]:
+    """Mean reward per step of ``policy`` (heading bin -> gait) over ``eval_steps`` steps
+    from each of ``headings`` (degrees relative to the target)."""
     speeds: list[float] = []
     for h in headings:
         obs, _ = env.reset(options={"heading": env.config.offset + float(h)})
         total = 0.0
         for _ in range(cfg.eval_steps):
-            obs, r, _, _, _ = env.step(_greedy_gait(approx, obs))
+            obs, r, _, _, _ = env.step(policy(obs))
             total += float(r)
         speeds.append(total / cfg.eval_steps)
     return {"speed": float(np.mean(speeds)), "speeds": speeds}
@@ -150,6 +168,12 @@ def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
                 got = evaluate_worm(approx, variant, cfg, rng, headings)
                 results[f"speed_{task}"] = got["speed"]
                 results[f"speeds_{task}"] = got["speeds"]
+            if cfg.reference:
+                best = best_fixed_gaits(asdict(env.config), cycles=cfg.reference_cycles)
+                table = {b: gait for b, (gait, _) in best.items()}
+                ref = evaluate_policy(lambda b: table[b], judge, cfg, headings)
+                results["reference_speed"] = ref["speed"]
+                results["reference_gaits"] = [table[b] for b in sorted(table)]
             for task in ("x", *cfg.variants):
                 trajectories[task] = trajectory(
                     approx, WormEnv(config=task_config(env.config, task, cfg)),
@@ -174,5 +198,6 @@ def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
 
     final = evaluate(cfg.steps, final=True)
     keys = ["speed", "speeds"] + [f"{k}_{t}" for t in cfg.variants for k in ("speed", "speeds")]
+    keys += ["reference_speed", "reference_gaits"] if cfg.reference else []
     return Outcome(experiences=cfg.steps, eval={k: final[k] for k in keys}, history=history,
                    trajectories=trajectories)

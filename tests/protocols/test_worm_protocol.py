@@ -17,7 +17,8 @@ from mpq_cli.envs.worm import WormConfig, WormEnv
 from mpq_cli.protocols.base import Outcome
 from mpq_cli.protocols.worm import WormProtocolConfig, run_worm, task_config
 
-TINY = WormProtocolConfig(steps=300, eval_every=150, eval_steps=20, eval_headings=2)
+TINY = WormProtocolConfig(steps=300, eval_every=150, eval_steps=20, eval_headings=2,
+                          reference=False)
 STRAIGHT, LEFT = 32, 24
 """Gaits of our worm: 32 swims straight on fastest (about 0.37 m per step), 24 turns
 counter-clockwise fastest (about 18 degrees per step)."""
@@ -106,7 +107,7 @@ def test_runs_records_and_evaluates_on_schedule() -> None:
 
 
 def test_end_evaluation_when_steps_not_a_multiple() -> None:
-    cfg = WormProtocolConfig(steps=70, eval_every=30, eval_steps=5, eval_headings=1)
+    cfg = WormProtocolConfig(steps=70, eval_every=30, eval_steps=5, eval_headings=1, reference=False)
     out = run(1, cfg=cfg)
     assert [h["index"] for h in out.history] == [30, 60, 70]
 
@@ -121,7 +122,7 @@ def test_epsilon_zero_follows_the_greedy_gait() -> None:
     policy = [(7 * b + 3) % 75 for b in range(10)]
     rec = CountingRecorder()
     cfg = WormProtocolConfig(steps=200, eval_every=0, eval_steps=2, eval_headings=1,
-                             variants=[])
+                             variants=[], reference=False)
     run(2, rec, cfg, Scripted(policy), explorer(2, 0.0))
     assert [a for _, _, a, _ in rec.experiences] == [float(policy[int(s)])
                                                       for _, s, _, _ in rec.experiences]
@@ -130,7 +131,7 @@ def test_epsilon_zero_follows_the_greedy_gait() -> None:
 def test_uniform_exploration_spreads_gaits() -> None:
     rec = CountingRecorder()
     cfg = WormProtocolConfig(steps=300, eval_every=0, eval_steps=2, eval_headings=1,
-                             variants=[])
+                             variants=[], reference=False)
     run(3, rec, cfg, Scripted([0] * 10), explorer(3, kind="uniform"))
     assert len({a for _, _, a, _ in rec.experiences}) > 60  # of 75; greedy would use one
 
@@ -154,7 +155,7 @@ def test_final_evaluation_has_the_variants_and_trajectories() -> None:
 
 def test_no_variants_means_plus_x_only() -> None:
     cfg = WormProtocolConfig(steps=10, eval_every=0, eval_steps=3, eval_headings=1,
-                             variants=[])
+                             variants=[], reference=False)
     out = run(5, cfg=cfg)
     assert set(out.eval) == {"speed", "speeds"}
     assert set(out.trajectories) == {"x"}
@@ -163,7 +164,7 @@ def test_no_variants_means_plus_x_only() -> None:
 def test_variant_tasks_steer_the_same_policy_elsewhere() -> None:
     # the thesis (4.3.2): started heading +x, the -x task makes the worm turn round and swim
     # back; the circle task makes it curve counter-clockwise
-    cfg = WormProtocolConfig(steps=0, eval_steps=40, eval_headings=1)
+    cfg = WormProtocolConfig(steps=0, eval_steps=40, eval_headings=1, reference=False)
     out = run(6, cfg=cfg, approx=Scripted(STEER))
     x, minus_x, circle = (np.array(out.trajectories[k]) for k in ("x", "minus_x", "circle"))
     assert x[-1, 0] > 10 and abs(x[-1, 1]) < 3
@@ -173,7 +174,7 @@ def test_variant_tasks_steer_the_same_policy_elsewhere() -> None:
 
 def test_a_policy_blind_to_heading_swims_alike_on_plus_and_minus_x() -> None:
     # physics is rotation invariant: the same relative starts and gaits give the same speed
-    cfg = WormProtocolConfig(steps=0, eval_steps=10, eval_headings=3)
+    cfg = WormProtocolConfig(steps=0, eval_steps=10, eval_headings=3, reference=False)
     out = run(7, cfg=cfg, approx=Scripted([STRAIGHT] * 10))
     assert out.eval["speed_minus_x"] == pytest.approx(out.eval["speed"], rel=1e-6, abs=1e-9)
     assert out.eval["speeds_minus_x"] == pytest.approx(out.eval["speeds"], rel=1e-6, abs=1e-9)
@@ -202,3 +203,19 @@ def test_task_configs() -> None:
 def test_bad_settings_are_rejected(kwargs: dict[str, Any], field: str) -> None:
     with pytest.raises(ValueError, match=field):
         WormProtocolConfig(**kwargs)
+
+
+def test_the_reference_is_the_best_fixed_gait_per_bin_judged_alike() -> None:
+    from mpq_cli.envs.worm import best_fixed_gaits
+
+    best = best_fixed_gaits(cycles=2)
+    table = [best[b][0] for b in range(10)]
+    cfg = WormProtocolConfig(steps=0, eval_steps=8, eval_headings=2, variants=[],
+                             reference_cycles=2)
+    out = run(3, cfg=cfg, approx=Scripted(table))
+    # a policy that is the reference table scores exactly the reference
+    assert out.eval["reference_gaits"] == table
+    assert out.eval["reference_speed"] == out.eval["speed"]
+    worse = run(3, cfg=cfg, approx=Scripted([0] * 10))
+    assert worse.eval["reference_speed"] == out.eval["reference_speed"]
+    assert worse.eval["speed"] < worse.eval["reference_speed"]
