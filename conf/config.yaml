@@ -8,6 +8,8 @@ defaults:
   - protocol: ${env}
   - agent: ${env}
   - logger: default
+  # per-problem settings of one approximator (conf/tuning/<env>_<approx>.yaml, where present)
+  - optional tuning: ${env}_${approx}
   - experiment: null
   - override hydra/job_logging: mpq
   - override hydra/launcher: joblib

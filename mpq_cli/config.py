@@ -225,6 +225,9 @@ class SellerProtocolSchema(SellerProtocolConfig):
 class PendulumProtocolSchema(PendulumProtocolConfig):
     name: str = "pendulum"
     """The option's name (fixed)."""
+    thesis_samples: bool = False
+    """LSPI mode with the thesis's sample count for ``env.preset`` (1,902,621 / 183,618 /
+    648, thesis 4.2.3) instead of ``samples``; ``conf/tuning/pendulum_lspi.yaml`` sets it."""
 
 
 @dataclass

@@ -137,6 +137,10 @@ def build(s: Settings) -> Built:
     except (ValueError, TypeError) as exc:
         raise ConfigError(_prefixed("approx", exc, s.approx)) from None
     proto = s.protocol
+    if s.env_name == "pendulum" and proto.thesis_samples:
+        from mpq_cli.protocols.pendulum import THESIS_LSPI_SAMPLES
+
+        proto = replace(proto, samples=THESIS_LSPI_SAMPLES[s.env.preset])
     field_name = BUDGET_FIELD[s.env_name]
     if s.env_name == "pendulum" and proto.samples > 0:
         field_name = "samples"  # the LSPI mode's budget is its sample count

@@ -1,0 +1,15 @@
+# @package _global_
+# Thesis 4.3: the swimming worm learned on-line (epsilon-greedy, 25,000 steps) by Moving
+# Prototypes and, for reference, the explicit table over the same 10 heading bins x 75
+# gaits; judged every 2,500 steps on +x, and at the end also on -x (turning round first) and
+# on the circle, against the best fixed gait per heading bin.
+#
+#   mpq run -m experiment=worm              # 2 methods x 5 seeds
+defaults:
+  - override /env: worm
+
+hydra:
+  sweeper:
+    params:
+      approx: moving,table
+      seed: range(5)
