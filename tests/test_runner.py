@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import yaml
 from mcap.reader import make_reader
 
 from mpq_cli.config import ConfigError
@@ -69,8 +70,10 @@ def test_every_env_and_approximator_runs_end_to_end(compose_run, tmp_path, env, 
     assert on_disk["tuples_max"] >= on_disk["tuples_final"] >= 1
     assert on_disk["wall_time_s"] > 0
     # every experience is on /experience, in order, and the evaluations on /eval
+    every = yaml.safe_load((d / "config.yaml").read_text())["logger"]["every"]
+    assert every == (1000 if (env, approx) == ("pendulum", "lspi") else 1)  # conf/tuning
     exp = messages(d / "run.mcap", "/experience")
-    assert [m["index"] for m in exp] == list(range(on_disk["experiences"]))
+    assert [m["index"] for m in exp] == list(range(0, on_disk["experiences"], every))
     evals = [m for m in messages(d / "run.mcap", "/eval") if "trajectories" not in m]
     assert [m["index"] for m in evals] == [h["index"] for h in on_disk["history"]]
     assert messages(d / "run.mcap", "/approx/snapshot")  # at least the final one
