@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -411,8 +410,21 @@ class LSPIApproximator(Approximator):
         self.basis = make_basis(domain, cfg)
         self.lspi = LSPI(self.basis, domain.n_actions, gamma=self.gamma,
                          epsilon=cfg.epsilon, max_iterations=cfg.max_iterations)
-        self._samples: deque[tuple[np.ndarray, int, float, np.ndarray, bool]] = deque(
-            maxlen=cfg.max_samples or None)
+        # samples in growing arrays (a ring of max_samples rows when that is set): a
+        # million samples are ~50 MB here, against ~1 GB as Python tuples of arrays
+        self._cap = int(cfg.max_samples) or 1024
+        self._ring = bool(cfg.max_samples)
+        self._n = 0  # samples stored
+        self._next = 0  # the row the next sample goes to
+        self._s = np.empty((self._cap, domain.n_state))
+        self._a = np.empty(self._cap, dtype=np.int64)
+        self._r = np.empty(self._cap)
+        self._s2 = np.empty((self._cap, domain.n_state))
+        self._t = np.empty(self._cap, dtype=np.bool_)
+        one = domain.n_action_dims == 1
+        self._a_low = float(domain.action[0].low) if one else 0.0
+        self._a_res = float(domain.action[0].resolution) if one else 1.0
+        self._a_top = domain.action[0].n - 1 if one else 0
         self._ns = domain.n_state
         self.clipped = 0
         """Actions given outside the action box (clipped into it)."""
@@ -425,13 +437,23 @@ class LSPIApproximator(Approximator):
 
     def action_index(self, action: Point) -> int:
         """Flat index of the action grid point nearest ``action`` (clipped into the box)."""
+        if self.domain.n_action_dims == 1 and len(action) == 1:
+            # one action dimension (every thesis problem): plain floats, as grid_index rounds
+            c = float(action[0])
+            if not math.isfinite(c):
+                raise ValueError(f"an action must be finite, got {c!r}")
+            k = round((c - self._a_low) / self._a_res)
+            if k < 0 or k > self._a_top:
+                self.clipped += 1
+                k = min(max(k, 0), self._a_top)
+            return int(k)
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape[0] != self.domain.n_action_dims:
             raise ValueError(f"an action has {self.domain.n_action_dims} coordinates, "
                              f"got {a.shape[0]}")
-        k, clipped = self.domain.grid_index(a, self.domain.n_state)
+        idx, clipped = self.domain.grid_index(a, self.domain.n_state)
         self.clipped += int(clipped)
-        return self.domain.action_index(k)
+        return self.domain.action_index(idx)
 
     def value(self, state: Point, action: Point) -> float:
         return self.lspi.value(self._state(state), self.action_index(action))
@@ -443,19 +465,37 @@ class LSPIApproximator(Approximator):
 
     def learn(self, state: Point, action: Point, reward: float,
               next_state: Point, terminal: bool) -> Update:
-        self._samples.append((self._state(state), self.action_index(action), float(reward),
-                              self._state(next_state, "a next state"), bool(terminal)))
+        s, s2 = self._state(state), self._state(next_state, "a next state")
+        a = self.action_index(action)
+        if self._next == self._cap:
+            if self._ring:
+                self._next = 0
+            else:
+                self._grow()
+        i = self._next
+        self._s[i], self._a[i], self._r[i] = s, a, float(reward)
+        self._s2[i], self._t[i] = s2, bool(terminal)
+        self._next += 1
+        self._n = min(self._n + 1, self._cap) if self._ring else self._next
         return Update(0.0, False)
 
+    def _grow(self) -> None:
+        self._cap *= 2
+        for name in ("_s", "_a", "_r", "_s2", "_t"):
+            old = getattr(self, name)
+            new = np.empty((self._cap, *old.shape[1:]), dtype=old.dtype)
+            new[: old.shape[0]] = old
+            setattr(self, name, new)
+
     def finish(self) -> None:
-        if not self._samples:
+        n = self._n
+        if n == 0:
             return
-        s, a, r, s2, t = zip(*self._samples, strict=True)
-        self.lspi.fit(np.stack(s), np.array(a), np.array(r), np.stack(s2), np.array(t))
+        self.lspi.fit(self._s[:n], self._a[:n], self._r[:n], self._s2[:n], self._t[:n])
 
     @property
     def n_samples(self) -> int:
-        return len(self._samples)
+        return self._n
 
     @property
     def tuples(self) -> int:

@@ -283,3 +283,30 @@ def test_tabular_basis_on_a_grid_state_is_one_hot_on_the_grid_index() -> None:
     two_d = Domain([Dim("x", 0, 1, 1), Dim("y", 0, 1, 1)], [Dim("a", 0, 1, 1)])
     with pytest.raises(ValueError, match="tabular"):
         LSPIApproximator(two_d, LSPIConfig(basis="tabular"))
+
+
+def test_stored_samples_grow_and_ring_like_the_deque_they_replace() -> None:
+    from mpq_cli.approx.lspi import LSPIApproximator, LSPIConfig
+    from mpq_cli.domain import Dim, Domain
+
+    dom = Domain([Dim("cell", 0, 3, 1)], [Dim("a", 0, 1, 1)])
+    rng = np.random.default_rng(0)
+    rows = [(float(rng.integers(4)), int(rng.integers(2)), float(rng.normal()),
+             float(rng.integers(4)), bool(rng.integers(2))) for _ in range(3000)]
+    full = LSPIApproximator(dom, LSPIConfig(basis="tabular"), gamma=0.5)
+    ring = LSPIApproximator(dom, LSPIConfig(basis="tabular", max_samples=700), gamma=0.5)
+    last = LSPIApproximator(dom, LSPIConfig(basis="tabular"), gamma=0.5)
+    for i, (s, a, r, s2, t) in enumerate(rows):
+        full.learn([s], [a], r, [s2], t)
+        ring.learn([s], [a], r, [s2], t)
+        if i >= 3000 - 700:
+            last.learn([s], [a], r, [s2], t)
+    assert (full.n_samples, ring.n_samples, full.tuples) == (3000, 700, 8 + 3000)
+    for approx in (full, ring, last):
+        approx.finish()
+    # the ring keeps exactly the newest 700 samples (order does not matter to LSTDQ)
+    np.testing.assert_allclose(ring.lspi.weights, last.lspi.weights, atol=1e-9)
+    s, a, r, s2, t = map(np.array, zip(*rows, strict=True))
+    ref = LSPI(tabular_basis(4), 2, gamma=0.5)
+    np.testing.assert_allclose(full.lspi.weights,
+                               ref.fit(s.reshape(-1, 1), a, r, s2.reshape(-1, 1), t), atol=1e-9)
