@@ -4,7 +4,7 @@
 # gaits; judged every 2,500 steps on +x, and at the end also on -x (turning round first) and
 # on the circle, against the best fixed gait per heading bin.
 #
-#   mpq run -m experiment=worm              # 2 methods x 5 seeds
+#   mpq run -m experiment=worm              # 2 methods x 3 seeds
 defaults:
   - override /env: worm
 
@@ -12,4 +12,4 @@ hydra:
   sweeper:
     params:
       approx: moving,table
-      seed: range(5)
+      seed: range(3)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 __all__ = ["EXPERIMENTS", "QUICK", "reproduce_main"]
 
-EXPERIMENTS = ("table4_1", "table4_2", "pendulum", "worm")
+EXPERIMENTS = ("table4_1", "table4_2", "pendulum", "pendulum_lspi", "worm")
 """The experiment files ``mpq reproduce`` runs, in order."""
 
 QUICK: dict[str, list[str]] = {
@@ -27,6 +27,8 @@ QUICK: dict[str, list[str]] = {
                  "approx.min_samples=2,6", "seed=0,1"],
     "pendulum": ["env.preset=small", "seed=0,1", "agent.experiences=216",
                  "protocol.eval_episodes=2", "protocol.eval_cap=100"],
+    "pendulum_lspi": ["env.preset=small", "seed=0", "protocol.eval_episodes=2",
+                      "protocol.eval_cap=100"],
     "worm": ["seed=0", "agent.experiences=200", "protocol.eval_every=100",
              "protocol.eval_steps=10", "protocol.eval_headings=1", "env.substeps_per_cycle=10",
              "protocol.reference_cycles=1"],

@@ -1,0 +1,16 @@
+# @package _global_
+# Thesis 4.2.3, LSPI's side: the pendulum's three experiments learned by LSPI with the
+# thesis's sample counts (conf/tuning/pendulum_lspi.yaml: 1,902,621 / 183,618 / 648
+# random-action samples, fitted once, judged once on the same 10 evaluation episodes as
+# Moving Prototypes). Two seeds: the big run collects and fits 1.9 million samples.
+#
+#   mpq run -m experiment=pendulum_lspi     # 3 presets x 2 seeds
+defaults:
+  - override /env: pendulum
+  - override /approx: lspi
+
+hydra:
+  sweeper:
+    params:
+      env.preset: big,medium,small
+      seed: range(2)
