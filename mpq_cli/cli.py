@@ -22,6 +22,11 @@ def _inspect(args: argparse.Namespace) -> int:
     return inspect_main([args.file] + (["--json"] if args.json else []))
 
 
+def _report(args: argparse.Namespace) -> int:
+    from mpq_cli.report.main import report_main
+
+    return report_main([args.dir] + (["--out", args.out] if args.out is not None else []))
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -41,11 +46,25 @@ def build_parser() -> argparse.ArgumentParser:
     insp.add_argument("file", help="run.mcap or a run directory")
     insp.add_argument("--json", action="store_true", help="print the summary as JSON")
     insp.set_defaults(func=_inspect)
+    sub.add_parser(
+        "reproduce", add_help=False,
+        help="run every thesis experiment, then the report (mpq reproduce --help)")
+    rep = sub.add_parser(
+        "report", help="rebuild the thesis's tables and figures from a directory of runs "
+        "(REPORT.md, Markdown/LaTeX/CSV tables, PNG/SVG figures)")
+    rep.add_argument("dir", metavar="DIR", help="a directory of runs (searched recursively)")
+    rep.add_argument("--out", metavar="OUT", default=None,
+                     help="where to write the report (default: DIR/report)")
+    rep.set_defaults(func=_report)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list and args_list[0] == "reproduce":
+        from mpq_cli.reproduce import reproduce_main
+
+        return reproduce_main(args_list[1:])
     if args_list and args_list[0] == "run":
         # everything after "run" belongs to Hydra (overrides, -m, --cfg, --help, ...)
         from mpq_cli.app import main as run_main

@@ -25,7 +25,8 @@ from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
 THESIS_LSPI_SAMPLES = {"big": 1_902_621, "medium": 183_618, "small": 648}
 """The samples the thesis gave LSPI in each pendulum experiment (4.2.3)."""
 
-__all__ = ["THESIS_LSPI_SAMPLES", "PendulumProtocolConfig", "evaluate", "pendulum_domain", "run_pendulum"]
+__all__ = ["THESIS_LSPI_SAMPLES", "PendulumProtocolConfig", "evaluate", "pendulum_domain",
+           "run_pendulum"]
 
 
 @dataclass

@@ -21,6 +21,9 @@ import yaml
 
 __all__ = ["Problem", "Run", "load_runs", "mcap_messages"]
 
+# the C parser where PyYAML has it: both are safe loaders (plain data, nothing executed)
+_SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
 REQUIRED = ("env", "approx", "seed", "experiences", "tuples_max", "wall_time_s", "status",
             "eval")
 
@@ -128,7 +131,7 @@ def load_runs(root: str | Path) -> tuple[list[Run], list[Problem]]:
         cfg_path = d / "config.yaml"
         if cfg_path.is_file():
             try:
-                loaded = yaml.safe_load(cfg_path.read_text())
+                loaded = yaml.load(cfg_path.read_text(), Loader=_SafeLoader)
                 config = loaded if isinstance(loaded, dict) else {}
             except (OSError, yaml.YAMLError) as exc:
                 problems.append(Problem(d, f"config.yaml is unreadable ({type(exc).__name__})"))

@@ -107,7 +107,8 @@ def test_runs_records_and_evaluates_on_schedule() -> None:
 
 
 def test_end_evaluation_when_steps_not_a_multiple() -> None:
-    cfg = WormProtocolConfig(steps=70, eval_every=30, eval_steps=5, eval_headings=1, reference=False)
+    cfg = WormProtocolConfig(steps=70, eval_every=30, eval_steps=5, eval_headings=1,
+                             reference=False)
     out = run(1, cfg=cfg)
     assert [h["index"] for h in out.history] == [30, 60, 70]
 

@@ -1,0 +1,792 @@
+"""The report's figures (DESIGN.md section 8), each written as ``<out>/<name>.png`` (150 dpi)
+and ``<out>/<name>.svg``.
+
+Runs are grouped into *problems*: the environment, plus the preset for the pendulum
+(``env.preset``) and the gymnasium id for ``env=gym``; the group's slug ends every figure name
+(``seller``, ``pendulum_big``, ``worm``, ``gym_CartPole-v1``). Within a group, runs are
+pooled into one *series* per approximator and configuration: runs whose ``approx``, ``env``
+and ``agent`` sections (budget aside) agree, so a sweep over, say, ``approx.batch_size`` gives
+one series per batch size, labelled by the keys that differ.
+
+``learning_curves_<group>``
+    the env's headline evaluation (seller ``fraction_of_best``, pendulum ``balance_steps``,
+    worm ``speed``, gridworld and gym ``return``) against learning experiences, from
+    ``summary.json``'s ``history``: mean over seeds and a 95% confidence band (Student t over
+    the seeds at each x, n - 1 degrees of freedom; no band with one seed). A seed whose run
+    ended earlier (a pendulum run stops when solved) carries its last evaluation forward to
+    the longest run's end; before its first evaluation a seed does not count.
+``tuples_<group>``
+    tuples held (``/approx/stats`` ``tuples``) against experiences, one line per run, for at
+    most :data:`MAX_MCAP_RUNS` runs (the lowest seeds) of each series.
+``q_function_<group>``
+    thesis figure 3.8 for the Moving Prototypes run with the lowest seed: Q reconstructed from
+    its first, middle and last ``/approx/snapshot`` (see :class:`SnapshotQ`), the leaf boxes
+    outlined and the prototypes dotted. A 2-D domain (seller: competitor price x own price)
+    is drawn as it is; a domain with two state dimensions and actions (pendulum: angle x
+    velocity x force) shows the max over the actions on the state plane, with the leaf boxes
+    and prototypes projected onto it. Other domains get no heat map.
+``trajectories_<group>``
+    worm only: the x/y paths of the final ``/eval`` message's ``trajectories`` ("x",
+    "minus_x", "circle"), one panel per task, the lowest-seed run of each series.
+
+Reading never executes anything: ``summary.json``/``config.yaml`` come parsed from
+:mod:`mpq_cli.report.runs`, MCAP messages are JSON, and labels taken from configs are drawn as
+plain text (no mathtext). A missing or unreadable ``run.mcap``, or one without the messages a
+figure needs, is a :class:`~mpq_cli.report.runs.Problem` naming the run and the figures it was
+left out of; the heat map and the trajectories then fall back to the next-lowest seed. A figure
+without data is not written.
+
+Matplotlib is driven through :class:`matplotlib.figure.Figure` only (no pyplot, no global
+backend state), so figures can be made from any thread.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from mpq_cli.report.runs import Problem, Run, mcap_messages
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure as MplFigure
+
+__all__ = ["GRID_MAX", "HEADLINE", "MAX_MCAP_RUNS", "Figure", "SnapshotQ", "make_figures",
+           "mean_curve", "q_from_snapshot"]
+
+TOPIC_SNAPSHOT = "/approx/snapshot"
+TOPIC_STATS = "/approx/stats"
+TOPIC_EVAL = "/eval"
+
+HEADLINE = {"seller": "fraction_of_best", "pendulum": "balance_steps", "worm": "speed",
+            "gridworld": "return", "gym": "return"}
+"""The evaluation each env's learning curve shows."""
+
+MAX_MCAP_RUNS = 5
+"""Most runs per series whose ``run.mcap`` is read for one figure (the lowest seeds)."""
+
+GRID_MAX = 200
+"""Most heat-map points per axis: every grid point, or this many evenly spaced ones."""
+
+MAX_ACTIONS = 1024
+"""Most action grid points the heat map maximises over."""
+
+DPI = 150
+TRAJECTORY_TASKS = ("x", "minus_x", "circle")
+
+_APPROX_ORDER = ("moving", "table", "batch", "lspi")
+_APPROX_COLOUR = {"moving": "tab:blue", "table": "tab:orange", "batch": "tab:green",
+                  "lspi": "tab:red"}
+_OTHER_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
+_LINESTYLES = ("-", "--", ":", "-.")
+
+
+@dataclass
+class Figure:
+    """One figure of the report, written as PNG and SVG."""
+
+    name: str
+    """File stem, e.g. ``learning_curves_seller``."""
+    title: str
+    caption: str
+    files: list[Path] = field(default_factory=list)
+    """The written files (``<out>/<name>.png`` and ``<out>/<name>.svg``)."""
+
+
+# ----------------------------------------------------------------------------- statistics
+# two-sided 95% Student t quantiles, df = 1 .. 30
+_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+
+
+def _t975(df: int) -> float:
+    """The 97.5% quantile of Student's t with ``df`` degrees of freedom (``df >= 1``); beyond
+    30, ``1.96 + 2.5 / df`` (within 0.002 of the exact value)."""
+    return _T975[df - 1] if df <= len(_T975) else 1.96 + 2.5 / df
+
+
+@dataclass
+class Curve:
+    """A series' mean curve: at each ``x``, the mean of the seeds' values, the 95% band
+    (``lo``, ``hi``: NaN with fewer than two seeds) and ``n``, the seeds counted."""
+
+    x: np.ndarray
+    mean: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    n: np.ndarray
+
+
+def mean_curve(series: Sequence[Sequence[tuple[float, float]]]) -> Curve:
+    """Mean and 95% t interval over ``series`` (one ``[(x, y), ...]`` per seed) at every x any
+    of them has. Each seed counts from its first x on, with its latest value (carried forward
+    past its last x to the longest run's end)."""
+    parts = [sorted((float(x), float(y)) for x, y in s) for s in series if len(s)]
+    if not parts:
+        empty = np.zeros(0)
+        return Curve(empty, empty, empty, empty, np.zeros(0, dtype=np.int64))
+    xs = np.unique(np.concatenate([[p[0] for p in s] for s in parts]))
+    table = np.full((len(parts), len(xs)), np.nan)
+    for row, s in zip(table, parts, strict=True):
+        sx = np.array([p[0] for p in s])
+        sy = np.array([p[1] for p in s])
+        k = np.searchsorted(sx, xs, side="right") - 1  # the latest evaluation at or before x
+        ok = k >= 0
+        row[ok] = sy[k[ok]]
+    n = np.sum(~np.isnan(table), axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = np.nansum(table, axis=0) / n
+        dev = np.where(np.isnan(table), 0.0, table - mean)
+        sd = np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n - 1, 1))
+    half = np.array([_t975(int(m) - 1) if m >= 2 else np.nan for m in n]) * sd / np.sqrt(
+        np.maximum(n, 1))
+    return Curve(xs, mean, mean - half, mean + half, n.astype(np.int64))
+
+
+# -------------------------------------------------------------- Q from a Moving Prototypes snapshot
+@dataclass
+class SnapshotQ:
+    """A Moving Prototypes ``snapshot()`` read back as arrays, to evaluate Q anywhere on the
+    grid exactly as the tree does.
+
+    Every coordinate is turned into its grid index (``rint((c - low) / resolution)``); each
+    leaf's ``2**d`` corner values are looked up among the prototypes by point (corner ``c``
+    takes the box's high end in dimension ``i`` when bit ``i`` of ``c`` is set, as the tree
+    numbers them). A grid point belongs to the leaf whose box holds it half-open,
+    ``low <= x < high``, closed at the domain's top (the tree's descent sends a point on a
+    split to the upper side), and its value is the multilinear interpolation of that leaf's
+    corners, reduced one dimension at a time in the tree's order with ``a + t (b - a)`` — so
+    the values are the tree's ``value`` at those points, to the last bit.
+    """
+
+    names: list[str]
+    kinds: list[str]
+    """``"state"`` or ``"action"`` per dimension."""
+    low: np.ndarray
+    resolution: np.ndarray
+    shape: tuple[int, ...]
+    """Grid points per dimension."""
+    leaf_lo: np.ndarray
+    """``(leaves, d)`` grid indices of each leaf's low corner."""
+    leaf_hi: np.ndarray
+    corners: np.ndarray
+    """``(leaves, 2**d)`` corner values."""
+    points: np.ndarray
+    """``(prototypes, d)`` prototype points, real coordinates."""
+    values: np.ndarray
+    """The prototypes' values."""
+
+    @property
+    def d(self) -> int:
+        return len(self.names)
+
+    @property
+    def n_state(self) -> int:
+        return sum(k == "state" for k in self.kinds)
+
+    def coords(self, dim: int, index: np.ndarray) -> np.ndarray:
+        """Real coordinates of grid indices along ``dim``."""
+        return self.low[dim] + np.asarray(index, dtype=np.float64) * self.resolution[dim]
+
+    def grid(self, axes: Sequence[np.ndarray] | None = None) -> np.ndarray:
+        """Q at the grid points ``axes[0] x axes[1] x ...`` (sorted grid indices per dimension;
+        default: every grid point), shaped ``(len(axes[0]), len(axes[1]), ...)``."""
+        d = self.d
+        if axes is None:
+            axes = [np.arange(n) for n in self.shape]
+        ax = [np.asarray(a, dtype=np.int64) for a in axes]
+        if len(ax) != d:
+            raise ValueError(f"need {d} axes, got {len(ax)}")
+        top = np.array(self.shape, dtype=np.int64) - 1
+        out = np.full(tuple(len(a) for a in ax), np.nan)
+        for lo, hi, corner in zip(self.leaf_lo, self.leaf_hi, self.corners, strict=True):
+            block: list[slice] = []
+            ts: list[np.ndarray] = []
+            for i in range(d):
+                start = int(np.searchsorted(ax[i], lo[i], side="left"))
+                stop = int(np.searchsorted(ax[i], hi[i], side="right" if hi[i] == top[i]
+                                           else "left"))
+                if stop <= start:
+                    break
+                shape = [1] * d
+                shape[i] = stop - start
+                ts.append(((ax[i][start:stop] - lo[i]) / (hi[i] - lo[i])).reshape(shape))
+                block.append(slice(start, stop))
+            else:
+                buf: list[Any] = list(corner)
+                n = len(buf)
+                for t in ts:  # the tree's order: dimension 0 first, pairs differing in bit i
+                    n >>= 1
+                    buf = [buf[2 * k] + t * (buf[2 * k + 1] - buf[2 * k]) for k in range(n)]
+                sel = tuple(block)
+                out[sel] = np.broadcast_to(buf[0], out[sel].shape)
+        return out
+
+
+def _finite(v: Any) -> float | None:
+    """``v`` as a float if it is a finite JSON number (not a bool), else None."""
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        return None
+    return float(v)
+
+
+def _number(v: Any, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"{what} is not a finite number ({v!r})")
+    return float(v)
+
+
+def q_from_snapshot(snap: dict[str, Any]) -> SnapshotQ:
+    """Read a Moving Prototypes snapshot (``PrototypeTree.snapshot()``, as logged on
+    ``/approx/snapshot``) into a :class:`SnapshotQ`. Raises ``ValueError`` for anything that is
+    not such a snapshot (missing fields, a leaf corner without a prototype, ...)."""
+    if not isinstance(snap, dict):
+        raise ValueError("the snapshot is not an object")
+    dims, leaves, protos = snap.get("dims"), snap.get("leaves"), snap.get("prototypes")
+    if not isinstance(dims, list) or not dims or not all(isinstance(x, dict) for x in dims):
+        raise ValueError("the snapshot has no dims")
+    if not isinstance(leaves, list) or not leaves:
+        raise ValueError("the snapshot has no leaves")
+    if not isinstance(protos, list) or not protos:
+        raise ValueError("the snapshot has no prototypes")
+    d = len(dims)
+    if d > 12:
+        raise ValueError(f"{d} dimensions")
+    low = np.array([_number(x.get("low"), "a dim's low") for x in dims])
+    high = np.array([_number(x.get("high"), "a dim's high") for x in dims])
+    res = np.array([_number(x.get("resolution"), "a dim's resolution") for x in dims])
+    if np.any(res <= 0) or np.any(high < low):
+        raise ValueError("a dim has a non-positive resolution or high < low")
+    shape = tuple(int(round((h - lo) / r)) + 1 for lo, h, r in zip(low, high, res, strict=True))
+    names = [str(x.get("name", f"dim {i}")) for i, x in enumerate(dims)]
+    kinds = [str(x.get("kind", "state")) for x in dims]
+    if kinds != sorted(kinds, key=lambda k: k != "state"):
+        raise ValueError("the state dims do not come first")
+
+    def index(rows: Any, what: str) -> np.ndarray:
+        try:
+            a = np.array(rows, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"{what} are not lists of {d} numbers") from None
+        if a.ndim != 2 or a.shape[1] != d or not np.all(np.isfinite(a)):
+            raise ValueError(f"{what} are not lists of {d} finite numbers")
+        return np.rint((a - low) / res).astype(np.int64)
+
+    try:
+        lo = index([lf["low"] for lf in leaves], "leaf lows")
+        hi = index([lf["high"] for lf in leaves], "leaf highs")
+        pts = np.array([p["point"] for p in protos], dtype=np.float64)
+        vals = np.array([_number(p["value"], "a prototype's value") for p in protos])
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"malformed leaves or prototypes ({type(exc).__name__}: {exc})") from None
+    pidx = index(pts, "prototype points")
+    top = np.array(shape, dtype=np.int64) - 1
+    if np.any(lo < 0) or np.any(hi > top) or np.any(lo >= hi):
+        raise ValueError("a leaf box is empty or outside the domain")
+    stride = np.ones(d, dtype=np.int64)
+    for i in range(d - 2, -1, -1):
+        stride[i] = stride[i + 1] * (top[i + 1] + 1)
+    keys = pidx @ stride
+    order = np.argsort(keys, kind="stable")
+    skeys, svals = keys[order], vals[order]
+    bits = (np.arange(2**d)[:, None] >> np.arange(d)[None, :]) & 1  # (2**d, d)
+    cidx = np.where(bits[None, :, :] == 1, hi[:, None, :], lo[:, None, :])  # (L, 2**d, d)
+    ckeys = cidx @ stride
+    pos = np.clip(np.searchsorted(skeys, ckeys), 0, len(skeys) - 1)
+    found = skeys[pos] == ckeys
+    if not np.all(found):
+        leaf, c = (int(v[0]) for v in np.nonzero(~found))
+        raise ValueError(f"leaf {leaf}'s corner {c} at {cidx[leaf, c].tolist()} has no "
+                         f"prototype")
+    return SnapshotQ(names, kinds, low, res, shape, lo, hi, svals[pos], pts, vals)
+
+
+def _plane_axes(q: SnapshotQ) -> list[np.ndarray] | None:
+    """The grid indices a heat map evaluates: the plane's two dims subsampled to at most
+    GRID_MAX points, every action point beyond them; None if the domain has no such plane."""
+    if q.d != 2 and not (q.n_state == 2
+                         and math.prod(q.shape[2:]) <= MAX_ACTIONS):
+        return None
+
+    def sample(n: int) -> np.ndarray:
+        if n <= GRID_MAX:
+            return np.arange(n)
+        return np.unique(np.rint(np.linspace(0, n - 1, GRID_MAX)).astype(np.int64))
+
+    return [sample(q.shape[0]), sample(q.shape[1])] + [np.arange(n) for n in q.shape[2:]]
+
+
+# ------------------------------------------------------------------------------------ runs
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("._") or "x"
+
+
+def _plain(text: str) -> str:
+    """Text drawn as it is (matplotlib would read ``$...$`` as mathtext)."""
+    return text.replace("$", r"\$")
+
+
+def _group(run: Run) -> tuple[str, str]:
+    """(slug, title) of the problem a run belongs to."""
+    env = run.env
+    if env == "pendulum":
+        preset = run.setting("env.preset")
+        if preset is not None:
+            return f"pendulum_{_slug(str(preset))}", f"pendulum ({preset})"
+    if env == "gym":
+        gid = run.setting("env.id")
+        if gid is not None:
+            return f"gym_{_slug(str(gid))}", f"gym {gid}"
+    return _slug(env), env
+
+
+def _section(run: Run, name: str, drop: Iterable[str] = ()) -> Any:
+    sec = run.setting(name)
+    if isinstance(sec, dict):
+        sec = {k: v for k, v in sec.items() if k not in set(drop)}
+    return sec
+
+
+def _variant_key(run: Run) -> tuple[str, str]:
+    sections = {"approx": _section(run, "approx"), "env": _section(run, "env"),
+                "agent": _section(run, "agent", ("experiences",))}
+    return run.approx, json.dumps(sections, sort_keys=True, default=str)
+
+
+def _flat(data: Any, prefix: str = "") -> dict[str, str]:
+    if isinstance(data, dict):
+        out: dict[str, str] = {}
+        for k, v in data.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+        return out
+    return {prefix.rstrip("."): json.dumps(data, sort_keys=True, default=str)}
+
+
+@dataclass
+class Series:
+    """The runs of one approximator and configuration in a group, lowest seed first."""
+
+    approx: str
+    label: str
+    runs: list[Run]
+    colour: str = "tab:blue"
+    linestyle: str = "-"
+
+
+def _approx_rank(name: str) -> tuple[int, str]:
+    return (_APPROX_ORDER.index(name) if name in _APPROX_ORDER else len(_APPROX_ORDER), name)
+
+
+def _series(runs: list[Run]) -> list[Series]:
+    """The group's runs pooled by approximator and configuration, labelled by what differs."""
+    by_key: dict[tuple[str, str], list[Run]] = {}
+    for r in runs:
+        by_key.setdefault(_variant_key(r), []).append(r)
+    out: list[Series] = []
+    others = iter(_OTHER_COLOURS * 10)
+    for approx in sorted({k[0] for k in by_key}, key=_approx_rank):
+        keys = sorted(k for k in by_key if k[0] == approx)
+        flats = [_flat(json.loads(k[1])) for k in keys]
+        names = sorted(set().union(*flats))
+        differ = [n for n in names if len({f.get(n) for f in flats}) > 1]
+        colour = _APPROX_COLOUR.get(approx) or next(others)
+        for j, (key, flat) in enumerate(zip(keys, flats, strict=True)):
+            label = approx
+            if differ:
+                parts = [f"{n}={flat.get(n, '-')}" for n in differ]
+                text = ", ".join(parts)
+                label = f"{approx} ({text if len(text) <= 60 else text[:57] + '...'})"
+            members = sorted(by_key[key], key=lambda r: (r.seed, str(r.path)))
+            out.append(Series(approx, label, members, colour,
+                              _LINESTYLES[j % len(_LINESTYLES)]))
+    return out
+
+
+class _Logs:
+    """Reads runs' MCAP topics once each and collects why a run could not be used."""
+
+    def __init__(self) -> None:
+        self.cache: dict[Path, dict[str, list[dict[str, Any]]]] = {}
+        self.errors: dict[Path, str] = {}
+        self.left_out: dict[tuple[Path, str], set[str]] = {}
+
+    def read(self, run: Run, topics: set[str]) -> dict[str, list[dict[str, Any]]] | None:
+        """The run's messages on ``topics``; None (after noting why) if unreadable."""
+        if run.path in self.errors:
+            return None
+        have = self.cache.setdefault(run.path, {})
+        need = topics - set(have)
+        if need:
+            path = run.mcap
+            if path is None:
+                self.errors[run.path] = "no run.mcap"
+                return None
+            try:
+                msgs, err = mcap_messages(path, need)
+            except Exception as exc:  # noqa: BLE001 - whatever the damage, the run is a Problem
+                msgs, err = {}, f"{path.name}: {type(exc).__name__}: {exc}"
+            if err is not None:
+                self.errors[run.path] = f"run.mcap is unreadable ({err})"
+                return None
+            have.update({t: [m for m in msgs.get(t, []) if isinstance(m, dict)] for t in need})
+        return {t: have[t] for t in topics}
+
+    def fail(self, run: Run, figure: str, reason: str | None = None) -> None:
+        why = reason if reason is not None else self.errors.get(run.path, "unusable")
+        self.left_out.setdefault((run.path, why), set()).add(figure)
+
+    def problems(self) -> list[Problem]:
+        return [Problem(path, f"{why}; left out of figure{'s' if len(figs) > 1 else ''} "
+                              f"{', '.join(sorted(figs))}")
+                for (path, why), figs in sorted(self.left_out.items(),
+                                                key=lambda kv: (str(kv[0][0]), kv[0][1]))]
+
+
+# ------------------------------------------------------------------------------- drawing
+def _new_figure(width: float, height: float) -> MplFigure:
+    from matplotlib.figure import Figure as MplFigure
+
+    return MplFigure(figsize=(width, height), layout="constrained")
+
+
+def _save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Figure:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    files = [out / f"{name}.png", out / f"{name}.svg"]
+    fig.savefig(files[0], dpi=DPI, metadata={"Software": None})
+    fig.set_layout_engine("none")  # keep the laid-out positions: no second layout pass
+    fig.savefig(files[1], metadata={"Date": None})
+    return Figure(name, title, caption, files)
+
+
+def _legend(ax: Axes) -> None:
+    handles, _ = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(fontsize="small", frameon=False)
+
+
+# ------------------------------------------------------------------------ learning curves
+def _history(run: Run, metric: str) -> list[tuple[float, float]]:
+    hist = run.summary.get("history")
+    points = []
+    for h in hist if isinstance(hist, list) else []:
+        if not isinstance(h, dict):
+            continue
+        x, y = _finite(h.get("index")), _finite(h.get(metric))
+        if x is not None and y is not None:
+            points.append((x, y))
+    return points
+
+
+def _learning_curves(slug: str, title: str, env: str, series: list[Series], out: Path,
+                     problems: list[Problem]) -> Figure | None:
+    metric = HEADLINE.get(env)
+    if metric is None:
+        return None
+    name = f"learning_curves_{slug}"
+    fig = _new_figure(6.4, 4.2)
+    ax = fig.add_subplot()
+    drawn = 0
+    counts = []
+    for s in series:
+        per_seed = []
+        for r in s.runs:
+            pts = _history(r, metric)
+            if pts:
+                per_seed.append(pts)
+            else:
+                problems.append(Problem(r.path, f"summary.json history has no {metric}; left "
+                                                f"out of figure {name}"))
+        if not per_seed:
+            continue
+        c = mean_curve(per_seed)
+        label = _plain(f"{s.label} (n={len(per_seed)})")
+        marker = "o" if len(c.x) <= 30 else None
+        ax.plot(c.x, c.mean, color=s.colour, linestyle=s.linestyle, marker=marker,
+                markersize=3, label=label)
+        if np.any(np.isfinite(c.lo)):
+            ax.fill_between(c.x, c.lo, c.hi, color=s.colour, alpha=0.2, linewidth=0)
+        drawn += 1
+        counts.append(f"{s.label}: {len(per_seed)}")
+    if not drawn:
+        return None
+    if metric == "fraction_of_best":
+        ax.axhline(1.0, color="0.5", linestyle=":", linewidth=1)
+    if env == "pendulum":
+        caps = {r.setting("protocol.eval_cap") for s in series for r in s.runs}
+        if len(caps) == 1 and isinstance(cap := caps.pop(), int | float):
+            ax.axhline(cap, color="0.5", linestyle=":", linewidth=1)
+    ax.set_xlabel("learning experiences")
+    ax.set_ylabel(metric)
+    ax.set_title(_plain(f"{title}: {metric}"))
+    ax.grid(alpha=0.3)
+    _legend(ax)
+    caption = (f"{metric} of the greedy policy against learning experiences ({title}), from "
+               f"each run's summary.json history: mean over seeds (seeds per series: "
+               f"{'; '.join(counts)}), shaded the 95% confidence interval of the mean "
+               f"(Student t over the seeds at each x, n-1 degrees of freedom; none with one "
+               f"seed). A run that stopped earlier (a pendulum run stops when solved) carries "
+               f"its last evaluation forward to the longest run's end.")
+    if metric == "fraction_of_best":
+        caption += " Dotted: the best response (1)."
+    elif env == "pendulum":
+        caption += " Dotted: the evaluation's step cap."
+    return _save(fig, out, name, f"Learning curves, {title}", caption)
+
+
+# ----------------------------------------------------------------------------------- tuples
+def _tuples(slug: str, title: str, series: list[Series], out: Path,
+            logs: _Logs) -> Figure | None:
+    name = f"tuples_{slug}"
+    fig = _new_figure(6.4, 4.2)
+    ax = fig.add_subplot()
+    lows: list[float] = []
+    highs: list[float] = []
+    counts = []
+    for s in series:
+        used = 0
+        for r in s.runs:
+            if used >= MAX_MCAP_RUNS:
+                break
+            msgs = logs.read(r, {TOPIC_STATS})
+            if msgs is None:
+                logs.fail(r, name)
+                continue
+            pts: dict[float, float] = {}
+            for m in msgs[TOPIC_STATS]:
+                x, y = _finite(m.get("index")), _finite(m.get("tuples"))
+                if x is not None and y is not None:
+                    pts[x] = y  # the last message at an index wins
+            if not pts:
+                logs.fail(r, name, "no /approx/stats messages with tuples in run.mcap")
+                continue
+            xs = sorted(pts)
+            ys = [pts[x] for x in xs]
+            ax.plot(xs, ys, color=s.colour, linestyle=s.linestyle, linewidth=1.2, alpha=0.8,
+                    label=_plain(s.label) if used == 0 else None)
+            lows.append(min(ys))
+            highs.append(max(ys))
+            used += 1
+        if used:
+            counts.append(f"{s.label}: {used}")
+    if not counts:
+        return None
+    if min(lows) > 0 and max(highs) / min(lows) > 10:
+        ax.set_yscale("log")
+    ax.set_xlabel("learning experiences")
+    ax.set_ylabel("tuples held")
+    ax.set_title(_plain(f"{title}: tuples held"))
+    ax.grid(alpha=0.3)
+    _legend(ax)
+    caption = (f"Tuples held (prototypes plus the experience in hand for Moving Prototypes; "
+               f"table entries, stored experiences or samples for the baselines) against "
+               f"learning experiences ({title}), from run.mcap's /approx/stats; one line per "
+               f"run, for the {MAX_MCAP_RUNS} lowest seeds of each series at most (runs "
+               f"drawn: {'; '.join(counts)}).")
+    return _save(fig, out, name, f"Tuples held over time, {title}", caption)
+
+
+# --------------------------------------------------------------------------------- Q maps
+def _moments(snaps: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """First, middle and last snapshot (by index; the last message at an index wins)."""
+    by_index: dict[int, dict[str, Any]] = {}
+    for m in snaps:
+        i = m.get("index")
+        if isinstance(i, int) and not isinstance(i, bool):
+            by_index[i] = m
+    keys = sorted(by_index)
+    if not keys:
+        return []
+    picks = sorted({0, len(keys) // 2, len(keys) - 1})
+    return [by_index[keys[k]] for k in picks]
+
+
+def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
+                index: int) -> None:
+    from matplotlib.collections import PolyCollection
+
+    values = q.grid(axes)
+    if q.d > 2:
+        values = np.max(values.reshape(len(axes[0]), len(axes[1]), -1), axis=2)
+    xs, ys = q.coords(0, axes[0]), q.coords(1, axes[1])
+
+    def half(c: np.ndarray, dim: int) -> float:
+        return float((c[-1] - c[0]) / (len(c) - 1) / 2) if len(c) > 1 else float(
+            q.resolution[dim] / 2)
+
+    hx, hy = half(xs, 0), half(ys, 1)
+    finite = values[np.isfinite(values)]
+    vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    if vmax - vmin < 1e-12:
+        vmin, vmax = vmin - 0.5, vmax + 0.5
+    im = ax.imshow(values.T, origin="lower", aspect="auto", interpolation="nearest",
+                   extent=(xs[0] - hx, xs[-1] + hx, ys[0] - hy, ys[-1] + hy),
+                   cmap="viridis", vmin=vmin, vmax=vmax)
+    fig.colorbar(im, ax=ax, shrink=0.85,
+                 label="max over actions of Q" if q.d > 2 else "Q")
+    lo = q.coords(0, q.leaf_lo[:, 0]), q.coords(1, q.leaf_lo[:, 1])
+    hi = q.coords(0, q.leaf_hi[:, 0]), q.coords(1, q.leaf_hi[:, 1])
+    boxes = sorted({(a, b, c, e) for a, b, c, e in zip(lo[0], lo[1], hi[0], hi[1],
+                                                         strict=True)})
+    ax.add_collection(PolyCollection(
+        [[(x0, y0), (x1, y0), (x1, y1), (x0, y1)] for x0, y0, x1, y1 in boxes],
+        facecolors="none", edgecolors="black", linewidths=0.5))
+    pts = np.unique(q.points[:, :2], axis=0)
+    ax.scatter(pts[:, 0], pts[:, 1], s=7, c="white", edgecolors="black", linewidths=0.4,
+               zorder=3, clip_on=False)
+    ax.set_xlim(xs[0] - hx, xs[-1] + hx)
+    ax.set_ylim(ys[0] - hy, ys[-1] + hy)
+    ax.set_xlabel(_plain(q.names[0]))
+    ax.set_ylabel(_plain(q.names[1]))
+    ax.set_title(f"experience index {index}\n{len(boxes)} leaves, {len(q.values)} prototypes",
+                 fontsize="medium")
+
+
+def _q_function(slug: str, title: str, series: list[Series], out: Path,
+                logs: _Logs) -> Figure | None:
+    name = f"q_function_{slug}"
+    candidates = sorted((r for s in series if s.approx == "moving" for r in s.runs),
+                        key=lambda r: (r.seed, str(r.path)))
+    for r in candidates[:MAX_MCAP_RUNS]:
+        msgs = logs.read(r, {TOPIC_SNAPSHOT})
+        if msgs is None:
+            logs.fail(r, name)
+            continue
+        snaps = [m for m in msgs[TOPIC_SNAPSHOT] if m.get("approx") == "moving"]
+        moments = _moments(snaps)
+        if not moments:
+            logs.fail(r, name, "no Moving Prototypes snapshot on /approx/snapshot in run.mcap")
+            continue
+        try:
+            qs = [q_from_snapshot(m) for m in moments]
+        except ValueError as exc:
+            logs.fail(r, name, f"an /approx/snapshot message is unusable ({exc})")
+            continue
+        grids = [_plane_axes(q) for q in qs]
+        if any(g is None for g in grids):
+            return None  # no plane to draw this domain on
+        fig = _new_figure(4.6 * len(qs), 4.4)
+        for k, (q, g, m) in enumerate(zip(qs, grids, moments, strict=True)):
+            assert g is not None
+            _qmap_panel(fig, fig.add_subplot(1, len(qs), k + 1), q, g, int(m["index"]))
+        fig.suptitle(_plain(f"{title}: Q of Moving Prototypes, seed {r.seed}"))
+        q0 = qs[-1]
+        reduced = (f"the max over the {math.prod(q0.shape[2:])} action values of Q at each "
+                   f"point of the {q0.names[0]} x {q0.names[1]} plane, with the leaf boxes and "
+                   f"prototypes projected onto it" if q0.d > 2
+                   else f"Q over {q0.names[0]} x {q0.names[1]}")
+        which = {1: "its only /approx/snapshot", 2: "its first and last /approx/snapshot",
+                 3: "its first, middle and last /approx/snapshot"}[len(moments)]
+        caption = (f"The Moving Prototypes Q-function of run {r.path.name} ({title}, seed "
+                   f"{r.seed}) at {len(moments)} moment{'s' if len(moments) > 1 else ''} "
+                   f"({which}, at experience index "
+                   f"{', '.join(str(m['index']) for m in moments)}), as in "
+                   f"thesis figure 3.8: {reduced}. Colour: Q reconstructed from the snapshot "
+                   f"(each grid point takes the multilinear interpolation of the corner "
+                   f"prototypes of the leaf box that holds it; every grid point, or {GRID_MAX} "
+                   f"evenly spaced per axis), on each panel's own scale; lines: the leaf boxes; "
+                   f"dots: the prototypes.")
+        return _save(fig, out, name, f"Q-function with leaf boxes and prototypes, {title}",
+                     caption)
+    return None
+
+
+# ------------------------------------------------------------------------------ trajectories
+def _paths(msgs: list[dict[str, Any]]) -> dict[str, np.ndarray] | None:
+    for m in reversed(msgs):
+        trajs = m.get("trajectories")
+        if m.get("final") is True and isinstance(trajs, dict):
+            out = {}
+            for task, path in trajs.items():
+                try:
+                    a = np.array(path, dtype=np.float64)
+                except (TypeError, ValueError):
+                    continue
+                if a.ndim == 2 and a.shape[1] == 2 and len(a) and np.all(np.isfinite(a)):
+                    out[str(task)] = a
+            return out or None
+    return None
+
+
+def _trajectories(slug: str, title: str, series: list[Series], out: Path,
+                  logs: _Logs) -> Figure | None:
+    name = f"trajectories_{slug}"
+    chosen: list[tuple[Series, Run, dict[str, np.ndarray]]] = []
+    for s in series:
+        for r in s.runs[:MAX_MCAP_RUNS]:
+            msgs = logs.read(r, {TOPIC_EVAL})
+            if msgs is None:
+                logs.fail(r, name)
+                continue
+            paths = _paths(msgs[TOPIC_EVAL])
+            if paths is None:
+                logs.fail(r, name, "no final /eval message with trajectories in run.mcap")
+                continue
+            chosen.append((s, r, paths))
+            break
+    if not chosen:
+        return None
+    present = {t for _, _, p in chosen for t in p}
+    tasks = [t for t in TRAJECTORY_TASKS if t in present] + sorted(present -
+                                                                   set(TRAJECTORY_TASKS))
+    fig = _new_figure(4.2 * len(tasks), 4.4)
+    for k, task in enumerate(tasks):
+        ax = fig.add_subplot(1, len(tasks), k + 1)
+        for s, r, paths in chosen:
+            p = paths.get(task)
+            if p is None:
+                continue
+            ax.plot(p[:, 0], p[:, 1], color=s.colour, linestyle=s.linestyle, linewidth=1.2,
+                    label=_plain(f"{s.label}, seed {r.seed}"))
+            ax.plot(p[0, 0], p[0, 1], marker="o", color=s.colour, markeredgecolor="black",
+                    markersize=6, linestyle="none")
+            ax.plot(p[-1, 0], p[-1, 1], marker="s", color=s.colour, markersize=4,
+                    linestyle="none")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(_plain(task))
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.grid(alpha=0.3)
+        if k == 0:
+            _legend(ax)
+    fig.suptitle(_plain(f"{title}: greedy trajectories after learning"))
+    caption = (f"The worm's path (x, y) under the greedy policy after learning ({title}), one "
+               f"panel per task ({', '.join(tasks)}), from the final /eval message of the "
+               f"lowest-seed run of each series; circle: start, square: end; equal aspect.")
+    return _save(fig, out, name, f"Worm trajectories, {title}", caption)
+
+
+# ------------------------------------------------------------------------------------ entry
+def make_figures(runs: list[Run], out: Path) -> tuple[list[Figure], list[Problem]]:
+    """Write every figure the runs allow into ``out``; the figures, and the runs (or MCAP
+    files) that could not be used, with why."""
+    out = Path(out)
+    groups: dict[str, tuple[str, str, list[Run]]] = {}
+    for r in runs:
+        slug, title = _group(r)
+        groups.setdefault(slug, (title, r.env, []))[2].append(r)
+    figures: list[Figure] = []
+    problems: list[Problem] = []
+    logs = _Logs()
+    if groups:
+        out.mkdir(parents=True, exist_ok=True)
+    for slug in sorted(groups):
+        title, env, members = groups[slug]
+        series = _series(members)
+        made = [
+            _learning_curves(slug, title, env, series, out, problems),
+            _tuples(slug, title, series, out, logs),
+            _q_function(slug, title, series, out, logs),
+            _trajectories(slug, title, series, out, logs) if env == "worm" else None,
+        ]
+        figures.extend(f for f in made if f is not None)
+    return figures, problems + logs.problems()

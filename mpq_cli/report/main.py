@@ -1,0 +1,277 @@
+"""``mpq report DIR [--out OUT]``: the thesis's tables and the figures from the runs under DIR.
+
+Writes ``OUT/tables/<name>.{md,tex,csv}``, the figures under ``OUT/figures/`` (by
+:func:`mpq_cli.report.figures.make_figures`) and ``OUT/REPORT.md``, which embeds the Markdown
+tables, links every table file and figure by relative path, counts the runs per environment
+and approximator, and names every run left out of the numbers with why. OUT defaults to
+``DIR/report``.
+
+Exit codes: 0 the report is written; 1 the report is written but incomplete — no usable
+run under DIR (REPORT.md says so) or the figures failed (REPORT.md says why); 2 DIR is
+missing or not a directory, or OUT cannot be written (one line on stderr, nothing written).
+
+Nothing from a result file is executed: runs are read by :func:`mpq_cli.report.runs.load_runs`
+(JSON, safe YAML, the MCAP reader).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from mpq_cli.report.runs import Problem, Run, load_runs
+from mpq_cli.report.stats import N_RESAMPLES
+from mpq_cli.report.tables import TABLES, Table, TableSpec, build_tables, write_table
+
+if TYPE_CHECKING:
+    from mpq_cli.report.figures import Figure
+
+__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_USAGE", "ReportError", "ReportResult",
+           "build_report", "report", "report_main"]
+
+EXIT_OK = 0
+EXIT_INCOMPLETE = 1
+EXIT_USAGE = 2
+
+REPORT = "REPORT.md"
+
+
+class ReportError(Exception):
+    """The report cannot be made (DIR missing, OUT not writable): a one-line message."""
+
+
+@dataclass
+class ReportResult:
+    """What :func:`build_report` wrote and found."""
+
+    path: Path
+    """``OUT/REPORT.md``."""
+    runs: list[Run]
+    problems: list[Problem]
+    """Runs the loader left out of the numbers."""
+    tables: list[Table]
+    skipped: list[TableSpec]
+    figures: list[Figure]
+    figure_problems: list[Problem] = field(default_factory=list)
+    figure_error: str | None = None
+    """Why ``make_figures`` failed, if it raised."""
+    table_files: dict[str, dict[str, Path]] = field(default_factory=dict)
+
+    @property
+    def complete(self) -> bool:
+        return bool(self.runs) and self.figure_error is None
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
+
+
+def build_report(root: str | Path, out: str | Path | None = None) -> ReportResult:
+    """Read the runs under ``root``, write the tables, figures and ``REPORT.md`` into
+    ``out`` (default ``root/report``) and return what was written. Raises
+    :class:`ReportError` if ``root`` is not a directory or ``out`` cannot be written."""
+    base = Path(root)
+    if not base.exists():
+        raise ReportError(f"{base}: no such directory")
+    if not base.is_dir():
+        raise ReportError(f"{base}: not a directory")
+    dest = Path(out) if out is not None else base / "report"
+    try:
+        (dest / "tables").mkdir(parents=True, exist_ok=True)
+        (dest / "figures").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
+
+    runs, problems = load_runs(base)
+    tables, skipped = build_tables(runs, base)
+    result = ReportResult(dest / REPORT, runs, problems, tables, skipped, [])
+    try:
+        for t in tables:
+            result.table_files[t.name] = write_table(t, dest / "tables")
+        for spec in skipped:  # a table no run matches any more: no stale files beside it
+            for ext in ("md", "tex", "csv"):
+                (dest / "tables" / f"{spec.name}.{ext}").unlink(missing_ok=True)
+    except OSError as exc:
+        raise ReportError(f"{dest}: cannot write the tables ({_one_line(exc)})") from None
+
+    from mpq_cli.report import figures
+
+    try:
+        figs, fig_problems = figures.make_figures(runs, dest / "figures")
+        result.figures, result.figure_problems = list(figs), list(fig_problems)
+    except Exception as exc:  # noqa: BLE001 - the tables stand without the figures
+        result.figure_error = _one_line(exc)
+    try:
+        (dest / "figures").rmdir()  # only if empty: no figures, no directory
+    except OSError:
+        pass
+    try:
+        result.path.write_text(render(result, base))
+    except OSError as exc:
+        raise ReportError(f"{result.path}: cannot write ({_one_line(exc)})") from None
+    return result
+
+
+def report(root: str | Path, out: str | Path | None = None) -> Path:
+    """Write the report of the runs under ``root`` into ``out`` (default ``root/report``)
+    and return the path of ``REPORT.md`` (see :func:`build_report`)."""
+    return build_report(root, out).path
+
+
+# ------------------------------------------------------------------------------ REPORT.md
+def _rel(path: Path, root: Path) -> str:
+    try:
+        return path.resolve().relative_to(root.resolve()).as_posix() or "."
+    except ValueError:
+        return path.as_posix()
+
+
+def _link(target: Path, start: Path) -> str:
+    """``target`` relative to ``start``, as a Markdown link target (spaces escaped)."""
+    rel = Path(os.path.relpath(target.resolve(), start.resolve())).as_posix()
+    return rel.replace(" ", "%20")
+
+
+def _cell(s: str) -> str:
+    return " ".join(s.split()).replace("|", "\\|")
+
+
+def _problem_rows(problems: Sequence[Problem], root: Path) -> list[str]:
+    rows = ["| run | reason |", "|:--|:--|"]
+    for p in problems:
+        rows.append(f"| `{_cell(_rel(p.path, root)).replace('`', '')}` | {_cell(p.reason)} |")
+    return rows
+
+
+def render(result: ReportResult, root: Path) -> str:
+    """The text of ``REPORT.md``."""
+    out = result.path.parent
+    runs, lines = result.runs, ["# mpq report", ""]
+    lines.append(f"Runs under `{root}`: {len(runs)} counted, {len(result.problems)} left out of "
+                 f"the numbers (listed at the end).")
+    lines.append("")
+    if not runs:
+        lines += ["**No usable runs were found under this directory**, so there are no tables "
+                  "or figures. A run is a directory with a `summary.json` whose status is "
+                  "`complete` (written by `mpq run`).", ""]
+    else:
+        lines += [f"Numbers are means over seeds with 95% confidence intervals, `mean [low, "
+                  f"high]`: percentile bootstrap of the mean ({N_RESAMPLES:,} resamples, "
+                  f"fixed seed, so the report is deterministic); a single seed gets no "
+                  f"interval. The thesis's own numbers stand in the *thesis* columns.", ""]
+        lines += ["## Runs counted", "", "| env | approx | runs | experiments |",
+                  "|:--|:--|--:|:--|"]
+        by: dict[tuple[str, str], list[Run]] = {}
+        for r in runs:
+            by.setdefault((r.env, r.approx), []).append(r)
+        for (env, approx), g in sorted(by.items()):
+            exp = Counter(r.experiment or "(unlabelled)" for r in g)
+            lines.append(f"| {env} | {approx} | {len(g)} | "
+                         f"{', '.join(f'{k} ({v})' for k, v in sorted(exp.items()))} |")
+        lines.append("")
+        in_table = {r.path for t in result.tables for r in t.runs}
+        spare = [r for r in runs if r.path not in in_table]
+        if spare:
+            c = Counter((r.env, r.approx, r.experiment or "(unlabelled)") for r in spare)
+            lines += [f"{len(spare)} counted run(s) are in no table: "
+                      + ", ".join(f"{e}/{a} [{x}] × {n}" for (e, a, x), n in sorted(c.items()))
+                      + ".", ""]
+
+    lines += ["## Tables", ""]
+    built = {t.name: t for t in result.tables}
+    for spec in TABLES:
+        if spec.name in built:
+            files = result.table_files.get(spec.name, {})
+            links = " · ".join(f"[{label}]({_link(files[ext], out)})"
+                               for ext, label in (("md", "Markdown"), ("tex", "LaTeX"),
+                                                  ("csv", "CSV")) if ext in files)
+            lines.append(f"- {spec.title}: {links}")
+        else:
+            lines.append(f"- {spec.title}: no runs")
+    lines.append("")
+    for t in result.tables:
+        files = result.table_files.get(t.name, {})
+        lines.append(t.markdown(level=3).rstrip("\n"))
+        if files:
+            lines += ["", "Files: " + ", ".join(f"[{p.name}]({_link(p, out)})"
+                                                for p in files.values())]
+        lines.append("")
+
+    lines += ["## Figures", ""]
+    if result.figure_error is not None:
+        lines += [f"**The figures could not be made** ({_cell(result.figure_error)}); the "
+                  f"tables above do not depend on them.", ""]
+    elif not result.figures:
+        lines += ["No figures: these runs allow none.", ""]
+    for fig in result.figures:
+        fig_files = [Path(f) for f in fig.files]
+        lines += [f"### {fig.title}", ""]
+        image = next((f for f in fig_files if f.suffix.lower() == ".png"), None) or \
+            next((f for f in fig_files if f.suffix.lower() in (".svg", ".jpg", ".jpeg")), None)
+        if image is not None:
+            lines += [f"![{fig.title}]({_link(image, out)})", ""]
+        text = fig.caption.strip()
+        if fig_files:
+            text += (" " if text else "") + "Files: " + ", ".join(
+                f"[{f.name}]({_link(f, out)})" for f in fig_files) + "."
+        if text:
+            lines += [text, ""]
+
+    lines += ["## Left out of the numbers", ""]
+    if result.problems:
+        lines += ["Runs that could not be read or did not finish; none of their numbers are "
+                  "in the tables or figures.", ""]
+        lines += _problem_rows(result.problems, root) + [""]
+    else:
+        lines += ["No run under the directory was left out.", ""]
+    table_problems = [(t, p) for t in result.tables for p in t.problems]
+    if table_problems:
+        lines += ["Runs read but left out of one table:", ""]
+        lines += _problem_rows([p for _, p in table_problems], root) + [""]
+    if result.figure_problems:
+        lines += ["Runs or MCAP files the figures could not use:", ""]
+        lines += _problem_rows(result.figure_problems, root) + [""]
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+# ------------------------------------------------------------------------------ command line
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mpq report",
+        description="Rebuild the thesis's tables and figures from the runs under DIR: "
+        "OUT/REPORT.md, OUT/tables/*.{md,tex,csv}, OUT/figures/.")
+    p.add_argument("dir", metavar="DIR", help="a directory of runs (searched recursively)")
+    p.add_argument("--out", metavar="OUT", default=None,
+                   help="where to write the report (default: DIR/report)")
+    return p
+
+
+def report_main(argv: Sequence[str] | None = None) -> int:
+    """``mpq report DIR [--out OUT]``; the exit code (module docstring)."""
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    try:
+        result = build_report(args.dir, args.out)
+    except ReportError as exc:
+        sys.stderr.write(f"mpq report: error: {exc}\n")
+        return EXIT_USAGE
+    print(f"wrote {result.path}: {len(result.runs)} runs, {len(result.tables)} tables, "
+          f"{len(result.figures)} figures; {len(result.problems)} runs left out")
+    if not result.runs:
+        sys.stderr.write(f"mpq report: no usable runs under {args.dir} (REPORT.md says so)\n")
+        return EXIT_INCOMPLETE
+    if result.figure_error is not None:
+        sys.stderr.write(f"mpq report: the figures failed ({result.figure_error}); "
+                         f"the tables are written\n")
+        return EXIT_INCOMPLETE
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(report_main())

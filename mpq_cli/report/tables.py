@@ -1,0 +1,706 @@
+"""The thesis's tables (4.1, 4.2, the pendulum experiments of 4.2.3 and the worm of 4.3)
+rebuilt from runs, with the thesis's numbers in columns beside ours.
+
+Every table is built from ``list[Run]`` as two pandas DataFrames with one row per group of
+runs: ``frame``, the formatted cells (``mean [low, high]``: mean and 95% bootstrap CI over
+seeds, :func:`mpq_cli.report.stats.mean_ci`) written as Markdown and LaTeX, and ``data``,
+the raw numbers (``<quantity>_mean``, ``_low``, ``_high`` and ``n_runs`` columns) written as
+CSV. :func:`write_table` is the one writer. A builder returns None when no run matches, and
+the report lists the table as "no runs".
+
+Which runs go where (``Run.experiment`` is ``summary.json``'s experiment label):
+
+- Table 4.1: ``env == "seller"``, experiment ``table4_1`` or unlabelled, approx table,
+  batch or moving; one row per approximator, plus the DP optimum as a reference row.
+- Table 4.2: seller batch runs labelled ``table4_2``; if no run has that label, every seller
+  batch run not labelled ``table4_1`` (unlabelled ones included). Grouped by stopping
+  convention (``approx.min_samples``), batch size, extra iterations, experiences (and
+  ``approx.leaf`` when not constant). The reference is every explicit-table seller run
+  under the directory, whatever its label.
+- Pendulum: every pendulum run, grouped by ``env.preset`` and approximator.
+- Worm: every worm run, grouped by approximator.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from mpq_cli.report.runs import Problem, Run
+from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
+
+__all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table", "table_4_1",
+           "table_4_2", "worm_table", "write_table"]
+
+MISSING = "—"
+METHOD = {"table": "explicit table", "batch": "batch (regression tree)",
+          "moving": "Moving Prototypes", "lspi": "LSPI"}
+SELLER_METHODS = ("table", "batch", "moving")
+
+DP_OPTIMUM_300 = 2_498_480.0
+"""The seller's 300-step optimum from a competitor price of 100 by dynamic programming on
+the known model (DESIGN.md section 9); the thesis reports no optimum."""
+
+TITLE = {
+    "table4_1": "Table 4.1 — seller: explicit table, batch and Moving Prototypes",
+    "table4_2": "Table 4.2 — seller: batch size × extra iterations vs the explicit table",
+    "pendulum": "Pendulum (thesis 4.2.3) — experiences used and steps balanced",
+    "worm": "Worm (thesis 4.3) — speed reached, steps, tuples, wall time",
+}
+
+CI_NOTE = (f"mean [95% CI] over seeds: percentile bootstrap of the mean "
+           f"({N_RESAMPLES:,} resamples, fixed seed); no interval from a single seed")
+
+
+@dataclass
+class Table:
+    """One table of the report."""
+
+    name: str
+    """File stem (``table4_1``)."""
+    title: str
+    frame: pd.DataFrame
+    """Formatted cells (strings): the Markdown and LaTeX table."""
+    data: pd.DataFrame
+    """Raw numbers: the CSV table."""
+    notes: list[str] = field(default_factory=list)
+    runs: list[Run] = field(default_factory=list)
+    """The runs counted in this table."""
+    problems: list[Problem] = field(default_factory=list)
+    """Runs that matched the table but could not be counted in it (and why)."""
+    left_columns: int = 1
+    """Leading columns aligned left (the group labels); the rest align right."""
+
+    def markdown(self, level: int = 2, heading: bool = True) -> str:
+        """The table as Markdown: a heading, the table, its notes as a list."""
+        parts = [f"{'#' * level} {self.title}\n"] if heading else []
+        shown = self.frame.map(lambda s: str(s).replace("|", "\\|"))
+        align = ["left" if i < self.left_columns else "right"
+                 for i in range(len(shown.columns))]
+        parts.append(shown.to_markdown(index=False, colalign=align, disable_numparse=True) + "\n")
+        if self.notes:
+            parts.append("\n".join(f"- {n}" for n in self.notes) + "\n")
+        return "\n".join(parts)
+
+    def latex(self) -> str:
+        """The table as a LaTeX ``table`` (booktabs rules), its notes under the tabular."""
+        shown = self.frame.map(lambda s: tex(str(s)))
+        shown.columns = [tex(str(c)) for c in shown.columns]
+        fmt = "".join("l" if i < self.left_columns else "r" for i in range(len(shown.columns)))
+        body = shown.to_latex(index=False, escape=False, column_format=fmt,
+                              caption=tex(self.title), label=f"tab:{self.name}")
+        if self.notes:
+            notes = "\n".join(f"\\par {tex(n)}" for n in self.notes)
+            body = body.replace("\\end{table}",
+                                f"\\smallskip\n{{\\footnotesize\n{notes}\\par}}\n\\end{{table}}")
+        return (f"% {tex(self.title)}\n% written by mpq report; needs \\usepackage{{booktabs}}\n"
+                + body)
+
+
+_TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+        "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+        "^": r"\textasciicircum{}", "—": "---", "–": "--", "−": "$-$", "×": r"$\times$",
+        "≥": r"$\geq$", "≤": r"$\leq$", "<": "$<$", ">": "$>$", "†": r"\textdagger{}",
+        "≈": r"$\approx$", "`": ""}
+
+
+def tex(s: str) -> str:
+    """``s`` as LaTeX text: special characters escaped, the non-ASCII symbols the tables use
+    as math or text commands (so pdflatex needs nothing beyond booktabs)."""
+    return "".join(_TEX.get(ch, ch) for ch in s)
+
+
+def write_table(table: Table, out_dir: str | Path) -> dict[str, Path]:
+    """Write ``table`` as ``<out_dir>/<name>.md``, ``.tex`` and ``.csv``; the paths by
+    format (``"md"``, ``"tex"``, ``"csv"``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {ext: out / f"{table.name}.{ext}" for ext in ("md", "tex", "csv")}
+    paths["md"].write_text(table.markdown(level=1))
+    paths["tex"].write_text(table.latex())
+    table.data.to_csv(paths["csv"], index=False)
+    return paths
+
+
+# ------------------------------------------------------------------------------ helpers
+def _num(v: Any) -> float | None:
+    if v is None or isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def _rel(path: Path, root: Path | None) -> str:
+    if root is not None:
+        try:
+            rel = path.resolve().relative_to(root.resolve())
+            return rel.as_posix() or "."
+        except ValueError:
+            pass
+    return path.as_posix()
+
+
+class _Row:
+    """One table row: the formatted cells and the raw numbers, filled side by side."""
+
+    def __init__(self) -> None:
+        self.shown: dict[str, str] = {}
+        self.raw: dict[str, Any] = {}
+
+    def put(self, column: str, text: str, **raw: Any) -> None:
+        self.shown[column] = text
+        self.raw.update(raw)
+
+    def ci(self, column: str, key: str, values: Iterable[Any], digits: int, *,
+           scale: float = 1.0, shift: float = 0.0,
+           plain_if_constant: bool = False) -> tuple[float, float, float]:
+        """Mean and CI of ``values`` mapped by ``shift + scale * x`` (a decreasing map swaps
+        the bounds): raw ``<key>_mean/_low/_high``, cell ``mean [low, high]``."""
+        m, lo, hi = mean_ci(values)
+        m, lo, hi = shift + scale * m, shift + scale * lo, shift + scale * hi
+        if scale < 0:
+            lo, hi = hi, lo
+        self.raw.update({f"{key}_mean": m, f"{key}_low": lo, f"{key}_high": hi})
+        if plain_if_constant and not math.isnan(lo) and lo == hi:
+            self.shown[column] = fmt_num(m, digits)
+        else:
+            self.shown[column] = fmt_ci(m, lo, hi, digits)
+        return m, lo, hi
+
+
+_COUNTS = ("n_runs", "min_samples", "batch_size", "extra_iterations", "experiences", "balanced",
+           "thesis_experiences", "thesis_steps")
+"""Raw columns of whole numbers: integers in the CSV even where a row has none."""
+
+
+def _frames(rows: Sequence[_Row]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    shown = pd.DataFrame([r.shown for r in rows]).fillna(MISSING)
+    raw = pd.DataFrame([r.raw for r in rows])
+    for c in _COUNTS:
+        if c in raw.columns:
+            raw[c] = raw[c].astype("Int64")
+    return shown, raw
+
+
+def _eval_values(runs: Iterable[Run], key: str) -> list[float]:
+    return [v for r in runs if (v := _num(r.eval.get(key))) is not None]
+
+
+def _field_values(runs: Iterable[Run], key: str) -> list[float]:
+    return [v for r in runs if (v := _num(r.summary.get(key))) is not None]
+
+
+def _usable(runs: Iterable[Run], keys: Sequence[str], title: str,
+            problems: list[Problem]) -> list[Run]:
+    """The runs whose eval has a number for every key; the others become problems."""
+    ok = []
+    for r in runs:
+        lacking = [k for k in keys if _num(r.eval.get(k)) is None]
+        if lacking:
+            problems.append(Problem(r.path, f"{title}: eval has no {', '.join(lacking)}"))
+        else:
+            ok.append(r)
+    return ok
+
+
+def _flat(node: Any, prefix: str = "") -> dict[str, str]:
+    if isinstance(node, dict):
+        out: dict[str, str] = {}
+        for k, v in node.items():
+            out.update(_flat(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: json.dumps(node, sort_keys=True, default=str)}
+
+
+_IGNORED = ("seed", "logger.")
+
+
+def _differences(runs: Sequence[Run], skip: Sequence[str] = ()) -> str:
+    """``"approx.batch_size (100, 150); agent.gamma (0.5, 0.7)"``: the resolved settings
+    the runs of one group do not share (seed, logger and ``skip`` aside); "" if none."""
+    if len(runs) < 2:
+        return ""
+    values: dict[str, set[str]] = {}
+    flats = [_flat(r.config) for r in runs]
+    keys = {k for f in flats for k in f}
+    for k in sorted(keys):
+        if k.startswith(_IGNORED) or k in skip:
+            continue
+        vs = {f.get(k, "(unset)") for f in flats}
+        if len(vs) > 1:
+            values[k] = vs
+    parts = []
+    for k, vs in list(values.items())[:6]:
+        shown = sorted(vs)
+        more = f", … {len(shown) - 4} more" if len(shown) > 4 else ""
+        parts.append(f"{k} ({', '.join(shown[:4])}{more})")
+    if len(values) > 6:
+        parts.append(f"and {len(values) - 6} more settings")
+    return "; ".join(parts)
+
+
+def _group_notes(label: str, runs: Sequence[Run], skip: Sequence[str] = ()) -> list[str]:
+    notes = []
+    diff = _differences(runs, skip)
+    if diff:
+        notes.append(f"{label}: the runs differ in {diff}.")
+    dup = sorted(s for s, c in Counter(r.seed for r in runs).items() if c > 1)
+    if dup:
+        notes.append(f"{label}: several runs share seed {', '.join(map(str, dup))} "
+                     f"(each counts as one sample).")
+    return notes
+
+
+def _plural(n: int, what: str) -> str:
+    return f"{n} {what}" if n == 1 else f"{n} {what}s"
+
+
+def _counts(runs: Sequence[Run], key: Callable[[Run], str]) -> str:
+    c = Counter(key(r) for r in runs)
+    return ", ".join(f"{k} {v}" for k, v in c.items())
+
+
+# ------------------------------------------------------------------------------ Table 4.1
+THESIS_4_1: dict[str, dict[str, Any]] = {
+    "table": {"reward": 1.000, "profit": 2_423_355, "tuples": 10_202, "wall": MISSING},
+    "batch": {"reward": 0.948, "profit": 2_297_100, "tuples": 11_975, "wall": "> 7 h"},
+    "moving": {"reward": 1.000, "profit": 2_423_355, "tuples": 413, "wall": "10 min"},
+}
+
+
+def _seller_4_1_runs(runs: Iterable[Run]) -> list[Run]:
+    return [r for r in runs if r.env == "seller" and r.experiment in ("table4_1", None)
+            and r.approx in SELLER_METHODS]
+
+
+def _table_reference(runs: Sequence[Run]) -> float:
+    """Mean profit of the explicit-table runs (NaN if none)."""
+    vals = _eval_values(runs, "profit")
+    return float(sum(vals) / len(vals)) if vals else math.nan
+
+
+def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    """Table 4.1: seller, explicit table vs batch vs Moving Prototypes (thesis 4.1.3-4.1.5)."""
+    title = TITLE["table4_1"]
+    problems: list[Problem] = []
+    chosen = _usable(_seller_4_1_runs(runs), ["profit"], "Table 4.1", problems)
+    if not chosen and not problems:
+        return None
+    by = {a: [r for r in chosen if r.approx == a] for a in SELLER_METHODS}
+    ref = _table_reference(by["table"])
+    scale = 1.0 / ref if ref and math.isfinite(ref) else math.nan
+    rows = []
+    for a in SELLER_METHODS:
+        g, th = by[a], THESIS_4_1[a]
+        row = _Row()
+        row.put("method", METHOD[a], method=a)
+        row.put("seeds", str(len(g)), n_runs=len(g))
+        row.ci("profit", "profit", _eval_values(g, "profit"), 0)
+        row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
+               scale=scale)
+        row.put("normalised reward (thesis)", f"{th['reward']:.3f}",
+                thesis_normalised_reward=th["reward"])
+        row.ci("fraction of DP best", "fraction_of_best",
+               _eval_values(g, "fraction_of_best"), 3)
+        row.put("fraction of DP best (thesis, derived)",
+                f"{th['profit'] / DP_OPTIMUM_300:.3f}",
+                thesis_fraction_of_best=th["profit"] / DP_OPTIMUM_300)
+        row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
+        row.put("max tuples (thesis)", fmt_num(th["tuples"], 0), thesis_tuples=th["tuples"])
+        row.ci("experiences", "experiences", _field_values(g, "experiences"), 0,
+               plain_if_constant=True)
+        row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+        row.put("wall time (thesis)", th["wall"], thesis_wall_time=th["wall"])
+        rows.append(row)
+    best = _eval_values(chosen, "best_profit")
+    if best:
+        row = _Row()
+        row.put("method", "DP optimum (300 steps)", method="dp_optimum")
+        row.put("seeds", str(len(best)), n_runs=len(best))
+        row.ci("profit", "profit", best, 0, plain_if_constant=True)
+        row.ci("normalised reward", "normalised_reward", best, 3, scale=scale,
+               plain_if_constant=True)
+        row.put("normalised reward (thesis)", MISSING, thesis_normalised_reward=None)
+        row.put("fraction of DP best", "1.000", fraction_of_best_mean=1.0,
+                fraction_of_best_low=math.nan, fraction_of_best_high=math.nan)
+        row.put("fraction of DP best (thesis, derived)", "1.000", thesis_fraction_of_best=1.0)
+        row.ci("max tuples", "tuples_max", [], 0)
+        row.put("max tuples (thesis)", MISSING, thesis_tuples=None)
+        row.ci("experiences", "experiences", [], 0)
+        row.ci("wall time (s)", "wall_time_s", [], 2)
+        row.put("wall time (thesis)", MISSING, thesis_wall_time=None)
+        rows.append(row)
+    frame, data = _frames(rows)
+    notes = [
+        f"Runs: seller runs labelled table4_1 or unlabelled — "
+        f"{', '.join(f'{METHOD[a]} {len(by[a])}' for a in SELLER_METHODS)}.",
+        f"Numbers are {CI_NOTE}.",
+    ]
+    if math.isfinite(scale):
+        notes.append(
+            f"Normalised reward: a method's profit over the mean profit of the "
+            f"{_plural(len(by['table']), 'explicit-table run')} ({fmt_num(ref, 0)}), so the "
+            f"table is "
+            f"1.000; the interval is the bootstrap over that method's per-seed profits divided "
+            f"by the same mean (the table's own spread is not propagated).")
+    else:
+        notes.append("No explicit-table runs: there is nothing to normalise by, so the "
+                     "normalised-reward column is empty.")
+    notes += [
+        "Fraction of DP best: eval.fraction_of_best, the greedy policy's 300-step profit "
+        "over the optimum found by dynamic programming on the known model. The thesis "
+        "reports no optimum; its column is derived: the thesis's profits ($2,423,355 for "
+        f"table and Moving Prototypes, $2,297,100 for batch) over {fmt_num(DP_OPTIMUM_300, 0)}"
+        " (DESIGN.md 9).",
+        "DP optimum: eval.best_profit of the runs (one value per seller model), over the "
+        "table's mean profit.",
+        "Thesis tuples: one learning experience plus the prototypes held (10,201 table "
+        "entries; 412 Moving Prototypes; 10,201 batch experiences + 209 + 1,565 tree nodes). "
+        "Thesis wall times are its own machine's (Moving Prototypes 10 minutes, batch more "
+        "than 7 hours) and not comparable with ours.",
+    ]
+    for a in SELLER_METHODS:
+        notes += _group_notes(METHOD[a], by[a])
+    return Table("table4_1", title, frame, data, notes, chosen, problems)
+
+
+# ------------------------------------------------------------------------------ Table 4.2
+CONVENTION = {2: "thesis main (min_samples=2)", 6: "Sridharan-Tesauro (min_samples=6)"}
+SIX_TIMES_EXTRA = (5, 6)
+"""The thesis's "more than 6 times the number of learning experiences" run (4.1.5) gives no
+extra iterations: batches of 10,201 with 5 or 6 extra iterations (6-7 batches, about 6 x
+Moving Prototypes' 10,800 experiences; experiments/table4_2.yaml runs 5) stand for it."""
+
+
+@dataclass(frozen=True)
+class _Thesis42:
+    min_samples: int
+    batch_size: int
+    extra: int | None
+    """None: the "6x the experiences" run (extra iterations not given)."""
+    worse: float
+    against: str
+
+    def matches(self, ms: int, bs: int, extra: int, leaf: str) -> bool:
+        if (ms, bs, leaf) != (self.min_samples, self.batch_size, "constant"):
+            return False
+        return extra in SIX_TIMES_EXTRA if self.extra is None else extra == self.extra
+
+
+THESIS_4_2 = (
+    _Thesis42(6, 441, 46, 32.1, "explicit table"),
+    _Thesis42(6, 2601, 10, 16.4, "explicit table"),
+    _Thesis42(6, 10201, 10, 7.7, "explicit table"),
+    _Thesis42(2, 10201, 0, 5.2, "Moving Prototypes †"),
+    _Thesis42(2, 2601, 10, 3.0, "Moving Prototypes †"),
+    _Thesis42(2, 441, 40, 13.2, "Moving Prototypes †"),
+    _Thesis42(2, 10201, None, 0.9, "Moving Prototypes †"),
+)
+
+
+def _convention(ms: int, leaf: str) -> str:
+    label = CONVENTION.get(ms, f"min_samples={ms}")
+    return label if leaf == "constant" else f"{label}, leaf={leaf}"
+
+
+def _int_setting(r: Run, key: str, default: int) -> int:
+    v = _num(r.setting(key))
+    return default if v is None else int(v)
+
+
+def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    """Table 4.2: the batch method's batch size x extra iterations against the explicit
+    table, both stopping conventions (thesis 4.1.5)."""
+    title = TITLE["table4_2"]
+    seller = [r for r in runs if r.env == "seller"]
+    labelled = [r for r in seller if r.approx == "batch" and r.experiment == "table4_2"]
+    fallback = not labelled
+    picked = labelled or [r for r in seller if r.approx == "batch"
+                          and r.experiment != "table4_1"]
+    problems: list[Problem] = []
+    chosen = _usable(picked, ["profit"], "Table 4.2", problems)
+    if not chosen and not problems:
+        return None
+    tables = [r for r in seller if r.approx == "table" and _num(r.eval.get("profit")) is not None]
+    ref = _table_reference(tables)
+    have_ref = math.isfinite(ref) and ref != 0
+
+    groups: dict[tuple[int, str, int, int, float], list[Run]] = {}
+    for r in chosen:
+        key = (_int_setting(r, "approx.min_samples", 2), str(r.setting("approx.leaf",
+                                                                       "constant")),
+               _int_setting(r, "approx.batch_size", 10201),
+               _int_setting(r, "approx.extra_iterations", 0), float(r.summary["experiences"]))
+        groups.setdefault(key, []).append(r)
+
+    def order(ms: int, leaf: str, bs: float, extra: float, exp: float) -> tuple[Any, ...]:
+        return ({2: 0, 6: 1}.get(ms, 2), ms, leaf != "constant", leaf, bs, extra, exp)
+
+    entries: list[tuple[tuple[Any, ...], _Row]] = []
+    used: set[_Thesis42] = set()
+    notes_groups: list[str] = []
+    for (ms, leaf, bs, extra, exp), g in groups.items():
+        th = next((t for t in THESIS_4_2 if t.matches(ms, bs, extra, leaf)), None)
+        if th is not None:
+            used.add(th)
+        row = _Row()
+        label = _convention(ms, leaf)
+        row.put("stopping convention", label, convention=label, min_samples=ms, leaf=leaf)
+        row.put("batch size", fmt_num(bs, 0), batch_size=bs)
+        row.put("extra iterations", str(extra), extra_iterations=extra)
+        row.put("experiences", fmt_num(exp, 0), experiences=exp)
+        _fill_4_2(row, g, ref if have_ref else math.nan, th)
+        entries.append((order(ms, leaf, bs, extra, exp), row))
+        notes_groups += _group_notes(f"{label} {bs}×{extra}", g, skip=("agent.experiences",))
+    for th in THESIS_4_2:
+        if th in used:
+            continue
+        row = _Row()
+        label = _convention(th.min_samples, "constant")
+        row.put("stopping convention", label, convention=label, min_samples=th.min_samples,
+                leaf="constant")
+        row.put("batch size", fmt_num(th.batch_size, 0), batch_size=th.batch_size)
+        row.put("extra iterations", "5-6 (not given)" if th.extra is None else str(th.extra),
+                extra_iterations=th.extra)
+        row.put("experiences", "> 6 × 10,800" if th.extra is None else MISSING,
+                experiences=None)
+        _fill_4_2(row, [], math.nan, th)
+        extra_key = math.inf if th.extra is None else th.extra
+        entries.append((order(th.min_samples, "constant", th.batch_size, extra_key, math.inf),
+                        row))
+    entries.sort(key=lambda e: e[0])
+    frame, data = _frames([row for _, row in entries])
+
+    if labelled:
+        which = f"seller batch runs labelled table4_2 ({len(chosen)})"
+    else:
+        which = (f"no run is labelled table4_2, so every seller batch run not labelled "
+                 f"table4_1, unlabelled ones included ({len(chosen)})")
+    notes = [f"Runs: {which}.", f"Numbers are {CI_NOTE}."]
+    if have_ref:
+        paths = ", ".join(f"`{_rel(r.path, root)}`" for r in tables)
+        notes.append(
+            f"% worse = 100 × (1 − profit / T), T = {fmt_num(ref, 0)}, the mean profit of "
+            f"the {_plural(len(tables), 'explicit-table seller run')} under the directory "
+            f"(any label): "
+            f"{paths}. The interval is the bootstrap over the group's per-seed profits with T "
+            f"held fixed; a negative value is better than the table.")
+    else:
+        notes.append("No explicit-table seller run under the directory: there is no "
+                     "reference, so the % worse column is empty.")
+    notes += [
+        "† The thesis's text (4.1.5) measures these main-convention variants against Moving "
+        "Prototypes, whose policy equalled the explicit table's (Table 4.1: 1.000), so its "
+        "figures read as % worse than the table too. 10201×0 is Table 4.1's batch run (0.948 "
+        "of the table); the 0.9% run processed more than 6 times Moving Prototypes' 10,800 "
+        "experiences, its extra iterations not given: our 10201×5 and 10201×6 runs stand "
+        "for it.",
+        "Rows with 0 seeds are thesis configurations no run here reproduces.",
+    ]
+    if fallback and any(r.experiment is None for r in chosen):
+        notes.append("Unlabelled batch runs are also Table 4.1's batch row.")
+    notes += notes_groups
+    return Table("table4_2", title, frame, data, notes, chosen, problems, left_columns=1)
+
+
+def _fill_4_2(row: _Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> None:
+    row.put("seeds", str(len(g)), n_runs=len(g))
+    scale = -100.0 / ref if math.isfinite(ref) else math.nan
+    row.ci("% worse than table", "pct_worse", _eval_values(g, "profit"), 1, scale=scale,
+           shift=100.0)
+    if th is None:
+        row.put("thesis % worse", MISSING, thesis_pct_worse=None)
+        row.put("thesis measured against", MISSING, thesis_against=None)
+    else:
+        row.put("thesis % worse", f"{th.worse:.1f}", thesis_pct_worse=th.worse)
+        row.put("thesis measured against", th.against, thesis_against=th.against.rstrip(" †"))
+    row.ci("fraction of DP best", "fraction_of_best", _eval_values(g, "fraction_of_best"), 3)
+    row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
+    row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+
+
+# ------------------------------------------------------------------------------ pendulum
+PRESETS = ("big", "medium", "small")
+THESIS_PENDULUM: dict[tuple[str, str], tuple[str, str, str]] = {
+    ("big", "moving"): ("216", "balanced indefinitely", "< 200"),
+    ("medium", "moving"): ("324", "balanced indefinitely", "< 200"),
+    ("small", "moving"): ("216", "balanced indefinitely", "< 200"),
+    ("big", "lspi"): ("1,902,621", "26 steps", MISSING),
+    ("medium", "lspi"): ("183,618", "170 steps", MISSING),
+    ("small", "lspi"): ("648", "balanced indefinitely", MISSING),
+}
+_EXPERIMENT_NO = {"big": 1, "medium": 2, "small": 3}
+
+
+def _approx_order(a: str) -> tuple[int, str]:
+    return ({"moving": 0, "lspi": 1}.get(a, 2), a)
+
+
+def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    """The pendulum experiments (thesis 4.2.3): experiences used and steps balanced,
+    Moving Prototypes against LSPI, per state-space preset."""
+    title = TITLE["pendulum"]
+    problems: list[Problem] = []
+    chosen = _usable([r for r in runs if r.env == "pendulum"], ["balance_steps"],
+                     "Pendulum table", problems)
+    if not chosen and not problems:
+        return None
+    groups: dict[tuple[str, str], list[Run]] = {k: [] for k in THESIS_PENDULUM}
+    for r in chosen:
+        groups.setdefault((str(r.setting("env.preset", "?")), r.approx), []).append(r)
+
+    def order(k: tuple[str, str]) -> tuple[Any, ...]:
+        p = k[0]
+        return (PRESETS.index(p) if p in PRESETS else len(PRESETS), p, *_approx_order(k[1]))
+
+    rows, notes_groups = [], []
+    for key in sorted(groups, key=order):
+        preset, approx = key
+        g = groups[key]
+        row = _Row()
+        n = _EXPERIMENT_NO.get(preset)
+        row.put("experiment", f"{n} ({preset})" if n else preset, preset=preset)
+        row.put("method", METHOD.get(approx, approx), approx=approx)
+        row.put("seeds", str(len(g)), n_runs=len(g))
+        row.ci("experiences / samples", "experiences", _field_values(g, "experiences"), 0,
+               plain_if_constant=True)
+        solved = [r for r in g if _num(r.eval.get("solved_after")) is not None]
+        row.put("balanced", f"{len(solved)} of {len(g)}" if g else MISSING,
+                balanced=len(solved))
+        row.ci("solved after (experiences)", "solved_after",
+               _eval_values(solved, "solved_after"), 0, plain_if_constant=True)
+        row.ci("balance steps", "balance_steps", _eval_values(g, "balance_steps"), 1)
+        caps = sorted({int(c) for r in g if (c := _num(r.setting("protocol.eval_cap")))
+                       is not None})
+        row.put("eval cap (steps)", ", ".join(f"{c:,}" for c in caps) or MISSING,
+                eval_cap=caps[0] if len(caps) == 1 else ";".join(map(str, caps)) or None)
+        row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
+        row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+        th = THESIS_PENDULUM.get(key, (MISSING, MISSING, MISSING))
+        row.put("thesis experiences", th[0], thesis_experiences=_thesis_int(th[0]))
+        row.put("thesis result", th[1], thesis_result=th[1] if th[1] != MISSING else None)
+        row.put("thesis tuples", th[2], thesis_tuples=th[2] if th[2] != MISSING else None)
+        rows.append(row)
+        if g:
+            notes_groups += _group_notes(f"{preset} / {METHOD.get(approx, approx)}", g,
+                                         skip=("agent.experiences", "protocol.samples"))
+    frame, data = _frames(rows)
+    notes = [
+        f"Runs: every pendulum run — {_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}"
+        ".",
+        f"Numbers are {CI_NOTE}.",
+        "Balanced: runs whose greedy policy kept every evaluation episode up to the eval cap "
+        "(eval.solved_after set); solved after: the experiences they used, over those runs "
+        "only. Balance steps: mean steps of the last evaluation over all runs (at most the "
+        "cap). The thesis's \"indefinitely\" is our cap; its \"time units\" are read as steps.",
+        "Moving Prototypes learn in rounds of 108 experiences and stop once balanced; LSPI is "
+        "given a fixed number of samples (protocol.samples), fitted once and evaluated once.",
+        "Thesis tuples < 200: one sample plus about 170 prototypes (4.2.4.2).",
+        "Rows with 0 seeds are thesis experiments no run here reproduces.",
+    ]
+    notes += notes_groups
+    return Table("pendulum", title, frame, data, notes, chosen, problems, left_columns=2)
+
+
+def _thesis_int(s: str) -> int | None:
+    try:
+        return int(s.replace(",", ""))
+    except ValueError:
+        return None
+
+
+# ------------------------------------------------------------------------------ worm
+def worm_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    """The worm (thesis 4.3): speed reached on +x, −x and the circle, steps, tuples, time."""
+    title = TITLE["worm"]
+    problems: list[Problem] = []
+    chosen = _usable([r for r in runs if r.env == "worm"], ["speed"], "Worm table", problems)
+    if not chosen and not problems:
+        return None
+    groups: dict[str, list[Run]] = {"moving": []}
+    for r in chosen:
+        groups.setdefault(r.approx, []).append(r)
+    rows, notes_groups = [], []
+    any_reference = False
+    for approx in sorted(groups, key=_approx_order):
+        g = groups[approx]
+        row = _Row()
+        row.put("method", METHOD.get(approx, approx), approx=approx)
+        row.put("seeds", str(len(g)), n_runs=len(g))
+        row.ci("steps", "experiences", _field_values(g, "experiences"), 0,
+               plain_if_constant=True)
+        row.ci("speed (+x)", "speed", _eval_values(g, "speed"), 4)
+        refs = _eval_values(g, "reference_speed")
+        any_reference = any_reference or bool(refs)
+        row.ci("reference speed (best fixed gait)", "reference_speed", refs, 4,
+               plain_if_constant=True)
+        ratios = [s / ref for r in g
+                  if (s := _num(r.eval.get("speed"))) is not None
+                  and (ref := _num(r.eval.get("reference_speed"))) is not None and ref > 0]
+        row.ci("speed / reference", "speed_over_reference", ratios, 3)
+        row.ci("speed (−x)", "speed_minus_x", _eval_values(g, "speed_minus_x"), 4)
+        row.ci("speed (circle)", "speed_circle", _eval_values(g, "speed_circle"), 4)
+        row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
+        row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+        thesis = approx == "moving"
+        row.put("thesis steps", "25,000" if thesis else MISSING,
+                thesis_steps=25_000 if thesis else None)
+        row.put("thesis wall time", "< 2 min" if thesis else MISSING,
+                thesis_wall_time="< 2 min" if thesis else None)
+        row.put("thesis tuples", "< 900" if thesis else MISSING,
+                thesis_tuples="< 900" if thesis else None)
+        rows.append(row)
+        if g:
+            notes_groups += _group_notes(METHOD.get(approx, approx), g)
+    frame, data = _frames(rows)
+    notes = [
+        f"Runs: every worm run — {_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
+        f"Numbers are {CI_NOTE}.",
+        "Speed: the greedy policy's mean reward per step (displacement along the task's "
+        "direction) from random start headings; −x and circle are the same trained agent "
+        "judged on the thesis's other tasks.",
+        "Reference speed: the best fixed gait per heading bin, found by exhaustive search "
+        "(eval.reference_speed); speed / reference is taken per run, then averaged."
+        + ("" if any_reference else " These runs record no reference speed."),
+        "The thesis's worm is a Framsticks creature and reports no speed in comparable "
+        "units, so only steps, wall time and memory have thesis columns (its wall time is "
+        "its own machine's).",
+    ]
+    notes += notes_groups
+    return Table("worm", title, frame, data, notes, chosen, problems)
+
+
+# ------------------------------------------------------------------------------ all
+@dataclass(frozen=True)
+class TableSpec:
+    name: str
+    title: str
+    build: Callable[[Sequence[Run], Path | None], Table | None]
+
+
+TABLES = (
+    TableSpec("table4_1", TITLE["table4_1"], table_4_1),
+    TableSpec("table4_2", TITLE["table4_2"], table_4_2),
+    TableSpec("pendulum", TITLE["pendulum"], pendulum_table),
+    TableSpec("worm", TITLE["worm"], worm_table),
+)
+
+
+def build_tables(runs: Sequence[Run], root: Path | None = None
+                 ) -> tuple[list[Table], list[TableSpec]]:
+    """Every table the runs allow, and the specs of those no run matched (skipped)."""
+    built, skipped = [], []
+    for spec in TABLES:
+        t = spec.build(runs, root)
+        if t is None:
+            skipped.append(spec)
+        else:
+            built.append(t)
+    return built, skipped

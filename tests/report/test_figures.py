@@ -1,0 +1,290 @@
+"""The report's figures, made from a small set of real runs (made once per module)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpq_cli.approx.prototype_tree import PrototypeTree
+from mpq_cli.domain import Dim, Domain
+from mpq_cli.report import figures as F
+from mpq_cli.report.runs import load_runs
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+SELLER = ["env=seller", "agent.experiences=300", "protocol.eval_every=100",
+          "logger.snapshot_every=100"]
+RUNS = {
+    "seller_moving_s0": [*SELLER, "approx=moving", "seed=0"],
+    "seller_moving_s1": [*SELLER, "approx=moving", "seed=1"],
+    "seller_table_s0": [*SELLER, "approx=table", "seed=0"],
+    "seller_table_s1": [*SELLER, "approx=table", "seed=1"],
+    "pendulum_moving_s0": ["env=pendulum", "approx=moving", "seed=0", "agent.experiences=216",
+                           "protocol.eval_episodes=2", "protocol.eval_cap=50"],
+    "worm_moving_s0": ["env=worm", "approx=moving", "seed=0", "agent.experiences=20",
+                       "protocol.eval_every=10", "protocol.eval_steps=5",
+                       "protocol.eval_headings=1", "env.substeps_per_cycle=10"],
+}
+EXPECTED = {
+    "learning_curves_seller", "tuples_seller", "q_function_seller",
+    "learning_curves_pendulum_big", "tuples_pendulum_big", "q_function_pendulum_big",
+    "learning_curves_worm", "tuples_worm", "q_function_worm", "trajectories_worm",
+}
+
+
+@pytest.fixture(scope="module")
+def runs_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from hydra import compose, initialize_config_dir
+
+    from mpq_cli.app import CONF_DIR
+    from mpq_cli.config import register
+    from mpq_cli.runner import run
+
+    root = tmp_path_factory.mktemp("figure_runs")
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3",
+                               job_name="test_figures"):
+        for name, overrides in RUNS.items():
+            run(compose("config", overrides=[*overrides, "logger.progress=off"]), root / name)
+    return root
+
+
+def _copy(runs_dir: Path, dest: Path, names: list[str] | None = None) -> Path:
+    for name in names or list(RUNS):
+        shutil.copytree(runs_dir / name, dest / name)
+    return dest
+
+
+def _reseed(run: Path, seed: int) -> None:
+    path = run / "summary.json"
+    summary = json.loads(path.read_text())
+    summary["seed"] = seed
+    path.write_text(json.dumps(summary))
+
+
+def _check_files(fig: F.Figure, out: Path) -> None:
+    from matplotlib.image import imread
+
+    png, svg = out / f"{fig.name}.png", out / f"{fig.name}.svg"
+    assert fig.files == [png, svg]
+    assert png.read_bytes()[:8] == PNG_SIGNATURE
+    image = imread(png)
+    assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
+    root = ET.parse(svg).getroot()
+    assert root.tag.rsplit("}", 1)[-1] == "svg"
+
+
+# --------------------------------------------------------------------------------- figures
+def test_every_figure_is_written_as_png_and_svg(runs_dir: Path, tmp_path: Path) -> None:
+    runs, problems = load_runs(runs_dir)
+    assert problems == [] and len(runs) == len(RUNS)
+    out = tmp_path / "figures"
+    figures, problems = F.make_figures(runs, out)
+    assert problems == []
+    assert {f.name for f in figures} == EXPECTED
+    for fig in figures:
+        assert fig.title and fig.caption
+        _check_files(fig, out)
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        f"{n}.{ext}" for n in EXPECTED for ext in ("png", "svg"))
+    by_name = {f.name: f for f in figures}
+    assert "carries its last evaluation forward" in by_name["learning_curves_pendulum_big"].caption
+    assert "95% confidence interval" in by_name["learning_curves_seller"].caption
+    assert "seller_moving_s0" in by_name["q_function_seller"].caption
+    assert "max over the 3 action values" in by_name["q_function_pendulum_big"].caption
+
+
+def test_no_runs_no_figures(tmp_path: Path) -> None:
+    assert F.make_figures([], tmp_path / "out") == ([], [])
+    assert not (tmp_path / "out").exists()
+
+
+def test_damaged_logs_are_problems_and_other_figures_still_made(runs_dir: Path,
+                                                                tmp_path: Path) -> None:
+    kept = [n for n in RUNS if not n.startswith("pendulum")]
+    root = _copy(runs_dir, tmp_path / "runs", kept)
+    truncated = root / "seller_moving_s0"
+    mcap = truncated / "run.mcap"
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: int(len(data) * 0.4)])
+    missing = root / "worm_moving_s0"
+    (missing / "run.mcap").unlink()
+
+    runs, problems = load_runs(root)
+    assert problems == [] and len(runs) == len(kept)  # summary.json is intact in both
+    out = tmp_path / "figures"
+    figures, problems = F.make_figures(runs, out)
+
+    by_path: dict[Path, list[str]] = {}
+    for p in problems:
+        by_path.setdefault(p.path, []).append(p.reason)
+    assert set(by_path) == {truncated, missing}
+    assert any("unreadable" in r and "tuples_seller" in r and "q_function_seller" in r
+               for r in by_path[truncated])
+    assert any("no run.mcap" in r and "trajectories_worm" in r for r in by_path[missing])
+
+    names = {f.name for f in figures}
+    # the worm's only run has no log: its MCAP figures are not made, its learning curve is
+    assert names == {n for n in EXPECTED if not n.endswith("pendulum_big")} - {
+        "tuples_worm", "q_function_worm", "trajectories_worm"}
+    for fig in figures:
+        _check_files(fig, out)
+    q_seller = next(f for f in figures if f.name == "q_function_seller")
+    assert "seller_moving_s1" in q_seller.caption  # the next seed stood in
+
+
+def test_a_log_without_snapshots_is_a_problem(runs_dir: Path, tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    root = _copy(runs_dir, tmp_path / "runs", ["worm_moving_s0"])
+    real = F.mcap_messages
+
+    def without_snapshots(path: Path, topics: set[str]):  # type: ignore[no-untyped-def]
+        msgs, err = real(path, topics)
+        return {t: ([] if t == F.TOPIC_SNAPSHOT else v) for t, v in msgs.items()}, err
+
+    monkeypatch.setattr(F, "mcap_messages", without_snapshots)
+    runs, _ = load_runs(root)
+    figures, problems = F.make_figures(runs, tmp_path / "figures")
+    assert {f.name for f in figures} == {"learning_curves_worm", "tuples_worm",
+                                         "trajectories_worm"}
+    assert [p.path for p in problems] == [root / "worm_moving_s0"]
+    assert "no Moving Prototypes snapshot" in problems[0].reason
+
+
+def test_mcap_reads_are_bounded_per_series(runs_dir: Path, tmp_path: Path,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    root = tmp_path / "runs"
+    for seed in range(7):
+        shutil.copytree(runs_dir / "seller_moving_s0", root / f"copy_{6 - seed}")
+        _reseed(root / f"copy_{6 - seed}", seed)
+    read: list[Path] = []
+    real = F.mcap_messages
+
+    def counting(path: Path, topics: set[str]):  # type: ignore[no-untyped-def]
+        read.append(path.parent)
+        return real(path, topics)
+
+    monkeypatch.setattr(F, "mcap_messages", counting)
+    runs, _ = load_runs(root)
+    figures, problems = F.make_figures(runs, tmp_path / "figures")
+    assert problems == []
+    assert {f.name for f in figures} == {"learning_curves_seller", "tuples_seller",
+                                         "q_function_seller"}
+    lowest = {root / f"copy_{6 - seed}" for seed in range(F.MAX_MCAP_RUNS)}
+    assert set(read) == lowest
+    assert "(n=7)" in (tmp_path / "figures" / "learning_curves_seller.svg").read_text()
+    assert "seed 0" in next(f for f in figures if f.name == "q_function_seller").caption
+
+
+def test_series_split_by_configuration(runs_dir: Path, tmp_path: Path) -> None:
+    runs, _ = load_runs(_copy(runs_dir, tmp_path / "runs",
+                              ["seller_moving_s0", "seller_moving_s1"]))
+    runs[1].config["approx"]["capacity"] = 300
+    series = F._series(runs)
+    assert [s.label for s in series] == ["moving (approx.capacity=300)",
+                                        "moving (approx.capacity=400)"]
+    assert [len(s.runs) for s in series] == [1, 1]
+
+
+# ---------------------------------------------------------------------------- statistics
+def test_mean_curve_carries_the_last_value_forward() -> None:
+    c = F.mean_curve([[(100, 1.0), (200, 2.0), (300, 3.0)],
+                      [(100, 3.0), (200, 4.0)],  # stopped early: 4.0 carried to 300
+                      [(200, 6.0)]])  # first evaluated at 200: not counted at 100
+    assert c.x.tolist() == [100, 200, 300]
+    assert c.n.tolist() == [2, 3, 3]
+    assert c.mean.tolist() == pytest.approx([2.0, 4.0, 13 / 3])
+    sd = np.std([1.0, 3.0], ddof=1)
+    assert c.hi[0] - c.mean[0] == pytest.approx(12.706 * sd / np.sqrt(2))
+    sd3 = np.std([3.0, 4.0, 6.0], ddof=1)
+    assert c.mean[2] - c.lo[2] == pytest.approx(4.303 * sd3 / np.sqrt(3))
+
+
+def test_mean_curve_one_seed_has_no_band() -> None:
+    c = F.mean_curve([[(10, 1.0), (20, 0.5)]])
+    assert c.mean.tolist() == [1.0, 0.5]
+    assert np.all(np.isnan(c.lo)) and np.all(np.isnan(c.hi))
+    assert F.mean_curve([]).x.size == 0
+
+
+def test_t_quantiles() -> None:
+    assert F._t975(1) == 12.706 and F._t975(30) == 2.042
+    assert F._t975(60) == pytest.approx(2.000, abs=0.002)
+    assert F._t975(1000) == pytest.approx(1.962, abs=0.002)
+
+
+# -------------------------------------------------------------------------- reconstruction
+def _trained(domain: Domain, capacity: int, seed: int, n: int = 400) -> PrototypeTree:
+    tree = PrototypeTree(domain, capacity=capacity, merging_threshold=0.05)
+    rng = np.random.default_rng(seed)
+    lows, highs = domain.lows(), domain.lows() + (np.array(domain.shape) - 1) * domain.resolutions()
+    for _ in range(n):
+        p = rng.uniform(lows, highs)
+        tree.write(p, float(np.sin(p.sum()) * 10 + rng.normal()))
+    tree.check()
+    assert tree.n_leaves > 10
+    return tree
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reconstruction_equals_the_tree_2d(seed: int) -> None:
+    domain = Domain([Dim("s", 0.0, 30.0, 1.0)], [Dim("a", -2.0, 2.0, 0.25)])
+    tree = _trained(domain, capacity=80, seed=seed)
+    snap = json.loads(json.dumps(tree.snapshot()))  # as it comes out of run.mcap
+    q = F.q_from_snapshot(snap)
+    assert q.shape == domain.shape and len(q.leaf_lo) == tree.n_leaves
+    np.testing.assert_array_equal(q.grid(), tree.grid_values())
+    axes = [np.array([0, 3, 7, 29, 30]), np.array([0, 1, 15, 16])]
+    np.testing.assert_array_equal(q.grid(axes), tree.grid_values()[np.ix_(*axes)])
+    for i in axes[0]:
+        for j in axes[1]:
+            assert q.grid([np.array([i]), np.array([j])])[0, 0] == tree.value(
+                (domain.state[0].coord(int(i)), domain.action[0].coord(int(j))))
+
+
+def test_reconstruction_equals_the_tree_with_actions() -> None:
+    domain = Domain([Dim("angle", -1.0, 1.0, 0.1), Dim("velocity", -3.0, 3.0, 0.25)],
+                    [Dim("action", 0, 2, 1)])
+    tree = _trained(domain, capacity=150, seed=3, n=600)
+    q = F.q_from_snapshot(json.loads(json.dumps(tree.snapshot())))
+    full = q.grid()
+    np.testing.assert_array_equal(full, tree.grid_values())
+    axes = F._plane_axes(q)
+    assert axes is not None and [len(a) for a in axes] == [21, 25, 3]
+    best = full.max(axis=2)
+    for i in (0, 5, 20):
+        for j in (0, 12, 24):
+            state = (domain.state[0].coord(i), domain.state[1].coord(j))
+            assert best[i, j] == tree.max_over_actions(state)[1]
+
+
+def test_heat_map_grid_is_subsampled_to_at_most_grid_max() -> None:
+    domain = Domain([Dim("x", 0.0, 500.0, 1.0)], [Dim("y", 0.0, 10.0, 1.0)])
+    tree = _trained(domain, capacity=40, seed=4, n=100)
+    q = F.q_from_snapshot(tree.snapshot())
+    axes = F._plane_axes(q)
+    assert axes is not None
+    assert len(axes[0]) <= F.GRID_MAX and axes[0][0] == 0 and axes[0][-1] == 500
+    assert axes[1].tolist() == list(range(11))
+    np.testing.assert_array_equal(q.grid(axes), tree.grid_values()[np.ix_(*axes)])
+
+
+def test_malformed_snapshots_are_value_errors() -> None:
+    domain = Domain([Dim("s", 0.0, 4.0, 1.0)], [Dim("a", 0.0, 4.0, 1.0)])
+    tree = _trained(domain, capacity=20, seed=5, n=60)
+    good = json.loads(json.dumps(tree.snapshot()))
+    q = F.q_from_snapshot(good)
+    np.testing.assert_array_equal(q.grid(), tree.grid_values())
+    no_corner = json.loads(json.dumps(good))
+    no_corner["prototypes"] = [p for p in no_corner["prototypes"]
+                               if p["point"] != [0.0, 0.0]]
+    bad = [{}, {"dims": []}, {**good, "leaves": "x"}, {**good, "prototypes": [{"point": 1}]},
+           {**good, "leaves": [{"low": [0.0, 0.0], "high": [9.0, 9.0]}]}, no_corner]
+    for snap in bad:
+        with pytest.raises(ValueError):
+            F.q_from_snapshot(snap)
