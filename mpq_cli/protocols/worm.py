@@ -40,7 +40,8 @@ class WormProtocolConfig:
     variants: list[str] = field(default_factory=lambda: list(VARIANTS))
     """Tasks the final greedy policy is also judged on, besides +x (thesis 4.3.2):
     "minus_x" (the target turned by 180 degrees: the worm must turn round first) and
-    "circle" (the target turning by ``circle_rate`` degrees after every step)."""
+    "circle" (the target turning by ``circle_rate`` degrees after every step), each as one
+    ``eval_steps`` episode from world heading ``trajectory_heading``."""
     circle_rate: float = 3.6
     """Degrees the target direction turns (counter-clockwise) after each step of the circle
     task. The thesis only says it "slowly increas[ed] the offset on the input signal" and
@@ -135,12 +136,21 @@ def trajectory(approx: Approximator, env: WormEnv, heading: float,
                steps: int) -> list[list[float]]:
     """The centre of mass ``[x, y]`` of the greedy policy's worm at the start (world-frame
     ``heading``) and after each of ``steps`` steps: ``steps + 1`` points."""
+    return episode(approx, env, heading, steps)[0]
+
+
+def episode(approx: Approximator, env: WormEnv, heading: float,
+            steps: int) -> tuple[list[list[float]], float]:
+    """One greedy episode from world-frame ``heading``: the centre-of-mass path (``steps +
+    1`` points) and the mean reward per step (the speed on ``env``'s task)."""
     obs, info = env.reset(options={"heading": float(heading)})
     path = [[float(info["x"]), float(info["y"])]]
+    total = 0.0
     for _ in range(steps):
-        obs, _, _, _, info = env.step(_greedy_gait(approx, obs))
+        obs, r, _, _, info = env.step(_greedy_gait(approx, obs))
+        total += float(r)
         path.append([float(info["x"]), float(info["y"])])
-    return path
+    return path, total / steps
 
 
 def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
@@ -163,21 +173,23 @@ def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
         headings = rng.uniform(-180.0, 180.0, size=cfg.eval_headings)
         results = evaluate_worm(approx, judge, cfg, rng, headings)
         if final:
+            # the variants start as the thesis's -x run did, head at world heading
+            # trajectory_heading (+x): from the same relative headings as +x they would be
+            # the same task turned round (the water has no preferred direction)
             for task in cfg.variants:
                 variant = WormEnv(config=task_config(env.config, task, cfg))
-                got = evaluate_worm(approx, variant, cfg, rng, headings)
-                results[f"speed_{task}"] = got["speed"]
-                results[f"speeds_{task}"] = got["speeds"]
+                path, speed = episode(approx, variant, cfg.trajectory_heading, cfg.eval_steps)
+                results[f"speed_{task}"] = speed
+                results[f"speeds_{task}"] = [speed]
+                trajectories[task] = path
             if cfg.reference:
                 best = best_fixed_gaits(asdict(env.config), cycles=cfg.reference_cycles)
                 table = {b: gait for b, (gait, _) in best.items()}
                 ref = evaluate_policy(lambda b: table[b], judge, cfg, headings)
                 results["reference_speed"] = ref["speed"]
                 results["reference_gaits"] = [table[b] for b in sorted(table)]
-            for task in ("x", *cfg.variants):
-                trajectories[task] = trajectory(
-                    approx, WormEnv(config=task_config(env.config, task, cfg)),
-                    cfg.trajectory_heading, cfg.eval_steps)
+            trajectories["x"] = trajectory(approx, WormEnv(config=env.config),
+                                           cfg.trajectory_heading, cfg.eval_steps)
         rec.evaluation(index, results)
         history.append({"index": index, **results})
         return results

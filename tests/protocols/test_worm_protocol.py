@@ -144,7 +144,7 @@ def test_final_evaluation_has_the_variants_and_trajectories() -> None:
         assert math.isfinite(out.eval[key])
         assert out.history[-1][key] == out.eval[key]
     for key in ("speeds_minus_x", "speeds_circle"):
-        assert len(out.eval[key]) == TINY.eval_headings
+        assert out.eval[key] == [out.eval[key.replace("speeds", "speed")]]  # one episode
     assert "speed_minus_x" not in out.history[0]  # the variants judge the trained agent only
     assert set(out.trajectories) == {"x", "minus_x", "circle"}
     for path in out.trajectories.values():
@@ -173,14 +173,16 @@ def test_variant_tasks_steer_the_same_policy_elsewhere() -> None:
     assert circle[-1, 1] > 5 and circle[-1, 0] < 0.8 * x[-1, 0]
 
 
-def test_a_policy_blind_to_heading_swims_alike_on_plus_and_minus_x() -> None:
-    # physics is rotation invariant: the same relative starts and gaits give the same speed
+def test_minus_x_starts_with_the_head_at_plus_x() -> None:
+    # thesis 4.3.2: placed heading +x, a worm that ignores its heading swims away from a -x
+    # target; the x trajectory is the same swim, so its progress is the -x task's loss
     cfg = WormProtocolConfig(steps=0, eval_steps=10, eval_headings=3, reference=False)
     out = run(7, cfg=cfg, approx=Scripted([STRAIGHT] * 10))
-    assert out.eval["speed_minus_x"] == pytest.approx(out.eval["speed"], rel=1e-6, abs=1e-9)
-    assert out.eval["speeds_minus_x"] == pytest.approx(out.eval["speeds"], rel=1e-6, abs=1e-9)
     assert out.trajectories["minus_x"] == out.trajectories["x"]  # same start, same gaits
-    assert out.eval["speed_circle"] != pytest.approx(out.eval["speed"], rel=1e-3)
+    x = np.array(out.trajectories["x"])
+    assert x[-1, 0] - x[0, 0] > 1.0
+    assert out.eval["speed_minus_x"] < -0.1  # about minus the +x progress per step
+    assert out.eval["speed_circle"] != pytest.approx(out.eval["speed_minus_x"], rel=1e-3)
 
 
 def test_task_configs() -> None:

@@ -1,0 +1,47 @@
+"""``mpq reproduce --quick``: every experiment file runs as a sweep and the report follows."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from mpq_cli.reproduce import EXPERIMENTS
+
+MPQ = [sys.executable, "-m", "mpq_cli.cli"]
+
+
+def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
+    out = tmp_path / "repro"
+    proc = subprocess.run([*MPQ, "reproduce", "--quick", "--out", str(out), "--jobs", "2"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    for name in EXPERIMENTS:
+        summaries = list((out / name).rglob("summary.json"))
+        assert summaries, name
+        for p in summaries:
+            s = json.loads(p.read_text())
+            assert s["status"] == "complete" and s["experiment"] == name
+    report = out / "report"
+    text = (report / "REPORT.md").read_text()
+    assert "0 left out of the numbers" in text
+    for table in ("table4_1", "table4_2", "pendulum", "worm"):
+        for ext in ("md", "tex", "csv"):
+            assert (report / "tables" / f"{table}.{ext}").is_file()
+    pngs = list((report / "figures").glob("*.png"))
+    assert len(pngs) >= 8
+    assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+    assert all(p.with_suffix(".svg").is_file() for p in pngs)
+
+
+def test_bad_arguments_are_one_line(tmp_path):
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("keep me")
+    for args, expected in ((["--out", str(tmp_path / "full")], "never overwritten"),
+                           (["--jobs", "0"], "--jobs")):
+        proc = subprocess.run([*MPQ, "reproduce", "--quick", *args], capture_output=True,
+                              text=True, cwd=tmp_path, timeout=60)
+        assert proc.returncode == 2
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and expected in lines[0], proc.stderr
+    assert (tmp_path / "full" / "x").read_text() == "keep me"
