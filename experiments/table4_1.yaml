@@ -10,6 +10,10 @@
 defaults:
   - override /env: seller
 
+# four snapshots along the way, for the Q heat maps of the report (thesis figure 3.8)
+logger:
+  snapshot_every: 2700
+
 hydra:
   sweeper:
     params:
