@@ -246,22 +246,6 @@ class GridWorldProtocolSchema(GridWorldProtocolConfig):
 class GymProtocolSchema(GymProtocolConfig):
     name: str = "gym"
     """The option's name (fixed)."""
-    # OmegaConf rejects an int inside a typed nested list (``[[-3, 3]]`` as
-    # list[list[float]]), so the schema takes any list and the adapter checks the numbers
-    bounds: list[Any] | None = None
-    """``[low, high]`` per observation dimension (null entries keep the Box's)."""
-
-    def __post_init__(self) -> None:
-        for i, b in enumerate(self.bounds or []):
-            if b is None:
-                continue
-            try:
-                low, high = (float(x) for x in b)
-            except (TypeError, ValueError):
-                raise ValueError(f"bounds[{i}] must be [low, high] numbers or null, "
-                                 f"got {b!r}") from None
-            if not low < high:
-                raise ValueError(f"bounds[{i}] needs low < high, got {b!r}")
 
 
 # --------------------------------------------------------------------------- logger, run
@@ -389,10 +373,10 @@ def one_line(exc: BaseException) -> str:
 def _keyed(group: str, exc: BaseException, schema: type) -> ConfigError:
     """``group.field: what is wrong`` from a dataclass's "field must ..." ValueError."""
     msg = one_line(exc)
-    m = re.match(r"(\w+):? (.*)", msg)
+    m = re.match(r"(\w+)(\[\d+\])?:? (.*)", msg)
     path = _field_path(schema, m.group(1)) if m else None
     if m and path:
-        return ConfigError(f"{group}.{path}: {m.group(2)}")
+        return ConfigError(f"{group}.{path}{m.group(2) or ''}: {m.group(3)}")
     return ConfigError(f"{group}: {msg}")
 
 

@@ -53,6 +53,9 @@ def test_stable_overrides_reach_the_settings(compose_run):
     (["logger.compression=gzip"], "logger.compression"),
     (["agent.exploration.kind=boltzmann"], "agent.exploration.kind"),
     (["env.preset=huge"], "env.preset"),
+    (["env=gym", "protocol.eval_episodes=0"], "protocol.eval_episodes"),
+    (["env=gym", "env.bounds=[[1,0]]"], "env.bounds[0]"),
+    (["env=worm", "protocol.reference_cycles=0"], "protocol.reference_cycles"),
 ])
 def test_out_of_range_values_name_their_key(compose_run, overrides, key):
     with pytest.raises(ConfigError) as exc:
