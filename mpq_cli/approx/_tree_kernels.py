@@ -1053,8 +1053,8 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
             # Q(x) with it, so the update keeps its target Q_before(x) + delta
             target = interp(ni, pv, d, leaf, x) + delta
             cand[0] = leaf
-            merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1,
-                       capacity - need)
+            merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
+                       np.int64(1), np.int64(capacity - need))
             leaf = find_leaf(ni, meta[M_ROOT], x)
             delta = target - interp(ni, pv, d, leaf, x)
             pts = _cross_points(ni, leaf, x, d)
@@ -1063,13 +1063,14 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
             _spread(ni, nb, pv, meta, dtop, leaf, x, delta)
             meta[M_FALLBACKS] += 1
             cand[0] = leaf
-            merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, 1,
-                       -1)
+            merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
+                       np.int64(1), np.int64(-1))
             return 1
         _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts)
     # the leaves around x: their bounds changed, and they are the merge candidates
     n = corner_sharers(ni, nb, pv, meta, dtop, x, x, cand, True)
-    merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n, -1)
+    merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
+               np.int64(n), np.int64(-1))
     return 1
 
 

@@ -231,7 +231,7 @@ class PrototypeTree:
         K.update_thresholds(self._fp, self._meta, self.capacity)
         self._meta[K.M_LEFT] = budget
         empty = np.empty(0, dtype=np.int64)
-        return int(K.merge_pass(*self._arrays, empty, 0, -1))
+        return int(K.merge_pass(*self._arrays, empty, np.int64(0), np.int64(-1)))
 
     # ------------------------------------------------------------------------------- reading
     @property
