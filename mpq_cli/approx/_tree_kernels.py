@@ -686,14 +686,52 @@ def _drop_face(pp, prc, pfree, meta, hk, hv, dstride, ni, a, j, d):
 
 
 @njit(cache=True)
+def _argsort(keys, order, tmp):
+    """``order`` = the indices that sort ``keys`` (stable bottom-up merge sort). Written out
+    because numba's own argsort adds about 1.5 s to a fresh compile, for a few hundred keys."""
+    m = keys.shape[0]
+    for k in range(m):
+        order[k] = k
+    width = 1
+    while width < m:
+        lo = 0
+        while lo < m - width:
+            mid = lo + width
+            hi = min(lo + 2 * width, m)
+            i, j, k = lo, mid, lo
+            while i < mid and j < hi:
+                if keys[order[j]] < keys[order[i]]:
+                    tmp[k] = order[j]
+                    j += 1
+                else:
+                    tmp[k] = order[i]
+                    i += 1
+                k += 1
+            while i < mid:
+                tmp[k] = order[i]
+                i += 1
+                k += 1
+            while j < hi:
+                tmp[k] = order[j]
+                j += 1
+                k += 1
+            for k in range(lo, hi):
+                order[k] = tmp[k]
+            lo += 2 * width
+        width *= 2
+
+
+@njit(cache=True)
 def _find_cut(glo, ghi, perm, s, e, d):
     """First dimension (index order) with a guillotine cut; the most balanced one there."""
     m = e - s
     keys = np.empty(m, dtype=np.int64)
+    order = np.empty(m, dtype=np.int64)
+    tmp = np.empty(m, dtype=np.int64)
     for j in range(d):
         for k in range(m):
             keys[k] = glo[perm[s + k], j]
-        order = np.argsort(keys)
+        _argsort(keys, order, tmp)
         best_c = -1
         best_bal = m + 1
         prefmax = -1

@@ -720,3 +720,15 @@ def test_written_value_survives_capacity_pressure():
     # Regression: the rupture used to apply delta to the merged Q (-3.2 + 1.93), and a second
     # merge then dropped (6, 5), leaving Q(6, 5) = -3.2, 2.2 from the target (m_th = 2).
     assert tree.value((6, 5)) == pytest.approx(-1.0, abs=TOL)
+
+
+def test_kernel_argsort_is_numpys_stable_argsort() -> None:
+    from mpq_cli.approx._tree_kernels import _argsort
+
+    rng = np.random.default_rng(0)
+    for m in (0, 1, 2, 3, 7, 64, 257):
+        for _ in range(10):
+            keys = rng.integers(0, 5, m).astype(np.int64)
+            order, tmp = np.empty(m, np.int64), np.empty(m, np.int64)
+            _argsort(keys, order, tmp)
+            np.testing.assert_array_equal(order, np.argsort(keys, kind="stable"))
