@@ -21,7 +21,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -179,14 +179,13 @@ class RunRecorder:
     """The protocols' Recorder for a run: MCAP log, tuples high-water mark, progress bar and
     the interrupt check (one flag read per experience)."""
 
-    def __init__(self, approx: Approximator, settings: Settings, budget: int,
-                 runlog: Any | None, explorer: Explorer, progress: Any | None) -> None:
+    def __init__(self, approx: Approximator, settings: Settings, runlog: Any | None,
+                 explorer: Explorer, progress: Any | None) -> None:
         self.approx = approx
         self.log = runlog
         self.lg = settings.logger
         self.explorer = explorer
         self.progress = progress
-        self.budget = budget
         self.tuples_max = int(approx.tuples)
         self.last_eval: dict[str, Any] | None = None
         self.interrupted = False
@@ -401,7 +400,7 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
     if lg.enabled:
         runlog = _open_log(out / MCAP, lg, resolved)
     bar = _progress_bar(lg.progress, b.budget, f"{s.env_name}/{s.approx_name} seed {s.seed}")
-    rec = RunRecorder(b.approx, s, b.budget, runlog, explorer, bar)
+    rec = RunRecorder(b.approx, s, runlog, explorer, bar)
 
     def stop() -> None:
         rec.interrupted = True
@@ -457,9 +456,3 @@ def _close(runlog: Any | None, bar: Any | None) -> None:
         bar.close()
     if runlog is not None:
         runlog.close()
-
-
-def settings_dict(s: Settings) -> dict[str, Any]:
-    """The validated settings as plain data (for tests and the report)."""
-    return {f.name: (asdict(getattr(s, f.name)) if f.name != "seed" else s.seed)
-            for f in fields(s)}

@@ -5,7 +5,7 @@ store."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -13,8 +13,6 @@ from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.envs.seller import SellerEnv, best_profit
 from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
-
-Sampling = Literal["uniform", "sweep", "online"]
 
 
 @dataclass
