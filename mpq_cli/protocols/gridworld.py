@@ -15,7 +15,8 @@ from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs.gridworld import BRIDGE, COLUMNS, ROWS, GridWorldEnv
-from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder
+from mpq_cli.protocols.base import Outcome, Recorder
+from mpq_cli.protocols.online import run_online
 
 __all__ = ["GridWorldProtocolConfig", "evaluate_gridworld", "gridworld_domain",
            "run_gridworld"]
@@ -76,36 +77,6 @@ def run_gridworld(approx: Approximator, env: gym.Env, cfg: GridWorldProtocolConf
     and at the end. ``approx.domain`` must have the cell number as its state and the move
     index as its action (``gridworld_domain()``). The world is deterministic; ``rng`` only
     seeds it, ``explorer`` makes every choice."""
-    rec: Recorder = recorder if recorder is not None else NullRecorder()
-    history: list[dict[str, Any]] = []
-
-    def evaluate(index: int) -> dict[str, Any]:
-        rec.evaluating(index)
-        approx.finish()
-        results = evaluate_gridworld(approx, cfg.max_episode_steps)
-        rec.evaluation(index, results)
-        history.append({"index": index, **results})
-        return results
-
-    s, _ = env.reset(seed=int(rng.integers(2**31)))
-    episode, length = 0, 0
-    for i in range(cfg.experiences):
-        a = explorer.choose(approx, [float(s)], i)
-        move = approx.domain.action_point(a)
-        s_next, r, terminated, truncated, _ = env.step(int(round(move[0])))
-        update = approx.learn([float(s)], move, float(r), [float(s_next)], bool(terminated))
-        rec.experience(i, episode, np.array([float(s)]), np.array(move), float(r),
-                       np.array([float(s_next)]), bool(terminated), update)
-        length += 1
-        if terminated or truncated or length >= cfg.max_episode_steps:
-            episode += 1
-            length = 0
-            s, _ = env.reset()
-        else:
-            s = s_next
-        done = i + 1
-        if cfg.eval_every > 0 and done % cfg.eval_every == 0 and done < cfg.experiences:
-            evaluate(done)
-
-    final = evaluate(cfg.experiences)
-    return Outcome(experiences=cfg.experiences, eval=final, history=history)
+    return run_online(approx, env, cfg.experiences, cfg.eval_every, cfg.max_episode_steps,
+                      rng, explorer, recorder,
+                      lambda: evaluate_gridworld(approx, cfg.max_episode_steps))

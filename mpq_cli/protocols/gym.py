@@ -14,7 +14,8 @@ import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder
+from mpq_cli.protocols.base import Outcome, Recorder
+from mpq_cli.protocols.online import run_online, state_of
 
 __all__ = ["GymProtocolConfig", "evaluate_gym", "make_eval_env", "run_gym"]
 
@@ -60,10 +61,6 @@ def _time_limit(env: gymnasium.Env) -> int | None:
     return env.spec.max_episode_steps if env.spec is not None else None
 
 
-def _state(obs: Any) -> list[float]:
-    return [float(x) for x in np.asarray(obs, dtype=np.float64).reshape(-1)]
-
-
 def _greedy_action(approx: Approximator, state: list[float]) -> int:
     coords, _ = approx.greedy(state)
     return int(round(coords[0]))
@@ -79,7 +76,7 @@ def evaluate_gym(approx: Approximator, env: gymnasium.Env, seeds: list[int],
         obs, _ = env.reset(seed=seed)
         total, n = 0.0, 0
         while cap is None or n < cap:
-            obs, r, terminated, truncated, _ = env.step(_greedy_action(approx, _state(obs)))
+            obs, r, terminated, truncated, _ = env.step(_greedy_action(approx, state_of(obs)))
             total += float(r)
             n += 1
             if terminated or truncated:
@@ -99,7 +96,6 @@ def run_gym(approx: Approximator, env: gymnasium.Env, cfg: GymProtocolConfig,
     ``gym_domain(env, ...)``: its action coordinate is the environment's action. Learning
     sees ``terminated`` as terminal, never a truncation. ``rng`` seeds the learning
     environment and draws the evaluation seeds, once."""
-    rec: Recorder = recorder if recorder is not None else NullRecorder()
     judge = eval_env if eval_env is not None else make_eval_env(env)
     if cfg.max_episode_steps is None and (_time_limit(env) is None or
                                           _time_limit(judge) is None):
@@ -107,39 +103,6 @@ def run_gym(approx: Approximator, env: gymnasium.Env, cfg: GymProtocolConfig,
         raise ValueError("max_episode_steps: the environment has no TimeLimit of its own; "
                          "give protocol.max_episode_steps")
     seeds = [int(x) for x in rng.integers(2**31, size=cfg.eval_episodes)]
-    history: list[dict[str, Any]] = []
-
-    def evaluate(index: int) -> dict[str, Any]:
-        rec.evaluating(index)
-        approx.finish()
-        results = evaluate_gym(approx, judge, seeds, cfg.max_episode_steps)
-        rec.evaluation(index, results)
-        history.append({"index": index, **results})
-        return results
-
-    obs, _ = env.reset(seed=int(rng.integers(2**31)))
-    s = _state(obs)
-    episode, length = 0, 0
-    for i in range(cfg.experiences):
-        a = explorer.choose(approx, s, i)
-        action = approx.domain.action_point(a)
-        obs, r, terminated, truncated, _ = env.step(int(round(action[0])))
-        s_next = _state(obs)
-        update = approx.learn(s, action, float(r), s_next, bool(terminated))
-        rec.experience(i, episode, np.array(s), np.array(action), float(r), np.array(s_next),
-                       bool(terminated), update)
-        length += 1
-        cut = cfg.max_episode_steps is not None and length >= cfg.max_episode_steps
-        if terminated or truncated or cut:
-            episode += 1
-            length = 0
-            obs, _ = env.reset()  # continues the seeded stream
-            s = _state(obs)
-        else:
-            s = s_next
-        done = i + 1
-        if cfg.eval_every > 0 and done % cfg.eval_every == 0 and done < cfg.experiences:
-            evaluate(done)
-
-    final = evaluate(cfg.experiences)
-    return Outcome(experiences=cfg.experiences, eval=final, history=history)
+    return run_online(approx, env, cfg.experiences, cfg.eval_every, cfg.max_episode_steps, rng,
+                      explorer, recorder,
+                      lambda: evaluate_gym(approx, judge, seeds, cfg.max_episode_steps))
