@@ -13,7 +13,6 @@ import mpq_cli.envs  # noqa: F401 - registers mpq/GridWorld-v0
 from mpq_cli.agent import ExplorationConfig, Explorer
 from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.approx.table import QTable
-from mpq_cli.domain import Point
 from mpq_cli.envs.gridworld import START, E, GridWorldEnv, N, S
 from mpq_cli.protocols.base import Outcome
 from mpq_cli.protocols.gridworld import (
@@ -22,6 +21,8 @@ from mpq_cli.protocols.gridworld import (
     gridworld_domain,
     run_gridworld,
 )
+
+from . import fakes
 
 
 def explorer(seed: int = 0, epsilon: float = 0.1, kind: str = "epsilon_greedy") -> Explorer:
@@ -47,29 +48,11 @@ class Recorder:
         self.evaluations.append(index)
 
 
-class Scripted(Approximator):
+class Scripted(fakes.Scripted):
     """Learns nothing; its greedy move is ``policy[cell]`` (N where not given)."""
 
     def __init__(self, policy: dict[int, int]) -> None:
-        self.domain = gridworld_domain()
-        self.policy = policy
-
-    def value(self, state: Point, action: Point) -> float:
-        return 0.0
-
-    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
-        return (float(self.policy.get(int(state[0]), N)),), 0.0
-
-    def learn(self, state: Point, action: Point, reward: float, next_state: Point,
-              terminal: bool) -> Update:
-        return Update(0.0, False)
-
-    @property
-    def tuples(self) -> int:
-        return 0
-
-    def snapshot(self) -> dict[str, Any]:
-        return {}
+        super().__init__(gridworld_domain(), lambda s: policy.get(int(s[0]), N))
 
 
 def table() -> QTable:

@@ -13,10 +13,12 @@ from gymnasium.envs.classic_control import CartPoleEnv
 from mpq_cli.agent import ExplorationConfig, Explorer
 from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.approx.table import QTable
-from mpq_cli.domain import Domain, Point
+from mpq_cli.domain import Domain
 from mpq_cli.envs.gym_adapter import gym_domain
 from mpq_cli.protocols.base import Outcome
 from mpq_cli.protocols.gym import GymProtocolConfig, make_eval_env, run_gym
+
+from . import fakes
 
 CARTPOLE_BOUNDS = [[-2.4, 2.4], [-3.0, 3.0], [-0.21, 0.21], [-3.0, 3.0]]
 
@@ -43,29 +45,11 @@ class Recorder:
         self.evaluations.append(index)
 
 
-class Constant(Approximator):
+class Constant(fakes.Scripted):
     """Learns nothing; its greedy action is always ``action``."""
 
     def __init__(self, domain: Domain, action: int) -> None:
-        self.domain = domain
-        self.action = action
-
-    def value(self, state: Point, action: Point) -> float:
-        return 0.0
-
-    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
-        return (float(self.action),), 0.0
-
-    def learn(self, state: Point, action: Point, reward: float, next_state: Point,
-              terminal: bool) -> Update:
-        return Update(0.0, False)
-
-    @property
-    def tuples(self) -> int:
-        return 0
-
-    def snapshot(self) -> dict[str, Any]:
-        return {}
+        super().__init__(domain, lambda s: action)
 
 
 def cartpole() -> tuple[gymnasium.Env, Domain]:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mpq_cli.agent import ExplorationConfig, Explorer
-from mpq_cli.approx.base import Approximator, Update
+from mpq_cli.approx.base import Update
 from mpq_cli.approx.lspi import LSPIApproximator, LSPIConfig
 from mpq_cli.approx.moving import MovingPrototypes
 from mpq_cli.domain import Domain, Point
@@ -20,6 +20,8 @@ from mpq_cli.protocols.pendulum import (
     run_pendulum,
 )
 
+from . import fakes
+
 SMALL = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, budget=540)
 
 
@@ -27,41 +29,18 @@ def explorer(seed: int = 0, epsilon: float = 0.1, kind: str = "epsilon_greedy") 
     return Explorer(ExplorationConfig(kind=kind, epsilon=epsilon), np.random.default_rng(seed))
 
 
-class Scripted(Approximator):
+class Scripted(fakes.Scripted):
     """Learns nothing; its greedy action comes from a fixed rule on (angle, velocity)."""
 
     def __init__(self, domain: Domain, rule: str) -> None:
-        self.domain = domain
-        self.rule = rule
-        self.learned = 0
-        self.finished = 0
+        super().__init__(domain, lambda s: _rule_action(rule, s))
 
-    def _action(self, state: Point) -> float:
-        if self.rule == "push":
-            return 2.0
-        u = float(state[0]) + 0.3 * float(state[1])  # +50 N drives the angle negative
-        return 2.0 if u > 0.02 else (0.0 if u < -0.02 else 1.0)
 
-    def value(self, state: Point, action: Point) -> float:
-        return 0.0
-
-    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
-        return (self._action(state),), 0.0
-
-    def learn(self, state: Point, action: Point, reward: float, next_state: Point,
-              terminal: bool) -> Update:
-        self.learned += 1
-        return Update(0.0, False)
-
-    def finish(self) -> None:
-        self.finished += 1
-
-    @property
-    def tuples(self) -> int:
-        return 0
-
-    def snapshot(self) -> dict[str, Any]:
-        return {}
+def _rule_action(rule: str, state: Point) -> float:
+    if rule == "push":
+        return 2.0
+    u = float(state[0]) + 0.3 * float(state[1])  # +50 N drives the angle negative
+    return 2.0 if u > 0.02 else (0.0 if u < -0.02 else 1.0)
 
 
 class Counting:

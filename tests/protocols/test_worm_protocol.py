@@ -12,10 +12,12 @@ import pytest
 from mpq_cli.agent import ExplorationConfig, Explorer
 from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.approx.table import QTable
-from mpq_cli.domain import Dim, Domain, Point
+from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs.worm import WormConfig, WormEnv
 from mpq_cli.protocols.base import Outcome
 from mpq_cli.protocols.worm import WormProtocolConfig, run_worm, task_config
+
+from . import fakes
 
 TINY = WormProtocolConfig(steps=300, eval_every=150, eval_steps=20, eval_headings=2,
                           reference=False)
@@ -32,29 +34,11 @@ def worm_domain() -> Domain:
     return Domain([Dim("heading", 0, 9, 1)], [Dim("gait", 0, 74, 1)])
 
 
-class Scripted(Approximator):
+class Scripted(fakes.Scripted):
     """Learns nothing; its greedy gait is ``policy[heading bin]``."""
 
     def __init__(self, policy: list[int]) -> None:
-        self.domain = worm_domain()
-        self.policy = policy
-
-    def value(self, state: Point, action: Point) -> float:
-        return 0.0
-
-    def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
-        return (float(self.policy[int(state[0])]),), 0.0
-
-    def learn(self, state: Point, action: Point, reward: float, next_state: Point,
-              terminal: bool) -> Update:
-        return Update(0.0, False)
-
-    @property
-    def tuples(self) -> int:
-        return 0
-
-    def snapshot(self) -> dict[str, Any]:
-        return {}
+        super().__init__(worm_domain(), lambda s: policy[int(s[0])])
 
 
 # straight on while the target lies within 36 degrees either side, else turn left

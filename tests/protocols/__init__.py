@@ -1,0 +1,1 @@
+"""Tests of the protocols (a package, so they share ``fakes``)."""
