@@ -14,6 +14,9 @@ from mpq_cli.approx.base import Approximator
 from mpq_cli.envs.seller import SellerEnv, best_profit
 from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
 
+SAMPLINGS = ("uniform", "sweep", "price_sweep", "online")
+"""The seller protocol's ways of choosing experiences (``protocol.sampling``)."""
+
 
 @dataclass
 class SellerProtocolConfig:
@@ -24,17 +27,20 @@ class SellerProtocolConfig:
     sampling: str = "uniform"  # Literal is not an OmegaConf type; checked below
     """How experiences are chosen: "uniform" draws (competitor price, own price) uniformly
     over the grid (Sridharan-Tesauro); "sweep" visits every grid pair in order (competitor
-    price outer, own price inner), repeated until ``experiences`` are used; "online" follows
-    one trajectory from ``eval_start`` with prices chosen by the explorer."""
+    price outer, own price inner), repeated until ``experiences`` are used; "price_sweep"
+    visits every pair once with the own price outer and the competitor's inner, both
+    ascending (one reading of the thesis's protocol, and an order-sensitive test of on-line
+    learning), then draws uniformly until ``experiences`` are used; "online" follows one
+    trajectory from ``eval_start`` with prices chosen by the explorer."""
     eval_steps: int = 300
     """Steps of the greedy policy's evaluation against the myopic store."""
     eval_start: float = 100.0
     """The competitor's price at the start of the evaluation (and of "online" sampling)."""
 
     def __post_init__(self) -> None:
-        if self.sampling not in ("uniform", "sweep", "online"):
-            raise ValueError(
-                f"sampling must be 'uniform', 'sweep' or 'online', got {self.sampling!r}")
+        if self.sampling not in SAMPLINGS:
+            raise ValueError(f"sampling must be one of {', '.join(map(repr, SAMPLINGS))}, "
+                             f"got {self.sampling!r}")
         if self.experiences < 0 or self.eval_steps < 1:
             raise ValueError("experiences must be >= 0 and eval_steps >= 1")
 
@@ -98,10 +104,12 @@ def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
             s = online_state
             a_idx = explorer.choose(approx, [s], i)
         else:
-            if cfg.sampling == "uniform":
-                s_idx, a_idx = int(rng.integers(n)), int(rng.integers(n))
-            else:  # sweep
+            if cfg.sampling == "sweep":
                 s_idx, a_idx = divmod(i % (n * n), n)
+            elif cfg.sampling == "price_sweep" and i < n * n:
+                a_idx, s_idx = divmod(i, n)
+            else:  # uniform, and price_sweep once every pair has been visited
+                s_idx, a_idx = int(rng.integers(n)), int(rng.integers(n))
             s = float(prices[s_idx])
             env.reset(options={"price": s})
         obs, r, _, _, _ = env.step(a_idx)

@@ -66,6 +66,34 @@ def test_sweep_visits_pairs_in_order() -> None:
     assert [i for i, *_ in rec.experiences] == list(range(N + 3))
 
 
+def test_price_sweep_visits_each_pair_once_own_price_outer_then_draws_uniformly() -> None:
+    rec = CountingRecorder()
+    extra = 400
+    cfg = SellerProtocolConfig(experiences=N * N + extra, sampling="price_sweep", eval_steps=5)
+    run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(0), explorer(), rec)
+    pairs = [(s, a) for _, s, a, _ in rec.experiences]
+    assert pairs[:3] == [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)]  # competitor price inner
+    assert pairs[N] == (0.0, 1.0)
+    assert pairs[: N * N] == [(float(s), float(a)) for a in range(N) for s in range(N)]
+    tail = pairs[N * N:]
+    assert len(tail) == extra
+    # after the sweep the pairs are uniform draws, not a second sweep
+    assert tail != pairs[:extra]
+    assert len(set(tail)) > 0.9 * extra
+
+
+def test_price_sweep_then_uniform_draws_follow_the_seed() -> None:
+    def tail(seed: int) -> list[tuple[float, float]]:
+        rec = CountingRecorder()
+        cfg = SellerProtocolConfig(experiences=N * N + 50, sampling="price_sweep", eval_steps=5)
+        run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(seed), explorer(),
+                   rec)
+        return [(s, a) for _, s, a, _ in rec.experiences[N * N:]]
+
+    assert tail(3) == tail(3)
+    assert tail(3) != tail(4)
+
+
 def test_uniform_uses_exactly_the_budget_and_records_each_experience() -> None:
     env = SellerEnv()
     rec = CountingRecorder()
@@ -169,7 +197,7 @@ def test_online_uniform_exploration_spreads_prices() -> None:
 def test_offline_sampling_leaves_the_explorer_alone() -> None:
     ex = explorer(7)
     state = ex.rng.bit_generator.state
-    for sampling in ("uniform", "sweep"):
+    for sampling in ("uniform", "sweep", "price_sweep"):
         cfg = SellerProtocolConfig(experiences=50, sampling=sampling, eval_steps=5)
         run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(7), ex)
     assert ex.rng.bit_generator.state == state
