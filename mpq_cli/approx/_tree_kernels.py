@@ -54,6 +54,8 @@ M_NSTATE = 10
 M_BUDGET = 11
 M_SCHEDULE = 12
 M_LEFT = 13  # merge attempts left in the current update
+M_SCALE = 14  # SCALE_*: thresholds absolute or relative to the range of targets
+M_ROOM = 15  # ROOM_*: how a rupture in a full tree makes room
 M_RUPTURES = 16
 M_MERGES = 17
 M_SIBLING_MERGES = 18
@@ -66,7 +68,12 @@ M_SKIPPED = 24
 M_ATTEMPTS = 25
 M_MAX_PROTO = 26
 M_CORNER_UPDATES = 27
-META_SIZE = 32
+M_FALLBACK = 28  # FALLBACK_*: the update when no rupture fits
+M_SMALL = 29  # SMALL_*: what an update with |delta| <= b_th does
+M_ROOM_MERGES = 30
+M_SMALL_ADJUSTS = 31
+M_CRITERION = 32  # CRITERION_*: what a merge costs and what an update gains
+META_SIZE = 40
 
 STAT_NAMES = (
     ("ruptures", M_RUPTURES),
@@ -81,6 +88,8 @@ STAT_NAMES = (
     ("merge_attempts", M_ATTEMPTS),
     ("max_prototypes", M_MAX_PROTO),
     ("corner_updates", M_CORNER_UPDATES),
+    ("room_merges", M_ROOM_MERGES),
+    ("small_adjusts", M_SMALL_ADJUSTS),
 )
 
 # --- float parameters -------------------------------------------------------------------------
@@ -89,10 +98,22 @@ FP_M0 = 1
 FP_GAIN = 2
 FP_BTH = 3
 FP_MTH = 4
+FP_QLO = 5  # the lowest and highest value the tree was initialised with or asked to reach
+FP_QHI = 6
 FP_SIZE = 8
 
 SCHEDULE_CONSTANT = 0
 SCHEDULE_RISING = 1
+SCALE_ABSOLUTE = 0
+SCALE_RANGE = 1
+ROOM_LOCAL = 0
+ROOM_GLOBAL = 1
+FALLBACK_SPREAD = 0
+FALLBACK_CONVEX = 1
+SMALL_SKIP = 0
+SMALL_ADJUST = 1
+CRITERION_VALUE = 0
+CRITERION_POLICY = 1
 # Keeps the rising schedule finite when the tree is completely full.
 FILL_EPS = 1e-3
 
@@ -458,6 +479,8 @@ def update_thresholds(fp, meta, capacity):
         factor = 1.0 + fp[FP_GAIN] * fill / (1.0 - fill + FILL_EPS)
     else:
         factor = 1.0
+    if meta[M_SCALE] == SCALE_RANGE:
+        factor *= fp[FP_QHI] - fp[FP_QLO]
     fp[FP_BTH] = fp[FP_B0] * factor
     fp[FP_MTH] = fp[FP_M0] * factor
 
@@ -609,6 +632,26 @@ def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
                    np.empty(0, dtype=np.int64), True)
 
 
+@njit(cache=True)
+def _convex(ni, nb, pv, meta, dtop, leaf, x, target):
+    """Non-expansive fallback: move each corner of the leaf towards ``target`` by its
+    interpolation weight at x. Every new corner value is a convex combination of its old
+    value and the target, so Q stays within the hull of the values written."""
+    d = x.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    for c in range(1 << d):
+        wc = 1.0
+        for i in range(d):
+            lo = ni[leaf, LO + i]
+            t = (x[i] - lo) / (ni[leaf, hi0 + i] - lo)
+            wc *= t if (c >> i) & 1 else 1.0 - t
+        pid = ni[leaf, co + c]
+        pv[pid] += wc * (target - pv[pid])
+    corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
+                   np.empty(0, dtype=np.int64), True)
+
+
 # =============================================================================================
 # merging
 # =============================================================================================
@@ -670,6 +713,44 @@ def merge_deviation(ni, pv, d, a, b, j):
         dev = abs(pv[ni[a, co + c + bit]] - m)
         if dev > worst:
             worst = dev
+    return worst
+
+
+@njit(cache=True)
+def _state_gap(ni, nb, pv, meta, dtop, point, v):
+    """How far ``v`` lies below max_a Q at ``point``'s state (0 when it is the max)."""
+    x = point.copy()
+    g = max_over_actions(ni, nb, pv, meta, dtop, x) - v
+    return g if g > 0.0 else 0.0
+
+
+@njit(cache=True)
+def merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
+    """What merging A (lower in j) and B costs: with the value criterion the largest change
+    of Q at a lost corner (``merge_deviation``); with the policy criterion only the part of
+    each change that can reach the max over actions at that corner's state, since Q-learning
+    reads Q only through that max (backups and the greedy policy)."""
+    d = dtop.shape[0]
+    if meta[M_CRITERION] == CRITERION_VALUE:
+        return merge_deviation(ni, pv, d, a, b, j)
+    hi0 = LO + d
+    co = LO + 2 * d
+    lo = ni[a, LO + j]
+    t = (ni[a, hi0 + j] - lo) / (ni[b, hi0 + j] - lo)
+    worst = 0.0
+    bit = 1 << j
+    for c in range(1 << d):
+        if c & bit:
+            continue
+        v_lo = pv[ni[a, co + c]]
+        v_hi = pv[ni[b, co + c + bit]]
+        m = (1.0 - t) * v_lo + t * v_hi
+        pid = ni[a, co + c + bit]
+        dev = abs(pv[pid] - m)
+        if dev > worst:
+            dev -= _state_gap(ni, nb, pv, meta, dtop, pp[pid], pv[pid])
+            if dev > worst:
+                worst = dev
     return worst
 
 
@@ -904,18 +985,30 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
 
 
 @njit(cache=True)
-def try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride, x_leaf, other, j):
+def try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x_leaf, other,
+              j):
     """Merge two face-sharing leaves if the merging threshold allows; the merged leaf or -1."""
-    d = dstride.shape[0]
-    co = LO + 2 * d
     if ni[x_leaf, LO + j] < ni[other, LO + j]:
         a = x_leaf
         b = other
     else:
         a = other
         b = x_leaf
-    if merge_deviation(ni, pv, d, a, b, j) > fp[FP_MTH]:
+    if meta[M_CRITERION] == CRITERION_VALUE:  # the hot path: keep it a plain call
+        cost = merge_deviation(ni, pv, dstride.shape[0], a, b, j)
+    else:
+        cost = merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j)
+    if cost > fp[FP_MTH]:
         return -1
+    return _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j)
+
+
+@njit(cache=True)
+def _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
+    """Merge face-sharing leaves A (lower in dimension j) and B; the merged leaf, or -1 when
+    the guillotine rebuild is impossible (the tree is then untouched)."""
+    d = dstride.shape[0]
+    co = LO + 2 * d
     parent = ni[a, PARENT]
     if parent >= 0 and parent == ni[b, PARENT]:
         bit = 1 << j
@@ -950,8 +1043,8 @@ def _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride
             other = face_neighbor(ni, meta, dtop, leaf, j, side)
             if other < 0:
                 continue
-            merged = try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dstride,
-                               leaf, other, j)
+            merged = try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop,
+                               dstride, leaf, other, j)
             if merged >= 0:
                 return merged
     return -1
@@ -1013,6 +1106,35 @@ def merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstrid
 
 
 @njit(cache=True)
+def _cheapest_pair(ni, nb, pp, pv, meta, dtop, skip, n_skip, out):
+    """The face-sharing pair of leaves whose merge moves Q least: ``out`` = (A, B, j) with A
+    the lower leaf in dimension j; returns its deviation (inf if there is none). Pairs
+    ``a * d + j`` listed in ``skip[:n_skip]`` (failed rebuilds) are passed over."""
+    d = dtop.shape[0]
+    best = np.inf
+    out[0] = -1
+    for node in range(meta[M_NODE_HW]):
+        if ni[node, ALIVE] != 1 or ni[node, DIM] >= 0:
+            continue
+        for j in range(d):
+            other = face_neighbor(ni, meta, dtop, node, j, 1)
+            if other < 0:
+                continue
+            dev = merge_cost(ni, nb, pp, pv, meta, dtop, node, other, j)
+            if dev < best:
+                skipped = False
+                for k in range(n_skip):
+                    if skip[k] == node * d + j:
+                        skipped = True
+                if not skipped:
+                    best = dev
+                    out[0] = node
+                    out[1] = other
+                    out[2] = j
+    return best
+
+
+@njit(cache=True)
 def corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
     """Visit every leaf with a corner in ``{lo_i, hi_i}`` in every dimension i (the corners of
     the box ``[lo, hi]``; with ``lo == hi`` the leaves that have that point as a corner), in
@@ -1058,20 +1180,59 @@ def corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
 # one update (DESIGN.md section 3, steps 2-6)
 # =============================================================================================
 @njit(cache=True)
+def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x, need, gain):
+    """Global make-room: merge the cheapest pairs anywhere in the tree while each costs less
+    than ``gain`` and the rupture at x does not fit, within the update's merge attempts."""
+    d = x.shape[0]
+    capacity = prc.shape[0]
+    skip = np.empty(meta[M_LEFT] + 1, dtype=np.int64)
+    n_skip = 0
+    pair = np.empty(3, dtype=np.int64)
+    while meta[M_NPROTO] + need > capacity and meta[M_LEFT] > 0:
+        cost = _cheapest_pair(ni, nb, pp, pv, meta, dtop, skip, n_skip, pair)
+        if pair[0] < 0 or not cost < gain:
+            return
+        meta[M_LEFT] -= 1
+        meta[M_ATTEMPTS] += 1
+        if _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride,
+                  pair[0], pair[1], pair[2]) < 0:
+            skip[n_skip] = pair[0] * d + pair[2]
+            n_skip += 1
+            continue
+        meta[M_ROOM_MERGES] += 1
+        leaf = find_leaf(ni, meta[M_ROOT], x)
+        need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, x, d))
+
+
+@njit(cache=True)
 def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta):
     """Apply ``delta`` to Q at grid point ``x``. Returns 1 if the tree changed, else 0."""
     d = x.shape[0]
     capacity = prc.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
+    leaf = find_leaf(ni, meta[M_ROOT], x)
+    target = np.nan  # Q_before(x) + delta, computed only where it is needed
+    if meta[M_SCALE] == SCALE_RANGE or meta[M_CRITERION] == CRITERION_POLICY:
+        target = interp(ni, pv, d, leaf, x) + delta
+        if target < fp[FP_QLO]:
+            fp[FP_QLO] = target
+        if target > fp[FP_QHI]:
+            fp[FP_QHI] = target
     update_thresholds(fp, meta, capacity)
-    if not abs(delta) > fp[FP_BTH]:
+    gain = abs(delta)
+    if meta[M_CRITERION] == CRITERION_POLICY:
+        # only the part of the change that reaches the max over actions at x's state counts
+        gain -= _state_gap(ni, nb, pv, meta, dtop, x, max(target, target - delta))
+        if gain < 0.0:
+            gain = 0.0
+    small = not gain > fp[FP_BTH]
+    if small and (meta[M_SMALL] == SMALL_SKIP or delta == 0.0):
         meta[M_SKIPPED] += 1
         return 0
     meta[M_APPLIED] += 1
     meta[M_LEFT] = meta[M_BUDGET]
     cand = np.empty((1 << d) + 1, dtype=np.int64)
-    leaf = find_leaf(ni, meta[M_ROOT], x)
     corner = 0
     is_corner = True
     for i in range(d):
@@ -1083,22 +1244,39 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
     if is_corner:
         pv[ni[leaf, co + corner]] += delta
         meta[M_CORNER_UPDATES] += 1
+    elif small:
+        if np.isnan(target):
+            target = interp(ni, pv, d, leaf, x) + delta
+        _convex(ni, nb, pv, meta, dtop, leaf, x, target)
+        meta[M_SMALL_ADJUSTS] += 1
+        cand[0] = leaf
+        merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
+                   np.int64(1), np.int64(-1))
+        return 1
     else:
         pts = _cross_points(ni, leaf, x, d)
         need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
             # free prototypes first, then look again: the owning leaf may have merged, and
             # Q(x) with it, so the update keeps its target Q_before(x) + delta
-            target = interp(ni, pv, d, leaf, x) + delta
-            cand[0] = leaf
-            merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
-                       np.int64(1), np.int64(capacity - need))
+            if np.isnan(target):
+                target = interp(ni, pv, d, leaf, x) + delta
+            if meta[M_ROOM] == ROOM_GLOBAL:
+                _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x,
+                           need, gain)
+            else:
+                cand[0] = leaf
+                merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride,
+                           cand, np.int64(1), np.int64(capacity - need))
             leaf = find_leaf(ni, meta[M_ROOT], x)
             delta = target - interp(ni, pv, d, leaf, x)
             pts = _cross_points(ni, leaf, x, d)
             need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
-            _spread(ni, nb, pv, meta, dtop, leaf, x, delta)
+            if meta[M_FALLBACK] == FALLBACK_CONVEX:
+                _convex(ni, nb, pv, meta, dtop, leaf, x, target)
+            else:
+                _spread(ni, nb, pv, meta, dtop, leaf, x, delta)
             meta[M_FALLBACKS] += 1
             cand[0] = leaf
             merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,

@@ -16,7 +16,16 @@ import numpy as np
 
 from mpq_cli.approx import _tree_kernels as K
 from mpq_cli.approx.base import Approximator, Update, check_unit
-from mpq_cli.approx.prototype_tree import SCHEDULES, InvariantError, PrototypeTree
+from mpq_cli.approx.prototype_tree import (
+    CRITERIA,
+    FALLBACKS,
+    ROOMS,
+    SCALES,
+    SCHEDULES,
+    SMALLS,
+    InvariantError,
+    PrototypeTree,
+)
 from mpq_cli.domain import Domain, Point
 
 __all__ = ["InvariantError", "MovingConfig", "MovingPrototypes", "PrototypeTree"]
@@ -42,6 +51,23 @@ class MovingConfig:
     """Most merge attempts per update (0 disables merging), so an update never stalls."""
     initial_value: float = 0.0
     """Q everywhere before learning (the thesis uses 0)."""
+    threshold_scale: str = "absolute"
+    """"absolute": b_th and m_th are in Q's units; "range": they are fractions of the range
+    of values the tree has been asked to hold (the initial value and every target)."""
+    make_room: str = "local"
+    """How a rupture that does not fit makes room: "local" merges around the updated leaf and
+    the round-robin cursor within m_th; "global" merges the cheapest pairs anywhere in the
+    tree while each moves Q by less than the update's |delta|."""
+    fallback: str = "spread"
+    """The update when no rupture fits: "spread" moves the leaf's corners so Q(s, a) gets
+    exactly its target (w_c / sum w^2, not a non-expansion); "convex" moves each corner
+    towards the target by its interpolation weight (Q stays within the values written)."""
+    small_updates: str = "skip"
+    """An update with |delta| <= b_th: "skip" changes nothing (thesis 3.7 step 2); "adjust"
+    moves the existing corners as "convex" does, without rupturing."""
+    criterion: str = "value"
+    """What a merge costs and an update gains: "value", the change of Q itself; "policy",
+    only the part of it that reaches max_a Q at that state (all Q-learning reads)."""
 
     def __post_init__(self) -> None:
         # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree
@@ -53,9 +79,12 @@ class MovingConfig:
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if self.schedule not in SCHEDULES:
-            raise ValueError(f"schedule must be one of {sorted(SCHEDULES)}, "
-                             f"got {self.schedule!r}")
+        for name, options in (("schedule", SCHEDULES), ("threshold_scale", SCALES),
+                              ("make_room", ROOMS), ("fallback", FALLBACKS),
+                              ("small_updates", SMALLS), ("criterion", CRITERIA)):
+            if getattr(self, name) not in options:
+                raise ValueError(f"{name} must be one of {sorted(options)}, "
+                                 f"got {getattr(self, name)!r}")
         if not math.isfinite(self.initial_value):
             raise ValueError(f"initial_value must be finite, got {self.initial_value!r}")
 
@@ -74,7 +103,9 @@ class MovingPrototypes(Approximator):
             domain, capacity=cfg.capacity, breaking_threshold=cfg.breaking_threshold,
             merging_threshold=cfg.merging_threshold, schedule=cfg.schedule,
             merge_budget=cfg.merge_budget, schedule_gain=cfg.schedule_gain,
-            initial_value=cfg.initial_value)
+            initial_value=cfg.initial_value, threshold_scale=cfg.threshold_scale,
+            make_room=cfg.make_room, fallback=cfg.fallback, small_updates=cfg.small_updates,
+            criterion=cfg.criterion)
         t = self.tree
         self._args = (*t._arrays, t._dlow, t._dres)
         self._out = np.zeros(4)

@@ -17,6 +17,11 @@ from mpq_cli.approx import _tree_kernels as K
 from mpq_cli.domain import Domain, Point
 
 SCHEDULES = {"constant": K.SCHEDULE_CONSTANT, "rising": K.SCHEDULE_RISING}
+SCALES = {"absolute": K.SCALE_ABSOLUTE, "range": K.SCALE_RANGE}
+ROOMS = {"local": K.ROOM_LOCAL, "global": K.ROOM_GLOBAL}
+FALLBACKS = {"spread": K.FALLBACK_SPREAD, "convex": K.FALLBACK_CONVEX}
+SMALLS = {"skip": K.SMALL_SKIP, "adjust": K.SMALL_ADJUST}
+CRITERIA = {"value": K.CRITERION_VALUE, "policy": K.CRITERION_POLICY}
 
 # Linear grid keys are int64; keep well clear of overflow.
 _MAX_GRID_POINTS = 2**62
@@ -64,6 +69,11 @@ class PrototypeTree:
         merge_budget: int = 8,
         schedule_gain: float = 1.0,
         initial_value: float = 0.0,
+        threshold_scale: str = "absolute",
+        make_room: str = "local",
+        fallback: str = "spread",
+        small_updates: str = "skip",
+        criterion: str = "value",
     ) -> None:
         d = domain.d
         if d > _MAX_DIMS:
@@ -81,8 +91,14 @@ class PrototypeTree:
                          ("schedule_gain", schedule_gain)):
             if not math.isfinite(th) or th < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {th!r}")
-        if schedule not in SCHEDULES:
-            raise ValueError(f"schedule must be one of {sorted(SCHEDULES)}, got {schedule!r}")
+        for name, value, options in (("schedule", schedule, SCHEDULES),
+                                     ("threshold_scale", threshold_scale, SCALES),
+                                     ("make_room", make_room, ROOMS),
+                                     ("fallback", fallback, FALLBACKS),
+                                     ("small_updates", small_updates, SMALLS),
+                                     ("criterion", criterion, CRITERIA)):
+            if value not in options:
+                raise ValueError(f"{name} must be one of {sorted(options)}, got {value!r}")
         if not isinstance(merge_budget, int | np.integer) or merge_budget < 0:
             raise ValueError(f"merge_budget must be an integer >= 0, got {merge_budget!r}")
         if not math.isfinite(initial_value):
@@ -130,6 +146,12 @@ class PrototypeTree:
         m[K.M_NSTATE] = domain.n_state
         m[K.M_BUDGET] = self.merge_budget
         m[K.M_SCHEDULE] = SCHEDULES[schedule]
+        m[K.M_SCALE] = SCALES[threshold_scale]
+        m[K.M_ROOM] = ROOMS[make_room]
+        m[K.M_FALLBACK] = FALLBACKS[fallback]
+        m[K.M_SMALL] = SMALLS[small_updates]
+        m[K.M_CRITERION] = CRITERIA[criterion]
+        self._fp[K.FP_QLO] = self._fp[K.FP_QHI] = initial_value
         self._fp[K.FP_B0] = breaking_threshold
         self._fp[K.FP_M0] = merging_threshold
         self._fp[K.FP_GAIN] = schedule_gain

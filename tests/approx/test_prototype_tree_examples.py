@@ -459,6 +459,115 @@ def test_full_tree_merges_to_make_room_before_rupturing():
     assert tree.value((1, 0)) == pytest.approx(20.0, abs=TOL)
 
 
+def test_spread_fallback_leaves_the_hull_and_convex_does_not():
+    # weights (0.9, 0.1) on the corners along x at (0.9, 0): spread moves (0, 0) by
+    # 0.9 / 0.82 = 1.10 delta, beyond the only target written; convex moves each corner
+    # towards the target by its weight and stays inside [0, target]
+    dom = Domain(state=[Dim("x", 0, 10, 1)], action=[Dim("y", 0, 1, 1)])
+    spread = make_tree(dom, capacity=4, merge_budget=0)
+    convex = make_tree(dom, capacity=4, merge_budget=0, fallback="convex")
+    for tree in (spread, convex):
+        tree.write((1, 0), 1.0)
+        tree.check()
+        assert tree.stats["fallback_spreads"] == 1
+    assert spread.value((1, 0)) == pytest.approx(1.0, abs=TOL)
+    assert spread.value((0, 0)) == pytest.approx(0.9 / 0.82, abs=TOL)  # > 1: outside the hull
+    assert convex.value((0, 0)) == pytest.approx(0.9, abs=TOL)
+    assert convex.value((10, 0)) == pytest.approx(0.1, abs=TOL)
+    assert convex.value((1, 0)) == pytest.approx(0.82, abs=TOL)  # part of the way
+    assert all(0.0 <= v <= 1.0 for v in q_table(convex).values())
+
+
+def make_full_two_leaf_tree(**kwargs) -> PrototypeTree:
+    """x in 0..8, y in {0, 1}, N = 6: one rupture at (2, 0) = 5 fills the tree."""
+    dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=6, merging_threshold=0.01, merge_budget=8, **kwargs)
+    tree.write((2, 0), 5.0)
+    assert (tree.n_leaves, tree.n_prototypes) == (2, 6)
+    return tree
+
+
+def test_global_make_room_merges_the_cheapest_pair_when_it_costs_less_than_the_update():
+    # the only pair costs 5 (Q(2, 0) drops to 0); a write worth 10 pays for it
+    tree = make_full_two_leaf_tree(make_room="global")
+    tree.write((6, 0), 10.0)
+    tree.check()
+    assert tree.stats["room_merges"] == 1 and tree.stats["fallback_spreads"] == 0
+    assert boxes(tree) == {((0.0, 0.0), (6.0, 1.0)), ((6.0, 0.0), (8.0, 1.0))}
+    assert tree.value((6, 0)) == pytest.approx(10.0, abs=TOL)
+    assert tree.value((2, 0)) == pytest.approx(10.0 * 2 / 6, abs=TOL)
+
+
+def test_global_make_room_keeps_detail_worth_more_than_the_update():
+    # a write worth 1 does not pay for losing the 5 at (2, 0): it falls back instead
+    tree = make_full_two_leaf_tree(make_room="global")
+    tree.write((6, 0), 1.0)
+    tree.check()
+    assert tree.stats["room_merges"] == 0 and tree.stats["fallback_spreads"] == 1
+    assert boxes(tree) == {((0.0, 0.0), (2.0, 1.0)), ((2.0, 0.0), (8.0, 1.0))}
+    # the local pass (m_th = 0.01) cannot merge either
+    local = make_full_two_leaf_tree()
+    local.write((6, 0), 10.0)
+    assert local.stats["merges"] == 0 and local.stats["fallback_spreads"] == 1
+
+
+def test_policy_criterion_merges_detail_below_the_max_over_actions():
+    # y = 1 is worth 10 everywhere; a bump of 1 at (2, 0) never reaches the max at x = 2, so
+    # under the policy criterion it costs nothing to merge away, under the value criterion 1
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
+    trees = {}
+    for criterion in ("value", "policy"):
+        tree = make_tree(dom, capacity=20, merging_threshold=0.01, merge_budget=0,
+                         criterion=criterion)
+        tree.write((2, 0), 1.0)  # first, while it is the max at x = 2
+        tree.write((0, 1), 10.0)
+        tree.write((4, 1), 10.0)
+        tree.write((2, 1), 10.0)
+        assert tree.n_leaves == 2
+        tree.merge_pass(8)
+        tree.check()
+        trees[criterion] = tree
+    assert trees["value"].n_leaves == 2
+    assert trees["value"].value((2, 0)) == pytest.approx(1.0, abs=TOL)
+    assert trees["policy"].n_leaves == 1
+    assert trees["policy"].value((2, 0)) == pytest.approx(0.0, abs=TOL)
+    for tree in trees.values():  # the greedy policy is the same
+        assert all(tree.max_over_actions((x,)) == ((1.0,), pytest.approx(10.0))
+                   for x in range(5))
+
+
+def test_policy_criterion_skips_updates_that_stay_below_the_max():
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=20, breaking_threshold=0.5, criterion="policy")
+    tree.write((0, 1), 10.0)
+    tree.write((4, 1), 10.0)
+    assert not tree.adjust((2, 0), 3.0)  # 3 stays 7 below the max 10 at x = 2
+    assert tree.adjust((2, 0), 9.8)  # 9.8 comes within 0.2 of it: 9.8 - 0.2 > b_th
+    assert tree.value((2, 0)) == pytest.approx(9.8, abs=TOL)
+
+
+def test_range_scale_makes_thresholds_fractions_of_the_values_written():
+    tree = make_tree(walkthrough_domain(), capacity=16, breaking_threshold=0.1,
+                     merging_threshold=0.01, threshold_scale="range", initial_value=2.0)
+    assert tree.thresholds == (0.0, 0.0)  # nothing but the initial value yet
+    tree.write((1, 0), 12.0)
+    assert tree.thresholds == pytest.approx((1.0, 0.1))
+    tree.write((2, 0), -8.0)
+    assert tree.thresholds == pytest.approx((2.0, 0.2))
+
+
+def test_small_updates_adjust_the_corners_instead_of_rupturing():
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=20, breaking_threshold=1.0, small_updates="adjust")
+    assert tree.adjust((1, 0), 0.5)  # below b_th: no rupture, corners move by their weights
+    tree.check()
+    assert tree.n_leaves == 1 and tree.stats["small_adjusts"] == 1
+    assert tree.value((0, 0)) == pytest.approx(0.75 * 0.5, abs=TOL)
+    assert tree.value((4, 0)) == pytest.approx(0.25 * 0.5, abs=TOL)
+    assert tree.adjust((1, 0), 2.0)  # above b_th: a rupture
+    assert tree.n_leaves == 2
+
+
 # ---------------------------------------------------------------------- max over actions
 def test_max_over_actions_finds_the_best_action_and_breaks_ties_low():
     dom = Domain(state=[Dim("s", 0, 2, 1)], action=[Dim("a", 0, 4, 1), Dim("b", -1, 1, 1)])
@@ -588,6 +697,11 @@ def test_check_detects_a_corrupted_tree():
         ({"schedule": "falling"}, "schedule"),
         ({"merge_budget": -1}, "merge_budget"),
         ({"schedule_gain": -1.0}, "schedule_gain"),
+        ({"threshold_scale": "relative"}, "threshold_scale"),
+        ({"make_room": "anywhere"}, "make_room"),
+        ({"fallback": "clip"}, "fallback"),
+        ({"small_updates": "drop"}, "small_updates"),
+        ({"criterion": "greedy"}, "criterion"),
     ],
 )
 def test_bad_tree_parameters_raise(kwargs, match):

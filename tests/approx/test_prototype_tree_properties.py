@@ -109,7 +109,7 @@ class Scenario:
 @st.composite
 def scenarios(draw, layouts=tuple(LAYOUTS), capacity=None, merge_budget=None,
               merging=(0.0, 1e-3, 0.05, 0.5, 2.0), breaking=(0.0, 0.0, 1e-3, 0.1, 0.5),
-              max_ops=20, kinds=("write", "adjust")) -> Scenario:
+              max_ops=20, kinds=("write", "adjust"), variants=None) -> Scenario:
     dom = draw(domains(layouts))
     n_points = math.prod(dom.shape)
     if capacity == "large":  # every grid point can hold a prototype: no fallback ever
@@ -128,6 +128,8 @@ def scenarios(draw, layouts=tuple(LAYOUTS), capacity=None, merge_budget=None,
     }
     if params["merge_budget"] == "some":
         params["merge_budget"] = draw(st.integers(1, 8))
+    for name, options in (variants or {}).items():  # the full-tree mechanisms under test
+        params[name] = draw(st.sampled_from(options))
     return Scenario(dom, params, draw(operations(dom, max_ops=max_ops, kinds=kinds)))
 
 
@@ -286,6 +288,45 @@ def test_random_operations_keep_every_invariant(sc: Scenario):
         state_outside = op.grid_index(dom)[:ns] != op.index[:ns]
         assert (tree.stats["clipped_points"] == clips + 1) == state_outside
         grid = new_grid
+    record_events(tree)
+
+
+VARIANTS = {"threshold_scale": ["absolute", "range"], "make_room": ["local", "global"],
+            "fallback": ["spread", "convex"], "small_updates": ["skip", "adjust"],
+            "criterion": ["value", "policy"]}
+
+
+@given(scenarios(variants=VARIANTS, max_ops=25))
+def test_every_full_tree_mechanism_keeps_every_invariant(sc: Scenario):
+    tree = sc.tree()
+    dom = sc.domain
+    assert_invariants(tree)
+    for op in sc.ops:
+        note(f"op {op}")
+        apply(tree, dom, op)
+        assert_invariants(tree)
+    record_events(tree)
+    event(f"room_merges > 0: {tree.stats['room_merges'] > 0}")
+
+
+@given(scenarios(variants=VARIANTS | {"fallback": ["convex"]}, max_ops=25,
+                 capacity="tiny"),
+       st.sampled_from([0.0, -2.0, 7.5]))
+def test_q_never_leaves_the_hull_of_the_initial_value_and_the_targets(sc: Scenario,
+                                                                       initial: float):
+    # ruptures write the target and interpolate, merges interpolate kept prototypes, corner
+    # updates write the target, and the convex fallback mixes corners with the target: every
+    # value stays between the lowest and the highest value ever asked for
+    sc.params["initial_value"] = initial
+    tree = sc.tree()
+    dom = sc.domain
+    lo = hi = initial
+    for op in sc.ops:
+        _, _, target, _, _ = apply(tree, dom, op)
+        lo, hi = min(lo, target), max(hi, target)
+        grid = tree.grid_values()
+        assert grid.min() >= lo - TOL * max(1.0, abs(lo)), (op, grid.min(), lo)
+        assert grid.max() <= hi + TOL * max(1.0, abs(hi)), (op, grid.max(), hi)
     record_events(tree)
 
 
