@@ -2,7 +2,7 @@
 # Thesis Table 4.1 (sections 4.1.3-4.1.5): the seller against the myopic store, learned by
 # the explicit table, the Sridharan-Tesauro batch regression trees (one batch of 10,201)
 # and Moving Prototypes (capacity 400); 10,800 experiences drawn uniformly over the
-# (competitor price, own price) grid (DESIGN.md 5b; the batch learner takes its whole
+# (competitor price, own price) grid (docs/decisions.md D33; the batch learner takes its whole
 # batch, 10,201), each policy judged over 300 steps from a competitor price of 100.
 #
 #   mpq run -m experiment=table4_1          # 3 x 10 runs

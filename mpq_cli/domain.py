@@ -1,7 +1,7 @@
 """The box every approximator models Q over: state dimensions, then action dimensions.
 
 Each dimension is a regular grid ``low + k * resolution`` for ``k = 0 .. n - 1``
-(DESIGN.md section 2). Points snap to the nearest grid point; points outside
+(docs/decisions.md D2). Points snap to the nearest grid point; points outside
 the box are clipped into it, and the approximators count how often that happens.
 """
 

@@ -1,4 +1,5 @@
-"""The run's MCAP log (DESIGN.md section 7): one ``run.mcap`` per run, and ``mpq inspect``.
+"""The run's MCAP log (README "Logs", docs/decisions.md D22 and D30): one ``run.mcap`` per
+run, and ``mpq inspect``.
 
 Every message is JSON (message encoding ``"json"``) on a channel with a JSON Schema (schema
 encoding ``"jsonschema"``), so Foxglove and any MCAP reader decode it. Topics:

@@ -25,7 +25,7 @@ def test_defaults_are_the_documented_ones(compose_run):
     s = validate(compose_run())
     assert (s.env_name, s.approx_name, s.seed) == ("pendulum", "moving", 0)
     seller = validate(compose_run("env=seller"))
-    assert (seller.agent.alpha, seller.agent.gamma) == (1.0, 0.7)  # DESIGN.md section 9
+    assert (seller.agent.alpha, seller.agent.gamma) == (1.0, 0.7)  # docs/decisions.md D27
     assert seller.protocol.experiences == 10_800
     assert validate(compose_run("env=worm")).protocol.steps == 25_000
 

@@ -1,4 +1,5 @@
-"""The domain: dimensions, grids, snapping, clipping and the flat action index (DESIGN.md 2)."""
+"""The domain: dimensions, grids, snapping, clipping and the flat action index
+(docs/decisions.md D2)."""
 
 from __future__ import annotations
 

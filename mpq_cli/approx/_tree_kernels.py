@@ -1,4 +1,5 @@
-"""Compiled hot path of the Moving Prototypes tree (thesis ch. 3, DESIGN.md section 3).
+"""Compiled hot path of the Moving Prototypes tree (thesis ch. 3; README "The approximator",
+docs/decisions.md D1-D13).
 
 Everything works on integer grid coordinates and on preallocated arrays, in the
 style of scikit-learn's ``_tree``:
@@ -1177,7 +1178,7 @@ def corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
 
 
 # =============================================================================================
-# one update (DESIGN.md section 3, steps 2-6)
+# one update (thesis 3.7, steps 2-6)
 # =============================================================================================
 @njit(cache=True)
 def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x, need, gain):

@@ -1,4 +1,4 @@
-"""The interface every Q-function approximator shares (DESIGN.md section 4).
+"""The interface every Q-function approximator shares (README "The approximator" and "Baselines").
 
 Moving Prototypes learns on-line from each experience; the batch-tree and LSPI learners
 store experiences in ``learn`` and fit in ``finish``. The runner only talks to this

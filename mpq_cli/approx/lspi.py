@@ -499,7 +499,7 @@ class LSPIApproximator(Approximator):
 
     @property
     def tuples(self) -> int:
-        """Weights plus stored samples (DESIGN.md section 3)."""
+        """Weights plus stored samples (D15)."""
         return int(self.lspi.weights.size) + self.n_samples
 
     def snapshot(self) -> dict[str, Any]:

@@ -324,7 +324,7 @@ class PrototypeTree:
 
     # ------------------------------------------------------------------------------- checking
     def check(self) -> None:
-        """Raise :class:`InvariantError` if any invariant of DESIGN.md section 3 is broken:
+        """Raise :class:`InvariantError` if any invariant of the tree is broken:
         the three soundness rules of thesis 3.6, parent links, every leaf's corners being live
         prototypes at those points, reference counts, the hash map, the capacity, and the
         per-node bounds the max over actions prunes with."""

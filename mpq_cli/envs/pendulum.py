@@ -62,7 +62,7 @@ class PendulumConfig:
 
 
 #: The thesis's experiments (4.2.3) as overrides of ``PendulumConfig``. The thesis text lost
-#: experiment 1's ("big") angle range; [-pi/2, pi/2] is our choice (DESIGN.md section 5).
+#: experiment 1's ("big") angle range; [-pi/2, pi/2] is our choice (docs/decisions.md D20).
 EXPERIMENTS: dict[str, dict[str, Any]] = {
     "big": dict(
         angle_range=(-math.pi / 2, math.pi / 2), velocity_range=(-5.0, 5.0),

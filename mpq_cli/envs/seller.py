@@ -19,7 +19,7 @@ class SellerEnv(gym.Env):
     either store. The competitor is *myopic*: it sets the price that maximises its immediate
     profit against the learner's current price (ties to the higher price). The stores move
     in turn; one step is the learner's move and the competitor's reply (thesis 4.1.1,
-    DESIGN.md 5b).
+    docs/decisions.md D23).
 
     ## Observation space
 

@@ -3,7 +3,7 @@
 The thesis simulated the worm in Framsticks; here it is a planar pymunk model seen from
 above, with resistive-force-theory drag in place of Framsticks' water. ``WormEnv`` is the
 gymnasium environment; ``best_fixed_gaits`` is the exhaustive search over fixed gaits that a
-learned policy is held to (DESIGN.md 5b).
+learned policy is held to (README "Protocols", docs/decisions.md D23).
 """
 
 from __future__ import annotations

@@ -1,1 +1,2 @@
-"""How each thesis experiment feeds a learner its experiences and judges it (DESIGN.md 5b)."""
+"""How each thesis experiment feeds a learner its experiences and judges it (README
+"Protocols", docs/decisions.md D23)."""

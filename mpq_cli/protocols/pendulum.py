@@ -1,4 +1,4 @@
-"""The pendulum protocol (thesis 4.2; DESIGN.md section 5b).
+"""The pendulum protocol (thesis 4.2; README "Protocols", docs/decisions.md D23).
 
 Experiences come from random-action episodes that start near upright and end when the pole
 falls (reward -1); ``actions="agent"`` lets the explorer choose the actions instead. In

@@ -1,6 +1,6 @@
-"""The seller protocol (DESIGN.md 5b): learn Q over (competitor price, own price) from
-experiences the market generates, then judge the greedy policy's profit against the myopic
-store."""
+"""The seller protocol (README "Protocols", docs/decisions.md D23): learn Q over
+(competitor price, own price) from experiences the market generates, then judge the greedy
+policy's profit against the myopic store."""
 
 from __future__ import annotations
 

@@ -1,8 +1,9 @@
-"""The worm protocol (thesis 4.3; DESIGN.md 5b): on-line Q-learning over heading bin x gait
-with the explorer choosing every gait, the greedy policy's speed measured on a separate worm
-every ``eval_every`` steps, and at the end the same greedy policy also judged on the thesis's
-other two tasks: swimming towards -x (an offset of 180 in the input signal, so the worm must
-turn round first) and swimming in a circle (the offset slowly increasing)."""
+"""The worm protocol (thesis 4.3; README "Protocols", docs/decisions.md D23): on-line
+Q-learning over heading bin x gait with the explorer choosing every gait, the greedy
+policy's speed measured on a separate worm every ``eval_every`` steps, and at the end the
+same greedy policy also judged on the thesis's other two tasks: swimming towards -x (an
+offset of 180 in the input signal, so the worm must turn round first) and swimming in a
+circle (the offset slowly increasing)."""
 
 from __future__ import annotations
 
@@ -59,7 +60,7 @@ class WormProtocolConfig:
     reference: bool = True
     """Also judge, at the end, the best fixed gait per heading bin (exhaustive search,
     ``mpq_cli.envs.worm.best_fixed_gaits``) from the same start headings: the reference a
-    learned policy is held to (``reference_speed``; DESIGN.md 5b). Costs about 3,000 extra
+    learned policy is held to (``reference_speed``; docs/decisions.md D23). Costs about 3,000 extra
     worm steps."""
     reference_cycles: int = 4
     """Steps each gait swims per heading in the exhaustive search."""

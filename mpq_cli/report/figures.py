@@ -1,4 +1,5 @@
-"""The report's figures (DESIGN.md section 8), each written as ``<out>/<name>.png`` (150 dpi)
+"""The report's figures (README "Reproducing the thesis", docs/decisions.md D32), each
+written as ``<out>/<name>.png`` (150 dpi)
 and ``<out>/<name>.svg``.
 
 Runs are grouped into *problems*: the environment, plus the preset for the pendulum

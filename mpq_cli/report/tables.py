@@ -46,7 +46,7 @@ SELLER_METHODS = ("table", "batch", "moving")
 
 DP_OPTIMUM_300 = 2_498_480.0
 """The seller's 300-step optimum from a competitor price of 100 by dynamic programming on
-the known model (DESIGN.md section 9); the thesis reports no optimum."""
+the known model (docs/decisions.md D18); the thesis reports no optimum."""
 
 TITLE = {
     "table4_1": "Table 4.1 — seller: explicit table, batch and Moving Prototypes",
@@ -358,7 +358,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         "over the optimum found by dynamic programming on the known model. The thesis "
         "reports no optimum; its column is derived: the thesis's profits ($2,423,355 for "
         f"table and Moving Prototypes, $2,297,100 for batch) over {fmt_num(DP_OPTIMUM_300, 0)}"
-        " (DESIGN.md 9).",
+        ", docs/decisions.md D18.",
         "DP optimum: eval.best_profit of the runs (one value per seller model), over the "
         "table's mean profit.",
         "Thesis tuples: one learning experience plus the prototypes held (10,201 table "

@@ -1,4 +1,4 @@
-"""Worked examples of the Moving Prototypes tree (DESIGN.md section 3, thesis ch. 3).
+"""Worked examples of the Moving Prototypes tree (thesis ch. 3; README "The approximator").
 
 Every scenario here is built by hand, so the expected leaves, prototype counts and Q values are
 derived from the mechanism, not recorded from a run.
@@ -455,7 +455,7 @@ def test_full_tree_merges_to_make_room_before_rupturing():
     assert boxes(tree) == {((0.0, 0.0), (1.0, 1.0)), ((1.0, 0.0), (4.0, 1.0))}
     assert tree.n_prototypes <= 6
     # The merge moved Q(1, 0) from 2.5 to 0 first; the rupture must still reach the target
-    # Q_before + delta = 20 (DESIGN.md 3 step 4; regression: it used to give 17.5).
+    # Q_before + delta = 20 (D11; regression: it used to give 17.5).
     assert tree.value((1, 0)) == pytest.approx(20.0, abs=TOL)
 
 

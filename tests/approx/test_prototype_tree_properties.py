@@ -1,4 +1,4 @@
-"""Property-based tests of the Moving Prototypes tree (DESIGN.md section 3).
+"""Property-based tests of the Moving Prototypes tree (thesis ch. 3; README "The approximator").
 
 Random small domains (2-D and 3-D, grids of 3..9 points, resolutions 0.25..2, lows not 0),
 random parameters and random sequences of ``write`` / ``adjust``. After every operation the

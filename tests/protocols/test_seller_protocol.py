@@ -162,7 +162,7 @@ def test_evaluation_is_the_expected_profit_and_leaves_the_env_alone() -> None:
     first = evaluate_seller(q, env, cfg)
     assert env.np_random.bit_generator.state == state  # no buyers were sampled
     assert evaluate_seller(q, env, cfg) == first
-    assert first["profit"] == 2_421_120  # DESIGN.md section 9, expected buyers
+    assert first["profit"] == 2_421_120  # docs/decisions.md D18, expected buyers
 
 
 class Frozen(QTable):
