@@ -610,15 +610,13 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, 
 
 
 @njit(cache=True)
-def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
-    """Capacity fallback: move Q(x) by delta through the leaf's corners, by their weights."""
+def _corner_weights(ni, leaf, x, w):
+    """The multilinear interpolation weights of ``leaf``'s corners at x into ``w``; returns
+    the sum of their squares."""
     d = x.shape[0]
     hi0 = LO + d
-    co = LO + 2 * d
-    nc = 1 << d
-    w = np.empty(nc)
     sumsq = 0.0
-    for c in range(nc):
+    for c in range(1 << d):
         wc = 1.0
         for i in range(d):
             lo = ni[leaf, LO + i]
@@ -626,7 +624,18 @@ def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
             wc *= t if (c >> i) & 1 else 1.0 - t
         w[c] = wc
         sumsq += wc * wc
-    for c in range(nc):
+    return sumsq
+
+
+@njit(cache=True)
+def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
+    """Capacity fallback: move Q(x) by delta through the leaf's corners, by their weights."""
+    d = x.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    w = np.empty(1 << d)
+    sumsq = _corner_weights(ni, leaf, x, w)
+    for c in range(1 << d):
         pv[ni[leaf, co + c]] += delta * w[c] / sumsq
     # every leaf sharing one of these corners needs its bound refreshed
     corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
@@ -641,14 +650,11 @@ def _convex(ni, nb, pv, meta, dtop, leaf, x, target):
     d = x.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
+    w = np.empty(1 << d)
+    _corner_weights(ni, leaf, x, w)
     for c in range(1 << d):
-        wc = 1.0
-        for i in range(d):
-            lo = ni[leaf, LO + i]
-            t = (x[i] - lo) / (ni[leaf, hi0 + i] - lo)
-            wc *= t if (c >> i) & 1 else 1.0 - t
         pid = ni[leaf, co + c]
-        pv[pid] += wc * (target - pv[pid])
+        pv[pid] += w[c] * (target - pv[pid])
     corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
                    np.empty(0, dtype=np.int64), True)
 
@@ -730,7 +736,10 @@ def merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
     """What merging A (lower in j) and B costs: with the value criterion the largest change
     of Q at a lost corner (``merge_deviation``); with the policy criterion only the part of
     each change that can reach the max over actions at that corner's state, since Q-learning
-    reads Q only through that max (backups and the greedy policy)."""
+    reads Q only through that max (backups and the greedy policy).
+
+    The loop repeats ``merge_deviation``'s on purpose: one loop with the policy branch inside
+    made the default (value) path about 13% slower in ``benchmarks/bench_moving.py``."""
     d = dtop.shape[0]
     if meta[M_CRITERION] == CRITERION_VALUE:
         return merge_deviation(ni, pv, d, a, b, j)
