@@ -74,6 +74,7 @@ M_SMALL = 29  # SMALL_*: what an update with |delta| <= b_th does
 M_ROOM_MERGES = 30
 M_SMALL_ADJUSTS = 31
 M_CRITERION = 32  # CRITERION_*: what a merge costs and what an update gains
+M_RUPTURE = 33  # RUPTURE_*: where a leaf is ruptured
 META_SIZE = 40
 
 STAT_NAMES = (
@@ -115,6 +116,8 @@ SMALL_SKIP = 0
 SMALL_ADJUST = 1
 CRITERION_VALUE = 0
 CRITERION_POLICY = 1
+RUPTURE_POINT = 0
+RUPTURE_HALVE = 1
 # Keeps the rising schedule finite when the tree is completely full.
 FILL_EPS = 1e-3
 
@@ -659,6 +662,28 @@ def _convex(ni, nb, pv, meta, dtop, leaf, x, target):
                    np.empty(0, dtype=np.int64), True)
 
 
+@njit(cache=True)
+def _set_value(ni, nb, pv, meta, dtop, leaf, x, target):
+    """Move Q(x) to ``target`` within ``leaf``: exactly at a corner, otherwise by the
+    fallback rule (``_spread`` exactly, ``_convex`` part of the way)."""
+    d = x.shape[0]
+    hi0 = LO + d
+    corner = 0
+    for i in range(d):
+        if x[i] == ni[leaf, hi0 + i]:
+            corner |= 1 << i
+        elif x[i] != ni[leaf, LO + i]:
+            corner = -1
+            break
+    if corner >= 0:
+        pv[ni[leaf, LO + 2 * d + corner]] = target
+        corner_sharers(ni, nb, pv, meta, dtop, x, x, np.empty(0, dtype=np.int64), True)
+    elif meta[M_FALLBACK] == FALLBACK_CONVEX:
+        _convex(ni, nb, pv, meta, dtop, leaf, x, target)
+    else:
+        _spread(ni, nb, pv, meta, dtop, leaf, x, target - interp(ni, pv, d, leaf, x))
+
+
 # =============================================================================================
 # merging
 # =============================================================================================
@@ -1190,6 +1215,21 @@ def corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
 # one update (thesis 3.7, steps 2-6)
 # =============================================================================================
 @njit(cache=True)
+def _rupture_point(ni, meta, leaf, x, y):
+    """Where the leaf owning x ruptures: at x itself (thesis 3.7), or with ``RUPTURE_HALVE``
+    at the leaf's middle in every dimension where x is strictly inside (coarse first, as in
+    Munos and Moore's variable-resolution grids), so x lands in a child half the size."""
+    d = x.shape[0]
+    for i in range(d):
+        y[i] = x[i]
+        if meta[M_RUPTURE] == RUPTURE_HALVE:
+            lo = ni[leaf, LO + i]
+            hi = ni[leaf, LO + d + i]
+            if lo < x[i] < hi:
+                y[i] = (lo + hi) // 2
+
+
+@njit(cache=True)
 def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x, need, gain):
     """Global make-room: merge the cheapest pairs anywhere in the tree while each costs less
     than ``gain`` and the rupture at x does not fit, within the update's merge attempts."""
@@ -1211,7 +1251,9 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x
             continue
         meta[M_ROOM_MERGES] += 1
         leaf = find_leaf(ni, meta[M_ROOT], x)
-        need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, x, d))
+        y = np.empty(d, dtype=np.int64)
+        _rupture_point(ni, meta, leaf, x, y)
+        need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, y, d))
 
 
 @njit(cache=True)
@@ -1264,7 +1306,9 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
                    np.int64(1), np.int64(-1))
         return 1
     else:
-        pts = _cross_points(ni, leaf, x, d)
+        y = np.empty(d, dtype=np.int64)
+        _rupture_point(ni, meta, leaf, x, y)
+        pts = _cross_points(ni, leaf, y, d)
         need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
             # free prototypes first, then look again: the owning leaf may have merged, and
@@ -1280,7 +1324,8 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
                            cand, np.int64(1), np.int64(capacity - need))
             leaf = find_leaf(ni, meta[M_ROOT], x)
             delta = target - interp(ni, pv, d, leaf, x)
-            pts = _cross_points(ni, leaf, x, d)
+            _rupture_point(ni, meta, leaf, x, y)
+            pts = _cross_points(ni, leaf, y, d)
             need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
             if meta[M_FALLBACK] == FALLBACK_CONVEX:
@@ -1292,7 +1337,16 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
             merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
                        np.int64(1), np.int64(-1))
             return 1
-        _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts)
+        if meta[M_RUPTURE] == RUPTURE_POINT:
+            _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta,
+                     pts)
+        else:
+            # structure only, then the update lands in x's new, smaller leaf
+            if np.isnan(target):
+                target = interp(ni, pv, d, leaf, x) + delta
+            _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, y, 0.0,
+                     pts)
+            _set_value(ni, nb, pv, meta, dtop, find_leaf(ni, meta[M_ROOT], x), x, target)
     # the leaves around x: their bounds changed, and they are the merge candidates
     n = corner_sharers(ni, nb, pv, meta, dtop, x, x, cand, True)
     merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,

@@ -20,6 +20,7 @@ from mpq_cli.approx.prototype_tree import (
     CRITERIA,
     FALLBACKS,
     ROOMS,
+    RUPTURES,
     SCALES,
     SCHEDULES,
     SMALLS,
@@ -68,6 +69,10 @@ class MovingConfig:
     criterion: str = "value"
     """What a merge costs and an update gains: "value", the change of Q itself; "policy",
     only the part of it that reaches max_a Q at that state (all Q-learning reads)."""
+    rupture: str = "point"
+    """Where a leaf ruptures: "point", a full cross at (s, a) (thesis 3.7); "halve", at the
+    leaf's middle in the dimensions where (s, a) is inside, after which Q(s, a) moves to its
+    target in the smaller leaf (exactly at a corner, otherwise by the fallback rule)."""
 
     def __post_init__(self) -> None:
         # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree
@@ -81,7 +86,8 @@ class MovingConfig:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
         for name, options in (("schedule", SCHEDULES), ("threshold_scale", SCALES),
                               ("make_room", ROOMS), ("fallback", FALLBACKS),
-                              ("small_updates", SMALLS), ("criterion", CRITERIA)):
+                              ("small_updates", SMALLS), ("criterion", CRITERIA),
+                              ("rupture", RUPTURES)):
             if getattr(self, name) not in options:
                 raise ValueError(f"{name} must be one of {sorted(options)}, "
                                  f"got {getattr(self, name)!r}")
@@ -105,7 +111,7 @@ class MovingPrototypes(Approximator):
             merge_budget=cfg.merge_budget, schedule_gain=cfg.schedule_gain,
             initial_value=cfg.initial_value, threshold_scale=cfg.threshold_scale,
             make_room=cfg.make_room, fallback=cfg.fallback, small_updates=cfg.small_updates,
-            criterion=cfg.criterion)
+            criterion=cfg.criterion, rupture=cfg.rupture)
         t = self.tree
         self._args = (*t._arrays, t._dlow, t._dres)
         self._out = np.zeros(4)

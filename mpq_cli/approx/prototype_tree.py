@@ -22,6 +22,7 @@ ROOMS = {"local": K.ROOM_LOCAL, "global": K.ROOM_GLOBAL}
 FALLBACKS = {"spread": K.FALLBACK_SPREAD, "convex": K.FALLBACK_CONVEX}
 SMALLS = {"skip": K.SMALL_SKIP, "adjust": K.SMALL_ADJUST}
 CRITERIA = {"value": K.CRITERION_VALUE, "policy": K.CRITERION_POLICY}
+RUPTURES = {"point": K.RUPTURE_POINT, "halve": K.RUPTURE_HALVE}
 
 # Linear grid keys are int64; keep well clear of overflow.
 _MAX_GRID_POINTS = 2**62
@@ -74,6 +75,7 @@ class PrototypeTree:
         fallback: str = "spread",
         small_updates: str = "skip",
         criterion: str = "value",
+        rupture: str = "point",
     ) -> None:
         d = domain.d
         if d > _MAX_DIMS:
@@ -96,7 +98,8 @@ class PrototypeTree:
                                      ("make_room", make_room, ROOMS),
                                      ("fallback", fallback, FALLBACKS),
                                      ("small_updates", small_updates, SMALLS),
-                                     ("criterion", criterion, CRITERIA)):
+                                     ("criterion", criterion, CRITERIA),
+                                     ("rupture", rupture, RUPTURES)):
             if value not in options:
                 raise ValueError(f"{name} must be one of {sorted(options)}, got {value!r}")
         if not isinstance(merge_budget, int | np.integer) or merge_budget < 0:
@@ -151,6 +154,7 @@ class PrototypeTree:
         m[K.M_FALLBACK] = FALLBACKS[fallback]
         m[K.M_SMALL] = SMALLS[small_updates]
         m[K.M_CRITERION] = CRITERIA[criterion]
+        m[K.M_RUPTURE] = RUPTURES[rupture]
         self._fp[K.FP_QLO] = self._fp[K.FP_QHI] = initial_value
         self._fp[K.FP_B0] = breaking_threshold
         self._fp[K.FP_M0] = merging_threshold

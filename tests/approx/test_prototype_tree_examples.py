@@ -546,6 +546,23 @@ def test_policy_criterion_skips_updates_that_stay_below_the_max():
     assert tree.value((2, 0)) == pytest.approx(9.8, abs=TOL)
 
 
+def test_halving_rupture_splits_the_leaf_in_the_middle_then_moves_q_to_its_target():
+    dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=20, merge_budget=0, rupture="halve")
+    tree.write((1, 0), 4.0)  # x = 1 is inside [0, 8]: split at 4; y = 0 is an edge
+    tree.check()
+    assert boxes(tree) == {((0.0, 0.0), (4.0, 1.0)), ((4.0, 0.0), (8.0, 1.0))}
+    assert tree.stats["ruptures"] == 1 and tree.n_prototypes == 6
+    # (1, 0) is inside [0, 4]: the spread rule puts it on target through that leaf's corners
+    assert tree.value((1, 0)) == pytest.approx(4.0, abs=TOL)
+    assert tree.value((0, 0)) == pytest.approx(4.0 * 0.75 / 0.625, abs=TOL)
+    assert tree.value((4, 0)) == pytest.approx(4.0 * 0.25 / 0.625, abs=TOL)
+    assert tree.value((8, 0)) == 0.0 and tree.value((4, 1)) == 0.0
+    tree.write((4, 1), -2.0)  # a corner now: exact, no rupture
+    assert tree.stats["ruptures"] == 1
+    assert tree.value((4, 1)) == pytest.approx(-2.0, abs=TOL)
+
+
 def test_range_scale_makes_thresholds_fractions_of_the_values_written():
     tree = make_tree(walkthrough_domain(), capacity=16, breaking_threshold=0.1,
                      merging_threshold=0.01, threshold_scale="range", initial_value=2.0)
@@ -702,6 +719,7 @@ def test_check_detects_a_corrupted_tree():
         ({"fallback": "clip"}, "fallback"),
         ({"small_updates": "drop"}, "small_updates"),
         ({"criterion": "greedy"}, "criterion"),
+        ({"rupture": "cross"}, "rupture"),
     ],
 )
 def test_bad_tree_parameters_raise(kwargs, match):
