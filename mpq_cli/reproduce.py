@@ -18,7 +18,8 @@ from pathlib import Path
 
 __all__ = ["EXPERIMENTS", "QUICK", "reproduce_main"]
 
-EXPERIMENTS = ("table4_1", "table4_2", "pendulum", "pendulum_lspi", "worm")
+EXPERIMENTS = ("table4_1", "table4_2", "pendulum", "pendulum_lspi", "worm", "capacity",
+               "capacity_table", "capacity_pendulum")
 """The experiment files ``mpq reproduce`` runs, in order."""
 
 QUICK: dict[str, list[str]] = {
@@ -32,6 +33,11 @@ QUICK: dict[str, list[str]] = {
     "worm": ["seed=0", "agent.experiences=200", "protocol.eval_every=100",
              "protocol.eval_steps=10", "protocol.eval_headings=1", "env.substeps_per_cycle=10",
              "protocol.reference_cycles=1"],
+    "capacity": ["approx.capacity=20,60", "seed=0,1", "agent.experiences=300"],
+    "capacity_table": ["seed=0", "agent.experiences=300"],
+    "capacity_pendulum": ["env.preset=small", "approx.capacity=20,100", "seed=0",
+                          "agent.experiences=216", "protocol.eval_episodes=2",
+                          "protocol.eval_cap=100"],
 }
 """Overrides that make each experiment small (``--quick``)."""
 

@@ -25,11 +25,13 @@ def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
     report = out / "report"
     text = (report / "REPORT.md").read_text()
     assert "0 left out of the numbers" in text
-    for table in ("table4_1", "table4_2", "pendulum", "worm"):
+    for table in ("table4_1", "table4_2", "pendulum", "worm", "capacity_seller",
+                  "capacity_pendulum"):
         for ext in ("md", "tex", "csv"):
             assert (report / "tables" / f"{table}.{ext}").is_file()
     pngs = list((report / "figures").glob("*.png"))
-    assert len(pngs) >= 8
+    assert len(pngs) >= 9
+    assert (report / "figures" / "capacity_seller.png").is_file()
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
     assert all(p.with_suffix(".svg").is_file() for p in pngs)
 

@@ -773,6 +773,8 @@ def make_figures(runs: list[Run], out: Path) -> tuple[list[Figure], list[Problem
     out = Path(out)
     groups: dict[str, tuple[str, str, list[Run]]] = {}
     for r in runs:
+        if r.capacity_study:  # the capacity study has a figure of its own (below)
+            continue
         slug, title = _group(r)
         groups.setdefault(slug, (title, r.env, []))[2].append(r)
     figures: list[Figure] = []
@@ -790,4 +792,11 @@ def make_figures(runs: list[Run], out: Path) -> tuple[list[Figure], list[Problem
             _trajectories(slug, title, series, out, logs) if env == "worm" else None,
         ]
         figures.extend(f for f in made if f is not None)
+    from mpq_cli.report.capacity import capacity_figure
+
+    if any(r.capacity_study for r in runs):
+        out.mkdir(parents=True, exist_ok=True)
+        fig = capacity_figure(runs, out)
+        if fig is not None:
+            figures.append(fig)
     return figures, problems + logs.problems()

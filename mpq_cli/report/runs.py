@@ -19,7 +19,11 @@ from typing import Any
 
 import yaml
 
-__all__ = ["Problem", "Run", "load_runs", "mcap_messages"]
+__all__ = ["CAPACITY_EXPERIMENTS", "Problem", "Run", "load_runs", "mcap_messages"]
+
+CAPACITY_EXPERIMENTS = ("capacity", "capacity_table", "capacity_pendulum")
+"""The experiment labels of the capacity study (``mpq_cli.report.capacity``), which the
+thesis's tables and figures leave to it."""
 
 # the C parser where PyYAML has it: both are safe loaders (plain data, nothing executed)
 _SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -58,6 +62,11 @@ class Run:
     @property
     def eval(self) -> dict[str, Any]:
         return dict(self.summary.get("eval") or {})
+
+    @property
+    def capacity_study(self) -> bool:
+        """Whether the run belongs to the capacity study (``CAPACITY_EXPERIMENTS``)."""
+        return self.experiment in CAPACITY_EXPERIMENTS
 
     def setting(self, dotted: str, default: Any = None) -> Any:
         """A value of the resolved config by dotted key (``"approx.batch_size"``)."""

@@ -19,6 +19,8 @@ Which runs go where (``Run.experiment`` is ``summary.json``'s experiment label):
   under the directory, whatever its label.
 - Pendulum: every pendulum run, grouped by ``env.preset`` and approximator.
 - Worm: every worm run, grouped by approximator.
+- The capacity study's runs (``Run.capacity_study``) go to its own tables only
+  (``mpq_cli.report.capacity``).
 """
 
 from __future__ import annotations
@@ -53,6 +55,8 @@ TITLE = {
     "table4_2": "Table 4.2 — seller: batch size × extra iterations vs the explicit table",
     "pendulum": "Pendulum (thesis 4.2.3) — experiences used and steps balanced",
     "worm": "Worm (thesis 4.3) — speed reached, steps, tuples, wall time",
+    "capacity_seller": "Capacity — seller: fraction of the DP optimum against N",
+    "capacity_pendulum": "Capacity — pendulum: seeds balanced against N",
 }
 
 CI_NOTE = (f"mean [95% CI] over seeds: percentile bootstrap of the mean "
@@ -419,7 +423,7 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     """Table 4.2: the batch method's batch size x extra iterations against the explicit
     table, both stopping conventions (thesis 4.1.5)."""
     title = TITLE["table4_2"]
-    seller = [r for r in runs if r.env == "seller"]
+    seller = [r for r in runs if r.env == "seller" and not r.capacity_study]
     labelled = [r for r in seller if r.approx == "batch" and r.experiment == "table4_2"]
     fallback = not labelled
     picked = labelled or [r for r in seller if r.approx == "batch"
@@ -548,8 +552,8 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
     Moving Prototypes against LSPI, per state-space preset."""
     title = TITLE["pendulum"]
     problems: list[Problem] = []
-    chosen = _usable([r for r in runs if r.env == "pendulum"], ["balance_steps"],
-                     "Pendulum table", problems)
+    chosen = _usable([r for r in runs if r.env == "pendulum" and not r.capacity_study],
+                     ["balance_steps"], "Pendulum table", problems)
     if not chosen and not problems:
         return None
     groups: dict[tuple[str, str], list[Run]] = {k: [] for k in THESIS_PENDULUM}
@@ -621,7 +625,8 @@ def worm_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     """The worm (thesis 4.3): speed reached on +x, −x and the circle, steps, tuples, time."""
     title = TITLE["worm"]
     problems: list[Problem] = []
-    chosen = _usable([r for r in runs if r.env == "worm"], ["speed"], "Worm table", problems)
+    chosen = _usable([r for r in runs if r.env == "worm" and not r.capacity_study], ["speed"],
+                     "Worm table", problems)
     if not chosen and not problems:
         return None
     groups: dict[str, list[Run]] = {"moving": []}
@@ -685,11 +690,25 @@ class TableSpec:
     build: Callable[[Sequence[Run], Path | None], Table | None]
 
 
+def _capacity_seller(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    from mpq_cli.report.capacity import capacity_seller_table  # it builds on this module
+
+    return capacity_seller_table(runs, root)
+
+
+def _capacity_pendulum(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    from mpq_cli.report.capacity import capacity_pendulum_table
+
+    return capacity_pendulum_table(runs, root)
+
+
 TABLES = (
     TableSpec("table4_1", TITLE["table4_1"], table_4_1),
     TableSpec("table4_2", TITLE["table4_2"], table_4_2),
     TableSpec("pendulum", TITLE["pendulum"], pendulum_table),
     TableSpec("worm", TITLE["worm"], worm_table),
+    TableSpec("capacity_seller", TITLE["capacity_seller"], _capacity_seller),
+    TableSpec("capacity_pendulum", TITLE["capacity_pendulum"], _capacity_pendulum),
 )
 
 

@@ -1,0 +1,17 @@
+# @package _global_
+# The explicit table's level for the capacity study (capacity.yaml): the seller under the
+# same two protocols and seeds.
+#
+#   mpq run -m experiment=capacity_table    # 2 samplings x 10 seeds
+defaults:
+  - override /env: seller
+  - override /approx: table
+
+logger:
+  every: 10
+
+hydra:
+  sweeper:
+    params:
+      protocol.sampling: uniform,price_sweep
+      seed: range(10)

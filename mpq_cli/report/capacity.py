@@ -1,0 +1,222 @@
+"""The capacity study (``experiments/capacity*.yaml``): what Moving Prototypes reaches as
+its prototype budget N grows, beside the explicit table's level and an oracle.
+
+- The seller table: one row per sampling protocol and N (runs labelled ``capacity``), with
+  the explicit table on the same protocol (runs labelled ``capacity_table``).
+- The pendulum table: one row per experiment and N (runs labelled ``capacity_pendulum``).
+- The figure: the seller's fraction of the DP optimum against the prototypes held, one line
+  per protocol, the table's level on each, and the oracle's curve: the exact Q* (value
+  iteration on the known model) written into a tree with room to spare and merged at a
+  series of merging thresholds, so each point is how few prototypes can still hold a policy
+  that good (:func:`seller_oracle_curve`).
+
+These runs (``Run.capacity_study``) are kept out of the thesis's tables and figures.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from mpq_cli.report.figures import Figure
+from mpq_cli.report.runs import Problem, Run
+from mpq_cli.report.stats import fmt_num, mean_ci
+from mpq_cli.report.tables import (
+    CI_NOTE,
+    METHOD,
+    PRESETS,
+    TITLE,
+    Table,
+    _counts,
+    _eval_values,
+    _field_values,
+    _frames,
+    _num,
+    _Row,
+    _usable,
+)
+
+__all__ = ["ORACLE_THRESHOLDS", "capacity_figure", "capacity_pendulum_table",
+           "capacity_seller_table", "seller_oracle_curve"]
+
+ORACLE_THRESHOLDS = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0)
+"""Merging thresholds (dollars) of the oracle's curve."""
+
+def _capacity(run: Run) -> int | None:
+    c = _num(run.setting("approx.capacity"))
+    return None if c is None else int(c)
+
+
+def _sampling(run: Run) -> str:
+    return str(run.setting("protocol.sampling", "uniform"))
+
+
+def _held(runs: Sequence[Run]) -> list[float]:
+    """Prototypes held at most: tuples_max less the one experience in hand."""
+    return [v - 1 for v in _field_values(runs, "tuples_max")]
+
+
+def capacity_seller_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    problems: list[Problem] = []
+    chosen = _usable([r for r in runs if r.env == "seller" and r.capacity_study
+                      and r.approx in ("moving", "table")], ["fraction_of_best"],
+                     "Capacity table (seller)", problems)
+    if not chosen and not problems:
+        return None
+    table_level = {s: mean_ci(_eval_values([r for r in chosen if r.approx == "table"
+                                             and _sampling(r) == s], "fraction_of_best"))[0]
+                   for s in {_sampling(r) for r in chosen}}
+    groups: dict[tuple[str, int, str], list[Run]] = {}
+    for r in chosen:
+        n = _capacity(r) if r.approx == "moving" else None
+        groups.setdefault((_sampling(r), n if n is not None else 10**12, r.approx), []).append(r)
+    rows = []
+    for sampling, n, approx in sorted(groups):
+        g = groups[(sampling, n, approx)]
+        row = _Row()
+        row.put("sampling", sampling, sampling=sampling)
+        row.put("method", METHOD.get(approx, approx), approx=approx)
+        row.put("N", f"{n:,}" if approx == "moving" else "—",
+                capacity=n if approx == "moving" else None)
+        row.put("seeds", str(len(g)), n_runs=len(g))
+        fr = _eval_values(g, "fraction_of_best")
+        row.ci("fraction of DP best", "fraction", fr, 3)
+        row.put("lowest seed", fmt_num(min(fr), 3), fraction_min=min(fr))
+        level = table_level.get(sampling, math.nan)
+        row.ci("vs table", "vs_table", [f / level for f in fr] if level > 0 else [], 3)
+        row.ci("prototypes held", "held", _held(g), 0)
+        rows.append(row)
+    frame, data = _frames(rows)
+    notes = [
+        f"Runs: seller runs labelled capacity or capacity_table — "
+        f"{_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
+        f"Numbers are {CI_NOTE}.",
+        "vs table: each seed's fraction of the DP best over the explicit table's mean on the "
+        "same sampling protocol. Prototypes held: tuples_max less the experience in hand "
+        "(the table holds every grid point).",
+    ]
+    return Table("capacity_seller", TITLE["capacity_seller"], frame, data, notes, chosen,
+                 problems, left_columns=3)
+
+
+def capacity_pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    problems: list[Problem] = []
+    chosen = _usable([r for r in runs if r.env == "pendulum" and r.capacity_study],
+                     ["balance_steps"], "Capacity table (pendulum)", problems)
+    if not chosen and not problems:
+        return None
+    groups: dict[tuple[int, str, int], list[Run]] = {}
+    for r in chosen:
+        preset = str(r.setting("env.preset", "?"))
+        rank = PRESETS.index(preset) if preset in PRESETS else len(PRESETS)
+        groups.setdefault((rank, preset, _capacity(r) or 0), []).append(r)
+    rows = []
+    for key in sorted(groups):
+        _, preset, n = key
+        g = groups[key]
+        solved = [r for r in g if _num(r.eval.get("solved_after")) is not None]
+        row = _Row()
+        row.put("experiment", preset, preset=preset)
+        row.put("N", f"{n:,}", capacity=n)
+        row.put("seeds", str(len(g)), n_runs=len(g))
+        row.put("balanced", f"{len(solved)} of {len(g)}", balanced=len(solved))
+        after = _eval_values(solved, "solved_after")
+        row.put("median solved after", fmt_num(np.median(after), 0) if after else "—",
+                solved_after_median=float(np.median(after)) if after else None)
+        held = [v - 1 for v in _field_values(solved, "tuples_final")]
+        row.put("median prototypes when solved", fmt_num(np.median(held), 0) if held else "—",
+                held_solved_median=float(np.median(held)) if held else None)
+        row.ci("prototypes held", "held", _held(g), 0)
+        rows.append(row)
+    frame, data = _frames(rows)
+    notes = [
+        f"Runs: pendulum runs labelled capacity_pendulum ({len(chosen)}).",
+        "Balanced: every evaluation episode reached the eval cap within the budget; the "
+        "medians are over those runs. Prototypes when solved: tuples_final less one.",
+        f"Prototypes held: {CI_NOTE}.",
+    ]
+    return Table("capacity_pendulum", TITLE["capacity_pendulum"], frame, data, notes, chosen,
+                 problems, left_columns=2)
+
+
+@lru_cache(maxsize=4)
+def seller_oracle_curve(gamma: float = 0.7,
+                        thresholds: tuple[float, ...] = ORACLE_THRESHOLDS
+                        ) -> tuple[tuple[float, int, float], ...]:
+    """``(m_th, prototypes, fraction of the DP best)`` for the exact Q* at ``gamma`` written
+    into a tree (every grid point a corner) and merged at each threshold until nothing more
+    merges: the fewest prototypes at which a policy that good is representable."""
+    from mpq_cli.approx.prototype_tree import PrototypeTree
+    from mpq_cli.domain import Dim, Domain
+    from mpq_cli.envs.seller import best_profit, optimal_q, policy_profit
+    from mpq_cli.envs.seller_market import SellerMarket
+
+    market = SellerMarket()
+    q = optimal_q(market, gamma)
+    best = best_profit(market)
+    n = q.shape[0]
+    dom = Domain([Dim("competitor_price", 0, n - 1, 1)], [Dim("price", 0, n - 1, 1)])
+    out = []
+    for m_th in thresholds:
+        tree = PrototypeTree(dom, capacity=2 * n * n, merging_threshold=m_th, merge_budget=0)
+        for s in range(n):
+            for a in range(n):
+                tree.write((s, a), float(q[s, a]))
+        while tree.merge_pass(4 * tree.n_leaves + 8) > 0:
+            pass
+        policy = tree.grid_values().argmax(axis=1)
+        out.append((m_th, tree.n_prototypes, policy_profit(market, policy) / best))
+    return tuple(out)
+
+
+def capacity_figure(runs: Sequence[Run], out: Path) -> Figure | None:
+    """Seller: fraction of the DP best against the prototypes held, per sampling protocol
+    (mean over seeds at each N, with its 95% interval), the explicit table's level on each
+    protocol, and the oracle's curve; None without capacity runs on the seller."""
+    from mpq_cli.report.figures import _new_figure, _save
+
+    seller = [r for r in runs if r.env == "seller" and r.capacity_study
+              and _num(r.eval.get("fraction_of_best")) is not None]
+    moving = [r for r in seller if r.approx == "moving" and _capacity(r) is not None]
+    capacities = {id(r): _capacity(r) or 0 for r in moving}
+    if not moving:
+        return None
+    fig = _new_figure(7.0, 4.5)
+    ax = fig.add_subplot()
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
+    for k, sampling in enumerate(sorted({_sampling(r) for r in moving})):
+        colour = colours[k % len(colours)]
+        xs, ys, los, his = [], [], [], []
+        for n in sorted({capacities[id(r)] for r in moving if _sampling(r) == sampling}):
+            g = [r for r in moving if _sampling(r) == sampling and capacities[id(r)] == n]
+            m, lo, hi = mean_ci(_eval_values(g, "fraction_of_best"))
+            xs.append(float(np.mean(_held(g))))
+            ys.append(m)
+            los.append(m - lo if math.isfinite(lo) else 0.0)
+            his.append(hi - m if math.isfinite(hi) else 0.0)
+        ax.errorbar(xs, ys, yerr=[los, his], color=colour, marker="o", capsize=3,
+                    label=f"Moving Prototypes, {sampling}")
+        table = _eval_values([r for r in seller if r.approx == "table"
+                              and _sampling(r) == sampling], "fraction_of_best")
+        if table:
+            ax.axhline(float(np.mean(table)), color=colour, linestyle="--", linewidth=1,
+                       label=f"explicit table, {sampling} (10,201 prototypes)")
+    oracle = seller_oracle_curve(float(moving[0].setting("agent.gamma", 0.7)))
+    ax.plot([p for _, p, _ in oracle], [f for _, _, f in oracle], color="black",
+            linestyle=":", marker="s", label="oracle: Q* merged at a threshold")
+    ax.set_xscale("log")
+    ax.set_xlabel("prototypes held (mean over seeds)")
+    ax.set_ylabel("fraction of the 300-step DP optimum")
+    ax.set_ylim(bottom=0.0, top=1.02)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize="small", frameon=False, loc="lower right")
+    caption = ("Each marker is one N of experiments/capacity.yaml: the mean fraction of the "
+               "DP optimum over seeds (bars: 95% bootstrap interval) at the mean number of "
+               "prototypes held. Dashed: the explicit table on the same protocol "
+               "(capacity_table). Dotted: the exact Q* written into a tree and merged at "
+               f"m_th = {', '.join(f'{t:,.0f}' for t, _, _ in oracle)} dollars.")
+    return _save(fig, Path(out), "capacity_seller", "Capacity — seller", caption)

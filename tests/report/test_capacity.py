@@ -1,0 +1,111 @@
+"""The capacity study's tables and figure, on a small real sweep labelled like
+``experiments/capacity*.yaml``; its runs stay out of the thesis's tables and figures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpq_cli.report.capacity import capacity_pendulum_table, capacity_seller_table
+from mpq_cli.report.main import build_report
+from mpq_cli.report.runs import load_runs
+from mpq_cli.report.tables import pendulum_table, table_4_1, table_4_2
+
+SELLER = ["env=seller", "agent.experiences=300", "logger=off"]
+PENDULUM = ["env=pendulum", "env.preset=small", "protocol.eval_episodes=2",
+            "protocol.eval_cap=10", "agent.experiences=216", "approx=moving", "logger=off"]
+SAMPLINGS = ("uniform", "price_sweep")
+CAPACITIES = (20, 60)
+
+RUNS = [
+    *[(f"cap/{smp}_{n}_s{s}", [*SELLER, "approx=moving", f"protocol.sampling={smp}",
+                               f"approx.capacity={n}", f"seed={s}"], "capacity")
+      for smp in SAMPLINGS for n in CAPACITIES for s in range(2)],
+    *[(f"cap_table/{smp}_s{s}", [*SELLER, "approx=table", f"protocol.sampling={smp}",
+                                 f"seed={s}"], "capacity_table")
+      for smp in SAMPLINGS for s in range(2)],
+    *[(f"cap_pend/{n}_s{s}", [*PENDULUM, f"approx.capacity={n}", f"seed={s}"],
+       "capacity_pendulum") for n in (10, 100) for s in range(2)],
+]
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory) -> Path:
+    from hydra import compose, initialize_config_dir
+
+    from mpq_cli.app import CONF_DIR
+    from mpq_cli.config import register
+    from mpq_cli.runner import run
+
+    root = tmp_path_factory.mktemp("capacity")
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3",
+                               job_name="capacity_tests"):
+        for rel, overrides, label in RUNS:
+            cfg = compose("config", overrides=[*overrides, "logger.progress=off"])
+            run(cfg, root / rel, {"experiment": label})
+    return root
+
+
+def summaries(root: Path, pattern: str) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(root.glob(f"{pattern}/summary.json"))]
+
+
+def test_seller_table_has_one_row_per_sampling_and_capacity_with_the_tables_level(study):
+    runs, problems = load_runs(study)
+    assert not problems
+    t = capacity_seller_table(runs)
+    assert t is not None
+    d = t.data
+    assert len(d) == len(SAMPLINGS) * (len(CAPACITIES) + 1)
+    for smp in SAMPLINGS:
+        table = [s["eval"]["fraction_of_best"] for s in summaries(study, f"cap_table/{smp}_s*")]
+        row = d[(d.sampling == smp) & (d.approx == "table")].iloc[0]
+        assert row.fraction_mean == pytest.approx(np.mean(table))
+        for n in CAPACITIES:
+            got = summaries(study, f"cap/{smp}_{n}_s*")
+            fr = [s["eval"]["fraction_of_best"] for s in got]
+            row = d[(d.sampling == smp) & (d.capacity == n)].iloc[0]
+            assert row.n_runs == 2
+            assert row.fraction_mean == pytest.approx(np.mean(fr))
+            assert row.fraction_min == pytest.approx(min(fr))
+            assert row.vs_table_mean == pytest.approx(np.mean(fr) / np.mean(table))
+            assert row.held_mean == pytest.approx(np.mean([s["tuples_max"] - 1 for s in got]))
+            assert row.held_mean <= n
+
+
+def test_pendulum_table_counts_balanced_seeds_per_capacity(study):
+    runs, _ = load_runs(study)
+    t = capacity_pendulum_table(runs)
+    assert t is not None
+    d = t.data
+    assert sorted(d.capacity) == [10, 100]
+    for n in (10, 100):
+        got = summaries(study, f"cap_pend/{n}_s*")
+        row = d[d.capacity == n].iloc[0]
+        assert row.n_runs == 2
+        assert row.balanced == sum(s["eval"]["solved_after"] is not None for s in got)
+
+
+def test_capacity_runs_stay_out_of_the_thesis_tables(study):
+    runs, _ = load_runs(study)
+    assert table_4_1(runs) is None  # every seller run here is labelled capacity*
+    assert table_4_2(runs) is None
+    assert pendulum_table(runs) is None
+
+
+def test_report_writes_the_capacity_tables_and_figure(study, tmp_path):
+    result = build_report(study, tmp_path / "report")
+    names = {t.name for t in result.tables}
+    assert {"capacity_seller", "capacity_pendulum"} <= names
+    figs = {f.name: f for f in result.figures}
+    assert "capacity_seller" in figs
+    png = figs["capacity_seller"].files[0]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the thesis's figures do not group the capacity runs
+    assert not any(name.startswith("learning_curves_seller") for name in figs)
+    text = result.path.read_text()
+    assert "capacity_seller" in text
