@@ -28,6 +28,9 @@ class Dim:
     low: float
     high: float
     resolution: float
+    categorical: bool = False
+    """The grid points are unordered categories (e.g. the worm's gait codes): a coarse
+    rupture never halves this dimension, and cuts it only at a point learned."""
 
     def __post_init__(self) -> None:
         for field in ("low", "high", "resolution"):

@@ -95,7 +95,7 @@ def _env_and_domain(s: Settings) -> tuple[Any, Domain]:
 
         wc = WormConfig(**{f.name: getattr(e, f.name) for f in fields(WormConfig)})
         return WormEnv(config=wc), Domain([Dim("heading_bin", 0, N_BINS - 1, 1)],
-                                          [Dim("gait", 0, N_ACTIONS - 1, 1)])
+                                          [Dim("gait", 0, N_ACTIONS - 1, 1, categorical=True)])
     if s.env_name == "gridworld":
         from mpq_cli.envs.gridworld import COLUMNS, ROWS, GridWorldEnv
 

@@ -75,6 +75,7 @@ M_ROOM_MERGES = 30
 M_SMALL_ADJUSTS = 31
 M_CRITERION = 32  # CRITERION_*: what a merge costs and what an update gains
 M_RUPTURE = 33  # RUPTURE_*: where a leaf is ruptured
+M_CATEGORICAL = 34  # bit i set: dimension i is categorical, never halved
 META_SIZE = 40
 
 STAT_NAMES = (
@@ -1217,12 +1218,13 @@ def corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
 @njit(cache=True)
 def _rupture_point(ni, meta, leaf, x, y):
     """Where the leaf owning x ruptures: at x itself (thesis 3.7), or with ``RUPTURE_HALVE``
-    at the leaf's middle in every dimension where x is strictly inside (coarse first, as in
-    Munos and Moore's variable-resolution grids), so x lands in a child half the size."""
+    at the leaf's middle in every ordered dimension where x is strictly inside (coarse
+    first, as in Munos and Moore's variable-resolution grids), so x lands in a child half
+    the size; a categorical dimension (``M_CATEGORICAL``) is cut at x."""
     d = x.shape[0]
     for i in range(d):
         y[i] = x[i]
-        if meta[M_RUPTURE] == RUPTURE_HALVE:
+        if meta[M_RUPTURE] == RUPTURE_HALVE and not (meta[M_CATEGORICAL] >> i) & 1:
             lo = ni[leaf, LO + i]
             hi = ni[leaf, LO + d + i]
             if lo < x[i] < hi:

@@ -69,10 +69,12 @@ class MovingConfig:
     criterion: str = "value"
     """What a merge costs and an update gains: "value", the change of Q itself; "policy",
     only the part of it that reaches max_a Q at that state (all Q-learning reads)."""
-    rupture: str = "point"
-    """Where a leaf ruptures: "point", a full cross at (s, a) (thesis 3.7); "halve", at the
-    leaf's middle in the dimensions where (s, a) is inside, after which Q(s, a) moves to its
-    target in the smaller leaf (exactly at a corner, otherwise by the fallback rule)."""
+    rupture: str = "halve"
+    """Where a leaf ruptures: "point", a full cross at (s, a) (thesis 3.7); "halve" (the
+    default, docs/decisions.md D38), at the leaf's middle in the dimensions where (s, a) is
+    inside, after which Q(s, a) moves to its target in the smaller leaf (exactly at a
+    corner, otherwise by the fallback rule). Categorical dimensions (the worm's gait codes)
+    are cut at (s, a) itself."""
 
     def __post_init__(self) -> None:
         # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree

@@ -155,6 +155,7 @@ class PrototypeTree:
         m[K.M_SMALL] = SMALLS[small_updates]
         m[K.M_CRITERION] = CRITERIA[criterion]
         m[K.M_RUPTURE] = RUPTURES[rupture]
+        m[K.M_CATEGORICAL] = sum(1 << i for i, dim in enumerate(domain.dims) if dim.categorical)
         self._fp[K.FP_QLO] = self._fp[K.FP_QHI] = initial_value
         self._fp[K.FP_B0] = breaking_threshold
         self._fp[K.FP_M0] = merging_threshold

@@ -563,6 +563,16 @@ def test_halving_rupture_splits_the_leaf_in_the_middle_then_moves_q_to_its_targe
     assert tree.value((4, 1)) == pytest.approx(-2.0, abs=TOL)
 
 
+def test_halving_cuts_a_categorical_dimension_at_the_point():
+    dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("code", 0, 4, 1, categorical=True)])
+    tree = make_tree(dom, capacity=40, merge_budget=0, rupture="halve")
+    tree.write((1, 3), 5.0)  # x halved at 4; the code cut at 3 itself, never at its middle
+    tree.check()
+    assert boxes(tree) == {((0.0, 0.0), (4.0, 3.0)), ((0.0, 3.0), (4.0, 4.0)),
+                           ((4.0, 0.0), (8.0, 3.0)), ((4.0, 3.0), (8.0, 4.0))}
+    assert tree.value((1, 3)) == pytest.approx(5.0, abs=TOL)
+
+
 def test_range_scale_makes_thresholds_fractions_of_the_values_written():
     tree = make_tree(walkthrough_domain(), capacity=16, breaking_threshold=0.1,
                      merging_threshold=0.01, threshold_scale="range", initial_value=2.0)

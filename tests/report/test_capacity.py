@@ -90,6 +90,22 @@ def test_pendulum_table_counts_balanced_seeds_per_capacity(study):
         assert row.balanced == sum(s["eval"]["solved_after"] is not None for s in got)
 
 
+def test_capacity_tables_write_markdown_latex_and_csv(study, tmp_path):
+    import pandas as pd
+
+    from mpq_cli.report.tables import write_table
+
+    runs, _ = load_runs(study)
+    for t in (capacity_seller_table(runs), capacity_pendulum_table(runs)):
+        assert t is not None
+        paths = write_table(t, tmp_path)
+        back = pd.read_csv(paths["csv"])
+        assert list(back.columns) == list(t.data.columns) and len(back) == len(t.data)
+        tex = paths["tex"].read_text()
+        assert "\\begin{tabular}" in tex and "—" not in tex
+        assert t.title in paths["md"].read_text()
+
+
 def test_capacity_runs_stay_out_of_the_thesis_tables(study):
     runs, _ = load_runs(study)
     assert table_4_1(runs) is None  # every seller run here is labelled capacity*
