@@ -1240,6 +1240,7 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x
     skip = np.empty(meta[M_LEFT] + 1, dtype=np.int64)
     n_skip = 0
     pair = np.empty(3, dtype=np.int64)
+    y = np.empty(d, dtype=np.int64)
     while meta[M_NPROTO] + need > capacity and meta[M_LEFT] > 0:
         cost = _cheapest_pair(ni, nb, pp, pv, meta, dtop, skip, n_skip, pair)
         if pair[0] < 0 or not cost < gain:
@@ -1253,7 +1254,6 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x
             continue
         meta[M_ROOM_MERGES] += 1
         leaf = find_leaf(ni, meta[M_ROOT], x)
-        y = np.empty(d, dtype=np.int64)
         _rupture_point(ni, meta, leaf, x, y)
         need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, y, d))
 
