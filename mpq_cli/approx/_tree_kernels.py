@@ -119,6 +119,7 @@ CRITERION_VALUE = 0
 CRITERION_POLICY = 1
 RUPTURE_POINT = 0
 RUPTURE_HALVE = 1
+RUPTURE_BISECT = 2
 # Keeps the rising schedule finite when the tree is completely full.
 FILL_EPS = 1e-3
 
@@ -603,7 +604,10 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, 
         ni[leaf, co + c] = -1
     meta[M_NLEAVES] += n_pieces - 1
     meta[M_RUPTURES] += 1
-    pv[h_find(hk, hv, point_key(x, dstride))] = q_old + delta
+    if delta != 0.0:
+        # a structure-only rupture (delta 0) keeps a prototype that was already at x: it
+        # is a corner of the neighbours too, and their Q must not move
+        pv[h_find(hk, hv, point_key(x, dstride))] = q_old + delta
     # bounds: the new leaves, then the split pieces children-first, then up from the leaf
     for k in range(n_pieces):
         nb[pieces[k]] = leaf_bound(ni, pv, d, pieces[k])
@@ -1216,19 +1220,35 @@ def corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
 # one update (thesis 3.7, steps 2-6)
 # =============================================================================================
 @njit(cache=True)
-def _rupture_point(ni, meta, leaf, x, y):
+def _rupture_point(ni, meta, dtop, leaf, x, y):
     """Where the leaf owning x ruptures: at x itself (thesis 3.7), or with ``RUPTURE_HALVE``
     at the leaf's middle in every ordered dimension where x is strictly inside (coarse
     first, as in Munos and Moore's variable-resolution grids), so x lands in a child half
-    the size; a categorical dimension (``M_CATEGORICAL``) is cut at x."""
+    the size. ``RUPTURE_BISECT`` cuts one of those ordered dimensions only, the one where
+    the leaf is widest as a fraction of the domain (the lowest index on ties), so a cut
+    adds ``2**(d-1)`` prototypes instead of up to ``3**d - 2**d``. Either way a
+    categorical dimension (``M_CATEGORICAL``) where x is inside is cut at x: between two
+    codes there is nothing to interpolate."""
     d = x.shape[0]
     for i in range(d):
         y[i] = x[i]
-        if meta[M_RUPTURE] == RUPTURE_HALVE and not (meta[M_CATEGORICAL] >> i) & 1:
-            lo = ni[leaf, LO + i]
-            hi = ni[leaf, LO + d + i]
-            if lo < x[i] < hi:
-                y[i] = (lo + hi) // 2
+    if meta[M_RUPTURE] == RUPTURE_POINT:
+        return
+    best = -1
+    best_w = -1.0
+    for i in range(d):
+        lo = ni[leaf, LO + i]
+        hi = ni[leaf, LO + d + i]
+        if lo < x[i] < hi and not (meta[M_CATEGORICAL] >> i) & 1:
+            y[i] = (lo + hi) // 2
+            w = (hi - lo) / max(dtop[i], 1)
+            if w > best_w:
+                best_w = w
+                best = i
+    if meta[M_RUPTURE] == RUPTURE_BISECT:
+        for i in range(d):
+            if i != best and not (meta[M_CATEGORICAL] >> i) & 1:
+                y[i] = ni[leaf, LO + i]  # on the leaf's face: that dimension is not cut
 
 
 @njit(cache=True)
@@ -1254,7 +1274,7 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x
             continue
         meta[M_ROOM_MERGES] += 1
         leaf = find_leaf(ni, meta[M_ROOT], x)
-        _rupture_point(ni, meta, leaf, x, y)
+        _rupture_point(ni, meta, dtop, leaf, x, y)
         need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, y, d))
 
 
@@ -1281,6 +1301,12 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
         if gain < 0.0:
             gain = 0.0
     small = not gain > fp[FP_BTH]
+    if small and delta != 0.0 and meta[M_SMALL] == SMALL_ADJUST and meta[M_CATEGORICAL] != 0:
+        # adjusting would interpolate between categories: separate x's category instead
+        for i in range(d):
+            if (meta[M_CATEGORICAL] >> i) & 1 and ni[leaf, LO + i] < x[i] < ni[leaf, hi0 + i]:
+                small = False
+                break
     if small and (meta[M_SMALL] == SMALL_SKIP or delta == 0.0):
         meta[M_SKIPPED] += 1
         return 0
@@ -1301,7 +1327,7 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
     elif small:
         if np.isnan(target):
             target = interp(ni, pv, d, leaf, x) + delta
-        _convex(ni, nb, pv, meta, dtop, leaf, x, target)
+        _set_value(ni, nb, pv, meta, dtop, leaf, x, target)
         meta[M_SMALL_ADJUSTS] += 1
         cand[0] = leaf
         merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
@@ -1309,7 +1335,7 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
         return 1
     else:
         y = np.empty(d, dtype=np.int64)
-        _rupture_point(ni, meta, leaf, x, y)
+        _rupture_point(ni, meta, dtop, leaf, x, y)
         pts = _cross_points(ni, leaf, y, d)
         need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
@@ -1326,14 +1352,11 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
                            cand, np.int64(1), np.int64(capacity - need))
             leaf = find_leaf(ni, meta[M_ROOT], x)
             delta = target - interp(ni, pv, d, leaf, x)
-            _rupture_point(ni, meta, leaf, x, y)
+            _rupture_point(ni, meta, dtop, leaf, x, y)
             pts = _cross_points(ni, leaf, y, d)
             need = _count_missing(hk, hv, dstride, pts)
         if meta[M_NPROTO] + need > capacity:
-            if meta[M_FALLBACK] == FALLBACK_CONVEX:
-                _convex(ni, nb, pv, meta, dtop, leaf, x, target)
-            else:
-                _spread(ni, nb, pv, meta, dtop, leaf, x, delta)
+            _set_value(ni, nb, pv, meta, dtop, leaf, x, target)
             meta[M_FALLBACKS] += 1
             cand[0] = leaf
             merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,

@@ -38,11 +38,14 @@ class MovingConfig:
 
     capacity: int = 400
     """N: the most prototypes held at any time (thesis 3.2); at least 2**d."""
-    breaking_threshold: float = 0.0
-    """b_th: updates with |delta| <= b_th change nothing (thesis 3.7, step 2)."""
-    merging_threshold: float = 0.01
+    breaking_threshold: float = 0.05
+    """b_th: updates with |delta| <= b_th never rupture (thesis 3.7, step 2; what they do
+    instead is ``small_updates``). By default a fraction of the range of values written
+    (``threshold_scale``; docs/decisions.md D39)."""
+    merging_threshold: float = 0.03
     """m_th: face-sharing leaves merge when no lost prototype is further than m_th from the
-    merged leaf's interpolation (so Q moves by at most m_th anywhere)."""
+    merged leaf's interpolation (so Q moves by at most m_th anywhere). By default a
+    fraction of the range of values written, like b_th."""
     schedule: str = "constant"
     """How b_th and m_th follow the fill ratio: "constant" or "rising"
     (th0 * (1 + schedule_gain * fill / (1 - fill + 1e-3)))."""
@@ -52,9 +55,10 @@ class MovingConfig:
     """Most merge attempts per update (0 disables merging), so an update never stalls."""
     initial_value: float = 0.0
     """Q everywhere before learning (the thesis uses 0)."""
-    threshold_scale: str = "absolute"
-    """"absolute": b_th and m_th are in Q's units; "range": they are fractions of the range
-    of values the tree has been asked to hold (the initial value and every target)."""
+    threshold_scale: str = "range"
+    """"range" (the default): b_th and m_th are fractions of the range of values the tree
+    has been asked to hold (the initial value and every target), so one setting fits Q in
+    tens of thousands of dollars and Q in [-1, 0]; "absolute": they are in Q's units."""
     make_room: str = "local"
     """How a rupture that does not fit makes room: "local" merges around the updated leaf and
     the round-robin cursor within m_th; "global" merges the cheapest pairs anywhere in the
@@ -63,18 +67,21 @@ class MovingConfig:
     """The update when no rupture fits: "spread" moves the leaf's corners so Q(s, a) gets
     exactly its target (w_c / sum w^2, not a non-expansion); "convex" moves each corner
     towards the target by its interpolation weight (Q stays within the values written)."""
-    small_updates: str = "skip"
-    """An update with |delta| <= b_th: "skip" changes nothing (thesis 3.7 step 2); "adjust"
-    moves the existing corners as "convex" does, without rupturing."""
+    small_updates: str = "adjust"
+    """An update with |delta| <= b_th: "adjust" (the default) moves Q(s, a) to its target
+    through the owning leaf's corners by the ``fallback`` rule, without rupturing (unless
+    the leaf spans several categories of a categorical dimension at (s, a): then it
+    ruptures); "skip" changes nothing (thesis 3.7 step 2)."""
     criterion: str = "value"
     """What a merge costs and an update gains: "value", the change of Q itself; "policy",
     only the part of it that reaches max_a Q at that state (all Q-learning reads)."""
-    rupture: str = "halve"
-    """Where a leaf ruptures: "point", a full cross at (s, a) (thesis 3.7); "halve" (the
-    default, docs/decisions.md D38), at the leaf's middle in the dimensions where (s, a) is
-    inside, after which Q(s, a) moves to its target in the smaller leaf (exactly at a
-    corner, otherwise by the fallback rule). Categorical dimensions (the worm's gait codes)
-    are cut at (s, a) itself."""
+    rupture: str = "bisect"
+    """Where a leaf ruptures: "point", a full cross at (s, a) (thesis 3.7); "halve"
+    (docs/decisions.md D38), a full cross at the leaf's middle in the dimensions where
+    (s, a) is inside; "bisect" (the default, D39), one cut at the middle of the dimension
+    where the leaf is widest as a fraction of the domain. After "halve" or "bisect" Q(s, a)
+    moves to its target in the smaller leaf (exactly at a corner, otherwise by the fallback
+    rule). Categorical dimensions (the worm's gait codes) are cut at (s, a) itself."""
 
     def __post_init__(self) -> None:
         # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree

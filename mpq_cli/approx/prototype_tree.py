@@ -22,7 +22,7 @@ ROOMS = {"local": K.ROOM_LOCAL, "global": K.ROOM_GLOBAL}
 FALLBACKS = {"spread": K.FALLBACK_SPREAD, "convex": K.FALLBACK_CONVEX}
 SMALLS = {"skip": K.SMALL_SKIP, "adjust": K.SMALL_ADJUST}
 CRITERIA = {"value": K.CRITERION_VALUE, "policy": K.CRITERION_POLICY}
-RUPTURES = {"point": K.RUPTURE_POINT, "halve": K.RUPTURE_HALVE}
+RUPTURES = {"point": K.RUPTURE_POINT, "halve": K.RUPTURE_HALVE, "bisect": K.RUPTURE_BISECT}
 
 # Linear grid keys are int64; keep well clear of overflow.
 _MAX_GRID_POINTS = 2**62

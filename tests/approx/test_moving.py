@@ -62,9 +62,23 @@ def test_equals_a_q_table_when_every_point_is_a_corner():
         assert action == (float(np.argmax(q[s])),)
 
 
+def test_by_default_a_small_update_moves_the_corners_and_a_large_one_ruptures():
+    dom = Domain([Dim("s", 0, 4, 1)], [Dim("a", 0, 2, 1)])
+    mp = MovingPrototypes(dom, MovingConfig(), alpha=1.0, gamma=0.0)
+    assert mp.learn([2], [1], 10.0, [3], False).applied  # the range is now [0, 10]
+    ruptures = mp.tree.stats["ruptures"]
+    assert ruptures >= 1
+    q = mp.value([1], [1])
+    up = mp.learn([1], [1], q + 0.4, [3], False)  # 0.4 <= b_th = 0.05 * 10
+    assert up.applied and mp.tree.stats["ruptures"] == ruptures
+    assert mp.tree.stats["small_adjusts"] == 1
+    assert mp.value([1], [1]) == pytest.approx(q + 0.4)  # the spread rule: exact
+
+
 def test_below_breaking_threshold_nothing_changes():
     dom = Domain([Dim("s", 0, 4, 1)], [Dim("a", 0, 2, 1)])
-    cfg = MovingConfig(breaking_threshold=1.0, schedule="constant")
+    cfg = MovingConfig(breaking_threshold=1.0, schedule="constant",
+                       threshold_scale="absolute", small_updates="skip")
     mp = MovingPrototypes(dom, cfg, alpha=0.5, gamma=0.0)
     up = mp.learn([2], [1], 1.9, [3], False)  # delta = 0.95 <= 1
     assert not up.applied

@@ -563,6 +563,63 @@ def test_halving_rupture_splits_the_leaf_in_the_middle_then_moves_q_to_its_targe
     assert tree.value((4, 1)) == pytest.approx(-2.0, abs=TOL)
 
 
+def test_bisecting_rupture_cuts_only_the_widest_dimension_in_the_middle():
+    dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("y", 0, 4, 1)])
+    tree = make_tree(dom, capacity=20, merge_budget=0, rupture="bisect")
+    tree.write((1, 1), 4.0)  # inside both; both span the whole domain: the tie goes to x
+    tree.check()
+    assert boxes(tree) == {((0.0, 0.0), (4.0, 4.0)), ((4.0, 0.0), (8.0, 4.0))}
+    assert tree.stats["ruptures"] == 1 and tree.n_prototypes == 6  # one cut: 2 new
+    assert tree.value((1, 1)) == pytest.approx(4.0, abs=TOL)  # spread in [0, 4] x [0, 4]
+    assert tree.value((8, 0)) == 0.0 and tree.value((8, 4)) == 0.0
+    tree.write((5, 1), 1.0)  # in [4, 8] x [0, 4]: x spans 1/2 of its domain, y all of it
+    tree.check()
+    assert ((4.0, 0.0), (8.0, 2.0)) in boxes(tree) and ((4.0, 2.0), (8.0, 4.0)) in boxes(tree)
+    assert tree.value((5, 1)) == pytest.approx(1.0, abs=TOL)
+
+
+def test_a_coarse_rupture_keeps_a_prototype_already_on_its_cut():
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 2, 1)])
+    tree = make_tree(dom, capacity=40, merge_budget=0, rupture="bisect")
+    tree.write((1, 1), 4.0)  # the root is cut at x = 2
+    tree.write((1, 1), 6.0)  # the left leaf is cut at y = 1: (2, 1) hangs on the right leaf
+    left = [tree.value((x, y)) for x in (0, 1) for y in (0, 1, 2)]
+    # the prototype at (2, 1) holds 6, the right leaf's interpolation there is 4
+    assert dict(tree.prototypes())[(2.0, 1.0)] == pytest.approx(6.0, abs=TOL)
+    assert tree.value((2, 1)) == pytest.approx(4.0, abs=TOL)
+    tree.write((4, 1), 1.0)  # the right leaf is cut at y = 1, through (2, 1); then (4, 1)
+    tree.check()  # is a corner and gets exactly 1, and nothing left of x = 2 moves
+    assert [tree.value((x, y)) for x in (0, 1) for y in (0, 1, 2)] == pytest.approx(left)
+    assert dict(tree.prototypes())[(2.0, 1.0)] == pytest.approx(6.0, abs=TOL)
+    assert tree.value((4, 1)) == pytest.approx(1.0, abs=TOL)
+
+
+def test_bisecting_also_cuts_a_categorical_dimension_at_the_point():
+    dom = Domain(state=[Dim("x", 0, 2, 1)], action=[Dim("code", 0, 4, 1, categorical=True)])
+    tree = make_tree(dom, capacity=40, merge_budget=0, rupture="bisect")
+    tree.write((0, 3), 5.0)  # x = 0 is an edge, the code is inside: cut at 3, not at 2
+    tree.check()
+    assert boxes(tree) == {((0.0, 0.0), (2.0, 3.0)), ((0.0, 3.0), (2.0, 4.0))}
+    assert tree.value((0, 3)) == pytest.approx(5.0, abs=TOL)  # now a corner: exact
+    assert tree.value((0, 2)) == pytest.approx(5.0 * 2 / 3, abs=TOL)
+    tree.write((1, 1), 2.0)  # x halved at 1 (the one ordered cut), the code cut at 1 too
+    tree.check()
+    assert ((0.0, 0.0), (1.0, 1.0)) in boxes(tree) and ((1.0, 1.0), (2.0, 3.0)) in boxes(tree)
+    assert tree.value((1, 1)) == pytest.approx(2.0, abs=TOL)
+
+
+def test_a_small_update_never_interpolates_between_categories():
+    dom = Domain(state=[Dim("x", 0, 2, 1)], action=[Dim("code", 0, 4, 1, categorical=True)])
+    tree = make_tree(dom, capacity=40, merge_budget=0, breaking_threshold=1.0,
+                     small_updates="adjust", rupture="bisect")
+    assert tree.adjust((0, 2), 0.5)  # below b_th, but code 2 shares a leaf with 0 and 4
+    assert tree.stats["ruptures"] == 1 and tree.stats["small_adjusts"] == 0
+    assert tree.value((0, 2)) == pytest.approx(0.5, abs=TOL)
+    assert tree.adjust((1, 2), 0.5)  # code 2 is now a face of its leaf: only x is inside
+    assert tree.stats["ruptures"] == 1 and tree.stats["small_adjusts"] == 1
+    tree.check()
+
+
 def test_halving_cuts_a_categorical_dimension_at_the_point():
     dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("code", 0, 4, 1, categorical=True)])
     tree = make_tree(dom, capacity=40, merge_budget=0, rupture="halve")
@@ -583,16 +640,23 @@ def test_range_scale_makes_thresholds_fractions_of_the_values_written():
     assert tree.thresholds == pytest.approx((2.0, 0.2))
 
 
-def test_small_updates_adjust_the_corners_instead_of_rupturing():
+def test_small_updates_adjust_the_corners_by_the_fallback_rule_instead_of_rupturing():
     dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
     tree = make_tree(dom, capacity=20, breaking_threshold=1.0, small_updates="adjust")
-    assert tree.adjust((1, 0), 0.5)  # below b_th: no rupture, corners move by their weights
+    assert tree.adjust((1, 0), 0.5)  # below b_th: no rupture; spread puts Q(1, 0) on target
     tree.check()
     assert tree.n_leaves == 1 and tree.stats["small_adjusts"] == 1
-    assert tree.value((0, 0)) == pytest.approx(0.75 * 0.5, abs=TOL)
-    assert tree.value((4, 0)) == pytest.approx(0.25 * 0.5, abs=TOL)
+    assert tree.value((1, 0)) == pytest.approx(0.5, abs=TOL)
+    assert tree.value((0, 0)) == pytest.approx(0.5 * 0.75 / 0.625, abs=TOL)
+    assert tree.value((4, 0)) == pytest.approx(0.5 * 0.25 / 0.625, abs=TOL)
     assert tree.adjust((1, 0), 2.0)  # above b_th: a rupture
     assert tree.n_leaves == 2
+    convex = make_tree(dom, capacity=20, breaking_threshold=1.0, small_updates="adjust",
+                       fallback="convex")
+    assert convex.adjust((1, 0), 0.5)  # each corner moves towards 0.5 by its weight
+    assert convex.n_leaves == 1
+    assert convex.value((0, 0)) == pytest.approx(0.75 * 0.5, abs=TOL)
+    assert convex.value((4, 0)) == pytest.approx(0.25 * 0.5, abs=TOL)
 
 
 # ---------------------------------------------------------------------- max over actions

@@ -293,7 +293,7 @@ def test_random_operations_keep_every_invariant(sc: Scenario):
 
 VARIANTS = {"threshold_scale": ["absolute", "range"], "make_room": ["local", "global"],
             "fallback": ["spread", "convex"], "small_updates": ["skip", "adjust"],
-            "criterion": ["value", "policy"], "rupture": ["point", "halve"]}
+            "criterion": ["value", "policy"], "rupture": ["point", "halve", "bisect"]}
 
 
 @given(scenarios(variants=VARIANTS, max_ops=25))
