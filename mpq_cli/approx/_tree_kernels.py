@@ -552,7 +552,8 @@ def _set_corners(ni, prc, hk, hv, dstride, leaf, d):
 
 @njit(cache=True)
 def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts):
-    """Full cross of ``leaf`` at ``x`` (dimension-index order); prototype at ``x`` := Q + delta."""
+    """Full cross of ``leaf`` at ``x`` (dimension-index order); prototype at ``x`` := Q + delta
+    (with delta 0, a structure-only rupture, an existing prototype at ``x`` is kept)."""
     d = x.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
