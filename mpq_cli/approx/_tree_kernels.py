@@ -730,25 +730,29 @@ def face_neighbor(ni, meta, dtop, leaf, j, side):
     return other
 
 
+@njit(cache=True, inline="always")
+def _lost_deviation(ni, pv, co, a, b, bit, c, t):
+    """|v - M's interpolation| at the face corner ``c + bit`` of A that a merge of A (lower
+    in the dimension of ``bit``) and B loses; ``t`` is that face's position across M."""
+    m = (1.0 - t) * pv[ni[a, co + c]] + t * pv[ni[b, co + c + bit]]
+    return abs(pv[ni[a, co + c + bit]] - m)
+
+
 @njit(cache=True)
 def merge_deviation(ni, pv, d, a, b, j):
     """Largest |v - M's interpolation| over the corners A and B lose when merged into M.
 
     ``a`` is the lower leaf in dimension ``j``; those corners are the shared face's.
     """
-    hi0 = LO + d
     co = LO + 2 * d
     lo = ni[a, LO + j]
-    t = (ni[a, hi0 + j] - lo) / (ni[b, hi0 + j] - lo)
+    t = (ni[a, LO + d + j] - lo) / (ni[b, LO + d + j] - lo)
     worst = 0.0
     bit = 1 << j
     for c in range(1 << d):
         if c & bit:
             continue
-        v_lo = pv[ni[a, co + c]]
-        v_hi = pv[ni[b, co + c + bit]]
-        m = (1.0 - t) * v_lo + t * v_hi
-        dev = abs(pv[ni[a, co + c + bit]] - m)
+        dev = _lost_deviation(ni, pv, co, a, b, bit, c, t)
         if dev > worst:
             worst = dev
     return worst
@@ -769,26 +773,22 @@ def merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
     each change that can reach the max over actions at that corner's state, since Q-learning
     reads Q only through that max (backups and the greedy policy).
 
-    The loop repeats ``merge_deviation``'s on purpose: one loop with the policy branch inside
-    made the default (value) path about 13% slower in ``benchmarks/bench_moving.py``."""
+    The policy path keeps its own loop: one loop with the policy branch inside made the
+    default (value) path about 13% slower in ``benchmarks/bench_moving.py``."""
     d = dtop.shape[0]
     if meta[M_CRITERION] == CRITERION_VALUE:
         return merge_deviation(ni, pv, d, a, b, j)
-    hi0 = LO + d
     co = LO + 2 * d
     lo = ni[a, LO + j]
-    t = (ni[a, hi0 + j] - lo) / (ni[b, hi0 + j] - lo)
+    t = (ni[a, LO + d + j] - lo) / (ni[b, LO + d + j] - lo)
     worst = 0.0
     bit = 1 << j
     for c in range(1 << d):
         if c & bit:
             continue
-        v_lo = pv[ni[a, co + c]]
-        v_hi = pv[ni[b, co + c + bit]]
-        m = (1.0 - t) * v_lo + t * v_hi
-        pid = ni[a, co + c + bit]
-        dev = abs(pv[pid] - m)
+        dev = _lost_deviation(ni, pv, co, a, b, bit, c, t)
         if dev > worst:
+            pid = ni[a, co + c + bit]
             dev -= _state_gap(ni, nb, pv, meta, dtop, pp[pid], pv[pid])
             if dev > worst:
                 worst = dev
