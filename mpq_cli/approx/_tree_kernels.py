@@ -5,9 +5,11 @@ Everything works on integer grid coordinates and on preallocated arrays, in the
 style of scikit-learn's ``_tree``:
 
 ``ni`` (int64, one row per node slot)
-    ``LEFT RIGHT PARENT DIM SPLIT ALIVE`` then ``d`` columns of the box's low
-    corner, ``d`` of its high corner and ``2**d`` prototype ids of its corners
-    (leaves only). ``LEFT = RIGHT = DIM = -1`` for a leaf. Boxes are half-open
+    ``LEFT RIGHT PARENT DIM SPLIT ALIVE EVIDENCE`` then ``d`` columns of the box's
+    low corner, ``d`` of its high corner and ``2**d`` prototype ids of its corners
+    (leaves only). ``LEFT = RIGHT = DIM = -1`` for a leaf. A leaf's ``EVIDENCE``
+    counts the updates above b_th it has received since it was made or merged
+    (``M_EVIDENCE``). Boxes are half-open
     ``[lo, hi)`` in every dimension, closed at the domain's upper bound. Corner
     ``c`` takes ``hi`` in dimension ``i`` when bit ``i`` of ``c`` is set.
 ``nb`` (float64, one per node slot)
@@ -38,7 +40,8 @@ PARENT = 2
 DIM = 3
 SPLIT = 4
 ALIVE = 5
-LO = 6  # low corner: LO .. LO+d-1; high corner: LO+d .. LO+2d-1; corner ids: LO+2d ..
+EVIDENCE = 6  # a leaf's updates above b_th since it was made or merged
+LO = 7  # low corner: LO .. LO+d-1; high corner: LO+d .. LO+2d-1; corner ids: LO+2d ..
 
 # --- meta slots -------------------------------------------------------------------------------
 M_ROOT = 0
@@ -76,6 +79,8 @@ M_SMALL_ADJUSTS = 31
 M_CRITERION = 32  # CRITERION_*: what a merge costs and what an update gains
 M_RUPTURE = 33  # RUPTURE_*: where a leaf is ruptured
 M_CATEGORICAL = 34  # bit i set: dimension i is categorical, never halved
+M_EVIDENCE = 35  # the update above b_th on which a leaf ruptures (1: the first)
+M_EVIDENCE_WAITS = 36  # updates above b_th that moved a leaf convexly instead of rupturing
 META_SIZE = 40
 
 STAT_NAMES = (
@@ -93,6 +98,7 @@ STAT_NAMES = (
     ("corner_updates", M_CORNER_UPDATES),
     ("room_merges", M_ROOM_MERGES),
     ("small_adjusts", M_SMALL_ADJUSTS),
+    ("evidence_waits", M_EVIDENCE_WAITS),
 )
 
 # --- float parameters -------------------------------------------------------------------------
@@ -239,6 +245,7 @@ def _n_alloc(ni, nfree, meta):
     ni[nid, RIGHT] = -1
     ni[nid, DIM] = -1
     ni[nid, SPLIT] = 0
+    ni[nid, EVIDENCE] = 0
     ni[nid, ALIVE] = 1
     if nid + 1 > meta[M_NODE_HW]:
         meta[M_NODE_HW] = nid + 1
@@ -1071,6 +1078,7 @@ def _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
             return -1
         merged = a
     meta[M_MERGES] += 1
+    ni[merged, EVIDENCE] = 0  # a merged leaf gathers its evidence afresh
     return merged
 
 
@@ -1302,11 +1310,18 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
         if gain < 0.0:
             gain = 0.0
     small = not gain > fp[FP_BTH]
-    if small and delta != 0.0 and meta[M_SMALL] == SMALL_ADJUST and meta[M_CATEGORICAL] != 0:
+    wait = False  # a large update the leaf does not rupture for yet
+    if not small and meta[M_EVIDENCE] > 1:
+        # one large error may be one sample's: the leaf ruptures on its M_EVIDENCE-th
+        ni[leaf, EVIDENCE] += 1
+        wait = ni[leaf, EVIDENCE] < meta[M_EVIDENCE]
+    if (wait or small and meta[M_SMALL] == SMALL_ADJUST) and delta != 0.0 \
+            and meta[M_CATEGORICAL] != 0:
         # adjusting would interpolate between categories: separate x's category instead
         for i in range(d):
             if (meta[M_CATEGORICAL] >> i) & 1 and ni[leaf, LO + i] < x[i] < ni[leaf, hi0 + i]:
                 small = False
+                wait = False
                 break
     if small and (meta[M_SMALL] == SMALL_SKIP or delta == 0.0):
         meta[M_SKIPPED] += 1
@@ -1325,11 +1340,17 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
     if is_corner:
         pv[ni[leaf, co + corner]] += delta
         meta[M_CORNER_UPDATES] += 1
-    elif small:
+    elif small or wait:
         if np.isnan(target):
             target = interp(ni, pv, d, leaf, x) + delta
-        _set_value(ni, nb, pv, meta, dtop, leaf, x, target)
-        meta[M_SMALL_ADJUSTS] += 1
+        if wait:
+            # non-expansive: a large step spread over a coarse leaf would overshoot
+            # (Gordon 1995), and the max over actions would pick the overshoot up
+            _convex(ni, nb, pv, meta, dtop, leaf, x, target)
+            meta[M_EVIDENCE_WAITS] += 1
+        else:
+            _set_value(ni, nb, pv, meta, dtop, leaf, x, target)
+            meta[M_SMALL_ADJUSTS] += 1
         cand[0] = leaf
         merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
                    np.int64(1), np.int64(-1))

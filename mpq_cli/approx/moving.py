@@ -82,13 +82,20 @@ class MovingConfig:
     where the leaf is widest as a fraction of the domain. After "halve" or "bisect" Q(s, a)
     moves to its target in the smaller leaf (exactly at a corner, otherwise by the fallback
     rule). Categorical dimensions (the worm's gait codes) are cut at (s, a) itself."""
+    rupture_evidence: int = 1
+    """A leaf ruptures on the rupture_evidence-th update with |delta| > b_th it receives
+    since it was made or merged; the ones before move the leaf's corners towards the target
+    by the non-expansive convex rule, so one sample's error neither splits a leaf nor
+    overshoots across it. 1 (the default) is the thesis's rule: rupture on the first. 2,
+    with merging_threshold 0.01, balances the pendulum faster with ~250 prototypes and
+    lifts price_sweep, but costs the worm (docs/decisions.md D40)."""
 
     def __post_init__(self) -> None:
         # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree
-        for name in ("capacity", "merge_budget"):
+        for name, low in (("capacity", 0), ("merge_budget", 0), ("rupture_evidence", 1)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
         for name in ("breaking_threshold", "merging_threshold", "schedule_gain"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
@@ -120,7 +127,8 @@ class MovingPrototypes(Approximator):
             merge_budget=cfg.merge_budget, schedule_gain=cfg.schedule_gain,
             initial_value=cfg.initial_value, threshold_scale=cfg.threshold_scale,
             make_room=cfg.make_room, fallback=cfg.fallback, small_updates=cfg.small_updates,
-            criterion=cfg.criterion, rupture=cfg.rupture)
+            criterion=cfg.criterion, rupture=cfg.rupture,
+            rupture_evidence=cfg.rupture_evidence)
         t = self.tree
         self._args = (*t._arrays, t._dlow, t._dres)
         self._out = np.zeros(4)

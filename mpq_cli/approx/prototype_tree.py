@@ -58,6 +58,14 @@ class PrototypeTree:
         ``gain`` of the rising schedule.
     initial_value:
         Q everywhere before learning (the thesis initialises to 0).
+    rupture_evidence:
+        A leaf ruptures on the ``rupture_evidence``-th update larger than b_th it receives
+        (counted from when it was made or merged); the ones before move its corners towards
+        the target by their interpolation weights (non-expansive, like ``fallback="convex"``).
+        1, the thesis's rule, ruptures on the first.
+
+    The remaining keywords are the switches of docs/decisions.md D37-D40, documented on
+    :class:`~mpq_cli.approx.moving.MovingConfig`.
     """
 
     def __init__(
@@ -76,6 +84,7 @@ class PrototypeTree:
         small_updates: str = "skip",
         criterion: str = "value",
         rupture: str = "point",
+        rupture_evidence: int = 1,
     ) -> None:
         d = domain.d
         if d > _MAX_DIMS:
@@ -104,6 +113,9 @@ class PrototypeTree:
                 raise ValueError(f"{name} must be one of {sorted(options)}, got {value!r}")
         if not isinstance(merge_budget, int | np.integer) or merge_budget < 0:
             raise ValueError(f"merge_budget must be an integer >= 0, got {merge_budget!r}")
+        if (isinstance(rupture_evidence, bool) or not isinstance(rupture_evidence, int | np.integer)
+                or rupture_evidence < 1):
+            raise ValueError(f"rupture_evidence must be an integer >= 1, got {rupture_evidence!r}")
         if not math.isfinite(initial_value):
             raise ValueError(f"initial_value must be finite, got {initial_value!r}")
 
@@ -155,6 +167,7 @@ class PrototypeTree:
         m[K.M_SMALL] = SMALLS[small_updates]
         m[K.M_CRITERION] = CRITERIA[criterion]
         m[K.M_RUPTURE] = RUPTURES[rupture]
+        m[K.M_EVIDENCE] = rupture_evidence
         m[K.M_CATEGORICAL] = sum(1 << i for i, dim in enumerate(domain.dims) if dim.categorical)
         self._fp[K.FP_QLO] = self._fp[K.FP_QHI] = initial_value
         self._fp[K.FP_B0] = breaking_threshold

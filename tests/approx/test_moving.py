@@ -20,9 +20,11 @@ def test_is_an_approximator():
     assert mp.tuples == 4 + 1  # four corner prototypes + the experience in hand
 
 
-def test_one_step_follows_the_q_learning_rule():
+@pytest.mark.parametrize("evidence", [1, 2])
+def test_one_step_follows_the_q_learning_rule(evidence):
     dom = Domain([Dim("s", 0, 10, 1)], [Dim("a", -1, 1, 1)])
-    mp = MovingPrototypes(dom, MovingConfig(capacity=1000, merge_budget=0), alpha=0.3, gamma=0.9)
+    cfg = MovingConfig(capacity=1000, merge_budget=0, rupture_evidence=evidence)
+    mp = MovingPrototypes(dom, cfg, alpha=0.3, gamma=0.9)
     rng = np.random.default_rng(1)
     for _ in range(200):
         s, s2 = rng.integers(0, 11, 2)
@@ -31,14 +33,21 @@ def test_one_step_follows_the_q_learning_rule():
         terminal = bool(rng.random() < 0.2)
         q_before = mp.value([s], [a])
         future = 0.0 if terminal else 0.9 * brute_max(mp, [s2])
+        waits = mp.tree.stats["evidence_waits"]
         up = mp.learn([s], [a], r, [s2], terminal)
         want = 0.3 * (r + future - q_before)
         assert isinstance(up, Update)
         assert up.delta == pytest.approx(want, abs=1e-9)
         assert up.applied
-        assert mp.value([s], [a]) == pytest.approx(q_before + want, abs=1e-9)
+        q = mp.value([s], [a])
+        if mp.tree.stats["evidence_waits"] == waits:  # ruptured or adjusted: exact
+            assert q == pytest.approx(q_before + want, abs=1e-9)
+        else:  # a leaf's first large error: part of the way, never past the target
+            assert evidence > 1
+            assert 0.0 < (q - q_before) / want <= 1.0 + 1e-9
         mp.tree.check()
         assert mp.tuples == mp.tree.n_prototypes + 1
+    assert evidence == 1 or mp.tree.stats["evidence_waits"] > 0
 
 
 def test_equals_a_q_table_when_every_point_is_a_corner():
@@ -144,3 +153,19 @@ def test_snapshot_names_the_approximator_and_counts_tuples():
     assert snap["approx"] == "moving"
     assert snap["tuples"] == mp.tree.n_prototypes + 1
     assert snap["config"]["capacity"] == 400
+
+
+def test_with_rupture_evidence_a_leafs_first_large_error_moves_it_part_of_the_way():
+    dom = Domain([Dim("s", 0, 4, 1)], [Dim("a", 0, 2, 1)])
+    mp = MovingPrototypes(dom, MovingConfig(rupture_evidence=2), alpha=1.0, gamma=0.0)
+    assert mp.learn([2], [1], 10.0, [3], False).applied  # the range is now [0, 10]
+    assert mp.tree.stats["ruptures"] == 0 and mp.tree.stats["evidence_waits"] == 1
+    assert 0.0 < mp.value([2], [1]) < 10.0  # the root's first large error: convex
+    assert mp.learn([2], [1], 10.0, [3], False).applied  # its second: rupture, exact
+    assert mp.tree.stats["ruptures"] == 1
+    assert mp.value([2], [1]) == pytest.approx(10.0)
+
+
+def test_rupture_evidence_below_one_is_rejected():
+    with pytest.raises(ValueError, match="rupture_evidence must be an integer >= 1"):
+        MovingConfig(rupture_evidence=0)

@@ -620,6 +620,49 @@ def test_a_small_update_never_interpolates_between_categories():
     tree.check()
 
 
+def test_with_rupture_evidence_2_a_leaf_ruptures_on_its_second_large_update():
+    dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("y", 0, 4, 1)])
+    tree = make_tree(dom, capacity=40, merge_budget=0, rupture="bisect", rupture_evidence=2)
+    assert tree.write((2, 1), 4.0)  # the root's first large update: convex, no rupture
+    tree.check()
+    assert tree.stats["ruptures"] == 0 and tree.stats["evidence_waits"] == 1
+    # each corner moved towards 4 by its weight: Q(x) = 4 * sum of the squared weights
+    w = np.array([0.75 * 0.75, 0.25 * 0.75, 0.75 * 0.25, 0.25 * 0.25])
+    assert tree.value((2, 1)) == pytest.approx(4.0 * (w**2).sum(), abs=TOL)
+    assert tree.value((0, 0)) == pytest.approx(4.0 * w[0], abs=TOL)
+    assert tree.value((8, 4)) == pytest.approx(4.0 * w[3], abs=TOL)
+    assert tree.write((2, 1), 4.0)  # the second: the root is cut at x = 4, then exact
+    tree.check()
+    assert tree.stats["ruptures"] == 1 and tree.stats["evidence_waits"] == 1
+    assert boxes(tree) == {((0.0, 0.0), (4.0, 4.0)), ((4.0, 0.0), (8.0, 4.0))}
+    assert tree.value((2, 1)) == pytest.approx(4.0, abs=TOL)
+    assert tree.write((1, 3), -1.0)  # the new leaf counts afresh: its first waits
+    assert tree.stats["ruptures"] == 1 and tree.stats["evidence_waits"] == 2
+
+
+def test_a_merged_leaf_gathers_its_rupture_evidence_afresh():
+    dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("y", 0, 4, 1)])
+    tree = make_tree(dom, capacity=40, merge_budget=0, merging_threshold=100.0,
+                     rupture="bisect", rupture_evidence=2)
+    tree.write((2, 1), 4.0)
+    tree.write((2, 1), 4.0)  # ruptured
+    tree.write((6, 1), 1.0)  # the right leaf's first large update waits
+    assert tree.stats["ruptures"] == 1 and tree.stats["evidence_waits"] == 2
+    assert tree.merge_pass(16) == 1 and tree.n_leaves == 1  # everything within m_th
+    tree.write((6, 1), 3.0)  # had the right leaf's count survived, this would rupture
+    tree.check()
+    assert tree.stats["ruptures"] == 1 and tree.stats["evidence_waits"] == 3
+
+
+def test_rupture_evidence_never_interpolates_between_categories():
+    dom = Domain(state=[Dim("x", 0, 2, 1)], action=[Dim("code", 0, 4, 1, categorical=True)])
+    tree = make_tree(dom, capacity=40, merge_budget=0, rupture="bisect", rupture_evidence=3)
+    assert tree.write((0, 2), 5.0)  # code 2 is inside the root: separate it now
+    assert tree.stats["ruptures"] == 1 and tree.stats["evidence_waits"] == 0
+    assert tree.value((0, 2)) == pytest.approx(5.0, abs=TOL)
+    tree.check()
+
+
 def test_halving_cuts_a_categorical_dimension_at_the_point():
     dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("code", 0, 4, 1, categorical=True)])
     tree = make_tree(dom, capacity=40, merge_budget=0, rupture="halve")

@@ -293,7 +293,8 @@ def test_random_operations_keep_every_invariant(sc: Scenario):
 
 VARIANTS = {"threshold_scale": ["absolute", "range"], "make_room": ["local", "global"],
             "fallback": ["spread", "convex"], "small_updates": ["skip", "adjust"],
-            "criterion": ["value", "policy"], "rupture": ["point", "halve", "bisect"]}
+            "criterion": ["value", "policy"], "rupture": ["point", "halve", "bisect"],
+            "rupture_evidence": [1, 2]}
 
 
 @given(scenarios(variants=VARIANTS, max_ops=25))
