@@ -9,9 +9,9 @@ style of scikit-learn's ``_tree``:
     low corner, ``d`` of its high corner and ``2**d`` prototype ids of its corners
     (leaves only). ``LEFT = RIGHT = DIM = -1`` for a leaf. A leaf's ``EVIDENCE``
     counts the updates above b_th it has received since it was made or merged
-    (``M_EVIDENCE``). Boxes are half-open
-    ``[lo, hi)`` in every dimension, closed at the domain's upper bound. Corner
-    ``c`` takes ``hi`` in dimension ``i`` when bit ``i`` of ``c`` is set.
+    (``M_EVIDENCE``). Boxes are half-open ``[lo, hi)`` in every dimension, closed at
+    the domain's upper bound. Corner ``c`` takes ``hi`` in dimension ``i`` when bit
+    ``i`` of ``c`` is set.
 ``nb`` (float64, one per node slot)
     an upper bound of Q over the node's box: the largest corner value of its leaves
     (slightly inflated to cover rounding). The max over actions skips subtrees whose
