@@ -675,19 +675,26 @@ def _convex(ni, nb, pv, meta, dtop, leaf, x, target):
                    np.empty(0, dtype=np.int64), True)
 
 
+@njit(cache=True, inline="always")
+def _corner_of(ni, leaf, x):
+    """The index of the corner of ``leaf`` at x (bit i set: x is at the high side in
+    dimension i), or -1 when x is not one of its corners."""
+    d = x.shape[0]
+    corner = 0
+    for i in range(d):
+        if x[i] == ni[leaf, LO + d + i]:
+            corner |= 1 << i
+        elif x[i] != ni[leaf, LO + i]:
+            return -1
+    return corner
+
+
 @njit(cache=True)
 def _set_value(ni, nb, pv, meta, dtop, leaf, x, target):
     """Move Q(x) to ``target`` within ``leaf``: exactly at a corner, otherwise by the
     fallback rule (``_spread`` exactly, ``_convex`` part of the way)."""
     d = x.shape[0]
-    hi0 = LO + d
-    corner = 0
-    for i in range(d):
-        if x[i] == ni[leaf, hi0 + i]:
-            corner |= 1 << i
-        elif x[i] != ni[leaf, LO + i]:
-            corner = -1
-            break
+    corner = _corner_of(ni, leaf, x)
     if corner >= 0:
         pv[ni[leaf, LO + 2 * d + corner]] = target
         corner_sharers(ni, nb, pv, meta, dtop, x, x, np.empty(0, dtype=np.int64), True)
@@ -1329,15 +1336,8 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
     meta[M_APPLIED] += 1
     meta[M_LEFT] = meta[M_BUDGET]
     cand = np.empty((1 << d) + 1, dtype=np.int64)
-    corner = 0
-    is_corner = True
-    for i in range(d):
-        if x[i] == ni[leaf, hi0 + i]:
-            corner |= 1 << i
-        elif x[i] != ni[leaf, LO + i]:
-            is_corner = False
-            break
-    if is_corner:
+    corner = _corner_of(ni, leaf, x)
+    if corner >= 0:
         pv[ni[leaf, co + corner]] += delta
         meta[M_CORNER_UPDATES] += 1
     elif small or wait:
