@@ -10,6 +10,8 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from mpq_cli.domain import Domain, Point
 
 
@@ -21,6 +23,12 @@ def check_unit(name: str, value: float, low_open: bool) -> float:
         interval = "(0, 1]" if low_open else "[0, 1]"
         raise ValueError(f"{name} must be in {interval}, got {value}")
     return value
+
+
+def check_count(name: str, value: Any, low: int) -> None:
+    """ValueError naming ``name`` unless ``value`` is an integer (not a bool) >= ``low``."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 class Update(NamedTuple):

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from mpq_cli.approx.base import Approximator, Update, check_unit
+from mpq_cli.approx.base import Approximator, Update, check_count, check_unit
 from mpq_cli.approx.prototype_tree import PrototypeTree
 from mpq_cli.domain import Domain, Point
 
@@ -290,8 +290,7 @@ class RegressionTree:
 
 
 def _check_min_samples(value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"min_samples must be an integer >= 1, got {value!r}")
+    check_count("min_samples", value, 1)
 
 
 def _check_variance_fraction(value: Any) -> None:
@@ -332,9 +331,7 @@ class BatchTreeConfig:
     def __post_init__(self) -> None:
         for name, low in (("batch_size", 1), ("sweeps", 1), ("extra_iterations", 0),
                           ("hybrid_capacity", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+            check_count(name, getattr(self, name), low)
         _check_min_samples(self.min_samples)
         _check_variance_fraction(self.variance_fraction)
         if self.leaf not in LEAVES:

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from mpq_cli.approx import _tree_kernels as K
-from mpq_cli.approx.base import Approximator, Update, check_unit
+from mpq_cli.approx.base import Approximator, Update, check_count, check_unit
 from mpq_cli.approx.prototype_tree import (
     CRITERIA,
     FALLBACKS,
@@ -93,9 +93,7 @@ class MovingConfig:
     def __post_init__(self) -> None:
         # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree
         for name, low in (("capacity", 0), ("merge_budget", 0), ("rupture_evidence", 1)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+            check_count(name, getattr(self, name), low)
         for name in ("breaking_threshold", "merging_threshold", "schedule_gain"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from mpq_cli.approx import _tree_kernels as K
+from mpq_cli.approx.base import check_count
 from mpq_cli.domain import Domain, Point
 
 SCHEDULES = {"constant": K.SCHEDULE_CONSTANT, "rising": K.SCHEDULE_RISING}
@@ -113,9 +114,7 @@ class PrototypeTree:
                 raise ValueError(f"{name} must be one of {sorted(options)}, got {value!r}")
         if not isinstance(merge_budget, int | np.integer) or merge_budget < 0:
             raise ValueError(f"merge_budget must be an integer >= 0, got {merge_budget!r}")
-        if (isinstance(rupture_evidence, bool) or not isinstance(rupture_evidence, int | np.integer)
-                or rupture_evidence < 1):
-            raise ValueError(f"rupture_evidence must be an integer >= 1, got {rupture_evidence!r}")
+        check_count("rupture_evidence", rupture_evidence, 1)
         if not math.isfinite(initial_value):
             raise ValueError(f"initial_value must be finite, got {initial_value!r}")
 
