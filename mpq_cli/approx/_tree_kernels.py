@@ -645,7 +645,9 @@ def _corner_weights(ni, leaf, x, w):
 
 @njit(cache=True)
 def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
-    """Capacity fallback: move Q(x) by delta through the leaf's corners, by their weights."""
+    """The spread rule (``FALLBACK_SPREAD``, for small updates, the update after a coarse
+    rupture and the capacity fallback): move Q(x) by delta through the leaf's corners, by
+    their weights, exactly at x."""
     d = x.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
