@@ -112,8 +112,7 @@ class PrototypeTree:
                                      ("rupture", rupture, RUPTURES)):
             if value not in options:
                 raise ValueError(f"{name} must be one of {sorted(options)}, got {value!r}")
-        if not isinstance(merge_budget, int | np.integer) or merge_budget < 0:
-            raise ValueError(f"merge_budget must be an integer >= 0, got {merge_budget!r}")
+        check_count("merge_budget", merge_budget, 0)
         check_count("rupture_evidence", rupture_evidence, 1)
         if not math.isfinite(initial_value):
             raise ValueError(f"initial_value must be finite, got {initial_value!r}")

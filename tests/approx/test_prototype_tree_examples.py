@@ -830,6 +830,8 @@ def test_check_detects_a_corrupted_tree():
         ({"merging_threshold": float("nan")}, "merging_threshold"),
         ({"schedule": "falling"}, "schedule"),
         ({"merge_budget": -1}, "merge_budget"),
+        ({"merge_budget": True}, "merge_budget"),
+        ({"rupture_evidence": False}, "rupture_evidence"),
         ({"schedule_gain": -1.0}, "schedule_gain"),
         ({"threshold_scale": "relative"}, "threshold_scale"),
         ({"make_room": "anywhere"}, "make_room"),
