@@ -34,6 +34,7 @@ from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.config import ConfigError, Settings, validate
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.protocols.base import Outcome
+from mpq_cli.protocols.seller import GRID_SAMPLINGS, check_grid, grid_step_for
 
 __all__ = ["Interrupted", "RunDirError", "build", "run"]
 
@@ -141,6 +142,19 @@ def build(s: Settings) -> Built:
         from mpq_cli.protocols.pendulum import THESIS_LSPI_SAMPLES
 
         proto = replace(proto, samples=THESIS_LSPI_SAMPLES[s.env.preset])
+    if s.env_name == "seller" and proto.sampling in GRID_SAMPLINGS:
+        step = proto.grid_step
+        if step is None:  # a batch learner's batch is one whole grid
+            try:
+                step = grid_step_for(len(env.prices), getattr(s.approx, "batch_size", None)
+                                     if s.approx_name == "batch" else None)
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from None
+        try:
+            check_grid(len(env.prices), step)
+        except ValueError as exc:
+            raise ConfigError(_prefixed("protocol", exc, proto)) from None
+        proto = replace(proto, grid_step=step)
     field_name = BUDGET_FIELD[s.env_name]
     if s.env_name == "pendulum" and proto.samples > 0:
         field_name = "samples"  # the LSPI mode's budget is its sample count

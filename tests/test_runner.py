@@ -172,3 +172,25 @@ def test_a_batch_learner_gets_whole_batches(compose_run, tmp_path):
                         "agent.experiences=200", "approx.sweeps=2", "logger=off",
                         "logger.progress=off"), tmp_path / "given")
     assert s["experiences"] == 200  # an explicit budget wins
+
+
+def test_a_batch_learners_grid_is_its_batch(compose_run, tmp_path):
+    s = run(compose_run("env=seller", "approx=batch", "protocol.sampling=grid",
+                        "approx.batch_size=441", "approx.extra_iterations=1",
+                        "approx.sweeps=2", "logger.progress=off"), tmp_path / "r")
+    assert s["experiences"] == 882
+    pairs = {(m["s"][0], m["a"][0]) for m in messages(tmp_path / "r" / "run.mcap",
+                                                                "/experience")}
+    assert pairs == {(float(c), float(o)) for c in range(0, 101, 5) for o in range(0, 101, 5)}
+    assert yaml.safe_load((tmp_path / "r" / "config.yaml").read_text())["protocol"][
+        "grid_step"] is None  # the config keeps what was asked; the step follows the batch
+
+
+def test_a_batch_that_is_no_grid_is_a_config_error(compose_run, tmp_path):
+    with pytest.raises(ConfigError, match=r"^approx.batch_size: 1000 is not .*grid_step"):
+        run(compose_run("env=seller", "approx=batch", "protocol.sampling=grid",
+                        "approx.batch_size=1000", "logger=off"), tmp_path / "r")
+    with pytest.raises(ConfigError, match=r"^protocol.grid_step: .*divide the 100 price steps"):
+        run(compose_run("env=seller", "approx=table", "protocol.sampling=grid",
+                        "protocol.grid_step=3", "logger=off"), tmp_path / "t")
+    assert not (tmp_path / "r").exists() and not (tmp_path / "t").exists()

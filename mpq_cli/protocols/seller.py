@@ -4,18 +4,22 @@ policy's profit against the myopic store."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from mpq_cli.agent import Explorer
-from mpq_cli.approx.base import Approximator
+from mpq_cli.approx.base import Approximator, check_count
 from mpq_cli.envs.seller import SellerEnv, best_profit
 from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
 
-SAMPLINGS = ("uniform", "sweep", "price_sweep", "online")
+SAMPLINGS = ("uniform", "sweep", "price_sweep", "grid", "grid_shifted", "online")
 """The seller protocol's ways of choosing experiences (``protocol.sampling``)."""
+
+GRID_SAMPLINGS = ("grid", "grid_shifted")
+"""The samplings that walk a grid of every ``grid_step``-th price."""
 
 
 @dataclass
@@ -30,8 +34,17 @@ class SellerProtocolConfig:
     price outer, own price inner), repeated until ``experiences`` are used; "price_sweep"
     visits every pair once with the own price outer and the competitor's inner, both
     ascending (one reading of the thesis's protocol, and an order-sensitive test of on-line
-    learning), then draws uniformly until ``experiences`` are used; "online" follows one
+    learning), then draws uniformly until ``experiences`` are used; "grid" visits every pair
+    of the grid of every ``grid_step``-th price (competitor price outer, own price inner),
+    repeated until ``experiences`` are used, so a batch learner refits the same batch on
+    each extra iteration; "grid_shifted" moves that grid up by one price on each repetition
+    (wrapping past the top), so repeated batches cover new pairs; "online" follows one
     trajectory from ``eval_start`` with prices chosen by the explorer."""
+    grid_step: int | None = None
+    """Spacing of "grid" and "grid_shifted" in price steps; it must divide the number of
+    price steps (100 on the default grid). None: the batch learner's ``batch_size`` sets it
+    (441 = 21 x 21 prices -> 5, 2,601 -> 2, 10,201 -> 1), and every price for other
+    learners."""
     eval_steps: int = 300
     """Steps of the greedy policy's evaluation against the myopic store."""
     eval_start: float = 100.0
@@ -43,6 +56,36 @@ class SellerProtocolConfig:
                              f"got {self.sampling!r}")
         if self.experiences < 0 or self.eval_steps < 1:
             raise ValueError("experiences must be >= 0 and eval_steps >= 1")
+        if self.grid_step is not None:
+            check_count("grid_step", self.grid_step, 1)
+
+
+def grid_step_for(n_prices: int, batch_size: int | None) -> int:
+    """The grid step whose grid of the ``n_prices`` prices holds ``batch_size`` pairs (1, every
+    price, when ``batch_size`` is None). ValueError when no grid has that many pairs."""
+    if batch_size is None:
+        return 1
+    side = math.isqrt(batch_size)
+    if side < 2 or side * side != batch_size or (n_prices - 1) % (side - 1) != 0:
+        sizes = ", ".join(str(k * k) for k in range(2, n_prices + 1)
+                          if (n_prices - 1) % (k - 1) == 0)
+        raise ValueError(
+            f"approx.batch_size: {batch_size} is not the number of pairs of a grid of the "
+            f"{n_prices} prices ({sizes}); set protocol.grid_step for the grid samplings")
+    return (n_prices - 1) // (side - 1)
+
+
+def check_grid(n_prices: int, step: int) -> None:
+    """ValueError unless ``step`` divides the ``n_prices - 1`` price steps."""
+    if (n_prices - 1) % step != 0:
+        raise ValueError(f"grid_step must divide the {n_prices - 1} price steps, got {step}")
+
+
+def grid_axis(n_prices: int, step: int, offset: int = 0) -> np.ndarray:
+    """Price indices of one axis of the grid: every ``step``-th from ``offset``, ascending,
+    those past the top wrapped round to the bottom, so every offset has the same
+    ``(n_prices - 1) // step + 1`` points."""
+    return np.sort((offset + step * np.arange((n_prices - 1) // step + 1)) % n_prices)
 
 
 def _greedy_index(approx: Approximator, price: float) -> int:
@@ -94,6 +137,12 @@ def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
         history.append({"index": index, **results})
         return results
 
+    step = 1 if cfg.grid_step is None else cfg.grid_step
+    if cfg.sampling in GRID_SAMPLINGS:
+        check_grid(n, step)
+    side = (n - 1) // step + 1
+    axis, axis_round = grid_axis(n, step), 0
+
     online_state = 0.0
     if cfg.sampling == "online":
         obs, _ = env.reset(options={"price": cfg.eval_start})
@@ -108,6 +157,11 @@ def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
                 s_idx, a_idx = divmod(i % (n * n), n)
             elif cfg.sampling == "price_sweep" and i < n * n:
                 a_idx, s_idx = divmod(i, n)
+            elif cfg.sampling in GRID_SAMPLINGS:
+                grid_round, j = divmod(i, side * side)
+                if cfg.sampling == "grid_shifted" and grid_round != axis_round:
+                    axis, axis_round = grid_axis(n, step, grid_round % step), grid_round
+                s_idx, a_idx = int(axis[j // side]), int(axis[j % side])
             else:  # uniform, and price_sweep once every pair has been visited
                 s_idx, a_idx = int(rng.integers(n)), int(rng.integers(n))
             s = float(prices[s_idx])

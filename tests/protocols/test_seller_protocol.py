@@ -13,7 +13,7 @@ from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
 from mpq_cli.approx.table import QTable
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs.seller import SellerEnv, best_profit, optimal_q, policy_profit
-from mpq_cli.protocols.seller import SellerProtocolConfig, run_seller
+from mpq_cli.protocols.seller import SellerProtocolConfig, grid_step_for, run_seller
 
 N = 101
 
@@ -82,6 +82,38 @@ def test_price_sweep_visits_each_pair_once_own_price_outer_then_draws_uniformly(
     assert len(set(tail)) > 0.9 * extra
 
 
+def test_the_table_on_price_sweep_earns_what_a_plain_q_learning_loop_earns() -> None:
+    """Table 4.1's explicit table under price_sweep, against Q-learning and the market written
+    out here by hand: 90 shoppers buy from the cheaper store (a tie splits them), 10 random
+    buyers split evenly, the competitor replies with its most profitable price (ties: the
+    higher), alpha 1, gamma 0.7, 10,800 experiences, 300 greedy steps from 100."""
+    def profit(own: int, other: int) -> float:
+        share = 1.0 if own < other else 0.5 if own == other else 0.0
+        return own * (90 * share + 5)
+
+    def reply(own: int) -> int:
+        return max(range(N), key=lambda p: (profit(p, own), p))
+
+    replies = [reply(a) for a in range(N)]
+    rng = np.random.default_rng(5)
+    pairs = [(s, a) for a in range(N) for s in range(N)]
+    pairs += [(int(rng.integers(N)), int(rng.integers(N))) for _ in range(10_800 - N * N)]
+    q = [[0.0] * N for _ in range(N)]
+    for s, a in pairs:
+        s2 = replies[a]
+        q[s][a] = profit(a, s) + profit(a, s2) + 0.7 * max(q[s2])
+    total, s = 0.0, 100
+    for _ in range(300):
+        a = max(range(N), key=lambda b: (q[s][b], -b))  # ties: the lowest price
+        total += profit(a, s) + profit(a, replies[a])
+        s = replies[a]
+
+    cfg = SellerProtocolConfig(experiences=10_800, sampling="price_sweep")
+    out = run_seller(QTable(domain(), alpha=1.0, gamma=0.7), SellerEnv(), cfg,
+                     np.random.default_rng(5), explorer())
+    assert out.eval["profit"] == pytest.approx(total, rel=1e-12)
+
+
 def test_price_sweep_then_uniform_draws_follow_the_seed() -> None:
     def tail(seed: int) -> list[tuple[float, float]]:
         rec = CountingRecorder()
@@ -92,6 +124,62 @@ def test_price_sweep_then_uniform_draws_follow_the_seed() -> None:
 
     assert tail(3) == tail(3)
     assert tail(3) != tail(4)
+
+
+def grid_pairs(sampling: str, step: int, experiences: int) -> list[tuple[float, float]]:
+    rec = CountingRecorder()
+    cfg = SellerProtocolConfig(experiences=experiences, sampling=sampling, grid_step=step,
+                               eval_steps=5)
+    run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(0), explorer(), rec)
+    return [(s, a) for _, s, a, _ in rec.experiences]
+
+
+def test_grid_visits_every_pair_of_every_step_th_price_then_repeats() -> None:
+    pairs = grid_pairs("grid", 5, 3 * 441)
+    axis = [float(p) for p in range(0, 101, 5)]
+    first = [(s, a) for s in axis for a in axis]  # competitor price outer
+    assert len(first) == 441
+    assert pairs == first * 3  # every extra iteration refits the same batch
+
+
+def test_grid_shifted_moves_the_grid_up_one_price_per_repetition() -> None:
+    pairs = grid_pairs("grid_shifted", 5, 6 * 441)
+    rounds = [pairs[k * 441:(k + 1) * 441] for k in range(6)]
+    assert rounds[0] == grid_pairs("grid", 5, 441)
+    for k, batch in enumerate(rounds):
+        prices = sorted({s for s, _ in batch})
+        # every price congruent to k (mod 5), and those past 100 wrapped to the bottom
+        assert prices == sorted({float((k % 5 + 5 * j) % 101) for j in range(21)})
+        assert len(set(batch)) == 441 and sorted({a for _, a in batch}) == prices
+    assert rounds[5] == rounds[0]  # the offsets cycle with the step
+    assert len(set(pairs)) > 4 * 441  # repeated batches cover new pairs
+
+
+def test_grid_at_step_one_is_the_sweep() -> None:
+    assert grid_pairs("grid", 1, N * N + 7) == grid_pairs("sweep", 1, N * N + 7)
+    assert grid_pairs("grid_shifted", 1, N * N + 7) == grid_pairs("grid", 1, N * N + 7)
+
+
+@pytest.mark.parametrize("step", [0, -1, True])
+def test_a_bad_grid_step_is_rejected(step: Any) -> None:
+    with pytest.raises(ValueError, match="grid_step must be an integer >= 1"):
+        SellerProtocolConfig(sampling="grid", grid_step=step)
+
+
+def test_a_grid_step_that_does_not_divide_the_prices_is_rejected() -> None:
+    with pytest.raises(ValueError, match="grid_step must divide the 100 price steps, got 3"):
+        grid_pairs("grid", 3, 10)
+
+
+@pytest.mark.parametrize(("batch", "step"), [(None, 1), (441, 5), (2601, 2), (10201, 1), (4, 100)])
+def test_the_batch_size_gives_the_grid_step(batch: int | None, step: int) -> None:
+    assert grid_step_for(N, batch) == step
+
+
+@pytest.mark.parametrize("batch", [1, 400, 1000, 10404])
+def test_a_batch_that_is_no_grid_names_the_key(batch: int) -> None:
+    with pytest.raises(ValueError, match=r"approx.batch_size: .* 441, .*set protocol.grid_step"):
+        grid_step_for(N, batch)
 
 
 def test_uniform_uses_exactly_the_budget_and_records_each_experience() -> None:
@@ -197,7 +285,7 @@ def test_online_uniform_exploration_spreads_prices() -> None:
 def test_offline_sampling_leaves_the_explorer_alone() -> None:
     ex = explorer(7)
     state = ex.rng.bit_generator.state
-    for sampling in ("uniform", "sweep", "price_sweep"):
+    for sampling in ("uniform", "sweep", "price_sweep", "grid", "grid_shifted"):
         cfg = SellerProtocolConfig(experiences=50, sampling=sampling, eval_steps=5)
         run_seller(QTable(domain()), SellerEnv(), cfg, np.random.default_rng(7), ex)
     assert ex.rng.bit_generator.state == state
