@@ -1,11 +1,14 @@
 # @package _global_
 # Thesis Table 4.1 (sections 4.1.3-4.1.5): the seller against the myopic store, learned by
 # the explicit table, the Sridharan-Tesauro batch regression trees (one batch of 10,201)
-# and Moving Prototypes (capacity 400); 10,800 experiences drawn uniformly over the
-# (competitor price, own price) grid (docs/decisions.md D33; the batch learner takes its whole
-# batch, 10,201), each policy judged over 300 steps from a competitor price of 100.
+# and Moving Prototypes (capacity 400); 10,800 experiences (the batch learner takes its whole
+# batch, 10,201), each policy judged over 300 steps from a competitor price of 100. The
+# thesis does not say how it drew the experiences, so each method runs under three seller
+# protocols (docs/decisions.md D33, D43): uniform draws over the (competitor price, own
+# price) grid, price_sweep (every pair once, own price outer, then uniform draws) and one
+# on-line trajectory.
 #
-#   mpq run -m experiment=table4_1          # 3 x 10 runs
+#   mpq run -m experiment=table4_1          # 3 methods x 3 protocols x 10 seeds
 #   mpq report results/sweeps/<time>
 defaults:
   - override /env: seller
@@ -18,4 +21,5 @@ hydra:
   sweeper:
     params:
       approx: table,batch,moving
+      protocol.sampling: uniform,price_sweep,online
       seed: range(10)

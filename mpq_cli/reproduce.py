@@ -18,14 +18,16 @@ from pathlib import Path
 
 __all__ = ["EXPERIMENTS", "QUICK", "reproduce_main"]
 
-EXPERIMENTS = ("table4_1", "table4_2", "pendulum", "pendulum_lspi", "worm", "capacity",
-               "capacity_table", "capacity_pendulum")
+EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_lspi", "worm",
+               "capacity", "capacity_table", "capacity_pendulum")
 """The experiment files ``mpq reproduce`` runs, in order."""
 
 QUICK: dict[str, list[str]] = {
     "table4_1": ["seed=0,1", "agent.experiences=600"],
     "table4_2": ["+batch_setting=b441_x46", "approx.extra_iterations=1", "approx.sweeps=2",
                  "approx.min_samples=2,6", "seed=0,1"],
+    "table4_2_grid": ["+batch_setting=b441_x46", "approx.extra_iterations=1",
+                      "approx.sweeps=2", "approx.min_samples=2,6"],
     "pendulum": ["env.preset=small", "seed=0,1", "agent.experiences=216",
                  "protocol.eval_episodes=2", "protocol.eval_cap=100"],
     "pendulum_lspi": ["env.preset=small", "seed=0", "protocol.eval_episodes=2",

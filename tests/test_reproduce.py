@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pandas as pd
+
 from mpq_cli.reproduce import EXPERIMENTS
 
 MPQ = [sys.executable, "-m", "mpq_cli.cli"]
@@ -29,6 +31,12 @@ def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
                   "capacity_pendulum"):
         for ext in ("md", "tex", "csv"):
             assert (report / "tables" / f"{table}.{ext}").is_file()
+    # quick mode covers every protocol axis
+    t41 = pd.read_csv(report / "tables" / "table4_1.csv")
+    assert {"uniform", "price_sweep", "online"} <= set(t41["protocol"])
+    t42 = pd.read_csv(report / "tables" / "table4_2.csv")
+    ran = t42[t42["n_runs"] > 0]
+    assert {"uniform", "grid", "grid_shifted"} <= set(ran["protocol"])
     pngs = list((report / "figures").glob("*.png"))
     assert len(pngs) >= 9
     assert (report / "figures" / "capacity_seller.png").is_file()

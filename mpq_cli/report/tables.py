@@ -11,12 +11,16 @@ the report lists the table as "no runs".
 Which runs go where (``Run.experiment`` is ``summary.json``'s experiment label):
 
 - Table 4.1: ``env == "seller"``, experiment ``table4_1`` or unlabelled, approx table,
-  batch or moving; one row per approximator, plus the DP optimum as a reference row.
-- Table 4.2: seller batch runs labelled ``table4_2``; if no run has that label, every seller
-  batch run not labelled ``table4_1`` (unlabelled ones included). Grouped by stopping
-  convention (``approx.min_samples``), batch size, extra iterations, experiences (and
-  ``approx.leaf`` when not constant). The reference is every explicit-table seller run
-  under the directory, whatever its label.
+  batch or moving; one row per sampling protocol (``protocol.sampling``) and approximator,
+  each normalised by that protocol's explicit table, plus the DP optimum as a reference row.
+- Table 4.2: seller batch runs labelled ``table4_2`` or ``table4_2_grid``; if no run has
+  those labels, every seller batch run not labelled ``table4_1`` (unlabelled ones
+  included). Grouped by protocol, stopping convention (``approx.min_samples``), batch size,
+  extra iterations, experiences (and ``approx.leaf`` when not constant). The reference is
+  the explicit-table seller runs on ``price_sweep`` under the directory, whatever their
+  label, or every explicit-table seller run when none is on ``price_sweep``.
+- A group whose seeds all give one value (a deterministic protocol) shows that value
+  without an interval.
 - Pendulum: every pendulum run, grouped by ``env.preset`` and approximator.
 - Worm: every worm run, grouped by approximator.
 - The capacity study's runs (``Run.capacity_study``) go to its own tables only
@@ -35,6 +39,7 @@ from typing import Any
 
 import pandas as pd
 
+from mpq_cli.protocols.seller import SAMPLINGS
 from mpq_cli.report.runs import Problem, Run
 from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
 
@@ -290,42 +295,84 @@ def _table_reference(runs: Sequence[Run]) -> float:
     return float(sum(vals) / len(vals)) if vals else math.nan
 
 
+def _sampling(r: Run) -> str:
+    """The seller protocol's sampling a run used (``protocol.sampling``; uniform if unset)."""
+    return str(r.setting("protocol.sampling", "uniform"))
+
+
+def _by_sampling(runs: Sequence[Run]) -> dict[str, list[Run]]:
+    """``runs`` grouped by sampling, in the protocol's order (others after, by name)."""
+    names = {_sampling(r) for r in runs} or {"uniform"}
+    order = sorted(names, key=lambda n: (SAMPLINGS.index(n) if n in SAMPLINGS
+                                         else len(SAMPLINGS), n))
+    return {n: [r for r in runs if _sampling(r) == n] for n in order}
+
+
+def _exact(runs: Sequence[Run], key: str) -> bool:
+    """Several runs and one value of eval ``key``: the protocol is deterministic there."""
+    vals = _eval_values(runs, key)
+    return len(vals) > 1 and len(set(vals)) == 1
+
+
+DETERMINISTIC_NOTE = (
+    "A cell without an interval over several seeds is exact: every seed gave the same "
+    "value (a deterministic protocol, such as price_sweep or grid for a learner that draws "
+    "nothing), so one seed is the result and no interval of zero width is printed.")
+
+
 def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
-    """Table 4.1: seller, explicit table vs batch vs Moving Prototypes (thesis 4.1.3-4.1.5)."""
+    """Table 4.1: seller, explicit table vs batch vs Moving Prototypes (thesis 4.1.3-4.1.5),
+    for each sampling protocol the runs used; each protocol is normalised by its own
+    explicit table."""
     title = TITLE["table4_1"]
     problems: list[Problem] = []
     chosen = _usable(_seller_4_1_runs(runs), ["profit"], "Table 4.1", problems)
     if not chosen and not problems:
         return None
-    by = {a: [r for r in chosen if r.approx == a] for a in SELLER_METHODS}
-    ref = _table_reference(by["table"])
-    scale = 1.0 / ref if ref and math.isfinite(ref) else math.nan
+    protocols = _by_sampling(chosen)
     rows = []
-    for a in SELLER_METHODS:
-        g, th = by[a], THESIS_4_1[a]
-        row = _Row()
-        row.put("method", METHOD[a], method=a)
-        row.put("seeds", str(len(g)), n_runs=len(g))
-        row.ci("profit", "profit", _eval_values(g, "profit"), 0)
-        row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
-               scale=scale)
-        row.put("normalised reward (thesis)", f"{th['reward']:.3f}",
-                thesis_normalised_reward=th["reward"])
-        row.ci("fraction of DP best", "fraction_of_best",
-               _eval_values(g, "fraction_of_best"), 3)
-        row.put("fraction of DP best (thesis, derived)",
-                f"{th['profit'] / DP_OPTIMUM_300:.3f}",
-                thesis_fraction_of_best=th["profit"] / DP_OPTIMUM_300)
-        row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
-        row.put("max tuples (thesis)", fmt_num(th["tuples"], 0), thesis_tuples=th["tuples"])
-        row.ci("experiences", "experiences", _field_values(g, "experiences"), 0,
-               plain_if_constant=True)
-        row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
-        row.put("wall time (thesis)", th["wall"], thesis_wall_time=th["wall"])
-        rows.append(row)
+    refs: dict[str, tuple[float, int]] = {}
+    notes_groups: list[str] = []
+    exact = False
+    for proto, pruns in protocols.items():
+        by = {a: [r for r in pruns if r.approx == a] for a in SELLER_METHODS}
+        ref = _table_reference(by["table"])
+        refs[proto] = (ref, len(by["table"]))
+        scale = 1.0 / ref if ref and math.isfinite(ref) else math.nan
+        for a in SELLER_METHODS:
+            g, th = by[a], THESIS_4_1[a]
+            exact |= _exact(g, "profit")
+            row = _Row()
+            row.put("protocol", proto, protocol=proto)
+            row.put("method", METHOD[a], method=a)
+            row.put("seeds", str(len(g)), n_runs=len(g))
+            row.ci("profit", "profit", _eval_values(g, "profit"), 0, plain_if_constant=True)
+            row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
+                   scale=scale, plain_if_constant=True)
+            row.put("normalised reward (thesis)", f"{th['reward']:.3f}",
+                    thesis_normalised_reward=th["reward"])
+            row.ci("fraction of DP best", "fraction_of_best",
+                   _eval_values(g, "fraction_of_best"), 3, plain_if_constant=True)
+            row.put("fraction of DP best (thesis, derived)",
+                    f"{th['profit'] / DP_OPTIMUM_300:.3f}",
+                    thesis_fraction_of_best=th["profit"] / DP_OPTIMUM_300)
+            row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0,
+                   plain_if_constant=True)
+            row.put("max tuples (thesis)", fmt_num(th["tuples"], 0), thesis_tuples=th["tuples"])
+            row.ci("experiences", "experiences", _field_values(g, "experiences"), 0,
+                   plain_if_constant=True)
+            row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+            row.put("wall time (thesis)", th["wall"], thesis_wall_time=th["wall"])
+            rows.append(row)
+            label = METHOD[a] if len(protocols) == 1 else f"{proto}, {METHOD[a]}"
+            notes_groups += _group_notes(label, g)
     best = _eval_values(chosen, "best_profit")
+    normed = {p: v for p, v in refs.items() if math.isfinite(v[0]) and v[0]}
     if best:
+        ref = next(iter(normed.values()))[0] if normed else math.nan
+        scale = 1.0 / ref if math.isfinite(ref) else math.nan
         row = _Row()
+        row.put("protocol", "any", protocol="any")
         row.put("method", "DP optimum (300 steps)", method="dp_optimum")
         row.put("seeds", str(len(best)), n_runs=len(best))
         row.ci("profit", "profit", best, 0, plain_if_constant=True)
@@ -342,21 +389,29 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         row.put("wall time (thesis)", MISSING, thesis_wall_time=None)
         rows.append(row)
     frame, data = _frames(rows)
+    counts = "; ".join(
+        f"{proto}: " + ", ".join(f"{METHOD[a]} {sum(r.approx == a for r in pr)}"
+                                 for a in SELLER_METHODS)
+        for proto, pr in protocols.items())
     notes = [
-        f"Runs: seller runs labelled table4_1 or unlabelled — "
-        f"{', '.join(f'{METHOD[a]} {len(by[a])}' for a in SELLER_METHODS)}.",
+        f"Runs: seller runs labelled table4_1 or unlabelled, by protocol.sampling — {counts}.",
         f"Numbers are {CI_NOTE}.",
     ]
-    if math.isfinite(scale):
+    if normed:
+        each = "; ".join(f"{p}: {fmt_num(ref, 0)} over {_plural(n, 'run')}"
+                         for p, (ref, n) in normed.items())
         notes.append(
-            f"Normalised reward: a method's profit over the mean profit of the "
-            f"{_plural(len(by['table']), 'explicit-table run')} ({fmt_num(ref, 0)}), so the "
-            f"table is "
-            f"1.000; the interval is the bootstrap over that method's per-seed profits divided "
-            f"by the same mean (the table's own spread is not propagated).")
-    else:
-        notes.append("No explicit-table runs: there is nothing to normalise by, so the "
-                     "normalised-reward column is empty.")
+            "Normalised reward: a method's profit over the mean profit of the explicit-table "
+            f"runs of the same protocol ({each}), so the table is 1.000; the interval is the "
+            "bootstrap over that method's per-seed profits divided by the same mean (the "
+            "table's own spread is not propagated). The DP optimum's row is normalised by the "
+            f"first protocol's table ({next(iter(normed))}).")
+    lacking = [p for p in refs if p not in normed]
+    if lacking:
+        notes.append(f"No explicit-table runs for {', '.join(lacking)}: there is nothing to "
+                     "normalise by, so the normalised-reward column is empty there.")
+    if exact:
+        notes.append(DETERMINISTIC_NOTE)
     notes += [
         "Fraction of DP best: eval.fraction_of_best, the greedy policy's 300-step profit "
         "over the optimum found by dynamic programming on the known model. The thesis "
@@ -370,9 +425,8 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         "Thesis wall times are its own machine's (Moving Prototypes 10 minutes, batch more "
         "than 7 hours) and not comparable with ours.",
     ]
-    for a in SELLER_METHODS:
-        notes += _group_notes(METHOD[a], by[a])
-    return Table("table4_1", title, frame, data, notes, chosen, problems)
+    notes += notes_groups
+    return Table("table4_1", title, frame, data, notes, chosen, problems, left_columns=2)
 
 
 # ------------------------------------------------------------------------------ Table 4.2
@@ -424,7 +478,8 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     table, both stopping conventions (thesis 4.1.5)."""
     title = TITLE["table4_2"]
     seller = [r for r in runs if r.env == "seller" and not r.capacity_study]
-    labelled = [r for r in seller if r.approx == "batch" and r.experiment == "table4_2"]
+    labelled = [r for r in seller if r.approx == "batch"
+                and r.experiment in ("table4_2", "table4_2_grid")]
     fallback = not labelled
     picked = labelled or [r for r in seller if r.approx == "batch"
                           and r.experiment != "table4_1"]
@@ -433,41 +488,53 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     if not chosen and not problems:
         return None
     tables = [r for r in seller if r.approx == "table" and _num(r.eval.get("profit")) is not None]
+    # the thesis's table is the one on price_sweep (D43); without such runs, every table run
+    swept = [r for r in tables if _sampling(r) == "price_sweep"]
+    tables = swept or tables
     ref = _table_reference(tables)
     have_ref = math.isfinite(ref) and ref != 0
+    samplings = list(_by_sampling(chosen))
 
-    groups: dict[tuple[int, str, int, int, float], list[Run]] = {}
+    groups: dict[tuple[str, int, str, int, int, float], list[Run]] = {}
     for r in chosen:
-        key = (_int_setting(r, "approx.min_samples", 2), str(r.setting("approx.leaf",
-                                                                       "constant")),
+        key = (_sampling(r), _int_setting(r, "approx.min_samples", 2),
+               str(r.setting("approx.leaf", "constant")),
                _int_setting(r, "approx.batch_size", 10201),
                _int_setting(r, "approx.extra_iterations", 0), float(r.summary["experiences"]))
         groups.setdefault(key, []).append(r)
 
-    def order(ms: int, leaf: str, bs: float, extra: float, exp: float) -> tuple[Any, ...]:
-        return ({2: 0, 6: 1}.get(ms, 2), ms, leaf != "constant", leaf, bs, extra, exp)
+    def order(proto: str, ms: int, leaf: str, bs: float, extra: float,
+              exp: float) -> tuple[Any, ...]:
+        return (samplings.index(proto) if proto in samplings else len(samplings),
+                {2: 0, 6: 1}.get(ms, 2), ms, leaf != "constant", leaf, bs, extra, exp)
 
     entries: list[tuple[tuple[Any, ...], _Row]] = []
     used: set[_Thesis42] = set()
     notes_groups: list[str] = []
-    for (ms, leaf, bs, extra, exp), g in groups.items():
+    exact = False
+    for (proto, ms, leaf, bs, extra, exp), g in groups.items():
         th = next((t for t in THESIS_4_2 if t.matches(ms, bs, extra, leaf)), None)
         if th is not None:
             used.add(th)
+        exact |= _exact(g, "profit")
         row = _Row()
         label = _convention(ms, leaf)
+        row.put("protocol", proto, protocol=proto)
         row.put("stopping convention", label, convention=label, min_samples=ms, leaf=leaf)
         row.put("batch size", fmt_num(bs, 0), batch_size=bs)
         row.put("extra iterations", str(extra), extra_iterations=extra)
         row.put("experiences", fmt_num(exp, 0), experiences=exp)
         _fill_4_2(row, g, ref if have_ref else math.nan, th)
-        entries.append((order(ms, leaf, bs, extra, exp), row))
-        notes_groups += _group_notes(f"{label} {bs}×{extra}", g, skip=("agent.experiences",))
+        entries.append((order(proto, ms, leaf, bs, extra, exp), row))
+        where = "" if len(samplings) == 1 else f"{proto}, "
+        notes_groups += _group_notes(f"{where}{label} {bs}×{extra}", g,
+                                     skip=("agent.experiences",))
     for th in THESIS_4_2:
         if th in used:
             continue
         row = _Row()
         label = _convention(th.min_samples, "constant")
+        row.put("protocol", MISSING, protocol=None)
         row.put("stopping convention", label, convention=label, min_samples=th.min_samples,
                 leaf="constant")
         row.put("batch size", fmt_num(th.batch_size, 0), batch_size=th.batch_size)
@@ -477,25 +544,29 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
                 experiences=None)
         _fill_4_2(row, [], math.nan, th)
         extra_key = math.inf if th.extra is None else th.extra
-        entries.append((order(th.min_samples, "constant", th.batch_size, extra_key, math.inf),
-                        row))
+        # a thesis row no run reproduces sits among the first protocol's rows
+        entries.append((order(samplings[0], th.min_samples, "constant", th.batch_size,
+                              extra_key, math.inf), row))
     entries.sort(key=lambda e: e[0])
     frame, data = _frames([row for _, row in entries])
 
     if labelled:
-        which = f"seller batch runs labelled table4_2 ({len(chosen)})"
+        which = f"seller batch runs labelled table4_2 or table4_2_grid ({len(chosen)})"
     else:
         which = (f"no run is labelled table4_2, so every seller batch run not labelled "
                  f"table4_1, unlabelled ones included ({len(chosen)})")
     notes = [f"Runs: {which}.", f"Numbers are {CI_NOTE}."]
     if have_ref:
         paths = ", ".join(f"`{_rel(r.path, root)}`" for r in tables)
+        which_t = ("on price_sweep, the order that gives the thesis's table (D43)" if swept
+                   else "(any label; none on price_sweep)")
         notes.append(
             f"% worse = 100 × (1 − profit / T), T = {fmt_num(ref, 0)}, the mean profit of "
             f"the {_plural(len(tables), 'explicit-table seller run')} under the directory "
-            f"(any label): "
+            f"{which_t}: "
             f"{paths}. The interval is the bootstrap over the group's per-seed profits with T "
-            f"held fixed; a negative value is better than the table.")
+            f"held fixed; a negative value is better than the table. Every batch protocol is "
+            f"measured against that one T.")
     else:
         notes.append("No explicit-table seller run under the directory: there is no "
                      "reference, so the % worse column is empty.")
@@ -510,23 +581,26 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     ]
     if fallback and any(r.experiment is None for r in chosen):
         notes.append("Unlabelled batch runs are also Table 4.1's batch row.")
+    if exact:
+        notes.append(DETERMINISTIC_NOTE)
     notes += notes_groups
-    return Table("table4_2", title, frame, data, notes, chosen, problems, left_columns=1)
+    return Table("table4_2", title, frame, data, notes, chosen, problems, left_columns=2)
 
 
 def _fill_4_2(row: _Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> None:
     row.put("seeds", str(len(g)), n_runs=len(g))
     scale = -100.0 / ref if math.isfinite(ref) else math.nan
     row.ci("% worse than table", "pct_worse", _eval_values(g, "profit"), 1, scale=scale,
-           shift=100.0)
+           shift=100.0, plain_if_constant=True)
     if th is None:
         row.put("thesis % worse", MISSING, thesis_pct_worse=None)
         row.put("thesis measured against", MISSING, thesis_against=None)
     else:
         row.put("thesis % worse", f"{th.worse:.1f}", thesis_pct_worse=th.worse)
         row.put("thesis measured against", th.against, thesis_against=th.against.rstrip(" †"))
-    row.ci("fraction of DP best", "fraction_of_best", _eval_values(g, "fraction_of_best"), 3)
-    row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
+    row.ci("fraction of DP best", "fraction_of_best", _eval_values(g, "fraction_of_best"), 3,
+           plain_if_constant=True)
+    row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0, plain_if_constant=True)
     row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
 
 

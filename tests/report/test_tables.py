@@ -383,3 +383,63 @@ def test_problem_runs_are_named_and_leave_the_numbers_unchanged(root, tmp_path, 
     assert len(dirty.runs) == len(clean.runs)
     for t_clean, t_dirty in zip(clean.tables, dirty.tables, strict=True):
         pd.testing.assert_frame_equal(t_clean.data, t_dirty.data)
+
+
+def test_table_4_1_has_a_row_per_protocol_and_method_each_normalised_by_its_own_table():
+    def seller(name: str, approx: str, sampling: str, seed: int, profit: float) -> Run:
+        return fake(f"{name}{seed}", {"env": "seller", "approx": approx, "seed": seed,
+                                      "experiment": "table4_1",
+                                      "eval": {"profit": profit, "fraction_of_best": profit / 400,
+                                               "best_profit": 400.0}},
+                    {"protocol": {"sampling": sampling}, "seed": seed})
+    runs = [seller("tu", "table", "uniform", s, 300.0 + s) for s in range(3)]
+    runs += [seller("mu", "moving", "uniform", s, 270.0 + 3 * s) for s in range(3)]
+    runs += [seller("tp", "table", "price_sweep", s, 390.0) for s in range(3)]
+    runs += [seller("bp", "batch", "price_sweep", s, 351.0) for s in range(3)]
+    t = table_4_1(runs)
+    assert t is not None
+    d = t.data
+    assert list(d["protocol"]) == ["uniform"] * 3 + ["price_sweep"] * 3 + ["any"]
+    key = d["protocol"] + "/" + d["method"]
+    r = d[key == "uniform/moving"].iloc[0]
+    assert r["normalised_reward_mean"] == pytest.approx(273.0 / 301.0)
+    assert r["normalised_reward_low"] < r["normalised_reward_mean"]  # three seeds, an interval
+    r = d[key == "price_sweep/batch"].iloc[0]
+    assert r["normalised_reward_mean"] == pytest.approx(351.0 / 390.0)
+    # three seeds with one value: exact, shown without an interval of zero width
+    i = d.index[key == "price_sweep/batch"][0]
+    assert t.frame.loc[i, "normalised reward"] == "0.900"
+    assert t.frame.loc[i, "profit"] == "351"
+    assert any("exact: every seed gave the same value" in n for n in t.notes)
+    assert d[key == "price_sweep/moving"].iloc[0]["n_runs"] == 0
+    note = next(n for n in t.notes if n.startswith("Normalised reward"))
+    assert "uniform: 301 over 3 runs" in note and "price_sweep: 390 over 3 runs" in note
+    assert row(t, "method", "dp_optimum")["normalised_reward_mean"] == pytest.approx(400 / 301)
+
+
+def test_table_4_2_has_a_row_per_batch_protocol_against_the_swept_table():
+    def seller(name: str, approx: str, sampling: str, seed: int, profit: float) -> Run:
+        return fake(f"{name}{seed}", {"env": "seller", "approx": approx, "seed": seed,
+                                      "experiment": "table4_2" if approx == "batch" else None,
+                                      "experiences": 441 * 47, "eval": {"profit": profit}},
+                    {"protocol": {"sampling": sampling}, "seed": seed,
+                     "approx": {"min_samples": 6, "batch_size": 441, "extra_iterations": 46,
+                                "leaf": "constant"}})
+    runs = [seller("tu", "table", "uniform", s, 100.0) for s in range(2)]
+    runs += [seller("tp", "table", "price_sweep", s, 200.0) for s in range(2)]
+    runs += [seller("bu", "batch", "uniform", s, 20.0 + 10 * s) for s in range(3)]
+    runs += [seller("bg", "batch", "grid", s, 150.0) for s in range(3)]
+    t = table_4_2(runs)
+    assert t is not None
+    ours = t.data[t.data["n_runs"] > 0]
+    assert list(ours["protocol"]) == ["uniform", "grid"]
+    uni, grid = ours.iloc[0], ours.iloc[1]
+    assert uni["pct_worse_mean"] == pytest.approx(100 * (1 - 30.0 / 200.0))  # against T = 200
+    assert grid["pct_worse_mean"] == pytest.approx(25.0)
+    assert uni["thesis_pct_worse"] == grid["thesis_pct_worse"] == 32.1
+    i = ours.index[1]
+    assert t.frame.loc[i, "% worse than table"] == "25.0"  # deterministic: no interval
+    assert "[" in t.frame.loc[ours.index[0], "% worse than table"]
+    note = next(n for n in t.notes if n.startswith("% worse"))
+    assert "on price_sweep" in note and "tp0" in note and "tu0" not in note
+    assert any("exact: every seed gave the same value" in n for n in t.notes)
