@@ -358,7 +358,8 @@ def _section(run: Run, name: str, drop: Iterable[str] = ()) -> Any:
 
 def _variant_key(run: Run) -> tuple[str, str]:
     sections = {"approx": _section(run, "approx"), "env": _section(run, "env"),
-                "agent": _section(run, "agent", ("experiences",))}
+                "agent": _section(run, "agent", ("experiences",)),
+                "protocol": _section(run, "protocol", ("experiences",))}
     return run.approx, json.dumps(sections, sort_keys=True, default=str)
 
 

@@ -191,6 +191,15 @@ def test_series_split_by_configuration(runs_dir: Path, tmp_path: Path) -> None:
     assert [len(s.runs) for s in series] == [1, 1]
 
 
+def test_series_split_by_sampling_protocol(runs_dir: Path, tmp_path: Path) -> None:
+    runs, _ = load_runs(_copy(runs_dir, tmp_path / "runs",
+                              ["seller_moving_s0", "seller_moving_s1"]))
+    runs[1].config["protocol"]["sampling"] = "price_sweep"
+    series = F._series(runs)
+    assert [s.label for s in series] == ['moving (protocol.sampling="price_sweep")',
+                                        'moving (protocol.sampling="uniform")']
+
+
 # ---------------------------------------------------------------------------- statistics
 def test_mean_curve_carries_the_last_value_forward() -> None:
     c = F.mean_curve([[(100, 1.0), (200, 2.0), (300, 3.0)],
