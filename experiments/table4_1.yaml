@@ -17,6 +17,11 @@ defaults:
 logger:
   snapshot_every: 2700
 
+# ten evaluations along the way, for the learning curves (a batch learner is evaluated at
+# its batch boundaries only: here once, at the end of its one batch)
+protocol:
+  eval_every: 1080
+
 hydra:
   sweeper:
     params:

@@ -164,6 +164,16 @@ def build(s: Settings) -> Built:
         # a batch learner's budget is whole batches (thesis A.4): a partial last batch
         # would replace the model with a tree fitted on the remainder alone
         proto = replace(proto, **{field_name: int(approx.total_experiences)})  # type: ignore[attr-defined]
+    every = getattr(proto, "eval_every", 0)
+    if s.approx_name == "batch" and every > 0:
+        # evaluate at batch boundaries: an evaluation mid-batch would fit the partial batch
+        # (D28) and so change what the learner does
+        size = int(s.approx.batch_size)
+        whole = -(-every // size) * size
+        if whole != every:
+            log.info("evaluating every %d experiences (whole batches of %d) instead of %d",
+                     whole, size, every)
+            proto = replace(proto, eval_every=whole)
     return Built(env, domain, approx, proto, int(getattr(proto, field_name)))
 
 

@@ -194,3 +194,15 @@ def test_a_batch_that_is_no_grid_is_a_config_error(compose_run, tmp_path):
         run(compose_run("env=seller", "approx=table", "protocol.sampling=grid",
                         "protocol.grid_step=3", "logger=off"), tmp_path / "t")
     assert not (tmp_path / "r").exists() and not (tmp_path / "t").exists()
+
+
+def test_a_batch_learner_is_evaluated_at_batch_boundaries(compose_run, tmp_path):
+    s = run(compose_run("env=seller", "approx=batch", "approx.batch_size=100",
+                        "approx.extra_iterations=4", "approx.sweeps=2",
+                        "protocol.eval_every=150", "logger=off", "logger.progress=off"),
+            tmp_path / "r")
+    assert [h["index"] for h in s["history"]] == [200, 400, 500]  # never inside a batch
+    t = run(compose_run("env=seller", "approx=table", "agent.experiences=500",
+                        "protocol.eval_every=150", "logger=off", "logger.progress=off"),
+            tmp_path / "t")
+    assert [h["index"] for h in t["history"]] == [150, 300, 450, 500]
