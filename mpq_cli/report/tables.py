@@ -43,8 +43,8 @@ from mpq_cli.protocols.seller import SAMPLINGS
 from mpq_cli.report.runs import Problem, Run
 from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
 
-__all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table", "table_4_1",
-           "table_4_2", "worm_table", "write_table"]
+__all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table",
+           "sensitivity_table", "table_4_1", "table_4_2", "worm_table", "write_table"]
 
 MISSING = "—"
 METHOD = {"table": "explicit table", "batch": "batch (regression tree)",
@@ -58,6 +58,7 @@ the known model (docs/decisions.md D18); the thesis reports no optimum."""
 TITLE = {
     "table4_1": "Table 4.1 — seller: explicit table, batch and Moving Prototypes",
     "table4_2": "Table 4.2 — seller: batch size × extra iterations vs the explicit table",
+    "sensitivity": "Seller sampling protocols — fraction of the DP best by method and protocol",
     "pendulum": "Pendulum (thesis 4.2.3) — experiences used and steps balanced",
     "worm": "Worm (thesis 4.3) — speed reached, steps, tuples, wall time",
     "capacity_seller": "Capacity — seller: fraction of the DP optimum against N",
@@ -604,6 +605,63 @@ def _fill_4_2(row: _Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> 
     row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
 
 
+# ------------------------------------------------------------------------------ sensitivity
+def _table_4_2_runs(runs: Sequence[Run]) -> list[Run]:
+    return [r for r in runs if r.env == "seller" and r.approx == "batch"
+            and r.experiment in ("table4_2", "table4_2_grid") and not r.capacity_study]
+
+
+def _setting_label(r: Run) -> tuple[tuple[Any, ...], str]:
+    """(order, label) of a Table 4.2 run's batch setting."""
+    ms = _int_setting(r, "approx.min_samples", 2)
+    bs = _int_setting(r, "approx.batch_size", 10201)
+    extra = _int_setting(r, "approx.extra_iterations", 0)
+    return ((1, ms, bs, extra), f"batch {fmt_num(bs, 0)} × {extra}, min_samples {ms}")
+
+
+def sensitivity_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    """Method x sampling protocol -> fraction of the DP best: Table 4.1's methods and Table
+    4.2's batch settings, each under every protocol it ran with."""
+    title = TITLE["sensitivity"]
+    problems: list[Problem] = []
+    picked = _seller_4_1_runs(runs) + _table_4_2_runs(runs)
+    chosen = _usable(picked, ["fraction_of_best"], "Sensitivity", problems)
+    if not {_sampling(r) for r in chosen} - {"uniform"} and not problems:
+        return None  # one protocol: Table 4.1 says it all
+    protocols = list(_by_sampling(chosen))
+    groups: dict[str, tuple[tuple[Any, ...], list[Run]]] = {}
+    for r in chosen:
+        if r.experiment in ("table4_2", "table4_2_grid"):
+            order, label = _setting_label(r)
+        else:
+            order, label = (0, SELLER_METHODS.index(r.approx)), METHOD[r.approx]
+        groups.setdefault(label, (order, []))[1].append(r)
+    rows = []
+    exact = False
+    for label, (_, g) in sorted(groups.items(), key=lambda kv: kv[1][0]):
+        row = _Row()
+        row.put("method", label, method=label)
+        for proto in protocols:
+            pg = [r for r in g if _sampling(r) == proto]
+            exact |= _exact(pg, "fraction_of_best")
+            row.ci(proto, proto, _eval_values(pg, "fraction_of_best"), 3,
+                   plain_if_constant=True)
+            row.raw[f"{proto}_n_runs"] = len(pg)
+        rows.append(row)
+    frame, data = _frames(rows)
+    for proto in protocols:  # whole numbers, also where a method never ran the protocol
+        data[f"{proto}_n_runs"] = data[f"{proto}_n_runs"].astype("Int64")
+    notes = [
+        "Runs: Table 4.1's seller runs (labelled table4_1 or unlabelled) and Table 4.2's "
+        f"batch runs (table4_2, table4_2_grid), {len(chosen)} in all, by protocol.sampling.",
+        f"Cells: eval.fraction_of_best, the greedy policy's 300-step profit over the DP "
+        f"optimum; {CI_NOTE}. — where a method did not run under a protocol.",
+    ]
+    if exact:
+        notes.append(DETERMINISTIC_NOTE)
+    return Table("sensitivity", title, frame, data, notes, chosen, problems)
+
+
 # ------------------------------------------------------------------------------ pendulum
 PRESETS = ("big", "medium", "small")
 THESIS_PENDULUM: dict[tuple[str, str], tuple[str, str, str]] = {
@@ -779,6 +837,7 @@ def _capacity_pendulum(runs: Sequence[Run], root: Path | None = None) -> Table |
 TABLES = (
     TableSpec("table4_1", TITLE["table4_1"], table_4_1),
     TableSpec("table4_2", TITLE["table4_2"], table_4_2),
+    TableSpec("sensitivity", TITLE["sensitivity"], sensitivity_table),
     TableSpec("pendulum", TITLE["pendulum"], pendulum_table),
     TableSpec("worm", TITLE["worm"], worm_table),
     TableSpec("capacity_seller", TITLE["capacity_seller"], _capacity_seller),

@@ -1,0 +1,116 @@
+"""The seller's protocol axis in the report: a small real sweep over two protocols for Table
+4.1, grid batches for Table 4.2, and the sensitivity table, each checked against the
+numbers in the runs' summaries."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mpq_cli.report.runs import load_runs
+from mpq_cli.report.stats import mean_ci
+from mpq_cli.report.tables import build_tables, sensitivity_table, table_4_1, table_4_2
+
+from . import summaries
+
+SELLER = ["env=seller", "agent.experiences=300"]
+RUNS = [
+    *[(f"t41/{a}_{p}/seed{s}", [*SELLER, f"approx={a}", f"protocol.sampling={p}", f"seed={s}"],
+       "table4_1") for a in ("table", "moving") for p in ("uniform", "price_sweep")
+      for s in range(3)],
+    # 121 = 11 x 11 prices: every 10th; 2 batches
+    *[(f"t42/grid_ms{m}/seed0", ["env=seller", "approx=batch", "approx.batch_size=121",
+                                 "approx.extra_iterations=1", "approx.sweeps=2",
+                                 f"approx.min_samples={m}", "protocol.sampling=grid",
+                                 "seed=0"], "table4_2_grid") for m in (2, 6)],
+]
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    from hydra import compose, initialize_config_dir
+
+    from mpq_cli.app import CONF_DIR
+    from mpq_cli.config import register
+    from mpq_cli.runner import run
+
+    out = tmp_path_factory.mktemp("protocol_sweep")
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3",
+                               job_name="protocol_tests"):
+        for rel, overrides, label in RUNS:
+            cfg = compose("config", overrides=[*overrides, "logger=off",
+                                               "logger.progress=off"])
+            run(cfg, out / rel, {"experiment": label})
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs(root):
+    runs, problems = load_runs(root)
+    assert problems == []
+    return runs
+
+
+def fractions(root: Path, prefix: str) -> list[float]:
+    return [s["eval"]["fraction_of_best"] for s in summaries(root, prefix)]
+
+
+def test_table_4_1_per_protocol_holds_the_summaries_numbers(root, runs):
+    t = table_4_1(runs, root)
+    assert t is not None
+    d = t.data
+    for p in ("uniform", "price_sweep"):
+        ref = np.mean([s["eval"]["profit"] for s in summaries(root, f"t41/table_{p}/")])
+        for a in ("table", "moving"):
+            r = d[(d["protocol"] == p) & (d["method"] == a)].iloc[0]
+            profit = [s["eval"]["profit"] for s in summaries(root, f"t41/{a}_{p}/")]
+            assert r["n_runs"] == 3
+            assert r["normalised_reward_mean"] == pytest.approx(np.mean(profit) / ref)
+            m, lo, hi = mean_ci(fractions(root, f"t41/{a}_{p}/"))
+            assert r["fraction_of_best_mean"] == pytest.approx(m)
+            assert (math.isnan(lo) and math.isnan(r["fraction_of_best_low"])) or \
+                r["fraction_of_best_low"] == pytest.approx(lo)
+    # the first 300 pairs of price_sweep are the same for every seed: one exact value
+    swept = fractions(root, "t41/table_price_sweep/")
+    assert len(set(swept)) == 1
+    i = d.index[(d["protocol"] == "price_sweep") & (d["method"] == "table")][0]
+    assert t.frame.loc[i, "fraction of DP best"] == f"{swept[0]:.3f}"
+
+
+def test_table_4_2_and_the_sensitivity_table_hold_the_grid_runs(root, runs):
+    t = table_4_2(runs, root)
+    assert t is not None
+    ours = t.data[t.data["n_runs"] > 0]
+    assert set(ours["protocol"]) == {"grid"} and set(ours["min_samples"]) == {2, 6}
+    ref = np.mean([s["eval"]["profit"] for s in summaries(root, "t41/table_price_sweep/")])
+    for m in (2, 6):
+        (s,) = summaries(root, f"t42/grid_ms{m}/")
+        r = ours[ours["min_samples"] == m].iloc[0]
+        assert r["experiences"] == 242 and r["batch_size"] == 121
+        assert r["pct_worse_mean"] == pytest.approx(100 * (1 - s["eval"]["profit"] / ref))
+
+    sens = sensitivity_table(runs, root)
+    assert sens is not None
+    d = sens.data
+    assert list(d["method"]) == ["explicit table", "Moving Prototypes",
+                                 "batch 121 × 1, min_samples 2", "batch 121 × 1, min_samples 6"]
+    for a, label in (("table", "explicit table"), ("moving", "Moving Prototypes")):
+        r = d[d["method"] == label].iloc[0]
+        for p in ("uniform", "price_sweep"):
+            assert r[f"{p}_mean"] == pytest.approx(np.mean(fractions(root, f"t41/{a}_{p}/")))
+            assert r[f"{p}_n_runs"] == 3
+        assert r["grid_n_runs"] == 0 and math.isnan(r["grid_mean"])
+    for m in (2, 6):
+        r = d[d["method"] == f"batch 121 × 1, min_samples {m}"].iloc[0]
+        assert r["grid_mean"] == pytest.approx(fractions(root, f"t42/grid_ms{m}/")[0])
+        assert r["uniform_n_runs"] == 0
+    assert "sensitivity" in [x.name for x in build_tables(runs, root)[0]]
+
+
+def test_one_protocol_needs_no_sensitivity_table(runs):
+    uniform = [r for r in runs if r.setting("protocol.sampling") == "uniform"]
+    assert uniform and sensitivity_table(uniform) is None
