@@ -27,8 +27,8 @@ def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
     report = out / "report"
     text = (report / "REPORT.md").read_text()
     assert "0 left out of the numbers" in text
-    for table in ("table4_1", "table4_2", "sensitivity", "pendulum", "worm", "capacity_seller",
-                  "capacity_pendulum"):
+    for table in ("table4_1", "table4_2", "table4_2_claims", "sensitivity", "pendulum", "worm",
+                  "capacity_seller", "capacity_pendulum"):
         for ext in ("md", "tex", "csv"):
             assert (report / "tables" / f"{table}.{ext}").is_file()
     # quick mode covers every protocol axis

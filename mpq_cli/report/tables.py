@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from mpq_cli.protocols.seller import SAMPLINGS
@@ -44,7 +45,8 @@ from mpq_cli.report.runs import Problem, Run
 from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
 
 __all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table",
-           "sensitivity_table", "table_4_1", "table_4_2", "worm_table", "write_table"]
+           "sensitivity_table", "table_4_1", "table_4_2", "table_4_2_claims", "worm_table",
+           "write_table"]
 
 MISSING = "—"
 METHOD = {"table": "explicit table", "batch": "batch (regression tree)",
@@ -59,6 +61,7 @@ TITLE = {
     "table4_1": "Table 4.1 — seller: explicit table, batch and Moving Prototypes",
     "table4_2": "Table 4.2 — seller: batch size × extra iterations vs the explicit table",
     "sensitivity": "Seller sampling protocols — fraction of the DP best by method and protocol",
+    "table4_2_claims": "Table 4.2's claims — true or false under each batch protocol",
     "pendulum": "Pendulum (thesis 4.2.3) — experiences used and steps balanced",
     "worm": "Worm (thesis 4.3) — speed reached, steps, tuples, wall time",
     "capacity_seller": "Capacity — seller: fraction of the DP optimum against N",
@@ -605,6 +608,98 @@ def _fill_4_2(row: _Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> 
     row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
 
 
+# ------------------------------------------------------------------------------ 4.2's claims
+ORDER_SETTINGS = ((441, 46), (2601, 10), (10201, 10))
+"""Table 4.2's rows: smaller batches with more extra iterations, thesis order worst first."""
+
+
+def _mean_fraction(runs: Sequence[Run]) -> float | None:
+    vals = _eval_values(runs, "fraction_of_best")
+    return float(np.mean(vals)) if vals else None
+
+
+def _verdict(holds: bool | None) -> str:
+    return MISSING if holds is None else "true" if holds else "false"
+
+
+def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    """Table 4.2's three qualitative claims (thesis 4.1.5), each judged true or false under
+    every batch protocol from the groups' mean fractions of the DP best."""
+    title = TITLE["table4_2_claims"]
+    problems: list[Problem] = []
+    batch = _usable(_table_4_2_runs(runs), ["fraction_of_best"], "Table 4.2's claims",
+                    problems)
+    if not batch and not problems:
+        return None
+    moving = [r for r in _seller_4_1_runs(runs) if r.approx == "moving"
+              and _num(r.eval.get("fraction_of_best")) is not None]
+
+    def group(rs: Sequence[Run], ms: int, bs: int, extra: int) -> list[Run]:
+        return [r for r in rs if (_int_setting(r, "approx.min_samples", 2),
+                                  _int_setting(r, "approx.batch_size", 10201),
+                                  _int_setting(r, "approx.extra_iterations", 0)) == (ms, bs, extra)]
+
+    rows = []
+    for proto, pruns in _by_sampling(batch).items():
+        for ms in (6, 2):
+            means = [_mean_fraction(group(pruns, ms, bs, ex)) for bs, ex in ORDER_SETTINGS]
+            known = [m for m in means if m is not None]
+            holds = (all(a < b for a, b in zip(known, known[1:], strict=False))
+                     if len(known) == len(means) else None)
+            row = _Row()
+            row.put("protocol", proto, protocol=proto)
+            row.put("claim", f"441×46 < 2,601×10 < 10,201×10 (min_samples {ms})",
+                    claim=f"order_min_samples_{ms}")
+            row.put("holds", _verdict(holds), holds=holds)
+            row.put("numbers", " < ".join(fmt_num(m, 3) for m in means) if known else MISSING,
+                    numbers=[m for m in means])
+            rows.append(row)
+        settings = sorted({(_int_setting(r, "approx.batch_size", 10201),
+                            _int_setting(r, "approx.extra_iterations", 0)) for r in pruns})
+        pairs: list[tuple[int, int, float, float]] = []
+        for bs, ex in settings:
+            six = _mean_fraction(group(pruns, 6, bs, ex))
+            two = _mean_fraction(group(pruns, 2, bs, ex))
+            if six is not None and two is not None:
+                pairs.append((bs, ex, six, two))
+        below = all(six < two for _, _, six, two in pairs) if pairs else None
+        row = _Row()
+        row.put("protocol", proto, protocol=proto)
+        row.put("claim", "min_samples 6 below min_samples 2 for each batch setting",
+                claim="stopping_rule")
+        row.put("holds", _verdict(below), holds=below)
+        row.put("numbers", "; ".join(f"{fmt_num(bs, 0)}×{ex}: {fmt_num(a, 3)} vs {fmt_num(b, 3)}"
+                                     for bs, ex, a, b in pairs) or MISSING,
+                numbers=[(bs, ex, a, b) for bs, ex, a, b in pairs])
+        rows.append(row)
+        same = [r for r in moving if _sampling(r) == proto]
+        against, mp = (proto, same) if same else ("uniform", [r for r in moving
+                                                              if _sampling(r) == "uniform"])
+        mp_mean = _mean_fraction(mp)
+        best = max((m for bs, ex in settings for ms in (2, 6)
+                    if (m := _mean_fraction(group(pruns, ms, bs, ex))) is not None),
+                   default=None)
+        holds = None if mp_mean is None or best is None else best < mp_mean
+        row = _Row()
+        row.put("protocol", proto, protocol=proto)
+        row.put("claim", f"every batch setting below Moving Prototypes ({against})",
+                claim="below_moving")
+        row.put("holds", _verdict(holds), holds=holds)
+        row.put("numbers", MISSING if holds is None else
+                f"best batch {fmt_num(best, 3)} vs Moving Prototypes {fmt_num(mp_mean, 3)}",
+                numbers=[best, mp_mean])
+        rows.append(row)
+    frame, data = _frames(rows)
+    notes = [
+        "Claims from the thesis's 4.1.5 and Table 4.2, judged on the mean fraction of the DP "
+        "best of each group of Table 4.2's runs (labelled table4_2 or table4_2_grid) under "
+        "each batch protocol. — where a group the claim needs did not run.",
+        "Moving Prototypes has no runs under the grid protocols (it learns on-line); there "
+        "the batch learner is held to Moving Prototypes' uniform runs of Table 4.1.",
+    ]
+    return Table("table4_2_claims", title, frame, data, notes, batch, problems, left_columns=3)
+
+
 # ------------------------------------------------------------------------------ sensitivity
 def _table_4_2_runs(runs: Sequence[Run]) -> list[Run]:
     return [r for r in runs if r.env == "seller" and r.approx == "batch"
@@ -837,6 +932,7 @@ def _capacity_pendulum(runs: Sequence[Run], root: Path | None = None) -> Table |
 TABLES = (
     TableSpec("table4_1", TITLE["table4_1"], table_4_1),
     TableSpec("table4_2", TITLE["table4_2"], table_4_2),
+    TableSpec("table4_2_claims", TITLE["table4_2_claims"], table_4_2_claims),
     TableSpec("sensitivity", TITLE["sensitivity"], sensitivity_table),
     TableSpec("pendulum", TITLE["pendulum"], pendulum_table),
     TableSpec("worm", TITLE["worm"], worm_table),

@@ -114,3 +114,35 @@ def test_table_4_2_and_the_sensitivity_table_hold_the_grid_runs(root, runs):
 def test_one_protocol_needs_no_sensitivity_table(runs):
     uniform = [r for r in runs if r.setting("protocol.sampling") == "uniform"]
     assert uniform and sensitivity_table(uniform) is None
+
+
+def test_table_4_2s_claims_are_judged_from_the_group_means():
+    from mpq_cli.report.tables import table_4_2_claims
+
+    from .test_tables import fake
+
+    def batch(ms: int, bs: int, extra: int, fob: float, sampling: str = "grid",
+              seed: int = 0) -> object:
+        return fake(f"b{ms}_{bs}_{extra}_{sampling}_{seed}",
+                    {"env": "seller", "approx": "batch", "seed": seed,
+                     "experiment": "table4_2_grid", "eval": {"fraction_of_best": fob}},
+                    {"protocol": {"sampling": sampling},
+                     "approx": {"min_samples": ms, "batch_size": bs, "extra_iterations": extra}})
+    runs = [batch(6, 441, 46, 0.5), batch(6, 2601, 10, 0.7), batch(6, 10201, 10, 0.6),
+            batch(2, 441, 46, 0.6), batch(2, 2601, 10, 0.8), batch(2, 10201, 10, 0.9),
+            batch(6, 441, 46, 0.2, "uniform", 0), batch(6, 441, 46, 0.4, "uniform", 1),
+            fake("mp", {"env": "seller", "approx": "moving", "experiment": "table4_1",
+                        "eval": {"fraction_of_best": 0.85}},
+                 {"protocol": {"sampling": "uniform"}})]
+    t = table_4_2_claims(runs)
+    assert t is not None
+    d = t.data.set_index(["protocol", "claim"])["holds"]
+    assert d[("grid", "order_min_samples_6")] is False  # 0.7 > 0.6 breaks the order
+    assert d[("grid", "order_min_samples_2")] is True
+    assert d[("grid", "stopping_rule")] is True
+    assert d[("grid", "below_moving")] is False  # 0.9 against the uniform runs' 0.85
+    assert d[("uniform", "order_min_samples_6")] is None  # 2,601 and 10,201 did not run
+    assert d[("uniform", "below_moving")] is True  # mean 0.3 against 0.85
+    i = t.data.index[(t.data["protocol"] == "grid")
+                     & (t.data["claim"] == "order_min_samples_6")][0]
+    assert t.frame.loc[i, "numbers"] == "0.500 < 0.700 < 0.600"

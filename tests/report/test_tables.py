@@ -314,14 +314,16 @@ def test_tables_without_runs_are_skipped():
     tables, skipped = build_tables([fake("w", {"env": "worm", "approx": "moving",
                                                "eval": {"speed": 0.1}})])
     assert [t.name for t in tables] == ["worm"]
-    assert [s.name for s in skipped] == ["table4_1", "table4_2", "sensitivity", "pendulum",
-                                         "capacity_seller", "capacity_pendulum"]
+    assert [s.name for s in skipped] == ["table4_1", "table4_2", "table4_2_claims",
+                                         "sensitivity", "pendulum", "capacity_seller",
+                                         "capacity_pendulum"]
 
 
 # ------------------------------------------------------------------------------ files
 def test_every_table_writes_markdown_latex_and_csv(root, runs, tmp_path):
     tables, skipped = build_tables(runs, root)
-    assert [t.name for t in tables] == ["table4_1", "table4_2", "pendulum", "worm"]
+    assert [t.name for t in tables] == ["table4_1", "table4_2", "table4_2_claims", "pendulum",
+                                        "worm"]
     # the capacity study's tables have runs of their own (tests/report/test_capacity.py), and
     # one protocol needs no sensitivity table (tests/report/test_protocol_tables.py)
     assert [s.name for s in skipped] == ["sensitivity", "capacity_seller", "capacity_pendulum"]
