@@ -651,7 +651,7 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
             row.put("claim", f"441×46 < 2,601×10 < 10,201×10 (min_samples {ms})",
                     claim=f"order_min_samples_{ms}")
             row.put("holds", _verdict(holds), holds=holds)
-            row.put("numbers", " < ".join(fmt_num(m, 3) for m in means) if known else MISSING,
+            row.put("numbers", " / ".join(fmt_num(m, 3) for m in means) if known else MISSING,
                     numbers=[m for m in means])
             rows.append(row)
         settings = sorted({(_int_setting(r, "approx.batch_size", 10201),

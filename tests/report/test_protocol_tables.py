@@ -145,4 +145,4 @@ def test_table_4_2s_claims_are_judged_from_the_group_means():
     assert d[("uniform", "below_moving")] is True  # mean 0.3 against 0.85
     i = t.data.index[(t.data["protocol"] == "grid")
                      & (t.data["claim"] == "order_min_samples_6")][0]
-    assert t.frame.loc[i, "numbers"] == "0.500 < 0.700 < 0.600"
+    assert t.frame.loc[i, "numbers"] == "0.500 / 0.700 / 0.600"
