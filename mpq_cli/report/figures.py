@@ -612,13 +612,24 @@ def _moments(snaps: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [by_index[keys[k]] for k in picks]
 
 
-def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
-                index: int) -> None:
-    from matplotlib.collections import PolyCollection
-
+def _plane_values(q: SnapshotQ, axes: list[np.ndarray]) -> np.ndarray:
+    """Q on the heat map's plane (the max over the action points when d > 2)."""
     values = q.grid(axes)
     if q.d > 2:
         values = np.max(values.reshape(len(axes[0]), len(axes[1]), -1), axis=2)
+    return values
+
+
+def _scale(*grids: np.ndarray) -> tuple[float, float]:
+    """One colour range for every grid (their finite values' min and max)."""
+    finite = np.concatenate([g[np.isfinite(g)] for g in grids])
+    vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    if vmax - vmin < 1e-12:
+        vmin, vmax = vmin - 0.5, vmax + 0.5
+    return vmin, vmax
+
+
+def _extent(q: SnapshotQ, axes: list[np.ndarray]) -> tuple[float, float, float, float]:
     xs, ys = q.coords(0, axes[0]), q.coords(1, axes[1])
 
     def half(c: np.ndarray, dim: int) -> float:
@@ -626,13 +637,39 @@ def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
             q.resolution[dim] / 2)
 
     hx, hy = half(xs, 0), half(ys, 1)
-    finite = values[np.isfinite(values)]
-    vmin, vmax = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    if vmax - vmin < 1e-12:
-        vmin, vmax = vmin - 0.5, vmax + 0.5
+    return xs[0] - hx, xs[-1] + hx, ys[0] - hy, ys[-1] + hy
+
+
+def _seller_q_star(run: Run, q: SnapshotQ, axes: list[np.ndarray]) -> np.ndarray | None:
+    """The seller's optimal Q (value iteration on the run's market at its gamma) at the heat
+    map's points, or None when the run is no seller run or has no usable gamma."""
+    from mpq_cli.envs.seller import optimal_q
+    from mpq_cli.envs.seller_market import SellerMarket
+
+    gamma = _finite(run.setting("agent.gamma"))
+    if run.env != "seller" or q.d != 2 or gamma is None or not 0.0 <= gamma < 1.0:
+        return None
+    keys = ("shoppers", "random_buyers", "cost", "max_price", "price_step")
+    names = {"random_buyers": "random_buyers_count"}
+    given = {k: run.setting(f"env.{names.get(k, k)}") for k in keys}
+    market = SellerMarket(**{k: v for k, v in given.items() if v is not None})
+    qstar = optimal_q(market, gamma)
+    index = [np.rint((q.coords(i, axes[i]) - market.cost) / market.price_step).astype(int)
+             for i in (0, 1)]
+    if any(ix.min() < 0 or ix.max() >= qstar.shape[i] for i, ix in enumerate(index)):
+        return None  # the tree's domain is not the market's price grid
+    return qstar[np.ix_(index[0], index[1])]
+
+
+def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
+                index: int, scale: tuple[float, float] | None = None) -> None:
+    from matplotlib.collections import PolyCollection
+
+    values = _plane_values(q, axes)
+    vmin, vmax = scale if scale is not None else _scale(values)
+    x0, x1, y0, y1 = _extent(q, axes)
     im = ax.imshow(values.T, origin="lower", aspect="auto", interpolation="nearest",
-                   extent=(xs[0] - hx, xs[-1] + hx, ys[0] - hy, ys[-1] + hy),
-                   cmap="viridis", vmin=vmin, vmax=vmax)
+                   extent=(x0, x1, y0, y1), cmap="viridis", vmin=vmin, vmax=vmax)
     fig.colorbar(im, ax=ax, shrink=0.85,
                  label="max over actions of Q" if q.d > 2 else "Q")
     lo = q.coords(0, q.leaf_lo[:, 0]), q.coords(1, q.leaf_lo[:, 1])
@@ -645,11 +682,23 @@ def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
     pts = np.unique(q.points[:, :2], axis=0)
     ax.scatter(pts[:, 0], pts[:, 1], s=7, c="white", edgecolors="black", linewidths=0.4,
                zorder=3, clip_on=False)
-    ax.set_xlim(xs[0] - hx, xs[-1] + hx)
-    ax.set_ylim(ys[0] - hy, ys[-1] + hy)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
     ax.set_xlabel(_plain(q.names[0]))
     ax.set_ylabel(_plain(q.names[1]))
     ax.set_title(f"experience index {index}\n{len(boxes)} leaves, {len(q.values)} prototypes",
+                 fontsize="medium")
+
+
+def _qstar_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
+                 qstar: np.ndarray, scale: tuple[float, float], gamma: float) -> None:
+    x0, x1, y0, y1 = _extent(q, axes)
+    im = ax.imshow(qstar.T, origin="lower", aspect="auto", interpolation="nearest",
+                   extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
+    fig.colorbar(im, ax=ax, shrink=0.85, label="Q*")
+    ax.set_xlabel(_plain(q.names[0]))
+    ax.set_ylabel(_plain(q.names[1]))
+    ax.set_title(f"Q* by value iteration\n(gamma {gamma:g}, the known model)",
                  fontsize="medium")
 
 
@@ -676,11 +725,22 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
         grids = [_plane_axes(q) for q in qs]
         if any(g is None for g in grids):
             return None  # no plane to draw this domain on
-        fig = _new_figure(4.6 * len(qs), 4.4)
-        for k, (q, g, m) in enumerate(zip(qs, grids, moments, strict=True)):
-            assert g is not None
-            _qmap_panel(fig, fig.add_subplot(1, len(qs), k + 1), q, g, int(m["index"]))
-        fig.suptitle(_plain(f"{title}: Q of Moving Prototypes, seed {r.seed}"))
+        planes = [(q, g) for q, g in zip(qs, grids, strict=True) if g is not None]
+        qstar = _seller_q_star(r, *planes[-1])
+        panels = len(qs) + (qstar is not None)
+        scale = None
+        if qstar is not None:  # one colour scale, so the learned panels read against Q*
+            scale = _scale(qstar, *(_plane_values(q, g) for q, g in planes))
+        fig = _new_figure(4.6 * panels, 4.4)
+        for k, ((q, g), m) in enumerate(zip(planes, moments, strict=True)):
+            _qmap_panel(fig, fig.add_subplot(1, panels, k + 1), q, g, int(m["index"]), scale)
+        if qstar is not None and scale is not None:
+            gamma = float(r.setting("agent.gamma"))
+            _qstar_panel(fig, fig.add_subplot(1, panels, panels), *planes[-1], qstar, scale,
+                         gamma)
+        sampling = r.setting("protocol.sampling")
+        fig.suptitle(_plain(f"{title}: Q of Moving Prototypes, seed {r.seed}"
+                            + (f", {sampling} sampling" if sampling else "")))
         q0 = qs[-1]
         reduced = (f"the max over the {math.prod(q0.shape[2:])} action values of Q at each "
                    f"point of the {q0.names[0]} x {q0.names[1]} plane, with the leaf boxes and "
@@ -695,8 +755,12 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
                    f"thesis figure 3.8: {reduced}. Colour: Q reconstructed from the snapshot "
                    f"(each grid point takes the multilinear interpolation of the corner "
                    f"prototypes of the leaf box that holds it; every grid point, or {GRID_MAX} "
-                   f"evenly spaced per axis), on each panel's own scale; lines: the leaf boxes; "
-                   f"dots: the prototypes.")
+                   f"evenly spaced per axis), "
+                   + ("on one colour scale with the last panel, the true Q* from value "
+                      "iteration on the known market at the run's gamma, so that a colour "
+                      "differing from Q*'s at the same point is an error of the learned Q; "
+                      if qstar is not None else "on each panel's own scale; ")
+                   + "lines: the leaf boxes; dots: the prototypes.")
         return _save(fig, out, name, f"Q-function with leaf boxes and prototypes, {title}",
                      caption)
     return None

@@ -96,7 +96,38 @@ def test_every_figure_is_written_as_png_and_svg(runs_dir: Path, tmp_path: Path) 
     assert "carries its last evaluation forward" in by_name["learning_curves_pendulum_big"].caption
     assert "95% confidence interval" in by_name["learning_curves_seller"].caption
     assert "seller_moving_s0" in by_name["q_function_seller"].caption
+    assert "the true Q* from value iteration" in by_name["q_function_seller"].caption
+    assert "true Q*" not in by_name["q_function_pendulum_big"].caption
     assert "max over the 3 action values" in by_name["q_function_pendulum_big"].caption
+
+
+def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
+                                                              tmp_path: Path) -> None:
+    from mpq_cli.envs.seller import optimal_q
+    from mpq_cli.envs.seller_market import SellerMarket
+    from mpq_cli.report.figures import _plane_axes, _scale, _seller_q_star
+
+    runs, _ = load_runs(_copy(runs_dir, tmp_path / "runs", ["seller_moving_s0",
+                                                            "pendulum_moving_s0"]))
+    seller, pendulum = sorted(runs, key=lambda r: r.env, reverse=True)
+    snap = F.mcap_messages(seller.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
+    q = F.q_from_snapshot(snap)
+    axes = _plane_axes(q)
+    assert axes is not None
+    got = _seller_q_star(seller, q, axes)
+    want = optimal_q(SellerMarket(), 0.7)
+    assert got is not None and got.shape == (101, 101)
+    np.testing.assert_allclose(got, want)
+    # one colour range covers both, so equal colours mean equal values
+    learned = q.grid(axes)
+    lo, hi = _scale(got, learned)
+    assert lo == min(got.min(), learned.min()) and hi == max(got.max(), learned.max())
+    seller.config["agent"]["gamma"] = 1.0  # no infinite-horizon Q* to draw
+    assert _seller_q_star(seller, q, axes) is None
+    psnap = F.mcap_messages(pendulum.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
+    pq = F.q_from_snapshot(psnap)
+    paxes = _plane_axes(pq)
+    assert paxes is not None and _seller_q_star(pendulum, pq, paxes) is None
 
 
 def test_no_runs_no_figures(tmp_path: Path) -> None:
