@@ -42,12 +42,10 @@ RUNS: list[tuple[str, list[str], str | None]] = [
 _DONE = ".sweep-complete"
 
 
-def sweep(tmp_path_factory: Any) -> Path:
-    """The sweep's directory (built on the first call of the session)."""
-    root = Path(tmp_path_factory.getbasetemp()) / "report_sweep"
-    if (root / _DONE).exists():
-        return root
-    shutil.rmtree(root, ignore_errors=True)
+def run_all(root: Path, runs: list[tuple[str, list[str], str | None]], job_name: str,
+            extra: tuple[str, ...] = ()) -> None:
+    """Run each ``(directory, overrides, experiment label)`` into ``root / directory``, with
+    configs composed as ``mpq run`` composes them (progress bar off, plus ``extra``)."""
     from hydra import compose, initialize_config_dir
 
     from mpq_cli.app import CONF_DIR
@@ -56,11 +54,19 @@ def sweep(tmp_path_factory: Any) -> Path:
 
     register()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3",
-                               job_name="report_tests"):
-        for rel, overrides, label in RUNS:
-            cfg = compose("config", overrides=[*overrides, "logger.progress=off",
-                                               "logger.writer=inline"])
+                               job_name=job_name):
+        for rel, overrides, label in runs:
+            cfg = compose("config", overrides=[*overrides, "logger.progress=off", *extra])
             run(cfg, root / rel, {"experiment": label})
+
+
+def sweep(tmp_path_factory: Any) -> Path:
+    """The sweep's directory (built on the first call of the session)."""
+    root = Path(tmp_path_factory.getbasetemp()) / "report_sweep"
+    if (root / _DONE).exists():
+        return root
+    shutil.rmtree(root, ignore_errors=True)
+    run_all(root, RUNS, "report_tests", ("logger.writer=inline",))
     (root / _DONE).write_text("")
     return root
 

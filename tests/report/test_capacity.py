@@ -14,6 +14,8 @@ from mpq_cli.report.main import build_report
 from mpq_cli.report.runs import load_runs
 from mpq_cli.report.tables import pendulum_table, table_4_1, table_4_2
 
+from . import run_all
+
 SELLER = ["env=seller", "agent.experiences=300", "logger=off"]
 PENDULUM = ["env=pendulum", "env.preset=small", "protocol.eval_episodes=2",
             "protocol.eval_cap=10", "agent.experiences=216", "approx=moving", "logger=off"]
@@ -34,19 +36,8 @@ RUNS = [
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Path:
-    from hydra import compose, initialize_config_dir
-
-    from mpq_cli.app import CONF_DIR
-    from mpq_cli.config import register
-    from mpq_cli.runner import run
-
     root = tmp_path_factory.mktemp("capacity")
-    register()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3",
-                               job_name="capacity_tests"):
-        for rel, overrides, label in RUNS:
-            cfg = compose("config", overrides=[*overrides, "logger.progress=off"])
-            run(cfg, root / rel, {"experiment": label})
+    run_all(root, RUNS, "capacity_tests")
     return root
 
 

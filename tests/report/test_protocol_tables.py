@@ -14,7 +14,7 @@ from mpq_cli.report.runs import load_runs
 from mpq_cli.report.stats import mean_ci
 from mpq_cli.report.tables import build_tables, sensitivity_table, table_4_1, table_4_2
 
-from . import summaries
+from . import run_all, summaries
 
 SELLER = ["env=seller", "agent.experiences=300"]
 RUNS = [
@@ -31,20 +31,8 @@ RUNS = [
 
 @pytest.fixture(scope="module")
 def root(tmp_path_factory) -> Path:
-    from hydra import compose, initialize_config_dir
-
-    from mpq_cli.app import CONF_DIR
-    from mpq_cli.config import register
-    from mpq_cli.runner import run
-
     out = tmp_path_factory.mktemp("protocol_sweep")
-    register()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3",
-                               job_name="protocol_tests"):
-        for rel, overrides, label in RUNS:
-            cfg = compose("config", overrides=[*overrides, "logger=off",
-                                               "logger.progress=off"])
-            run(cfg, out / rel, {"experiment": label})
+    run_all(out, RUNS, "protocol_tests", ("logger=off",))
     return out
 
 
