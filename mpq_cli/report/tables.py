@@ -482,8 +482,7 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     table, both stopping conventions (thesis 4.1.5)."""
     title = TITLE["table4_2"]
     seller = [r for r in runs if r.env == "seller" and not r.capacity_study]
-    labelled = [r for r in seller if r.approx == "batch"
-                and r.experiment in ("table4_2", "table4_2_grid")]
+    labelled = _table_4_2_runs(runs)
     fallback = not labelled
     picked = labelled or [r for r in seller if r.approx == "batch"
                           and r.experiment != "table4_1"]
@@ -701,9 +700,13 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
 
 
 # ------------------------------------------------------------------------------ sensitivity
+TABLE_4_2_LABELS = ("table4_2", "table4_2_grid")
+"""The experiment labels of Table 4.2's batch runs (uniform batches, grid batches)."""
+
+
 def _table_4_2_runs(runs: Sequence[Run]) -> list[Run]:
     return [r for r in runs if r.env == "seller" and r.approx == "batch"
-            and r.experiment in ("table4_2", "table4_2_grid") and not r.capacity_study]
+            and r.experiment in TABLE_4_2_LABELS and not r.capacity_study]
 
 
 def _setting_label(r: Run) -> tuple[tuple[Any, ...], str]:
@@ -726,7 +729,7 @@ def sensitivity_table(runs: Sequence[Run], root: Path | None = None) -> Table | 
     protocols = list(_by_sampling(chosen))
     groups: dict[str, tuple[tuple[Any, ...], list[Run]]] = {}
     for r in chosen:
-        if r.experiment in ("table4_2", "table4_2_grid"):
+        if r.experiment in TABLE_4_2_LABELS:
             order, label = _setting_label(r)
         else:
             order, label = (0, SELLER_METHODS.index(r.approx)), METHOD[r.approx]
