@@ -470,9 +470,15 @@ def _save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Fig
     return Figure(name, title, caption, files)
 
 
+LEGEND_INSIDE = 4
+"""Most legend entries drawn inside the axes; more go to the right of them, off the data."""
+
+
 def _legend(ax: Axes) -> None:
     handles, _ = ax.get_legend_handles_labels()
-    if handles:
+    if len(handles) > LEGEND_INSIDE:
+        ax.legend(fontsize="small", frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    elif handles:
         ax.legend(fontsize="small", frameon=False)
 
 
