@@ -472,12 +472,27 @@ def _save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Fig
 
 LEGEND_INSIDE = 4
 """Most legend entries drawn inside the axes; more go to the right of them, off the data."""
+LEGEND_ROW_INCHES = 0.2
+LEGEND_CHAR_INCHES = 0.065
+"""About the height of one legend row and the width of one label character ("small")."""
 
 
 def _legend(ax: Axes) -> None:
-    handles, _ = ax.get_legend_handles_labels()
+    handles, labels = ax.get_legend_handles_labels()
     if len(handles) > LEGEND_INSIDE:
-        ax.legend(fontsize="small", frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+        # beside the axes, in as many columns as its height needs, the figure widened by
+        # about the legend's width so that the axes keep theirs
+        from matplotlib.figure import Figure as _MplFigure
+
+        fig = ax.get_figure()
+        ncol = 1
+        if isinstance(fig, _MplFigure):
+            rows = max(1, int((fig.get_figheight() - 0.8) / LEGEND_ROW_INCHES))
+            ncol = -(-len(handles) // rows)
+            fig.set_figwidth(fig.get_figwidth()
+                             + ncol * (0.6 + LEGEND_CHAR_INCHES * max(map(len, labels))))
+        ax.legend(fontsize="small", frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  ncol=ncol)
     elif handles:
         ax.legend(fontsize="small", frameon=False)
 
