@@ -8,14 +8,19 @@
 # batch_size x (1 + extra_iterations) experiences. The reference, the explicit table, is
 # whatever seller table runs the report finds under its directory (table4_1 has them).
 #
-#   mpq run -m experiment=table4_2          # 5 settings x 2 conventions x 5 seeds
+#   mpq run -m experiment=table4_2          # 5 settings x 2 conventions x 10 seeds
 defaults:
   - override /env: seller
   - override /approx: batch
+
+# evaluate at every batch boundary (the runner rounds eval_every up to whole batches), for
+# the learning curves; an evaluation there fits nothing early, so the runs are unchanged
+protocol:
+  eval_every: 1
 
 hydra:
   sweeper:
     params:
       +batch_setting: b441_x46,b2601_x10,b10201_x10,b10201_x0,b10201_x5
       approx.min_samples: 2,6
-      seed: range(5)
+      seed: range(10)

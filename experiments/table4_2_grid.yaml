@@ -11,6 +11,10 @@ defaults:
   - override /env: seller
   - override /approx: batch
 
+# evaluate at every batch boundary, as experiments/table4_2.yaml does
+protocol:
+  eval_every: 1
+
 hydra:
   sweeper:
     params:

@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mpq_cli.report.runs import Problem, Run, mcap_messages
+from mpq_cli.report.tables import TABLE_4_2_LABELS
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -336,8 +337,11 @@ def _plain(text: str) -> str:
 
 
 def _group(run: Run) -> tuple[str, str]:
-    """(slug, title) of the problem a run belongs to."""
+    """(slug, title) of the problem a run belongs to; Table 4.2's batch variants get their
+    own figures, apart from Table 4.1's methods."""
     env = run.env
+    if env == "seller" and run.experiment in TABLE_4_2_LABELS:
+        return "seller_table4_2", "seller, Table 4.2 batches"
     if env == "pendulum":
         preset = run.setting("env.preset")
         if preset is not None:
@@ -405,7 +409,8 @@ def _series(runs: list[Run]) -> list[Series]:
             if differ:
                 parts = [f"{n}={flat.get(n, '-')}" for n in differ]
                 text = ", ".join(parts)
-                label = f"{approx} ({text if len(text) <= 60 else text[:57] + '...'})"
+                cut = text if len(text) <= LABEL_CHARS else text[:LABEL_CHARS - 3] + "..."
+                label = f"{approx} ({cut})"
             members = sorted(by_key[key], key=lambda r: (r.seed, str(r.path)))
             out.append(Series(approx, label, members, colour,
                               _LINESTYLES[j % len(_LINESTYLES)]))
@@ -470,6 +475,9 @@ def _save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Fig
     return Figure(name, title, caption, files)
 
 
+LABEL_CHARS = 120
+"""Longest list of differing settings a series label shows (Table 4.2's variants differ in
+four: batch size, extra iterations, stopping rule, protocol)."""
 LEGEND_INSIDE = 4
 """Most legend entries drawn inside the axes; more go to the right of them, off the data."""
 LEGEND_ROW_INCHES = 0.2

@@ -231,6 +231,17 @@ def test_series_split_by_sampling_protocol(runs_dir: Path, tmp_path: Path) -> No
                                         'moving (protocol.sampling="uniform")']
 
 
+def test_table_4_2_batch_runs_get_figures_of_their_own() -> None:
+    from mpq_cli.report.runs import Run
+
+    def seller(label: str | None) -> Run:
+        return Run(Path("/runs") / str(label), {"env": "seller", "approx": "batch", "seed": 0,
+                                                 "experiment": label}, {})
+    assert F._group(seller("table4_1")) == F._group(seller(None)) == ("seller", "seller")
+    assert F._group(seller("table4_2"))[0] == F._group(seller("table4_2_grid"))[0] == \
+        "seller_table4_2"
+
+
 # ---------------------------------------------------------------------------- statistics
 def test_mean_curve_carries_the_last_value_forward() -> None:
     c = F.mean_curve([[(100, 1.0), (200, 2.0), (300, 3.0)],
