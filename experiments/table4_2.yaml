@@ -5,8 +5,10 @@
 # Sridharan and Tesauro's). Batch sizes 441 / 2,601 / 10,201 with 46 / 10 / 10 extra
 # iterations (the table's rows), 10,201 with none (Table 4.1's batch run) and 10,201 with 5
 # (about 6 x the experiences: the text's long run). Each run feeds
-# batch_size x (1 + extra_iterations) experiences. The reference, the explicit table, is
-# whatever seller table runs the report finds under its directory (table4_1 has them).
+# batch_size x (1 + extra_iterations) experiences, drawn uniformly (table4_2_grid.yaml has
+# the grid batches). The reference, the explicit table, is the seller table runs on
+# price_sweep the report finds under its directory (table4_1 has them), or every seller
+# table run there when none is on price_sweep.
 #
 #   mpq run -m experiment=table4_2          # 5 settings x 2 conventions x 10 seeds
 defaults:

@@ -608,8 +608,10 @@ def _fill_4_2(row: _Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> 
 
 
 # ------------------------------------------------------------------------------ 4.2's claims
-ORDER_SETTINGS = ((441, 46), (2601, 10), (10201, 10))
-"""Table 4.2's rows: smaller batches with more extra iterations, thesis order worst first."""
+ORDER_SETTINGS = tuple((t.batch_size, t.extra) for t in THESIS_4_2
+                       if t.min_samples == 6 and t.extra is not None)
+"""Table 4.2's rows (its Sridharan-Tesauro settings): smaller batches with more extra
+iterations, thesis order worst first."""
 
 
 def _mean_fraction(runs: Sequence[Run]) -> float | None:
