@@ -1,7 +1,8 @@
 """The inverted pendulum on a cart (thesis 4.2), as Lagoudakis and Parr simulated it
 ("Least-Squares Policy Iteration", JMLR 2003, section 9.1). Pure dynamics and an RK4
-integrator on plain Python floats (fast for a 2-D state), and the gymnasium environment
-around them. The thesis's three experiments are configs in ``EXPERIMENTS``.
+integrator on scalar floats, compiled with numba (the integrator is most of a pendulum
+run's time: 10 sub-steps of 4 stages per step), and the gymnasium environment around them.
+The thesis's three experiments are configs in ``EXPERIMENTS``.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 
 from mpq_cli.envs._config import with_overrides
 
@@ -77,13 +79,33 @@ EXPERIMENTS: dict[str, dict[str, Any]] = {
 }
 
 
-def _accel(th: float, om: float, u: float, g: float, m: float, ml: float, a: float,
+@njit(cache=True)
+def _accel(th: float, om: float, u: float, g: float, ml: float, a: float,
            l43: float) -> float:
     """Angular acceleration; ``ml = m*l``, ``a = 1/(m+M)``, ``l43 = 4l/3`` precomputed."""
     c = math.cos(th)
     return (g * math.sin(th) - a * ml * om * om * math.sin(2.0 * th) / 2.0 - a * c * u) / (
         l43 - a * ml * c * c
     )
+
+
+@njit(cache=True)
+def _rk4(th: float, om: float, u: float, h: float, substeps: int, g: float, ml: float,
+         a: float, l43: float) -> tuple[float, float]:
+    """``substeps`` RK4 steps of length ``h``; the same IEEE operations, in the same order,
+    as the plain-Python integrator it replaced (bit-identical results, tested)."""
+    h2 = h / 2.0
+    for _ in range(substeps):
+        k1t, k1w = om, _accel(th, om, u, g, ml, a, l43)
+        k2t = om + h2 * k1w
+        k2w = _accel(th + h2 * k1t, k2t, u, g, ml, a, l43)
+        k3t = om + h2 * k2w
+        k3w = _accel(th + h2 * k2t, k3t, u, g, ml, a, l43)
+        k4t = om + h * k3w
+        k4w = _accel(th + h * k3t, k4t, u, g, ml, a, l43)
+        th += h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+        om += h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+    return th, om
 
 
 def dynamics(state: tuple[float, float], u: float,
@@ -98,31 +120,19 @@ def dynamics(state: tuple[float, float], u: float,
     """
     a = 1.0 / (params.mass_pole + params.mass_cart)
     th, om = float(state[0]), float(state[1])
-    return om, _accel(th, om, float(u), params.gravity, params.mass_pole,
-                      params.mass_pole * params.length, a, 4.0 * params.length / 3.0)
+    return om, float(_accel(th, om, float(u), params.gravity, params.mass_pole * params.length,
+                            a, 4.0 * params.length / 3.0))
 
 
 def rk4_step(state: tuple[float, float], u: float, dt: float, substeps: int,
              params: PendulumConfig) -> tuple[float, float]:
     """The state after ``dt`` seconds under the constant force ``u``: ``substeps`` classic
     Runge-Kutta 4 steps of ``dynamics``."""
-    g, m = params.gravity, params.mass_pole
-    ml, a, l43 = m * params.length, 1.0 / (m + params.mass_cart), 4.0 * params.length / 3.0
-    th, om = float(state[0]), float(state[1])
-    u = float(u)
-    h = dt / substeps
-    h2 = h / 2.0
-    for _ in range(substeps):
-        k1t, k1w = om, _accel(th, om, u, g, m, ml, a, l43)
-        k2t = om + h2 * k1w
-        k2w = _accel(th + h2 * k1t, k2t, u, g, m, ml, a, l43)
-        k3t = om + h2 * k2w
-        k3w = _accel(th + h2 * k2t, k3t, u, g, m, ml, a, l43)
-        k4t = om + h * k3w
-        k4w = _accel(th + h * k3t, k4t, u, g, m, ml, a, l43)
-        th += h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
-        om += h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
-    return th, om
+    m = params.mass_pole
+    th, om = _rk4(float(state[0]), float(state[1]), float(u), dt / substeps, int(substeps),
+                  params.gravity, m * params.length, 1.0 / (m + params.mass_cart),
+                  4.0 * params.length / 3.0)
+    return float(th), float(om)
 
 
 class PendulumEnv(gymnasium.Env):

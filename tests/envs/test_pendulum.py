@@ -132,6 +132,41 @@ def test_rk4_error_per_step_below_1e_6():
     assert max(abs(one[0] - ref[0]), abs(one[1] - ref[1])) > 1e-6
 
 
+def _python_rk4(th: float, om: float, u: float, p: PendulumConfig) -> tuple[float, float]:
+    # the integrator as plain Python floats, written out here: the compiled one must match it
+    # to the bit, so that runs (and their logged experiences) do not depend on the compiler
+    m, ml = p.mass_pole, p.mass_pole * p.length
+    a, l43 = 1.0 / (m + p.mass_cart), 4.0 * p.length / 3.0
+
+    def acc(t: float, w: float) -> float:
+        c = math.cos(t)
+        return (p.gravity * math.sin(t) - a * ml * w * w * math.sin(2.0 * t) / 2.0
+                - a * c * u) / (l43 - a * ml * c * c)
+
+    h = p.dt / p.substeps
+    h2 = h / 2.0
+    for _ in range(p.substeps):
+        k1t, k1w = om, acc(th, om)
+        k2t = om + h2 * k1w
+        k2w = acc(th + h2 * k1t, k2t)
+        k3t = om + h2 * k2w
+        k3w = acc(th + h2 * k2t, k3t)
+        k4t = om + h * k3w
+        k4w = acc(th + h * k3t, k4t)
+        th += h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
+        om += h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+    return th, om
+
+
+def test_compiled_rk4_is_bit_identical_to_plain_python():
+    p = PendulumConfig()
+    rng = np.random.default_rng(0)
+    for th, om, u in rng.uniform((-1.6, -6.0, -60.0), (1.6, 6.0, 60.0), size=(5000, 3)):
+        assert rk4_step((th, om), u, p.dt, p.substeps, p) == _python_rk4(th, om, u, p)
+    # and the check can fail: a perturbed force is not equal
+    assert rk4_step((0.3, 1.0), 10.0, p.dt, p.substeps, p) != _python_rk4(0.3, 1.0, 10.0 + 1e-12, p)
+
+
 def test_experiment_configs():
     assert set(EXPERIMENTS) == {"big", "medium", "small"}
     want = {
