@@ -34,7 +34,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -132,6 +132,27 @@ def _floats(v: Any) -> list[float]:
     if type(v) is np.ndarray and v.dtype == np.float64 and v.ndim == 1:
         return v.tolist()  # type: ignore[no-any-return]  # the common case, no copy
     return [float(x) for x in np.asarray(v, dtype=np.float64).ravel().tolist()]
+
+
+def _experience_rows(start: int, every: int, episode: int, s: Any, a: Any, r: Any,
+                     s_next: Any, terminal: Any, delta: Any, applied: Any,
+                     log_time: Callable[[int], int]) -> list[tuple[Any, ...]]:
+    """The pending entries ``experience`` would make for rows ``start, start + 1, ...``:
+    those whose index ``every`` selects, with the same Python values."""
+    n = len(r)
+    sel = slice((-start) % every, n, every)
+
+    def rows(v: Any) -> list[Any]:
+        return np.asarray(v, dtype=np.float64).reshape(n, -1)[sel].tolist()  # type: ignore[no-any-return]
+
+    def flat(v: Any, dtype: Any) -> list[Any]:
+        return np.asarray(v, dtype=dtype).reshape(n)[sel].tolist()  # type: ignore[no-any-return]
+
+    indices = range(start + sel.start, start + n, every)
+    return list(zip(indices, [int(episode)] * len(indices), rows(s), rows(a),
+                    flat(r, np.float64), rows(s_next), flat(terminal, np.bool_),
+                    flat(delta, np.float64), flat(applied, np.bool_),
+                    [log_time(i) for i in indices], strict=True))
 
 
 def _experience_template(ns: int, na: int, ns2: int) -> str:
@@ -329,6 +350,23 @@ class RunLog:
                 and time.monotonic() - self._last_flush >= self.flush_interval_s):
             self._drain()
         return True
+
+    def experiences(self, start: int, episode: int, s: Any, a: Any, r: Any, s_next: Any,
+                    terminal: Any, delta: Any, applied: Any) -> int:
+        """``experience`` for rows ``start, start + 1, ...`` (arrays of ``n`` rows, the
+        vectors as ``(n, k)``): the same messages, made in one pass; how many were logged."""
+        if self.every == 0:
+            return 0
+        if self._fh is None:
+            raise ValueError(f"{self.path}: the log is closed")
+        new = _experience_rows(start, self.every, episode, s, a, r, s_next, terminal, delta,
+                               applied, self._log_time)
+        self._pending.extend(new)
+        if len(self._pending) >= _BATCH or (
+                self.flush_interval_s is not None
+                and time.monotonic() - self._last_flush >= self.flush_interval_s):
+            self._drain()
+        return len(new)
 
     def _drain(self) -> None:
         """Write the buffered experiences, each as its own /experience message, formatted

@@ -29,6 +29,7 @@ from mpq_cli.mcaplog import (
     TOPIC_SNAPSHOT,
     TOPIC_STATS,
     RunLog,
+    _experience_rows,
     _floats,
     _to_container,
     indexed,
@@ -179,6 +180,21 @@ class ProcessRunLog:
                 or time.monotonic() - self._last_send >= self._send_every):
             self._send_pending()
         return True
+
+    def experiences(self, start: int, episode: int, s: Any, a: Any, r: Any, s_next: Any,
+                    terminal: Any, delta: Any, applied: Any) -> int:
+        """As :meth:`RunLog.experiences`: copy the rows now, send them in a batch."""
+        if self.every == 0:
+            return 0
+        if not self._open:
+            raise ValueError(f"{self.path}: the log is closed")
+        new = _experience_rows(start, self.every, episode, s, a, r, s_next, terminal, delta,
+                               applied, self._log_time)
+        self._pending.extend(new)
+        if (len(self._pending) >= _BATCH
+                or time.monotonic() - self._last_send >= self._send_every):
+            self._send_pending()
+        return len(new)
 
     def _message(self, topic: str, index: int, data: Mapping[str, Any]) -> None:
         message = indexed(topic, index, data)  # checked and made plain here

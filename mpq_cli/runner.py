@@ -30,7 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from mpq_cli import __version__
 from mpq_cli.agent import Explorer
-from mpq_cli.approx.base import Approximator, Update
+from mpq_cli.approx.base import Approximator, Block, Update
 from mpq_cli.config import ConfigError, Settings, validate
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.protocols.base import Outcome
@@ -39,6 +39,10 @@ from mpq_cli.protocols.seller import GRID_SAMPLINGS, check_grid, grid_step_for
 __all__ = ["Interrupted", "RunDirError", "build", "run"]
 
 log = logging.getLogger(__name__)
+
+# Longest block of experiences a protocol hands over at once (RunRecorder.block_end): the
+# interrupt check and the progress bar see the run at least this often.
+_BLOCK = 1024
 
 SUMMARY = "summary.json"
 CONFIG = "config.yaml"
@@ -231,6 +235,41 @@ class RunRecorder:
                 runlog.stats(index, _stats(self.approx))
             if lg.snapshot_every and self.experiences % lg.snapshot_every == 0:
                 runlog.snapshot(index, self.approx.snapshot())
+        if self.progress is not None and self.experiences - self._shown >= 256:
+            self._show()
+
+    def block_end(self, start: int, stop: int) -> int:
+        # a block is short enough for a responsive interrupt and progress bar, and stops
+        # where counters or a snapshot are due, as experience() would log them
+        end = min(stop, start + _BLOCK)
+        if self.log is not None:
+            for every in (self.lg.stats_every, self.lg.snapshot_every):
+                if every:
+                    end = min(end, (start // every + 1) * every)
+        return end
+
+    def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
+                    r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
+                    block: Block) -> None:
+        if self.interrupted:
+            raise Interrupted
+        n = len(r)
+        if n == 0:
+            return
+        end = start + n
+        if self.block_end(start, end) != end:
+            raise ValueError(f"a block of experiences {start}..{end - 1} runs past where the "
+                             f"recorder must see the approximator ({self.block_end(start, end)})")
+        self.experiences = end
+        self.tuples_max = max(self.tuples_max, int(block.tuples.max()))
+        lg, runlog = self.lg, self.log
+        if runlog is not None:
+            runlog.experiences(start, episode, s, a, r, s_next, terminal, block.delta,
+                               block.applied)
+            if lg.stats_every and end % lg.stats_every == 0:
+                runlog.stats(end - 1, _stats(self.approx))
+            if lg.snapshot_every and end % lg.snapshot_every == 0:
+                runlog.snapshot(end - 1, self.approx.snapshot())
         if self.progress is not None and self.experiences - self._shown >= 256:
             self._show()
 

@@ -76,3 +76,46 @@ def test_errors(tmp_path):
         log.experience(0, 0, [0.0], [0.0], 0.0, [0.0], False)
     with pytest.raises(ValueError, match="every"):
         ProcessRunLog(tmp_path / "d.mcap", every=-1)
+
+
+def _rows(n: int = 1500):
+    rng = np.random.default_rng(0)
+    s, s2 = rng.uniform(-1, 1, (n, 2)), rng.uniform(-1, 1, (n, 2))
+    r = rng.normal(size=n)
+    r[7] = float("nan")
+    a = (np.arange(n) % 3).reshape(n, 1).astype(float)
+    return s, a, r, s2, np.arange(n) % 100 == 99, 0.5 * r, np.arange(n) % 2 == 0
+
+
+def _one_by_one(log, n: int = 1500) -> None:
+    s, a, r, s2, t, d, ap = _rows(n)
+    for i in range(n):
+        log.experience(i, i // 100, s[i], a[i], float(r[i]), s2[i], bool(t[i]), float(d[i]),
+                       bool(ap[i]))
+        if i % 500 == 499:
+            log.stats(i, {"tuples": i})
+
+
+def _in_blocks(log, n: int = 1500) -> None:
+    s, a, r, s2, t, d, ap = _rows(n)
+    # blocks end at every episode (100) and counters (500) boundary, and at odd places
+    cuts = sorted({0, n, *range(100, n, 100), *range(500, n, 500), 1, 2, 37, 38, 251, 1499})
+    for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+        log.experiences(lo, lo // 100, s[lo:hi], a[lo:hi], r[lo:hi], s2[lo:hi], t[lo:hi],
+                        d[lo:hi], ap[lo:hi])
+        if hi % 500 == 0:
+            log.stats(hi - 1, {"tuples": hi - 1})
+
+
+@pytest.mark.parametrize("every", [1, 3, 7])
+@pytest.mark.parametrize("writer", [RunLog, ProcessRunLog])
+def test_a_block_of_experiences_logs_as_one_at_a_time(tmp_path, writer, every):
+    kw = dict(every=every, time_source="index", flush_interval_s=1.0)
+    with writer(tmp_path / "one.mcap", **kw) as log:
+        _one_by_one(log)
+    with writer(tmp_path / "blocks.mcap", **kw) as log:
+        _in_blocks(log)
+    one, _ = contents(tmp_path / "one.mcap")
+    blocks, _ = contents(tmp_path / "blocks.mcap")
+    assert blocks == one
+    assert len([m for m in one if m[0] == "/experience"]) == len(range(0, 1500, every))

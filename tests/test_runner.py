@@ -3,6 +3,7 @@ run directory holds, reproducibility, and never overwriting a run."""
 
 from __future__ import annotations
 
+import functools
 import json
 
 import pytest
@@ -10,6 +11,7 @@ import yaml
 from mcap.reader import make_reader
 
 from mpq_cli.config import ConfigError
+from mpq_cli.protocols import seller as seller_protocol
 from mpq_cli.runner import RunDirError, run
 
 # Small budgets per env; each pair below runs through the real protocol.
@@ -115,6 +117,28 @@ def test_pendulum_and_worm_reproduce_too(compose_run, tmp_path):
         assert a["eval"] == b["eval"]
         assert (messages(tmp_path / f"{env}a" / "run.mcap", "/experience")
                 == messages(tmp_path / f"{env}b" / "run.mcap", "/experience"))
+
+
+TIMING = ("started", "finished", "wall_time_s")
+
+
+@pytest.mark.parametrize("approx", ["table", "moving", "batch"])
+def test_seller_blocks_log_what_one_experience_at_a_time_logs(compose_run, tmp_path,
+                                                              monkeypatch, approx):
+    ov = overrides("seller", approx, "agent.experiences=1500", "protocol.eval_every=500",
+                   "logger.every=3", "logger.stats_every=70", "logger.snapshot_every=300",
+                   "logger.time_source=index")
+    blocks = run(compose_run(*ov), tmp_path / "blocks")
+    monkeypatch.setattr(seller_protocol, "run_seller",
+                        functools.partial(seller_protocol.run_seller, blocks=False))
+    one = run(compose_run(*ov), tmp_path / "one")
+    assert ({k: v for k, v in blocks.items() if k not in TIMING}
+            == {k: v for k, v in one.items() if k not in TIMING})
+    for topic in ("/experience", "/approx/stats", "/approx/snapshot", "/eval"):
+        got = messages(tmp_path / "blocks" / "run.mcap", topic)
+        assert got == messages(tmp_path / "one" / "run.mcap", topic), topic
+        assert got
+    assert len(messages(tmp_path / "one" / "run.mcap", "/approx/stats")) >= 1500 // 70
 
 
 def test_a_run_never_overwrites_another(compose_run, tmp_path):

@@ -1440,7 +1440,9 @@ def q_update(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride,
 @njit(cache=True)
 def q_update_batch(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
                    S, A, R, S2, T, alpha, gamma, out):
-    """``q_update`` over rows of experiences; ``out`` is ``(n, 4)``."""
+    """``q_update`` over rows of experiences; ``out`` is ``(n, 5)``: ``q_update``'s four
+    values, then the prototypes held after the row."""
     for k in range(S.shape[0]):
         q_update(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
                  S[k], A[k], R[k], S2[k], T[k], alpha, gamma, out[k])
+        out[k, 4] = meta[M_NPROTO]

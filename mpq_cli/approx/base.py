@@ -40,6 +40,18 @@ class Update(NamedTuple):
     """Whether the model changed (False below the breaking threshold, or when only stored)."""
 
 
+class Block(NamedTuple):
+    """What ``learn_block`` did, one entry per row: each row's :class:`Update` and the
+    ``tuples`` held right after it (so a run's high-water mark is the same either way)."""
+
+    delta: np.ndarray
+    """Each row's ``Update.delta``, ``(n,)`` floats."""
+    applied: np.ndarray
+    """Each row's ``Update.applied``, ``(n,)`` bools."""
+    tuples: np.ndarray
+    """``tuples`` after each row, ``(n,)`` ints."""
+
+
 class Approximator(ABC):
     """A Q-function over ``domain`` that learns from ``(s, a, r, s', terminal)`` experiences."""
 
@@ -63,6 +75,23 @@ class Approximator(ABC):
         terminal: bool,
     ) -> Update:
         """Take one learning experience."""
+
+    def learn_block(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                    next_states: np.ndarray, terminals: np.ndarray) -> Block:
+        """``learn`` over rows, in order: exactly what one ``learn`` call per row would do.
+
+        A protocol whose experiences do not depend on the learner (the seller's sweeps,
+        grids and uniform draws) hands them over in blocks, and learners override this
+        with one vectorised or compiled call. The rows are ``(n, state dims)``,
+        ``(n, action dims)``, ``(n,)``, ``(n, state dims)`` and ``(n,)``."""
+        n = len(rewards)
+        delta, applied = np.zeros(n), np.zeros(n, dtype=np.bool_)
+        tuples = np.zeros(n, dtype=np.int64)
+        for k in range(n):
+            update = self.learn(states[k], actions[k], float(rewards[k]), next_states[k],
+                                bool(terminals[k]))
+            delta[k], applied[k], tuples[k] = update.delta, update.applied, self.tuples
+        return Block(delta, applied, tuples)
 
     def finish(self) -> None:  # noqa: B027 - on-line learners have nothing to finish
         """End of a batch: batch learners fit here; on-line learners do nothing."""

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from mpq_cli.approx.base import Approximator, Update, check_count, check_unit
+from mpq_cli.approx.base import Approximator, Block, Update, check_count, check_unit
 from mpq_cli.approx.prototype_tree import PrototypeTree
 from mpq_cli.domain import Domain, Point
 
@@ -495,6 +495,32 @@ class BatchTreeLearner(Approximator):
         if len(self._rows) >= self.config.batch_size:
             self._process()
         return Update(0.0, False)
+
+    def learn_block(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                    next_states: np.ndarray, terminals: np.ndarray) -> Block:
+        ns, na = self._ns, self._na
+        s = self._snap(np.asarray(states, dtype=np.float64).reshape(-1, ns), 0)
+        n = s.shape[0]
+        a = self._snap(np.asarray(actions, dtype=np.float64).reshape(n, na), ns)
+        s2 = self._snap(np.asarray(next_states, dtype=np.float64).reshape(n, ns), 0)
+        r = np.asarray(rewards, dtype=np.float64).reshape(n)
+        if not np.all(np.isfinite(r)):
+            raise ValueError(f"reward must be finite, got {r[~np.isfinite(r)][0]!r}")
+        term = np.asarray(terminals, dtype=np.bool_).reshape(n).astype(np.float64)
+        rows = np.concatenate([s, a, r[:, None], s2, term[:, None]], axis=1)
+        tuples = np.empty(n, dtype=np.int64)
+        k = 0
+        while k < n:  # up to each batch boundary, then the fit, as learn() does row by row
+            stored = len(self._rows)
+            take = min(self.config.batch_size - stored, n - k)
+            tuples[k:k + take] = self.tuples + 1 + np.arange(take)
+            self._rows.extend(rows[k:k + take])
+            self._note_tuples(self.tuples)
+            if len(self._rows) >= self.config.batch_size:
+                self._process()
+                tuples[k + take - 1] = self.tuples
+            k += take
+        return Block(np.zeros(n), np.zeros(n, dtype=np.bool_), tuples)
 
     def finish(self) -> None:
         """Process a partial batch, if any experiences are stored."""

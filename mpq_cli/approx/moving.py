@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from mpq_cli.approx import _tree_kernels as K
-from mpq_cli.approx.base import Approximator, Update, check_count, check_unit
+from mpq_cli.approx.base import Approximator, Block, Update, check_count, check_unit
 from mpq_cli.approx.prototype_tree import (
     CRITERIA,
     FALLBACKS,
@@ -157,17 +157,22 @@ class MovingPrototypes(Approximator):
 
     def learn_batch(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
                     next_states: np.ndarray, terminals: np.ndarray) -> np.ndarray:
-        """``learn`` over rows, in order, in one compiled call. Returns ``(n, 4)`` rows of
-        ``(delta, applied, Q(s, a) before, max Q(s', .))``."""
+        """``learn`` over rows, in order, in one compiled call. Returns ``(n, 5)`` rows of
+        ``(delta, applied, Q(s, a) before, max Q(s', .), prototypes after)``."""
         s = np.ascontiguousarray(states, dtype=np.float64).reshape(-1, self._ns)
         n = s.shape[0]
         a = np.ascontiguousarray(actions, dtype=np.float64).reshape(n, self._na)
         r = np.ascontiguousarray(rewards, dtype=np.float64).reshape(n)
         s2 = np.ascontiguousarray(next_states, dtype=np.float64).reshape(n, self._ns)
         t = np.ascontiguousarray(terminals, dtype=np.bool_).reshape(n)
-        out = np.zeros((n, 4))
+        out = np.zeros((n, 5))
         K.q_update_batch(*self._args, s, a, r, s2, t, self.alpha, self.gamma, out)
         return out
+
+    def learn_block(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                    next_states: np.ndarray, terminals: np.ndarray) -> Block:
+        out = self.learn_batch(states, actions, rewards, next_states, terminals)
+        return Block(out[:, 0].copy(), out[:, 1] != 0.0, out[:, 4].astype(np.int64) + 1)
 
     @property
     def tuples(self) -> int:

@@ -12,9 +12,23 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
-from mpq_cli.approx.base import Approximator, Update, check_unit
+from mpq_cli.approx.base import Approximator, Block, Update, check_unit
 from mpq_cli.domain import Domain, Point
+
+
+@njit(cache=True)
+def _q_learning(q, s, a, r, s2, terminal, alpha, gamma, delta):  # pragma: no cover - compiled
+    """``QTable.learn`` over rows, on ``q`` as ``(states, actions)`` with flat indices; the
+    same floating-point operations in the same order, so the values are identical."""
+    for k in range(r.shape[0]):
+        future = 0.0
+        if not terminal[k]:
+            future = gamma * np.max(q[s2[k]])
+        step = alpha * (r[k] + future - q[s[k], a[k]])
+        q[s[k], a[k]] += step
+        delta[k] = step
 
 
 @dataclass
@@ -69,6 +83,32 @@ class QTable(Approximator):
         delta = self.alpha * (float(reward) + future - float(self.q[cell]))
         self.q[cell] += delta
         return Update(delta, True)
+
+    def learn_block(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                    next_states: np.ndarray, terminals: np.ndarray) -> Block:
+        dom = self.domain
+        ns, na = self._ns, self._na
+        s = np.asarray(states, dtype=np.float64).reshape(-1, ns)
+        n = s.shape[0]
+        a = np.asarray(actions, dtype=np.float64).reshape(n, na)
+        s2 = np.asarray(next_states, dtype=np.float64).reshape(n, ns)
+        term = np.asarray(terminals, dtype=np.bool_).reshape(n)
+        si, s_clipped = dom.grid_index(s)
+        ai, a_clipped = dom.grid_index(a, ns)
+        s2i, s2_clipped = dom.grid_index(s2)
+        # learn() snaps (s, a) as one point and s' only when it bootstraps from it
+        self.clipped += int(np.sum(s_clipped | a_clipped)) + int(np.sum(s2_clipped & ~term))
+        shape = dom.shape
+        flat_s = np.ravel_multi_index(tuple(si.T), shape[:ns]).astype(np.int64)
+        flat_a = np.ravel_multi_index(tuple(ai.T), shape[ns:]).astype(np.int64)
+        flat_s2 = np.ravel_multi_index(tuple(s2i.T), shape[:ns]).astype(np.int64)
+        delta = np.zeros(n)
+        q = self.q.view()
+        q.shape = (-1, self._n_actions)  # a view of the table (raises if it needed a copy)
+        _q_learning(q, flat_s, flat_a,
+                    np.asarray(rewards, dtype=np.float64).reshape(n), flat_s2, term,
+                    self.alpha, self.gamma, delta)
+        return Block(delta, np.ones(n, dtype=np.bool_), np.full(n, self.tuples, dtype=np.int64))
 
     @property
     def tuples(self) -> int:

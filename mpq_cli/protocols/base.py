@@ -7,7 +7,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from mpq_cli.approx.base import Update
+from mpq_cli.approx.base import Block, Update
 from mpq_cli.domain import Dim
 
 
@@ -17,6 +17,20 @@ class Recorder(Protocol):
     def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
                    s_next: np.ndarray, terminal: bool, update: Update) -> None: ...
 
+    def block_end(self, start: int, stop: int) -> int:
+        """Where a block of experiences ``start, start + 1, ...`` should end (exclusive, at
+        most ``stop``): the next point at which the recorder must see the approximator
+        between two experiences (a logged snapshot or counters, a progress update)."""
+        ...
+
+    def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
+                    r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
+                    block: Block) -> None:
+        """Experiences ``start, start + 1, ...`` (rows, as ``Approximator.learn_block`` takes
+        them, and what it returned), recorded exactly as ``experience`` would record them
+        one by one. The block ends where ``block_end`` said it may."""
+        ...
+
     def evaluating(self, index: int) -> None:
         """An evaluation after ``index`` experiences starts now (before ``approx.finish()``):
         the runner's moment to flush its log ahead of a possibly long fit and evaluation."""
@@ -25,17 +39,39 @@ class Recorder(Protocol):
     def evaluation(self, index: int, results: dict[str, Any]) -> None: ...
 
 
-class NullRecorder:
-    """A recorder that keeps nothing."""
+class BaseRecorder:
+    """A recorder to subclass: it keeps nothing, and unrolls a block of experiences into
+    one ``experience`` call per row, so a subclass that only overrides ``experience`` sees
+    every experience however the protocol made them."""
 
     def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
                    s_next: np.ndarray, terminal: bool, update: Update) -> None:
         pass
 
+    def block_end(self, start: int, stop: int) -> int:
+        return stop
+
+    def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
+                         r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
+                         block: Block) -> None:
+        for k in range(len(r)):
+            self.experience(start + k, episode, s[k], a[k], float(r[k]), s_next[k],
+                            bool(terminal[k]), Update(float(block.delta[k]),
+                                                      bool(block.applied[k])))
+
     def evaluating(self, index: int) -> None:
         pass
 
     def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        pass
+
+
+class NullRecorder(BaseRecorder):
+    """A recorder that keeps nothing."""
+
+    def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
+                         r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
+                         block: Block) -> None:
         pass
 
 

@@ -5,6 +5,7 @@ policy's profit against the myopic store."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,7 +13,7 @@ import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator, check_count
-from mpq_cli.envs.seller import SellerEnv, best_profit
+from mpq_cli.envs.seller import SellerEnv, best_profit, expected_rewards
 from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
 
 SAMPLINGS = ("uniform", "sweep", "price_sweep", "grid", "grid_shifted", "online")
@@ -114,14 +115,68 @@ def evaluate_seller(approx: Approximator, env: SellerEnv,
     return {"profit": profit, "fraction_of_best": fraction, "best_profit": best}
 
 
+def _pairs(cfg: SellerProtocolConfig, n: int, step: int, rng: np.random.Generator,
+           start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+    """Competitor and own price indices of experiences ``start .. stop - 1`` of a sampling
+    other than "online": the pairs the one-at-a-time loop visits, with "uniform" drawing
+    from ``rng`` in the same order (competitor, own, competitor, ...), so the stream and
+    the pairs are identical."""
+    i = np.arange(start, stop, dtype=np.int64)
+    if cfg.sampling == "sweep":
+        return np.divmod(i % (n * n), n)
+    if cfg.sampling in GRID_SAMPLINGS:
+        side = (n - 1) // step + 1
+        rounds, j = np.divmod(i, side * side)
+        shifts = rounds % step if cfg.sampling == "grid_shifted" else np.zeros_like(rounds)
+        axes = np.stack([grid_axis(n, step, offset) for offset in range(step)])
+        return axes[shifts, j // side], axes[shifts, j % side]
+    s_idx, a_idx = np.empty_like(i), np.empty_like(i)
+    ordered = i < n * n if cfg.sampling == "price_sweep" else np.zeros(len(i), dtype=np.bool_)
+    a_idx[ordered], s_idx[ordered] = np.divmod(i[ordered], n)
+    drawn = int(np.count_nonzero(~ordered))
+    draws = rng.integers(n, size=2 * drawn)  # one draw at a time gives the same numbers
+    s_idx[~ordered], a_idx[~ordered] = draws[0::2], draws[1::2]
+    return s_idx, a_idx
+
+
+def _learn_in_blocks(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
+                     rng: np.random.Generator, rec: Recorder, eval_every: int, step: int,
+                     evaluate: Callable[[int], dict[str, Any]]) -> None:
+    """``run_seller``'s experiences in blocks, up to (not including) the final evaluation."""
+    prices = env.prices
+    rewards, reply = expected_rewards(env.market)
+    done = 0
+    while done < cfg.experiences:
+        due = cfg.experiences
+        if eval_every > 0:
+            due = min(due, (done // eval_every + 1) * eval_every)
+        end = rec.block_end(done, due)
+        s_idx, a_idx = _pairs(cfg, len(prices), step, rng, done, end)
+        s, a = prices[s_idx].reshape(-1, 1), prices[a_idx].reshape(-1, 1)
+        r, s_next = rewards[s_idx, a_idx], prices[reply[a_idx]].reshape(-1, 1)
+        terminal = np.zeros(len(r), dtype=np.bool_)
+        rec.experience_block(done, 0, s, a, r, s_next, terminal,
+                             approx.learn_block(s, a, r, s_next, terminal))
+        done = end
+        if eval_every > 0 and done % eval_every == 0 and done < cfg.experiences:
+            evaluate(done)
+    if cfg.experiences:  # leave the environment where the last experience left it
+        env.reset(options={"price": float(s[-1, 0])})
+        env.step(int(a_idx[-1]))
+
+
 def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
                rng: np.random.Generator, explorer: Explorer, recorder: Recorder | None = None,
-               eval_every: int = 0) -> Outcome:
+               eval_every: int = 0, blocks: bool = True) -> Outcome:
     """Feed ``cfg.experiences`` experiences to ``approx`` and evaluate its greedy policy:
     every ``eval_every`` experiences (if > 0) and at the end (``approx.finish()`` first).
 
     ``rng`` draws the "uniform" pairs; ``explorer`` chooses the prices of "online" sampling
-    (the other modes do not use it)."""
+    (the other modes do not use it). Where the experiences do not depend on the learner
+    (every sampling but "online") and the rewards are the expected ones, they are made in
+    numpy blocks from the market's tables and handed over with ``approx.learn_block``
+    (``blocks=False``: one at a time through the environment; the results, the log and
+    the random stream are identical, and tested so)."""
     rec: Recorder = recorder if recorder is not None else NullRecorder()
     prices = env.prices
     n = len(prices)
@@ -140,6 +195,12 @@ def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
     step = 1 if cfg.grid_step is None else cfg.grid_step
     if cfg.sampling in GRID_SAMPLINGS:
         check_grid(n, step)
+
+    if blocks and cfg.sampling != "online" and env.random_buyers == "expected":
+        _learn_in_blocks(approx, env, cfg, rng, rec, eval_every, step, evaluate)
+        final = evaluate(cfg.experiences)
+        return Outcome(experiences=cfg.experiences, eval=final, history=history)
+
     side = (n - 1) // step + 1
     axis, axis_round = grid_axis(n, step), 0
 

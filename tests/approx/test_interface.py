@@ -58,3 +58,47 @@ def test_shared_interface(name):
     assert ap.greedy([3])[0] == (1.0,)
     json.dumps(ap.snapshot())
     assert np.isfinite(ap.value([0], [1]))
+
+
+PLANE = Domain(state=[Dim("x", 0, 4, 1), Dim("y", 0, 3, 1)], action=[Dim("move", -1, 1, 1)])
+
+
+def make_plane(name: str) -> Approximator:
+    if name == "moving":  # small enough to rupture, merge and make room
+        return MovingPrototypes(PLANE, MovingConfig(capacity=24), alpha=0.5, gamma=0.9)
+    if name == "table":
+        return QTable(PLANE, alpha=0.5, gamma=0.9)
+    if name == "batch":
+        return BatchTreeLearner(PLANE, BatchTreeConfig(batch_size=60, sweeps=3), alpha=0.5,
+                                gamma=0.9)
+    return LSPIApproximator(PLANE, LSPIConfig(basis="polynomial", degree=2), gamma=0.9)
+
+
+@pytest.mark.parametrize("name", ["moving", "table", "batch", "lspi"])
+def test_learn_block_is_learn_row_by_row(name):
+    rng = np.random.default_rng(11)
+    n = 250
+    s = rng.uniform(-1.0, 5.5, (n, 2))  # off the grid and outside the box: snapped, clipped
+    a = rng.integers(-1, 2, (n, 1)).astype(float)
+    r = rng.normal(size=n)
+    s2 = rng.uniform(-1.0, 5.5, (n, 2))
+    t = rng.random(n) < 0.1
+    one, two = make_plane(name), make_plane(name)
+    updates, tuples = [], []
+    for k in range(n):
+        updates.append(tuple(one.learn(s[k], a[k], float(r[k]), s2[k], bool(t[k]))))
+        tuples.append(one.tuples)
+    got_updates: list[tuple[float, bool]] = []
+    got_tuples: list[int] = []
+    for lo, hi in [(0, 1), (1, 60), (60, 61), (61, 170), (170, 250)]:  # across batch ends
+        block = two.learn_block(s[lo:hi], a[lo:hi], r[lo:hi], s2[lo:hi], t[lo:hi])
+        got_updates += [(float(d), bool(p)) for d, p in zip(block.delta, block.applied,
+                                                           strict=True)]
+        got_tuples += [int(x) for x in block.tuples]
+    assert got_updates == updates
+    assert got_tuples == tuples
+    assert two.snapshot() == one.snapshot()
+    one.finish()
+    two.finish()
+    grid = [([x, y], [m]) for x in range(5) for y in range(4) for m in (-1, 0, 1)]
+    assert [two.value(*p) for p in grid] == [one.value(*p) for p in grid]

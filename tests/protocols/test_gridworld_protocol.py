@@ -14,7 +14,7 @@ from mpq_cli.agent import ExplorationConfig, Explorer
 from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.approx.table import QTable
 from mpq_cli.envs.gridworld import START, E, GridWorldEnv, N, S
-from mpq_cli.protocols.base import Outcome
+from mpq_cli.protocols.base import BaseRecorder, Outcome
 from mpq_cli.protocols.gridworld import (
     GridWorldProtocolConfig,
     evaluate_gridworld,
@@ -29,7 +29,7 @@ def explorer(seed: int = 0, epsilon: float = 0.1, kind: str = "epsilon_greedy") 
     return Explorer(ExplorationConfig(kind=kind, epsilon=epsilon), np.random.default_rng(seed))
 
 
-class Recorder:
+class Recorder(BaseRecorder):
     def __init__(self) -> None:
         self.experiences: list[tuple[int, int, float, float, float, float, bool]] = []
         self.evaluations: list[int] = []

@@ -15,7 +15,7 @@ from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.approx.table import QTable
 from mpq_cli.domain import Domain
 from mpq_cli.envs.gym_adapter import gym_domain
-from mpq_cli.protocols.base import Outcome
+from mpq_cli.protocols.base import BaseRecorder, Outcome
 from mpq_cli.protocols.gym import GymProtocolConfig, make_eval_env, run_gym
 
 from . import fakes
@@ -27,7 +27,7 @@ def explorer(seed: int = 0, epsilon: float = 0.1, kind: str = "epsilon_greedy") 
     return Explorer(ExplorationConfig(kind=kind, epsilon=epsilon), np.random.default_rng(seed))
 
 
-class Recorder:
+class Recorder(BaseRecorder):
     def __init__(self) -> None:
         self.experiences: list[tuple[int, int, float, bool]] = []
         self.evaluations: list[int] = []

@@ -19,7 +19,7 @@ from mpq_cli.envs.gym_adapter import gym_domain
 from mpq_cli.envs.pendulum import PendulumEnv
 from mpq_cli.envs.seller import SellerEnv
 from mpq_cli.envs.worm import WormEnv
-from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder
+from mpq_cli.protocols.base import BaseRecorder, NullRecorder, Outcome, Recorder
 from mpq_cli.protocols.gridworld import GridWorldProtocolConfig, gridworld_domain, run_gridworld
 from mpq_cli.protocols.gym import GymProtocolConfig, run_gym
 from mpq_cli.protocols.pendulum import PendulumProtocolConfig, pendulum_domain, run_pendulum
@@ -58,7 +58,7 @@ class Logged(Approximator):
         return {}
 
 
-class OrderRecorder:
+class OrderRecorder(BaseRecorder):
     def __init__(self, log: list[Event]) -> None:
         self.log = log
 

@@ -9,16 +9,18 @@ import pytest
 
 from mpq_cli.agent import ExplorationConfig, Explorer
 from mpq_cli.approx.base import Update
+from mpq_cli.approx.batch_tree import BatchTreeConfig, BatchTreeLearner
 from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
 from mpq_cli.approx.table import QTable
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs.seller import SellerEnv, best_profit, optimal_q, policy_profit
+from mpq_cli.protocols.base import BaseRecorder
 from mpq_cli.protocols.seller import SellerProtocolConfig, grid_step_for, run_seller
 
 N = 101
 
 
-class CountingRecorder:
+class CountingRecorder(BaseRecorder):
     def __init__(self) -> None:
         self.experiences: list[tuple[int, float, float, float]] = []
         self.evaluations: list[tuple[int, dict[str, Any]]] = []
@@ -294,3 +296,58 @@ def test_offline_sampling_leaves_the_explorer_alone() -> None:
 def test_epsilon_is_no_longer_a_protocol_field() -> None:
     with pytest.raises(TypeError):
         SellerProtocolConfig(epsilon=0.1)  # type: ignore[call-arg]
+
+
+class FullRecorder(BaseRecorder):
+    """Everything each experience carried; blocks end every 37 experiences at most."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple[Any, ...]] = []
+        self.evaluations: list[tuple[int, dict[str, Any]]] = []
+
+    def block_end(self, start: int, stop: int) -> int:
+        return min(stop, start + 37)
+
+    def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
+                   s_next: np.ndarray, terminal: bool, update: Update) -> None:
+        self.rows.append((index, episode, s.tolist(), a.tolist(), r, s_next.tolist(),
+                          terminal, tuple(update)))
+
+    def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        self.evaluations.append((index, results))
+
+
+def _learner(name: str):
+    if name == "table":
+        return QTable(domain())
+    if name == "moving":
+        return MovingPrototypes(domain(), MovingConfig(capacity=60))
+    return BatchTreeLearner(domain(), BatchTreeConfig(batch_size=441, extra_iterations=2,
+                                                      sweeps=2))
+
+
+@pytest.mark.parametrize("sampling", ["uniform", "sweep", "price_sweep", "grid",
+                                      "grid_shifted"])
+@pytest.mark.parametrize("name", ["table", "moving", "batch"])
+def test_blocks_give_what_one_experience_at_a_time_gives(name, sampling):
+    cfg = SellerProtocolConfig(experiences=1400, sampling=sampling, eval_steps=50,
+                               grid_step=5 if sampling.startswith("grid") else None)
+    if sampling == "price_sweep":
+        cfg.experiences = N * N + 300  # the sweep, then uniform draws
+    runs = []
+    for blocks in (False, True):
+        approx, env, rng, rec = _learner(name), SellerEnv(), np.random.default_rng(9), \
+            FullRecorder()
+        out = run_seller(approx, env, cfg, rng, explorer(), rec, eval_every=441,
+                         blocks=blocks)
+        # the market's next reward depends on where the last experience left the competitor
+        runs.append((out, rec, approx.snapshot(), rng.integers(2**62),
+                     env.step(50)[4]["previous_competitor_price"]))
+    (out1, rec1, snap1, next1, env1), (out2, rec2, snap2, next2, env2) = runs
+    assert len(rec1.rows) == cfg.experiences
+    assert rec2.rows == rec1.rows
+    assert rec2.evaluations == rec1.evaluations
+    assert (out2.eval, out2.history) == (out1.eval, out1.history)
+    assert snap2 == snap1
+    assert next2 == next1  # the random stream is where one at a time left it
+    assert env2 == env1  # and so is the market

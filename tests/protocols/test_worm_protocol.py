@@ -14,7 +14,7 @@ from mpq_cli.approx.base import Approximator, Update
 from mpq_cli.approx.table import QTable
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs.worm import WormConfig, WormEnv
-from mpq_cli.protocols.base import Outcome
+from mpq_cli.protocols.base import BaseRecorder, Outcome
 from mpq_cli.protocols.worm import WormProtocolConfig, run_worm, task_config
 
 from . import fakes
@@ -45,7 +45,7 @@ class Scripted(fakes.Scripted):
 STEER = [STRAIGHT if b in (4, 5) else LEFT for b in range(10)]
 
 
-class CountingRecorder:
+class CountingRecorder(BaseRecorder):
     def __init__(self) -> None:
         self.experiences: list[tuple[int, float, float, float]] = []
         self.evaluations: list[int] = []
