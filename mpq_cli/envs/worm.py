@@ -81,6 +81,13 @@ class WormConfig:
             raise ValueError("need 0 < c_parallel <= c_perpendicular")
 
 
+# pymunk's property setters, called directly on the physics loop's path (see _substep);
+# pymunk types the properties as overloads, so mypy does not see their fset
+_set_force = pymunk.Body.force.fset  # type: ignore[attr-defined]
+_set_torque = pymunk.Body.torque.fset  # type: ignore[attr-defined]
+_set_rate = pymunk.SimpleMotor.rate.fset  # type: ignore[attr-defined]
+
+
 def decode_action(action: int) -> tuple[int, int, int]:
     """``D*25 + phase1*5 + phase2`` -> (D, phase1, phase2)."""
     a = int(action)
@@ -196,6 +203,10 @@ class WormEnv(gym.Env):
         self._space: pymunk.Space | None = None
         self._sticks: list[pymunk.Body] = []
         self._motors: list[pymunk.SimpleMotor] = []
+        self._drag = (0.0, 0.0, 0.0)
+        # muscle targets of each gait over one cycle, made once per (gait, sub-steps, config)
+        self._targets: dict[tuple[int, int], list[list[float]]] = {}
+        self._targets_config = self.config
         self._offset = self.config.offset
         self._last = (0.0, 0.0)
 
@@ -226,6 +237,9 @@ class WormEnv(gym.Env):
             space.add(pivot, motor)
             motors.append(motor)
         self._space, self._sticks, self._motors = space, sticks, motors
+        # resistive-force coefficients of a stick: along it, across it, and of its spin
+        self._drag = (c.c_parallel * L, c.c_perpendicular * L,
+                      c.c_perpendicular * L ** 3 / 12.0)
         self._t = 0.0
 
     def _muscle_targets(self, action: int, u: float) -> list[float]:
@@ -239,6 +253,16 @@ class WormEnv(gym.Env):
             out.append(sign * (mid + amp * _triangle(u - phase / 5.0)))
         return out
 
+    def _cycle_targets(self, action: int, n: int) -> list[list[float]]:
+        """``_muscle_targets`` at cycle fractions ``k / n`` for ``k = 0 .. n + 1``."""
+        if self._targets_config is not self.config:
+            self._targets, self._targets_config = {}, self.config
+        targets = self._targets.get((action, n))
+        if targets is None:
+            targets = [self._muscle_targets(action, k / n) for k in range(n + 2)]
+            self._targets[(action, n)] = targets
+        return targets
+
     def _substep(self, dt: float, then: list[float], after: list[float]) -> None:
         """One physics sub-step of length dt, with the muscles due at targets ``then`` at its
         end and ``after`` one sub-step later.
@@ -246,24 +270,24 @@ class WormEnv(gym.Env):
         pymunk integrates positions with the velocities of the previous sub-step before it
         solves the constraints, so the joint speed set now acts over the next sub-step: it
         is aimed from the angle this sub-step will end at to ``after``."""
-        c = self.config
+        # the hot loop of a worm run: each body's state is read once, and written through
+        # the property setters (pymunk's typing mixin adds a __setattr__ call to each write)
         sticks = self._sticks
-        k = c.muscle_tracking
-        for motor, a, b, t1, t2 in zip(self._motors, sticks[:-1], sticks[1:], then, after,
-                                       strict=True):
-            ends_at = b.angle - a.angle + (b.angular_velocity - a.angular_velocity) * dt
-            motor.rate = (t2 - t1 + k * (t1 - ends_at)) / dt
-        L = c.stick_length
-        kpar, kperp = c.c_parallel * L, c.c_perpendicular * L
-        kang = c.c_perpendicular * L ** 3 / 12.0
-        for body in sticks:
-            ca, sa = math.cos(body.angle), math.sin(body.angle)
+        angles = [body.angle for body in sticks]
+        spins = [body.angular_velocity for body in sticks]
+        k = self.config.muscle_tracking
+        for i, motor in enumerate(self._motors):
+            ends_at = angles[i + 1] - angles[i] + (spins[i + 1] - spins[i]) * dt
+            _set_rate(motor, (after[i] - then[i] + k * (then[i] - ends_at)) / dt)
+        kpar, kperp, kang = self._drag
+        for body, angle, spin in zip(sticks, angles, spins, strict=True):
+            ca, sa = math.cos(angle), math.sin(angle)
             vx, vy = body.velocity
             vpar = vx * ca + vy * sa
             vperp = -vx * sa + vy * ca
             fpar, fperp = -kpar * vpar, -kperp * vperp
-            body.force = (fpar * ca - fperp * sa, fpar * sa + fperp * ca)
-            body.torque = -kang * body.angular_velocity
+            _set_force(body, (fpar * ca - fperp * sa, fpar * sa + fperp * ca))
+            _set_torque(body, -kang * spin)
         assert self._space is not None, "reset() builds the worm before the first step"
         self._space.step(dt)
 
@@ -323,7 +347,7 @@ class WormEnv(gym.Env):
         n = c.substeps_per_cycle
         dt = c.cycle_period / n
         x0, y0 = self.centre_of_mass()
-        targets = [self._muscle_targets(action, k / n) for k in range(n + 2)]
+        targets = self._cycle_targets(action, n)
         for _ in range(c.cycles_per_step):
             for k in range(n):
                 self._substep(dt, targets[k + 1], targets[k + 2])
