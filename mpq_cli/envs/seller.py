@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Literal
 
 import gymnasium as gym
@@ -104,11 +105,20 @@ class SellerEnv(gym.Env):
 
 def expected_rewards(market: SellerMarket) -> tuple[np.ndarray, np.ndarray]:
     """``R[s, a]``, the expected reward of price index ``a`` against competitor index ``s``,
-    and ``nxt[a]``, the index of the competitor's reply to ``a``."""
+    and ``nxt[a]``, the index of the competitor's reply to ``a``: the same numbers as
+    ``SellerEnv.step`` (with expected random buyers) gives, to the bit. Read-only arrays,
+    made once per market, since a run's evaluations and experiences all look them up."""
+    return _expected_rewards(market)
+
+
+@functools.lru_cache(maxsize=8)
+def _expected_rewards(market: SellerMarket) -> tuple[np.ndarray, np.ndarray]:
     p = market.prices()
     reply = market.myopic_price(p)
     nxt = np.rint((reply - p[0]) / market.price_step).astype(int)
     rewards = market.profit(p[None, :], p[:, None]) + market.profit(p[None, :], reply[None, :])
+    rewards.setflags(write=False)
+    nxt.setflags(write=False)
     return rewards, nxt
 
 
@@ -141,6 +151,7 @@ def policy_profit(market: SellerMarket, policy: np.ndarray, start_price: float =
     return total
 
 
+@functools.lru_cache(maxsize=64)  # every evaluation of a run asks for the same number
 def best_profit(market: SellerMarket, start_price: float = 100.0, steps: int = 300) -> float:
     """The best achievable total expected profit over ``steps`` from ``start_price``: finite-
     horizon dynamic programming on the known model (the reference learners are held to)."""

@@ -102,14 +102,17 @@ def evaluate_seller(approx: Approximator, env: SellerEnv,
     The profit is the expected one (random buyers at their expectation), computed on the
     market model, so judging a policy is deterministic and leaves the environment, and its
     random stream, untouched."""
-    m = env.market
-    s = env.snap(cfg.eval_start)
+    rewards, reply = expected_rewards(env.market)
+    prices = env.prices
+    s = int(np.argmin(np.abs(prices - cfg.eval_start)))  # SellerEnv.snap's price, as an index
+    policy: dict[int, int] = {}  # the greedy price per competitor price, asked once each
     profit = 0.0
     for _ in range(cfg.eval_steps):
-        own = float(env.prices[_greedy_index(approx, s)])
-        reply = float(m.myopic_price(own))
-        profit += float(m.profit(own, s) + m.profit(own, reply))
-        s = reply
+        a = policy.get(s)
+        if a is None:
+            a = policy[s] = _greedy_index(approx, float(prices[s]))
+        profit += float(rewards[s, a])
+        s = int(reply[a])
     best = best_profit(env.market, cfg.eval_start, cfg.eval_steps)
     fraction = profit / best if best != 0 else float("nan")
     return {"profit": profit, "fraction_of_best": fraction, "best_profit": best}
