@@ -26,6 +26,7 @@ from hydra import compose, initialize_config_dir
 from mpq_cli.agent import Explorer
 from mpq_cli.app import CONF_DIR
 from mpq_cli.config import register, validate
+from mpq_cli.protocols.base import NullRecorder
 from mpq_cli.runner import _run_protocol, build, run
 
 TARGET_S = 5.0
@@ -54,13 +55,8 @@ def bare(overrides: list[str], repeats: int) -> float:
         rng = np.random.default_rng(s.seed)
         explorer = Explorer(s.agent.exploration, np.random.default_rng([s.seed, 1]))
 
-        class Quiet:
-            def experience(self, *args: object) -> None: ...
-            def evaluating(self, index: int) -> None: ...
-            def evaluation(self, index: int, results: dict) -> None: ...
-
         t0 = time.perf_counter()
-        _run_protocol(s, b, rng, explorer, Quiet())  # type: ignore[arg-type]
+        _run_protocol(s, b, rng, explorer, NullRecorder())  # type: ignore[arg-type]
         best = min(best, time.perf_counter() - t0)
     return best
 

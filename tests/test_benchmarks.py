@@ -1,0 +1,16 @@
+"""The benchmarks still run against the current interfaces (one repeat, not timed)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def test_bench_runner_runs_once():
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / "bench_runner.py"), "--repeats", "1"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "bare protocol" in proc.stdout and "logging off" in proc.stdout
