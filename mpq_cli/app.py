@@ -10,6 +10,8 @@ before any run directory exists.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
+import logging
 import re
 import shutil
 import sys
@@ -17,12 +19,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from mpq_cli.config import ConfigError, one_line, register
 
-CONF_DIR = Path(__file__).resolve().parent.parent / "conf"
-"""The config tree: ``conf/`` of the checkout the package is installed from."""
+
+def _conf_dir() -> Path:
+    try:  # the package data mpq_cli.conf: inside the wheel, or conf/ of an editable checkout
+        return Path(str(importlib.resources.files("mpq_cli.conf")))
+    except ModuleNotFoundError:  # a checkout put on sys.path without installing it
+        return Path(__file__).resolve().parent.parent / "conf"
+
+
+CONF_DIR = _conf_dir()
+"""The config tree (``conf/`` of the repository, with ``experiments/`` as its ``experiment``
+group), found with ``importlib.resources`` wherever the package is installed."""
 
 EXIT_CONFIG = 2
 EXIT_INTERRUPTED = 130
@@ -111,9 +122,18 @@ def preflight(argv: Sequence[str]) -> int:
     conf = Path(args.config_dir).resolve() if args.config_dir else CONF_DIR
     name = args.config_name or "config"
     seen: set[tuple[str, ...]] = set()
+    # what building says (warnings, notes) the run itself says again, in its log
+    quiet = logging.getLogger("mpq_cli")
+    level, quiet.level = quiet.level, logging.ERROR
     try:
         with initialize_config_dir(config_dir=str(conf), version_base="1.3", job_name="mpq"):
             jobs = _jobs(list(args.overrides), bool(args.multirun), name)
+            hydra_cfg = compose(name, overrides=jobs[0], return_hydra_config=True).hydra
+            dir_key = "hydra.sweep.dir" if args.multirun else "hydra.run.dir"
+            section = hydra_cfg.sweep if args.multirun else hydra_cfg.run
+            raw = OmegaConf.to_container(section, resolve=False)
+            assert isinstance(raw, dict)
+            check_output_dir(dir_key, str(raw["dir"]))
             for job in jobs:
                 cfg = compose(name, overrides=job)
                 key = tuple(sorted(o for o in job if not o.startswith("seed=")))
@@ -126,7 +146,42 @@ def preflight(argv: Sequence[str]) -> int:
         _fail(str(exc))
     except Exception as exc:  # noqa: BLE001 - Hydra's composition errors, one line each
         _fail(_hydra_message(exc))
+    finally:
+        quiet.setLevel(level)
     return len(jobs)
+
+
+def _os_reason(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        return f"{exc.strerror}" + (f" ({exc.filename})" if exc.filename else "")
+    return one_line(exc)
+
+
+def _static_prefix(pattern: str) -> Path:
+    """The part of a run or sweep directory pattern before its first interpolation."""
+    head = pattern.split("${", 1)[0]
+    return Path(head if "${" not in pattern else head.rsplit("/", 1)[0] or ".")
+
+
+def check_output_dir(key: str, pattern: str) -> None:
+    """ConfigError unless a directory can be made where ``pattern`` (``hydra.run.dir`` or
+    ``hydra.sweep.dir``) points: its nearest existing ancestor must be a folder we can
+    create a folder in. The probe leaves nothing behind."""
+    import tempfile
+
+    target = _static_prefix(pattern).expanduser()
+    probe = target.absolute()
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ConfigError(f"{key}: cannot make {target}: {probe} is not a folder")
+    if target.exists() and target.is_dir():
+        probe = target
+    try:
+        Path(tempfile.mkdtemp(prefix=".mpq-probe-", dir=probe)).rmdir()
+    except OSError as exc:
+        raise ConfigError(f"{key}: cannot make {target}: {exc.strerror or exc} "
+                          f"(in {probe})") from None
 
 
 # ------------------------------------------------------------------------------ the app
@@ -143,6 +198,7 @@ def task(cfg: DictConfig) -> dict[str, Any]:
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
+    from mpq_cli.mcaplog_process import LogWriterError
     from mpq_cli.runner import RunDirError, run
 
     hc = HydraConfig.get()
@@ -157,6 +213,8 @@ def task(cfg: DictConfig) -> dict[str, Any]:
         _fail(str(exc))
     except RunDirError as exc:
         _fail(str(exc))
+    except (OSError, LogWriterError) as exc:  # e.g. a full disk: summary.json says so too
+        _fail(f"{out}: {_os_reason(exc)}")
     if summary["status"] == "interrupted" and hc.mode == RunMode.RUN:
         raise SystemExit(EXIT_INTERRUPTED)
     return summary

@@ -62,6 +62,14 @@ class RunDirError(RuntimeError):
     """The run directory already holds a run (runs are never overwritten)."""
 
 
+class _RunLogHandler(logging.FileHandler):
+    """``run.log``: a write that fails (a full disk) is dropped, not reported with a
+    traceback on stderr; the run's own files report the failure."""
+
+    def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802 - logging's name
+        pass
+
+
 # ------------------------------------------------------------------------------ building
 @dataclass
 class Built:
@@ -163,7 +171,11 @@ def build(s: Settings) -> Built:
     if s.env_name == "pendulum" and proto.samples > 0:
         field_name = "samples"  # the LSPI mode's budget is its sample count
     if s.agent.experiences is not None:
-        proto = replace(proto, **{field_name: int(s.agent.experiences)})
+        try:
+            proto = replace(proto, **{field_name: int(s.agent.experiences)})
+        except ValueError as exc:  # the budget's own range, e.g. a pendulum budget >= 1
+            raise ConfigError(f"agent.experiences: {s.agent.experiences} is out of range for "
+                              f"env={s.env_name} (protocol.{field_name}): {exc}") from None
     elif s.approx_name == "batch" and field_name in ("experiences", "steps"):
         # a batch learner's budget is whole batches (thesis A.4): a partial last batch
         # would replace the model with a tree fitted on the remainder alone
@@ -315,10 +327,20 @@ def _headline(results: dict[str, Any]) -> str:
 
 
 # ------------------------------------------------------------------------------ the run
-def _atomic_json(path: Path, data: dict[str, Any]) -> None:
+def _atomic_text(path: Path, text: str) -> None:
+    """Write ``path`` whole or not at all: a full disk leaves the previous version (or no
+    file), never half of a new one."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, allow_nan=False, default=_jsonable) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _atomic_json(path: Path, data: dict[str, Any]) -> None:
+    _atomic_text(path, json.dumps(data, indent=2, allow_nan=False, default=_jsonable) + "\n")
 
 
 def _jsonable(obj: Any) -> Any:
@@ -429,9 +451,9 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
     container = OmegaConf.to_container(cfg, resolve=True)
     assert isinstance(container, dict)
     resolved = {str(k): v for k, v in container.items() if k != "hydra"}
-    (out / CONFIG).write_text(OmegaConf.to_yaml(OmegaConf.create(resolved)))
+    _atomic_text(out / CONFIG, OmegaConf.to_yaml(OmegaConf.create(resolved)))
 
-    handler = logging.FileHandler(out / LOG)
+    handler = _RunLogHandler(out / LOG)
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     root = logging.getLogger("mpq_cli")
     root.addHandler(handler)

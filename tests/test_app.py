@@ -63,6 +63,16 @@ BAD = [
     (["env=gym", "env.id=Nope-v9"], "env.id:"),
     (["logger.compression=rar"], "logger.compression:"),
     (["-m", "seed=0,1", "--cfg", "job"], "-m/--multirun and --cfg cannot be combined"),
+    # every out-of-range budget names its key
+    (["env=pendulum", "agent.experiences=0"],
+     "agent.experiences: 0 is out of range for env=pendulum (protocol.budget)"),
+    (["env=pendulum", "protocol.eval_cap=0"], "protocol.eval_cap: must be >= 1"),
+    (["env=pendulum", "protocol.budget=0"], "protocol.budget: must be >= 1"),
+    (["env=seller", "protocol.eval_steps=0"], "protocol.eval_steps: must be >= 1"),
+    (["env=worm", "protocol.eval_steps=0"], "protocol.eval_steps: must be >= 1"),
+    # run directories that cannot be made
+    (["hydra.run.dir=/proc/nope"], "hydra.run.dir: cannot make /proc/nope"),
+    (["-m", "seed=0,1", "hydra.sweep.dir=/proc/nope/x"], "hydra.sweep.dir: cannot make"),
 ]
 
 
@@ -75,6 +85,69 @@ def test_bad_overrides_are_one_line_and_exit_2(tmp_path, args, expected):
     assert len(lines) == 1, proc.stderr
     assert lines[0].startswith("mpq run: error: ") and expected in lines[0], lines[0]
     assert not (tmp_path / "results").exists()  # nothing half-made
+
+
+def test_a_run_directory_under_a_file_is_one_line(tmp_path):
+    (tmp_path / "a_file").write_text("not a folder")
+    proc = mpq("env=gridworld", f"hydra.run.dir={tmp_path / 'a_file' / 'run'}", cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == (f"mpq run: error: hydra.run.dir: cannot make "
+                                   f"{tmp_path / 'a_file' / 'run'}: {tmp_path / 'a_file'} is "
+                                   f"not a folder")
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
+                    reason="root may write into a read-only folder")
+def test_a_read_only_results_folder_is_one_line(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        proc = mpq("env=gridworld", f"hydra.run.dir={ro / 'run'}", cwd=tmp_path)
+    finally:
+        ro.chmod(0o755)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith("mpq run: error: hydra.run.dir: cannot make")
+    assert list(ro.iterdir()) == []
+
+
+def test_a_folder_that_refuses_new_folders_is_refused_before_the_run(tmp_path, monkeypatch):
+    # what a read-only folder does for a user who is not root
+    import tempfile
+
+    from mpq_cli.app import check_output_dir
+    from mpq_cli.config import ConfigError
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", refuse)
+    with pytest.raises(ConfigError, match=r"^hydra.run.dir: cannot make .*: Permission denied"):
+        check_output_dir("hydra.run.dir", str(tmp_path / "results" / "${now:%H}"))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_full_disk_mid_run_is_one_line_and_keeps_a_whole_summary(tmp_path, monkeypatch,
+                                                                   capsys):
+    import errno
+
+    from mpq_cli import runner
+    from mpq_cli.app import main
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "r" / "run.mcap"))
+
+    monkeypatch.setattr(runner, "_run_protocol", full)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["env=gridworld", "approx=table", f"hydra.run.dir={tmp_path / 'r'}", *QUIET])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("[")]
+    assert lines == [f"mpq run: error: {tmp_path / 'r'}: No space left on device "
+                     f"({tmp_path / 'r' / 'run.mcap'})"]
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())  # whole, not half
+    assert summary["status"].startswith("failed: ") and "No space left" in summary["status"]
+    assert not list((tmp_path / "r").glob("*.tmp"))
 
 
 def test_hydra_flags_pass_through(tmp_path):

@@ -55,10 +55,12 @@ class PendulumProtocolConfig:
     def __post_init__(self) -> None:
         if self.actions not in ("random", "agent"):
             raise ValueError(f"actions must be 'random' or 'agent', got {self.actions!r}")
-        if self.round_size < 1 or self.budget < 1 or self.samples < 0:
-            raise ValueError("need round_size >= 1, budget >= 1 and samples >= 0")
-        if self.eval_episodes < 1 or self.eval_cap < 1 or self.start_range < 0:
-            raise ValueError("need eval_episodes >= 1, eval_cap >= 1 and start_range >= 0")
+        for name, low in (("round_size", 1), ("budget", 1), ("samples", 0),
+                          ("eval_episodes", 1), ("eval_cap", 1)):
+            if getattr(self, name) < low:
+                raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
+        if self.start_range < 0:
+            raise ValueError(f"start_range must be >= 0, got {self.start_range}")
 
 
 def pendulum_domain(env_config: PendulumConfig, angle_bins: int = 100,
@@ -66,8 +68,9 @@ def pendulum_domain(env_config: PendulumConfig, angle_bins: int = 100,
     """The approximator's domain for a pendulum: angle over ``angle_range`` and angular
     velocity over ``velocity_range``, each split into a whole number of ``*_bins`` steps
     (resolution = range / bins), and the action index 0..2 (resolution 1)."""
-    if angle_bins < 1 or velocity_bins < 1:
-        raise ValueError("angle_bins and velocity_bins must be >= 1")
+    for name, bins in (("angle_bins", angle_bins), ("velocity_bins", velocity_bins)):
+        if bins < 1:
+            raise ValueError(f"{name} must be >= 1, got {bins}")
     alo, ahi = env_config.angle_range
     vlo, vhi = env_config.velocity_range
     return Domain(

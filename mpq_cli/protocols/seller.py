@@ -55,8 +55,10 @@ class SellerProtocolConfig:
         if self.sampling not in SAMPLINGS:
             raise ValueError(f"sampling must be one of {', '.join(map(repr, SAMPLINGS))}, "
                              f"got {self.sampling!r}")
-        if self.experiences < 0 or self.eval_steps < 1:
-            raise ValueError("experiences must be >= 0 and eval_steps >= 1")
+        if self.experiences < 0:
+            raise ValueError(f"experiences must be >= 0, got {self.experiences}")
+        if self.eval_steps < 1:
+            raise ValueError(f"eval_steps must be >= 1, got {self.eval_steps}")
         if self.grid_step is not None:
             check_count("grid_step", self.grid_step, 1)
 
