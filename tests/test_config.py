@@ -68,7 +68,8 @@ def test_out_of_range_values_name_their_key(compose_run, overrides, key):
 @pytest.mark.parametrize("overrides, key", [
     (["approx.capacity=4"], "approx.capacity"),  # the pendulum's 3-D domain needs 8 corners
     (["env=gym", "env.id=NoSuchEnv-v0"], "env.id"),
-    (["env=seller", "approx=lspi"], "approx.basis"),  # the pendulum basis needs a 2-D state
+    # the pendulum basis needs a 2-D state (the seller gets a basis of its own by default)
+    (["env=seller", "approx=lspi", "approx.basis=pendulum"], "approx.basis"),
 ])
 def test_values_that_only_fail_when_built_name_their_key(compose_run, overrides, key):
     with pytest.raises(ConfigError) as exc:

@@ -31,6 +31,7 @@ APPROX = {
     "batch": ["approx.batch_size=50", "approx.sweeps=2"],
     "lspi": [],
 }
+# conf/tuning/<env>_lspi.yaml: the basis each problem gets by default
 LSPI_BASIS = {"seller": "polynomial", "pendulum": "pendulum", "worm": "tabular",
               "gridworld": "tabular", "gym": "rbf"}
 EVAL_KEY = {"seller": "profit", "pendulum": "balance_steps", "worm": "speed",
@@ -40,8 +41,6 @@ EVAL_KEY = {"seller": "profit", "pendulum": "balance_steps", "worm": "speed",
 def overrides(env: str, approx: str, *more: str) -> list[str]:
     out = [f"env={env}", f"approx={approx}", *SMALL[env], *APPROX[approx], *more,
            "logger.progress=off"]
-    if approx == "lspi":
-        out.append(f"approx.basis={LSPI_BASIS[env]}")
     return out
 
 
@@ -117,6 +116,28 @@ def test_pendulum_and_worm_reproduce_too(compose_run, tmp_path):
         assert a["eval"] == b["eval"]
         assert (messages(tmp_path / f"{env}a" / "run.mcap", "/experience")
                 == messages(tmp_path / f"{env}b" / "run.mcap", "/experience"))
+
+
+@pytest.mark.parametrize("env", list(SMALL))
+def test_lspi_gets_a_basis_that_fits_each_problem(compose_run, env):
+    from mpq_cli.config import validate
+
+    assert validate(compose_run(*overrides(env, "lspi"))).approx.basis == LSPI_BASIS[env]
+
+
+def test_an_lstdq_system_too_big_for_memory_is_refused_with_its_size(compose_run, tmp_path,
+                                                                    monkeypatch):
+    from mpq_cli.approx import lspi
+
+    monkeypatch.setattr(lspi, "available_memory", lambda: 2**30)  # 1 GB free
+    cfg = compose_run(*overrides("seller", "lspi", "approx.basis=tabular"))
+    with pytest.raises(ConfigError, match=r"^approx.basis: basis 'tabular' makes an LSTDQ "
+                       r"system of 10,201 features .* about 2.33 GB, more than the "
+                       r"1.00 GB available"):
+        run(cfg, tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+    monkeypatch.setattr(lspi, "available_memory", lambda: 2**40)
+    run(compose_run(*overrides("seller", "lspi", "approx.basis=polynomial")), tmp_path / "p")
 
 
 TIMING = ("started", "finished", "wall_time_s")
