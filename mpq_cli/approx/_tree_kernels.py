@@ -33,6 +33,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mpq_cli._compile_notice import announce_compiles
+
+announce_compiles()  # one line on stderr if numba compiles this module's kernels
+
 # --- node row columns -------------------------------------------------------------------------
 LEFT = 0
 RIGHT = 1

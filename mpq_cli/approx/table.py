@@ -14,8 +14,11 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from mpq_cli._compile_notice import announce_compiles
 from mpq_cli.approx.base import Approximator, Block, Update, check_unit
 from mpq_cli.domain import Domain, Point
+
+announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
 
 @njit(cache=True)

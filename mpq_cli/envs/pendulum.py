@@ -16,7 +16,10 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
+from mpq_cli._compile_notice import announce_compiles
 from mpq_cli.envs._config import with_overrides
+
+announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
 #: Forces (N) of the three actions, before noise: left, none, right.
 ACTIONS_N: tuple[float, float, float] = (-50.0, 0.0, 50.0)
