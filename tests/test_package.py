@@ -76,3 +76,21 @@ def test_a_wheel_installed_in_a_fresh_venv_runs_from_an_empty_folder(tmp_path):
                            cwd=empty, env=env, capture_output=True, text=True, check=True)
     assert str(venv) in where.stdout
     print(f"wheel, venv, install and both runs: {time.perf_counter() - t0:.0f} s")
+
+
+def test_an_unwritable_package_folder_caches_kernels_in_the_users_folder(monkeypatch,
+                                                                         tmp_path):
+    # numba's own fallback, checked on one of our kernels: when the folder beside the source
+    # refuses a file, the cache goes to the user's cache folder (XDG_CACHE_HOME here)
+    from numba.core import caching
+
+    from mpq_cli.approx import table
+
+    def refuse(self):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(caching.InTreeCacheLocator, "ensure_cache_path", refuse)
+    locator = caching.CompileResultCacheImpl(table._q_learning.py_func).locator
+    assert isinstance(locator, caching.UserWideCacheLocator)
+    assert locator.get_cache_path().startswith(str(tmp_path / "numba"))
