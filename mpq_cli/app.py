@@ -124,7 +124,8 @@ def preflight(argv: Sequence[str]) -> int:
     seen: set[tuple[str, ...]] = set()
     # what building says (warnings, notes) the run itself says again, in its log
     quiet = logging.getLogger("mpq_cli")
-    level, quiet.level = quiet.level, logging.ERROR
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
     try:
         with initialize_config_dir(config_dir=str(conf), version_base="1.3", job_name="mpq"):
             jobs = _jobs(list(args.overrides), bool(args.multirun), name)
@@ -214,6 +215,7 @@ def task(cfg: DictConfig) -> dict[str, Any]:
     except RunDirError as exc:
         _fail(str(exc))
     except (OSError, LogWriterError) as exc:  # e.g. a full disk: summary.json says so too
+        _remove_if_empty(out)  # a directory with nothing of the run's in it
         _fail(f"{out}: {_os_reason(exc)}")
     if summary["status"] == "interrupted" and hc.mode == RunMode.RUN:
         raise SystemExit(EXIT_INTERRUPTED)

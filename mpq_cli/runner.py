@@ -261,17 +261,15 @@ class RunRecorder:
         return end
 
     def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
-                    r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
-                    block: Block) -> None:
-        if self.interrupted:
-            raise Interrupted
+                         r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
+                         block: Block) -> None:
         n = len(r)
-        if n == 0:
-            return
         end = start + n
         if self.block_end(start, end) != end:
             raise ValueError(f"a block of experiences {start}..{end - 1} runs past where the "
                              f"recorder must see the approximator ({self.block_end(start, end)})")
+        if n == 0:
+            return
         self.experiences = end
         self.tuples_max = max(self.tuples_max, int(block.tuples.max()))
         lg, runlog = self.lg, self.log
@@ -284,6 +282,8 @@ class RunRecorder:
                 runlog.snapshot(end - 1, self.approx.snapshot())
         if self.progress is not None and self.experiences - self._shown >= 256:
             self._show()
+        if self.interrupted:  # after recording: the block is learned, so it is logged too
+            raise Interrupted
 
     def evaluating(self, index: int) -> None:
         if self.log is not None:
