@@ -89,9 +89,13 @@ class SellerEnv(gym.Env):
             self._price = self.snap(self.start_price)
         return np.array([self._price]), {"competitor_price": self._price}
 
+    def snap_index(self, price: float) -> int:
+        """The index of the grid price nearest ``price``."""
+        return int(np.argmin(np.abs(self.prices - price)))
+
     def snap(self, price: float) -> float:
         """The grid price nearest ``price``."""
-        return float(self.prices[int(np.argmin(np.abs(self.prices - price)))])
+        return float(self.prices[self.snap_index(price)])
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         own = float(self.prices[int(action)])
@@ -103,16 +107,12 @@ class SellerEnv(gym.Env):
         return np.array([reply]), reward, False, False, info
 
 
+@functools.lru_cache(maxsize=8)
 def expected_rewards(market: SellerMarket) -> tuple[np.ndarray, np.ndarray]:
     """``R[s, a]``, the expected reward of price index ``a`` against competitor index ``s``,
     and ``nxt[a]``, the index of the competitor's reply to ``a``: the same numbers as
     ``SellerEnv.step`` (with expected random buyers) gives, to the bit. Read-only arrays,
     made once per market, since a run's evaluations and experiences all look them up."""
-    return _expected_rewards(market)
-
-
-@functools.lru_cache(maxsize=8)
-def _expected_rewards(market: SellerMarket) -> tuple[np.ndarray, np.ndarray]:
     p = market.prices()
     reply = market.myopic_price(p)
     nxt = np.rint((reply - p[0]) / market.price_step).astype(int)

@@ -24,8 +24,8 @@ class Recorder(Protocol):
         ...
 
     def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
-                    r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
-                    block: Block) -> None:
+                         r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
+                         block: Block) -> None:
         """Experiences ``start, start + 1, ...`` (rows, as ``Approximator.learn_block`` takes
         them, and what it returned), recorded exactly as ``experience`` would record them
         one by one. The block ends where ``block_end`` said it may."""

@@ -106,7 +106,7 @@ def evaluate_seller(approx: Approximator, env: SellerEnv,
     random stream, untouched."""
     rewards, reply = expected_rewards(env.market)
     prices = env.prices
-    s = int(np.argmin(np.abs(prices - cfg.eval_start)))  # SellerEnv.snap's price, as an index
+    s = env.snap_index(cfg.eval_start)
     policy: dict[int, int] = {}  # the greedy price per competitor price, asked once each
     profit = 0.0
     for _ in range(cfg.eval_steps):
@@ -120,20 +120,19 @@ def evaluate_seller(approx: Approximator, env: SellerEnv,
     return {"profit": profit, "fraction_of_best": fraction, "best_profit": best}
 
 
-def _pairs(cfg: SellerProtocolConfig, n: int, step: int, rng: np.random.Generator,
+def _pairs(cfg: SellerProtocolConfig, n: int, axes: np.ndarray, rng: np.random.Generator,
            start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
     """Competitor and own price indices of experiences ``start .. stop - 1`` of a sampling
     other than "online": the pairs the one-at-a-time loop visits, with "uniform" drawing
     from ``rng`` in the same order (competitor, own, competitor, ...), so the stream and
-    the pairs are identical."""
+    the pairs are identical. ``axes[k]`` is the grid axis at offset ``k`` (grid samplings)."""
     i = np.arange(start, stop, dtype=np.int64)
     if cfg.sampling == "sweep":
         return np.divmod(i % (n * n), n)
     if cfg.sampling in GRID_SAMPLINGS:
-        side = (n - 1) // step + 1
+        offsets, side = axes.shape
         rounds, j = np.divmod(i, side * side)
-        shifts = rounds % step if cfg.sampling == "grid_shifted" else np.zeros_like(rounds)
-        axes = np.stack([grid_axis(n, step, offset) for offset in range(step)])
+        shifts = rounds % offsets
         return axes[shifts, j // side], axes[shifts, j % side]
     s_idx, a_idx = np.empty_like(i), np.empty_like(i)
     ordered = i < n * n if cfg.sampling == "price_sweep" else np.zeros(len(i), dtype=np.bool_)
@@ -150,13 +149,16 @@ def _learn_in_blocks(approx: Approximator, env: SellerEnv, cfg: SellerProtocolCo
     """``run_seller``'s experiences in blocks, up to (not including) the final evaluation."""
     prices = env.prices
     rewards, reply = expected_rewards(env.market)
+    # the grid's axis at every offset, once ("grid" uses offset 0 only)
+    offsets = step if cfg.sampling == "grid_shifted" else 1
+    axes = np.stack([grid_axis(len(prices), step, offset) for offset in range(offsets)])
     done = 0
     while done < cfg.experiences:
         due = cfg.experiences
         if eval_every > 0:
             due = min(due, (done // eval_every + 1) * eval_every)
         end = rec.block_end(done, due)
-        s_idx, a_idx = _pairs(cfg, len(prices), step, rng, done, end)
+        s_idx, a_idx = _pairs(cfg, len(prices), axes, rng, done, end)
         s, a = prices[s_idx].reshape(-1, 1), prices[a_idx].reshape(-1, 1)
         r, s_next = rewards[s_idx, a_idx], prices[reply[a_idx]].reshape(-1, 1)
         terminal = np.zeros(len(r), dtype=np.bool_)
