@@ -37,3 +37,21 @@ hydra:
     footer: |
       Every run writes config.yaml, run.mcap, summary.json and run.log to its own
       directory under results/ (sweeps: results/sweeps/<time>/<job>). See the README.
+    # Hydra's template, plus every setting of the chosen options with its documentation
+    # (the mpq_settings_help resolver, mpq_cli.config.settings_help)
+    template: |
+      ${hydra.help.header}
+      == Configuration groups ==
+      Compose your configuration from those groups (group=option)
+
+      $APP_CONFIG_GROUPS
+
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      == Settings of the chosen options ==
+      ${mpq_settings_help:${env.name},${approx.name}}
+
+      ${hydra.help.footer}

@@ -2,16 +2,22 @@
 in Hydra's ConfigStore so that composition type-checks every value and rejects unknown keys,
 and :func:`validate`, which turns a composed config into typed settings and range-checks them.
 
-Each group file in ``conf/`` starts from its schema (``defaults: [/schema/<group>/<option>@_here_,
-_self_]``),
-so the YAML only states what differs from the dataclass defaults, and the dataclasses stay
-the one place where a setting is defined and documented.
+The ``env``, ``approx`` and ``protocol`` schemas are the registered components' own config
+classes plus their name (``mpq_cli.registry``). Each group file in ``conf/`` starts from its
+schema (``defaults: [/schema/<group>/<option>@_here_, _self_]``), so the YAML only states
+what differs from the dataclass defaults, and the dataclasses stay the one place where a
+setting is defined and documented.
 """
 
 from __future__ import annotations
 
+import ast
+import functools
+import inspect
 import math
 import re
+import textwrap
+import typing
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
@@ -19,233 +25,15 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from mpq_cli import registry as R
 from mpq_cli.agent import AgentConfig
-from mpq_cli.approx.batch_tree import BatchTreeConfig
-from mpq_cli.approx.lspi import LSPIConfig
-from mpq_cli.approx.moving import MovingConfig
-from mpq_cli.approx.table import TableConfig
-from mpq_cli.envs.gym_adapter import GymConfig
-from mpq_cli.envs.pendulum import EXPERIMENTS, PendulumConfig
-from mpq_cli.envs.worm import WormConfig
-from mpq_cli.protocols.gridworld import GridWorldProtocolConfig
-from mpq_cli.protocols.gym import GymProtocolConfig
-from mpq_cli.protocols.pendulum import PendulumProtocolConfig
-from mpq_cli.protocols.seller import SellerProtocolConfig
-from mpq_cli.protocols.worm import WormProtocolConfig
+from mpq_cli.registry import schema
 
 __all__ = ["ConfigError", "LoggerConfig", "Settings", "register", "validate"]
 
 
 class ConfigError(ValueError):
     """A config value the run cannot start with; the message is one line naming the key."""
-
-
-# ------------------------------------------------------------------------------ env schemas
-@dataclass
-class SellerEnvSchema:
-    """``env=seller``: the price war of thesis 4.1 (``mpq_cli.envs.seller.SellerEnv``)."""
-
-    name: str = "seller"
-    """The option's name (fixed)."""
-    shoppers: int = 90
-    """Buyers who always buy from the cheaper store."""
-    random_buyers_count: int = 10
-    """Buyers who pick a store at random."""
-    cost: float = 0.0
-    """The seller's unit cost ($)."""
-    max_price: float = 100.0
-    """The highest price ($); prices run from price_step to max_price."""
-    price_step: float = 1.0
-    """The price grid's step ($): 1 is the thesis's 101 x 101 grid."""
-    random_buyers: str = "expected"
-    """"expected": random buyers at their expectation (deterministic rewards, as the
-    thesis's profit formula); "sampled": a binomial draw each step."""
-
-    def __post_init__(self) -> None:
-        if self.random_buyers not in ("expected", "sampled"):
-            raise ValueError(f"random_buyers must be 'expected' or 'sampled', "
-                             f"got {self.random_buyers!r}")
-        if self.shoppers < 0 or self.random_buyers_count < 0:
-            raise ValueError("shoppers and random_buyers_count must be >= 0")
-        if not (self.price_step > 0 and self.max_price > self.price_step):
-            raise ValueError("need price_step > 0 and max_price > price_step")
-
-
-_P = PendulumConfig()
-
-
-@dataclass
-class PendulumEnvSchema:
-    """``env=pendulum``: the inverted pendulum on a cart (thesis 4.2,
-    ``mpq_cli.envs.pendulum.PendulumEnv``) and the learner's grid over it."""
-
-    name: str = "pendulum"
-    """The option's name (fixed)."""
-    preset: str = "big"
-    """The thesis experiment: "big", "medium" or "small" (angle and velocity ranges and the
-    failure angle of thesis 4.2.3); the three fields below override it where not null."""
-    angle_range: list[float] | None = None
-    """[low, high] of the learner's angle grid (rad); null: the preset's."""
-    velocity_range: list[float] | None = None
-    """[low, high] of the learner's angular-velocity grid (rad/s); null: the preset's."""
-    failure_angle: float | None = None
-    """|angle| beyond which the pole has fallen (rad); null: the preset's."""
-    angle_bins: int = 100
-    """Grid steps over the angle range (resolution = range / bins)."""
-    velocity_bins: int = 100
-    """Grid steps over the velocity range."""
-    noise: float = _P.noise
-    """Half-width of the uniform force noise added to every action (N)."""
-    dt: float = _P.dt
-    """Control step (s)."""
-    substeps: int = _P.substeps
-    """RK4 sub-steps per control step."""
-    gravity: float = _P.gravity
-    """Gravitational acceleration (m/s^2)."""
-    mass_pole: float = _P.mass_pole
-    """Pole mass (kg)."""
-    mass_cart: float = _P.mass_cart
-    """Cart mass (kg)."""
-    length: float = _P.length
-    """Half the pole's length (m), as in Lagoudakis and Parr."""
-
-    def __post_init__(self) -> None:
-        if self.preset not in EXPERIMENTS:
-            raise ValueError(f"preset must be one of {', '.join(EXPERIMENTS)}, "
-                             f"got {self.preset!r}")
-        if self.angle_bins < 1 or self.velocity_bins < 1:
-            raise ValueError("angle_bins and velocity_bins must be >= 1")
-
-    def physics(self) -> PendulumConfig:
-        """The environment's constants: the preset, then the non-null overrides."""
-        kw: dict[str, Any] = dict(EXPERIMENTS[self.preset])
-        for name in ("angle_range", "velocity_range", "failure_angle"):
-            v = getattr(self, name)
-            if v is not None:
-                kw[name] = tuple(v) if isinstance(v, list | tuple) else v
-        for f in ("noise", "dt", "substeps", "gravity", "mass_pole", "mass_cart", "length"):
-            kw[f] = getattr(self, f)
-        return PendulumConfig(**kw)
-
-
-def _worm_schema() -> type:
-    """``WormConfig``'s fields as a mutable schema (``WormConfig`` itself is frozen, which
-    Hydra cannot override), plus the option's name."""
-    return _mutable_copy(WormConfig, "WormEnvSchema", "env=worm: the swimming worm of thesis "
-                         "4.3 (``mpq_cli.envs.worm.WormEnv``); every field is a WormConfig "
-                         "field.", name="worm")
-
-
-def _mutable_copy(cls: type, new_name: str, doc: str, **extra: Any) -> type:
-    from dataclasses import make_dataclass
-
-    defaults = cls()
-    spec: list[tuple[str, Any, Any]] = [(k, type(v), field(default=v)) for k, v in extra.items()]
-    for f in fields(cls):
-        spec.append((f.name, f.type, field(default=getattr(defaults, f.name))))
-    made = make_dataclass(new_name, spec, namespace={"__doc__": doc})
-    made.__module__ = __name__
-    return made
-
-
-WormEnvSchema = _worm_schema()
-
-
-@dataclass
-class GridWorldEnvSchema:
-    """``env=gridworld``: the bridge grid of thesis 2.2 (no settings beyond its name)."""
-
-    name: str = "gridworld"
-    """The option's name (fixed)."""
-
-
-@dataclass
-class GymEnvSchema(GymConfig):
-    """``env=gym``: any gymnasium environment with a 1-D Box observation and Discrete
-    actions (``env.id=CartPole-v1 env.bounds=...``)."""
-
-    name: str = "gym"
-    """The option's name (fixed)."""
-    # OmegaConf rejects an int inside a typed nested list (``[[-3, 3]]`` as
-    # list[list[float]]), so the schema takes any list and the adapter checks the numbers
-    bounds: list[Any] | None = None
-    """``[low, high]`` per observation dimension (null entries keep the Box's)."""
-
-    def __post_init__(self) -> None:
-        for i, b in enumerate(self.bounds or []):
-            if b is None:
-                continue
-            try:
-                low, high = (float(x) for x in b)
-            except (TypeError, ValueError):
-                raise ValueError(f"bounds[{i}] must be [low, high] numbers or null, "
-                                 f"got {b!r}") from None
-            if not low < high:
-                raise ValueError(f"bounds[{i}] needs low < high, got {b!r}")
-
-
-# --------------------------------------------------------------------------- approx schemas
-@dataclass
-class MovingSchema(MovingConfig):
-    name: str = "moving"
-    """The option's name (fixed)."""
-
-
-@dataclass
-class TableSchema(TableConfig):
-    name: str = "table"
-    """The option's name (fixed)."""
-
-
-@dataclass
-class BatchSchema(BatchTreeConfig):
-    name: str = "batch"
-    """The option's name (fixed)."""
-
-
-@dataclass
-class LSPISchema(LSPIConfig):
-    name: str = "lspi"
-    """The option's name (fixed)."""
-    rbf_centres: list[Any] | None = None  # any list: see GymEnvSchema.bounds
-    """"rbf": the centres along each state dimension; null spreads ``rbf_per_dim`` evenly."""
-
-
-# ------------------------------------------------------------------------- protocol schemas
-@dataclass
-class SellerProtocolSchema(SellerProtocolConfig):
-    name: str = "seller"
-    """The option's name (fixed)."""
-    eval_every: int = 0
-    """Evaluate the greedy policy every this many experiences as well as at the end (0:
-    only at the end)."""
-
-
-@dataclass
-class PendulumProtocolSchema(PendulumProtocolConfig):
-    name: str = "pendulum"
-    """The option's name (fixed)."""
-    thesis_samples: bool = False
-    """LSPI mode with the thesis's sample count for ``env.preset`` (1,902,621 / 183,618 /
-    648, thesis 4.2.3) instead of ``samples``; ``conf/tuning/pendulum_lspi.yaml`` sets it."""
-
-
-@dataclass
-class WormProtocolSchema(WormProtocolConfig):
-    name: str = "worm"
-    """The option's name (fixed)."""
-
-
-@dataclass
-class GridWorldProtocolSchema(GridWorldProtocolConfig):
-    name: str = "gridworld"
-    """The option's name (fixed)."""
-
-
-@dataclass
-class GymProtocolSchema(GymProtocolConfig):
-    name: str = "gym"
-    """The option's name (fixed)."""
 
 
 # --------------------------------------------------------------------------- logger, run
@@ -311,28 +99,89 @@ class RunSchema:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
 
 
-ENVS: dict[str, type] = {
-    "seller": SellerEnvSchema, "pendulum": PendulumEnvSchema, "worm": WormEnvSchema,
-    "gridworld": GridWorldEnvSchema, "gym": GymEnvSchema,
-}
-APPROXES: dict[str, type] = {
-    "moving": MovingSchema, "table": TableSchema, "batch": BatchSchema, "lspi": LSPISchema,
-}
-PROTOCOLS: dict[str, type] = {
-    "seller": SellerProtocolSchema, "pendulum": PendulumProtocolSchema,
-    "worm": WormProtocolSchema, "gridworld": GridWorldProtocolSchema, "gym": GymProtocolSchema,
-}
+ENVS: dict[str, type] = {name: schema(spec.config, name, __name__)
+                         for name, spec in R.ENVS.items()}
+"""``schema/env/<name>``: each registered environment's config plus its name."""
+APPROXES: dict[str, type] = {name: schema(spec.config, name, __name__)
+                             for name, spec in R.APPROXES.items()}
+"""``schema/approx/<name>``: each registered approximator's config plus its name."""
+PROTOCOLS: dict[str, type] = {name: schema(spec.protocol, name, __name__)
+                              for name, spec in R.ENVS.items()}
+"""``schema/protocol/<name>``: each environment's protocol config plus its name."""
+for _options in (ENVS, APPROXES, PROTOCOLS):  # importable by name, for sweep workers
+    globals().update({cls.__name__: cls for cls in _options.values()})
 GROUPS: dict[str, dict[str, type]] = {"env": ENVS, "approx": APPROXES, "protocol": PROTOCOLS}
+
+
+NAME_DOC = "The option's name (fixed)."
+
+
+@functools.cache
+def field_docs(cls: type) -> dict[str, str]:
+    """Each field's documentation: the string literal under it in the class body, from
+    ``cls`` and the dataclasses it derives from (a schema's ``name``: :data:`NAME_DOC`)."""
+    docs: dict[str, str] = {}
+    for klass in reversed(cls.__mro__):
+        if not is_dataclass(klass):
+            continue
+        try:
+            tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
+        except (OSError, TypeError):  # made at run time (a schema): no source of its own
+            continue
+        body = tree.body[0].body if isinstance(tree.body[0], ast.ClassDef) else []
+        for node, after in zip(body, body[1:], strict=False):
+            if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                    and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                    and isinstance(after.value.value, str)):
+                docs[node.target.id] = inspect.cleandoc(after.value.value)
+    if any(f.name == "name" for f in fields(cls)) and "name" not in docs:
+        docs["name"] = NAME_DOC
+    return docs
+
+
+def _settings_help(prefix: str, cls: type, out: list[str]) -> None:
+    docs = field_docs(cls)
+    hints = typing.get_type_hints(cls)
+    for f in fields(cls):
+        key = f"{prefix}.{f.name}"
+        sub = hints.get(f.name)
+        if isinstance(sub, type) and is_dataclass(sub):
+            _settings_help(key, sub, out)
+            continue
+        text = " ".join(docs.get(f.name, "(undocumented)").split())
+        out.append(textwrap.fill(text, width=92, initial_indent=f"  {key}: ",
+                                 subsequent_indent="      "))
+
+
+def settings_help(env: str, approx: str) -> str:
+    """Every setting of the chosen ``env`` and ``approx`` options, their protocol, the agent
+    and the logger, each with its documentation (the end of ``mpq run --help``)."""
+    out: list[str] = []
+    for title, group, cls in (
+            (f"env={env}", "env", ENVS.get(env)), (f"approx={approx}", "approx",
+                                                   APPROXES.get(approx)),
+            (f"protocol={env}", "protocol", PROTOCOLS.get(env)),
+            ("agent", "agent", AgentConfig), ("logger", "logger", LoggerConfig)):
+        if cls is None:
+            continue
+        out.append(f"{title}:")
+        _settings_help(group, cls, out)
+    return "\n".join(out)
 
 
 def register() -> None:
     """Store every schema in Hydra's ConfigStore (``schema/<group>/<option>``, and
-    ``schema/config`` for the top level), for the YAML files in ``conf/`` to start from."""
+    ``schema/config`` for the top level), for the YAML files in ``conf/`` to start from,
+    and the ``mpq_settings_help`` resolver that ``mpq run --help`` prints."""
+    # Hydra fills its help template with string.Template: a literal "$" is written "$$"
+    OmegaConf.register_new_resolver(
+        "mpq_settings_help", lambda env, approx: settings_help(env, approx).replace("$", "$$"),
+        replace=True)
     cs = ConfigStore.instance()
     cs.store(group="schema", name="config", node=RunSchema)
     for group, options in GROUPS.items():
-        for option, schema in options.items():
-            cs.store(group=f"schema/{group}", name=option, node=schema)
+        for option, node in options.items():
+            cs.store(group=f"schema/{group}", name=option, node=node)
     cs.store(group="schema/agent", name="agent", node=AgentConfig)
     cs.store(group="schema/logger", name="logger", node=LoggerConfig)
 
@@ -382,8 +231,6 @@ def _keyed(group: str, exc: BaseException, schema: type) -> ConfigError:
 
 def _field_path(schema: type, name: str) -> str | None:
     """The dotted path of field ``name`` in ``schema`` or its nested dataclasses."""
-    import typing
-
     if name in {f.name for f in fields(schema)}:
         return name
     hints = typing.get_type_hints(schema)

@@ -36,7 +36,7 @@ import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from mcap.reader import make_reader
@@ -189,6 +189,27 @@ def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
 
 
 # ------------------------------------------------------------------------------------ writer
+class RunLogWriter(Protocol):
+    """What a run writes its log through: :class:`RunLog` (in this process) and
+    ``mpq_cli.mcaplog_process.ProcessRunLog`` (a helper process) both are one."""
+
+    def experience(self, index: int, episode: int, s: Any, a: Any, r: float, s_next: Any,
+                   terminal: bool, delta: float = 0.0, applied: bool = False) -> bool: ...
+
+    def experiences(self, start: int, episode: int, s: Any, a: Any, r: Any, s_next: Any,
+                    terminal: Any, delta: Any, applied: Any) -> int: ...
+
+    def snapshot(self, index: int, snapshot: Mapping[str, Any]) -> None: ...
+
+    def stats(self, index: int, counters: Mapping[str, Any]) -> None: ...
+
+    def eval(self, index: int, results: Mapping[str, Any]) -> None: ...
+
+    def flush(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
 class RunLog:
     """Writes one run's MCAP file; use as a context manager (closing writes the summary).
 

@@ -23,18 +23,21 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from mpq_cli import __version__
+from mpq_cli import registry as R
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator, Block, Update
-from mpq_cli.config import ConfigError, Settings, validate
-from mpq_cli.domain import Dim, Domain
+from mpq_cli.config import ConfigError, LoggerConfig, Settings, validate
+from mpq_cli.domain import Domain
 from mpq_cli.protocols.base import Outcome
-from mpq_cli.protocols.seller import GRID_SAMPLINGS, check_grid, grid_step_for
+
+if TYPE_CHECKING:
+    from mpq_cli.mcaplog import RunLogWriter
 
 __all__ = ["Interrupted", "RunDirError", "build", "run"]
 
@@ -48,11 +51,6 @@ SUMMARY = "summary.json"
 CONFIG = "config.yaml"
 MCAP = "run.mcap"
 LOG = "run.log"
-
-#: Where each protocol keeps its experience budget (``agent.experiences`` overrides it).
-BUDGET_FIELD = {"seller": "experiences", "pendulum": "budget", "worm": "steps",
-                "gridworld": "experiences", "gym": "experiences"}
-
 
 class Interrupted(Exception):
     """Raised inside the protocol loop after SIGINT or SIGTERM."""
@@ -84,120 +82,51 @@ class Built:
     """The most learning experiences the protocol will feed."""
 
 
-def _env_and_domain(s: Settings) -> tuple[Any, Domain]:
-    e = s.env
-    if s.env_name == "seller":
-        from mpq_cli.envs.seller import SellerEnv
-
-        env = SellerEnv(shoppers=e.shoppers, random_buyers_count=e.random_buyers_count,
-                        cost=e.cost, max_price=e.max_price, price_step=e.price_step,
-                        random_buyers=e.random_buyers)
-        p = env.prices
-        step = float(p[1] - p[0])
-        return env, Domain([Dim("competitor_price", float(p[0]), float(p[-1]), step)],
-                           [Dim("price", float(p[0]), float(p[-1]), step)])
-    if s.env_name == "pendulum":
-        from mpq_cli.envs.pendulum import PendulumEnv
-        from mpq_cli.protocols.pendulum import pendulum_domain
-
-        physics = e.physics()
-        return PendulumEnv(config=physics), pendulum_domain(physics, e.angle_bins,
-                                                            e.velocity_bins)
-    if s.env_name == "worm":
-        from mpq_cli.envs.worm import N_ACTIONS, N_BINS, WormConfig, WormEnv
-
-        wc = WormConfig(**{f.name: getattr(e, f.name) for f in fields(WormConfig)})
-        return WormEnv(config=wc), Domain([Dim("heading_bin", 0, N_BINS - 1, 1)],
-                                          [Dim("gait", 0, N_ACTIONS - 1, 1, categorical=True)])
-    if s.env_name == "gridworld":
-        from mpq_cli.envs.gridworld import COLUMNS, ROWS, GridWorldEnv
-
-        return GridWorldEnv(), Domain([Dim("cell", 1, COLUMNS * ROWS, 1)],
-                                      [Dim("move", 0, 3, 1)])
-    from mpq_cli.envs.gym_adapter import GymConfig, make_gym
-
-    return make_gym(GymConfig(id=e.id, bounds=e.bounds, bins=e.bins, kwargs=dict(e.kwargs)))
-
-
-def _approx(s: Settings, domain: Domain) -> Approximator:
-    a, alpha, gamma = s.approx, s.agent.alpha, s.agent.gamma
-    if s.approx_name == "moving":
-        from mpq_cli.approx.moving import MovingPrototypes
-
-        return MovingPrototypes(domain, a, alpha=alpha, gamma=gamma)
-    if s.approx_name == "table":
-        from mpq_cli.approx.table import QTable
-
-        return QTable(domain, a, alpha=alpha, gamma=gamma)
-    if s.approx_name == "batch":
-        from mpq_cli.approx.batch_tree import BatchTreeLearner
-
-        return BatchTreeLearner(domain, a, alpha=alpha, gamma=gamma)
-    from mpq_cli.approx.lspi import LSPIApproximator
-
-    return LSPIApproximator(domain, a, gamma=gamma)
+def _plain(obj: Any, config: type) -> Any:
+    """A component's own config from its schema object (which adds the option's name)."""
+    return config(**{f.name: getattr(obj, f.name) for f in fields(config)})
 
 
 def build(s: Settings) -> Built:
-    """Environment, domain, approximator and protocol settings for ``s``; a value that only
-    fails here (a capacity below 2**d, an unknown gymnasium id, ...) is a ConfigError."""
+    """Environment, domain, approximator and protocol settings for ``s``, from the
+    components the registry holds under ``s``'s names; a value that only fails here (a
+    capacity below 2**d, an unknown gymnasium id, ...) is a ConfigError."""
+    env_spec, approx_spec = R.env_spec(s.env_name), R.approx_spec(s.approx_name)
+    env_config = _plain(s.env, env_spec.config)
     try:
-        env, domain = _env_and_domain(s)
+        env, domain = env_spec.make(env_config)
     except (ValueError, TypeError) as exc:
         raise ConfigError(_prefixed("env", exc)) from None
     try:
-        approx = _approx(s, domain)
+        approx = approx_spec.make(domain, s.approx, s.agent.alpha, s.agent.gamma)
     except (ValueError, TypeError) as exc:
         raise ConfigError(_prefixed("approx", exc, s.approx)) from None
     proto = s.protocol
-    if s.env_name == "pendulum" and proto.thesis_samples:
-        from mpq_cli.protocols.pendulum import THESIS_LSPI_SAMPLES
-
-        proto = replace(proto, samples=THESIS_LSPI_SAMPLES[s.env.preset])
-    if s.env_name == "seller" and proto.sampling in GRID_SAMPLINGS:
-        step = proto.grid_step
-        if step is None:  # a batch learner's batch is one whole grid
-            try:
-                step = grid_step_for(len(env.prices), getattr(s.approx, "batch_size", None)
-                                     if s.approx_name == "batch" else None)
-            except ValueError as exc:
-                raise ConfigError(str(exc)) from None
+    if env_spec.prepare is not None:
         try:
-            check_grid(len(env.prices), step)
+            proto = env_spec.prepare(proto, env_config, env, s.approx)
         except ValueError as exc:
             raise ConfigError(_prefixed("protocol", exc, proto)) from None
-        proto = replace(proto, grid_step=step)
-    field_name = BUDGET_FIELD[s.env_name]
-    if s.env_name == "pendulum" and proto.samples > 0:
-        field_name = "samples"  # the LSPI mode's budget is its sample count
     if s.agent.experiences is not None:
         try:
-            proto = replace(proto, **{field_name: int(s.agent.experiences)})
+            proto = replace(proto, experiences=int(s.agent.experiences))
         except ValueError as exc:  # the budget's own range, e.g. a pendulum budget >= 1
             raise ConfigError(f"agent.experiences: {s.agent.experiences} is out of range for "
-                              f"env={s.env_name} (protocol.{field_name}): {exc}") from None
-    elif s.approx_name == "batch" and field_name in ("experiences", "steps"):
-        # a batch learner's budget is whole batches (thesis A.4): a partial last batch
-        # would replace the model with a tree fitted on the remainder alone
-        proto = replace(proto, **{field_name: int(approx.total_experiences)})  # type: ignore[attr-defined]
-    every = getattr(proto, "eval_every", 0)
-    if s.approx_name == "batch" and every > 0:
-        # evaluate at batch boundaries: an evaluation mid-batch would fit the partial batch
-        # (D28) and so change what the learner does
-        size = int(s.approx.batch_size)
-        whole = -(-every // size) * size
-        if whole != every:
-            log.info("evaluating every %d experiences (whole batches of %d) instead of %d",
-                     whole, size, every)
-            proto = replace(proto, eval_every=whole)
-    return Built(env, domain, approx, proto, int(getattr(proto, field_name)))
+                              f"env={s.env_name} (protocol.experiences): {exc}") from None
+    if approx_spec.prepare is not None:
+        before = getattr(proto, "eval_every", 0)
+        proto = approx_spec.prepare(proto, approx, s.agent.experiences is not None)
+        if getattr(proto, "eval_every", 0) != before:
+            log.info("evaluating every %d experiences (whole batches) instead of %d",
+                     proto.eval_every, before)
+    return Built(env, domain, approx, proto, int(proto.experiences))
 
 
 def _prefixed(group: str, exc: BaseException, section: Any = None) -> str:
     """``group.field: message`` when the message starts with one of ``section``'s fields."""
     msg = " ".join(str(exc).split())
-    if msg.startswith(f"{group}."):
-        return msg
+    if msg.startswith(tuple(f"{g}." for g in ("env", "approx", "protocol", "agent"))):
+        return msg  # it names its key already
     first = msg.split(" ", 1)[0].rstrip(":")
     if section is not None and first in {f.name for f in fields(section)}:
         return f"{group}.{first}: {msg}"
@@ -219,7 +148,7 @@ class RunRecorder:
     """The protocols' Recorder for a run: MCAP log, tuples high-water mark, progress bar and
     the interrupt check (one flag read per experience)."""
 
-    def __init__(self, approx: Approximator, settings: Settings, runlog: Any | None,
+    def __init__(self, approx: Approximator, settings: Settings, runlog: RunLogWriter | None,
                  explorer: Explorer, progress: Any | None) -> None:
         self.approx = approx
         self.log = runlog
@@ -230,6 +159,7 @@ class RunRecorder:
         self.last_eval: dict[str, Any] | None = None
         self.interrupted = False
         self.experiences = 0
+        self.headline = R.env_spec(settings.env_name).headline
         self._shown = 0
 
     def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
@@ -299,7 +229,8 @@ class RunRecorder:
             self.log.stats(index, _stats(self.approx))
             self.log.snapshot(index, self.approx.snapshot())
             self.log.eval(index, results)
-        log.info("evaluation after %d experiences: %s", index, _headline(results))
+        log.info("evaluation after %d experiences: %s", index,
+                 _headline(results, self.headline))
         if self.progress is not None:
             self._show()
 
@@ -312,18 +243,18 @@ class RunRecorder:
         post = {"eps": f"{self.explorer.epsilon(self.experiences):.3g}",
                 "tuples": int(self.approx.tuples)}
         if self.last_eval is not None:
-            post["eval"] = _headline(self.last_eval)
+            post["eval"] = _headline(self.last_eval, self.headline)
         if state:
             post["now"] = state
         bar.set_postfix(post, refresh=False)
 
 
-def _headline(results: dict[str, Any]) -> str:
-    for key in ("fraction_of_best", "balance_steps", "speed", "return"):
-        if key in results:
-            v = results[key]
-            return f"{key}={v:.4g}" if isinstance(v, float) else f"{key}={v}"
-    return ""
+def _headline(results: dict[str, Any], key: str) -> str:
+    """``key=value`` of the env's headline result, if the results hold it."""
+    if key not in results:
+        return ""
+    v = results[key]
+    return f"{key}={v:.4g}" if isinstance(v, float) else f"{key}={v}"
 
 
 # ------------------------------------------------------------------------------ the run
@@ -380,14 +311,14 @@ def _interrupts(on_signal: Callable[[], None]) -> Iterator[None]:
             signal.signal(sig, handler)
 
 
-def _open_log(path: Path, lg: Any, resolved: dict[str, Any]) -> Any:
+def _open_log(path: Path, lg: LoggerConfig, resolved: dict[str, Any]) -> RunLogWriter:
     """The run's MCAP log, written by a helper process unless ``logger.writer=inline`` (or a
     helper cannot be started here: a daemonic worker may not have children)."""
     from mpq_cli.mcaplog import RunLog
 
-    kw = dict(every=lg.every, compression=lg.compression, chunk_size=lg.chunk_size,
-              time_source=lg.time_source, flush_interval_s=lg.flush_interval_s,
-              config=resolved)
+    kw: dict[str, Any] = dict(every=lg.every, compression=lg.compression,
+                              chunk_size=lg.chunk_size, time_source=lg.time_source,
+                              flush_interval_s=lg.flush_interval_s, config=resolved)
     if lg.writer == "process":
         from mpq_cli.mcaplog_process import ProcessRunLog
 
@@ -408,27 +339,7 @@ def _progress_bar(mode: str, total: int, desc: str) -> Any | None:
 
 def _run_protocol(s: Settings, b: Built, rng: np.random.Generator, explorer: Explorer,
                   rec: RunRecorder) -> Outcome:
-    name = s.env_name
-    if name == "seller":
-        from mpq_cli.protocols.seller import run_seller
-
-        return run_seller(b.approx, b.env, b.protocol, rng, explorer, rec,
-                          eval_every=b.protocol.eval_every)
-    if name == "pendulum":
-        from mpq_cli.protocols.pendulum import run_pendulum
-
-        return run_pendulum(b.approx, b.env, b.protocol, rng, explorer, rec)
-    if name == "worm":
-        from mpq_cli.protocols.worm import run_worm
-
-        return run_worm(b.approx, b.env, b.protocol, rng, explorer, rec)
-    if name == "gridworld":
-        from mpq_cli.protocols.gridworld import run_gridworld
-
-        return run_gridworld(b.approx, b.env, b.protocol, rng, explorer, rec)
-    from mpq_cli.protocols.gym import run_gym
-
-    return run_gym(b.approx, b.env, b.protocol, rng, explorer, rec)
+    return R.env_spec(s.env_name).run(b.approx, b.env, b.protocol, rng, explorer, rec)
 
 
 def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
@@ -481,7 +392,7 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
     rng = np.random.default_rng(s.seed)
     explorer = Explorer(s.agent.exploration, np.random.default_rng([s.seed, 1]))
     lg = s.logger
-    runlog = None
+    runlog: RunLogWriter | None = None
     if lg.enabled:
         runlog = _open_log(out / MCAP, lg, resolved)
     bar = _progress_bar(lg.progress, b.budget, f"{s.env_name}/{s.approx_name} seed {s.seed}")
@@ -532,11 +443,11 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
     )
     _atomic_json(out / SUMMARY, _finite(summary))
     log.info("%s in %.2f s: %d experiences, %d tuples at most, %s", status, wall, experiences,
-             summary["tuples_max"], _headline(ev or {}))
+             summary["tuples_max"], _headline(ev or {}, R.env_spec(s.env_name).headline))
     return summary
 
 
-def _close(runlog: Any | None, bar: Any | None) -> None:
+def _close(runlog: RunLogWriter | None, bar: Any | None) -> None:
     if bar is not None:
         bar.close()
     if runlog is not None:

@@ -65,9 +65,9 @@ BAD = [
     (["-m", "seed=0,1", "--cfg", "job"], "-m/--multirun and --cfg cannot be combined"),
     # every out-of-range budget names its key
     (["env=pendulum", "agent.experiences=0"],
-     "agent.experiences: 0 is out of range for env=pendulum (protocol.budget)"),
+     "agent.experiences: 0 is out of range for env=pendulum (protocol.experiences)"),
     (["env=pendulum", "protocol.eval_cap=0"], "protocol.eval_cap: must be >= 1"),
-    (["env=pendulum", "protocol.budget=0"], "protocol.budget: must be >= 1"),
+    (["env=pendulum", "protocol.experiences=0"], "protocol.experiences: must be >= 1"),
     (["env=seller", "protocol.eval_steps=0"], "protocol.eval_steps: must be >= 1"),
     (["env=worm", "protocol.eval_steps=0"], "protocol.eval_steps: must be >= 1"),
     # run directories that cannot be made
@@ -162,6 +162,15 @@ def test_hydra_flags_pass_through(tmp_path):
     info = mpq("--info", cwd=tmp_path)
     assert info.returncode == 0 and "Config search path" in info.stdout
     assert not (tmp_path / "results").exists()
+
+
+def test_help_documents_every_setting_of_the_chosen_options(tmp_path):
+    helped = mpq("env=seller", "approx=table", "--help", cwd=tmp_path)
+    assert helped.returncode == 0, helped.stderr
+    text = helped.stdout.split("== Settings of the chosen options ==")[1]
+    assert "env.cost: The seller's unit cost ($)." in text  # a literal $ survives Hydra
+    for key in ("approx.initial_value:", "protocol.sampling:", "agent.alpha:", "logger.every:"):
+        assert key in text
 
 
 def test_joblib_multirun_over_two_seeds(tmp_path):

@@ -27,7 +27,7 @@ def test_defaults_are_the_documented_ones(compose_run):
     seller = validate(compose_run("env=seller"))
     assert (seller.agent.alpha, seller.agent.gamma) == (1.0, 0.7)  # docs/decisions.md D27
     assert seller.protocol.experiences == 10_800
-    assert validate(compose_run("env=worm")).protocol.steps == 25_000
+    assert validate(compose_run("env=worm")).protocol.experiences == 25_000
 
 
 def test_stable_overrides_reach_the_settings(compose_run):

@@ -10,32 +10,18 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
+from mpq_cli import registry as R
 from mpq_cli.config import ConfigError
 from mpq_cli.protocols import seller as seller_protocol
 from mpq_cli.runner import RunDirError, run
 
-# Small budgets per env; each pair below runs through the real protocol.
-SMALL = {
-    "seller": ["agent.experiences=300"],
-    "pendulum": ["agent.experiences=216", "protocol.eval_episodes=2", "protocol.eval_cap=50"],
-    "worm": ["agent.experiences=30", "protocol.eval_every=15", "protocol.eval_steps=5",
-             "protocol.eval_headings=1", "env.substeps_per_cycle=10",
-             "protocol.reference_cycles=1"],
-    "gridworld": ["agent.experiences=200"],
-    "gym": ["agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
-            "protocol.max_episode_steps=50"],
-}
-APPROX = {
-    "moving": [],
-    "table": [],
-    "batch": ["approx.batch_size=50", "approx.sweeps=2"],
-    "lspi": [],
-}
+# Every registered env with every registered approximator, on the registry's smoke overrides
+# (small budgets), through the real protocol.
+SMALL = {name: list(spec.smoke) for name, spec in R.ENVS.items()}
+APPROX = {name: list(spec.smoke) for name, spec in R.APPROXES.items()}
 # conf/tuning/<env>_lspi.yaml: the basis each problem gets by default
 LSPI_BASIS = {"seller": "polynomial", "pendulum": "pendulum", "worm": "tabular",
               "gridworld": "tabular", "gym": "rbf"}
-EVAL_KEY = {"seller": "profit", "pendulum": "balance_steps", "worm": "speed",
-            "gridworld": "return", "gym": "return"}
 
 
 def overrides(env: str, approx: str, *more: str) -> list[str]:
@@ -67,7 +53,7 @@ def test_every_env_and_approximator_runs_end_to_end(compose_run, tmp_path, env, 
         assert on_disk["experiences"] % 108 == 0 or on_disk["experiences"] == budget
     else:
         assert on_disk["experiences"] == budget
-    assert EVAL_KEY[env] in on_disk["eval"]
+    assert R.ENVS[env].headline in on_disk["eval"]
     assert on_disk["tuples_max"] >= on_disk["tuples_final"] >= 1
     assert on_disk["wall_time_s"] > 0
     # every experience is on /experience, in order, and the evaluations on /eval

@@ -373,7 +373,9 @@ class LSPIConfig:
     """Basis functions: "pendulum" (Lagoudakis and Parr's constant + 3x3 Gaussian RBFs, needs
     a 2-D state), "rbf" (a constant + an RBF grid), "polynomial", or "tabular" (one-hot on
     the grid index of a single state dimension: exact policy iteration on the samples)."""
-    rbf_centres: list[list[float]] | None = None
+    # OmegaConf rejects an int inside a typed nested list (``[[-3, 3]]`` as list[list[float]]),
+    # so the field takes any list and the basis checks the numbers
+    rbf_centres: list[Any] | None = None
     """"rbf": the centres along each state dimension; None spreads ``rbf_per_dim`` evenly
     over each state dimension's range."""
     rbf_per_dim: int = 3
@@ -556,3 +558,10 @@ class LSPIApproximator(Approximator):
             "n_samples": self.n_samples,
             "tuples": self.tuples,
         }
+
+
+def make_lspi(domain: Domain, config: LSPIConfig, alpha: float,
+              gamma: float) -> LSPIApproximator:
+    """The registry's factory: LSPI solves for its weights, so it takes no step size
+    (``alpha`` is unused)."""
+    return LSPIApproximator(domain, config, gamma=gamma)

@@ -5,10 +5,13 @@ A pure transition function and the gymnasium environment around it.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium
 from gymnasium import spaces
+
+from mpq_cli.domain import Dim, Domain
 
 COLUMNS = 5
 """Cells per row; cells 1..20 are numbered row by row from the top left."""
@@ -92,3 +95,13 @@ class GridWorldEnv(gymnasium.Env):
     def step(self, action: Any) -> tuple[int, float, bool, bool, dict[str, Any]]:
         self.cell, reward, terminated = transition(self.cell, int(action))
         return self.cell, reward, terminated, False, {}
+
+
+@dataclass
+class GridWorldConfig:
+    """``env=gridworld``: the bridge grid has no settings."""
+
+
+def make_gridworld(config: GridWorldConfig) -> tuple[GridWorldEnv, Domain]:
+    """The grid world and the learners' domain: the cell (1..20), then the move (N S W E)."""
+    return GridWorldEnv(), Domain([Dim("cell", 1, COLUMNS * ROWS, 1)], [Dim("move", 0, 3, 1)])

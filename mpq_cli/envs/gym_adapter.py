@@ -19,13 +19,27 @@ class GymConfig:
 
     id: str = "MountainCar-v0"
     """The registered gymnasium id."""
-    bounds: list[list[float]] | None = None
+    # OmegaConf rejects an int inside a typed nested list (``[[-3, 3]]`` as list[list[float]]),
+    # so the field takes any list and __post_init__ checks the numbers
+    bounds: list[Any] | None = None
     """``[low, high]`` per observation dimension; needed where the Box is unbounded, and
     overrides the Box's bounds where given (None entries keep the Box's)."""
     bins: int = 20
     """Grid steps per observation dimension: resolution = (high - low) / bins."""
     kwargs: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments for ``gymnasium.make``."""
+
+    def __post_init__(self) -> None:
+        for i, b in enumerate(self.bounds or []):
+            if b is None:
+                continue
+            try:
+                low, high = (float(x) for x in b)
+            except (TypeError, ValueError):
+                raise ValueError(f"bounds[{i}] must be [low, high] numbers or null, "
+                                 f"got {b!r}") from None
+            if not low < high:
+                raise ValueError(f"bounds[{i}] needs low < high, got {b!r}")
 
 
 def gym_domain(env: gym.Env, bounds: Sequence[Sequence[float] | None] | None = None,
@@ -56,7 +70,7 @@ def gym_domain(env: gym.Env, bounds: Sequence[Sequence[float] | None] | None = N
 def make_gym(cfg: GymConfig) -> tuple[gym.Env, Domain]:
     """The environment named by ``cfg.id`` and its domain."""
     try:
-        env = gym.make(cfg.id, **cfg.kwargs)
+        env = gym.make(cfg.id, **dict(cfg.kwargs))
     except gym.error.Error as exc:
         raise ValueError(f"env.id: cannot make gymnasium environment {cfg.id!r}: {exc}") from None
     return env, gym_domain(env, cfg.bounds, cfg.bins)

@@ -17,6 +17,7 @@ from gymnasium import spaces
 from numba import njit
 
 from mpq_cli._compile_notice import announce_compiles
+from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
@@ -29,45 +30,9 @@ ACTIONS_N: tuple[float, float, float] = (-50.0, 0.0, 50.0)
 OBS_VELOCITY_BOUND = 50.0
 
 
-@dataclass(frozen=True)
-class PendulumConfig:
-    """Constants of the pendulum; every field is also a ``PendulumEnv`` keyword argument."""
-
-    noise: float = 10.0
-    """Half-width (N) of the uniform noise added to the action's force, drawn once a step."""
-    angle_range: tuple[float, float] = (-math.pi / 2, math.pi / 2)
-    """The learner's angle domain (rad); 0 is upright. Not enforced by the dynamics."""
-    velocity_range: tuple[float, float] = (-5.0, 5.0)
-    """The learner's angular-velocity domain (rad/s). Not enforced by the dynamics."""
-    failure_angle: float = math.pi / 3
-    """The episode ends with reward -1 once |angle| exceeds this (rad)."""
-    dt: float = 0.1
-    """Simulated time of one environment step (s); the force is held over it."""
-    substeps: int = 10
-    """RK4 sub-steps per environment step: max error per step < 1e-6 against 1000."""
-    start_range: float = 0.2
-    """Reset draws angle (rad) and angular velocity (rad/s) uniformly in +-start_range."""
-    gravity: float = 9.8
-    """g (m/s^2)."""
-    mass_pole: float = 2.0
-    """m, mass of the pole (kg)."""
-    mass_cart: float = 8.0
-    """M, mass of the cart (kg)."""
-    length: float = 0.5
-    """l, length of the pole (m), as in Lagoudakis and Parr's equation."""
-
-    def __post_init__(self) -> None:
-        # accept lists (e.g. from YAML) but store tuples of floats
-        object.__setattr__(self, "angle_range", tuple(float(x) for x in self.angle_range))
-        object.__setattr__(self, "velocity_range", tuple(float(x) for x in self.velocity_range))
-        if len(self.angle_range) != 2 or len(self.velocity_range) != 2:
-            raise ValueError("angle_range and velocity_range are (low, high) pairs")
-        if self.substeps < 1 or self.dt <= 0 or self.noise < 0 or self.failure_angle <= 0:
-            raise ValueError("need substeps >= 1, dt > 0, noise >= 0, failure_angle > 0")
-
-
-#: The thesis's experiments (4.2.3) as overrides of ``PendulumConfig``. The thesis text lost
-#: experiment 1's ("big") angle range; [-pi/2, pi/2] is our choice (docs/decisions.md D20).
+#: The thesis's experiments (4.2.3): the learner's ranges and the failure angle of each. The
+#: thesis text lost experiment 1's ("big") angle range; [-pi/2, pi/2] is our choice
+#: (docs/decisions.md D20).
 EXPERIMENTS: dict[str, dict[str, Any]] = {
     "big": dict(
         angle_range=(-math.pi / 2, math.pi / 2), velocity_range=(-5.0, 5.0),
@@ -80,6 +45,69 @@ EXPERIMENTS: dict[str, dict[str, Any]] = {
         angle_range=(-0.6, 0.6), velocity_range=(-3.0, 3.0), failure_angle=math.pi / 6
     ),
 }
+
+#: Reset draws angle (rad) and angular velocity (rad/s) uniformly in +-START_RANGE unless it
+#: is given a state (the protocol gives every start: ``protocol.start_range``).
+START_RANGE = 0.2
+
+
+@dataclass
+class PendulumConfig:
+    """Constants of the pendulum and the learner's grid over it (``env=pendulum``); every
+    field is also a ``PendulumEnv`` keyword argument. The three fields that default to None
+    take the ``preset``'s values (:meth:`physics`)."""
+
+    preset: str = "big"
+    """The thesis experiment, "big", "medium" or "small" (``EXPERIMENTS``): the angle and
+    velocity ranges and the failure angle of thesis 4.2.3, where those fields are None."""
+    angle_range: tuple[float, float] | None = None
+    """The learner's angle domain [low, high] (rad); 0 is upright. Not enforced by the
+    dynamics. None: the preset's."""
+    velocity_range: tuple[float, float] | None = None
+    """The learner's angular-velocity domain [low, high] (rad/s). Not enforced by the
+    dynamics. None: the preset's."""
+    failure_angle: float | None = None
+    """The episode ends with reward -1 once |angle| exceeds this (rad). None: the preset's."""
+    angle_bins: int = 100
+    """The learner's grid: steps over the angle range (resolution = range / bins)."""
+    velocity_bins: int = 100
+    """The learner's grid: steps over the velocity range."""
+    noise: float = 10.0
+    """Half-width (N) of the uniform noise added to the action's force, drawn once a step."""
+    dt: float = 0.1
+    """Simulated time of one environment step (s); the force is held over it."""
+    substeps: int = 10
+    """RK4 sub-steps per environment step: max error per step < 1e-6 against 1000."""
+    gravity: float = 9.8
+    """g (m/s^2)."""
+    mass_pole: float = 2.0
+    """m, mass of the pole (kg)."""
+    mass_cart: float = 8.0
+    """M, mass of the cart (kg)."""
+    length: float = 0.5
+    """l, length of the pole (m), as in Lagoudakis and Parr's equation."""
+
+    def __post_init__(self) -> None:
+        if self.preset not in EXPERIMENTS:
+            raise ValueError(f"preset must be one of {', '.join(EXPERIMENTS)}, "
+                             f"got {self.preset!r}")
+        for name in ("angle_range", "velocity_range"):
+            pair = getattr(self, name)
+            if pair is not None:  # accept lists (e.g. from YAML) but store tuples of floats
+                pair = tuple(float(x) for x in pair)
+                if len(pair) != 2:
+                    raise ValueError(f"{name} must be a (low, high) pair, got {pair}")
+                setattr(self, name, pair)
+        if self.angle_bins < 1 or self.velocity_bins < 1:
+            raise ValueError("angle_bins and velocity_bins must be >= 1")
+        if self.substeps < 1 or self.dt <= 0 or self.noise < 0 or (
+                self.failure_angle is not None and self.failure_angle <= 0):
+            raise ValueError("need substeps >= 1, dt > 0, noise >= 0, failure_angle > 0")
+
+    def physics(self) -> PendulumConfig:
+        """This config with the preset's values in the fields left None."""
+        filled = {k: v for k, v in EXPERIMENTS[self.preset].items() if getattr(self, k) is None}
+        return replace(self, **filled) if filled else self
 
 
 @njit(cache=True)
@@ -168,8 +196,8 @@ class PendulumEnv(gymnasium.Env):
 
     ## Starting State
 
-    Angle and angular velocity uniform in ``[-start_range, start_range]`` (default 0.2),
-    or ``options={"state": [angle, velocity]}``.
+    Angle and angular velocity uniform in ``[-start_range, start_range]`` (default
+    ``START_RANGE``, 0.2), or ``options={"state": [angle, velocity]}``.
 
     ## Episode End
 
@@ -178,28 +206,33 @@ class PendulumEnv(gymnasium.Env):
 
     ## Arguments
 
-    Any ``PendulumConfig`` field as a keyword (``noise``, ``angle_range``,
-    ``velocity_range``, ``failure_angle``, ``dt``, ``substeps``, ``start_range``,
-    ``gravity``, ``mass_pole``, ``mass_cart``, ``length``); ``experiment="big" |
-    "medium" | "small"`` applies ``EXPERIMENTS`` first; or a whole ``config=``.
+    Any ``PendulumConfig`` field as a keyword (``preset``, ``noise``, ``angle_range``,
+    ``velocity_range``, ``failure_angle``, ``dt``, ``substeps``, ``gravity``,
+    ``mass_pole``, ``mass_cart``, ``length``, ...); ``experiment="big" | "medium" |
+    "small"`` applies ``EXPERIMENTS`` first; or a whole ``config=``. ``start_range`` sets
+    the reset's range. ``config`` holds the values in use (:meth:`PendulumConfig.physics`).
     """
 
     metadata = {"render_modes": []}
 
     def __init__(self, config: PendulumConfig | None = None, experiment: str | None = None,
-                 render_mode: str | None = None, **overrides: Any) -> None:
+                 render_mode: str | None = None, start_range: float = START_RANGE,
+                 **overrides: Any) -> None:
         cfg = config if config is not None else PendulumConfig()
         if experiment is not None:
             if experiment not in EXPERIMENTS:
                 raise ValueError(f"unknown experiment {experiment!r}; one of {list(EXPERIMENTS)}")
             cfg = replace(cfg, **EXPERIMENTS[experiment])
-        cfg = with_overrides(cfg, overrides, "PendulumEnv")
+        cfg = with_overrides(cfg, overrides, "PendulumEnv").physics()
         self.config = cfg
+        self.start_range = float(start_range)
         self.render_mode = render_mode
-        self.angle_range = cfg.angle_range
-        self.velocity_range = cfg.velocity_range
-        self.failure_angle = cfg.failure_angle
-        v = max(OBS_VELOCITY_BOUND, *(abs(x) for x in cfg.velocity_range))
+        assert cfg.angle_range is not None and cfg.velocity_range is not None
+        assert cfg.failure_angle is not None  # physics() filled them in
+        self.angle_range: tuple[float, float] = cfg.angle_range
+        self.velocity_range: tuple[float, float] = cfg.velocity_range
+        self.failure_angle: float = cfg.failure_angle
+        v = max(OBS_VELOCITY_BOUND, *(abs(x) for x in self.velocity_range))
         self.observation_space = spaces.Box(
             low=np.array([-math.pi, -v]), high=np.array([math.pi, v]), dtype=np.float64
         )
@@ -222,7 +255,7 @@ class PendulumEnv(gymnasium.Env):
             angle, velocity = options["state"]
             self.state = (float(angle), float(velocity))
         else:
-            r = self.config.start_range
+            r = self.start_range
             angle, velocity = self.np_random.uniform(-r, r, size=2)
             self.state = (float(angle), float(velocity))
         return self._obs(), {}
@@ -233,9 +266,36 @@ class PendulumEnv(gymnasium.Env):
         if cfg.noise > 0.0:
             force += float(self.np_random.uniform(-cfg.noise, cfg.noise))
         self.state = rk4_step(self.state, force, cfg.dt, cfg.substeps, cfg)
-        terminated = abs(self.state[0]) > cfg.failure_angle
+        terminated = abs(self.state[0]) > self.failure_angle
         return self._obs(), (-1.0 if terminated else 0.0), terminated, False, {"force": force}
 
     def config_dict(self) -> dict[str, Any]:
         """The config as a plain dict (for logs)."""
         return asdict(self.config)
+
+
+def pendulum_domain(env_config: PendulumConfig, angle_bins: int | None = None,
+                    velocity_bins: int | None = None) -> Domain:
+    """The approximator's domain for a pendulum: angle over ``angle_range`` and angular
+    velocity over ``velocity_range``, each split into a whole number of ``*_bins`` steps
+    (resolution = range / bins; None: the config's), and the action index 0..2."""
+    cfg = env_config.physics()
+    angle_bins = cfg.angle_bins if angle_bins is None else angle_bins
+    velocity_bins = cfg.velocity_bins if velocity_bins is None else velocity_bins
+    for name, bins in (("angle_bins", angle_bins), ("velocity_bins", velocity_bins)):
+        if bins < 1:
+            raise ValueError(f"{name} must be >= 1, got {bins}")
+    assert cfg.angle_range is not None and cfg.velocity_range is not None
+    alo, ahi = cfg.angle_range
+    vlo, vhi = cfg.velocity_range
+    return Domain(
+        [Dim("angle", alo, ahi, (ahi - alo) / angle_bins),
+         Dim("velocity", vlo, vhi, (vhi - vlo) / velocity_bins)],
+        [Dim("action", 0, 2, 1)],
+    )
+
+
+def make_pendulum(config: PendulumConfig) -> tuple[PendulumEnv, Domain]:
+    """The pendulum ``config`` describes and the learner's grid over it."""
+    env = PendulumEnv(config=config)
+    return env, pendulum_domain(env.config)

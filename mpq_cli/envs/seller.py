@@ -3,13 +3,47 @@
 from __future__ import annotations
 
 import functools
-from typing import Any, Literal
+from dataclasses import dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from mpq_cli.domain import Dim, Domain
+from mpq_cli.envs._config import with_overrides
 from mpq_cli.envs.seller_market import SellerMarket
+
+
+@dataclass
+class SellerConfig:
+    """Settings of the market (``env=seller``); every field is also a ``SellerEnv`` keyword."""
+
+    shoppers: int = 90
+    """Buyers who always buy from the cheaper store."""
+    random_buyers_count: int = 10
+    """Buyers who pick a store at random."""
+    cost: float = 0.0
+    """The seller's unit cost ($)."""
+    max_price: float = 100.0
+    """The highest price ($); prices run from price_step to max_price."""
+    price_step: float = 1.0
+    """The price grid's step ($): 1 is the thesis's 101 x 101 grid."""
+    random_buyers: str = "expected"  # Literal is not an OmegaConf type; checked below
+    """"expected": random buyers at their expectation (deterministic rewards, as the
+    thesis's profit formula); "sampled": a binomial draw each step."""
+    start_price: float | None = 100.0
+    """The competitor's price at reset (the thesis's evaluation starts at 100); None draws
+    it uniformly. The protocols set every start themselves."""
+
+    def __post_init__(self) -> None:
+        if self.random_buyers not in ("expected", "sampled"):
+            raise ValueError(f"random_buyers must be 'expected' or 'sampled', "
+                             f"got {self.random_buyers!r}")
+        if self.shoppers < 0 or self.random_buyers_count < 0:
+            raise ValueError("shoppers and random_buyers_count must be >= 0")
+        if not (self.price_step > 0 and self.max_price > self.price_step):
+            raise ValueError("need price_step > 0 and max_price > price_step")
 
 
 class SellerEnv(gym.Env):
@@ -42,21 +76,24 @@ class SellerEnv(gym.Env):
     The competitor starts at `start_price` (the thesis's evaluation starts at 100), or at a
     uniformly drawn price when `start_price` is None, or at `options={"price": p}`. The
     market never ends; the registration truncates at 300 steps (the thesis's evaluation).
+
+    ## Arguments
+
+    A whole `config=SellerConfig(...)`, or any of its fields as a keyword.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
 
-    def __init__(self, shoppers: int = 90, random_buyers_count: int = 10, cost: float = 0.0,
-                 max_price: float = 100.0, price_step: float = 1.0,
-                 random_buyers: Literal["expected", "sampled"] = "expected",
-                 start_price: float | None = 100.0) -> None:
-        if random_buyers not in ("expected", "sampled"):
-            raise ValueError(
-                f"random_buyers must be 'expected' or 'sampled', got {random_buyers!r}")
-        self.market = SellerMarket(shoppers=shoppers, random_buyers=random_buyers_count,
-                                   cost=cost, max_price=max_price, price_step=price_step)
-        self.random_buyers = random_buyers
+    def __init__(self, config: SellerConfig | None = None, **overrides: Any) -> None:
+        cfg = with_overrides(config if config is not None else SellerConfig(), overrides,
+                             "SellerEnv")
+        self.config = cfg
+        self.market = SellerMarket(shoppers=cfg.shoppers, random_buyers=cfg.random_buyers_count,
+                                   cost=cfg.cost, max_price=cfg.max_price,
+                                   price_step=cfg.price_step)
+        self.random_buyers = cfg.random_buyers
         self.prices = self.market.prices()
+        start_price = cfg.start_price
         if start_price is not None and not self.prices[0] <= start_price <= self.prices[-1]:
             raise ValueError(f"start_price must be within [{self.prices[0]}, {self.prices[-1]}], "
                              f"got {start_price}")
@@ -160,3 +197,13 @@ def best_profit(market: SellerMarket, start_price: float = 100.0, steps: int = 3
     for _ in range(steps):
         v = (rewards + v[nxt][None, :]).max(axis=1)
     return float(v[int(round((start_price - market.cost) / market.price_step))])
+
+
+def make_seller(config: SellerConfig) -> tuple[SellerEnv, Domain]:
+    """The market ``config`` describes and the learners' domain over it: the competitor's
+    price, then the learner's own, each on the price grid."""
+    env = SellerEnv(config)
+    p = env.prices
+    step = float(p[1] - p[0])
+    return env, Domain([Dim("competitor_price", float(p[0]), float(p[-1]), step)],
+                       [Dim("price", float(p[0]), float(p[-1]), step)])

@@ -18,6 +18,7 @@ import numpy as np
 import pymunk
 from gymnasium import spaces
 
+from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
 
 N_STICKS = 4
@@ -34,7 +35,7 @@ D_RANGES_DEG: tuple[tuple[float, float], ...] = ((-30.0, 120.0), (-120.0, 120.0)
 """Muscle 1's range for D = 0, 1, 2 (thesis 4.3.1)."""
 
 
-@dataclass(frozen=True)
+@dataclass
 class WormConfig:
     """Constants of the worm, the water and the task. Every field is also a ``WormEnv``
     keyword argument. Units: length in stick lengths' units (m), time in s, mass in kg."""
@@ -432,3 +433,10 @@ def best_fixed_gaits(env_kwargs: Mapping[str, Any] | None = None, cycles: int = 
         best = int(np.argmax(mean))
         out[b] = (best, float(mean[best]))
     return out
+
+
+def make_worm(config: WormConfig) -> tuple[WormEnv, Domain]:
+    """The worm ``config`` describes and the learners' domain: the heading bin, then the gait
+    code (categorical: unordered codes)."""
+    return WormEnv(config=config), Domain([Dim("heading_bin", 0, N_BINS - 1, 1)],
+                                          [Dim("gait", 0, N_ACTIONS - 1, 1, categorical=True)])

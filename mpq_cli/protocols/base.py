@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
-from mpq_cli.approx.base import Block, Update
+from mpq_cli.approx.base import Approximator, Block, Update
 from mpq_cli.domain import Dim
 
 
@@ -91,6 +92,19 @@ class Outcome:
     trajectories: dict[str, list[list[float]]] = field(default_factory=dict)
     """Paths of the final greedy policy, ``[[x, y], ...]`` per task (worm: the centre of mass
     on the "x", "minus_x" and "circle" tasks); empty where a protocol records none."""
+
+
+def evaluate_and_record(approx: Approximator, rec: Recorder, history: list[dict[str, Any]],
+                        index: int, judge: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """One evaluation after ``index`` learning experiences, as every protocol makes it: tell
+    the recorder, fit (``approx.finish()``), ``judge()`` the greedy policy, record the
+    results and append them, with their ``index``, to ``history``. Returns the results."""
+    rec.evaluating(index)
+    approx.finish()
+    results = judge()
+    rec.evaluation(index, results)
+    history.append({"index": index, **results})
+    return results
 
 
 def action_index(dim: Dim, coordinate: float) -> int:

@@ -13,7 +13,7 @@ import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder
+from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, evaluate_and_record
 
 
 def state_of(obs: Any) -> list[float]:
@@ -30,12 +30,7 @@ def run_online(approx: Approximator, env: gymnasium.Env, experiences: int, eval_
     history: list[dict[str, Any]] = []
 
     def evaluate(index: int) -> dict[str, Any]:
-        rec.evaluating(index)
-        approx.finish()
-        results = judge()
-        rec.evaluation(index, results)
-        history.append({"index": index, **results})
-        return results
+        return evaluate_and_record(approx, rec, history, index, judge)
 
     obs, _ = env.reset(seed=int(rng.integers(2**31)))
     s = state_of(obs)

@@ -5,7 +5,7 @@ falls (reward -1); ``actions="agent"`` lets the explorer choose the actions inst
 round mode the learner is fitted (``finish``) and its greedy policy evaluated after every
 round of 108 experiences (thesis 4.2.4.1), stopping as soon as every evaluation episode
 balances for ``eval_cap`` steps or the budget is spent. In the LSPI mode
-(``samples > 0``) exactly ``samples`` experiences are collected, fitted once and evaluated
+(``mode="once"``) exactly ``experiences`` experiences are collected, fitted once and evaluated
 once. Every evaluation replays the same starts with the same noise seeds, so rounds compare.
 """
 
@@ -18,9 +18,14 @@ import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.domain import Dim, Domain
-from mpq_cli.envs.pendulum import PendulumConfig, PendulumEnv
-from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
+from mpq_cli.envs.pendulum import PendulumEnv, pendulum_domain
+from mpq_cli.protocols.base import (
+    NullRecorder,
+    Outcome,
+    Recorder,
+    action_index,
+    evaluate_and_record,
+)
 
 THESIS_LSPI_SAMPLES = {"big": 1_902_621, "medium": 183_618, "small": 648}
 """The samples the thesis gave LSPI in each pendulum experiment (4.2.3)."""
@@ -35,11 +40,17 @@ class PendulumProtocolConfig:
 
     round_size: int = 108
     """Learning experiences per round; evaluation follows each round (thesis 4.2.4.1)."""
-    budget: int = 10_800
-    """Most learning experiences in round mode before giving up."""
-    samples: int = 0
-    """If > 0, the LSPI mode: collect exactly this many samples, learn them all, ``finish``
-    once and evaluate once (round_size and budget are then unused)."""
+    experiences: int = 10_800
+    """Learning experiences: in round mode the most before giving up, in the LSPI mode
+    exactly this many."""
+    mode: str = "rounds"
+    """"rounds": evaluate after every ``round_size`` experiences and stop once solved (thesis
+    4.2.4.1); "once": the LSPI mode, learn all ``experiences``, ``finish`` once and evaluate
+    once (``round_size`` is then unused)."""
+    thesis_experiences: bool = False
+    """Replace ``experiences`` by the sample count the thesis gave LSPI for ``env.preset``
+    (1,902,621 / 183,618 / 648, thesis 4.2.3); needs ``mode="once"``.
+    ``conf/tuning/pendulum_lspi.yaml`` sets both."""
     start_range: float = 0.2
     """Learning and evaluation episodes start with angle (rad) and angular velocity (rad/s)
     uniform in +-start_range."""
@@ -55,29 +66,17 @@ class PendulumProtocolConfig:
     def __post_init__(self) -> None:
         if self.actions not in ("random", "agent"):
             raise ValueError(f"actions must be 'random' or 'agent', got {self.actions!r}")
-        for name, low in (("round_size", 1), ("budget", 1), ("samples", 0),
+        if self.mode not in ("rounds", "once"):
+            raise ValueError(f"mode must be 'rounds' or 'once', got {self.mode!r}")
+        if self.thesis_experiences and self.mode != "once":
+            raise ValueError("thesis_experiences needs mode='once' (the thesis's LSPI runs "
+                             "were fitted once)")
+        for name, low in (("round_size", 1), ("experiences", 1),
                           ("eval_episodes", 1), ("eval_cap", 1)):
             if getattr(self, name) < low:
                 raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
         if self.start_range < 0:
             raise ValueError(f"start_range must be >= 0, got {self.start_range}")
-
-
-def pendulum_domain(env_config: PendulumConfig, angle_bins: int = 100,
-                    velocity_bins: int = 100) -> Domain:
-    """The approximator's domain for a pendulum: angle over ``angle_range`` and angular
-    velocity over ``velocity_range``, each split into a whole number of ``*_bins`` steps
-    (resolution = range / bins), and the action index 0..2 (resolution 1)."""
-    for name, bins in (("angle_bins", angle_bins), ("velocity_bins", velocity_bins)):
-        if bins < 1:
-            raise ValueError(f"{name} must be >= 1, got {bins}")
-    alo, ahi = env_config.angle_range
-    vlo, vhi = env_config.velocity_range
-    return Domain(
-        [Dim("angle", alo, ahi, (ahi - alo) / angle_bins),
-         Dim("velocity", vlo, vhi, (vhi - vlo) / velocity_bins)],
-        [Dim("action", 0, 2, 1)],
-    )
 
 
 def _greedy_index(approx: Approximator, state: np.ndarray) -> int:
@@ -122,8 +121,8 @@ def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolCo
     eval_seeds = [int(x) for x in eval_rng.integers(2**31, size=cfg.eval_episodes)]
     eval_env = PendulumEnv(config=env.config)
 
-    lspi_mode = cfg.samples > 0
-    limit = cfg.samples if lspi_mode else cfg.budget
+    lspi_mode = cfg.mode == "once"
+    limit = cfg.experiences
     history: list[dict[str, Any]] = []
     solved_after: int | None = None
     last: dict[str, Any] = {}
@@ -145,12 +144,9 @@ def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolCo
         else:
             s = s2
         if (not lspi_mode and i % cfg.round_size == 0) or i == limit:
-            rec.evaluating(i)
-            approx.finish()
-            last = evaluate(approx, eval_env, eval_starts, eval_seeds, cfg.eval_cap)
-            last["index"] = i
-            history.append(last)
-            rec.evaluation(i, last)
+            last = evaluate_and_record(
+                approx, rec, history, i,
+                lambda: evaluate(approx, eval_env, eval_starts, eval_seeds, cfg.eval_cap))
             if last["episodes_balanced"] == cfg.eval_episodes:
                 solved_after = i
                 break

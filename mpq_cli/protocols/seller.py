@@ -14,7 +14,13 @@ import numpy as np
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator, check_count
 from mpq_cli.envs.seller import SellerEnv, best_profit, expected_rewards
-from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
+from mpq_cli.protocols.base import (
+    NullRecorder,
+    Outcome,
+    Recorder,
+    action_index,
+    evaluate_and_record,
+)
 
 SAMPLINGS = ("uniform", "sweep", "price_sweep", "grid", "grid_shifted", "online")
 """The seller protocol's ways of choosing experiences (``protocol.sampling``)."""
@@ -46,6 +52,9 @@ class SellerProtocolConfig:
     price steps (100 on the default grid). None: the batch learner's ``batch_size`` sets it
     (441 = 21 x 21 prices -> 5, 2,601 -> 2, 10,201 -> 1), and every price for other
     learners."""
+    eval_every: int = 0
+    """Evaluate the greedy policy every this many experiences as well as at the end (0:
+    only at the end)."""
     eval_steps: int = 300
     """Steps of the greedy policy's evaluation against the myopic store."""
     eval_start: float = 100.0
@@ -57,6 +66,8 @@ class SellerProtocolConfig:
                              f"got {self.sampling!r}")
         if self.experiences < 0:
             raise ValueError(f"experiences must be >= 0, got {self.experiences}")
+        if self.eval_every < 0:
+            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
         if self.eval_steps < 1:
             raise ValueError(f"eval_steps must be >= 1, got {self.eval_steps}")
         if self.grid_step is not None:
@@ -174,9 +185,10 @@ def _learn_in_blocks(approx: Approximator, env: SellerEnv, cfg: SellerProtocolCo
 
 def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
                rng: np.random.Generator, explorer: Explorer, recorder: Recorder | None = None,
-               eval_every: int = 0, blocks: bool = True) -> Outcome:
+               eval_every: int | None = None, blocks: bool = True) -> Outcome:
     """Feed ``cfg.experiences`` experiences to ``approx`` and evaluate its greedy policy:
-    every ``eval_every`` experiences (if > 0) and at the end (``approx.finish()`` first).
+    every ``eval_every`` experiences (None: ``cfg.eval_every``; 0: none) and at the end
+    (``approx.finish()`` first).
 
     ``rng`` draws the "uniform" pairs; ``explorer`` chooses the prices of "online" sampling
     (the other modes do not use it). Where the experiences do not depend on the learner
@@ -187,17 +199,14 @@ def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
     rec: Recorder = recorder if recorder is not None else NullRecorder()
     prices = env.prices
     n = len(prices)
+    eval_every = cfg.eval_every if eval_every is None else eval_every
     if eval_every < 0:
         raise ValueError(f"eval_every must be >= 0, got {eval_every}")
     history: list[dict[str, Any]] = []
 
     def evaluate(index: int) -> dict[str, Any]:
-        rec.evaluating(index)
-        approx.finish()
-        results = evaluate_seller(approx, env, cfg)
-        rec.evaluation(index, results)
-        history.append({"index": index, **results})
-        return results
+        return evaluate_and_record(approx, rec, history, index,
+                                   lambda: evaluate_seller(approx, env, cfg))
 
     step = 1 if cfg.grid_step is None else cfg.grid_step
     if cfg.sampling in GRID_SAMPLINGS:

@@ -16,7 +16,13 @@ import numpy as np
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.envs.worm import WormConfig, WormEnv, best_fixed_gaits
-from mpq_cli.protocols.base import NullRecorder, Outcome, Recorder, action_index
+from mpq_cli.protocols.base import (
+    NullRecorder,
+    Outcome,
+    Recorder,
+    action_index,
+    evaluate_and_record,
+)
 
 __all__ = ["VARIANTS", "WormProtocolConfig", "evaluate_worm", "run_worm", "task_config",
            "trajectory"]
@@ -29,8 +35,8 @@ VARIANTS = ("minus_x", "circle")
 class WormProtocolConfig:
     """Settings of the worm protocol (``protocol.*`` for ``env=worm``)."""
 
-    steps: int = 25_000
-    """On-line learning steps (one experience each; the thesis: 25,000)."""
+    experiences: int = 25_000
+    """On-line learning steps, one experience each (the thesis: 25,000)."""
     eval_every: int = 2_500
     """Learning steps between evaluations of the greedy policy (0: only at the end)."""
     eval_steps: int = 100
@@ -68,8 +74,8 @@ class WormProtocolConfig:
     def __post_init__(self) -> None:
         if self.reference_cycles < 1:
             raise ValueError(f"reference_cycles must be >= 1, got {self.reference_cycles}")
-        if self.steps < 0:
-            raise ValueError(f"steps must be >= 0, got {self.steps}")
+        if self.experiences < 0:
+            raise ValueError(f"experiences must be >= 0, got {self.experiences}")
         if self.eval_every < 0:
             raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
         if self.eval_steps < 1:
@@ -157,7 +163,7 @@ def episode(approx: Approximator, env: WormEnv, heading: float,
 def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
              rng: np.random.Generator, explorer: Explorer,
              recorder: Recorder | None = None) -> Outcome:
-    """On-line Q-learning on ``env`` for ``cfg.steps`` steps with ``explorer`` choosing every
+    """On-line Q-learning on ``env`` for ``cfg.experiences`` steps with ``explorer`` choosing every
     gait, evaluating on a separate worm of the same config every ``eval_every`` steps and at
     the end. The final evaluation also judges the greedy policy on ``cfg.variants``
     (``speed_minus_x``, ``speed_circle``, each from the same relative start headings as
@@ -168,9 +174,7 @@ def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
     history: list[dict[str, Any]] = []
     trajectories: dict[str, list[list[float]]] = {}
 
-    def evaluate(index: int, final: bool) -> dict[str, Any]:
-        rec.evaluating(index)
-        approx.finish()
+    def results_of(final: bool) -> dict[str, Any]:
         headings = rng.uniform(-180.0, 180.0, size=cfg.eval_headings)
         results = evaluate_worm(approx, judge, cfg, rng, headings)
         if final:
@@ -191,13 +195,15 @@ def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
                 results["reference_gaits"] = [table[b] for b in sorted(table)]
             trajectories["x"] = trajectory(approx, WormEnv(config=env.config),
                                            cfg.trajectory_heading, cfg.eval_steps)
-        rec.evaluation(index, results)
-        history.append({"index": index, **results})
         return results
+
+    def evaluate(index: int, final: bool) -> dict[str, Any]:
+        return evaluate_and_record(approx, rec, history, index,
+                                   lambda: results_of(final))
 
     s, _ = env.reset(seed=int(rng.integers(2**31)))
     gait_dim = approx.domain.action[0]
-    for i in range(cfg.steps):
+    for i in range(cfg.experiences):
         a = explorer.choose(approx, [float(s)], i)
         s_next, r, _, _, _ = env.step(a)
         gait = gait_dim.coord(a)
@@ -206,11 +212,11 @@ def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
                        np.array([float(s_next)]), False, update)
         s = s_next
         done = i + 1
-        if cfg.eval_every > 0 and done % cfg.eval_every == 0 and done < cfg.steps:
+        if cfg.eval_every > 0 and done % cfg.eval_every == 0 and done < cfg.experiences:
             evaluate(done, final=False)
 
-    final = evaluate(cfg.steps, final=True)
+    final = evaluate(cfg.experiences, final=True)
     keys = ["speed", "speeds"] + [f"{k}_{t}" for t in cfg.variants for k in ("speed", "speeds")]
     keys += ["reference_speed", "reference_gaits"] if cfg.reference else []
-    return Outcome(experiences=cfg.steps, eval={k: final[k] for k in keys}, history=history,
+    return Outcome(experiences=cfg.experiences, eval={k: final[k] for k in keys}, history=history,
                    trajectories=trajectories)

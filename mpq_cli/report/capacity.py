@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from mpq_cli.report.figures import Figure
-from mpq_cli.report.runs import Problem, Run
+from mpq_cli.report.runs import Problem, Run, finite_number
 from mpq_cli.report.stats import fmt_num, mean_ci
 from mpq_cli.report.tables import (
     CI_NOTE,
@@ -35,7 +35,6 @@ from mpq_cli.report.tables import (
     _eval_values,
     _field_values,
     _frames,
-    _num,
     _Row,
     _usable,
 )
@@ -47,7 +46,7 @@ ORACLE_THRESHOLDS = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0)
 """Merging thresholds (dollars) of the oracle's curve."""
 
 def _capacity(run: Run) -> int | None:
-    c = _num(run.setting("approx.capacity"))
+    c = finite_number(run.setting("approx.capacity"))
     return None if c is None else int(c)
 
 
@@ -118,7 +117,7 @@ def capacity_pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Ta
     for key in sorted(groups):
         _, preset, n = key
         g = groups[key]
-        solved = [r for r in g if _num(r.eval.get("solved_after")) is not None]
+        solved = [r for r in g if finite_number(r.eval.get("solved_after")) is not None]
         row = _Row()
         row.put("experiment", preset, preset=preset)
         row.put("N", f"{n:,}", capacity=n)
@@ -180,7 +179,7 @@ def capacity_figure(runs: Sequence[Run], out: Path) -> Figure | None:
     from mpq_cli.report.figures import _new_figure, _save
 
     seller = [r for r in runs if r.env == "seller" and r.capacity_study
-              and _num(r.eval.get("fraction_of_best")) is not None]
+              and finite_number(r.eval.get("fraction_of_best")) is not None]
     moving = [r for r in seller if r.approx == "moving" and _capacity(r) is not None]
     capacities = {id(r): _capacity(r) or 0 for r in moving}
     if not moving:

@@ -53,7 +53,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mpq_cli.report.runs import Problem, Run, mcap_messages
+from mpq_cli import registry as R
+from mpq_cli.mcaplog import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS
+from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings, mcap_messages
 from mpq_cli.report.tables import TABLE_4_2_LABELS
 
 if TYPE_CHECKING:
@@ -63,13 +65,8 @@ if TYPE_CHECKING:
 __all__ = ["GRID_MAX", "HEADLINE", "MAX_MCAP_RUNS", "Figure", "SnapshotQ", "make_figures",
            "mean_curve", "q_from_snapshot"]
 
-TOPIC_SNAPSHOT = "/approx/snapshot"
-TOPIC_STATS = "/approx/stats"
-TOPIC_EVAL = "/eval"
-
-HEADLINE = {"seller": "fraction_of_best", "pendulum": "balance_steps", "worm": "speed",
-            "gridworld": "return", "gym": "return"}
-"""The evaluation each env's learning curve shows."""
+HEADLINE = {name: spec.headline for name, spec in R.ENVS.items()}
+"""The evaluation each env's learning curve shows (its registered headline)."""
 
 MAX_MCAP_RUNS = 5
 """Most runs per series whose ``run.mcap`` is read for one figure (the lowest seeds)."""
@@ -83,9 +80,8 @@ MAX_ACTIONS = 1024
 DPI = 150
 TRAJECTORY_TASKS = ("x", "minus_x", "circle")
 
-_APPROX_ORDER = ("moving", "table", "batch", "lspi")
-_APPROX_COLOUR = {"moving": "tab:blue", "table": "tab:orange", "batch": "tab:green",
-                  "lspi": "tab:red"}
+_APPROX_ORDER = tuple(R.APPROXES)
+_APPROX_COLOUR = {name: spec.colour for name, spec in R.APPROXES.items()}
 _OTHER_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
 _LINESTYLES = ("-", "--", ":", "-.")
 
@@ -233,13 +229,6 @@ class SnapshotQ:
         return out
 
 
-def _finite(v: Any) -> float | None:
-    """``v`` as a float if it is a finite JSON number (not a bool), else None."""
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        return None
-    return float(v)
-
-
 def _number(v: Any, what: str) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         raise ValueError(f"{what} is not a finite number ({v!r})")
@@ -367,15 +356,6 @@ def _variant_key(run: Run) -> tuple[str, str]:
     return run.approx, json.dumps(sections, sort_keys=True, default=str)
 
 
-def _flat(data: Any, prefix: str = "") -> dict[str, str]:
-    if isinstance(data, dict):
-        out: dict[str, str] = {}
-        for k, v in data.items():
-            out.update(_flat(v, f"{prefix}{k}."))
-        return out
-    return {prefix.rstrip("."): json.dumps(data, sort_keys=True, default=str)}
-
-
 @dataclass
 class Series:
     """The runs of one approximator and configuration in a group, lowest seed first."""
@@ -400,7 +380,7 @@ def _series(runs: list[Run]) -> list[Series]:
     others = iter(_OTHER_COLOURS * 10)
     for approx in sorted({k[0] for k in by_key}, key=_approx_rank):
         keys = sorted(k for k in by_key if k[0] == approx)
-        flats = [_flat(json.loads(k[1])) for k in keys]
+        flats = [flat_settings(json.loads(k[1])) for k in keys]
         names = sorted(set().union(*flats))
         differ = [n for n in names if len({f.get(n) for f in flats}) > 1]
         colour = _APPROX_COLOUR.get(approx) or next(others)
@@ -512,7 +492,7 @@ def _history(run: Run, metric: str) -> list[tuple[float, float]]:
     for h in hist if isinstance(hist, list) else []:
         if not isinstance(h, dict):
             continue
-        x, y = _finite(h.get("index")), _finite(h.get(metric))
+        x, y = finite_number(h.get("index")), finite_number(h.get(metric))
         if x is not None and y is not None:
             points.append((x, y))
     return points
@@ -594,7 +574,7 @@ def _tuples(slug: str, title: str, series: list[Series], out: Path,
                 continue
             pts: dict[float, float] = {}
             for m in msgs[TOPIC_STATS]:
-                x, y = _finite(m.get("index")), _finite(m.get("tuples"))
+                x, y = finite_number(m.get("index")), finite_number(m.get("tuples"))
                 if x is not None and y is not None:
                     pts[x] = y  # the last message at an index wins
             if not pts:
@@ -675,7 +655,7 @@ def _seller_q_star(run: Run, q: SnapshotQ, axes: list[np.ndarray]) -> np.ndarray
     from mpq_cli.envs.seller import optimal_q
     from mpq_cli.envs.seller_market import SellerMarket
 
-    gamma = _finite(run.setting("agent.gamma"))
+    gamma = finite_number(run.setting("agent.gamma"))
     if run.env != "seller" or q.d != 2 or gamma is None or not 0.0 <= gamma < 1.0:
         return None
     keys = ("shoppers", "random_buyers", "cost", "max_price", "price_step")

@@ -19,7 +19,27 @@ from typing import Any
 
 import yaml
 
-__all__ = ["CAPACITY_EXPERIMENTS", "Problem", "Run", "load_runs", "mcap_messages"]
+__all__ = ["CAPACITY_EXPERIMENTS", "Problem", "Run", "finite_number", "flat_settings",
+           "load_runs", "mcap_messages"]
+
+
+def finite_number(v: Any) -> float | None:
+    """``v`` as a float if it is a finite JSON number (not a bool), else None."""
+    if v is None or isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    f = float(v)
+    return f if math.isfinite(f) else None
+
+
+def flat_settings(node: Any, prefix: str = "") -> dict[str, str]:
+    """A nested config as ``{"approx.capacity": "400", ...}``, each value as sorted JSON
+    (so settings compare by their text)."""
+    if isinstance(node, dict):
+        out: dict[str, str] = {}
+        for k, v in node.items():
+            out.update(flat_settings(v, f"{prefix}{k}."))
+        return out
+    return {prefix[:-1]: json.dumps(node, sort_keys=True, default=str)}
 
 CAPACITY_EXPERIMENTS = ("capacity", "capacity_table", "capacity_pendulum")
 """The experiment labels of the capacity study (``mpq_cli.report.capacity``), which the

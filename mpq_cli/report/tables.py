@@ -29,7 +29,6 @@ Which runs go where (``Run.experiment`` is ``summary.json``'s experiment label):
 
 from __future__ import annotations
 
-import json
 import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
@@ -40,8 +39,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from mpq_cli import registry as R
 from mpq_cli.protocols.seller import SAMPLINGS
-from mpq_cli.report.runs import Problem, Run
+from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings
 from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
 
 __all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table",
@@ -49,8 +49,8 @@ __all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_ta
            "write_table"]
 
 MISSING = "—"
-METHOD = {"table": "explicit table", "batch": "batch (regression tree)",
-          "moving": "Moving Prototypes", "lspi": "LSPI"}
+METHOD = {name: spec.label for name, spec in R.APPROXES.items()}
+"""What the tables call each registered approximator."""
 SELLER_METHODS = ("table", "batch", "moving")
 
 DP_OPTIMUM_300 = 2_498_480.0
@@ -143,13 +143,6 @@ def write_table(table: Table, out_dir: str | Path) -> dict[str, Path]:
 
 
 # ------------------------------------------------------------------------------ helpers
-def _num(v: Any) -> float | None:
-    if v is None or isinstance(v, bool) or not isinstance(v, int | float):
-        return None
-    f = float(v)
-    return f if math.isfinite(f) else None
-
-
 def _rel(path: Path, root: Path | None) -> str:
     if root is not None:
         try:
@@ -203,11 +196,11 @@ def _frames(rows: Sequence[_Row]) -> tuple[pd.DataFrame, pd.DataFrame]:
 
 
 def _eval_values(runs: Iterable[Run], key: str) -> list[float]:
-    return [v for r in runs if (v := _num(r.eval.get(key))) is not None]
+    return [v for r in runs if (v := finite_number(r.eval.get(key))) is not None]
 
 
 def _field_values(runs: Iterable[Run], key: str) -> list[float]:
-    return [v for r in runs if (v := _num(r.summary.get(key))) is not None]
+    return [v for r in runs if (v := finite_number(r.summary.get(key))) is not None]
 
 
 def _usable(runs: Iterable[Run], keys: Sequence[str], title: str,
@@ -215,21 +208,12 @@ def _usable(runs: Iterable[Run], keys: Sequence[str], title: str,
     """The runs whose eval has a number for every key; the others become problems."""
     ok = []
     for r in runs:
-        lacking = [k for k in keys if _num(r.eval.get(k)) is None]
+        lacking = [k for k in keys if finite_number(r.eval.get(k)) is None]
         if lacking:
             problems.append(Problem(r.path, f"{title}: eval has no {', '.join(lacking)}"))
         else:
             ok.append(r)
     return ok
-
-
-def _flat(node: Any, prefix: str = "") -> dict[str, str]:
-    if isinstance(node, dict):
-        out: dict[str, str] = {}
-        for k, v in node.items():
-            out.update(_flat(v, f"{prefix}{k}."))
-        return out
-    return {prefix[:-1]: json.dumps(node, sort_keys=True, default=str)}
 
 
 _IGNORED = ("seed", "logger.")
@@ -241,7 +225,7 @@ def _differences(runs: Sequence[Run], skip: Sequence[str] = ()) -> str:
     if len(runs) < 2:
         return ""
     values: dict[str, set[str]] = {}
-    flats = [_flat(r.config) for r in runs]
+    flats = [flat_settings(r.config) for r in runs]
     keys = {k for f in flats for k in f}
     for k in sorted(keys):
         if k.startswith(_IGNORED) or k in skip:
@@ -473,7 +457,7 @@ def _convention(ms: int, leaf: str) -> str:
 
 
 def _int_setting(r: Run, key: str, default: int) -> int:
-    v = _num(r.setting(key))
+    v = finite_number(r.setting(key))
     return default if v is None else int(v)
 
 
@@ -490,7 +474,8 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     chosen = _usable(picked, ["profit"], "Table 4.2", problems)
     if not chosen and not problems:
         return None
-    tables = [r for r in seller if r.approx == "table" and _num(r.eval.get("profit")) is not None]
+    tables = [r for r in seller
+              if r.approx == "table" and finite_number(r.eval.get("profit")) is not None]
     # the thesis's table is the one on price_sweep (D43); without such runs, every table run
     swept = [r for r in tables if _sampling(r) == "price_sweep"]
     tables = swept or tables
@@ -633,7 +618,7 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
     if not batch and not problems:
         return None
     moving = [r for r in _seller_4_1_runs(runs) if r.approx == "moving"
-              and _num(r.eval.get("fraction_of_best")) is not None]
+              and finite_number(r.eval.get("fraction_of_best")) is not None]
 
     def group(rs: Sequence[Run], ms: int, bs: int, extra: int) -> list[Run]:
         return [r for r in rs if (_int_setting(r, "approx.min_samples", 2),
@@ -807,13 +792,13 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         row.put("seeds", str(len(g)), n_runs=len(g))
         row.ci("experiences / samples", "experiences", _field_values(g, "experiences"), 0,
                plain_if_constant=True)
-        solved = [r for r in g if _num(r.eval.get("solved_after")) is not None]
+        solved = [r for r in g if finite_number(r.eval.get("solved_after")) is not None]
         row.put("balanced", f"{len(solved)} of {len(g)}" if g else MISSING,
                 balanced=len(solved))
         row.ci("solved after (experiences)", "solved_after",
                _eval_values(solved, "solved_after"), 0, plain_if_constant=True)
         row.ci("balance steps", "balance_steps", _eval_values(g, "balance_steps"), 1)
-        caps = sorted({int(c) for r in g if (c := _num(r.setting("protocol.eval_cap")))
+        caps = sorted({int(c) for r in g if (c := finite_number(r.setting("protocol.eval_cap")))
                        is not None})
         row.put("eval cap (steps)", ", ".join(f"{c:,}" for c in caps) or MISSING,
                 eval_cap=caps[0] if len(caps) == 1 else ";".join(map(str, caps)) or None)
@@ -826,7 +811,7 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         rows.append(row)
         if g:
             notes_groups += _group_notes(f"{preset} / {METHOD.get(approx, approx)}", g,
-                                         skip=("agent.experiences", "protocol.samples"))
+                                         skip=("agent.experiences", "protocol.experiences"))
     frame, data = _frames(rows)
     notes = [
         f"Runs: every pendulum run — {_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}"
@@ -837,7 +822,8 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         "only. Balance steps: mean steps of the last evaluation over all runs (at most the "
         "cap). The thesis's \"indefinitely\" is our cap; its \"time units\" are read as steps.",
         "Moving Prototypes learn in rounds of 108 experiences and stop once balanced; LSPI is "
-        "given a fixed number of samples (protocol.samples), fitted once and evaluated once.",
+        "given a fixed number of samples (protocol.experiences, protocol.mode=once), fitted "
+        "once and evaluated once.",
         "Thesis tuples < 200: one sample plus about 170 prototypes (4.2.4.2).",
         "Rows with 0 seeds are thesis experiments no run here reproduces.",
     ]
@@ -879,8 +865,8 @@ def worm_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         row.ci("reference speed (best fixed gait)", "reference_speed", refs, 4,
                plain_if_constant=True)
         ratios = [s / ref for r in g
-                  if (s := _num(r.eval.get("speed"))) is not None
-                  and (ref := _num(r.eval.get("reference_speed"))) is not None and ref > 0]
+                  if (s := finite_number(r.eval.get("speed"))) is not None
+                  and (ref := finite_number(r.eval.get("reference_speed"))) is not None and ref > 0]
         row.ci("speed / reference", "speed_over_reference", ratios, 3)
         row.ci("speed (−x)", "speed_minus_x", _eval_values(g, "speed_minus_x"), 4)
         row.ci("speed (circle)", "speed_circle", _eval_values(g, "speed_circle"), 4)

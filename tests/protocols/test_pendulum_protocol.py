@@ -22,7 +22,7 @@ from mpq_cli.protocols.pendulum import (
 
 from . import fakes
 
-SMALL = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, budget=540)
+SMALL = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, experiences=540)
 
 
 def explorer(seed: int = 0, epsilon: float = 0.1, kind: str = "epsilon_greedy") -> Explorer:
@@ -92,10 +92,10 @@ def test_one_way_pusher_fails_and_spends_budget() -> None:
     rec = Counting()
     out = run_pendulum(approx, env, SMALL, np.random.default_rng(1), explorer(), rec)
     assert out.eval["solved_after"] is None
-    assert out.experiences == SMALL.budget == approx.learned
+    assert out.experiences == SMALL.experiences == approx.learned
     assert out.eval["balance_steps"] < 20
     assert out.eval["episodes_balanced"] == 0
-    assert len(out.history) == SMALL.budget // SMALL.round_size
+    assert len(out.history) == SMALL.experiences // SMALL.round_size
     assert rec.experiences == out.experiences
     assert rec.evaluations == [h["index"] for h in out.history]
     assert len(rec.episodes) > 1  # random-action episodes do fall and restart
@@ -104,7 +104,7 @@ def test_one_way_pusher_fails_and_spends_budget() -> None:
 def test_lspi_mode_learns_all_samples_then_evaluates_once() -> None:
     env = PendulumEnv(experiment="small")
     approx = Scripted(pendulum_domain(env.config), "push")
-    cfg = PendulumProtocolConfig(samples=500, eval_cap=200, eval_episodes=3)
+    cfg = PendulumProtocolConfig(mode="once", experiences=500, eval_cap=200, eval_episodes=3)
     rec = Counting()
     out = run_pendulum(approx, env, cfg, np.random.default_rng(2), explorer(), rec)
     assert approx.learned == 500 and approx.finished == 1
@@ -115,7 +115,7 @@ def test_lspi_mode_learns_all_samples_then_evaluates_once() -> None:
 def test_lspi_approximator_runs_in_lspi_mode() -> None:
     env = PendulumEnv(experiment="small")
     approx = LSPIApproximator(pendulum_domain(env.config), LSPIConfig(basis="pendulum"))
-    cfg = PendulumProtocolConfig(samples=500, eval_cap=200, eval_episodes=3)
+    cfg = PendulumProtocolConfig(mode="once", experiences=500, eval_cap=200, eval_episodes=3)
     out = run_pendulum(approx, env, cfg, np.random.default_rng(3), explorer())
     assert out.experiences == 500
     assert 1 <= out.eval["balance_steps"] <= 200
@@ -126,7 +126,8 @@ def test_same_seed_same_outcome() -> None:
         env = PendulumEnv(experiment="small")
         approx = MovingPrototypes(pendulum_domain(env.config))
         return run_pendulum(approx, env, PendulumProtocolConfig(
-            eval_cap=100, eval_episodes=3, budget=216), np.random.default_rng(seed), explorer())
+            eval_cap=100, eval_episodes=3, experiences=216), np.random.default_rng(seed),
+            explorer())
 
     a, b = run(7), run(7)
     assert a == b
@@ -136,7 +137,7 @@ def test_moving_prototypes_runs_rounds() -> None:
     env = PendulumEnv(experiment="small")
     approx = MovingPrototypes(pendulum_domain(env.config))
     rec = Counting()
-    cfg = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, budget=216)
+    cfg = PendulumProtocolConfig(eval_cap=200, eval_episodes=3, experiences=216)
     out = run_pendulum(approx, env, cfg, np.random.default_rng(4), explorer(), rec)
     assert rec.experiences == out.experiences <= 216
     assert 1 <= len(out.history) <= 2
@@ -147,7 +148,8 @@ def test_moving_prototypes_runs_rounds() -> None:
 def test_agent_actions_follow_the_explorer() -> None:
     env = PendulumEnv(experiment="small")
     approx = Scripted(pendulum_domain(env.config), "push")
-    cfg = PendulumProtocolConfig(samples=300, eval_cap=50, eval_episodes=1, actions="agent")
+    cfg = PendulumProtocolConfig(mode="once", experiences=300, eval_cap=50, eval_episodes=1,
+                                 actions="agent")
     rec = Counting()
     run_pendulum(approx, env, cfg, np.random.default_rng(5), explorer(5, 0.0), rec)
     assert rec.actions == [2.0] * 300  # epsilon 0: always the greedy push
@@ -160,7 +162,7 @@ def test_random_actions_ignore_the_explorer() -> None:
     def run(explorer_seed: int) -> tuple[list[float], Any]:
         env = PendulumEnv(experiment="small")
         approx = Scripted(pendulum_domain(env.config), "push")
-        cfg = PendulumProtocolConfig(samples=300, eval_cap=50, eval_episodes=1)
+        cfg = PendulumProtocolConfig(mode="once", experiences=300, eval_cap=50, eval_episodes=1)
         rec = Counting()
         ex = explorer(explorer_seed, 0.0)
         state = ex.rng.bit_generator.state

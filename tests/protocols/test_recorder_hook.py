@@ -86,14 +86,14 @@ def seller(log: list[Event]) -> Outcome:
 
 def pendulum(log: list[Event]) -> Outcome:
     env = PendulumEnv(experiment="small")
-    cfg = PendulumProtocolConfig(round_size=20, budget=50, eval_episodes=1)
+    cfg = PendulumProtocolConfig(round_size=20, experiences=50, eval_episodes=1)
     return run_pendulum(Logged(pendulum_domain(env.config, 10, 10), log), env, cfg,
                         np.random.default_rng(0), explorer(), OrderRecorder(log))
 
 
 def worm(log: list[Event]) -> Outcome:
     dom = Domain([Dim("heading", 0, 9, 1)], [Dim("gait", 0, 74, 1)])
-    cfg = WormProtocolConfig(steps=50, eval_every=20, eval_steps=2, eval_headings=1)
+    cfg = WormProtocolConfig(experiences=50, eval_every=20, eval_steps=2, eval_headings=1)
     return run_worm(Logged(dom, log), WormEnv(), cfg, np.random.default_rng(0), explorer(),
                     OrderRecorder(log))
 

@@ -19,7 +19,7 @@ from mpq_cli.protocols.worm import WormProtocolConfig, run_worm, task_config
 
 from . import fakes
 
-TINY = WormProtocolConfig(steps=300, eval_every=150, eval_steps=20, eval_headings=2,
+TINY = WormProtocolConfig(experiences=300, eval_every=150, eval_steps=20, eval_headings=2,
                           reference=False)
 STRAIGHT, LEFT = 32, 24
 """Gaits of our worm: 32 swims straight on fastest (about 0.37 m per step), 24 turns
@@ -91,7 +91,7 @@ def test_runs_records_and_evaluates_on_schedule() -> None:
 
 
 def test_end_evaluation_when_steps_not_a_multiple() -> None:
-    cfg = WormProtocolConfig(steps=70, eval_every=30, eval_steps=5, eval_headings=1,
+    cfg = WormProtocolConfig(experiences=70, eval_every=30, eval_steps=5, eval_headings=1,
                              reference=False)
     out = run(1, cfg=cfg)
     assert [h["index"] for h in out.history] == [30, 60, 70]
@@ -106,7 +106,7 @@ def test_same_seed_same_outcome() -> None:
 def test_epsilon_zero_follows_the_greedy_gait() -> None:
     policy = [(7 * b + 3) % 75 for b in range(10)]
     rec = CountingRecorder()
-    cfg = WormProtocolConfig(steps=200, eval_every=0, eval_steps=2, eval_headings=1,
+    cfg = WormProtocolConfig(experiences=200, eval_every=0, eval_steps=2, eval_headings=1,
                              variants=[], reference=False)
     run(2, rec, cfg, Scripted(policy), explorer(2, 0.0))
     assert [a for _, _, a, _ in rec.experiences] == [float(policy[int(s)])
@@ -115,7 +115,7 @@ def test_epsilon_zero_follows_the_greedy_gait() -> None:
 
 def test_uniform_exploration_spreads_gaits() -> None:
     rec = CountingRecorder()
-    cfg = WormProtocolConfig(steps=300, eval_every=0, eval_steps=2, eval_headings=1,
+    cfg = WormProtocolConfig(experiences=300, eval_every=0, eval_steps=2, eval_headings=1,
                              variants=[], reference=False)
     run(3, rec, cfg, Scripted([0] * 10), explorer(3, kind="uniform"))
     assert len({a for _, _, a, _ in rec.experiences}) > 60  # of 75; greedy would use one
@@ -139,7 +139,7 @@ def test_final_evaluation_has_the_variants_and_trajectories() -> None:
 
 
 def test_no_variants_means_plus_x_only() -> None:
-    cfg = WormProtocolConfig(steps=10, eval_every=0, eval_steps=3, eval_headings=1,
+    cfg = WormProtocolConfig(experiences=10, eval_every=0, eval_steps=3, eval_headings=1,
                              variants=[], reference=False)
     out = run(5, cfg=cfg)
     assert set(out.eval) == {"speed", "speeds"}
@@ -149,7 +149,7 @@ def test_no_variants_means_plus_x_only() -> None:
 def test_variant_tasks_steer_the_same_policy_elsewhere() -> None:
     # the thesis (4.3.2): started heading +x, the -x task makes the worm turn round and swim
     # back; the circle task makes it curve counter-clockwise
-    cfg = WormProtocolConfig(steps=0, eval_steps=40, eval_headings=1, reference=False)
+    cfg = WormProtocolConfig(experiences=0, eval_steps=40, eval_headings=1, reference=False)
     out = run(6, cfg=cfg, approx=Scripted(STEER))
     x, minus_x, circle = (np.array(out.trajectories[k]) for k in ("x", "minus_x", "circle"))
     assert x[-1, 0] > 10 and abs(x[-1, 1]) < 3
@@ -160,7 +160,7 @@ def test_variant_tasks_steer_the_same_policy_elsewhere() -> None:
 def test_minus_x_starts_with_the_head_at_plus_x() -> None:
     # thesis 4.3.2: placed heading +x, a worm that ignores its heading swims away from a -x
     # target; the x trajectory is the same swim, so its progress is the -x task's loss
-    cfg = WormProtocolConfig(steps=0, eval_steps=10, eval_headings=3, reference=False)
+    cfg = WormProtocolConfig(experiences=0, eval_steps=10, eval_headings=3, reference=False)
     out = run(7, cfg=cfg, approx=Scripted([STRAIGHT] * 10))
     assert out.trajectories["minus_x"] == out.trajectories["x"]  # same start, same gaits
     x = np.array(out.trajectories["x"])
@@ -184,7 +184,7 @@ def test_task_configs() -> None:
     ({"variants": ["circle", "circle"]}, "variants"),
     ({"circle_rate": 0.0}, "circle_rate"),
     ({"eval_steps": 0}, "eval_steps"),
-    ({"steps": -1}, "steps"),
+    ({"experiences": -1}, "experiences"),
     ({"trajectory_heading": math.nan}, "trajectory_heading"),
 ])
 def test_bad_settings_are_rejected(kwargs: dict[str, Any], field: str) -> None:
@@ -197,7 +197,7 @@ def test_the_reference_is_the_best_fixed_gait_per_bin_judged_alike() -> None:
 
     best = best_fixed_gaits(cycles=2)
     table = [best[b][0] for b in range(10)]
-    cfg = WormProtocolConfig(steps=0, eval_steps=8, eval_headings=2, variants=[],
+    cfg = WormProtocolConfig(experiences=0, eval_steps=8, eval_headings=2, variants=[],
                              reference_cycles=2)
     out = run(3, cfg=cfg, approx=Scripted(table))
     # a policy that is the reference table scores exactly the reference

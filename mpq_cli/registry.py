@@ -1,0 +1,206 @@
+"""Every component ``mpq run`` can put together, each registered once.
+
+An environment brings its config class, the factory that makes it and the learners' domain
+over it, its protocol (config class and runner) and the evaluation figure it is judged by;
+an approximator brings its config class, its factory and how the report names it. The
+config store (``mpq_cli.config``), the runner, the report and the tests read these tables,
+so adding a component is its module, one entry here and one YAML file in ``conf/``.
+
+Each entry's ``smoke`` overrides shrink a run to about a second; the tests run every
+environment with every approximator through ``run(cfg)`` on them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, is_dataclass, make_dataclass, replace
+from typing import Any
+
+from mpq_cli.approx.base import Approximator
+from mpq_cli.approx.batch_tree import BatchTreeConfig, BatchTreeLearner
+from mpq_cli.approx.lspi import LSPIConfig, make_lspi
+from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
+from mpq_cli.approx.table import QTable, TableConfig
+from mpq_cli.domain import Domain
+from mpq_cli.envs.gridworld import GridWorldConfig, make_gridworld
+from mpq_cli.envs.gym_adapter import GymConfig, make_gym
+from mpq_cli.envs.pendulum import PendulumConfig, make_pendulum
+from mpq_cli.envs.seller import SellerConfig, make_seller
+from mpq_cli.envs.worm import WormConfig, make_worm
+from mpq_cli.protocols.base import Outcome
+from mpq_cli.protocols.gridworld import GridWorldProtocolConfig, run_gridworld
+from mpq_cli.protocols.gym import GymProtocolConfig, run_gym
+from mpq_cli.protocols.pendulum import (
+    THESIS_LSPI_SAMPLES,
+    PendulumProtocolConfig,
+    run_pendulum,
+)
+from mpq_cli.protocols.seller import (
+    GRID_SAMPLINGS,
+    SellerProtocolConfig,
+    check_grid,
+    grid_step_for,
+    run_seller,
+)
+from mpq_cli.protocols.worm import WormProtocolConfig, run_worm
+
+__all__ = ["APPROXES", "ENVS", "ApproxSpec", "EnvSpec", "UnknownComponent", "approx_spec",
+           "env_spec", "schema"]
+
+EnvFactory = Callable[[Any], tuple[Any, Domain]]
+"""``make(config) -> (environment, domain)``."""
+ApproxFactory = Callable[[Domain, Any, float, float], Approximator]
+"""``make(domain, config, alpha, gamma) -> approximator``."""
+ProtocolRunner = Callable[..., Outcome]
+"""``run(approx, env, protocol_config, rng, explorer, recorder) -> Outcome``."""
+
+
+class UnknownComponent(ValueError):
+    """A name that is not registered; the message lists the registered ones."""
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """One environment (``env=<name>``) and the protocol that runs it
+    (``protocol=<name>``)."""
+
+    name: str
+    config: type
+    """Its settings, a dataclass: the ``env.*`` keys."""
+    make: EnvFactory
+    protocol: type
+    """The protocol's settings, a dataclass with an ``experiences`` budget: ``protocol.*``."""
+    run: ProtocolRunner
+    headline: str
+    """The evaluation result a run is judged by first (progress bar, log, learning curves)."""
+    smoke: tuple[str, ...] = ()
+    """Overrides that shrink a run to about a second (the tests' end-to-end runs)."""
+    prepare: Callable[[Any, Any, Any, Any], Any] | None = None
+    """``prepare(protocol, env_config, env, approx_config) -> protocol``: settings the
+    protocol can only take once the environment exists; raises ValueError."""
+
+
+@dataclass(frozen=True)
+class ApproxSpec:
+    """One Q-function approximator (``approx=<name>``)."""
+
+    name: str
+    config: type
+    """Its settings, a dataclass: the ``approx.*`` keys."""
+    make: ApproxFactory
+    label: str
+    """What the report calls it."""
+    colour: str
+    """Its colour in the report's figures (a matplotlib colour)."""
+    smoke: tuple[str, ...] = ()
+    """Overrides that shrink a run to about a second."""
+    prepare: Callable[[Any, Approximator, bool], Any] | None = None
+    """``prepare(protocol, approx, budget_given) -> protocol``: what the learner needs of
+    the protocol (``budget_given``: the command line set ``agent.experiences``)."""
+
+
+# ------------------------------------------------------------------ protocol preparation
+def _seller_grid(proto: SellerProtocolConfig, env_config: SellerConfig, env: Any,
+                 approx_config: Any) -> SellerProtocolConfig:
+    """The "grid" samplings' step: given, or one whole batch of a batch learner."""
+    if proto.sampling not in GRID_SAMPLINGS:
+        return proto
+    step = proto.grid_step
+    if step is None:  # a batch learner's batch is one whole grid
+        step = grid_step_for(len(env.prices), getattr(approx_config, "batch_size", None))
+    try:
+        check_grid(len(env.prices), step)
+    except ValueError as exc:
+        raise ValueError(f"grid_step: {exc}") from None
+    return replace(proto, grid_step=step)
+
+
+def _pendulum_thesis(proto: PendulumProtocolConfig, env_config: PendulumConfig, env: Any,
+                     approx_config: Any) -> PendulumProtocolConfig:
+    if not proto.thesis_experiences:
+        return proto
+    return replace(proto, experiences=THESIS_LSPI_SAMPLES[env_config.preset])
+
+
+def _whole_batches(proto: Any, approx: Approximator, budget_given: bool) -> Any:
+    """A batch learner's budget is whole batches (thesis A.4): a partial last batch would
+    replace the model with a tree fitted on the remainder alone. Evaluations fall on batch
+    boundaries: one mid-batch would fit the partial batch (D28) and so change what the
+    learner does. A protocol that fits after every round of its own is left alone."""
+    assert isinstance(approx, BatchTreeLearner)
+    if hasattr(proto, "round_size"):
+        return proto
+    if not budget_given:
+        proto = replace(proto, experiences=int(approx.total_experiences))
+    every = getattr(proto, "eval_every", 0)
+    size = int(approx.config.batch_size)
+    whole = -(-every // size) * size
+    if every > 0 and whole != every:
+        proto = replace(proto, eval_every=whole)
+    return proto
+
+
+# ------------------------------------------------------------------------ the registry
+_WORM_SMOKE = ("agent.experiences=30", "protocol.eval_every=15", "protocol.eval_steps=5",
+               "protocol.eval_headings=1", "env.substeps_per_cycle=10",
+               "protocol.reference_cycles=1")
+
+ENVS: dict[str, EnvSpec] = {spec.name: spec for spec in (
+    EnvSpec("seller", SellerConfig, make_seller, SellerProtocolConfig, run_seller,
+            "fraction_of_best", ("agent.experiences=300",), _seller_grid),
+    EnvSpec("pendulum", PendulumConfig, make_pendulum, PendulumProtocolConfig, run_pendulum,
+            "balance_steps", ("agent.experiences=216", "protocol.eval_episodes=2",
+                              "protocol.eval_cap=50"), _pendulum_thesis),
+    EnvSpec("worm", WormConfig, make_worm, WormProtocolConfig, run_worm, "speed",
+            _WORM_SMOKE),
+    EnvSpec("gridworld", GridWorldConfig, make_gridworld, GridWorldProtocolConfig,
+            run_gridworld, "return", ("agent.experiences=200",)),
+    EnvSpec("gym", GymConfig, make_gym, GymProtocolConfig, run_gym, "return",
+            ("agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
+             "protocol.max_episode_steps=50")),
+)}
+"""The environments, by ``env=`` name."""
+
+APPROXES: dict[str, ApproxSpec] = {spec.name: spec for spec in (
+    ApproxSpec("moving", MovingConfig, MovingPrototypes, "Moving Prototypes", "tab:blue"),
+    ApproxSpec("table", TableConfig, QTable, "explicit table", "tab:orange"),
+    ApproxSpec("batch", BatchTreeConfig, BatchTreeLearner, "batch (regression tree)",
+               "tab:green", ("approx.batch_size=50", "approx.sweeps=2"), _whole_batches),
+    ApproxSpec("lspi", LSPIConfig, make_lspi, "LSPI", "tab:red"),
+)}
+"""The approximators, by ``approx=`` name, in the order the report lists them."""
+
+
+def _lookup(table: Mapping[str, Any], kind: str, name: str) -> Any:
+    try:
+        return table[name]
+    except KeyError:
+        raise UnknownComponent(f"unknown {kind} {name!r}; the known ones are "
+                               f"{', '.join(table)}") from None
+
+
+def env_spec(name: str) -> EnvSpec:
+    """The environment registered as ``name``; UnknownComponent lists the known ones."""
+    return _lookup(ENVS, "env", name)
+
+
+def approx_spec(name: str) -> ApproxSpec:
+    """The approximator registered as ``name``; UnknownComponent lists the known ones."""
+    return _lookup(APPROXES, "approx", name)
+
+
+# ---------------------------------------------------------------------------- schemas
+def schema(config: type, name: str, module: str) -> type:
+    """The Hydra schema of one option: ``config`` itself plus its ``name`` (the option's
+    name, fixed), as a subclass, so every field keeps its one definition and its docs.
+    ``module`` must hold the class under its ``__name__`` (sweep workers unpickle it)."""
+    params = getattr(config, "__dataclass_params__", None)
+    if not is_dataclass(config) or params is None or params.frozen:
+        # Hydra cannot override the fields of a frozen dataclass
+        raise TypeError(f"{config!r} is not a mutable dataclass")
+    made = make_dataclass(f"{config.__name__}Option", [("name", str, field(default=name))],
+                          bases=(config,),
+                          namespace={"__doc__": f"``{name}``: {config.__doc__ or ''}"})
+    made.__module__ = module
+    return made
+

@@ -1,0 +1,83 @@
+"""The component registry: every registered component is reachable from the config, the
+runner and the report, unknown names are refused with the known ones, and every setting is
+documented."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+import pytest
+
+from mpq_cli import registry as R
+from mpq_cli.app import CONF_DIR
+from mpq_cli.config import APPROXES, ENVS, PROTOCOLS, ConfigError, field_docs, settings_help
+from mpq_cli.report.figures import HEADLINE
+from mpq_cli.report.tables import METHOD
+
+
+def test_unknown_names_raise_with_the_known_ones():
+    with pytest.raises(R.UnknownComponent, match="unknown env 'nope'; the known ones are "
+                                                  "seller, pendulum, worm"):
+        R.env_spec("nope")
+    with pytest.raises(R.UnknownComponent, match="moving, table, batch, lspi"):
+        R.approx_spec("nope")
+
+
+@pytest.mark.parametrize("group, name", [("env", "nope"), ("approx", "nope")])
+def test_an_unknown_option_in_a_config_is_a_config_error(compose_run, group, name):
+    from omegaconf import open_dict
+
+    from mpq_cli.config import validate
+
+    cfg = compose_run()
+    with open_dict(cfg):
+        cfg[group].name = name
+    with pytest.raises(ConfigError, match=rf"^{group}.name: unknown option 'nope'; choose "
+                                          rf"one of .*\b(pendulum|moving)\b"):
+        validate(cfg)
+
+
+@pytest.mark.parametrize("name", list(R.ENVS))
+def test_every_env_has_its_schema_files_and_report_entries(name):
+    spec = R.ENVS[name]
+    assert issubclass(ENVS[name], spec.config) and issubclass(PROTOCOLS[name], spec.protocol)
+    assert ENVS[name]().name == name == PROTOCOLS[name]().name
+    assert "experiences" in {f.name for f in fields(spec.protocol)}  # the one budget name
+    for group in ("env", "protocol", "agent"):
+        assert (CONF_DIR / group / f"{name}.yaml").is_file(), (group, name)
+    assert HEADLINE[name] == spec.headline
+
+
+@pytest.mark.parametrize("name", list(R.APPROXES))
+def test_every_approximator_has_its_schema_file_and_a_report_label(name):
+    spec = R.APPROXES[name]
+    assert issubclass(APPROXES[name], spec.config) and APPROXES[name]().name == name
+    assert (CONF_DIR / "approx" / f"{name}.yaml").is_file()
+    assert METHOD[name] == spec.label
+
+
+@pytest.mark.parametrize("schema", [*ENVS.values(), *APPROXES.values(), *PROTOCOLS.values()],
+                         ids=lambda s: s.__name__)
+def test_every_setting_is_documented(schema):
+    docs = field_docs(schema)
+    missing = [f.name for f in fields(schema) if not docs.get(f.name)]
+    assert not missing, f"{schema.__name__}: undocumented {missing}"
+
+
+def test_the_help_lists_every_setting_of_the_chosen_options():
+    text = settings_help("seller", "table")
+    for line in ("env.price_step:", "approx.initial_value:", "protocol.experiences:",
+                 "agent.exploration.epsilon:", "logger.every:"):
+        assert line in text
+    assert "(undocumented)" not in text
+
+
+def test_the_schema_of_a_frozen_dataclass_is_refused():
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class Frozen:
+        x: int = 1
+
+    with pytest.raises(TypeError, match="not a mutable dataclass"):
+        R.schema(Frozen, "frozen", __name__)
