@@ -52,6 +52,8 @@ MISSING = "—"
 METHOD = {name: spec.label for name, spec in R.APPROXES.items()}
 """What the tables call each registered approximator."""
 SELLER_METHODS = ("table", "batch", "moving")
+"""The methods of the thesis's Table 4.1, always listed (other registered approximators
+follow, where they have runs)."""
 
 DP_OPTIMUM_300 = 2_498_480.0
 """The seller's 300-step optimum from a competitor price of 100 by dynamic programming on
@@ -272,9 +274,25 @@ THESIS_4_1: dict[str, dict[str, Any]] = {
 }
 
 
+_NO_THESIS: dict[str, Any] = {"reward": None, "profit": None, "tuples": None, "wall": MISSING}
+"""Table 4.1's thesis columns for a method the thesis did not run."""
+
+
 def _seller_4_1_runs(runs: Iterable[Run]) -> list[Run]:
     return [r for r in runs if r.env == "seller" and r.experiment in ("table4_1", None)
-            and r.approx in SELLER_METHODS]
+            and r.approx in R.APPROXES]
+
+
+def _seller_methods(runs: Iterable[Run]) -> list[str]:
+    """Table 4.1's methods: the thesis's, then every other registered approximator that
+    has runs, in the registry's order."""
+    present = {r.approx for r in runs}
+    return [*SELLER_METHODS, *(a for a in R.APPROXES if a in present and a not in SELLER_METHODS)]
+
+
+def _method_index(approx: str) -> int:
+    methods = [*SELLER_METHODS, *(a for a in R.APPROXES if a not in SELLER_METHODS)]
+    return methods.index(approx)
 
 
 def _table_reference(runs: Sequence[Run]) -> float:
@@ -318,17 +336,18 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     if not chosen and not problems:
         return None
     protocols = _by_sampling(chosen)
+    methods = _seller_methods(chosen)
     rows = []
     refs: dict[str, tuple[float, int]] = {}
     notes_groups: list[str] = []
     exact = False
     for proto, pruns in protocols.items():
-        by = {a: [r for r in pruns if r.approx == a] for a in SELLER_METHODS}
+        by = {a: [r for r in pruns if r.approx == a] for a in methods}
         ref = _table_reference(by["table"])
         refs[proto] = (ref, len(by["table"]))
         scale = 1.0 / ref if ref and math.isfinite(ref) else math.nan
-        for a in SELLER_METHODS:
-            g, th = by[a], THESIS_4_1[a]
+        for a in methods:
+            g, th = by[a], THESIS_4_1.get(a, _NO_THESIS)
             exact |= _exact(g, "profit")
             row = _Row()
             row.put("protocol", proto, protocol=proto)
@@ -337,16 +356,20 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
             row.ci("profit", "profit", _eval_values(g, "profit"), 0, plain_if_constant=True)
             row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
                    scale=scale, plain_if_constant=True)
-            row.put("normalised reward (thesis)", f"{th['reward']:.3f}",
+            in_thesis = th["reward"] is not None
+            row.put("normalised reward (thesis)",
+                    f"{th['reward']:.3f}" if in_thesis else MISSING,
                     thesis_normalised_reward=th["reward"])
             row.ci("fraction of DP best", "fraction_of_best",
                    _eval_values(g, "fraction_of_best"), 3, plain_if_constant=True)
             row.put("fraction of DP best (thesis, derived)",
-                    f"{th['profit'] / DP_OPTIMUM_300:.3f}",
-                    thesis_fraction_of_best=th["profit"] / DP_OPTIMUM_300)
+                    f"{th['profit'] / DP_OPTIMUM_300:.3f}" if in_thesis else MISSING,
+                    thesis_fraction_of_best=th["profit"] / DP_OPTIMUM_300 if in_thesis
+                    else None)
             row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0,
                    plain_if_constant=True)
-            row.put("max tuples (thesis)", fmt_num(th["tuples"], 0), thesis_tuples=th["tuples"])
+            row.put("max tuples (thesis)", fmt_num(th["tuples"], 0) if in_thesis else MISSING,
+                    thesis_tuples=th["tuples"])
             row.ci("experiences", "experiences", _field_values(g, "experiences"), 0,
                    plain_if_constant=True)
             row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
@@ -379,7 +402,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     frame, data = _frames(rows)
     counts = "; ".join(
         f"{proto}: " + ", ".join(f"{METHOD[a]} {sum(r.approx == a for r in pr)}"
-                                 for a in SELLER_METHODS)
+                                 for a in methods)
         for proto, pr in protocols.items())
     notes = [
         f"Runs: seller runs labelled table4_1 or unlabelled, by protocol.sampling — {counts}.",
@@ -719,7 +742,7 @@ def sensitivity_table(runs: Sequence[Run], root: Path | None = None) -> Table | 
         if r.experiment in TABLE_4_2_LABELS:
             order, label = _setting_label(r)
         else:
-            order, label = (0, SELLER_METHODS.index(r.approx)), METHOD[r.approx]
+            order, label = (0, _method_index(r.approx)), METHOD[r.approx]
         groups.setdefault(label, (order, []))[1].append(r)
     rows = []
     exact = False

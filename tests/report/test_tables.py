@@ -446,3 +446,16 @@ def test_table_4_2_has_a_row_per_batch_protocol_against_the_swept_table():
     note = next(n for n in t.notes if n.startswith("% worse"))
     assert "on price_sweep" in note and "tp0" in note and "tu0" not in note
     assert any("exact: every seed gave the same value" in n for n in t.notes)
+
+
+def test_table_4_1_lists_a_registered_method_the_thesis_did_not_run():
+    # the thesis's three methods always, then any other registered approximator with runs
+    runs = [fake(f"/x/{a}{s}", {"env": "seller", "approx": a, "seed": s,
+                                "eval": {"profit": p + s, "fraction_of_best": 0.5}})
+            for a, p in (("table", 100.0), ("lspi", 80.0)) for s in range(2)]
+    table = table_4_1(runs)
+    assert list(table.data["method"]) == ["table", "batch", "moving", "lspi"]
+    lspi = row(table, "method", "lspi")
+    assert lspi["n_runs"] == 2 and math.isnan(lspi["thesis_normalised_reward"])
+    assert shown(table, "method", "lspi")["normalised reward (thesis)"] == "—"
+    assert lspi["normalised_reward_mean"] == pytest.approx(80.5 / 100.5)
