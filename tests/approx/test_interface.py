@@ -14,13 +14,7 @@ from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
 from mpq_cli.approx.table import QTable
 from mpq_cli.domain import Dim, Domain
 
-# a corridor: cells 0..4, actions -1 / 0 / +1; reaching cell 4 pays 1 and ends the episode
-DOMAIN = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("move", -1, 1, 1)])
-
-
-def step(x: float, a: float) -> tuple[float, float, bool]:
-    nxt = float(min(max(x + a, 0), 4))
-    return nxt, (1.0 if nxt == 4 else 0.0), nxt == 4
+from .corridor import DOMAIN, step
 
 
 def make(name: str) -> Approximator:

@@ -1,0 +1,1 @@
+"""Tests of the approximators (a package, so tests can share the corridor)."""
