@@ -21,6 +21,7 @@ from mpq_cli.approx.batch_tree import BatchTreeConfig, BatchTreeLearner
 from mpq_cli.approx.lspi import LSPIConfig, make_lspi
 from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
 from mpq_cli.approx.table import QTable, TableConfig
+from mpq_cli.approx.tiles import TileCoding, TilesConfig
 from mpq_cli.domain import Domain
 from mpq_cli.envs.gridworld import GridWorldConfig, make_gridworld
 from mpq_cli.envs.gym_adapter import GymConfig, make_gym
@@ -167,6 +168,7 @@ APPROXES: dict[str, ApproxSpec] = {spec.name: spec for spec in (
     ApproxSpec("batch", BatchTreeConfig, BatchTreeLearner, "batch (regression tree)",
                "tab:green", ("approx.batch_size=50", "approx.sweeps=2"), _whole_batches),
     ApproxSpec("lspi", LSPIConfig, make_lspi, "LSPI", "tab:red"),
+    ApproxSpec("tiles", TilesConfig, TileCoding, "tile coding (CMAC)", "tab:purple"),
 )}
 """The approximators, by ``approx=`` name, in the order the report lists them."""
 

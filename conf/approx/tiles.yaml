@@ -1,0 +1,3 @@
+defaults:
+  - /schema/approx/tiles@_here_
+  - _self_

@@ -1,0 +1,33 @@
+# @package _global_
+# MountainCar-v0 (gymnasium) through env=gym, the benchmark every tile-coding paper uses:
+# tile coding as Sutton and Barto run it (8 tilings of 8 x 8 tiles, step 0.5/8, Q = 0 so
+# optimistic, greedy; Reinforcement Learning: An Introduction, 2nd ed., ch. 10), Moving
+# Prototypes and the explicit table on the same agent: greedy (epsilon 0), undiscounted
+# (gamma 1), 100,000 experiences, the greedy policy judged every 10,000 on 5 episodes.
+# Not a thesis experiment, so mpq reproduce leaves it out; mpq report draws the three
+# learning curves side by side (learning_curves_gym_MountainCar-v0).
+#
+#   mpq run -m experiment=mountain_car      # 3 methods x 3 seeds, about 2 minutes
+defaults:
+  - override /env: gym
+
+env:
+  id: MountainCar-v0
+protocol:
+  experiences: 100000
+  eval_every: 10000
+  eval_episodes: 5
+agent:
+  alpha: 0.5
+  gamma: 1.0
+  exploration:
+    kind: epsilon_greedy
+    epsilon: 0.0
+    epsilon_end: null
+    decay_experiences: 0
+
+hydra:
+  sweeper:
+    params:
+      approx: tiles,moving,table
+      seed: range(3)
