@@ -3,8 +3,10 @@
 # spaces and failure angles) learned by Moving Prototypes: rounds of 108 random-action
 # experiences until the greedy policy balances all 10 evaluation episodes for 3,000 steps.
 # LSPI on the same three is pendulum_lspi (fewer seeds: its big run takes over a minute).
+# Tile coding (8 tilings of 8 x 8 over the preset's ranges), which the thesis did not run,
+# learns on the same rounds beside it.
 #
-#   mpq run -m experiment=pendulum          # 3 presets x 5 seeds
+#   mpq run -m experiment=pendulum          # 3 presets x 2 methods x 5 seeds
 defaults:
   - override /env: pendulum
 
@@ -12,5 +14,5 @@ hydra:
   sweeper:
     params:
       env.preset: big,medium,small
-      approx: moving
+      approx: moving,tiles
       seed: range(5)

@@ -6,9 +6,10 @@
 # thesis does not say how it drew the experiences, so each method runs under three seller
 # protocols (docs/decisions.md D33, D43): uniform draws over the (competitor price, own
 # price) grid, price_sweep (every pair once, own price outer, then uniform draws) and one
-# on-line trajectory.
+# on-line trajectory. Tile coding (conf/tuning/seller_tiles.yaml), which the thesis did not
+# run, is a fourth method beside them.
 #
-#   mpq run -m experiment=table4_1          # 3 methods x 3 protocols x 10 seeds
+#   mpq run -m experiment=table4_1          # 4 methods x 3 protocols x 10 seeds
 #   mpq report results/sweeps/<time>
 defaults:
   - override /env: seller
@@ -25,6 +26,6 @@ protocol:
 hydra:
   sweeper:
     params:
-      approx: table,batch,moving
+      approx: table,batch,moving,tiles
       protocol.sampling: uniform,price_sweep,online
       seed: range(10)

@@ -4,12 +4,14 @@
 # gaits; judged every 2,500 steps on +x, and at the end also on -x (turning round first) and
 # on the circle, against the best fixed gait per heading bin.
 #
-#   mpq run -m experiment=worm              # 2 methods x 3 seeds
+# Tile coding (conf/tuning/worm_tiles.yaml), which the thesis did not run, is a third method.
+#
+#   mpq run -m experiment=worm              # 3 methods x 3 seeds
 defaults:
   - override /env: worm
 
 hydra:
   sweeper:
     params:
-      approx: moving,table
+      approx: moving,table,tiles
       seed: range(3)

@@ -237,3 +237,14 @@ def test_a_batch_learner_is_evaluated_at_batch_boundaries(compose_run, tmp_path)
                         "protocol.eval_every=150", "logger=off", "logger.progress=off"),
             tmp_path / "t")
     assert [h["index"] for h in t["history"]] == [150, 300, 450, 500]
+
+
+# conf/tuning/<env>_tiles.yaml: tile widths that fit each problem (docs/decisions.md D47)
+TILES = {"seller": 25, "worm": 10}
+
+
+@pytest.mark.parametrize("env", list(SMALL))
+def test_tile_coding_gets_the_tile_width_of_each_problem(compose_run, env):
+    from mpq_cli.config import validate
+
+    assert validate(compose_run(*overrides(env, "tiles"))).approx.tiles == TILES.get(env, 8)

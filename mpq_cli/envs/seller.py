@@ -17,7 +17,9 @@ from mpq_cli.envs.seller_market import SellerMarket
 
 @dataclass
 class SellerConfig:
-    """Settings of the market (``env=seller``); every field is also a ``SellerEnv`` keyword."""
+    """Settings of the market (``env=seller``); every field is also a ``SellerEnv`` keyword.
+    The market's fields mirror ``SellerMarket``'s, which stays frozen: it keys the cached
+    reward tables."""
 
     shoppers: int = 90
     """Buyers who always buy from the cheaper store."""
@@ -26,7 +28,8 @@ class SellerConfig:
     cost: float = 0.0
     """The seller's unit cost ($)."""
     max_price: float = 100.0
-    """The highest price ($); prices run from price_step to max_price."""
+    """The highest price above cost ($): prices run over cost + 0 .. cost + max_price in
+    steps of price_step (``SellerMarket.prices``)."""
     price_step: float = 1.0
     """The price grid's step ($): 1 is the thesis's 101 x 101 grid."""
     random_buyers: str = "expected"  # Literal is not an OmegaConf type; checked below
