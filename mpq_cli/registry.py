@@ -109,10 +109,7 @@ def _seller_grid(proto: SellerProtocolConfig, env_config: SellerConfig, env: Any
     step = proto.grid_step
     if step is None:  # a batch learner's batch is one whole grid
         step = grid_step_for(len(env.prices), getattr(approx_config, "batch_size", None))
-    try:
-        check_grid(len(env.prices), step)
-    except ValueError as exc:
-        raise ValueError(f"grid_step: {exc}") from None
+    check_grid(len(env.prices), step)  # "grid_step must divide ...": the runner adds the group
     return replace(proto, grid_step=step)
 
 
