@@ -37,6 +37,30 @@ from mpq_cli._compile_notice import announce_compiles
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
+# The surface prototype_tree.py and moving.py use; everything named with a leading underscore
+# is a helper of these.
+__all__ = [
+    # node row columns, read by PrototypeTree's snapshot and check()
+    "LEFT", "RIGHT", "PARENT", "DIM", "SPLIT", "ALIVE", "EVIDENCE", "LO",
+    # meta and fp slots
+    "M_ROOT", "M_NPROTO", "M_PFREE_TOP", "M_NFREE_TOP", "M_NODE_HW", "M_NLEAVES",
+    "M_CURSOR_NODE", "M_CURSOR_DIR", "M_HLIVE", "M_HTOMB", "M_NSTATE", "M_BUDGET",
+    "M_SCHEDULE", "M_LEFT", "M_SCALE", "M_ROOM", "M_RUPTURES", "M_MERGES", "M_SIBLING_MERGES",
+    "M_NONSIBLING_MERGES", "M_REBUILD_FAILS", "M_FALLBACKS", "M_CLIPS", "M_APPLIED",
+    "M_SKIPPED", "M_ATTEMPTS", "M_MAX_PROTO", "M_CORNER_UPDATES", "M_FALLBACK", "M_SMALL",
+    "M_ROOM_MERGES", "M_SMALL_ADJUSTS", "M_CRITERION", "M_RUPTURE", "M_CATEGORICAL",
+    "M_EVIDENCE", "M_EVIDENCE_WAITS", "META_SIZE", "STAT_NAMES",
+    "FP_B0", "FP_M0", "FP_GAIN", "FP_BTH", "FP_MTH", "FP_QLO", "FP_QHI", "FP_SIZE",
+    # the settings' codes
+    "SCHEDULE_CONSTANT", "SCHEDULE_RISING", "SCALE_ABSOLUTE", "SCALE_RANGE", "ROOM_LOCAL",
+    "ROOM_GLOBAL", "FALLBACK_SPREAD", "FALLBACK_CONVEX", "SMALL_SKIP", "SMALL_ADJUST",
+    "CRITERION_VALUE", "CRITERION_POLICY", "RUPTURE_POINT", "RUPTURE_HALVE", "RUPTURE_BISECT",
+    # look-ups
+    "h_find", "leaf_bound", "value_at", "values_of", "max_over_actions",
+    # updates
+    "update_thresholds", "adjust", "merge_pass", "q_update", "q_update_batch",
+]
+
 # --- node row columns -------------------------------------------------------------------------
 LEFT = 0
 RIGHT = 1
@@ -131,7 +155,7 @@ RUPTURE_POINT = 0
 RUPTURE_HALVE = 1
 RUPTURE_BISECT = 2
 # Keeps the rising schedule finite when the tree is completely full.
-FILL_EPS = 1e-3
+_FILL_EPS = 1e-3
 
 _EMPTY = -1
 _DELETED = -2
@@ -142,7 +166,7 @@ _HASH_MUL = -7046029254386353131  # 0x9E3779B97F4A7C15 as a signed 64-bit intege
 # hash map: linear grid key -> prototype id
 # =============================================================================================
 @njit(cache=True)
-def point_key(x, dstride):
+def _point_key(x, dstride):
     k = 0
     for i in range(x.shape[0]):
         k += x[i] * dstride[i]
@@ -177,10 +201,10 @@ def _h_rebuild(hk, hv, meta, pp, prc, dstride):
     mask = hk.shape[0] - 1
     for pid in range(prc.shape[0]):
         if prc[pid] > 0:
-            s = _slot(point_key(pp[pid], dstride), mask)
+            s = _slot(_point_key(pp[pid], dstride), mask)
             while hk[s] != _EMPTY:
                 s = (s + 1) & mask
-            hk[s] = point_key(pp[pid], dstride)
+            hk[s] = _point_key(pp[pid], dstride)
             hv[s] = pid
             meta[M_HLIVE] += 1
 
@@ -226,7 +250,7 @@ def _p_alloc(pp, pv, prc, pfree, meta, hk, hv, dstride, x, value):
     meta[M_NPROTO] += 1
     if meta[M_NPROTO] > meta[M_MAX_PROTO]:
         meta[M_MAX_PROTO] = meta[M_NPROTO]
-    _h_insert(hk, hv, meta, point_key(x, dstride), pid)
+    _h_insert(hk, hv, meta, _point_key(x, dstride), pid)
     return pid
 
 
@@ -234,7 +258,7 @@ def _p_alloc(pp, pv, prc, pfree, meta, hk, hv, dstride, x, value):
 def _p_decref(pp, prc, pfree, meta, hk, hv, dstride, pid):
     prc[pid] -= 1
     if prc[pid] == 0:
-        _h_delete(hk, hv, meta, point_key(pp[pid], dstride), pp, prc, dstride)
+        _h_delete(hk, hv, meta, _point_key(pp[pid], dstride), pp, prc, dstride)
         pfree[meta[M_PFREE_TOP]] = pid
         meta[M_PFREE_TOP] += 1
         meta[M_NPROTO] -= 1
@@ -270,7 +294,7 @@ def _n_free(ni, nfree, meta, nid):
 # look-ups
 # =============================================================================================
 @njit(cache=True)
-def snap(xf, dlow, dres, dtop, out):
+def _snap(xf, dlow, dres, dtop, out):
     """Grid indices of the float point ``xf`` into ``out``; True if it had to be clipped."""
     clipped = False
     for i in range(xf.shape[0]):
@@ -286,7 +310,7 @@ def snap(xf, dlow, dres, dtop, out):
 
 
 @njit(cache=True)
-def find_leaf(ni, root, x):
+def _find_leaf(ni, root, x):
     node = root
     while ni[node, DIM] >= 0:
         if x[ni[node, DIM]] < ni[node, SPLIT]:
@@ -322,7 +346,7 @@ def _reduce(ni, pv, d, leaf, x, buf, n_reduce):
 
 
 @njit(cache=True)
-def interp(ni, pv, d, leaf, x):
+def _interp(ni, pv, d, leaf, x):
     """Multilinear interpolation of ``leaf``'s corner prototypes at grid point ``x``."""
     buf = np.empty(1 << d)
     _reduce(ni, pv, d, leaf, x, buf, d)
@@ -331,7 +355,7 @@ def interp(ni, pv, d, leaf, x):
 
 # Rounding of the nested lerps may put Q a few ulps above its largest corner; the bound
 # covers that, relative to the corner values' magnitude.
-BOUND_MARGIN = 1e-12
+_BOUND_MARGIN = 1e-12
 
 
 @njit(cache=True)
@@ -345,7 +369,7 @@ def leaf_bound(ni, pv, d, leaf):
             top = v
         if abs(v) > mag:
             mag = abs(v)
-    return top + BOUND_MARGIN * mag
+    return top + _BOUND_MARGIN * mag
 
 
 @njit(cache=True)
@@ -365,7 +389,7 @@ def _refresh_up(ni, nb, pv, d, node):
 
 @njit(cache=True)
 def value_at(ni, pv, meta, x):
-    return interp(ni, pv, x.shape[0], find_leaf(ni, meta[M_ROOT], x), x)
+    return _interp(ni, pv, x.shape[0], _find_leaf(ni, meta[M_ROOT], x), x)
 
 
 @njit(cache=True)
@@ -384,7 +408,7 @@ def max_over_actions(ni, nb, pv, meta, dtop, x):
     that leaf owns is at the extreme owned points. The winning action is
     written into ``x[n_state:]``; ties go to the lowest flat action index. With
     one action dimension the result is bitwise that of evaluating every action
-    with ``interp``, ties included (see ``_best_in_leaf_1d``).
+    with ``_interp``, ties included (see ``_best_in_leaf_1d``).
     """
     d = x.shape[0]
     ns = meta[M_NSTATE]
@@ -448,7 +472,7 @@ def max_over_actions(ni, nb, pv, meta, dtop, x):
                 idx = idx * (dtop[i] + 1) + x[i]
             if dup:
                 continue
-            v = interp(ni, pv, d, node, x)
+            v = _interp(ni, pv, d, node, x)
             if v > best or (v == best and idx < best_idx):
                 best = v
                 best_idx = idx
@@ -493,7 +517,7 @@ def _best_in_leaf_1d(ni, leaf, d, dtop, v_lo, v_hi):
 def update_thresholds(fp, meta, capacity):
     if meta[M_SCHEDULE] == SCHEDULE_RISING:
         fill = meta[M_NPROTO] / capacity
-        factor = 1.0 + fp[FP_GAIN] * fill / (1.0 - fill + FILL_EPS)
+        factor = 1.0 + fp[FP_GAIN] * fill / (1.0 - fill + _FILL_EPS)
     else:
         factor = 1.0
     if meta[M_SCALE] == SCALE_RANGE:
@@ -543,7 +567,7 @@ def _cross_points(ni, leaf, x, d):
 def _count_missing(hk, hv, dstride, pts):
     missing = 0
     for k in range(pts.shape[0]):
-        if h_find(hk, hv, point_key(pts[k], dstride)) < 0:
+        if h_find(hk, hv, _point_key(pts[k], dstride)) < 0:
             missing += 1
     return missing
 
@@ -556,7 +580,7 @@ def _set_corners(ni, prc, hk, hv, dstride, leaf, d):
     for c in range(1 << d):
         for i in range(d):
             y[i] = ni[leaf, hi0 + i] if (c >> i) & 1 else ni[leaf, LO + i]
-        pid = h_find(hk, hv, point_key(y, dstride))
+        pid = h_find(hk, hv, _point_key(y, dstride))
         ni[leaf, co + c] = pid
         prc[pid] += 1
 
@@ -568,11 +592,11 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, 
     d = x.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
-    q_old = interp(ni, pv, d, leaf, x)
+    q_old = _interp(ni, pv, d, leaf, x)
     for k in range(pts.shape[0]):
-        if h_find(hk, hv, point_key(pts[k], dstride)) < 0:
+        if h_find(hk, hv, _point_key(pts[k], dstride)) < 0:
             _p_alloc(pp, pv, prc, pfree, meta, hk, hv, dstride, pts[k],
-                     interp(ni, pv, d, leaf, pts[k]))
+                     _interp(ni, pv, d, leaf, pts[k]))
     old_corners = ni[leaf, co:co + (1 << d)].copy()
     pieces = np.empty(1 << d, dtype=np.int64)
     nxt = np.empty(1 << d, dtype=np.int64)
@@ -619,7 +643,7 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, 
     if delta != 0.0:
         # a structure-only rupture (delta 0) keeps a prototype that was already at x: it
         # is a corner of the neighbours too, and their Q must not move
-        pv[h_find(hk, hv, point_key(x, dstride))] = q_old + delta
+        pv[h_find(hk, hv, _point_key(x, dstride))] = q_old + delta
     # bounds: the new leaves, then the split pieces children-first, then up from the leaf
     for k in range(n_pieces):
         nb[pieces[k]] = leaf_bound(ni, pv, d, pieces[k])
@@ -660,7 +684,7 @@ def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
     for c in range(1 << d):
         pv[ni[leaf, co + c]] += delta * w[c] / sumsq
     # every leaf sharing one of these corners needs its bound refreshed
-    corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
+    _corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
                    np.empty(0, dtype=np.int64), True)
 
 
@@ -677,7 +701,7 @@ def _convex(ni, nb, pv, meta, dtop, leaf, x, target):
     for c in range(1 << d):
         pid = ni[leaf, co + c]
         pv[pid] += w[c] * (target - pv[pid])
-    corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
+    _corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
                    np.empty(0, dtype=np.int64), True)
 
 
@@ -703,18 +727,18 @@ def _set_value(ni, nb, pv, meta, dtop, leaf, x, target):
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
         pv[ni[leaf, LO + 2 * d + corner]] = target
-        corner_sharers(ni, nb, pv, meta, dtop, x, x, np.empty(0, dtype=np.int64), True)
+        _corner_sharers(ni, nb, pv, meta, dtop, x, x, np.empty(0, dtype=np.int64), True)
     elif meta[M_FALLBACK] == FALLBACK_CONVEX:
         _convex(ni, nb, pv, meta, dtop, leaf, x, target)
     else:
-        _spread(ni, nb, pv, meta, dtop, leaf, x, target - interp(ni, pv, d, leaf, x))
+        _spread(ni, nb, pv, meta, dtop, leaf, x, target - _interp(ni, pv, d, leaf, x))
 
 
 # =============================================================================================
 # merging
 # =============================================================================================
 @njit(cache=True)
-def face_neighbor(ni, meta, dtop, leaf, j, side):
+def _face_neighbor(ni, meta, dtop, leaf, j, side):
     """The leaf sharing ``leaf``'s whole face on ``side`` (0 low, 1 high) of dimension j, or -1.
 
     Climbs to the ancestor whose split makes that face, then descends its other side towards
@@ -759,7 +783,7 @@ def _lost_deviation(ni, pv, co, a, b, bit, c, t):
 
 
 @njit(cache=True)
-def merge_deviation(ni, pv, d, a, b, j):
+def _merge_deviation(ni, pv, d, a, b, j):
     """Largest |v - M's interpolation| over the corners A and B lose when merged into M.
 
     ``a`` is the lower leaf in dimension ``j``; those corners are the shared face's.
@@ -787,9 +811,9 @@ def _state_gap(ni, nb, pv, meta, dtop, point, v):
 
 
 @njit(cache=True)
-def merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
+def _merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
     """What merging A (lower in j) and B costs: with the value criterion the largest change
-    of Q at a lost corner (``merge_deviation``); with the policy criterion only the part of
+    of Q at a lost corner (``_merge_deviation``); with the policy criterion only the part of
     each change that can reach the max over actions at that corner's state, since Q-learning
     reads Q only through that max (backups and the greedy policy).
 
@@ -797,7 +821,7 @@ def merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
     default (value) path about 13% slower in ``benchmarks/bench_moving.py``."""
     d = dtop.shape[0]
     if meta[M_CRITERION] == CRITERION_VALUE:
-        return merge_deviation(ni, pv, d, a, b, j)
+        return _merge_deviation(ni, pv, d, a, b, j)
     co = LO + 2 * d
     lo = ni[a, LO + j]
     t = (ni[a, LO + d + j] - lo) / (ni[b, LO + d + j] - lo)
@@ -1046,7 +1070,7 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
 
 
 @njit(cache=True)
-def try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x_leaf, other,
+def _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x_leaf, other,
               j):
     """Merge two face-sharing leaves if the merging threshold allows; the merged leaf or -1."""
     if ni[x_leaf, LO + j] < ni[other, LO + j]:
@@ -1056,9 +1080,9 @@ def try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride
         a = other
         b = x_leaf
     if meta[M_CRITERION] == CRITERION_VALUE:  # the hot path: keep it a plain call
-        cost = merge_deviation(ni, pv, dstride.shape[0], a, b, j)
+        cost = _merge_deviation(ni, pv, dstride.shape[0], a, b, j)
     else:
-        cost = merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j)
+        cost = _merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j)
     if cost > fp[FP_MTH]:
         return -1
     return _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j)
@@ -1102,10 +1126,10 @@ def _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride
     meta[M_ATTEMPTS] += 1
     for j in range(d):
         for side in range(2):
-            other = face_neighbor(ni, meta, dtop, leaf, j, side)
+            other = _face_neighbor(ni, meta, dtop, leaf, j, side)
             if other < 0:
                 continue
-            merged = try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop,
+            merged = _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop,
                                dstride, leaf, other, j)
             if merged >= 0:
                 return merged
@@ -1179,10 +1203,10 @@ def _cheapest_pair(ni, nb, pp, pv, meta, dtop, skip, n_skip, out):
         if ni[node, ALIVE] != 1 or ni[node, DIM] >= 0:
             continue
         for j in range(d):
-            other = face_neighbor(ni, meta, dtop, node, j, 1)
+            other = _face_neighbor(ni, meta, dtop, node, j, 1)
             if other < 0:
                 continue
-            dev = merge_cost(ni, nb, pp, pv, meta, dtop, node, other, j)
+            dev = _merge_cost(ni, nb, pp, pv, meta, dtop, node, other, j)
             if dev < best:
                 skipped = False
                 for k in range(n_skip):
@@ -1197,7 +1221,7 @@ def _cheapest_pair(ni, nb, pp, pv, meta, dtop, skip, n_skip, out):
 
 
 @njit(cache=True)
-def corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
+def _corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
     """Visit every leaf with a corner in ``{lo_i, hi_i}`` in every dimension i (the corners of
     the box ``[lo, hi]``; with ``lo == hi`` the leaves that have that point as a corner), in
     one descent over the nodes touching the closed box. Stores the first ``len(out)`` of them
@@ -1295,7 +1319,7 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x
             n_skip += 1
             continue
         meta[M_ROOM_MERGES] += 1
-        leaf = find_leaf(ni, meta[M_ROOT], x)
+        leaf = _find_leaf(ni, meta[M_ROOT], x)
         _rupture_point(ni, meta, dtop, leaf, x, y)
         need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, y, d))
 
@@ -1307,10 +1331,10 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
     capacity = prc.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
-    leaf = find_leaf(ni, meta[M_ROOT], x)
+    leaf = _find_leaf(ni, meta[M_ROOT], x)
     target = np.nan  # Q_before(x) + delta, computed only where it is needed
     if meta[M_SCALE] == SCALE_RANGE or meta[M_CRITERION] == CRITERION_POLICY:
-        target = interp(ni, pv, d, leaf, x) + delta
+        target = _interp(ni, pv, d, leaf, x) + delta
         if target < fp[FP_QLO]:
             fp[FP_QLO] = target
         if target > fp[FP_QHI]:
@@ -1348,7 +1372,7 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
         meta[M_CORNER_UPDATES] += 1
     elif small or wait:
         if np.isnan(target):
-            target = interp(ni, pv, d, leaf, x) + delta
+            target = _interp(ni, pv, d, leaf, x) + delta
         if wait:
             # non-expansive: a large step spread over a coarse leaf would overshoot
             # (Gordon 1995), and the max over actions would pick the overshoot up
@@ -1370,7 +1394,7 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
             # free prototypes first, then look again: the owning leaf may have merged, and
             # Q(x) with it, so the update keeps its target Q_before(x) + delta
             if np.isnan(target):
-                target = interp(ni, pv, d, leaf, x) + delta
+                target = _interp(ni, pv, d, leaf, x) + delta
             if meta[M_ROOM] == ROOM_GLOBAL:
                 _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x,
                            need, gain)
@@ -1378,8 +1402,8 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
                 cand[0] = leaf
                 merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride,
                            cand, np.int64(1), np.int64(capacity - need))
-            leaf = find_leaf(ni, meta[M_ROOT], x)
-            delta = target - interp(ni, pv, d, leaf, x)
+            leaf = _find_leaf(ni, meta[M_ROOT], x)
+            delta = target - _interp(ni, pv, d, leaf, x)
             _rupture_point(ni, meta, dtop, leaf, x, y)
             pts = _cross_points(ni, leaf, y, d)
             need = _count_missing(hk, hv, dstride, pts)
@@ -1396,12 +1420,12 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
         else:
             # structure only, then the update lands in x's new, smaller leaf
             if np.isnan(target):
-                target = interp(ni, pv, d, leaf, x) + delta
+                target = _interp(ni, pv, d, leaf, x) + delta
             _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, y, 0.0,
                      pts)
-            _set_value(ni, nb, pv, meta, dtop, find_leaf(ni, meta[M_ROOT], x), x, target)
+            _set_value(ni, nb, pv, meta, dtop, _find_leaf(ni, meta[M_ROOT], x), x, target)
     # the leaves around x: their bounds changed, and they are the merge candidates
-    n = corner_sharers(ni, nb, pv, meta, dtop, x, x, cand, True)
+    n = _corner_sharers(ni, nb, pv, meta, dtop, x, x, cand, True)
     merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
                np.int64(n), np.int64(-1))
     return 1
@@ -1424,14 +1448,14 @@ def q_update(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride,
             xf[i] = s2[i]
         for i in range(ns, d):
             xf[i] = dlow[i]
-        if snap(xf, dlow, dres, dtop, x):
+        if _snap(xf, dlow, dres, dtop, x):
             meta[M_CLIPS] += 1
         nxt = max_over_actions(ni, nb, pv, meta, dtop, x)
     for i in range(ns):
         xf[i] = s[i]
     for i in range(ns, d):
         xf[i] = a[i - ns]
-    if snap(xf, dlow, dres, dtop, x):
+    if _snap(xf, dlow, dres, dtop, x):
         meta[M_CLIPS] += 1
     q = value_at(ni, pv, meta, x)
     delta = alpha * (r + gamma * nxt - q)
