@@ -25,11 +25,19 @@ style of scikit-learn's ``_tree``:
 ``meta`` (int64) and ``fp`` (float64)
     counters, parameters and statistics, indexed by the ``M_*`` / ``FP_*`` names.
 
-Every kernel takes the arrays explicitly so that numba can cache it on disk.
+``allocate`` sizes them once and bundles them, with the grid's ``dtop``, ``dstride``, ``dlow``
+and ``dres``, into a ``TreeArrays``: the entry points that change the tree (``q_update``,
+``q_update_batch``, ``adjust``, ``merge_pass``) take that one bundle. Below them every kernel
+takes the arrays it reads and writes as arguments (never as globals, so numba can cache it on
+disk), and its signature says what it touches.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple, cast
+
+import numba
 import numpy as np
 from numba import njit
 
@@ -55,6 +63,8 @@ __all__ = [
     "SCHEDULE_CONSTANT", "SCHEDULE_RISING", "SCALE_ABSOLUTE", "SCALE_RANGE", "ROOM_LOCAL",
     "ROOM_GLOBAL", "FALLBACK_SPREAD", "FALLBACK_CONVEX", "SMALL_SKIP", "SMALL_ADJUST",
     "CRITERION_VALUE", "CRITERION_POLICY", "RUPTURE_POINT", "RUPTURE_HALVE", "RUPTURE_BISECT",
+    # the arrays
+    "TreeArrays", "allocate", "bind",
     # look-ups
     "h_find", "leaf_bound", "value_at", "values_of", "max_over_actions",
     # updates
@@ -160,6 +170,134 @@ _FILL_EPS = 1e-3
 _EMPTY = -1
 _DELETED = -2
 _HASH_MUL = -7046029254386353131  # 0x9E3779B97F4A7C15 as a signed 64-bit integer
+
+
+# =============================================================================================
+# the arrays
+# =============================================================================================
+class TreeArrays(NamedTuple):
+    """Every array of one tree, passed to the entry points as one argument.
+
+    The bundle stops at the entry points: numba passes a named tuple as a struct but updates
+    the reference count of every array in it at each call, and passing it on to the rupture
+    and merge steps made ``learn_batch`` about 15% slower in ``benchmarks/bench_moving.py``'s
+    seller run."""
+
+    ni: np.ndarray
+    nb: np.ndarray
+    pp: np.ndarray
+    pv: np.ndarray
+    prc: np.ndarray
+    pfree: np.ndarray
+    nfree: np.ndarray
+    hk: np.ndarray
+    hv: np.ndarray
+    meta: np.ndarray
+    fp: np.ndarray
+    dtop: np.ndarray
+    dstride: np.ndarray
+    dlow: np.ndarray
+    dres: np.ndarray
+
+
+def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutions: np.ndarray,
+             n_state: int, categorical: int, initial_value: float, *, budget: int,
+             schedule: int, scale: int, room: int, fallback: int, small: int, criterion: int,
+             rupture: int, evidence: int, breaking: float, merging: float,
+             gain: float) -> TreeArrays:
+    """The arrays of a tree holding at most ``capacity`` prototypes on a grid of
+    ``n_points[i]`` points in dimension i (from ``lows[i]``, ``resolutions[i]`` apart), sized
+    here once and for all, and its one leaf: the whole domain, Q = ``initial_value``.
+    ``categorical`` has bit i set when dimension i is categorical; the keywords are the
+    settings' codes (``SCHEDULE_*`` ...) and thresholds."""
+    d = len(n_points)
+    n = np.array(n_points, dtype=np.int64)
+    dstride = np.ones(d, dtype=np.int64)  # linear grid key = x . dstride
+    for i in range(d - 2, -1, -1):
+        dstride[i] = dstride[i + 1] * n[i + 1]
+    # Leaves never outnumber prototypes (each point is a corner of at most 2**d leaves),
+    # so 2N node slots hold any tree; the slack covers one rupture's temporary pieces (D8).
+    n_nodes = 2 * capacity + 2 ** (d + 1) + 8
+    ni = np.full((n_nodes, LO + 2 * d + 2**d), -1, dtype=np.int64)
+    ni[:, ALIVE] = 0
+    # a power of two (a probe masks the hash) of at least 4N slots
+    h = 16
+    while h < 4 * capacity:
+        h *= 2
+    meta = np.zeros(META_SIZE, dtype=np.int64)
+    meta[M_PFREE_TOP] = capacity
+    meta[M_NFREE_TOP] = n_nodes
+    meta[M_NSTATE] = n_state
+    meta[M_BUDGET] = budget
+    meta[M_SCHEDULE] = schedule
+    meta[M_SCALE] = scale
+    meta[M_ROOM] = room
+    meta[M_FALLBACK] = fallback
+    meta[M_SMALL] = small
+    meta[M_CRITERION] = criterion
+    meta[M_RUPTURE] = rupture
+    meta[M_EVIDENCE] = evidence
+    meta[M_CATEGORICAL] = categorical
+    fp = np.zeros(FP_SIZE, dtype=np.float64)
+    fp[FP_QLO] = fp[FP_QHI] = initial_value
+    fp[FP_B0] = breaking
+    fp[FP_M0] = merging
+    fp[FP_GAIN] = gain
+    tree = TreeArrays(
+        ni=ni,
+        nb=np.full(n_nodes, np.nan, dtype=np.float64),
+        pp=np.zeros((capacity, d), dtype=np.int64),
+        pv=np.zeros(capacity, dtype=np.float64),
+        prc=np.zeros(capacity, dtype=np.int64),
+        pfree=np.arange(capacity - 1, -1, -1, dtype=np.int64),
+        nfree=np.arange(n_nodes - 1, -1, -1, dtype=np.int64),
+        hk=np.full(h, -1, dtype=np.int64),
+        hv=np.full(h, -1, dtype=np.int64),
+        meta=meta,
+        fp=fp,
+        dtop=n - 1,
+        dstride=dstride,
+        dlow=np.array(lows, dtype=np.float64),
+        dres=np.array(resolutions, dtype=np.float64),
+    )
+    _init_root(tree, float(initial_value))
+    return tree
+
+
+def bind(kernel: Any, *args: Any) -> Callable[..., Any]:
+    """``kernel``'s machine code for the types of ``args``, compiled (or loaded from numba's
+    cache) now, for the calls made once per experience or greedy step. Calling it skips
+    numba's per-call dispatch, which types every argument: for a ``TreeArrays`` bundle that
+    costs about 3 us a call, as much as a greedy step's whole search. Every call must pass
+    arguments of exactly these types, since the machine code does not check them. Under
+    ``NUMBA_DISABLE_JIT=1`` it is the Python function."""
+    compile_sig = getattr(kernel, "compile", None)
+    if compile_sig is None:
+        return cast(Callable[..., Any], kernel)
+    return cast(Callable[..., Any], compile_sig(tuple(numba.typeof(a) for a in args)))
+
+
+@njit(cache=True)
+def _init_root(tree, value):
+    """The first leaf: the whole domain, its corners prototypes of Q = ``value``."""
+    ni, dtop = tree.ni, tree.dtop
+    d = dtop.shape[0]
+    root = _n_alloc(ni, tree.nfree, tree.meta)
+    ni[root, PARENT] = -1
+    for i in range(d):
+        ni[root, LO + i] = 0
+        ni[root, LO + d + i] = dtop[i]
+    corner = np.empty(d, dtype=np.int64)
+    for c in range(1 << d):
+        for i in range(d):
+            corner[i] = dtop[i] if (c >> i) & 1 else 0
+        _p_alloc(tree.pp, tree.pv, tree.prc, tree.pfree, tree.meta, tree.hk, tree.hv,
+                 tree.dstride, corner, value)
+    _set_corners(ni, tree.prc, tree.hk, tree.hv, tree.dstride, root, d)
+    tree.nb[root] = leaf_bound(ni, tree.pv, d, root)
+    tree.meta[M_ROOT] = root
+    tree.meta[M_NLEAVES] = 1
+    update_thresholds(tree.fp, tree.meta, tree.prc.shape[0])
 
 
 # =============================================================================================
@@ -1142,7 +1280,7 @@ def _is_leaf(ni, meta, node):
 
 
 @njit(cache=True)
-def merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n_cand,
+def _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n_cand,
                target):
     """Spend the update's merge attempts (``meta[M_LEFT]``): first the candidate leaves (cascading
     into each merged leaf), keeping a quarter of the budget for the round-robin cursor, which
@@ -1189,6 +1327,17 @@ def merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstrid
             meta[M_CURSOR_NODE] = node
             meta[M_CURSOR_DIR] = 1
     return merges
+
+
+@njit(cache=True)
+def merge_pass(tree, budget):
+    """``budget`` merge attempts on the round-robin cursor, outside any update, with the
+    thresholds of the current fill. Returns the number of merges."""
+    update_thresholds(tree.fp, tree.meta, tree.prc.shape[0])
+    tree.meta[M_LEFT] = budget
+    return _merge_pass(tree.ni, tree.nb, tree.pp, tree.pv, tree.prc, tree.pfree, tree.nfree,
+                       tree.hk, tree.hv, tree.meta, tree.fp, tree.dtop, tree.dstride,
+                       np.empty(0, dtype=np.int64), np.int64(0), np.int64(-1))
 
 
 @njit(cache=True)
@@ -1325,8 +1474,11 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x
 
 
 @njit(cache=True)
-def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta):
+def adjust(tree, x, delta):
     """Apply ``delta`` to Q at grid point ``x``. Returns 1 if the tree changed, else 0."""
+    ni, nb, pp, pv, prc, pfree = tree.ni, tree.nb, tree.pp, tree.pv, tree.prc, tree.pfree
+    nfree, hk, hv, meta, fp, dtop = tree.nfree, tree.hk, tree.hv, tree.meta, tree.fp, tree.dtop
+    dstride = tree.dstride
     d = x.shape[0]
     capacity = prc.shape[0]
     hi0 = LO + d
@@ -1382,8 +1534,8 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
             _set_value(ni, nb, pv, meta, dtop, leaf, x, target)
             meta[M_SMALL_ADJUSTS] += 1
         cand[0] = leaf
-        merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
-                   np.int64(1), np.int64(-1))
+        _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
+                    np.int64(1), np.int64(-1))
         return 1
     else:
         y = np.empty(d, dtype=np.int64)
@@ -1400,8 +1552,8 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
                            need, gain)
             else:
                 cand[0] = leaf
-                merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride,
-                           cand, np.int64(1), np.int64(capacity - need))
+                _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride,
+                            cand, np.int64(1), np.int64(capacity - need))
             leaf = _find_leaf(ni, meta[M_ROOT], x)
             delta = target - _interp(ni, pv, d, leaf, x)
             _rupture_point(ni, meta, dtop, leaf, x, y)
@@ -1411,8 +1563,8 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
             _set_value(ni, nb, pv, meta, dtop, leaf, x, target)
             meta[M_FALLBACKS] += 1
             cand[0] = leaf
-            merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
-                       np.int64(1), np.int64(-1))
+            _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
+                        np.int64(1), np.int64(-1))
             return 1
         if meta[M_RUPTURE] == RUPTURE_POINT:
             _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta,
@@ -1426,18 +1578,19 @@ def adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x
             _set_value(ni, nb, pv, meta, dtop, _find_leaf(ni, meta[M_ROOT], x), x, target)
     # the leaves around x: their bounds changed, and they are the merge candidates
     n = _corner_sharers(ni, nb, pv, meta, dtop, x, x, cand, True)
-    merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
-               np.int64(n), np.int64(-1))
+    _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
+                np.int64(n), np.int64(-1))
     return 1
 
 
 @njit(cache=True)
-def q_update(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
-             s, a, r, s2, terminal, alpha, gamma, out):
+def q_update(tree, s, a, r, s2, terminal, alpha, gamma, out):
     """One Q-learning experience (thesis 3.7 step 1, then ``adjust``) on float coordinates.
 
     ``out`` receives ``(delta, applied, Q(s, a) before, max_a' Q(s', a'))``.
     """
+    ni, nb, pv, meta, dtop, dlow = tree.ni, tree.nb, tree.pv, tree.meta, tree.dtop, tree.dlow
+    dres = tree.dres
     d = dtop.shape[0]
     ns = s.shape[0]
     x = np.empty(d, dtype=np.int64)
@@ -1460,17 +1613,16 @@ def q_update(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride,
     q = value_at(ni, pv, meta, x)
     delta = alpha * (r + gamma * nxt - q)
     out[0] = delta
-    out[1] = adjust(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x, delta)
+    out[1] = adjust(tree, x, delta)
     out[2] = q
     out[3] = nxt
 
 
 @njit(cache=True)
-def q_update_batch(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
-                   S, A, R, S2, T, alpha, gamma, out):
+def q_update_batch(tree, S, A, R, S2, T, alpha, gamma, out):
     """``q_update`` over rows of experiences; ``out`` is ``(n, 5)``: ``q_update``'s four
     values, then the prototypes held after the row."""
+    meta = tree.meta
     for k in range(S.shape[0]):
-        q_update(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, dlow, dres,
-                 S[k], A[k], R[k], S2[k], T[k], alpha, gamma, out[k])
+        q_update(tree, S[k], A[k], R[k], S2[k], T[k], alpha, gamma, out[k])
         out[k, 4] = meta[M_NPROTO]

@@ -127,14 +127,17 @@ class MovingPrototypes(Approximator):
             make_room=cfg.make_room, fallback=cfg.fallback, small_updates=cfg.small_updates,
             criterion=cfg.criterion, rupture=cfg.rupture,
             rupture_evidence=cfg.rupture_evidence)
-        t = self.tree
-        self._args = (*t._arrays, t._dlow, t._dres)
+        self._arrays = self.tree._arrays
         self._out = np.zeros(4)
         self._ns = domain.n_state
         self._na = domain.n_action_dims
+        # the argument types learn() passes (_vec makes float64, 1-D, contiguous vectors)
+        s, act = np.zeros(self._ns), np.zeros(self._na)
+        self._q_update = K.bind(K.q_update, self._arrays, s, act, 0.0, s, False, self.alpha,
+                                self.gamma, self._out)
 
     def _vec(self, v: Point, n: int, what: str) -> np.ndarray:
-        a = np.asarray(v, dtype=np.float64).reshape(-1)
+        a = np.ascontiguousarray(v, dtype=np.float64).reshape(-1)
         if a.shape[0] != n:
             raise ValueError(f"{what} has {n} coordinates, got {a.shape[0]}")
         return a
@@ -149,10 +152,10 @@ class MovingPrototypes(Approximator):
     def learn(self, state: Point, action: Point, reward: float,
               next_state: Point, terminal: bool) -> Update:
         out = self._out
-        K.q_update(*self._args, self._vec(state, self._ns, "a state"),
-                   self._vec(action, self._na, "an action"), float(reward),
-                   self._vec(next_state, self._ns, "a next state"), bool(terminal),
-                   self.alpha, self.gamma, out)
+        self._q_update(self._arrays, self._vec(state, self._ns, "a state"),
+                       self._vec(action, self._na, "an action"), float(reward),
+                       self._vec(next_state, self._ns, "a next state"), bool(terminal),
+                       self.alpha, self.gamma, out)
         return Update(float(out[0]), bool(out[1]))
 
     def learn_batch(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
@@ -166,7 +169,7 @@ class MovingPrototypes(Approximator):
         s2 = np.ascontiguousarray(next_states, dtype=np.float64).reshape(n, self._ns)
         t = np.ascontiguousarray(terminals, dtype=np.bool_).reshape(n)
         out = np.zeros((n, 5))
-        K.q_update_batch(*self._args, s, a, r, s2, t, self.alpha, self.gamma, out)
+        K.q_update_batch(self._arrays, s, a, r, s2, t, self.alpha, self.gamma, out)
         return out
 
     def learn_block(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,

@@ -122,95 +122,46 @@ class PrototypeTree:
         self.schedule = schedule
         self.merge_budget = int(merge_budget)
         self._d = d
-        n = np.array(domain.shape, dtype=np.int64)
-        self._dtop = n - 1
-        self._dstride = np.ones(d, dtype=np.int64)
-        for i in range(d - 2, -1, -1):
-            self._dstride[i] = self._dstride[i + 1] * n[i + 1]
-        self._dlow = domain.lows()
-        self._dres = domain.resolutions()
+        # The arrays and their sizes: _tree_kernels.allocate. The kernels write them; this
+        # class reads them (and counts the points it snaps itself in M_CLIPS).
+        self._arrays = K.allocate(
+            self.capacity, domain.shape, domain.lows(), domain.resolutions(), domain.n_state,
+            sum(1 << i for i, dim in enumerate(domain.dims) if dim.categorical),
+            float(initial_value), budget=self.merge_budget, schedule=SCHEDULES[schedule],
+            scale=SCALES[threshold_scale], room=ROOMS[make_room], fallback=FALLBACKS[fallback],
+            small=SMALLS[small_updates], criterion=CRITERIA[criterion],
+            rupture=RUPTURES[rupture], evidence=rupture_evidence,
+            breaking=breaking_threshold, merging=merging_threshold, gain=schedule_gain)
+        t = self._arrays
         # plain-float copies for max_over_actions' snapping, and its index buffer
-        self._lo = [float(v) for v in self._dlow]
-        self._res = [float(v) for v in self._dres]
-        self._top = [int(v) for v in self._dtop]
+        self._lo = [float(v) for v in t.dlow]
+        self._res = [float(v) for v in t.dres]
+        self._top = [int(v) for v in t.dtop]
         self._xbuf = np.zeros(d, dtype=np.int64)
-
-        # Leaves never outnumber prototypes (each point is a corner of at most 2**d leaves),
-        # so 2N node slots hold any tree; the slack covers one rupture's temporary pieces.
-        n_nodes = 2 * self.capacity + 2 ** (d + 1) + 8
-        self._ni = np.full((n_nodes, K.LO + 2 * d + 2**d), -1, dtype=np.int64)
-        self._ni[:, K.ALIVE] = 0
-        self._nfree = np.arange(n_nodes - 1, -1, -1, dtype=np.int64)
-        self._nb = np.full(n_nodes, np.nan, dtype=np.float64)
-        self._pp = np.zeros((self.capacity, d), dtype=np.int64)
-        self._pv = np.zeros(self.capacity, dtype=np.float64)
-        self._prc = np.zeros(self.capacity, dtype=np.int64)
-        self._pfree = np.arange(self.capacity - 1, -1, -1, dtype=np.int64)
-        h = 16
-        while h < 4 * self.capacity:
-            h *= 2
-        self._hk = np.full(h, -1, dtype=np.int64)
-        self._hv = np.full(h, -1, dtype=np.int64)
-        self._meta = np.zeros(K.META_SIZE, dtype=np.int64)
-        self._fp = np.zeros(K.FP_SIZE, dtype=np.float64)
-        m = self._meta
-        m[K.M_PFREE_TOP] = self.capacity
-        m[K.M_NFREE_TOP] = n_nodes
-        m[K.M_NSTATE] = domain.n_state
-        m[K.M_BUDGET] = self.merge_budget
-        m[K.M_SCHEDULE] = SCHEDULES[schedule]
-        m[K.M_SCALE] = SCALES[threshold_scale]
-        m[K.M_ROOM] = ROOMS[make_room]
-        m[K.M_FALLBACK] = FALLBACKS[fallback]
-        m[K.M_SMALL] = SMALLS[small_updates]
-        m[K.M_CRITERION] = CRITERIA[criterion]
-        m[K.M_RUPTURE] = RUPTURES[rupture]
-        m[K.M_EVIDENCE] = rupture_evidence
-        m[K.M_CATEGORICAL] = sum(1 << i for i, dim in enumerate(domain.dims) if dim.categorical)
-        self._fp[K.FP_QLO] = self._fp[K.FP_QHI] = initial_value
-        self._fp[K.FP_B0] = breaking_threshold
-        self._fp[K.FP_M0] = merging_threshold
-        self._fp[K.FP_GAIN] = schedule_gain
-        self._init_root(float(initial_value))
-        # The argument tuple every mutating kernel takes first.
-        self._arrays = (self._ni, self._nb, self._pp, self._pv, self._prc, self._pfree, self._nfree,
-                        self._hk, self._hv, self._meta, self._fp, self._dtop, self._dstride)
-
-    def _init_root(self, value: float) -> None:
-        d = self._d
-        root = K._n_alloc(self._ni, self._nfree, self._meta)
-        self._ni[root, K.PARENT] = -1
-        self._ni[root, K.LO:K.LO + d] = 0
-        self._ni[root, K.LO + d:K.LO + 2 * d] = self._dtop
-        for c in range(2**d):
-            corner = np.array([self._dtop[i] if (c >> i) & 1 else 0 for i in range(d)],
-                              dtype=np.int64)
-            K._p_alloc(self._pp, self._pv, self._prc, self._pfree, self._meta, self._hk,
-                       self._hv, self._dstride, corner, value)
-        K._set_corners(self._ni, self._prc, self._hk, self._hv, self._dstride, root, d)
-        self._nb[root] = K.leaf_bound(self._ni, self._pv, d, root)
-        self._meta[K.M_ROOT] = root
-        self._meta[K.M_NLEAVES] = 1
-        K.update_thresholds(self._fp, self._meta, self.capacity)
+        # adjust, bound to its argument types (an index vector is always int64, 1-D and
+        # contiguous: Domain.index)
+        self._adjust = K.bind(K.adjust, t, self._xbuf, 0.0)
 
     # ------------------------------------------------------------------------------- look-ups
     def _index(self, point: Point) -> np.ndarray:
         x, clipped = self.domain.index(point)
         if clipped:
-            self._meta[K.M_CLIPS] += 1
+            self._arrays.meta[K.M_CLIPS] += 1
         return x
 
     def value(self, point: Point) -> float:
         """Q at ``point`` (state coords then action coords), snapped to the grid."""
-        return float(K.value_at(self._ni, self._pv, self._meta, self._index(point)))
+        t = self._arrays
+        return float(K.value_at(t.ni, t.pv, t.meta, self._index(point)))
 
     def values(self, points: np.ndarray) -> np.ndarray:
         """Q at each row of ``points`` (``(n, d)`` real coordinates), snapped and clipped."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, self._d)
         xs, clipped = self.domain.grid_index(pts)
-        self._meta[K.M_CLIPS] += int(clipped.sum())
+        self._arrays.meta[K.M_CLIPS] += int(clipped.sum())
         out = np.empty(len(xs))
-        K.values_of(self._ni, self._pv, self._meta, xs, out)
+        t = self._arrays
+        K.values_of(t.ni, t.pv, t.meta, xs, out)
         return out
 
     def grid_values(self) -> np.ndarray:
@@ -218,7 +169,8 @@ class PrototypeTree:
         axes = np.meshgrid(*(np.arange(n) for n in self.domain.shape), indexing="ij")
         xs = np.stack([a.ravel() for a in axes], axis=1).astype(np.int64)
         out = np.empty(len(xs))
-        K.values_of(self._ni, self._pv, self._meta, xs, out)
+        t = self._arrays
+        K.values_of(t.ni, t.pv, t.meta, xs, out)
         return out.reshape(self.domain.shape)
 
     def max_over_actions(self, state: Point) -> tuple[tuple[float, ...], float]:
@@ -243,8 +195,9 @@ class PrototypeTree:
             x[i] = k
         x[ns:] = 0
         if clipped:
-            self._meta[K.M_CLIPS] += 1
-        best = K.max_over_actions(self._ni, self._nb, self._pv, self._meta, self._dtop, x)
+            self._arrays.meta[K.M_CLIPS] += 1
+        t = self._arrays
+        best = K.max_over_actions(t.ni, t.nb, t.pv, t.meta, t.dtop, x)
         action = tuple(dim.coord(int(k)) for dim, k in zip(self.domain.action, x[ns:],
                                                             strict=True))
         return action, float(best)
@@ -254,7 +207,7 @@ class PrototypeTree:
         """One update of Q at ``point`` by ``delta`` (thesis 3.7 rules 2-6); True if it changed."""
         if not math.isfinite(delta):
             raise ValueError(f"delta must be finite, got {delta!r}")
-        return bool(K.adjust(*self._arrays, self._index(point), float(delta)))
+        return bool(self._adjust(self._arrays, self._index(point), float(delta)))
 
     def write(self, point: Point, value: float) -> bool:
         """``adjust(point, value - value(point))``."""
@@ -266,19 +219,16 @@ class PrototypeTree:
         budget = self.merge_budget if budget is None else int(budget)
         if budget < 0:
             raise ValueError(f"budget must be >= 0, got {budget}")
-        K.update_thresholds(self._fp, self._meta, self.capacity)
-        self._meta[K.M_LEFT] = budget
-        empty = np.empty(0, dtype=np.int64)
-        return int(K.merge_pass(*self._arrays, empty, np.int64(0), np.int64(-1)))
+        return int(K.merge_pass(self._arrays, budget))
 
     # ------------------------------------------------------------------------------- reading
     @property
     def n_prototypes(self) -> int:
-        return int(self._meta[K.M_NPROTO])
+        return int(self._arrays.meta[K.M_NPROTO])
 
     @property
     def n_leaves(self) -> int:
-        return int(self._meta[K.M_NLEAVES])
+        return int(self._arrays.meta[K.M_NLEAVES])
 
     @property
     def n_nodes(self) -> int:
@@ -287,19 +237,20 @@ class PrototypeTree:
     @property
     def thresholds(self) -> tuple[float, float]:
         """``(b_th, m_th)`` as the schedule sets them for the current fill."""
-        K.update_thresholds(self._fp, self._meta, self.capacity)
-        return float(self._fp[K.FP_BTH]), float(self._fp[K.FP_MTH])
+        K.update_thresholds(self._arrays.fp, self._arrays.meta, self.capacity)
+        fp = self._arrays.fp
+        return float(fp[K.FP_BTH]), float(fp[K.FP_MTH])
 
     @property
     def stats(self) -> dict[str, int]:
         """Counters since construction: ruptures, merges (sibling / non-sibling), failed
         rebuilds, capacity fallbacks, clipped points, updates applied and skipped, ..."""
-        return {name: int(self._meta[slot]) for name, slot in K.STAT_NAMES}
+        return {name: int(self._arrays.meta[slot]) for name, slot in K.STAT_NAMES}
 
     def _leaf_ids(self) -> list[int]:
         out = []
-        stack = [int(self._meta[K.M_ROOT])]
-        ni = self._ni
+        stack = [int(self._arrays.meta[K.M_ROOT])]
+        ni = self._arrays.ni
         while stack:
             n = stack.pop()
             if ni[n, K.DIM] >= 0:
@@ -310,18 +261,20 @@ class PrototypeTree:
         return out
 
     def _coords(self, idx: np.ndarray) -> tuple[float, ...]:
-        return tuple(float(v) for v in self._dlow + idx * self._dres)
+        return tuple(float(v) for v in self._arrays.dlow + idx * self._arrays.dres)
 
     def leaves(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
         """Every leaf box as ``(low corner, high corner)`` in real coordinates."""
         d = self._d
-        return [(self._coords(self._ni[n, K.LO:K.LO + d]),
-                 self._coords(self._ni[n, K.LO + d:K.LO + 2 * d])) for n in self._leaf_ids()]
+        ni = self._arrays.ni
+        return [(self._coords(ni[n, K.LO:K.LO + d]),
+                 self._coords(ni[n, K.LO + d:K.LO + 2 * d])) for n in self._leaf_ids()]
 
     def prototypes(self) -> list[tuple[tuple[float, ...], float]]:
         """Every prototype as ``(point, value)`` in real coordinates."""
-        live = np.flatnonzero(self._prc > 0)
-        return [(self._coords(self._pp[p]), float(self._pv[p])) for p in live]
+        t = self._arrays
+        live = np.flatnonzero(t.prc > 0)
+        return [(self._coords(t.pp[p]), float(t.pv[p])) for p in live]
 
     def snapshot(self) -> dict[str, Any]:
         """A JSON-serialisable picture of the tree: boxes, prototypes, counts, thresholds."""
@@ -345,16 +298,17 @@ class PrototypeTree:
         prototypes at those points, reference counts, the hash map, the capacity, and the
         per-node bounds the max over actions prunes with."""
         d = self._d
-        ni, pp, prc = self._ni, self._pp, self._prc
+        t = self._arrays
+        ni, nb, pp, prc, meta = t.ni, t.nb, t.pp, t.prc, t.meta
         hi0, co = K.LO + d, K.LO + 2 * d
 
         def fail(msg: str) -> None:
             raise InvariantError(msg)
 
-        root = int(self._meta[K.M_ROOT])
+        root = int(meta[K.M_ROOT])
         if ni[root, K.PARENT] != -1:
             fail(f"root {root} has a parent")
-        if np.any(ni[root, K.LO:hi0] != 0) or np.any(ni[root, hi0:co] != self._dtop):
+        if np.any(ni[root, K.LO:hi0] != 0) or np.any(ni[root, hi0:co] != t.dtop):
             fail("the root's box is not the domain")
         refs = np.zeros(self.capacity, dtype=np.int64)
         seen_nodes = 0
@@ -371,9 +325,9 @@ class PrototypeTree:
             j = int(ni[n, K.DIM])
             if j >= 0:
                 left, right, c = int(ni[n, K.LEFT]), int(ni[n, K.RIGHT]), int(ni[n, K.SPLIT])
-                if self._nb[n] != max(self._nb[left], self._nb[right]):
-                    fail(f"node {n}'s bound {self._nb[n]} is not its children's "
-                         f"{max(self._nb[left], self._nb[right])}")
+                if nb[n] != max(nb[left], nb[right]):
+                    fail(f"node {n}'s bound {nb[n]} is not its children's "
+                         f"{max(nb[left], nb[right])}")
                 if not lo[j] < c < hi[j]:
                     fail(f"node {n} splits dim {j} at {c}, outside ({lo[j]}, {hi[j]})")
                 for child, side in ((left, 0), (right, 1)):
@@ -394,9 +348,9 @@ class PrototypeTree:
             leaves += 1
             if ni[n, K.LEFT] != -1 or ni[n, K.RIGHT] != -1:
                 fail(f"leaf {n} has children")
-            if self._nb[n] != K.leaf_bound(ni, self._pv, d, n):
-                fail(f"leaf {n}'s bound {self._nb[n]} is not its corners' "
-                     f"{K.leaf_bound(ni, self._pv, d, n)}")
+            if nb[n] != K.leaf_bound(ni, t.pv, d, n):
+                fail(f"leaf {n}'s bound {nb[n]} is not its corners' "
+                     f"{K.leaf_bound(ni, t.pv, d, n)}")
             for c in range(2**d):
                 pid = int(ni[n, co + c])
                 want = np.where([(c >> i) & 1 for i in range(d)], hi, lo)
@@ -420,14 +374,14 @@ class PrototypeTree:
             fail(f"{len(live)} live prototypes, {self.n_prototypes} counted")
         if self.n_prototypes > self.capacity:
             fail(f"{self.n_prototypes} prototypes exceed the capacity {self.capacity}")
-        free = self._pfree[: int(self._meta[K.M_PFREE_TOP])]
+        free = t.pfree[: int(meta[K.M_PFREE_TOP])]
         if len(free) + len(live) != self.capacity or np.any(prc[free] != 0):
             fail("the prototype free list does not hold exactly the unused prototypes")
-        keys = pp[live] @ self._dstride
+        keys = pp[live] @ t.dstride
         if len(np.unique(keys)) != len(keys):
             fail("two live prototypes share a point")
         for live_id, key in zip(live, keys, strict=True):
-            if K.h_find(self._hk, self._hv, key) != live_id:
+            if K.h_find(t.hk, t.hv, key) != live_id:
                 fail(f"the point map does not find prototype {live_id}")
-        if self._meta[K.M_HLIVE] != len(live):
-            fail(f"the point map holds {self._meta[K.M_HLIVE]} points, {len(live)} are live")
+        if meta[K.M_HLIVE] != len(live):
+            fail(f"the point map holds {meta[K.M_HLIVE]} points, {len(live)} are live")

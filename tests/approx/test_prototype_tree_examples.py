@@ -812,8 +812,8 @@ def test_check_detects_a_corrupted_tree():
     tree = make_tree(square(4), capacity=50, merge_budget=0)
     tree.write((2, 2), 1.0)
     tree.check()
-    live = np.flatnonzero(tree._prc > 0)
-    tree._prc[live[0]] += 1
+    live = np.flatnonzero(tree._arrays.prc > 0)
+    tree._arrays.prc[live[0]] += 1
     with pytest.raises(InvariantError):
         tree.check()
 
