@@ -9,7 +9,7 @@ style of scikit-learn's ``_tree``:
     low corner, ``d`` of its high corner and ``2**d`` prototype ids of its corners
     (leaves only). ``LEFT = RIGHT = DIM = -1`` for a leaf. A leaf's ``EVIDENCE``
     counts the updates above b_th it has received since it was made or merged
-    (``M_EVIDENCE``). Boxes are half-open ``[lo, hi)`` in every dimension, closed at
+    (``SET_EVIDENCE``). Boxes are half-open ``[lo, hi)`` in every dimension, closed at
     the domain's upper bound. Corner ``c`` takes ``hi`` in dimension ``i`` when bit
     ``i`` of ``c`` is set.
 ``nb`` (float64, one per node slot)
@@ -22,8 +22,14 @@ style of scikit-learn's ``_tree``:
 ``hk, hv``
     open-addressing hash map from a point's linear grid key to its prototype id
     (``-1`` empty, ``-2`` deleted), so "is there a prototype at p?" is O(1).
-``meta`` (int64) and ``fp`` (float64)
-    counters, parameters and statistics, indexed by the ``M_*`` / ``FP_*`` names.
+``state``, ``settings``, ``counters`` (int64)
+    where the tree is (root, free-stack tops, counts, the merge cursor, ...: ``ST_*``),
+    the options it was made with (``SET_*``, fixed by ``allocate``) and its statistics
+    (``C_*``, read only for ``PrototypeTree.stats``).
+``fp`` (float64)
+    the thresholds' base values and gain (``FP_B0 FP_M0 FP_GAIN``, fixed by ``allocate``),
+    the thresholds in force (``FP_BTH FP_MTH``, written by ``update_thresholds``) and the
+    range of values asked for (``FP_QLO FP_QHI``, widened by ``adjust``).
 
 ``allocate`` sizes them once and bundles them, with the grid's ``dtop``, ``dstride``, ``dlow``
 and ``dres``, into a ``TreeArrays``: the entry points that change the tree (``q_update``,
@@ -50,15 +56,9 @@ announce_compiles()  # one line on stderr if numba compiles this module's kernel
 __all__ = [
     # node row columns, read by PrototypeTree's snapshot and check()
     "LEFT", "RIGHT", "PARENT", "DIM", "SPLIT", "ALIVE", "EVIDENCE", "LO",
-    # meta and fp slots
-    "M_ROOT", "M_NPROTO", "M_PFREE_TOP", "M_NFREE_TOP", "M_NODE_HW", "M_NLEAVES",
-    "M_CURSOR_NODE", "M_CURSOR_DIR", "M_HLIVE", "M_HTOMB", "M_NSTATE", "M_BUDGET",
-    "M_SCHEDULE", "M_LEFT", "M_SCALE", "M_ROOM", "M_RUPTURES", "M_MERGES", "M_SIBLING_MERGES",
-    "M_NONSIBLING_MERGES", "M_REBUILD_FAILS", "M_FALLBACKS", "M_CLIPS", "M_APPLIED",
-    "M_SKIPPED", "M_ATTEMPTS", "M_MAX_PROTO", "M_CORNER_UPDATES", "M_FALLBACK", "M_SMALL",
-    "M_ROOM_MERGES", "M_SMALL_ADJUSTS", "M_CRITERION", "M_RUPTURE", "M_CATEGORICAL",
-    "M_EVIDENCE", "M_EVIDENCE_WAITS", "META_SIZE", "STAT_NAMES",
-    "FP_B0", "FP_M0", "FP_GAIN", "FP_BTH", "FP_MTH", "FP_QLO", "FP_QHI", "FP_SIZE",
+    # the state, counter and float slots PrototypeTree reads (and C_CLIPS, which it counts)
+    "ST_ROOT", "ST_NPROTO", "ST_NLEAVES", "ST_PFREE_TOP", "ST_HLIVE", "C_CLIPS", "STAT_NAMES",
+    "FP_BTH", "FP_MTH",
     # the settings' codes
     "SCHEDULE_CONSTANT", "SCHEDULE_RISING", "SCALE_ABSOLUTE", "SCALE_RANGE", "ROOM_LOCAL",
     "ROOM_GLOBAL", "FALLBACK_SPREAD", "FALLBACK_CONVEX", "SMALL_SKIP", "SMALL_ADJUST",
@@ -81,62 +81,70 @@ ALIVE = 5
 EVIDENCE = 6  # a leaf's updates above b_th since it was made or merged
 LO = 7  # low corner: LO .. LO+d-1; high corner: LO+d .. LO+2d-1; corner ids: LO+2d ..
 
-# --- meta slots -------------------------------------------------------------------------------
-M_ROOT = 0
-M_NPROTO = 1
-M_PFREE_TOP = 2
-M_NFREE_TOP = 3
-M_NODE_HW = 4  # one past the highest node slot ever used
-M_NLEAVES = 5
-M_CURSOR_NODE = 6
-M_CURSOR_DIR = 7
-M_HLIVE = 8
-M_HTOMB = 9
-M_NSTATE = 10
-M_BUDGET = 11
-M_SCHEDULE = 12
-M_LEFT = 13  # merge attempts left in the current update
-M_SCALE = 14  # SCALE_*: thresholds absolute or relative to the range of targets
-M_ROOM = 15  # ROOM_*: how a rupture in a full tree makes room
-M_RUPTURES = 16
-M_MERGES = 17
-M_SIBLING_MERGES = 18
-M_NONSIBLING_MERGES = 19
-M_REBUILD_FAILS = 20
-M_FALLBACKS = 21
-M_CLIPS = 22
-M_APPLIED = 23
-M_SKIPPED = 24
-M_ATTEMPTS = 25
-M_MAX_PROTO = 26
-M_CORNER_UPDATES = 27
-M_FALLBACK = 28  # FALLBACK_*: the update when no rupture fits
-M_SMALL = 29  # SMALL_*: what an update with |delta| <= b_th does
-M_ROOM_MERGES = 30
-M_SMALL_ADJUSTS = 31
-M_CRITERION = 32  # CRITERION_*: what a merge costs and what an update gains
-M_RUPTURE = 33  # RUPTURE_*: where a leaf is ruptured
-M_CATEGORICAL = 34  # bit i set: dimension i is categorical, never halved
-M_EVIDENCE = 35  # the update above b_th on which a leaf ruptures (1: the first)
-M_EVIDENCE_WAITS = 36  # updates above b_th that moved a leaf convexly instead of rupturing
-META_SIZE = 40
+# --- state slots: where the tree is; each slot written only by the kernels named ----------------
+ST_ROOT = 0  # _init_root; the root keeps its slot for good
+ST_NPROTO = 1  # live prototypes: _p_alloc, _p_decref
+ST_PFREE_TOP = 2  # top of pfree: _p_alloc, _p_decref
+ST_NFREE_TOP = 3  # top of nfree: _n_alloc, _n_free
+ST_NODE_HW = 4  # one past the highest node slot ever used: _n_alloc
+ST_NLEAVES = 5  # _init_root, _rupture, _merge, _rebuild
+ST_CURSOR_NODE = 6  # the round-robin merge cursor: _merge_pass
+ST_CURSOR_DIR = 7
+ST_HLIVE = 8  # live and deleted hash slots: _h_insert, _h_delete, _h_rebuild
+ST_HTOMB = 9
+ST_LEFT = 10  # merge attempts left in the current update: adjust and merge_pass set it,
+# _merge_pass and _make_room spend it
+STATE_SIZE = 11
+
+# --- settings slots: fixed by allocate, read-only for the kernels ----------------------------
+SET_NSTATE = 0  # state dimensions (the first ones); the rest are action dimensions
+SET_BUDGET = 1  # merge attempts per update
+SET_SCHEDULE = 2  # SCHEDULE_*: how the thresholds follow the fill
+SET_SCALE = 3  # SCALE_*: thresholds absolute or relative to the range of targets
+SET_ROOM = 4  # ROOM_*: how a rupture in a full tree makes room
+SET_FALLBACK = 5  # FALLBACK_*: the update when no rupture fits
+SET_SMALL = 6  # SMALL_*: what an update with |delta| <= b_th does
+SET_CRITERION = 7  # CRITERION_*: what a merge costs and what an update gains
+SET_RUPTURE = 8  # RUPTURE_*: where a leaf is ruptured
+SET_CATEGORICAL = 9  # bit i set: dimension i is categorical, never halved
+SET_EVIDENCE = 10  # the update above b_th on which a leaf ruptures (1: the first)
+SETTINGS_SIZE = 11
+
+# --- counters: statistics only, read by no kernel but to update them; each is counted where
+# its event happens, and C_CLIPS also by PrototypeTree for the points it snaps itself
+C_RUPTURES = 0
+C_MERGES = 1
+C_SIBLING_MERGES = 2
+C_NONSIBLING_MERGES = 3
+C_REBUILD_FAILS = 4
+C_FALLBACKS = 5
+C_CLIPS = 6
+C_APPLIED = 7
+C_SKIPPED = 8
+C_ATTEMPTS = 9
+C_MAX_PROTO = 10
+C_CORNER_UPDATES = 11
+C_ROOM_MERGES = 12
+C_SMALL_ADJUSTS = 13
+C_EVIDENCE_WAITS = 14  # updates above b_th that moved a leaf convexly instead of rupturing
+COUNTERS_SIZE = 15
 
 STAT_NAMES = (
-    ("ruptures", M_RUPTURES),
-    ("merges", M_MERGES),
-    ("sibling_merges", M_SIBLING_MERGES),
-    ("nonsibling_merges", M_NONSIBLING_MERGES),
-    ("rebuild_failures", M_REBUILD_FAILS),
-    ("fallback_spreads", M_FALLBACKS),
-    ("clipped_points", M_CLIPS),
-    ("updates_applied", M_APPLIED),
-    ("updates_below_threshold", M_SKIPPED),
-    ("merge_attempts", M_ATTEMPTS),
-    ("max_prototypes", M_MAX_PROTO),
-    ("corner_updates", M_CORNER_UPDATES),
-    ("room_merges", M_ROOM_MERGES),
-    ("small_adjusts", M_SMALL_ADJUSTS),
-    ("evidence_waits", M_EVIDENCE_WAITS),
+    ("ruptures", C_RUPTURES),
+    ("merges", C_MERGES),
+    ("sibling_merges", C_SIBLING_MERGES),
+    ("nonsibling_merges", C_NONSIBLING_MERGES),
+    ("rebuild_failures", C_REBUILD_FAILS),
+    ("fallback_spreads", C_FALLBACKS),
+    ("clipped_points", C_CLIPS),
+    ("updates_applied", C_APPLIED),
+    ("updates_below_threshold", C_SKIPPED),
+    ("merge_attempts", C_ATTEMPTS),
+    ("max_prototypes", C_MAX_PROTO),
+    ("corner_updates", C_CORNER_UPDATES),
+    ("room_merges", C_ROOM_MERGES),
+    ("small_adjusts", C_SMALL_ADJUSTS),
+    ("evidence_waits", C_EVIDENCE_WAITS),
 )
 
 # --- float parameters -------------------------------------------------------------------------
@@ -181,7 +189,8 @@ class TreeArrays(NamedTuple):
     The bundle stops at the entry points: numba passes a named tuple as a struct but updates
     the reference count of every array in it at each call, and passing it on to the rupture
     and merge steps made ``learn_batch`` about 15% slower in ``benchmarks/bench_moving.py``'s
-    seller run."""
+    seller run. For the same reason ``_try_leaf`` and ``_try_merge``, called once per merge
+    attempt and probed face, are inlined into ``_merge_pass``."""
 
     ni: np.ndarray
     nb: np.ndarray
@@ -192,7 +201,9 @@ class TreeArrays(NamedTuple):
     nfree: np.ndarray
     hk: np.ndarray
     hv: np.ndarray
-    meta: np.ndarray
+    state: np.ndarray
+    settings: np.ndarray
+    counters: np.ndarray
     fp: np.ndarray
     dtop: np.ndarray
     dstride: np.ndarray
@@ -224,20 +235,21 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
     h = 16
     while h < 4 * capacity:
         h *= 2
-    meta = np.zeros(META_SIZE, dtype=np.int64)
-    meta[M_PFREE_TOP] = capacity
-    meta[M_NFREE_TOP] = n_nodes
-    meta[M_NSTATE] = n_state
-    meta[M_BUDGET] = budget
-    meta[M_SCHEDULE] = schedule
-    meta[M_SCALE] = scale
-    meta[M_ROOM] = room
-    meta[M_FALLBACK] = fallback
-    meta[M_SMALL] = small
-    meta[M_CRITERION] = criterion
-    meta[M_RUPTURE] = rupture
-    meta[M_EVIDENCE] = evidence
-    meta[M_CATEGORICAL] = categorical
+    state = np.zeros(STATE_SIZE, dtype=np.int64)
+    state[ST_PFREE_TOP] = capacity
+    state[ST_NFREE_TOP] = n_nodes
+    settings = np.zeros(SETTINGS_SIZE, dtype=np.int64)
+    settings[SET_NSTATE] = n_state
+    settings[SET_BUDGET] = budget
+    settings[SET_SCHEDULE] = schedule
+    settings[SET_SCALE] = scale
+    settings[SET_ROOM] = room
+    settings[SET_FALLBACK] = fallback
+    settings[SET_SMALL] = small
+    settings[SET_CRITERION] = criterion
+    settings[SET_RUPTURE] = rupture
+    settings[SET_EVIDENCE] = evidence
+    settings[SET_CATEGORICAL] = categorical
     fp = np.zeros(FP_SIZE, dtype=np.float64)
     fp[FP_QLO] = fp[FP_QHI] = initial_value
     fp[FP_B0] = breaking
@@ -253,7 +265,9 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
         nfree=np.arange(n_nodes - 1, -1, -1, dtype=np.int64),
         hk=np.full(h, -1, dtype=np.int64),
         hv=np.full(h, -1, dtype=np.int64),
-        meta=meta,
+        state=state,
+        settings=settings,
+        counters=np.zeros(COUNTERS_SIZE, dtype=np.int64),
         fp=fp,
         dtop=n - 1,
         dstride=dstride,
@@ -282,7 +296,7 @@ def _init_root(tree, value):
     """The first leaf: the whole domain, its corners prototypes of Q = ``value``."""
     ni, dtop = tree.ni, tree.dtop
     d = dtop.shape[0]
-    root = _n_alloc(ni, tree.nfree, tree.meta)
+    root = _n_alloc(ni, tree.nfree, tree.state)
     ni[root, PARENT] = -1
     for i in range(d):
         ni[root, LO + i] = 0
@@ -291,13 +305,13 @@ def _init_root(tree, value):
     for c in range(1 << d):
         for i in range(d):
             corner[i] = dtop[i] if (c >> i) & 1 else 0
-        _p_alloc(tree.pp, tree.pv, tree.prc, tree.pfree, tree.meta, tree.hk, tree.hv,
-                 tree.dstride, corner, value)
+        _p_alloc(tree.pp, tree.pv, tree.prc, tree.pfree, tree.state, tree.counters, tree.hk,
+                 tree.hv, tree.dstride, corner, value)
     _set_corners(ni, tree.prc, tree.hk, tree.hv, tree.dstride, root, d)
     tree.nb[root] = leaf_bound(ni, tree.pv, d, root)
-    tree.meta[M_ROOT] = root
-    tree.meta[M_NLEAVES] = 1
-    update_thresholds(tree.fp, tree.meta, tree.prc.shape[0])
+    tree.state[ST_ROOT] = root
+    tree.state[ST_NLEAVES] = 1
+    update_thresholds(tree.fp, tree.state, tree.settings, tree.prc.shape[0])
 
 
 # =============================================================================================
@@ -332,10 +346,10 @@ def h_find(hk, hv, key):
 
 
 @njit(cache=True)
-def _h_rebuild(hk, hv, meta, pp, prc, dstride):
+def _h_rebuild(hk, hv, state, pp, prc, dstride):
     hk[:] = _EMPTY
-    meta[M_HLIVE] = 0
-    meta[M_HTOMB] = 0
+    state[ST_HLIVE] = 0
+    state[ST_HTOMB] = 0
     mask = hk.shape[0] - 1
     for pid in range(prc.shape[0]):
         if prc[pid] > 0:
@@ -344,88 +358,88 @@ def _h_rebuild(hk, hv, meta, pp, prc, dstride):
                 s = (s + 1) & mask
             hk[s] = _point_key(pp[pid], dstride)
             hv[s] = pid
-            meta[M_HLIVE] += 1
+            state[ST_HLIVE] += 1
 
 
 @njit(cache=True)
-def _h_insert(hk, hv, meta, key, pid):
+def _h_insert(hk, hv, state, key, pid):
     mask = hk.shape[0] - 1
     s = _slot(key, mask)
     while hk[s] >= 0:
         s = (s + 1) & mask
     if hk[s] == _DELETED:
-        meta[M_HTOMB] -= 1
+        state[ST_HTOMB] -= 1
     hk[s] = key
     hv[s] = pid
-    meta[M_HLIVE] += 1
+    state[ST_HLIVE] += 1
 
 
 @njit(cache=True)
-def _h_delete(hk, hv, meta, key, pp, prc, dstride):
+def _h_delete(hk, hv, state, key, pp, prc, dstride):
     mask = hk.shape[0] - 1
     s = _slot(key, mask)
     while hk[s] != key:
         s = (s + 1) & mask
     hk[s] = _DELETED
-    meta[M_HLIVE] -= 1
-    meta[M_HTOMB] += 1
+    state[ST_HLIVE] -= 1
+    state[ST_HTOMB] += 1
     # Deleted slots lengthen probes; rehash once they crowd the table.
-    if 2 * (meta[M_HLIVE] + meta[M_HTOMB]) > hk.shape[0]:
-        _h_rebuild(hk, hv, meta, pp, prc, dstride)
+    if 2 * (state[ST_HLIVE] + state[ST_HTOMB]) > hk.shape[0]:
+        _h_rebuild(hk, hv, state, pp, prc, dstride)
 
 
 # =============================================================================================
 # prototype and node allocation
 # =============================================================================================
 @njit(cache=True)
-def _p_alloc(pp, pv, prc, pfree, meta, hk, hv, dstride, x, value):
-    top = meta[M_PFREE_TOP] - 1
+def _p_alloc(pp, pv, prc, pfree, state, counters, hk, hv, dstride, x, value):
+    top = state[ST_PFREE_TOP] - 1
     pid = pfree[top]
-    meta[M_PFREE_TOP] = top
+    state[ST_PFREE_TOP] = top
     pp[pid, :] = x
     pv[pid] = value
     prc[pid] = 0
-    meta[M_NPROTO] += 1
-    if meta[M_NPROTO] > meta[M_MAX_PROTO]:
-        meta[M_MAX_PROTO] = meta[M_NPROTO]
-    _h_insert(hk, hv, meta, _point_key(x, dstride), pid)
+    state[ST_NPROTO] += 1
+    if state[ST_NPROTO] > counters[C_MAX_PROTO]:
+        counters[C_MAX_PROTO] = state[ST_NPROTO]
+    _h_insert(hk, hv, state, _point_key(x, dstride), pid)
     return pid
 
 
 @njit(cache=True)
-def _p_decref(pp, prc, pfree, meta, hk, hv, dstride, pid):
+def _p_decref(pp, prc, pfree, state, hk, hv, dstride, pid):
     prc[pid] -= 1
     if prc[pid] == 0:
-        _h_delete(hk, hv, meta, _point_key(pp[pid], dstride), pp, prc, dstride)
-        pfree[meta[M_PFREE_TOP]] = pid
-        meta[M_PFREE_TOP] += 1
-        meta[M_NPROTO] -= 1
+        _h_delete(hk, hv, state, _point_key(pp[pid], dstride), pp, prc, dstride)
+        pfree[state[ST_PFREE_TOP]] = pid
+        state[ST_PFREE_TOP] += 1
+        state[ST_NPROTO] -= 1
 
 
 @njit(cache=True)
-def _n_alloc(ni, nfree, meta):
-    top = meta[M_NFREE_TOP] - 1
+def _n_alloc(ni, nfree, state):
+    top = state[ST_NFREE_TOP] - 1
     nid = nfree[top]
-    meta[M_NFREE_TOP] = top
+    state[ST_NFREE_TOP] = top
     ni[nid, LEFT] = -1
     ni[nid, RIGHT] = -1
     ni[nid, DIM] = -1
     ni[nid, SPLIT] = 0
     ni[nid, EVIDENCE] = 0
     ni[nid, ALIVE] = 1
-    if nid + 1 > meta[M_NODE_HW]:
-        meta[M_NODE_HW] = nid + 1
+    if nid + 1 > state[ST_NODE_HW]:
+        state[ST_NODE_HW] = nid + 1
     return nid
 
 
 @njit(cache=True)
-def _n_free(ni, nfree, meta, nid):
+def _n_free(ni, nfree, state, nid):
     ni[nid, ALIVE] = 0
     ni[nid, DIM] = -1
     ni[nid, LEFT] = -1
     ni[nid, RIGHT] = -1
-    nfree[meta[M_NFREE_TOP]] = nid
-    meta[M_NFREE_TOP] += 1
+    nfree[state[ST_NFREE_TOP]] = nid
+    state[ST_NFREE_TOP] += 1
 
 
 # =============================================================================================
@@ -526,18 +540,18 @@ def _refresh_up(ni, nb, pv, d, node):
 
 
 @njit(cache=True)
-def value_at(ni, pv, meta, x):
-    return _interp(ni, pv, x.shape[0], _find_leaf(ni, meta[M_ROOT], x), x)
+def value_at(ni, pv, state, x):
+    return _interp(ni, pv, x.shape[0], _find_leaf(ni, state[ST_ROOT], x), x)
 
 
 @njit(cache=True)
-def values_of(ni, pv, meta, xs, out):
+def values_of(ni, pv, state, xs, out):
     for k in range(xs.shape[0]):
-        out[k] = value_at(ni, pv, meta, xs[k])
+        out[k] = value_at(ni, pv, state, xs[k])
 
 
 @njit(cache=True)
-def max_over_actions(ni, nb, pv, meta, dtop, x):
+def max_over_actions(ni, nb, pv, state, settings, dtop, x):
     """Exact ``max_a Q(s, a)`` over the action grid; ``s`` is ``x[:n_state]``.
 
     Visits only the leaves whose state extent holds ``s`` and whose bound can reach the
@@ -549,7 +563,7 @@ def max_over_actions(ni, nb, pv, meta, dtop, x):
     with ``_interp``, ties included (see ``_best_in_leaf_1d``).
     """
     d = x.shape[0]
-    ns = meta[M_NSTATE]
+    ns = settings[SET_NSTATE]
     na = d - ns
     hi0 = LO + d
     stack = np.empty(64 + np.sum(dtop), dtype=np.int64)
@@ -557,7 +571,7 @@ def max_over_actions(ni, nb, pv, meta, dtop, x):
     best_a = np.empty(na, dtype=np.int64)
     best = -np.inf
     best_idx = -1
-    stack[0] = meta[M_ROOT]
+    stack[0] = state[ST_ROOT]
     top = 1
     while top > 0:
         top -= 1
@@ -652,13 +666,13 @@ def _best_in_leaf_1d(ni, leaf, d, dtop, v_lo, v_hi):
 # thresholds
 # =============================================================================================
 @njit(cache=True)
-def update_thresholds(fp, meta, capacity):
-    if meta[M_SCHEDULE] == SCHEDULE_RISING:
-        fill = meta[M_NPROTO] / capacity
+def update_thresholds(fp, state, settings, capacity):
+    if settings[SET_SCHEDULE] == SCHEDULE_RISING:
+        fill = state[ST_NPROTO] / capacity
         factor = 1.0 + fp[FP_GAIN] * fill / (1.0 - fill + _FILL_EPS)
     else:
         factor = 1.0
-    if meta[M_SCALE] == SCALE_RANGE:
+    if settings[SET_SCALE] == SCALE_RANGE:
         factor *= fp[FP_QHI] - fp[FP_QLO]
     fp[FP_BTH] = fp[FP_B0] * factor
     fp[FP_MTH] = fp[FP_M0] * factor
@@ -724,7 +738,8 @@ def _set_corners(ni, prc, hk, hv, dstride, leaf, d):
 
 
 @njit(cache=True)
-def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta, pts):
+def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, leaf, x, delta,
+             pts):
     """Full cross of ``leaf`` at ``x`` (dimension-index order); prototype at ``x`` := Q + delta
     (with delta 0, a structure-only rupture, an existing prototype at ``x`` is kept)."""
     d = x.shape[0]
@@ -733,7 +748,7 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, 
     q_old = _interp(ni, pv, d, leaf, x)
     for k in range(pts.shape[0]):
         if h_find(hk, hv, _point_key(pts[k], dstride)) < 0:
-            _p_alloc(pp, pv, prc, pfree, meta, hk, hv, dstride, pts[k],
+            _p_alloc(pp, pv, prc, pfree, state, counters, hk, hv, dstride, pts[k],
                      _interp(ni, pv, d, leaf, pts[k]))
     old_corners = ni[leaf, co:co + (1 << d)].copy()
     pieces = np.empty(1 << d, dtype=np.int64)
@@ -748,8 +763,8 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, 
         n_next = 0
         for k in range(n_pieces):
             p = pieces[k]
-            left = _n_alloc(ni, nfree, meta)
-            right = _n_alloc(ni, nfree, meta)
+            left = _n_alloc(ni, nfree, state)
+            right = _n_alloc(ni, nfree, state)
             for i in range(d):
                 ni[left, LO + i] = ni[p, LO + i]
                 ni[left, hi0 + i] = ni[p, hi0 + i]
@@ -776,8 +791,8 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, 
     for c in range(1 << d):
         prc[old_corners[c]] -= 1  # each old corner is a corner of exactly one new piece
         ni[leaf, co + c] = -1
-    meta[M_NLEAVES] += n_pieces - 1
-    meta[M_RUPTURES] += 1
+    state[ST_NLEAVES] += n_pieces - 1
+    counters[C_RUPTURES] += 1
     if delta != 0.0:
         # a structure-only rupture (delta 0) keeps a prototype that was already at x: it
         # is a corner of the neighbours too, and their Q must not move
@@ -810,7 +825,7 @@ def _corner_weights(ni, leaf, x, w):
 
 
 @njit(cache=True)
-def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
+def _spread(ni, nb, pv, state, dtop, leaf, x, delta):
     """The spread rule (``FALLBACK_SPREAD``, for small updates, the update after a coarse
     rupture and the capacity fallback): move Q(x) by delta through the leaf's corners, by
     their weights, exactly at x."""
@@ -822,12 +837,12 @@ def _spread(ni, nb, pv, meta, dtop, leaf, x, delta):
     for c in range(1 << d):
         pv[ni[leaf, co + c]] += delta * w[c] / sumsq
     # every leaf sharing one of these corners needs its bound refreshed
-    _corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
-                   np.empty(0, dtype=np.int64), True)
+    _corner_sharers(ni, nb, pv, state, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
+                    np.empty(0, dtype=np.int64), True)
 
 
 @njit(cache=True)
-def _convex(ni, nb, pv, meta, dtop, leaf, x, target):
+def _convex(ni, nb, pv, state, dtop, leaf, x, target):
     """Non-expansive fallback: move each corner of the leaf towards ``target`` by its
     interpolation weight at x. Every new corner value is a convex combination of its old
     value and the target, so Q stays within the hull of the values written."""
@@ -839,8 +854,8 @@ def _convex(ni, nb, pv, meta, dtop, leaf, x, target):
     for c in range(1 << d):
         pid = ni[leaf, co + c]
         pv[pid] += w[c] * (target - pv[pid])
-    _corner_sharers(ni, nb, pv, meta, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
-                   np.empty(0, dtype=np.int64), True)
+    _corner_sharers(ni, nb, pv, state, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
+                    np.empty(0, dtype=np.int64), True)
 
 
 @njit(cache=True, inline="always")
@@ -858,25 +873,25 @@ def _corner_of(ni, leaf, x):
 
 
 @njit(cache=True)
-def _set_value(ni, nb, pv, meta, dtop, leaf, x, target):
+def _set_value(ni, nb, pv, state, settings, dtop, leaf, x, target):
     """Move Q(x) to ``target`` within ``leaf``: exactly at a corner, otherwise by the
     fallback rule (``_spread`` exactly, ``_convex`` part of the way)."""
     d = x.shape[0]
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
         pv[ni[leaf, LO + 2 * d + corner]] = target
-        _corner_sharers(ni, nb, pv, meta, dtop, x, x, np.empty(0, dtype=np.int64), True)
-    elif meta[M_FALLBACK] == FALLBACK_CONVEX:
-        _convex(ni, nb, pv, meta, dtop, leaf, x, target)
+        _corner_sharers(ni, nb, pv, state, dtop, x, x, np.empty(0, dtype=np.int64), True)
+    elif settings[SET_FALLBACK] == FALLBACK_CONVEX:
+        _convex(ni, nb, pv, state, dtop, leaf, x, target)
     else:
-        _spread(ni, nb, pv, meta, dtop, leaf, x, target - _interp(ni, pv, d, leaf, x))
+        _spread(ni, nb, pv, state, dtop, leaf, x, target - _interp(ni, pv, d, leaf, x))
 
 
 # =============================================================================================
 # merging
 # =============================================================================================
 @njit(cache=True)
-def _face_neighbor(ni, meta, dtop, leaf, j, side):
+def _face_neighbor(ni, dtop, leaf, j, side):
     """The leaf sharing ``leaf``'s whole face on ``side`` (0 low, 1 high) of dimension j, or -1.
 
     Climbs to the ancestor whose split makes that face, then descends its other side towards
@@ -941,15 +956,15 @@ def _merge_deviation(ni, pv, d, a, b, j):
 
 
 @njit(cache=True)
-def _state_gap(ni, nb, pv, meta, dtop, point, v):
+def _state_gap(ni, nb, pv, state, settings, dtop, point, v):
     """How far ``v`` lies below max_a Q at ``point``'s state (0 when it is the max)."""
     x = point.copy()
-    g = max_over_actions(ni, nb, pv, meta, dtop, x) - v
+    g = max_over_actions(ni, nb, pv, state, settings, dtop, x) - v
     return g if g > 0.0 else 0.0
 
 
 @njit(cache=True)
-def _merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
+def _merge_cost(ni, nb, pp, pv, state, settings, dtop, a, b, j):
     """What merging A (lower in j) and B costs: with the value criterion the largest change
     of Q at a lost corner (``_merge_deviation``); with the policy criterion only the part of
     each change that can reach the max over actions at that corner's state, since Q-learning
@@ -958,7 +973,7 @@ def _merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
     The policy path keeps its own loop: one loop with the policy branch inside made the
     default (value) path about 13% slower in ``benchmarks/bench_moving.py``."""
     d = dtop.shape[0]
-    if meta[M_CRITERION] == CRITERION_VALUE:
+    if settings[SET_CRITERION] == CRITERION_VALUE:
         return _merge_deviation(ni, pv, d, a, b, j)
     co = LO + 2 * d
     lo = ni[a, LO + j]
@@ -971,22 +986,22 @@ def _merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j):
         dev = _lost_deviation(ni, pv, co, a, b, bit, c, t)
         if dev > worst:
             pid = ni[a, co + c + bit]
-            dev -= _state_gap(ni, nb, pv, meta, dtop, pp[pid], pv[pid])
+            dev -= _state_gap(ni, nb, pv, state, settings, dtop, pp[pid], pv[pid])
             if dev > worst:
                 worst = dev
     return worst
 
 
 @njit(cache=True)
-def _drop_face(pp, prc, pfree, meta, hk, hv, dstride, ni, a, j, d):
+def _drop_face(pp, prc, pfree, state, hk, hv, dstride, ni, a, j, d):
     """Release A's and B's references to the shared face corners (A is the lower leaf)."""
     co = LO + 2 * d
     bit = 1 << j
     for c in range(1 << d):
         if c & bit:
             pid = ni[a, co + c]
-            _p_decref(pp, prc, pfree, meta, hk, hv, dstride, pid)
-            _p_decref(pp, prc, pfree, meta, hk, hv, dstride, pid)
+            _p_decref(pp, prc, pfree, state, hk, hv, dstride, pid)
+            _p_decref(pp, prc, pfree, state, hk, hv, dstride, pid)
 
 
 @njit(cache=True)
@@ -1057,7 +1072,7 @@ def _find_cut(glo, ghi, perm, s, e, d):
 
 
 @njit(cache=True)
-def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
+def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j):
     """Merge non-siblings A (lower in j) and B: guillotine rebuild under their smallest common
     ancestor (thesis 3.6 a-h). Returns False, with the tree untouched, if it is impossible."""
     d = dstride.shape[0]
@@ -1087,7 +1102,7 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
         nb_ = ni[nb_, PARENT]
     anc = na_
     # its leaves (A and B replaced by M, which keeps A's id) and internal nodes
-    cap = meta[M_NLEAVES] + 1
+    cap = state[ST_NLEAVES] + 1
     leaf_ids = np.empty(cap, dtype=np.int64)
     internals = np.empty(cap, dtype=np.int64)
     stack = np.empty(cap + 64, dtype=np.int64)
@@ -1134,7 +1149,7 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
         tn = tasks[n_tasks, 2]
         cj, cc = _find_cut(glo, ghi, perm, s, e, d)
         if cj < 0:
-            meta[M_REBUILD_FAILS] += 1
+            counters[C_REBUILD_FAILS] += 1
             return False
         # partition perm[s:e]: boxes below the cut first
         lo_i = s
@@ -1165,18 +1180,18 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
     # commit: M takes A's slot; B and the old internal nodes under the ancestor are freed
     for k in range(n_int):
         if internals[k] != anc:
-            _n_free(ni, nfree, meta, internals[k])
+            _n_free(ni, nfree, state, internals[k])
     bit = 1 << j
-    _drop_face(pp, prc, pfree, meta, hk, hv, dstride, ni, a, j, d)
+    _drop_face(pp, prc, pfree, state, hk, hv, dstride, ni, a, j, d)
     for c in range(1 << d):
         if c & bit:
             ni[a, co + c] = ni[b, co + c]
     ni[a, hi0 + j] = ni[b, hi0 + j]
-    _n_free(ni, nfree, meta, b)
+    _n_free(ni, nfree, state, b)
     node_of = np.empty(n_t, dtype=np.int64)
     node_of[0] = anc
     for t in range(1, n_t):
-        node_of[t] = _n_alloc(ni, nfree, meta)
+        node_of[t] = _n_alloc(ni, nfree, state)
     # temp nodes were numbered parent-before-child, so boxes can be set top-down
     for t in range(n_t):
         nid = node_of[t]
@@ -1202,14 +1217,14 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
         nid = node_of[t]
         nb[nid] = max(nb[ni[nid, LEFT]], nb[ni[nid, RIGHT]])
     _refresh_up(ni, nb, pv, d, ni[anc, PARENT])
-    meta[M_NLEAVES] -= 1
-    meta[M_NONSIBLING_MERGES] += 1
+    state[ST_NLEAVES] -= 1
+    counters[C_NONSIBLING_MERGES] += 1
     return True
 
 
-@njit(cache=True)
-def _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, x_leaf, other,
-              j):
+@njit(cache=True, inline="always")
+def _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
+               dstride, x_leaf, other, j):
     """Merge two face-sharing leaves if the merging threshold allows; the merged leaf or -1."""
     if ni[x_leaf, LO + j] < ni[other, LO + j]:
         a = x_leaf
@@ -1217,17 +1232,17 @@ def _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstrid
     else:
         a = other
         b = x_leaf
-    if meta[M_CRITERION] == CRITERION_VALUE:  # the hot path: keep it a plain call
+    if settings[SET_CRITERION] == CRITERION_VALUE:  # the hot path: keep it a plain call
         cost = _merge_deviation(ni, pv, dstride.shape[0], a, b, j)
     else:
-        cost = _merge_cost(ni, nb, pp, pv, meta, dtop, a, b, j)
+        cost = _merge_cost(ni, nb, pp, pv, state, settings, dtop, a, b, j)
     if cost > fp[FP_MTH]:
         return -1
-    return _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j)
+    return _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j)
 
 
 @njit(cache=True)
-def _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
+def _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j):
     """Merge face-sharing leaves A (lower in dimension j) and B; the merged leaf, or -1 when
     the guillotine rebuild is impossible (the tree is then untouched)."""
     d = dstride.shape[0]
@@ -1238,94 +1253,98 @@ def _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
         for c in range(1 << d):
             ni[parent, co + c] = ni[b, co + c] if c & bit else ni[a, co + c]
         # parent's references replace A's lower-face and B's upper-face ones
-        _drop_face(pp, prc, pfree, meta, hk, hv, dstride, ni, a, j, d)
+        _drop_face(pp, prc, pfree, state, hk, hv, dstride, ni, a, j, d)
         ni[parent, DIM] = -1
         ni[parent, LEFT] = -1
         ni[parent, RIGHT] = -1
-        _n_free(ni, nfree, meta, a)
-        _n_free(ni, nfree, meta, b)
-        meta[M_NLEAVES] -= 1
-        meta[M_SIBLING_MERGES] += 1
+        _n_free(ni, nfree, state, a)
+        _n_free(ni, nfree, state, b)
+        state[ST_NLEAVES] -= 1
+        counters[C_SIBLING_MERGES] += 1
         merged = parent
         _refresh_up(ni, nb, pv, d, parent)
     else:
-        if not _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, a, b, j):
+        if not _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b,
+                        j):
             return -1
         merged = a
-    meta[M_MERGES] += 1
+    counters[C_MERGES] += 1
     ni[merged, EVIDENCE] = 0  # a merged leaf gathers its evidence afresh
     return merged
 
 
-@njit(cache=True)
-def _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, leaf):
+@njit(cache=True, inline="always")
+def _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
+              dstride, leaf):
     """One merge attempt: probe the leaf's faces in order and merge with the first that passes."""
     d = dtop.shape[0]
-    meta[M_ATTEMPTS] += 1
+    counters[C_ATTEMPTS] += 1
     for j in range(d):
         for side in range(2):
-            other = _face_neighbor(ni, meta, dtop, leaf, j, side)
+            other = _face_neighbor(ni, dtop, leaf, j, side)
             if other < 0:
                 continue
-            merged = _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop,
-                               dstride, leaf, other, j)
+            merged = _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings,
+                                counters, fp, dtop, dstride, leaf, other, j)
             if merged >= 0:
                 return merged
     return -1
 
 
 @njit(cache=True)
-def _is_leaf(ni, meta, node):
-    return 0 <= node < meta[M_NODE_HW] and ni[node, ALIVE] == 1 and ni[node, DIM] < 0
+def _is_leaf(ni, state, node):
+    return 0 <= node < state[ST_NODE_HW] and ni[node, ALIVE] == 1 and ni[node, DIM] < 0
 
 
 @njit(cache=True)
-def _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand, n_cand,
-               target):
-    """Spend the update's merge attempts (``meta[M_LEFT]``): first the candidate leaves (cascading
+def _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
+                dstride, cand, n_cand, target):
+    """Spend the update's merge attempts (``state[ST_LEFT]``): first the candidate leaves (cascading
     into each merged leaf), keeping a quarter of the budget for the round-robin cursor, which
     then gets everything left. With ``target >= 0`` it stops as soon as at most ``target``
     prototypes are held. Returns the number of merges."""
     merges = 0
-    reserve = meta[M_BUDGET] // 4
+    reserve = settings[SET_BUDGET] // 4
     stack = np.empty(n_cand + 2, dtype=np.int64)
     for k in range(n_cand):
         stack[k] = cand[n_cand - 1 - k]
     top = n_cand
-    while top > 0 and meta[M_LEFT] > reserve:
-        if target >= 0 and meta[M_NPROTO] <= target:
+    while top > 0 and state[ST_LEFT] > reserve:
+        if target >= 0 and state[ST_NPROTO] <= target:
             return merges
         top -= 1
         leaf = stack[top]
-        if not _is_leaf(ni, meta, leaf):
+        if not _is_leaf(ni, state, leaf):
             continue
-        meta[M_LEFT] -= 1
-        merged = _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, leaf)
+        state[ST_LEFT] -= 1
+        merged = _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp,
+                           dtop, dstride, leaf)
         if merged >= 0:
             merges += 1
             stack[top] = merged
             top += 1
-    while meta[M_LEFT] > 0:
-        if target >= 0 and meta[M_NPROTO] <= target:
+    while state[ST_LEFT] > 0:
+        if target >= 0 and state[ST_NPROTO] <= target:
             return merges
-        hw = meta[M_NODE_HW]
-        node = meta[M_CURSOR_NODE]
-        if not _is_leaf(ni, meta, node) or meta[M_CURSOR_DIR] != 0:
+        hw = state[ST_NODE_HW]
+        node = state[ST_CURSOR_NODE]
+        if not _is_leaf(ni, state, node) or state[ST_CURSOR_DIR] != 0:
             # advance to the next live leaf slot, round robin
             node = (node + 1) % hw
             for _ in range(hw):
-                if _is_leaf(ni, meta, node):
+                if _is_leaf(ni, state, node):
                     break
                 node = (node + 1) % hw
-        meta[M_LEFT] -= 1
-        merged = _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, node)
+        state[ST_LEFT] -= 1
+        merged = _try_leaf(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp,
+                           dtop, dstride, node)
         if merged >= 0:
             merges += 1
-            meta[M_CURSOR_NODE] = merged  # cascade: the merged leaf goes next
-            meta[M_CURSOR_DIR] = 0
+            state[ST_CURSOR_NODE] = merged  # cascade: the merged leaf goes next
+            state[ST_CURSOR_DIR] = 0
         else:
-            meta[M_CURSOR_NODE] = node
-            meta[M_CURSOR_DIR] = 1
+            state[ST_CURSOR_NODE] = node
+            state[ST_CURSOR_DIR] = 1
     return merges
 
 
@@ -1333,29 +1352,30 @@ def _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstri
 def merge_pass(tree, budget):
     """``budget`` merge attempts on the round-robin cursor, outside any update, with the
     thresholds of the current fill. Returns the number of merges."""
-    update_thresholds(tree.fp, tree.meta, tree.prc.shape[0])
-    tree.meta[M_LEFT] = budget
+    update_thresholds(tree.fp, tree.state, tree.settings, tree.prc.shape[0])
+    tree.state[ST_LEFT] = budget
     return _merge_pass(tree.ni, tree.nb, tree.pp, tree.pv, tree.prc, tree.pfree, tree.nfree,
-                       tree.hk, tree.hv, tree.meta, tree.fp, tree.dtop, tree.dstride,
-                       np.empty(0, dtype=np.int64), np.int64(0), np.int64(-1))
+                       tree.hk, tree.hv, tree.state, tree.settings, tree.counters, tree.fp,
+                       tree.dtop, tree.dstride, np.empty(0, dtype=np.int64), np.int64(0),
+                       np.int64(-1))
 
 
 @njit(cache=True)
-def _cheapest_pair(ni, nb, pp, pv, meta, dtop, skip, n_skip, out):
+def _cheapest_pair(ni, nb, pp, pv, state, settings, dtop, skip, n_skip, out):
     """The face-sharing pair of leaves whose merge moves Q least: ``out`` = (A, B, j) with A
     the lower leaf in dimension j; returns its deviation (inf if there is none). Pairs
     ``a * d + j`` listed in ``skip[:n_skip]`` (failed rebuilds) are passed over."""
     d = dtop.shape[0]
     best = np.inf
     out[0] = -1
-    for node in range(meta[M_NODE_HW]):
+    for node in range(state[ST_NODE_HW]):
         if ni[node, ALIVE] != 1 or ni[node, DIM] >= 0:
             continue
         for j in range(d):
-            other = _face_neighbor(ni, meta, dtop, node, j, 1)
+            other = _face_neighbor(ni, dtop, node, j, 1)
             if other < 0:
                 continue
-            dev = _merge_cost(ni, nb, pp, pv, meta, dtop, node, other, j)
+            dev = _merge_cost(ni, nb, pp, pv, state, settings, dtop, node, other, j)
             if dev < best:
                 skipped = False
                 for k in range(n_skip):
@@ -1370,7 +1390,7 @@ def _cheapest_pair(ni, nb, pp, pv, meta, dtop, skip, n_skip, out):
 
 
 @njit(cache=True)
-def _corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
+def _corner_sharers(ni, nb, pv, state, dtop, lo, hi, out, refresh):
     """Visit every leaf with a corner in ``{lo_i, hi_i}`` in every dimension i (the corners of
     the box ``[lo, hi]``; with ``lo == hi`` the leaves that have that point as a corner), in
     one descent over the nodes touching the closed box. Stores the first ``len(out)`` of them
@@ -1378,7 +1398,7 @@ def _corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
     d = dtop.shape[0]
     hi0 = LO + d
     stack = np.empty(64 + np.sum(dtop), dtype=np.int64)
-    stack[0] = meta[M_ROOT]
+    stack[0] = state[ST_ROOT]
     top = 1
     n = 0
     while top > 0:
@@ -1415,61 +1435,62 @@ def _corner_sharers(ni, nb, pv, meta, dtop, lo, hi, out, refresh):
 # one update (thesis 3.7, steps 2-6)
 # =============================================================================================
 @njit(cache=True)
-def _rupture_point(ni, meta, dtop, leaf, x, y):
+def _rupture_point(ni, settings, dtop, leaf, x, y):
     """Where the leaf owning x ruptures: at x itself (thesis 3.7), or with ``RUPTURE_HALVE``
     at the leaf's middle in every ordered dimension where x is strictly inside (coarse
     first, as in Munos and Moore's variable-resolution grids), so x lands in a child half
     the size. ``RUPTURE_BISECT`` cuts one of those ordered dimensions only, the one where
     the leaf is widest as a fraction of the domain (the lowest index on ties), so a cut
     adds ``2**(d-1)`` prototypes instead of up to ``3**d - 2**d``. Either way a
-    categorical dimension (``M_CATEGORICAL``) where x is inside is cut at x: between two
+    categorical dimension (``SET_CATEGORICAL``) where x is inside is cut at x: between two
     codes there is nothing to interpolate."""
     d = x.shape[0]
     for i in range(d):
         y[i] = x[i]
-    if meta[M_RUPTURE] == RUPTURE_POINT:
+    if settings[SET_RUPTURE] == RUPTURE_POINT:
         return
     best = -1
     best_w = -1.0
     for i in range(d):
         lo = ni[leaf, LO + i]
         hi = ni[leaf, LO + d + i]
-        if lo < x[i] < hi and not (meta[M_CATEGORICAL] >> i) & 1:
+        if lo < x[i] < hi and not (settings[SET_CATEGORICAL] >> i) & 1:
             y[i] = (lo + hi) // 2
             w = (hi - lo) / max(dtop[i], 1)
             if w > best_w:
                 best_w = w
                 best = i
-    if meta[M_RUPTURE] == RUPTURE_BISECT:
+    if settings[SET_RUPTURE] == RUPTURE_BISECT:
         for i in range(d):
-            if i != best and not (meta[M_CATEGORICAL] >> i) & 1:
+            if i != best and not (settings[SET_CATEGORICAL] >> i) & 1:
                 y[i] = ni[leaf, LO + i]  # on the leaf's face: that dimension is not cut
 
 
 @njit(cache=True)
-def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x, need, gain):
+def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, dtop, dstride,
+               x, need, gain):
     """Global make-room: merge the cheapest pairs anywhere in the tree while each costs less
     than ``gain`` and the rupture at x does not fit, within the update's merge attempts."""
     d = x.shape[0]
     capacity = prc.shape[0]
-    skip = np.empty(meta[M_LEFT] + 1, dtype=np.int64)
+    skip = np.empty(state[ST_LEFT] + 1, dtype=np.int64)
     n_skip = 0
     pair = np.empty(3, dtype=np.int64)
     y = np.empty(d, dtype=np.int64)
-    while meta[M_NPROTO] + need > capacity and meta[M_LEFT] > 0:
-        cost = _cheapest_pair(ni, nb, pp, pv, meta, dtop, skip, n_skip, pair)
+    while state[ST_NPROTO] + need > capacity and state[ST_LEFT] > 0:
+        cost = _cheapest_pair(ni, nb, pp, pv, state, settings, dtop, skip, n_skip, pair)
         if pair[0] < 0 or not cost < gain:
             return
-        meta[M_LEFT] -= 1
-        meta[M_ATTEMPTS] += 1
-        if _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride,
-                  pair[0], pair[1], pair[2]) < 0:
+        state[ST_LEFT] -= 1
+        counters[C_ATTEMPTS] += 1
+        if _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, pair[0],
+                  pair[1], pair[2]) < 0:
             skip[n_skip] = pair[0] * d + pair[2]
             n_skip += 1
             continue
-        meta[M_ROOM_MERGES] += 1
-        leaf = _find_leaf(ni, meta[M_ROOT], x)
-        _rupture_point(ni, meta, dtop, leaf, x, y)
+        counters[C_ROOM_MERGES] += 1
+        leaf = _find_leaf(ni, state[ST_ROOT], x)
+        _rupture_point(ni, settings, dtop, leaf, x, y)
         need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, y, d))
 
 
@@ -1477,109 +1498,111 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x
 def adjust(tree, x, delta):
     """Apply ``delta`` to Q at grid point ``x``. Returns 1 if the tree changed, else 0."""
     ni, nb, pp, pv, prc, pfree = tree.ni, tree.nb, tree.pp, tree.pv, tree.prc, tree.pfree
-    nfree, hk, hv, meta, fp, dtop = tree.nfree, tree.hk, tree.hv, tree.meta, tree.fp, tree.dtop
+    nfree, hk, hv, state, settings = tree.nfree, tree.hk, tree.hv, tree.state, tree.settings
+    counters, fp, dtop = tree.counters, tree.fp, tree.dtop
     dstride = tree.dstride
     d = x.shape[0]
     capacity = prc.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
-    leaf = _find_leaf(ni, meta[M_ROOT], x)
+    leaf = _find_leaf(ni, state[ST_ROOT], x)
     target = np.nan  # Q_before(x) + delta, computed only where it is needed
-    if meta[M_SCALE] == SCALE_RANGE or meta[M_CRITERION] == CRITERION_POLICY:
+    if settings[SET_SCALE] == SCALE_RANGE or settings[SET_CRITERION] == CRITERION_POLICY:
         target = _interp(ni, pv, d, leaf, x) + delta
         if target < fp[FP_QLO]:
             fp[FP_QLO] = target
         if target > fp[FP_QHI]:
             fp[FP_QHI] = target
-    update_thresholds(fp, meta, capacity)
+    update_thresholds(fp, state, settings, capacity)
     gain = abs(delta)
-    if meta[M_CRITERION] == CRITERION_POLICY:
+    if settings[SET_CRITERION] == CRITERION_POLICY:
         # only the part of the change that reaches the max over actions at x's state counts
-        gain -= _state_gap(ni, nb, pv, meta, dtop, x, max(target, target - delta))
+        gain -= _state_gap(ni, nb, pv, state, settings, dtop, x, max(target, target - delta))
         if gain < 0.0:
             gain = 0.0
     small = not gain > fp[FP_BTH]
     wait = False  # a large update the leaf does not rupture for yet
-    if not small and meta[M_EVIDENCE] > 1:
-        # one large error may be one sample's: the leaf ruptures on its M_EVIDENCE-th
+    if not small and settings[SET_EVIDENCE] > 1:
+        # one large error may be one sample's: the leaf ruptures on its SET_EVIDENCE-th
         ni[leaf, EVIDENCE] += 1
-        wait = ni[leaf, EVIDENCE] < meta[M_EVIDENCE]
-    if (wait or small and meta[M_SMALL] == SMALL_ADJUST) and delta != 0.0 \
-            and meta[M_CATEGORICAL] != 0:
+        wait = ni[leaf, EVIDENCE] < settings[SET_EVIDENCE]
+    if (wait or small and settings[SET_SMALL] == SMALL_ADJUST) and delta != 0.0 \
+            and settings[SET_CATEGORICAL] != 0:
         # adjusting would interpolate between categories: separate x's category instead
         for i in range(d):
-            if (meta[M_CATEGORICAL] >> i) & 1 and ni[leaf, LO + i] < x[i] < ni[leaf, hi0 + i]:
+            if (settings[SET_CATEGORICAL] >> i) & 1 and ni[leaf, LO + i] < x[i] < ni[leaf, hi0 + i]:
                 small = False
                 wait = False
                 break
-    if small and (meta[M_SMALL] == SMALL_SKIP or delta == 0.0):
-        meta[M_SKIPPED] += 1
+    if small and (settings[SET_SMALL] == SMALL_SKIP or delta == 0.0):
+        counters[C_SKIPPED] += 1
         return 0
-    meta[M_APPLIED] += 1
-    meta[M_LEFT] = meta[M_BUDGET]
+    counters[C_APPLIED] += 1
+    state[ST_LEFT] = settings[SET_BUDGET]
     cand = np.empty((1 << d) + 1, dtype=np.int64)
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
         pv[ni[leaf, co + corner]] += delta
-        meta[M_CORNER_UPDATES] += 1
+        counters[C_CORNER_UPDATES] += 1
     elif small or wait:
         if np.isnan(target):
             target = _interp(ni, pv, d, leaf, x) + delta
         if wait:
             # non-expansive: a large step spread over a coarse leaf would overshoot
             # (Gordon 1995), and the max over actions would pick the overshoot up
-            _convex(ni, nb, pv, meta, dtop, leaf, x, target)
-            meta[M_EVIDENCE_WAITS] += 1
+            _convex(ni, nb, pv, state, dtop, leaf, x, target)
+            counters[C_EVIDENCE_WAITS] += 1
         else:
-            _set_value(ni, nb, pv, meta, dtop, leaf, x, target)
-            meta[M_SMALL_ADJUSTS] += 1
+            _set_value(ni, nb, pv, state, settings, dtop, leaf, x, target)
+            counters[C_SMALL_ADJUSTS] += 1
         cand[0] = leaf
-        _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
-                    np.int64(1), np.int64(-1))
+        _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
+                    dstride, cand, np.int64(1), np.int64(-1))
         return 1
     else:
         y = np.empty(d, dtype=np.int64)
-        _rupture_point(ni, meta, dtop, leaf, x, y)
+        _rupture_point(ni, settings, dtop, leaf, x, y)
         pts = _cross_points(ni, leaf, y, d)
         need = _count_missing(hk, hv, dstride, pts)
-        if meta[M_NPROTO] + need > capacity:
+        if state[ST_NPROTO] + need > capacity:
             # free prototypes first, then look again: the owning leaf may have merged, and
             # Q(x) with it, so the update keeps its target Q_before(x) + delta
             if np.isnan(target):
                 target = _interp(ni, pv, d, leaf, x) + delta
-            if meta[M_ROOM] == ROOM_GLOBAL:
-                _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dtop, dstride, x,
-                           need, gain)
+            if settings[SET_ROOM] == ROOM_GLOBAL:
+                _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters,
+                           dtop, dstride, x, need, gain)
             else:
                 cand[0] = leaf
-                _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride,
-                            cand, np.int64(1), np.int64(capacity - need))
-            leaf = _find_leaf(ni, meta[M_ROOT], x)
+                _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters,
+                            fp, dtop, dstride, cand, np.int64(1), np.int64(capacity - need))
+            leaf = _find_leaf(ni, state[ST_ROOT], x)
             delta = target - _interp(ni, pv, d, leaf, x)
-            _rupture_point(ni, meta, dtop, leaf, x, y)
+            _rupture_point(ni, settings, dtop, leaf, x, y)
             pts = _cross_points(ni, leaf, y, d)
             need = _count_missing(hk, hv, dstride, pts)
-        if meta[M_NPROTO] + need > capacity:
-            _set_value(ni, nb, pv, meta, dtop, leaf, x, target)
-            meta[M_FALLBACKS] += 1
+        if state[ST_NPROTO] + need > capacity:
+            _set_value(ni, nb, pv, state, settings, dtop, leaf, x, target)
+            counters[C_FALLBACKS] += 1
             cand[0] = leaf
-            _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
-                        np.int64(1), np.int64(-1))
+            _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp,
+                        dtop, dstride, cand, np.int64(1), np.int64(-1))
             return 1
-        if meta[M_RUPTURE] == RUPTURE_POINT:
-            _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, x, delta,
-                     pts)
+        if settings[SET_RUPTURE] == RUPTURE_POINT:
+            _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, leaf, x,
+                     delta, pts)
         else:
             # structure only, then the update lands in x's new, smaller leaf
             if np.isnan(target):
                 target = _interp(ni, pv, d, leaf, x) + delta
-            _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, dstride, leaf, y, 0.0,
-                     pts)
-            _set_value(ni, nb, pv, meta, dtop, _find_leaf(ni, meta[M_ROOT], x), x, target)
+            _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, leaf, y,
+                     0.0, pts)
+            _set_value(ni, nb, pv, state, settings, dtop, _find_leaf(ni, state[ST_ROOT], x), x,
+                       target)
     # the leaves around x: their bounds changed, and they are the merge candidates
-    n = _corner_sharers(ni, nb, pv, meta, dtop, x, x, cand, True)
-    _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, meta, fp, dtop, dstride, cand,
-                np.int64(n), np.int64(-1))
+    n = _corner_sharers(ni, nb, pv, state, dtop, x, x, cand, True)
+    _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
+                dstride, cand, np.int64(n), np.int64(-1))
     return 1
 
 
@@ -1589,7 +1612,8 @@ def q_update(tree, s, a, r, s2, terminal, alpha, gamma, out):
 
     ``out`` receives ``(delta, applied, Q(s, a) before, max_a' Q(s', a'))``.
     """
-    ni, nb, pv, meta, dtop, dlow = tree.ni, tree.nb, tree.pv, tree.meta, tree.dtop, tree.dlow
+    ni, nb, pv, state, settings = tree.ni, tree.nb, tree.pv, tree.state, tree.settings
+    counters, dtop, dlow = tree.counters, tree.dtop, tree.dlow
     dres = tree.dres
     d = dtop.shape[0]
     ns = s.shape[0]
@@ -1602,15 +1626,15 @@ def q_update(tree, s, a, r, s2, terminal, alpha, gamma, out):
         for i in range(ns, d):
             xf[i] = dlow[i]
         if _snap(xf, dlow, dres, dtop, x):
-            meta[M_CLIPS] += 1
-        nxt = max_over_actions(ni, nb, pv, meta, dtop, x)
+            counters[C_CLIPS] += 1
+        nxt = max_over_actions(ni, nb, pv, state, settings, dtop, x)
     for i in range(ns):
         xf[i] = s[i]
     for i in range(ns, d):
         xf[i] = a[i - ns]
     if _snap(xf, dlow, dres, dtop, x):
-        meta[M_CLIPS] += 1
-    q = value_at(ni, pv, meta, x)
+        counters[C_CLIPS] += 1
+    q = value_at(ni, pv, state, x)
     delta = alpha * (r + gamma * nxt - q)
     out[0] = delta
     out[1] = adjust(tree, x, delta)
@@ -1622,7 +1646,7 @@ def q_update(tree, s, a, r, s2, terminal, alpha, gamma, out):
 def q_update_batch(tree, S, A, R, S2, T, alpha, gamma, out):
     """``q_update`` over rows of experiences; ``out`` is ``(n, 5)``: ``q_update``'s four
     values, then the prototypes held after the row."""
-    meta = tree.meta
+    state = tree.state
     for k in range(S.shape[0]):
         q_update(tree, S[k], A[k], R[k], S2[k], T[k], alpha, gamma, out[k])
-        out[k, 4] = meta[M_NPROTO]
+        out[k, 4] = state[ST_NPROTO]

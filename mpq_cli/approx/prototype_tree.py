@@ -123,7 +123,7 @@ class PrototypeTree:
         self.merge_budget = int(merge_budget)
         self._d = d
         # The arrays and their sizes: _tree_kernels.allocate. The kernels write them; this
-        # class reads them (and counts the points it snaps itself in M_CLIPS).
+        # class reads them (and counts the points it snaps itself in C_CLIPS).
         self._arrays = K.allocate(
             self.capacity, domain.shape, domain.lows(), domain.resolutions(), domain.n_state,
             sum(1 << i for i, dim in enumerate(domain.dims) if dim.categorical),
@@ -146,22 +146,22 @@ class PrototypeTree:
     def _index(self, point: Point) -> np.ndarray:
         x, clipped = self.domain.index(point)
         if clipped:
-            self._arrays.meta[K.M_CLIPS] += 1
+            self._arrays.counters[K.C_CLIPS] += 1
         return x
 
     def value(self, point: Point) -> float:
         """Q at ``point`` (state coords then action coords), snapped to the grid."""
         t = self._arrays
-        return float(K.value_at(t.ni, t.pv, t.meta, self._index(point)))
+        return float(K.value_at(t.ni, t.pv, t.state, self._index(point)))
 
     def values(self, points: np.ndarray) -> np.ndarray:
         """Q at each row of ``points`` (``(n, d)`` real coordinates), snapped and clipped."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, self._d)
         xs, clipped = self.domain.grid_index(pts)
-        self._arrays.meta[K.M_CLIPS] += int(clipped.sum())
+        self._arrays.counters[K.C_CLIPS] += int(clipped.sum())
         out = np.empty(len(xs))
         t = self._arrays
-        K.values_of(t.ni, t.pv, t.meta, xs, out)
+        K.values_of(t.ni, t.pv, t.state, xs, out)
         return out
 
     def grid_values(self) -> np.ndarray:
@@ -170,7 +170,7 @@ class PrototypeTree:
         xs = np.stack([a.ravel() for a in axes], axis=1).astype(np.int64)
         out = np.empty(len(xs))
         t = self._arrays
-        K.values_of(t.ni, t.pv, t.meta, xs, out)
+        K.values_of(t.ni, t.pv, t.state, xs, out)
         return out.reshape(self.domain.shape)
 
     def max_over_actions(self, state: Point) -> tuple[tuple[float, ...], float]:
@@ -195,9 +195,9 @@ class PrototypeTree:
             x[i] = k
         x[ns:] = 0
         if clipped:
-            self._arrays.meta[K.M_CLIPS] += 1
+            self._arrays.counters[K.C_CLIPS] += 1
         t = self._arrays
-        best = K.max_over_actions(t.ni, t.nb, t.pv, t.meta, t.dtop, x)
+        best = K.max_over_actions(t.ni, t.nb, t.pv, t.state, t.settings, t.dtop, x)
         action = tuple(dim.coord(int(k)) for dim, k in zip(self.domain.action, x[ns:],
                                                             strict=True))
         return action, float(best)
@@ -224,11 +224,11 @@ class PrototypeTree:
     # ------------------------------------------------------------------------------- reading
     @property
     def n_prototypes(self) -> int:
-        return int(self._arrays.meta[K.M_NPROTO])
+        return int(self._arrays.state[K.ST_NPROTO])
 
     @property
     def n_leaves(self) -> int:
-        return int(self._arrays.meta[K.M_NLEAVES])
+        return int(self._arrays.state[K.ST_NLEAVES])
 
     @property
     def n_nodes(self) -> int:
@@ -237,19 +237,19 @@ class PrototypeTree:
     @property
     def thresholds(self) -> tuple[float, float]:
         """``(b_th, m_th)`` as the schedule sets them for the current fill."""
-        K.update_thresholds(self._arrays.fp, self._arrays.meta, self.capacity)
-        fp = self._arrays.fp
-        return float(fp[K.FP_BTH]), float(fp[K.FP_MTH])
+        t = self._arrays
+        K.update_thresholds(t.fp, t.state, t.settings, self.capacity)
+        return float(t.fp[K.FP_BTH]), float(t.fp[K.FP_MTH])
 
     @property
     def stats(self) -> dict[str, int]:
         """Counters since construction: ruptures, merges (sibling / non-sibling), failed
         rebuilds, capacity fallbacks, clipped points, updates applied and skipped, ..."""
-        return {name: int(self._arrays.meta[slot]) for name, slot in K.STAT_NAMES}
+        return {name: int(self._arrays.counters[slot]) for name, slot in K.STAT_NAMES}
 
     def _leaf_ids(self) -> list[int]:
         out = []
-        stack = [int(self._arrays.meta[K.M_ROOT])]
+        stack = [int(self._arrays.state[K.ST_ROOT])]
         ni = self._arrays.ni
         while stack:
             n = stack.pop()
@@ -299,13 +299,13 @@ class PrototypeTree:
         per-node bounds the max over actions prunes with."""
         d = self._d
         t = self._arrays
-        ni, nb, pp, prc, meta = t.ni, t.nb, t.pp, t.prc, t.meta
+        ni, nb, pp, prc, state = t.ni, t.nb, t.pp, t.prc, t.state
         hi0, co = K.LO + d, K.LO + 2 * d
 
         def fail(msg: str) -> None:
             raise InvariantError(msg)
 
-        root = int(meta[K.M_ROOT])
+        root = int(state[K.ST_ROOT])
         if ni[root, K.PARENT] != -1:
             fail(f"root {root} has a parent")
         if np.any(ni[root, K.LO:hi0] != 0) or np.any(ni[root, hi0:co] != t.dtop):
@@ -374,7 +374,7 @@ class PrototypeTree:
             fail(f"{len(live)} live prototypes, {self.n_prototypes} counted")
         if self.n_prototypes > self.capacity:
             fail(f"{self.n_prototypes} prototypes exceed the capacity {self.capacity}")
-        free = t.pfree[: int(meta[K.M_PFREE_TOP])]
+        free = t.pfree[: int(state[K.ST_PFREE_TOP])]
         if len(free) + len(live) != self.capacity or np.any(prc[free] != 0):
             fail("the prototype free list does not hold exactly the unused prototypes")
         keys = pp[live] @ t.dstride
@@ -383,5 +383,5 @@ class PrototypeTree:
         for live_id, key in zip(live, keys, strict=True):
             if K.h_find(t.hk, t.hv, key) != live_id:
                 fail(f"the point map does not find prototype {live_id}")
-        if meta[K.M_HLIVE] != len(live):
-            fail(f"the point map holds {meta[K.M_HLIVE]} points, {len(live)} are live")
+        if state[K.ST_HLIVE] != len(live):
+            fail(f"the point map holds {state[K.ST_HLIVE]} points, {len(live)} are live")
