@@ -1072,13 +1072,8 @@ def _find_cut(glo, ghi, perm, s, e, d):
 
 
 @njit(cache=True)
-def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j):
-    """Merge non-siblings A (lower in j) and B: guillotine rebuild under their smallest common
-    ancestor (thesis 3.6 a-h). Returns False, with the tree untouched, if it is impossible."""
-    d = dstride.shape[0]
-    hi0 = LO + d
-    co = LO + 2 * d
-    # smallest common ancestor
+def _common_ancestor(ni, a, b):
+    """The smallest common ancestor of nodes ``a`` and ``b``."""
     da = 0
     n = a
     while ni[n, PARENT] >= 0:
@@ -1100,12 +1095,15 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
     while na_ != nb_:
         na_ = ni[na_, PARENT]
         nb_ = ni[nb_, PARENT]
-    anc = na_
-    # its leaves (A and B replaced by M, which keeps A's id) and internal nodes
-    cap = state[ST_NLEAVES] + 1
-    leaf_ids = np.empty(cap, dtype=np.int64)
-    internals = np.empty(cap, dtype=np.int64)
-    stack = np.empty(cap + 64, dtype=np.int64)
+    return na_
+
+
+@njit(cache=True)
+def _subtree(ni, anc, b, leaf_ids, internals):
+    """The leaves under ``anc`` except ``b`` into ``leaf_ids`` (A stands for the merged M,
+    which keeps A's id) and its internal nodes into ``internals``, depth first; returns how
+    many of each."""
+    stack = np.empty(leaf_ids.shape[0] + 64, dtype=np.int64)
     n_leaf = 0
     n_int = 0
     stack[0] = anc
@@ -1122,6 +1120,14 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
         elif node != b:
             leaf_ids[n_leaf] = node
             n_leaf += 1
+    return n_leaf, n_int
+
+
+@njit(cache=True)
+def _merged_boxes(ni, leaf_ids, n_leaf, a, b, j, d):
+    """The boxes the rebuilt subtree must tile: its leaves', with A's grown over B's in
+    dimension j (the merged leaf M)."""
+    hi0 = LO + d
     glo = np.empty((n_leaf, d), dtype=np.int64)
     ghi = np.empty((n_leaf, d), dtype=np.int64)
     for k in range(n_leaf):
@@ -1130,13 +1136,18 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
             ghi[k, i] = ni[leaf_ids[k], hi0 + i]
         if leaf_ids[k] == a:
             ghi[k, j] = ni[b, hi0 + j]
-    # recursive guillotine cuts, with an explicit stack of (start, end, temp node)
+    return glo, ghi
+
+
+@njit(cache=True)
+def _plan_cuts(glo, ghi, d, tdim, tsplit, tchild):
+    """Recursive guillotine cuts of the boxes (D4), planned in scratch arrays only: temp node
+    t (0 the subtree's root, parents numbered before children) splits dimension ``tdim[t]`` at
+    ``tsplit[t]``; ``tchild[t, side]`` is a temp node (>= 0) or box k as ``-(k+1)``. Returns
+    False when some group of boxes has no cut. An explicit stack of (start, end, temp node)."""
+    n_leaf = glo.shape[0]
     perm = np.arange(n_leaf)
-    n_t = n_leaf - 1
-    tdim = np.empty(n_t, dtype=np.int64)
-    tsplit = np.empty(n_t, dtype=np.int64)
-    tchild = np.empty((n_t, 2), dtype=np.int64)  # >= 0 temp node, < 0 leaf -(k+1)
-    tasks = np.empty((n_t + 1, 3), dtype=np.int64)
+    tasks = np.empty((n_leaf, 3), dtype=np.int64)
     tasks[0, 0] = 0
     tasks[0, 1] = n_leaf
     tasks[0, 2] = 0
@@ -1149,7 +1160,6 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
         tn = tasks[n_tasks, 2]
         cj, cc = _find_cut(glo, ghi, perm, s, e, d)
         if cj < 0:
-            counters[C_REBUILD_FAILS] += 1
             return False
         # partition perm[s:e]: boxes below the cut first
         lo_i = s
@@ -1177,7 +1187,19 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
                 tasks[n_tasks, 2] = t_used
                 n_tasks += 1
                 t_used += 1
-    # commit: M takes A's slot; B and the old internal nodes under the ancestor are freed
+    return True
+
+
+@njit(cache=True)
+def _commit_rebuild(ni, pp, prc, pfree, nfree, hk, hv, state, dstride, a, b, j, anc, internals,
+                    n_int, leaf_ids, tdim, tsplit, tchild, node_of):
+    """Carry out a planned rebuild: M takes A's slot, B and the old internal nodes under the
+    ancestor (but the ancestor itself, temp node 0) are freed, the other temp nodes get slots
+    (``node_of``), and links and boxes are set top-down."""
+    d = dstride.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    n_t = tdim.shape[0]
     for k in range(n_int):
         if internals[k] != anc:
             _n_free(ni, nfree, state, internals[k])
@@ -1188,7 +1210,6 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
             ni[a, co + c] = ni[b, co + c]
     ni[a, hi0 + j] = ni[b, hi0 + j]
     _n_free(ni, nfree, state, b)
-    node_of = np.empty(n_t, dtype=np.int64)
     node_of[0] = anc
     for t in range(1, n_t):
         node_of[t] = _n_alloc(ni, nfree, state)
@@ -1211,12 +1232,42 @@ def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
                     ni[cid, hi0 + jj] = tsplit[t]
                 else:
                     ni[cid, LO + jj] = tsplit[t]
-    # bounds: M, then the new internal nodes children-first (they were numbered parent-first)
+
+
+@njit(cache=True)
+def _rebuild_bounds(ni, nb, pv, d, a, anc, node_of):
+    """Bounds after a rebuild: M, then the new internal nodes children-first (they were
+    numbered parent-first), then up from the ancestor."""
     nb[a] = leaf_bound(ni, pv, d, a)
-    for t in range(n_t - 1, -1, -1):
+    for t in range(node_of.shape[0] - 1, -1, -1):
         nid = node_of[t]
         nb[nid] = max(nb[ni[nid, LEFT]], nb[ni[nid, RIGHT]])
     _refresh_up(ni, nb, pv, d, ni[anc, PARENT])
+
+
+@njit(cache=True)
+def _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j):
+    """Merge non-siblings A (lower in j) and B: guillotine rebuild under their smallest common
+    ancestor (thesis 3.6 a-h). Returns False, with the tree untouched, if it is impossible:
+    the cuts are planned in scratch arrays (``_plan_cuts``) before anything is changed."""
+    d = dstride.shape[0]
+    anc = _common_ancestor(ni, a, b)
+    cap = state[ST_NLEAVES] + 1
+    leaf_ids = np.empty(cap, dtype=np.int64)
+    internals = np.empty(cap, dtype=np.int64)
+    n_leaf, n_int = _subtree(ni, anc, b, leaf_ids, internals)
+    glo, ghi = _merged_boxes(ni, leaf_ids, n_leaf, a, b, j, d)
+    n_t = n_leaf - 1
+    tdim = np.empty(n_t, dtype=np.int64)
+    tsplit = np.empty(n_t, dtype=np.int64)
+    tchild = np.empty((n_t, 2), dtype=np.int64)
+    if not _plan_cuts(glo, ghi, d, tdim, tsplit, tchild):
+        counters[C_REBUILD_FAILS] += 1
+        return False
+    node_of = np.empty(n_t, dtype=np.int64)
+    _commit_rebuild(ni, pp, prc, pfree, nfree, hk, hv, state, dstride, a, b, j, anc, internals,
+                    n_int, leaf_ids, tdim, tsplit, tchild, node_of)
+    _rebuild_bounds(ni, nb, pv, d, a, anc, node_of)
     state[ST_NLEAVES] -= 1
     counters[C_NONSIBLING_MERGES] += 1
     return True
@@ -1242,32 +1293,40 @@ def _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, count
 
 
 @njit(cache=True)
-def _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j):
-    """Merge face-sharing leaves A (lower in dimension j) and B; the merged leaf, or -1 when
-    the guillotine rebuild is impossible (the tree is then untouched)."""
+def _merge_siblings(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j):
+    """Merge sibling leaves A (lower in j) and B into their parent, which becomes a leaf;
+    returns the parent."""
     d = dstride.shape[0]
     co = LO + 2 * d
     parent = ni[a, PARENT]
+    bit = 1 << j
+    for c in range(1 << d):
+        ni[parent, co + c] = ni[b, co + c] if c & bit else ni[a, co + c]
+    # parent's references replace A's lower-face and B's upper-face ones
+    _drop_face(pp, prc, pfree, state, hk, hv, dstride, ni, a, j, d)
+    ni[parent, DIM] = -1
+    ni[parent, LEFT] = -1
+    ni[parent, RIGHT] = -1
+    _n_free(ni, nfree, state, a)
+    _n_free(ni, nfree, state, b)
+    state[ST_NLEAVES] -= 1
+    counters[C_SIBLING_MERGES] += 1
+    _refresh_up(ni, nb, pv, d, parent)
+    return parent
+
+
+@njit(cache=True)
+def _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j):
+    """Merge face-sharing leaves A (lower in dimension j) and B; the merged leaf, or -1 when
+    the guillotine rebuild is impossible (the tree is then untouched)."""
+    parent = ni[a, PARENT]
     if parent >= 0 and parent == ni[b, PARENT]:
-        bit = 1 << j
-        for c in range(1 << d):
-            ni[parent, co + c] = ni[b, co + c] if c & bit else ni[a, co + c]
-        # parent's references replace A's lower-face and B's upper-face ones
-        _drop_face(pp, prc, pfree, state, hk, hv, dstride, ni, a, j, d)
-        ni[parent, DIM] = -1
-        ni[parent, LEFT] = -1
-        ni[parent, RIGHT] = -1
-        _n_free(ni, nfree, state, a)
-        _n_free(ni, nfree, state, b)
-        state[ST_NLEAVES] -= 1
-        counters[C_SIBLING_MERGES] += 1
-        merged = parent
-        _refresh_up(ni, nb, pv, d, parent)
-    else:
-        if not _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b,
-                        j):
-            return -1
+        merged = _merge_siblings(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters,
+                                 dstride, a, b, j)
+    elif _rebuild(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j):
         merged = a
+    else:
+        return -1
     counters[C_MERGES] += 1
     ni[merged, EVIDENCE] = 0  # a merged leaf gathers its evidence afresh
     return merged
