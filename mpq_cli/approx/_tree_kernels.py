@@ -2,7 +2,7 @@
 docs/decisions.md D1-D13).
 
 Everything works on integer grid coordinates and on preallocated arrays, in the
-style of scikit-learn's ``_tree``:
+style of scikit-learn's ``_tree``. Each array has one owner, the only code that writes it:
 
 ``ni`` (int64, one row per node slot)
     ``LEFT RIGHT PARENT DIM SPLIT ALIVE EVIDENCE`` then ``d`` columns of the box's
@@ -12,30 +12,52 @@ style of scikit-learn's ``_tree``:
     (``SET_EVIDENCE``). Boxes are half-open ``[lo, hi)`` in every dimension, closed at
     the domain's upper bound. Corner ``c`` takes ``hi`` in dimension ``i`` when bit
     ``i`` of ``c`` is set.
+    *Written by* the structural steps: ``_n_alloc`` / ``_n_free`` (a slot's life),
+    ``_init_root``, ``_rupture``, ``_merge_siblings`` and ``_commit_rebuild`` (links,
+    splits, boxes), ``_set_corners`` (a new leaf's corner ids); the ``EVIDENCE`` column by
+    ``adjust`` (counts) and ``_merge`` (resets).
 ``nb`` (float64, one per node slot)
     an upper bound of Q over the node's box: the largest corner value of its leaves
     (slightly inflated to cover rounding). The max over actions skips subtrees whose
     bound is below the best value found so far.
-``pp, pv, prc``
-    prototype table: grid point, value, reference count (leaves that have the
-    point as a corner; 0 = free). ``pfree`` is its free stack.
+    *Written by* ``_refresh_up`` and the bound phase of each structural step
+    (``_init_root``, ``_rupture``, ``_rebuild_bounds``).
+``pp, prc, pfree``
+    prototype table: grid point, reference count (leaves that have the point as a corner;
+    0 = free), and the free stack of ids. *Written by* the prototype allocator,
+    ``_p_alloc`` / ``_p_decref``, and ``_set_corners`` (a new leaf takes its corners'
+    references).
+``pv``
+    a prototype's value. *Written by* ``_p_alloc`` (a new prototype interpolates the leaf
+    it appears in) and then only by the update rules: ``adjust`` (at a corner),
+    ``_rupture`` (at the rupture point), ``_set_value``, ``_spread``, ``_convex``. A merge
+    never moves a value it keeps.
 ``hk, hv``
     open-addressing hash map from a point's linear grid key to its prototype id
     (``-1`` empty, ``-2`` deleted), so "is there a prototype at p?" is O(1).
+    *Written by* ``_h_insert``, ``_h_delete``, ``_h_rebuild``, which only the prototype
+    allocator calls.
+``nfree``
+    the free stack of node slots. *Written by* ``_n_alloc`` / ``_n_free``.
 ``state``, ``settings``, ``counters`` (int64)
-    where the tree is (root, free-stack tops, counts, the merge cursor, ...: ``ST_*``),
-    the options it was made with (``SET_*``, fixed by ``allocate``) and its statistics
-    (``C_*``, read only for ``PrototypeTree.stats``).
+    where the tree is (root, free-stack tops, counts, the merge cursor, ...: ``ST_*``,
+    each slot's comment names its writers), the options it was made with (``SET_*``,
+    written by ``allocate`` only) and its statistics (``C_*``, each counted by the kernel
+    where its event happens; ``PrototypeTree.stats`` reads them, and PrototypeTree counts
+    in ``C_CLIPS`` the points it snaps itself).
 ``fp`` (float64)
-    the thresholds' base values and gain (``FP_B0 FP_M0 FP_GAIN``, fixed by ``allocate``),
-    the thresholds in force (``FP_BTH FP_MTH``, written by ``update_thresholds``) and the
-    range of values asked for (``FP_QLO FP_QHI``, widened by ``adjust``).
+    the thresholds' base values and gain (``FP_B0 FP_M0 FP_GAIN``, written by
+    ``allocate`` only), the thresholds in force (``FP_BTH FP_MTH``, by
+    ``update_thresholds``) and the range of values asked for (``FP_QLO FP_QHI``, by
+    ``allocate`` and widened by ``adjust``).
+``dtop, dstride, dlow, dres``
+    the grid: top index, linear-key stride, low coordinate and resolution per dimension.
+    *Written by* ``allocate`` only.
 
-``allocate`` sizes them once and bundles them, with the grid's ``dtop``, ``dstride``, ``dlow``
-and ``dres``, into a ``TreeArrays``: the entry points that change the tree (``q_update``,
-``q_update_batch``, ``adjust``, ``merge_pass``) take that one bundle. Below them every kernel
-takes the arrays it reads and writes as arguments (never as globals, so numba can cache it on
-disk), and its signature says what it touches.
+``allocate`` sizes them once and bundles them into a ``TreeArrays``: the entry points that
+change the tree (``q_update``, ``q_update_batch``, ``adjust``, ``merge_pass``) take that one
+bundle. Below them every kernel takes the arrays it reads and writes as arguments (never as
+globals, so numba can cache it on disk), and its signature says what it touches.
 """
 
 from __future__ import annotations
@@ -192,23 +214,24 @@ class TreeArrays(NamedTuple):
     seller run. For the same reason ``_try_leaf`` and ``_try_merge``, called once per merge
     attempt and probed face, are inlined into ``_merge_pass``."""
 
-    ni: np.ndarray
-    nb: np.ndarray
-    pp: np.ndarray
-    pv: np.ndarray
-    prc: np.ndarray
-    pfree: np.ndarray
-    nfree: np.ndarray
-    hk: np.ndarray
-    hv: np.ndarray
-    state: np.ndarray
-    settings: np.ndarray
-    counters: np.ndarray
-    fp: np.ndarray
-    dtop: np.ndarray
-    dstride: np.ndarray
-    dlow: np.ndarray
-    dres: np.ndarray
+    # written by (see the module docstring):
+    ni: np.ndarray  # node table: _n_alloc/_n_free, _init_root and the structural steps
+    nb: np.ndarray  # node bounds: _refresh_up and the structural steps' bound phases
+    pp: np.ndarray  # prototype points: _p_alloc
+    pv: np.ndarray  # prototype values: _p_alloc, then the update rules
+    prc: np.ndarray  # reference counts: _p_alloc, _p_decref, _set_corners
+    pfree: np.ndarray  # free prototype ids: _p_alloc, _p_decref
+    nfree: np.ndarray  # free node slots: _n_alloc, _n_free
+    hk: np.ndarray  # point map keys: _h_insert, _h_delete, _h_rebuild
+    hv: np.ndarray  # point map ids: the same
+    state: np.ndarray  # ST_*: the kernels named at each slot
+    settings: np.ndarray  # SET_*: allocate only
+    counters: np.ndarray  # C_*: where each event happens (and PrototypeTree, for C_CLIPS)
+    fp: np.ndarray  # FP_*: allocate, update_thresholds (FP_BTH FP_MTH), adjust (FP_QLO FP_QHI)
+    dtop: np.ndarray  # the grid's top index per dimension: allocate only
+    dstride: np.ndarray  # linear grid key strides: allocate only
+    dlow: np.ndarray  # lowest coordinate per dimension: allocate only
+    dres: np.ndarray  # grid resolution per dimension: allocate only
 
 
 def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutions: np.ndarray,
@@ -789,7 +812,8 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
     for k in range(n_pieces):
         _set_corners(ni, prc, hk, hv, dstride, pieces[k], d)
     for c in range(1 << d):
-        prc[old_corners[c]] -= 1  # each old corner is a corner of exactly one new piece
+        # each old corner is a corner of exactly one new piece, so none is freed here
+        _p_decref(pp, prc, pfree, state, hk, hv, dstride, old_corners[c])
         ni[leaf, co + c] = -1
     state[ST_NLEAVES] += n_pieces - 1
     counters[C_RUPTURES] += 1
