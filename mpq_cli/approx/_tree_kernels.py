@@ -212,7 +212,8 @@ class TreeArrays(NamedTuple):
     the reference count of every array in it at each call, and passing it on to the rupture
     and merge steps made ``learn_batch`` about 15% slower in ``benchmarks/bench_moving.py``'s
     seller run. For the same reason ``_try_leaf`` and ``_try_merge``, called once per merge
-    attempt and probed face, are inlined into ``_merge_pass``."""
+    attempt and probed face, are inlined into ``_merge_pass``, and ``adjust`` and ``q_update``
+    into their callers in compiled code."""
 
     # written by (see the module docstring):
     ni: np.ndarray  # node table: _n_alloc/_n_free, _init_root and the structural steps
@@ -1577,7 +1578,9 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, count
         need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, y, d))
 
 
-@njit(cache=True)
+# inlined into q_update (and so into q_update_batch), so the bundle is not passed on: that
+# took learn_batch from 8.1 to 7.8 us an experience, a334dd4's speed
+@njit(cache=True, inline="always")
 def adjust(tree, x, delta):
     """Apply ``delta`` to Q at grid point ``x``. Returns 1 if the tree changed, else 0."""
     ni, nb, pp, pv, prc, pfree = tree.ni, tree.nb, tree.pp, tree.pv, tree.prc, tree.pfree
@@ -1689,7 +1692,8 @@ def adjust(tree, x, delta):
     return 1
 
 
-@njit(cache=True)
+# inlined into q_update_batch, for the same reason as adjust
+@njit(cache=True, inline="always")
 def q_update(tree, s, a, r, s2, terminal, alpha, gamma, out):
     """One Q-learning experience (thesis 3.7 step 1, then ``adjust``) on float coordinates.
 
