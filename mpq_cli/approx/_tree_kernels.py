@@ -312,7 +312,27 @@ def bind(kernel: Any, *args: Any) -> Callable[..., Any]:
     compile_sig = getattr(kernel, "compile", None)
     if compile_sig is None:
         return cast(Callable[..., Any], kernel)
-    return cast(Callable[..., Any], compile_sig(tuple(numba.typeof(a) for a in args)))
+    # numba.typeof takes ~0.1 ms for a bundle, ten times a tree's construction: look the
+    # types up by the arrays' layouts instead
+    key = (kernel, _layout(args))
+    entry = _BOUND.get(key)
+    if entry is None:
+        entry = _BOUND[key] = compile_sig(tuple(numba.typeof(a) for a in args))
+    return cast(Callable[..., Any], entry)
+
+
+def _layout(value: Any) -> Any:
+    """What numba's type of ``value`` depends on, for arrays, tuples of them and scalars."""
+    if isinstance(value, np.ndarray):
+        f = value.flags
+        return (value.dtype.str, value.ndim, f.c_contiguous, f.f_contiguous, f.writeable,
+                f.aligned)
+    if isinstance(value, tuple):
+        return (type(value), tuple(_layout(v) for v in value))
+    return type(value)
+
+
+_BOUND: dict[Any, Any] = {}
 
 
 @njit(cache=True)
