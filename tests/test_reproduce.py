@@ -34,6 +34,11 @@ def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
     # quick mode covers every protocol axis
     t41 = pd.read_csv(report / "tables" / "table4_1.csv")
     assert {"uniform", "price_sweep", "online"} <= set(t41["protocol"])
+    # tile coding, which the thesis did not run, is a method of Table 4.1, pendulum and worm
+    assert set(t41.loc[t41["n_runs"] > 0, "method"]) >= {"table", "batch", "moving", "tiles"}
+    for table in ("pendulum", "worm"):
+        ran = pd.read_csv(report / "tables" / f"{table}.csv")
+        assert {"moving", "tiles"} <= set(ran.loc[ran["n_runs"] > 0, "approx"]), table
     t42 = pd.read_csv(report / "tables" / "table4_2.csv")
     ran = t42[t42["n_runs"] > 0]
     assert {"uniform", "grid", "grid_shifted"} <= set(ran["protocol"])
