@@ -102,6 +102,12 @@ class GridWorldConfig:
     """``env=gridworld``: the bridge grid has no settings."""
 
 
+def gridworld_domain() -> Domain:
+    """The table-sized domain of the grid world: the cell number 1..20 and the move 0..3
+    (N, S, W, E), both on unit grids."""
+    return Domain([Dim("cell", 1, COLUMNS * ROWS, 1)], [Dim("move", 0, 3, 1)])
+
+
 def make_gridworld(config: GridWorldConfig) -> tuple[GridWorldEnv, Domain]:
-    """The grid world and the learners' domain: the cell (1..20), then the move (N S W E)."""
-    return GridWorldEnv(), Domain([Dim("cell", 1, COLUMNS * ROWS, 1)], [Dim("move", 0, 3, 1)])
+    """The grid world and the learners' domain (:func:`gridworld_domain`)."""
+    return GridWorldEnv(), gridworld_domain()

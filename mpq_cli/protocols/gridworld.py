@@ -13,9 +13,8 @@ import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.domain import Dim, Domain
-from mpq_cli.envs.gridworld import BRIDGE, COLUMNS, ROWS, GridWorldEnv
-from mpq_cli.protocols.base import Outcome, Recorder
+from mpq_cli.envs.gridworld import BRIDGE, GridWorldEnv, gridworld_domain
+from mpq_cli.protocols.base import Outcome, Recorder, check_minimums
 from mpq_cli.protocols.online import run_online
 
 __all__ = ["GridWorldProtocolConfig", "evaluate_gridworld", "gridworld_domain",
@@ -36,18 +35,7 @@ class GridWorldProtocolConfig:
     evaluation, whose greedy policy may walk in circles."""
 
     def __post_init__(self) -> None:
-        if self.experiences < 0:
-            raise ValueError(f"experiences must be >= 0, got {self.experiences}")
-        if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
-        if self.max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
-
-
-def gridworld_domain() -> Domain:
-    """The table-sized domain of the grid world: the cell number 1..20 and the move 0..3
-    (N, S, W, E), both on unit grids."""
-    return Domain([Dim("cell", 1, COLUMNS * ROWS, 1)], [Dim("move", 0, 3, 1)])
+        check_minimums(self, experiences=0, eval_every=0, max_episode_steps=1)
 
 
 def _greedy_move(approx: Approximator, cell: int) -> int:

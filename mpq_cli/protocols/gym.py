@@ -14,7 +14,7 @@ import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.protocols.base import Outcome, Recorder
+from mpq_cli.protocols.base import Outcome, Recorder, check_minimums
 from mpq_cli.protocols.online import run_online, state_of
 
 __all__ = ["GymProtocolConfig", "evaluate_gym", "make_eval_env", "run_gym"]
@@ -36,12 +36,7 @@ class GymProtocolConfig:
     which must then exist."""
 
     def __post_init__(self) -> None:
-        if self.experiences < 0:
-            raise ValueError(f"experiences must be >= 0, got {self.experiences}")
-        if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
-        if self.eval_episodes < 1:
-            raise ValueError(f"eval_episodes must be >= 1, got {self.eval_episodes}")
+        check_minimums(self, experiences=0, eval_every=0, eval_episodes=1)
         if self.max_episode_steps is not None and self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be >= 1 or null, "
                              f"got {self.max_episode_steps}")

@@ -24,6 +24,7 @@ from mpq_cli.protocols.base import (
     Outcome,
     Recorder,
     action_index,
+    check_minimums,
     evaluate_and_record,
 )
 
@@ -71,10 +72,7 @@ class PendulumProtocolConfig:
         if self.thesis_experiences and self.mode != "once":
             raise ValueError("thesis_experiences needs mode='once' (the thesis's LSPI runs "
                              "were fitted once)")
-        for name, low in (("round_size", 1), ("experiences", 1),
-                          ("eval_episodes", 1), ("eval_cap", 1)):
-            if getattr(self, name) < low:
-                raise ValueError(f"{name} must be >= {low}, got {getattr(self, name)}")
+        check_minimums(self, round_size=1, experiences=1, eval_episodes=1, eval_cap=1)
         if self.start_range < 0:
             raise ValueError(f"start_range must be >= 0, got {self.start_range}")
 

@@ -19,6 +19,7 @@ from mpq_cli.protocols.base import (
     Outcome,
     Recorder,
     action_index,
+    check_minimums,
     evaluate_and_record,
 )
 
@@ -64,12 +65,7 @@ class SellerProtocolConfig:
         if self.sampling not in SAMPLINGS:
             raise ValueError(f"sampling must be one of {', '.join(map(repr, SAMPLINGS))}, "
                              f"got {self.sampling!r}")
-        if self.experiences < 0:
-            raise ValueError(f"experiences must be >= 0, got {self.experiences}")
-        if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
-        if self.eval_steps < 1:
-            raise ValueError(f"eval_steps must be >= 1, got {self.eval_steps}")
+        check_minimums(self, experiences=0, eval_every=0, eval_steps=1)
         if self.grid_step is not None:
             check_count("grid_step", self.grid_step, 1)
 

@@ -21,6 +21,7 @@ from mpq_cli.protocols.base import (
     Outcome,
     Recorder,
     action_index,
+    check_minimums,
     evaluate_and_record,
 )
 
@@ -72,14 +73,7 @@ class WormProtocolConfig:
     """Steps each gait swims per heading in the exhaustive search."""
 
     def __post_init__(self) -> None:
-        if self.reference_cycles < 1:
-            raise ValueError(f"reference_cycles must be >= 1, got {self.reference_cycles}")
-        if self.experiences < 0:
-            raise ValueError(f"experiences must be >= 0, got {self.experiences}")
-        if self.eval_every < 0:
-            raise ValueError(f"eval_every must be >= 0, got {self.eval_every}")
-        if self.eval_steps < 1:
-            raise ValueError(f"eval_steps must be >= 1, got {self.eval_steps}")
+        check_minimums(self, reference_cycles=1, experiences=0, eval_every=0, eval_steps=1)
         if self.eval_headings < 1:
             raise ValueError(f"eval_headings must be >= 1, got {self.eval_headings}")
         self.variants = list(self.variants)  # a Hydra ListConfig becomes a plain list
