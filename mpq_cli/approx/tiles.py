@@ -83,15 +83,21 @@ class TileCoding(Approximator):
         # tiles3: tiling i adds b = i (1 + 2 j) to dimension j's quantised coordinate
         self._offsets = np.arange(n)[:, None] * (1 + 2 * np.arange(ns))[None, :]
         self._index: dict[tuple[int, ...], int] = {}
-        # one weight per index given out: a full table has given out all of 0 .. memory - 1,
-        # so a hashed index always exists, and a large memory costs only what is used
-        self._weights: list[float] = []
+        # one weight per index given out (a full table has given out all of 0 .. memory - 1,
+        # so a hashed index always exists); the array grows as indices are given out, so a
+        # large memory costs only what is used
+        self._weights = np.zeros(min(cfg.memory, 1024))
         # the action grid's indices in flat order, and a shortcut for actions on the grid
         shape = tuple(d.n for d in domain.action)
         self._actions: list[tuple[int, ...]] = [
             tuple(int(k) for k in np.unravel_index(f, shape)) for f in range(domain.n_actions)]
+        self._flat = {a: f for f, a in enumerate(self._actions)}
         self._points = [domain.action_point(f) for f in range(domain.n_actions)]
         self._on_grid = dict(zip(self._points, self._actions, strict=True))
+        # the max over actions reads, for each tiling's row, the index of every action's
+        # tile: cached per row (-1: not given out), kept current by _give
+        self._row_len = 1 + ns
+        self._by_row: dict[tuple[int, ...], np.ndarray] = {}
 
     # --- tile names -------------------------------------------------------------------------
 
@@ -153,7 +159,13 @@ class TileCoding(Approximator):
             if len(self._index) < self._memory:
                 k = len(self._index)
                 self._index[name] = k
-                self._weights.append(self._w0)
+                if k == len(self._weights):
+                    self._weights = np.concatenate(
+                        [self._weights, np.zeros(min(k, self._memory - k))])
+                self._weights[k] = self._w0
+                cached = self._by_row.get(name[:self._row_len])
+                if cached is not None:
+                    cached[self._flat[name[self._row_len:]]] = k
             else:
                 self.collisions += 1
                 k = hash(name) % self._memory
@@ -175,7 +187,27 @@ class TileCoding(Approximator):
                     total += w[k]
                 else:
                     total += w[hash(name) % memory] if full else w0
-            out.append(total)
+            out.append(float(total))
+        return out
+
+    def _all_sums(self, rows: list[tuple[int, ...]]) -> np.ndarray:
+        """``_sums`` over every action of the grid, in flat order: the same additions in the
+        same order, one tiling at a time for all actions at once."""
+        w, full = self._weights, len(self._index) >= self._memory
+        out = np.zeros(len(self._actions))
+        for r in rows:
+            idx = self._by_row.get(r)
+            if idx is None:
+                get = self._index.get
+                idx = np.array([get(r + a, -1) for a in self._actions], dtype=np.int64)
+                self._by_row[r] = idx
+            if full:
+                unseen = np.flatnonzero(idx < 0)
+                for j in unseen:  # once full, no index is given out again: keep the hashed
+                    idx[j] = hash(r + self._actions[j]) % self._memory
+                out += w[idx]
+            else:
+                out += np.where(idx >= 0, w[idx], self._w0)
         return out
 
     # --- the interface --------------------------------------------------------------------
@@ -192,9 +224,9 @@ class TileCoding(Approximator):
         return self._sums(rows, [a])[0]
 
     def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
-        values = self._sums(self._state(state), self._actions)  # the state's part once
-        best = values.index(max(values))  # the first maximum: ties go to the lowest index
-        return self._points[best], values[best]
+        values = self._all_sums(self._state(state))  # the state's part once
+        best = int(np.argmax(values))  # the first maximum: ties go to the lowest index
+        return self._points[best], float(values[best])
 
     def learn(self, state: Point, action: Point, reward: float, next_state: Point,
               terminal: bool) -> Update:
@@ -205,8 +237,8 @@ class TileCoding(Approximator):
             q += w[k]
         future = 0.0
         if not terminal:
-            future = self.gamma * max(self._sums(self._state(next_state), self._actions))
-        err = float(reward) + future - q
+            future = self.gamma * float(self._all_sums(self._state(next_state)).max())
+        err = float(reward) + future - float(q)
         step = self._step * err
         for k in idx:  # a shared index (a full table) moves once per tile, as in tiles3
             w[k] += step
@@ -230,5 +262,5 @@ class TileCoding(Approximator):
             "tuples": self.tuples,
             "clipped_points": self.clipped,
             "collisions": self.collisions,
-            "weights": [float(v) for v in self._weights],
+            "weights": self._weights[:len(self._index)].tolist(),
         }
