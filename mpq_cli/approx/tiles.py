@@ -33,6 +33,10 @@ from mpq_cli.domain import Domain, Point
 
 __all__ = ["TileCoding", "TilesConfig"]
 
+# Up to this many actions the max over actions loops in Python; beyond, numpy's vectorised
+# sum over a mirror of the weights is faster (measured: 101 actions 3.4x faster)
+_FEW_ACTIONS = 16
+
 
 @dataclass
 class TilesConfig:
@@ -83,19 +87,21 @@ class TileCoding(Approximator):
         # tiles3: tiling i adds b = i (1 + 2 j) to dimension j's quantised coordinate
         self._offsets = np.arange(n)[:, None] * (1 + 2 * np.arange(ns))[None, :]
         self._index: dict[tuple[int, ...], int] = {}
-        # one weight per index given out (a full table has given out all of 0 .. memory - 1,
-        # so a hashed index always exists); the array grows as indices are given out, so a
-        # large memory costs only what is used
-        self._weights = np.zeros(min(cfg.memory, 1024))
+        # one weight per index given out: a full table has given out all of 0 .. memory - 1,
+        # so a hashed index always exists, and a large memory costs only what is used
+        self._weights: list[float] = []
         # the action grid's indices in flat order, and a shortcut for actions on the grid
         shape = tuple(d.n for d in domain.action)
         self._actions: list[tuple[int, ...]] = [
             tuple(int(k) for k in np.unravel_index(f, shape)) for f in range(domain.n_actions)]
-        self._flat = {a: f for f, a in enumerate(self._actions)}
         self._points = [domain.action_point(f) for f in range(domain.n_actions)]
         self._on_grid = dict(zip(self._points, self._actions, strict=True))
-        # the max over actions reads, for each tiling's row, the index of every action's
-        # tile: cached per row (-1: not given out), kept current by _give
+        # with many actions, the max over actions reads a numpy mirror of the weights (_give
+        # and learn write both) through each tiling's row of tile indices, cached per row
+        # (-1: not given out) and kept current by _give
+        self._vectorised = len(self._actions) > _FEW_ACTIONS
+        self._mirror = np.zeros(min(cfg.memory, 1024) if self._vectorised else 0)
+        self._flat = {a: f for f, a in enumerate(self._actions)}
         self._row_len = 1 + ns
         self._by_row: dict[tuple[int, ...], np.ndarray] = {}
 
@@ -159,13 +165,9 @@ class TileCoding(Approximator):
             if len(self._index) < self._memory:
                 k = len(self._index)
                 self._index[name] = k
-                if k == len(self._weights):
-                    self._weights = np.concatenate(
-                        [self._weights, np.zeros(min(k, self._memory - k))])
-                self._weights[k] = self._w0
-                cached = self._by_row.get(name[:self._row_len])
-                if cached is not None:
-                    cached[self._flat[name[self._row_len:]]] = k
+                self._weights.append(self._w0)
+                if self._vectorised:
+                    self._mirror_new(name, k)
             else:
                 self.collisions += 1
                 k = hash(name) % self._memory
@@ -187,13 +189,24 @@ class TileCoding(Approximator):
                     total += w[k]
                 else:
                     total += w[hash(name) % memory] if full else w0
-            out.append(float(total))
+            out.append(total)
         return out
 
-    def _all_sums(self, rows: list[tuple[int, ...]]) -> np.ndarray:
-        """``_sums`` over every action of the grid, in flat order: the same additions in the
-        same order, one tiling at a time for all actions at once."""
-        w, full = self._weights, len(self._index) >= self._memory
+    def _mirror_new(self, name: tuple[int, ...], k: int) -> None:
+        """Index ``k``, just given to ``name``, in the mirror and the row cache."""
+        if k == len(self._mirror):
+            self._mirror = np.concatenate([self._mirror, np.zeros(min(k, self._memory - k))])
+        self._mirror[k] = self._w0
+        cached = self._by_row.get(name[:self._row_len])
+        if cached is not None:
+            cached[self._flat[name[self._row_len:]]] = k
+
+    def _all_sums(self, rows: list[tuple[int, ...]]) -> list[float]:
+        """``_sums`` over every action of the grid, in flat order. With many actions, one
+        tiling at a time for all actions at once: the same additions in the same order."""
+        if not self._vectorised:
+            return self._sums(rows, self._actions)
+        w, full = self._mirror, len(self._index) >= self._memory
         out = np.zeros(len(self._actions))
         for r in rows:
             idx = self._by_row.get(r)
@@ -202,13 +215,12 @@ class TileCoding(Approximator):
                 idx = np.array([get(r + a, -1) for a in self._actions], dtype=np.int64)
                 self._by_row[r] = idx
             if full:
-                unseen = np.flatnonzero(idx < 0)
-                for j in unseen:  # once full, no index is given out again: keep the hashed
-                    idx[j] = hash(r + self._actions[j]) % self._memory
+                for j in np.flatnonzero(idx < 0):  # once full, no index is given out again:
+                    idx[j] = hash(r + self._actions[j]) % self._memory  # keep the hashed one
                 out += w[idx]
             else:
                 out += np.where(idx >= 0, w[idx], self._w0)
-        return out
+        return out.tolist()
 
     # --- the interface --------------------------------------------------------------------
 
@@ -225,8 +237,8 @@ class TileCoding(Approximator):
 
     def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
         values = self._all_sums(self._state(state))  # the state's part once
-        best = int(np.argmax(values))  # the first maximum: ties go to the lowest index
-        return self._points[best], float(values[best])
+        best = values.index(max(values))  # the first maximum: ties go to the lowest index
+        return self._points[best], values[best]
 
     def learn(self, state: Point, action: Point, reward: float, next_state: Point,
               terminal: bool) -> Update:
@@ -237,11 +249,14 @@ class TileCoding(Approximator):
             q += w[k]
         future = 0.0
         if not terminal:
-            future = self.gamma * float(self._all_sums(self._state(next_state)).max())
-        err = float(reward) + future - float(q)
+            future = self.gamma * max(self._all_sums(self._state(next_state)))
+        err = float(reward) + future - q
         step = self._step * err
+        mirror = self._mirror if self._vectorised else None
         for k in idx:  # a shared index (a full table) moves once per tile, as in tiles3
             w[k] += step
+            if mirror is not None:
+                mirror[k] = w[k]
         return Update(self.alpha * err, True)
 
     @property
@@ -262,5 +277,5 @@ class TileCoding(Approximator):
             "tuples": self.tuples,
             "clipped_points": self.clipped,
             "collisions": self.collisions,
-            "weights": self._weights[:len(self._index)].tolist(),
+            "weights": [float(v) for v in self._weights],
         }

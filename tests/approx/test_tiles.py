@@ -327,3 +327,21 @@ def test_snapshot_is_json():
     huge = plane(memory=10**12)  # weights are held for the tiles given out, not for memory
     huge.learn((1.0, 1.0), (0,), 1.0, (4.0, 0.0), True)
     assert len(huge.snapshot()["weights"]) == 8
+
+
+@pytest.mark.parametrize("memory", [BIG, 64])
+def test_the_max_over_many_actions_reads_what_value_reads(memory):
+    # 20 actions take the vectorised max over actions; value() reads tile by tile. They must
+    # agree exactly while the table fills, and after it is full and indices are shared
+    line = Domain(state=[Dim("x", 0, 10, 1)], action=[Dim("a", 0, 19, 1)])
+    ap = TileCoding(line, TilesConfig(tilings=4, tiles=5, memory=memory), alpha=0.5, gamma=0.9)
+    rng = np.random.default_rng(3)
+    for k in range(400):
+        x, a = float(rng.uniform(0, 10)), float(rng.integers(20))
+        ap.learn([x], [a], float(rng.normal()), [float(rng.uniform(0, 10))], False)
+        if k % 50 == 0 or k == 399:
+            for s in (0.0, 2.5, 7.3, 10.0):
+                values = [ap.value([s], [b]) for b in range(20)]
+                action, best = ap.greedy([s])
+                assert best == max(values) and action == (float(values.index(best)),)
+    assert (ap.collisions > 0) == (memory == 64)
