@@ -97,6 +97,4 @@ class Explorer:
         # the random draw happens even when eps is 0 or 1, so a schedule never shifts the stream
         if self.rng.random() < eps:
             return int(self.rng.integers(dom.n_actions))
-        coords, _ = approx.greedy(state)
-        k, _ = dom.grid_index(np.asarray(coords, dtype=np.float64), dom.n_state)
-        return int(dom.action_index(k))
+        return approx.greedy_index(state)

@@ -65,6 +65,13 @@ class Approximator(ABC):
     def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
         """``(action, value)`` maximising Q(state, .) over the action grid (ties: lowest index)."""
 
+    def greedy_index(self, state: Point) -> int:
+        """The flat index (``Domain.action_index``) of ``greedy(state)``'s action: what the
+        protocols act on. Learners with a leaner path than ``greedy`` override it."""
+        coords, _ = self.greedy(state)
+        k, _ = self.domain.grid_index(np.asarray(coords, dtype=np.float64), self.domain.n_state)
+        return self.domain.action_index(k)
+
     @abstractmethod
     def learn(
         self,

@@ -149,6 +149,9 @@ class MovingPrototypes(Approximator):
     def greedy(self, state: Point) -> tuple[tuple[float, ...], float]:
         return self.tree.max_over_actions(self._vec(state, self._ns, "a state"))
 
+    def greedy_index(self, state: Point) -> int:
+        return self.tree.greedy_index(state)
+
     def learn(self, state: Point, action: Point, reward: float,
               next_state: Point, terminal: bool) -> Update:
         out = self._out

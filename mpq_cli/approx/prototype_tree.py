@@ -141,6 +141,15 @@ class PrototypeTree:
         # adjust, bound to its argument types (an index vector is always int64, 1-D and
         # contiguous: Domain.index)
         self._adjust = K.bind(K.adjust, t, self._xbuf, 0.0)
+        # the greedy search, bound to the tree's own arrays: it runs on every step of an
+        # evaluation or an on-line protocol
+        self._max_args = (t.ni, t.nb, t.pv, t.state, t.settings, t.dtop, self._xbuf)
+        self._max = K.bind(K.max_over_actions, *self._max_args)
+        ns = domain.n_state
+        self._ns = ns
+        # C-order strides of the action grid, for the flat action index
+        sizes = [dim.n for dim in domain.action]
+        self._astrides = [math.prod(sizes[k + 1:]) for k in range(len(sizes))]
 
     # ------------------------------------------------------------------------------- look-ups
     def _index(self, point: Point) -> np.ndarray:
@@ -173,12 +182,17 @@ class PrototypeTree:
         K.values_of(t.ni, t.pv, t.state, xs, out)
         return out.reshape(self.domain.shape)
 
-    def max_over_actions(self, state: Point) -> tuple[tuple[float, ...], float]:
-        """``(action, value)``: the exact maximum of Q(state, .) over the action grid."""
-        ns = self.domain.n_state
-        if (isinstance(state, np.ndarray) and state.ndim != 1) or len(state) != ns:
-            shape = np.shape(state)
-            raise ValueError(f"a state has {ns} coordinates, got shape {shape}")
+    def _search(self, state: Point) -> float:
+        """``max_a Q(state, a)``, with the state's grid indices and the winning action's left
+        in ``self._xbuf``: the greedy search behind ``max_over_actions`` and
+        ``greedy_index``."""
+        ns = self._ns
+        if isinstance(state, np.ndarray):
+            if state.ndim != 1:
+                raise ValueError(f"a state has {ns} coordinates, got shape {state.shape}")
+            state = state.tolist()  # plain floats: cheaper to read one by one
+        if len(state) != ns:
+            raise ValueError(f"a state has {ns} coordinates, got shape {np.shape(state)}")
         # snap in plain floats (a greedy step is on every evaluation step's path); round()
         # rounds half to even, as np.rint in Domain.grid_index does
         x = self._xbuf
@@ -196,11 +210,23 @@ class PrototypeTree:
         x[ns:] = 0
         if clipped:
             self._arrays.counters[K.C_CLIPS] += 1
-        t = self._arrays
-        best = K.max_over_actions(t.ni, t.nb, t.pv, t.state, t.settings, t.dtop, x)
-        action = tuple(dim.coord(int(k)) for dim, k in zip(self.domain.action, x[ns:],
+        return float(self._max(*self._max_args))
+
+    def max_over_actions(self, state: Point) -> tuple[tuple[float, ...], float]:
+        """``(action, value)``: the exact maximum of Q(state, .) over the action grid."""
+        best = self._search(state)
+        x = self._xbuf
+        action = tuple(dim.coord(int(k)) for dim, k in zip(self.domain.action, x[self._ns:],
                                                             strict=True))
-        return action, float(best)
+        return action, best
+
+    def greedy_index(self, state: Point) -> int:
+        """The flat index (``Domain.action_index``) of ``max_over_actions(state)``'s action."""
+        self._search(state)
+        x, ns = self._xbuf, self._ns
+        if len(self._astrides) == 1:
+            return int(x[ns])
+        return sum(int(x[ns + k]) * stride for k, stride in enumerate(self._astrides))
 
     # ------------------------------------------------------------------------------- updates
     def adjust(self, point: Point, delta: float) -> bool:

@@ -79,6 +79,9 @@ class QTable(Approximator):
         best = int(np.argmax(row))  # the first maximum: ties go to the lowest index
         return self.domain.action_point(best), float(row[best])
 
+    def greedy_index(self, state: Point) -> int:
+        return int(np.argmax(self.q[self._state_cell(state)].reshape(-1)))
+
     def learn(self, state: Point, action: Point, reward: float, next_state: Point,
               terminal: bool) -> Update:
         cell = self._cell(state, action)

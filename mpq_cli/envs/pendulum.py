@@ -238,14 +238,22 @@ class PendulumEnv(gymnasium.Env):
         )
         self.action_space = spaces.Discrete(3)
         self.state: tuple[float, float] = (0.0, 0.0)
+        # read once, not on every step (a greedy evaluation makes tens of thousands): the
+        # integrator's arguments exactly as rk4_step computes them, and the Box's bounds
+        m = float(cfg.mass_pole)
+        self._rk4_args = (cfg.dt / cfg.substeps, int(cfg.substeps), float(cfg.gravity),
+                          m * cfg.length, 1.0 / (m + cfg.mass_cart), 4.0 * cfg.length / 3.0)
+        self._noise = float(cfg.noise)
+        self._box = (-math.pi, math.pi, -v, v)
 
     def _obs(self) -> np.ndarray:
         obs = np.array(self.state, dtype=np.float64)
-        box = self.observation_space
-        assert isinstance(box, spaces.Box)
-        low, high = box.low, box.high
-        if not (low[0] <= obs[0] <= high[0] and low[1] <= obs[1] <= high[1]):
-            obs = np.clip(obs, low, high)
+        angle, velocity = self.state
+        lo_angle, hi_angle, lo_velocity, hi_velocity = self._box
+        if not (lo_angle <= angle <= hi_angle and lo_velocity <= velocity <= hi_velocity):
+            box = self.observation_space
+            assert isinstance(box, spaces.Box)
+            obs = np.clip(obs, box.low, box.high)
         return obs
 
     def reset(self, *, seed: int | None = None,
@@ -261,11 +269,12 @@ class PendulumEnv(gymnasium.Env):
         return self._obs(), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        cfg = self.config
         force = ACTIONS_N[int(action)]
-        if cfg.noise > 0.0:
-            force += float(self.np_random.uniform(-cfg.noise, cfg.noise))
-        self.state = rk4_step(self.state, force, cfg.dt, cfg.substeps, cfg)
+        noise = self._noise
+        if noise > 0.0:
+            force += float(self.np_random.uniform(-noise, noise))
+        th, om = _rk4(self.state[0], self.state[1], force, *self._rk4_args)
+        self.state = (float(th), float(om))  # the same call as rk4_step makes
         terminated = abs(self.state[0]) > self.failure_angle
         return self._obs(), (-1.0 if terminated else 0.0), terminated, False, {"force": force}
 

@@ -39,8 +39,7 @@ class GridWorldProtocolConfig:
 
 
 def _greedy_move(approx: Approximator, cell: int) -> int:
-    coords, _ = approx.greedy([float(cell)])
-    return int(round(coords[0]))
+    return approx.greedy_index([float(cell)])
 
 
 def evaluate_gridworld(approx: Approximator, cap: int) -> dict[str, Any]:

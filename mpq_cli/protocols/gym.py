@@ -57,6 +57,7 @@ def _time_limit(env: gymnasium.Env) -> int | None:
 
 
 def _greedy_action(approx: Approximator, state: list[float]) -> int:
+    # the action's coordinate, not its index: the environment's actions may start above 0
     coords, _ = approx.greedy(state)
     return int(round(coords[0]))
 

@@ -23,7 +23,6 @@ from mpq_cli.protocols.base import (
     NullRecorder,
     Outcome,
     Recorder,
-    action_index,
     check_minimums,
     evaluate_and_record,
 )
@@ -77,11 +76,6 @@ class PendulumProtocolConfig:
             raise ValueError(f"start_range must be >= 0, got {self.start_range}")
 
 
-def _greedy_index(approx: Approximator, state: np.ndarray) -> int:
-    coords, _ = approx.greedy(list(state))
-    return action_index(approx.domain.action[0], coords[0])
-
-
 def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: list[int],
              cap: int) -> dict[str, Any]:
     """Run the greedy policy from each start (with its noise seed) for at most ``cap`` steps:
@@ -91,7 +85,7 @@ def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: 
         s, _ = env.reset(seed=seed, options={"state": [float(start[0]), float(start[1])]})
         n = 0
         while n < cap:
-            s, _, terminated, _, _ = env.step(_greedy_index(approx, s))
+            s, _, terminated, _, _ = env.step(approx.greedy_index(s))
             n += 1
             if terminated:
                 break

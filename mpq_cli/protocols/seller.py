@@ -18,7 +18,6 @@ from mpq_cli.protocols.base import (
     NullRecorder,
     Outcome,
     Recorder,
-    action_index,
     check_minimums,
     evaluate_and_record,
 )
@@ -98,11 +97,6 @@ def grid_axis(n_prices: int, step: int, offset: int = 0) -> np.ndarray:
     return np.sort((offset + step * np.arange((n_prices - 1) // step + 1)) % n_prices)
 
 
-def _greedy_index(approx: Approximator, price: float) -> int:
-    action, _ = approx.greedy([price])
-    return action_index(approx.domain.action[0], action[0])
-
-
 def evaluate_seller(approx: Approximator, env: SellerEnv,
                     cfg: SellerProtocolConfig) -> dict[str, Any]:
     """The greedy policy's total profit over ``eval_steps`` from ``eval_start``, and that as
@@ -119,7 +113,7 @@ def evaluate_seller(approx: Approximator, env: SellerEnv,
     for _ in range(cfg.eval_steps):
         a = policy.get(s)
         if a is None:
-            a = policy[s] = _greedy_index(approx, float(prices[s]))
+            a = policy[s] = approx.greedy_index([float(prices[s])])
         profit += float(rewards[s, a])
         s = int(reply[a])
     best = best_profit(env.market, cfg.eval_start, cfg.eval_steps)

@@ -20,7 +20,6 @@ from mpq_cli.protocols.base import (
     NullRecorder,
     Outcome,
     Recorder,
-    action_index,
     check_minimums,
     evaluate_and_record,
 )
@@ -103,8 +102,7 @@ def task_config(base: WormConfig, task: str, cfg: WormProtocolConfig) -> WormCon
 
 
 def _greedy_gait(approx: Approximator, heading_bin: int) -> int:
-    action, _ = approx.greedy([float(heading_bin)])
-    return action_index(approx.domain.action[0], action[0])
+    return approx.greedy_index([float(heading_bin)])
 
 
 def evaluate_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
