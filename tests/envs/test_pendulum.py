@@ -206,3 +206,28 @@ def test_observation_box_holds_the_state_until_failure():
         assert obs.tolist() == list(env.state)
         if terminated:
             env.reset()
+
+
+@pytest.mark.parametrize("overrides", [{}, dict(preset="small", noise=3.5, substeps=7),
+                                       dict(gravity=10, mass_pole=1, length=2, dt=0.05)])
+def test_step_is_rk4_step_on_the_noisy_force(overrides):
+    # step() reads its constants once at construction; it must still make exactly the call
+    # rk4_step makes, on the force plus the noise drawn from np_random, and clip like _obs
+    env = PendulumEnv(**overrides)
+    env.reset(seed=5, options={"state": [0.05, -0.3]})
+    twin = np.random.default_rng(5)
+    rng = np.random.default_rng(11)
+    cfg = env.config
+    for _ in range(200):
+        before = env.state
+        action = int(rng.integers(3))
+        obs, reward, terminated, _, info = env.step(action)
+        force = ACTIONS_N[action] + (float(twin.uniform(-cfg.noise, cfg.noise))
+                                     if cfg.noise > 0 else 0.0)
+        expected = rk4_step(before, force, cfg.dt, cfg.substeps, cfg)
+        assert env.state == expected and info["force"] == force
+        assert np.array_equal(obs, np.clip(np.array(expected), env.observation_space.low,
+                                           env.observation_space.high))
+        assert terminated == (abs(expected[0]) > env.failure_angle)
+        if terminated:
+            env.reset(options={"state": [float(rng.uniform(-0.1, 0.1)), 0.0]})
