@@ -69,8 +69,13 @@ class Approximator(ABC):
         """The flat index (``Domain.action_index``) of ``greedy(state)``'s action: what the
         protocols act on. Learners with a leaner path than ``greedy`` override it."""
         coords, _ = self.greedy(state)
-        k, _ = self.domain.grid_index(np.asarray(coords, dtype=np.float64), self.domain.n_state)
-        return self.domain.action_index(k)
+        flat = 0
+        for dim, c in zip(self.domain.action, coords, strict=True):
+            # snapped and clipped in plain floats as Domain.grid_index does (round() rounds
+            # half to even, as np.rint), C order as Domain.action_index
+            k = min(max(round((float(c) - dim.low) / dim.resolution), 0), dim.n - 1)
+            flat = flat * dim.n + k
+        return flat
 
     @abstractmethod
     def learn(

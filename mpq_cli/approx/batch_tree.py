@@ -485,6 +485,10 @@ class BatchTreeLearner(Approximator):
         k = int(np.argmax(q))
         return tuple(float(c) for c in self._actions[k]), float(q[k])
 
+    def greedy_index(self, state: Point) -> int:
+        s = self._snap(self._vec(state, self._ns, "a state").reshape(1, -1), 0)
+        return int(np.argmax(self.q_matrix(s)[0]))
+
     def learn(self, state: Point, action: Point, reward: float,
               next_state: Point, terminal: bool) -> Update:
         s = self._snap(self._vec(state, self._ns, "a state").reshape(1, -1), 0)[0]

@@ -508,6 +508,9 @@ class LSPIApproximator(Approximator):
         i = int(np.argmax(q))
         return self.domain.action_point(i), float(q[i])
 
+    def greedy_index(self, state: Point) -> int:
+        return int(np.argmax(self.lspi.q_values(self._state(state).reshape(1, -1))[0]))
+
     def learn(self, state: Point, action: Point, reward: float,
               next_state: Point, terminal: bool) -> Update:
         s, s2 = self._state(state), self._state(next_state, "a next state")

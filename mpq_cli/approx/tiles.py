@@ -240,6 +240,10 @@ class TileCoding(Approximator):
         best = values.index(max(values))  # the first maximum: ties go to the lowest index
         return self._points[best], values[best]
 
+    def greedy_index(self, state: Point) -> int:
+        values = self._all_sums(self._state(state))
+        return values.index(max(values))
+
     def learn(self, state: Point, action: Point, reward: float, next_state: Point,
               terminal: bool) -> Update:
         idx = self.active(state, action)

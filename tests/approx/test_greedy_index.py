@@ -53,5 +53,25 @@ def test_greedy_index_is_the_index_of_greedy(name, domain):
             k = ap.greedy_index(given)
             assert isinstance(k, int)
             assert k == index_of_greedy(ap, list(state)), (name, state)
+            assert Approximator.greedy_index(ap, given) == k  # the interface's default
             seen.add(k)
     assert ns >= 1 and len(seen) > 1  # the learners do prefer different actions somewhere
+
+
+def counters(ap: Approximator) -> tuple:
+    tree = getattr(ap, "tree", None)
+    return (getattr(ap, "clipped", None), None if tree is None else tree.stats)
+
+
+@pytest.mark.parametrize("name", list(R.APPROXES))
+def test_greedy_index_counts_clipped_states_as_greedy_does(name):
+    # the run's counters (the tree's clips in /approx/stats and summary.json) must not
+    # depend on which of the two a protocol calls
+    one, two = (trained(name, ONE_ACTION, np.random.default_rng(3)) for _ in range(2))
+    assert counters(one) == counters(two)
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        state = rng.uniform([-5, -2], [15, 2])  # about half outside the box
+        one.greedy(state)
+        two.greedy_index(state)
+    assert counters(one) == counters(two)
