@@ -136,9 +136,14 @@ def preflight(argv: Sequence[str]) -> int:
             assert isinstance(raw, dict)
             check_output_dir(dir_key, str(raw["dir"]))
             for job in jobs:
-                cfg = compose(name, overrides=job)
                 key = tuple(sorted(o for o in job if not o.startswith("seed=")))
-                if key in seen:  # only the seed differs from a job already built
+                if key in seen and all(o[5:].isascii() and o[5:].isdigit() for o in job
+                                       if o.startswith("seed=")):
+                    # only a valid seed differs from a job already composed and built: a
+                    # composition costs about 80 ms, and most sweeps are over seeds
+                    continue
+                cfg = compose(name, overrides=job)
+                if key in seen:
                     validate(cfg)
                     continue
                 seen.add(key)

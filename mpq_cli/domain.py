@@ -91,6 +91,7 @@ class Domain:
         self._lows = np.array([d.low for d in self.dims], dtype=np.float64)
         self._res = np.array([d.resolution for d in self.dims], dtype=np.float64)
         self._top = np.array([d.n - 1 for d in self.dims], dtype=np.float64)
+        self._action_points: dict[int, tuple[float, ...]] = {}  # action_point's, as asked
 
     @property
     def dims(self) -> tuple[Dim, ...]:
@@ -169,8 +170,13 @@ class Domain:
 
     def action_point(self, flat: int) -> tuple[float, ...]:
         """The action coordinates of flat action index ``flat``."""
-        ks = np.unravel_index(int(flat), tuple(d.n for d in self.action))
-        return tuple(dim.coord(int(k)) for dim, k in zip(self.action, ks, strict=True))
+        flat = int(flat)
+        point = self._action_points.get(flat)
+        if point is None:  # once per action: on-line protocols ask on every step
+            ks = np.unravel_index(flat, tuple(d.n for d in self.action))
+            point = tuple(dim.coord(int(k)) for dim, k in zip(self.action, ks, strict=True))
+            self._action_points[flat] = point
+        return point
 
     def action_grid(self) -> np.ndarray:
         """All action points, ``(n_actions, n_action_dims)``, in flat-index order."""

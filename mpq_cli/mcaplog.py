@@ -134,11 +134,12 @@ def _floats(v: Any) -> list[float]:
     return [float(x) for x in np.asarray(v, dtype=np.float64).ravel().tolist()]
 
 
-def _experience_rows(start: int, every: int, episode: int, s: Any, a: Any, r: Any,
+def _experience_rows(start: int, every: int, episode: Any, s: Any, a: Any, r: Any,
                      s_next: Any, terminal: Any, delta: Any, applied: Any,
                      log_time: Callable[[int], int]) -> list[tuple[Any, ...]]:
     """The pending entries ``experience`` would make for rows ``start, start + 1, ...``:
-    those whose index ``every`` selects, with the same Python values."""
+    those whose index ``every`` selects, with the same Python values. ``episode`` is every
+    row's episode, or an array of each row's."""
     n = len(r)
     sel = slice((-start) % every, n, every)
 
@@ -149,7 +150,9 @@ def _experience_rows(start: int, every: int, episode: int, s: Any, a: Any, r: An
         return np.asarray(v, dtype=dtype).reshape(n)[sel].tolist()  # type: ignore[no-any-return]
 
     indices = range(start + sel.start, start + n, every)
-    return list(zip(indices, [int(episode)] * len(indices), rows(s), rows(a),
+    episodes = ([int(episode)] * len(indices) if np.ndim(episode) == 0
+                else flat(episode, np.int64))
+    return list(zip(indices, episodes, rows(s), rows(a),
                     flat(r, np.float64), rows(s_next), flat(terminal, np.bool_),
                     flat(delta, np.float64), flat(applied, np.bool_),
                     [log_time(i) for i in indices], strict=True))
@@ -196,7 +199,7 @@ class RunLogWriter(Protocol):
     def experience(self, index: int, episode: int, s: Any, a: Any, r: float, s_next: Any,
                    terminal: bool, delta: float = 0.0, applied: bool = False) -> bool: ...
 
-    def experiences(self, start: int, episode: int, s: Any, a: Any, r: Any, s_next: Any,
+    def experiences(self, start: int, episode: Any, s: Any, a: Any, r: Any, s_next: Any,
                     terminal: Any, delta: Any, applied: Any) -> int: ...
 
     def snapshot(self, index: int, snapshot: Mapping[str, Any]) -> None: ...
@@ -372,7 +375,7 @@ class RunLog:
             self._drain()
         return True
 
-    def experiences(self, start: int, episode: int, s: Any, a: Any, r: Any, s_next: Any,
+    def experiences(self, start: int, episode: Any, s: Any, a: Any, r: Any, s_next: Any,
                     terminal: Any, delta: Any, applied: Any) -> int:
         """``experience`` for rows ``start, start + 1, ...`` (arrays of ``n`` rows, the
         vectors as ``(n, k)``): the same messages, made in one pass; how many were logged."""

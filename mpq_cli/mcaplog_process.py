@@ -181,7 +181,7 @@ class ProcessRunLog:
             self._send_pending()
         return True
 
-    def experiences(self, start: int, episode: int, s: Any, a: Any, r: Any, s_next: Any,
+    def experiences(self, start: int, episode: Any, s: Any, a: Any, r: Any, s_next: Any,
                     terminal: Any, delta: Any, applied: Any) -> int:
         """As :meth:`RunLog.experiences`: copy the rows now, send them in a batch."""
         if self.every == 0:

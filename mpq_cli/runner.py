@@ -190,9 +190,9 @@ class RunRecorder:
                     end = min(end, (start // every + 1) * every)
         return end
 
-    def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
-                         r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
-                         block: Block) -> None:
+    def experience_block(self, start: int, episode: int | np.ndarray, s: np.ndarray,
+                         a: np.ndarray, r: np.ndarray, s_next: np.ndarray,
+                         terminal: np.ndarray, block: Block) -> None:
         n = len(r)
         end = start + n
         if self.block_end(start, end) != end:

@@ -59,6 +59,9 @@ BAD = [
     (["seed=-2"], "seed:"),
     (["seed=0,1"], "a sweep needs -m"),
     (["-m", "seed=0,1", "agent.gamma=7"], "agent.gamma:"),
+    # pre-flight skips composing a job whose only difference is a valid seed, not others
+    (["-m", "seed=0,1,x"], "seed: Value 'x' of type 'str' could not be converted"),
+    (["-m", "seed=0,1,-3"], "seed: must be an integer >= 0, got -3"),
     (["experiment=no_such_table"], "experiment: unknown option"),
     (["env=gym", "env.id=Nope-v9"], "env.id:"),
     (["logger.compression=rar"], "logger.compression:"),

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from mpq_cli.approx.base import Approximator, Update, check_unit
+from mpq_cli.approx.base import Approximator, Block, Update, check_unit
 from mpq_cli.domain import Domain, Point
 
 log = logging.getLogger(__name__)
@@ -526,6 +526,53 @@ class LSPIApproximator(Approximator):
         self._next += 1
         self._n = min(self._n + 1, self._cap) if self._ring else self._next
         return Update(0.0, False)
+
+    def learn_block(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                    next_states: np.ndarray, terminals: np.ndarray) -> Block:
+        """``learn`` over rows, stored a slice at a time: the same samples, clip count and
+        ``tuples`` after each row."""
+        n = len(rewards)
+        if n == 0:
+            return Block(np.zeros(0), np.zeros(0, dtype=np.bool_), np.zeros(0, dtype=np.int64))
+        s = np.asarray(states, dtype=np.float64).reshape(n, -1)
+        s2 = np.asarray(next_states, dtype=np.float64).reshape(n, -1)
+        for what, v in (("a state", s), ("a next state", s2)):
+            if v.shape[1] != self._ns:
+                raise ValueError(f"{what} has {self._ns} coordinates, got {v.shape[1]}")
+        a = self._action_indices(np.asarray(actions, dtype=np.float64).reshape(n, -1))
+        r = np.asarray(rewards, dtype=np.float64).reshape(n)
+        t = np.asarray(terminals, dtype=np.bool_).reshape(n)
+        tuples = np.empty(n, dtype=np.int64)
+        done = 0
+        while done < n:
+            if self._next == self._cap:
+                if self._ring:
+                    self._next = 0
+                else:
+                    self._grow()
+            i = self._next
+            m = min(n - done, self._cap - i)
+            rows = slice(done, done + m)
+            self._s[i:i + m], self._a[i:i + m], self._r[i:i + m] = s[rows], a[rows], r[rows]
+            self._s2[i:i + m], self._t[i:i + m] = s2[rows], t[rows]
+            self._next += m
+            counts = self._n + np.arange(1, m + 1)
+            if self._ring:
+                counts = np.minimum(counts, self._cap)
+            tuples[rows] = int(self.lspi.weights.size) + counts
+            self._n = int(counts[-1])
+            done += m
+        return Block(np.zeros(n), np.zeros(n, dtype=np.bool_), tuples)
+
+    def _action_indices(self, actions: np.ndarray) -> np.ndarray:
+        """``action_index`` of each row, at once where there is one action dimension."""
+        c = actions[:, 0]
+        if actions.shape[1] != 1 or self.domain.n_action_dims != 1 or not np.isfinite(c).all():
+            return np.array([self.action_index(row) for row in actions], dtype=np.int64)
+        k = np.rint((c - self._a_low) / self._a_res)  # np.rint and round() both go to even
+        outside = (k < 0) | (k > self._a_top)
+        self.clipped += int(np.count_nonzero(outside))
+        return np.clip(k, 0, self._a_top).astype(np.int64)
 
     def _grow(self) -> None:
         self._cap *= 2

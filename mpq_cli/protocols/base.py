@@ -24,12 +24,13 @@ class Recorder(Protocol):
         between two experiences (a logged snapshot or counters, a progress update)."""
         ...
 
-    def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
-                         r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
-                         block: Block) -> None:
+    def experience_block(self, start: int, episode: int | np.ndarray, s: np.ndarray,
+                         a: np.ndarray, r: np.ndarray, s_next: np.ndarray,
+                         terminal: np.ndarray, block: Block) -> None:
         """Experiences ``start, start + 1, ...`` (rows, as ``Approximator.learn_block`` takes
         them, and what it returned), recorded exactly as ``experience`` would record them
-        one by one. The block ends where ``block_end`` said it may."""
+        one by one. ``episode`` is every row's episode, or an ``(n,)`` array of each row's.
+        The block ends where ``block_end`` said it may."""
         ...
 
     def evaluating(self, index: int) -> None:
@@ -52,11 +53,12 @@ class BaseRecorder:
     def block_end(self, start: int, stop: int) -> int:
         return stop
 
-    def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
-                         r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
-                         block: Block) -> None:
+    def experience_block(self, start: int, episode: int | np.ndarray, s: np.ndarray,
+                         a: np.ndarray, r: np.ndarray, s_next: np.ndarray,
+                         terminal: np.ndarray, block: Block) -> None:
+        episodes = np.broadcast_to(np.asarray(episode, dtype=np.int64), (len(r),))
         for k in range(len(r)):
-            self.experience(start + k, episode, s[k], a[k], float(r[k]), s_next[k],
+            self.experience(start + k, int(episodes[k]), s[k], a[k], float(r[k]), s_next[k],
                             bool(terminal[k]), Update(float(block.delta[k]),
                                                       bool(block.applied[k])))
 
@@ -70,9 +72,9 @@ class BaseRecorder:
 class NullRecorder(BaseRecorder):
     """A recorder that keeps nothing."""
 
-    def experience_block(self, start: int, episode: int, s: np.ndarray, a: np.ndarray,
-                         r: np.ndarray, s_next: np.ndarray, terminal: np.ndarray,
-                         block: Block) -> None:
+    def experience_block(self, start: int, episode: int | np.ndarray, s: np.ndarray,
+                         a: np.ndarray, r: np.ndarray, s_next: np.ndarray,
+                         terminal: np.ndarray, block: Block) -> None:
         pass
 
 

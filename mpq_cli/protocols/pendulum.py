@@ -97,14 +97,63 @@ def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: 
     }
 
 
+def _one_step(approx: Approximator, env: PendulumEnv, rng: np.random.Generator,
+              explorer: Explorer | None, rec: Recorder, r: float, s: np.ndarray,
+              episode: int, i: int) -> tuple[np.ndarray, int]:
+    """Experience ``i``, with the explorer's action (None: a uniformly random one), learned
+    and recorded; the state and episode the next experience starts from."""
+    a = int(rng.integers(3)) if explorer is None else explorer.choose(approx, s, i)
+    s2, reward, terminated, _, _ = env.step(a)
+    coord = approx.domain.action_point(a)  # the action index as the learner's coordinate
+    update = approx.learn(s, coord, reward, s2, terminated)
+    rec.experience(i, episode, s, np.array(coord), reward, s2, terminated, update)
+    if terminated:
+        s2, _ = env.reset(options={"state": rng.uniform(-r, r, size=2).tolist()})
+        return s2, episode + 1
+    return s2, episode
+
+
+def _random_block(approx: Approximator, env: PendulumEnv, rng: np.random.Generator,
+                  rec: Recorder, r: float, s: np.ndarray, episode: int, start: int,
+                  end: int) -> tuple[np.ndarray, int]:
+    """Experiences ``start .. end - 1`` with uniformly random actions: the environment steps
+    one by one, drawing from ``rng`` in the order of a step-by-step loop (the action, and
+    after a failure the next start), then ``learn_block`` learns them and the recorder
+    logs them, exactly as one ``learn`` and one ``experience`` per step would. Returns the
+    state and episode the next experience starts from."""
+    dom = approx.domain
+    rows: list[tuple[np.ndarray, int, float, np.ndarray, bool, int]] = []
+    for _ in range(end - start):
+        a = int(rng.integers(3))
+        s2, reward, terminated, _, _ = env.step(a)
+        rows.append((s, a, reward, s2, terminated, episode))
+        if terminated:
+            episode += 1
+            s, _ = env.reset(options={"state": rng.uniform(-r, r, size=2).tolist()})
+        else:
+            s = s2
+    if rows:
+        states, actions, rewards, nexts, terminals, episodes = zip(*rows, strict=True)
+        points = np.array([dom.action_point(a) for a in actions], dtype=np.float64)
+        S, R, S2 = np.array(states), np.array(rewards, dtype=np.float64), np.array(nexts)
+        T = np.array(terminals, dtype=np.bool_)
+        block = approx.learn_block(S, points, R, S2, T)
+        rec.experience_block(start, np.array(episodes, dtype=np.int64), S, points, R, S2, T,
+                             block)
+    return s, episode
+
+
 def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolConfig,
                  rng: np.random.Generator, explorer: Explorer,
-                 recorder: Recorder | None = None) -> Outcome:
+                 recorder: Recorder | None = None, blocks: bool = True) -> Outcome:
     """Train ``approx`` on random-action pendulum episodes (or the explorer's actions, if
     ``cfg.actions == "agent"``) and judge its greedy policy (module docstring).
     ``Outcome.eval``: ``balance_steps`` (mean steps of the last evaluation),
     ``solved_after`` (experiences when every episode first reached the cap, else None) and
-    ``episodes_balanced``; ``history`` holds every evaluation."""
+    ``episodes_balanced``; ``history`` holds every evaluation. Random actions do not depend
+    on the learner, so they are learned and recorded in blocks (``learn_block``,
+    ``experience_block``; ``blocks=False``: one at a time, with the same results, log and
+    random streams, tested so)."""
     rec: Recorder = recorder if recorder is not None else NullRecorder()
     r = cfg.start_range
     env.reset(seed=int(rng.integers(2**31)))
@@ -121,20 +170,16 @@ def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolCo
     episode, i = 0, 0
     s, _ = env.reset(options={"state": rng.uniform(-r, r, size=2).tolist()})
     while i < limit:
-        if cfg.actions == "agent":
-            a = explorer.choose(approx, list(s), i)
+        if cfg.actions == "agent" or not blocks:
+            s, episode = _one_step(approx, env, rng, explorer if cfg.actions == "agent" else None,
+                                   rec, r, s, episode, i)
+            i += 1
         else:
-            a = int(rng.integers(3))
-        s2, reward, terminated, _, _ = env.step(a)
-        coord = approx.domain.action_point(a)  # the action index as the learner's coordinate
-        update = approx.learn(list(s), coord, reward, list(s2), terminated)
-        rec.experience(i, episode, s, np.array(coord), reward, s2, terminated, update)
-        i += 1
-        if terminated:
-            episode += 1
-            s, _ = env.reset(options={"state": rng.uniform(-r, r, size=2).tolist()})
-        else:
-            s = s2
+            # random actions do not depend on the learner: learn and log them in blocks
+            due = limit if lspi_mode else min(limit, (i // cfg.round_size + 1) * cfg.round_size)
+            end = rec.block_end(i, due)
+            s, episode = _random_block(approx, env, rng, rec, r, s, episode, i, end)
+            i = end
         if (not lspi_mode and i % cfg.round_size == 0) or i == limit:
             last = evaluate_and_record(
                 approx, rec, history, i,

@@ -310,3 +310,27 @@ def test_stored_samples_grow_and_ring_like_the_deque_they_replace() -> None:
     ref = LSPI(tabular_basis(4), 2, gamma=0.5)
     np.testing.assert_allclose(full.lspi.weights,
                                ref.fit(s.reshape(-1, 1), a, r, s2.reshape(-1, 1), t), atol=1e-9)
+
+
+@pytest.mark.parametrize("max_samples", [0, 7])  # growing arrays, and a ring that wraps
+def test_learn_block_stores_what_learn_stores(max_samples):
+    dom = Domain([Dim("x", 0, 4, 1), Dim("v", -1, 1, 0.5)], [Dim("u", -50, 50, 50)])
+    cfg = LSPIConfig(basis="polynomial", degree=2, max_samples=max_samples)
+    one, blocks = (LSPIApproximator(dom, cfg, gamma=0.9) for _ in range(2))
+    rng = np.random.default_rng(2)
+    n = 1500  # past the first growth at 1,024 rows
+    s, s2 = rng.uniform([-1, -2], [5, 2], (n, 2)), rng.uniform([-1, -2], [5, 2], (n, 2))
+    a = rng.choice([-80.0, -50.0, -10.0, 0.0, 30.0, 50.0, 75.0], (n, 1))  # some clipped
+    r, t = rng.normal(size=n), rng.random(n) < 0.2
+    tuples = []
+    for k in range(n):
+        one.learn(s[k], a[k], float(r[k]), s2[k], bool(t[k]))
+        tuples.append(one.tuples)
+    got = np.concatenate([blocks.learn_block(s[i:j], a[i:j], r[i:j], s2[i:j], t[i:j]).tuples
+                          for i, j in ((0, 5), (5, 1100), (1100, 1101), (1101, n))])
+    assert got.tolist() == tuples
+    assert (one.n_samples, one.clipped, one._next) == (blocks.n_samples, blocks.clipped,
+                                                       blocks._next)
+    for name in ("_s", "_a", "_r", "_s2", "_t"):
+        m = one.n_samples
+        assert np.array_equal(getattr(one, name)[:m], getattr(blocks, name)[:m]), name

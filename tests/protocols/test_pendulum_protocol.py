@@ -14,6 +14,7 @@ from mpq_cli.approx.lspi import LSPIApproximator, LSPIConfig
 from mpq_cli.approx.moving import MovingPrototypes
 from mpq_cli.domain import Domain, Point
 from mpq_cli.envs.pendulum import PendulumEnv
+from mpq_cli.protocols.base import BaseRecorder
 from mpq_cli.protocols.pendulum import (
     PendulumProtocolConfig,
     pendulum_domain,
@@ -43,7 +44,7 @@ def _rule_action(rule: str, state: Point) -> float:
     return 2.0 if u > 0.02 else (0.0 if u < -0.02 else 1.0)
 
 
-class Counting:
+class Counting(BaseRecorder):
     def __init__(self) -> None:
         self.experiences = 0
         self.evaluations: list[int] = []
@@ -178,3 +179,58 @@ def test_random_actions_ignore_the_explorer() -> None:
 def test_bad_actions_mode_is_rejected() -> None:
     with pytest.raises(ValueError, match="actions"):
         PendulumProtocolConfig(actions="greedy")
+
+
+class Everything(BaseRecorder):
+    """Records every experience with the tuples held after it, and every evaluation; blocks
+    end every ``cut`` experiences, as a logging recorder's would."""
+
+    def __init__(self, approx: Any, cut: int) -> None:
+        self.approx, self.cut = approx, cut
+        self.rows: list[tuple[Any, ...]] = []
+        self.evals: list[tuple[int, dict[str, Any]]] = []
+
+    def block_end(self, start: int, stop: int) -> int:
+        return min(stop, (start // self.cut + 1) * self.cut)
+
+    def experience(self, index: int, episode: int, s: np.ndarray, a: np.ndarray, r: float,
+                   s_next: np.ndarray, terminal: bool, update: Update) -> None:
+        self._row(index, episode, s, a, r, s_next, terminal, update, self.approx.tuples)
+
+    def _row(self, *row: Any) -> None:
+        index, episode, s, a, r, s2, t, update, tuples = row
+        self.rows.append((index, int(episode), np.asarray(s).tolist(), np.asarray(a).tolist(),
+                          float(r), np.asarray(s2).tolist(), bool(t), float(update[0]),
+                          bool(update[1]), int(tuples)))
+
+    def experience_block(self, start, episode, s, a, r, s_next, terminal, block) -> None:
+        assert self.block_end(start, start + len(r)) == start + len(r)
+        for k in range(len(r)):
+            self._row(start + k, episode[k], s[k], a[k], r[k], s_next[k], terminal[k],
+                      (block.delta[k], block.applied[k]), block.tuples[k])
+
+    def evaluation(self, index: int, results: dict[str, Any]) -> None:
+        self.evals.append((index, results))
+
+
+@pytest.mark.parametrize("mode", ["rounds", "once"])
+@pytest.mark.parametrize("name", ["moving", "table", "lspi", "tiles"])
+def test_blocks_of_random_actions_are_one_step_at_a_time(name, mode):
+    from mpq_cli import registry as R
+
+    cfg = PendulumProtocolConfig(eval_cap=150, eval_episodes=2, experiences=432, mode=mode)
+    runs = []
+    for blocks in (True, False):
+        env = PendulumEnv(experiment="small")
+        spec = R.approx_spec(name)
+        approx = spec.make(pendulum_domain(env.config), spec.config(), 0.5, 0.95)
+        rec = Everything(approx, cut=50)
+        rng = np.random.default_rng(3)
+        out = run_pendulum(approx, env, cfg, rng, explorer(), rec, blocks=blocks)
+        runs.append((out, rec.rows, rec.evals, rng.bit_generator.state, env.state,
+                     approx.tuples, approx.snapshot()))
+    (out, rows, evals, *rest), (out1, rows1, evals1, *rest1) = runs
+    assert out == out1
+    assert len(rows) == out.experiences and rows == rows1
+    assert len({row[1] for row in rows}) > 3  # episodes end inside blocks
+    assert evals == evals1 and rest == rest1
