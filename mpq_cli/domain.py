@@ -92,6 +92,10 @@ class Domain:
         self._res = np.array([d.resolution for d in self.dims], dtype=np.float64)
         self._top = np.array([d.n - 1 for d in self.dims], dtype=np.float64)
         self._action_points: dict[int, tuple[float, ...]] = {}  # action_point's, as asked
+        # and as plain numbers, for snapping one point (cell)
+        self._lows_list = [d.low for d in self.dims]
+        self._res_list = [d.resolution for d in self.dims]
+        self._top_list = [d.n - 1 for d in self.dims]
 
     @property
     def dims(self) -> tuple[Dim, ...]:
@@ -142,6 +146,33 @@ class Domain:
         clipped = np.any((q < 0) | (q > top), axis=1)
         idx = np.clip(q, 0, top).astype(np.int64)
         return (idx[0], clipped[0]) if x.ndim == 1 else (idx, clipped)
+
+    def cell(self, coords: Sequence[float],
+             first: int = 0) -> tuple[tuple[int, ...], bool]:
+        """``grid_index`` of one point, in plain Python numbers: the grid indices of
+        ``coords`` for dimensions ``first, first + 1, ...`` and whether it was clipped.
+        The same indices (``round()`` and ``np.rint`` both round half to even) without
+        numpy's cost per call, which on one point is most of a learning step's; a
+        coordinate that is not finite goes through ``grid_index``."""
+        k = len(coords)
+        if first < 0 or first + k > self.d:
+            raise ValueError(f"domain: dimensions {first}..{first + k - 1} are not among its "
+                             f"{self.d}")
+        out = []
+        clipped = False
+        lows, res, tops = self._lows_list, self._res_list, self._top_list
+        for j in range(k):
+            c = float(coords[j])
+            if not math.isfinite(c):
+                idx, clip = self.grid_index(np.asarray(coords, dtype=np.float64), first)
+                return tuple(int(v) for v in idx), bool(clip)
+            q = round((c - lows[first + j]) / res[first + j])
+            if q < 0:
+                q, clipped = 0, True
+            elif q > tops[first + j]:
+                q, clipped = tops[first + j], True
+            out.append(q)
+        return tuple(out), clipped
 
     def index(self, point: Point) -> tuple[np.ndarray, bool]:
         """Grid indices of ``point`` (snapped, clipped into the box) and whether it was clipped."""

@@ -14,3 +14,12 @@ def test_bench_runner_runs_once():
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "bare protocol" in proc.stdout and "logging off" in proc.stdout
+
+
+def test_bench_whole_runs_runs_once():
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / "bench_whole_runs.py"),
+                           "--repeats", "1", "--experiences", "2000"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "plain Python loop" in proc.stdout and "approx=moving" in proc.stdout
+    assert "environment alone" in proc.stdout

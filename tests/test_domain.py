@@ -159,3 +159,23 @@ def test_grid_index_on_rows_and_a_range_of_dimensions():
     assert idx.tolist() == [3] and not clipped
     with pytest.raises(ValueError, match="dimensions"):
         dom.grid_index([[0.0, 0.0]], first=2)
+
+
+@pytest.mark.parametrize("first", [0, 1])
+def test_cell_is_grid_index_of_one_point(first):
+    dom = Domain([Dim("x", -1.0, 1.0, 0.25), Dim("y", 0, 10, 1)], [Dim("a", 0, 0.3, 0.1)])
+    rng = np.random.default_rng(1)
+    k = dom.d - first
+    lows, highs = dom.lows()[first:], dom.lows()[first:] + dom.resolutions()[first:] * (
+        np.array(dom.shape[first:]) - 1)
+    points = [rng.uniform(lows - 1, highs + 1) for _ in range(500)]
+    points += [lows + dom.resolutions()[first:] * (np.arange(k) + 0.5)]  # ties go to even
+    points += [np.array([np.nan] * k), np.array([np.inf] + [0.0] * (k - 1))]
+    for p in points:
+        with np.errstate(invalid="ignore"):  # nan has no integer index
+            idx, clipped = dom.grid_index(p, first)
+            got, got_clipped = dom.cell(p.tolist(), first)
+        assert got == tuple(int(v) for v in idx) and got_clipped == bool(clipped), p
+        assert all(type(v) is int for v in got) and type(got_clipped) is bool
+    with pytest.raises(ValueError, match="not among"):
+        dom.cell([0.0] * (k + 1), first)

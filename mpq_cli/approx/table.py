@@ -42,6 +42,13 @@ class TableConfig:
     """Q in every cell before learning (the thesis uses 0)."""
 
 
+def _coords(v: Point) -> list[float]:
+    """A state's or an action's coordinates as a list of numbers (one look-up's path)."""
+    if isinstance(v, list | tuple):
+        return list(v)
+    return np.asarray(v, dtype=np.float64).reshape(-1).tolist()  # type: ignore[no-any-return]
+
+
 class QTable(Approximator):
     """Q-learning with a dense array over the domain's grid (state dims, then action dims)."""
 
@@ -60,16 +67,21 @@ class QTable(Approximator):
         self._n_actions = domain.n_actions
 
     def _cell(self, state: Point, action: Point) -> tuple[int, ...]:
-        point = np.concatenate([np.asarray(state, dtype=np.float64).reshape(-1),
-                                np.asarray(action, dtype=np.float64).reshape(-1)])
-        idx, clipped = self.domain.index(point)
-        self.clipped += int(clipped)
-        return tuple(int(k) for k in idx)
+        coords = _coords(state) + _coords(action)
+        if len(coords) != self.domain.d:
+            raise ValueError(f"domain: a point has {self.domain.d} coordinates, "
+                             f"got shape ({len(coords)},)")
+        idx, clipped = self.domain.cell(coords)
+        self.clipped += clipped
+        return idx
 
     def _state_cell(self, state: Point) -> tuple[int, ...]:
-        idx, clipped = self.domain.state_index(state)
-        self.clipped += int(clipped)
-        return tuple(int(k) for k in idx)
+        coords = _coords(state)
+        if len(coords) != self._ns:
+            raise ValueError(f"domain: a state has {self._ns} coordinates, got {len(coords)}")
+        idx, clipped = self.domain.cell(coords)
+        self.clipped += clipped
+        return idx
 
     def value(self, state: Point, action: Point) -> float:
         return float(self.q[self._cell(state, action)])

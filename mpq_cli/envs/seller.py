@@ -105,6 +105,10 @@ class SellerEnv(gym.Env):
                                             shape=(1,), dtype=np.float64)
         self.action_space = spaces.Discrete(len(self.prices))
         self._price = float(self.prices[-1])
+        self._index = len(self.prices) - 1  # the grid index of _price
+        # the competitor's replies and the expected rewards, from the market's tables: the
+        # numbers step() would compute, to the bit, without numpy's cost on scalars
+        self._rewards, self._reply = expected_rewards(self.market)
 
     def myopic_price(self, learner_price: float) -> float:
         """The competitor's reply to ``learner_price``."""
@@ -122,11 +126,12 @@ class SellerEnv(gym.Env):
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         if options and "price" in options:
-            self._price = self.snap(float(options["price"]))
+            self._index = self.snap_index(float(options["price"]))
         elif self.start_price is None:
-            self._price = float(self.np_random.choice(self.prices))
+            self._index = self.snap_index(float(self.np_random.choice(self.prices)))
         else:
-            self._price = self.snap(self.start_price)
+            self._index = self.snap_index(self.start_price)
+        self._price = float(self.prices[self._index])
         return np.array([self._price]), {"competitor_price": self._price}
 
     def snap_index(self, price: float) -> int:
@@ -138,11 +143,16 @@ class SellerEnv(gym.Env):
         return float(self.prices[self.snap_index(price)])
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        own = float(self.prices[int(action)])
+        a = int(action)
+        own = float(self.prices[a])
         before = self._price
-        reply = self.myopic_price(own)
-        reward = self._profit(own, before) + self._profit(own, reply)
-        self._price = reply
+        reply_index = int(self._reply[a])  # myopic_price(own)'s index
+        reply = float(self.prices[reply_index])
+        if self.random_buyers == "expected":
+            reward = float(self._rewards[self._index, a])
+        else:
+            reward = self._profit(own, before) + self._profit(own, reply)
+        self._price, self._index = reply, reply_index
         info = {"price": own, "competitor_price": reply, "previous_competitor_price": before}
         return np.array([reply]), reward, False, False, info
 

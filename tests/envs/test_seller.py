@@ -104,3 +104,35 @@ def test_bad_settings_raise():
         SellerEnv(start_price=500)
     with pytest.raises(ValueError, match="gamma"):
         optimal_q(SellerMarket(), 1.0)
+
+
+@pytest.mark.parametrize("kwargs", [{}, dict(price_step=0.1), dict(cost=3.5, max_price=20.0),
+                                    dict(random_buyers="sampled", shoppers=70,
+                                         random_buyers_count=30)])
+def test_step_is_the_markets_formula(kwargs):
+    # step() reads the reply and the expected reward from the market's tables; they must be
+    # the scalar formulas' numbers, to the bit, and sampled buyers must draw as before
+    env = SellerEnv(start_price=None, **kwargs)
+    env.reset(seed=4)
+    twin = np.random.default_rng(4)
+    m = env.market
+    before = float(twin.choice(env.prices))  # reset's draw
+    assert env._price == before
+    rng = np.random.default_rng(9)
+    for k in range(300):
+        if k % 50 == 49:  # reset at an arbitrary price, snapped to the grid
+            obs, _ = env.reset(options={"price": float(rng.uniform(0, m.max_price + m.cost))})
+            before = float(obs[0])
+        a = int(rng.integers(len(env.prices)))
+        own = float(env.prices[a])
+        obs, reward, *_ , info = env.step(a)
+        reply = float(m.myopic_price(own))
+        if env.random_buyers == "expected":
+            expected = float(m.profit(own, before)) + float(m.profit(own, reply))
+        else:
+            expected = sum((own - m.cost) * (m.shoppers * (1.0 if own < o else 0.5 if own == o
+                                                          else 0.0)
+                                             + twin.binomial(m.random_buyers, 0.5))
+                           for o in (before, reply))
+        assert (float(obs[0]), reward, info["competitor_price"]) == (reply, expected, reply)
+        before = reply
