@@ -141,6 +141,8 @@ def _experience_rows(start: int, every: int, episode: Any, s: Any, a: Any, r: An
     those whose index ``every`` selects, with the same Python values. ``episode`` is every
     row's episode, or an array of each row's."""
     n = len(r)
+    if n == 0:
+        return []
     sel = slice((-start) % every, n, every)
 
     def rows(v: Any) -> list[Any]:
@@ -156,6 +158,62 @@ def _experience_rows(start: int, every: int, episode: Any, s: Any, a: Any, r: An
                     flat(r, np.float64), rows(s_next), flat(terminal, np.bool_),
                     flat(delta, np.float64), flat(applied, np.bool_),
                     [log_time(i) for i in indices], strict=True))
+
+
+def _experience_data(pending: list[tuple[Any, ...]],
+                     templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
+    """Each pending entry's log time and /experience message, formatted from a template
+    made for its vector lengths (``%r`` of a float is its shortest round-trip form; kept
+    in ``templates``); nan and inf go the slow way, as JSON null."""
+    out = []
+    for (index, episode, sv, av, r, s2v, terminal, delta, applied, t) in pending:
+        if not math.isfinite(sum(sv) + sum(av) + sum(s2v) + r + delta):
+            data = json.dumps(jsonable({
+                "index": index, "episode": episode, "s": sv, "a": av, "r": r,
+                "s_next": s2v, "terminal": terminal, "delta": delta, "applied": applied}),
+                separators=(",", ":"), allow_nan=False).encode()
+        else:
+            shape = (len(sv), len(av), len(s2v))
+            template = templates.get(shape)
+            if template is None:
+                template = templates[shape] = _experience_template(*shape)
+            data = (template % (index, episode, *sv, *av, r, *s2v,
+                                "true" if terminal else "false", delta,
+                                "true" if applied else "false")).encode()
+        out.append((t, data))
+    return out
+
+
+def _experience_block_data(start: int, every: int, episode: Any, s: Any, a: Any, r: Any,
+                           s_next: Any, terminal: Any, delta: Any, applied: Any,
+                           log_time: Callable[[int], int],
+                           templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
+    """``_experience_data(_experience_rows(...))`` in one pass over columns: the same
+    messages, formatted without making each row's entry first."""
+    n = len(r)
+    if n == 0:
+        return []
+    sel = slice((-start) % every, n, every)
+    cols = [np.asarray(v, dtype=np.float64).reshape(n, -1)[sel] for v in (s, a, s_next)]
+    r_, d_ = (np.asarray(v, dtype=np.float64).reshape(n)[sel] for v in (r, delta))
+    if not all(np.isfinite(v).all() for v in (*cols, r_, d_)):
+        return _experience_data(_experience_rows(start, every, episode, s, a, r, s_next,
+                                                 terminal, delta, applied, log_time), templates)
+    shape = (cols[0].shape[1], cols[1].shape[1], cols[2].shape[1])
+    template = templates.get(shape)
+    if template is None:
+        template = templates[shape] = _experience_template(*shape)
+    indices = range(start + sel.start, start + n, every)
+    episodes = ([int(episode)] * len(indices) if np.ndim(episode) == 0
+                else np.asarray(episode, dtype=np.int64).reshape(n)[sel].tolist())
+    words = ("false", "true")
+    terms = [words[t] for t in np.asarray(terminal, dtype=np.bool_).reshape(n)[sel].tolist()]
+    done = [words[t] for t in np.asarray(applied, dtype=np.bool_).reshape(n)[sel].tolist()]
+    sv, av, s2v = (c.T.tolist() for c in cols)
+    rows = zip(indices, episodes, *sv, *av, r_.tolist(), *s2v, terms, d_.tolist(), done,
+               strict=True)
+    return [(log_time(i), (template % row).encode())
+            for i, row in zip(indices, rows, strict=True)]
 
 
 def _experience_template(ns: int, na: int, ns2: int) -> str:
@@ -383,39 +441,25 @@ class RunLog:
             return 0
         if self._fh is None:
             raise ValueError(f"{self.path}: the log is closed")
-        new = _experience_rows(start, self.every, episode, s, a, r, s_next, terminal, delta,
-                               applied, self._log_time)
-        self._pending.extend(new)
-        if len(self._pending) >= _BATCH or (
-                self.flush_interval_s is not None
-                and time.monotonic() - self._last_flush >= self.flush_interval_s):
-            self._drain()
+        new = _experience_block_data(start, self.every, episode, s, a, r, s_next, terminal,
+                                     delta, applied, self._log_time, self._templates)
+        if new:
+            self._drain()  # what came one by one before it goes first
+            self._write_experiences(new)
         return len(new)
 
     def _drain(self) -> None:
-        """Write the buffered experiences, each as its own /experience message, formatted
-        from a template made for its vector lengths (%r of a float is its shortest
-        round-trip form); nan and inf go the slow way, as JSON null."""
+        """Write the buffered experiences, each as its own /experience message
+        (:func:`_experience_data`)."""
         pending, self._pending = self._pending, []
-        if not pending:
-            return
+        if pending:
+            self._write_experiences(_experience_data(pending, self._templates))
+
+    def _write_experiences(self, messages: list[tuple[int, bytes]]) -> None:
+        """Write formatted /experience messages ``(log time, data)``, in order."""
         writer, channel = self._writer, self._channels[TOPIC_EXPERIENCE]
         seq = self._sequence[TOPIC_EXPERIENCE]
-        templates = self._templates
-        for (index, episode, sv, av, r, s2v, terminal, delta, applied, t) in pending:
-            if not math.isfinite(sum(sv) + sum(av) + sum(s2v) + r + delta):
-                data = json.dumps(jsonable({
-                    "index": index, "episode": episode, "s": sv, "a": av, "r": r,
-                    "s_next": s2v, "terminal": terminal, "delta": delta, "applied": applied}),
-                    separators=(",", ":"), allow_nan=False).encode()
-            else:
-                shape = (len(sv), len(av), len(s2v))
-                template = templates.get(shape)
-                if template is None:
-                    template = templates[shape] = _experience_template(*shape)
-                data = (template % (index, episode, *sv, *av, r, *s2v,
-                                    "true" if terminal else "false", delta,
-                                    "true" if applied else "false")).encode()
+        for t, data in messages:
             writer.add_message(channel, t, data, t, seq)
             seq += 1
         self._sequence[TOPIC_EXPERIENCE] = seq

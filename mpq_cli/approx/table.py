@@ -65,6 +65,10 @@ class QTable(Approximator):
         self._ns = domain.n_state
         self._na = domain.n_action_dims
         self._n_actions = domain.n_actions
+        # load learn_block's compiled loop now (from numba's cache, or compile it), as Moving
+        # Prototypes binds its kernels when it is built: not in the middle of the first block
+        i, f = np.zeros(0, dtype=np.int64), np.zeros(0)
+        _q_learning(np.zeros((1, 1)), i, i, f, i, np.zeros(0, dtype=np.bool_), 0.5, 0.5, f)
 
     def _cell(self, state: Point, action: Point) -> tuple[int, ...]:
         coords = _coords(state) + _coords(action)
