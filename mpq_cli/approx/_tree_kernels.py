@@ -440,7 +440,10 @@ def _p_alloc(pp, pv, prc, pfree, state, counters, hk, hv, dstride, x, value):
     top = state[ST_PFREE_TOP] - 1
     pid = pfree[top]
     state[ST_PFREE_TOP] = top
-    pp[pid, :] = x
+    # element by element: a slice assignment compiles numba's shape-mismatch error message
+    # (str and repr of ints and tuples), 1.5 s of the first compile for nothing
+    for i in range(x.shape[0]):
+        pp[pid, i] = x[i]
     pv[pid] = value
     prc[pid] = 0
     state[ST_NPROTO] += 1
@@ -749,7 +752,8 @@ def _cross_points(ni, leaf, x, d):
             else:
                 y[i] = ni[leaf, hi0 + i]
         if inner:
-            pts[n, :] = y
+            for i in range(d):  # not pts[n, :] = y: see _p_alloc
+                pts[n, i] = y[i]
             n += 1
         for i in range(d):  # mixed-radix increment
             digit[i] += 1
@@ -1476,7 +1480,9 @@ def _cheapest_pair(ni, nb, pp, pv, state, settings, dtop, skip, n_skip, out):
         if ni[node, ALIVE] != 1 or ni[node, DIM] >= 0:
             continue
         for j in range(d):
-            other = _face_neighbor(ni, dtop, node, j, 1)
+            # np.int64, not the literal 1: numba would compile a second _face_neighbor for
+            # the type Literal[int](1)
+            other = _face_neighbor(ni, dtop, node, j, np.int64(1))
             if other < 0:
                 continue
             dev = _merge_cost(ni, nb, pp, pv, state, settings, dtop, node, other, j)
@@ -1578,7 +1584,7 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, count
     d = x.shape[0]
     capacity = prc.shape[0]
     skip = np.empty(state[ST_LEFT] + 1, dtype=np.int64)
-    n_skip = 0
+    n_skip = np.int64(0)  # not 0: typing would compile _cheapest_pair for Literal[int](0) too
     pair = np.empty(3, dtype=np.int64)
     y = np.empty(d, dtype=np.int64)
     while state[ST_NPROTO] + need > capacity and state[ST_LEFT] > 0:

@@ -9,6 +9,7 @@ converts between real coordinates and grid indices, and checks the invariants.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -139,8 +140,9 @@ class PrototypeTree:
         self._top = [int(v) for v in t.dtop]
         self._xbuf = np.zeros(d, dtype=np.int64)
         # adjust, bound to its argument types (an index vector is always int64, 1-D and
-        # contiguous: Domain.index)
-        self._adjust = K.bind(K.adjust, t, self._xbuf, 0.0)
+        # contiguous: Domain.index) on the first adjust(): learners update through q_update,
+        # and compiling adjust on its own costs 2.6 s of a first run that never calls it
+        self._adjust: Callable[..., Any] | None = None
         # the greedy search, bound to the tree's own arrays: it runs on every step of an
         # evaluation or an on-line protocol
         self._max_args = (t.ni, t.nb, t.pv, t.state, t.settings, t.dtop, self._xbuf)
@@ -233,6 +235,8 @@ class PrototypeTree:
         """One update of Q at ``point`` by ``delta`` (thesis 3.7 rules 2-6); True if it changed."""
         if not math.isfinite(delta):
             raise ValueError(f"delta must be finite, got {delta!r}")
+        if self._adjust is None:
+            self._adjust = K.bind(K.adjust, self._arrays, self._xbuf, 0.0)
         return bool(self._adjust(self._arrays, self._index(point), float(delta)))
 
     def write(self, point: Point, value: float) -> bool:
