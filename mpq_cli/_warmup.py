@@ -2,11 +2,13 @@
 
 Each kernel is compiled for the argument types of the first call, so this makes the calls
 runs make, through the same classes, on tiny problems: the cache then holds exactly the
-signatures a run asks for, and the first ``mpq run`` loads the kernels (about 0.4 s) instead
-of compiling them (about 20 s). ``python -m mpq_cli._warmup`` runs it (the cache is per
-numba version, Python version and CPU).
+signatures a run asks for. The build backend (``_build/mpq_backend.py``) runs it while pip
+builds the package, so the first ``mpq run`` loads the kernels (about 0.4 s) instead of
+compiling them (about 20 s). ``python -m mpq_cli._warmup`` does the same by hand, e.g. after
+numba was upgraded (the cache is per numba version, Python version and CPU).
 
-It imports only numpy, numba and gymnasium (for the pendulum's module; skipped without it).
+It imports only numpy, numba and gymnasium (for the pendulum's module; skipped without it):
+the packages the build backend puts in pip's build environment.
 """
 
 from __future__ import annotations
