@@ -1,8 +1,9 @@
 """One line on standard error when numba starts compiling our kernels in this process.
 
-The kernels are compiled on first use and cached on disk (next to the package, or in the
-user's cache folder when the package folder is not writable: numba's own fallback), so a
-newcomer's first run waits while they compile and later runs do not. Loading from the cache
+The kernels are cached on disk (next to the package, or in the user's cache folder when the
+package folder is not writable: numba's own fallback). pip install fills the cache
+(``mpq_cli/_warmup.py``, run by the build backend), so a run compiles only when that cache
+does not fit it (another numba, Python or CPU), and says so. Loading from the cache
 broadcasts no compile event, so the line appears only when compiling really happens.
 """
 
@@ -14,8 +15,8 @@ from numba.core import event
 
 __all__ = ["announce_compiles"]
 
-MESSAGE = ("mpq: compiling the numba kernels on first use (once per install and machine, "
-           "up to about 15 s) ...")
+MESSAGE = ("mpq: compiling the numba kernels (about 20 s, once; pip install does it ahead "
+           "for the numba it installs) ...")
 
 
 class _Notice(event.Listener):
