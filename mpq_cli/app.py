@@ -9,13 +9,14 @@ before any run directory exists.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib.resources
 import logging
 import re
 import shutil
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -238,7 +239,28 @@ def main(argv: Sequence[str]) -> int:
     saved = sys.argv
     sys.argv = ["mpq run", *argv]
     try:
-        app()
+        with _checked_once():
+            app()
     finally:
         sys.argv = saved
     return 0
+
+
+@contextlib.contextmanager
+def _checked_once() -> Iterator[None]:
+    """Hydra's sweeper without its own check of a sweep's jobs. Before it launches a batch,
+    Hydra composes every job of it once more to catch composition errors, one after the
+    other while no job runs (``Sweeper.validate_batch_is_legal``: 16.7 s of ``capacity``'s
+    51 s, 160 jobs). Pre-flight has composed and validated each distinct job already (a
+    job that differs only by its seed has its seed checked), so the run skips that."""
+    from hydra.plugins.sweeper import Sweeper
+
+    check = Sweeper.__dict__.get("validate_batch_is_legal")
+    if check is None:  # another Hydra: leave it as it is
+        yield
+        return
+    Sweeper.validate_batch_is_legal = lambda self, batch: None  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        Sweeper.validate_batch_is_legal = check  # type: ignore[method-assign]

@@ -311,3 +311,17 @@ def test_each_env_runs_through_the_console_script(tmp_path, env):
     assert s["status"] == "complete" and s["env"] == env
     assert s["approx"] == COMMANDS[env][0].split("=")[1]
     assert s["experiences"] > 0 and s["eval"]
+
+
+def test_hydras_second_check_of_a_sweep_is_skipped_only_inside_mpq_run():
+    # pre-flight composes and validates a sweep's jobs; Hydra's sweeper would compose each
+    # one again, serially, before the first job starts
+    from hydra.plugins.sweeper import Sweeper
+
+    from mpq_cli.app import _checked_once
+
+    original = Sweeper.validate_batch_is_legal
+    with _checked_once():
+        assert Sweeper.validate_batch_is_legal is not original
+        assert Sweeper.validate_batch_is_legal(object(), [["no_such_key=1"]]) is None
+    assert Sweeper.validate_batch_is_legal is original
