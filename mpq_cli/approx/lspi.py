@@ -515,12 +515,7 @@ class LSPIApproximator(Approximator):
               next_state: Point, terminal: bool) -> Update:
         s, s2 = self._state(state), self._state(next_state, "a next state")
         a = self.action_index(action)
-        if self._next == self._cap:
-            if self._ring:
-                self._next = 0
-            else:
-                self._grow()
-        i = self._next
+        i = self._free_row()
         self._s[i], self._a[i], self._r[i] = s, a, float(reward)
         self._s2[i], self._t[i] = s2, bool(terminal)
         self._next += 1
@@ -545,12 +540,7 @@ class LSPIApproximator(Approximator):
         tuples = np.empty(n, dtype=np.int64)
         done = 0
         while done < n:
-            if self._next == self._cap:
-                if self._ring:
-                    self._next = 0
-                else:
-                    self._grow()
-            i = self._next
+            i = self._free_row()
             m = min(n - done, self._cap - i)
             rows = slice(done, done + m)
             self._s[i:i + m], self._a[i:i + m], self._r[i:i + m] = s[rows], a[rows], r[rows]
@@ -573,6 +563,16 @@ class LSPIApproximator(Approximator):
         outside = (k < 0) | (k > self._a_top)
         self.clipped += int(np.count_nonzero(outside))
         return np.clip(k, 0, self._a_top).astype(np.int64)
+
+    def _free_row(self) -> int:
+        """The row the next sample goes to, wrapping the ring or growing the arrays when
+        they are full."""
+        if self._next == self._cap:
+            if self._ring:
+                self._next = 0
+            else:
+                self._grow()
+        return self._next
 
     def _grow(self) -> None:
         self._cap *= 2
