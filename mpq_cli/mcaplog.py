@@ -143,7 +143,7 @@ def _experience_rows(start: int, every: int, episode: Any, s: Any, a: Any, r: An
     n = len(r)
     if n == 0:
         return []
-    sel = slice((-start) % every, n, every)
+    sel, indices, episodes = _selection(start, every, n, episode)
 
     def rows(v: Any) -> list[Any]:
         return np.asarray(v, dtype=np.float64).reshape(n, -1)[sel].tolist()  # type: ignore[no-any-return]
@@ -151,13 +151,21 @@ def _experience_rows(start: int, every: int, episode: Any, s: Any, a: Any, r: An
     def flat(v: Any, dtype: Any) -> list[Any]:
         return np.asarray(v, dtype=dtype).reshape(n)[sel].tolist()  # type: ignore[no-any-return]
 
-    indices = range(start + sel.start, start + n, every)
-    episodes = ([int(episode)] * len(indices) if np.ndim(episode) == 0
-                else flat(episode, np.int64))
     return list(zip(indices, episodes, rows(s), rows(a),
                     flat(r, np.float64), rows(s_next), flat(terminal, np.bool_),
                     flat(delta, np.float64), flat(applied, np.bool_),
                     [log_time(i) for i in indices], strict=True))
+
+
+def _selection(start: int, every: int, n: int,
+               episode: Any) -> tuple[slice, range, list[int]]:
+    """Which of rows ``start .. start + n - 1`` ``every`` selects: the rows, their indices
+    and their episodes (``episode``: every row's, or an array of each row's)."""
+    sel = slice((-start) % every, n, every)
+    indices = range(start + sel.start, start + n, every)
+    episodes = ([int(episode)] * len(indices) if np.ndim(episode) == 0
+                else np.asarray(episode, dtype=np.int64).reshape(n)[sel].tolist())
+    return sel, indices, episodes
 
 
 def _experience_data(pending: list[tuple[Any, ...]],
@@ -193,7 +201,7 @@ def _experience_block_data(start: int, every: int, episode: Any, s: Any, a: Any,
     n = len(r)
     if n == 0:
         return []
-    sel = slice((-start) % every, n, every)
+    sel, indices, episodes = _selection(start, every, n, episode)
     cols = [np.asarray(v, dtype=np.float64).reshape(n, -1)[sel] for v in (s, a, s_next)]
     r_, d_ = (np.asarray(v, dtype=np.float64).reshape(n)[sel] for v in (r, delta))
     if not all(np.isfinite(v).all() for v in (*cols, r_, d_)):
@@ -203,9 +211,6 @@ def _experience_block_data(start: int, every: int, episode: Any, s: Any, a: Any,
     template = templates.get(shape)
     if template is None:
         template = templates[shape] = _experience_template(*shape)
-    indices = range(start + sel.start, start + n, every)
-    episodes = ([int(episode)] * len(indices) if np.ndim(episode) == 0
-                else np.asarray(episode, dtype=np.int64).reshape(n)[sel].tolist())
     words = ("false", "true")
     terms = [words[t] for t in np.asarray(terminal, dtype=np.bool_).reshape(n)[sel].tolist()]
     done = [words[t] for t in np.asarray(applied, dtype=np.bool_).reshape(n)[sel].tolist()]

@@ -69,11 +69,10 @@ class Approximator(ABC):
         """The flat index (``Domain.action_index``) of ``greedy(state)``'s action: what the
         protocols act on. Learners with a leaner path than ``greedy`` override it."""
         coords, _ = self.greedy(state)
+        dom = self.domain
+        idx, _ = dom.cell(coords, dom.n_state)  # snapped in plain numbers
         flat = 0
-        for dim, c in zip(self.domain.action, coords, strict=True):
-            # snapped and clipped in plain floats as Domain.grid_index does (round() rounds
-            # half to even, as np.rint), C order as Domain.action_index
-            k = min(max(round((float(c) - dim.low) / dim.resolution), 0), dim.n - 1)
+        for dim, k in zip(dom.action, idx, strict=True):  # C order, as Domain.action_index
             flat = flat * dim.n + k
         return flat
 

@@ -196,7 +196,8 @@ class PrototypeTree:
         if len(state) != ns:
             raise ValueError(f"a state has {ns} coordinates, got shape {np.shape(state)}")
         # snap in plain floats (a greedy step is on every evaluation step's path); round()
-        # rounds half to even, as np.rint in Domain.grid_index does
+        # rounds half to even, as np.rint in Domain.grid_index does. Domain.cell does the
+        # same, but calling it here costs 0.6 us a greedy step (1.9 -> 2.5 us)
         x = self._xbuf
         clipped = False
         for i in range(ns):

@@ -155,14 +155,20 @@ def dynamics(state: tuple[float, float], u: float,
                             a, 4.0 * params.length / 3.0))
 
 
+def _rk4_args(dt: float, substeps: int,
+              params: PendulumConfig) -> tuple[float, int, float, float, float, float]:
+    """``_rk4``'s arguments after the state and the force: sub-step length, sub-steps and the
+    constants ``g``, ``m*l``, ``1/(m+M)`` and ``4l/3``."""
+    m = float(params.mass_pole)
+    return (dt / substeps, int(substeps), float(params.gravity), m * params.length,
+            1.0 / (m + params.mass_cart), 4.0 * params.length / 3.0)
+
+
 def rk4_step(state: tuple[float, float], u: float, dt: float, substeps: int,
              params: PendulumConfig) -> tuple[float, float]:
     """The state after ``dt`` seconds under the constant force ``u``: ``substeps`` classic
     Runge-Kutta 4 steps of ``dynamics``."""
-    m = params.mass_pole
-    th, om = _rk4(float(state[0]), float(state[1]), float(u), dt / substeps, int(substeps),
-                  params.gravity, m * params.length, 1.0 / (m + params.mass_cart),
-                  4.0 * params.length / 3.0)
+    th, om = _rk4(float(state[0]), float(state[1]), float(u), *_rk4_args(dt, substeps, params))
     return float(th), float(om)
 
 
@@ -239,10 +245,8 @@ class PendulumEnv(gymnasium.Env):
         self.action_space = spaces.Discrete(3)
         self.state: tuple[float, float] = (0.0, 0.0)
         # read once, not on every step (a greedy evaluation makes tens of thousands): the
-        # integrator's arguments exactly as rk4_step computes them, and the Box's bounds
-        m = float(cfg.mass_pole)
-        self._rk4_args = (cfg.dt / cfg.substeps, int(cfg.substeps), float(cfg.gravity),
-                          m * cfg.length, 1.0 / (m + cfg.mass_cart), 4.0 * cfg.length / 3.0)
+        # integrator's arguments, as rk4_step makes them, and the Box's bounds
+        self._rk4_args = _rk4_args(cfg.dt, cfg.substeps, cfg)
         self._noise = float(cfg.noise)
         self._box = (-math.pi, math.pi, -v, v)
 
@@ -274,7 +278,7 @@ class PendulumEnv(gymnasium.Env):
         if noise > 0.0:
             force += float(self.np_random.uniform(-noise, noise))
         th, om = _rk4(self.state[0], self.state[1], force, *self._rk4_args)
-        self.state = (float(th), float(om))  # the same call as rk4_step makes
+        self.state = (float(th), float(om))
         terminated = abs(self.state[0]) > self.failure_angle
         return self._obs(), (-1.0 if terminated else 0.0), terminated, False, {"force": force}
 

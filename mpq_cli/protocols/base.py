@@ -9,7 +9,6 @@ from typing import Any, Protocol
 import numpy as np
 
 from mpq_cli.approx.base import Approximator, Block, Update
-from mpq_cli.domain import Dim
 
 
 class Recorder(Protocol):
@@ -117,7 +116,3 @@ def evaluate_and_record(approx: Approximator, rec: Recorder, history: list[dict[
     history.append({"index": index, **results})
     return results
 
-
-def action_index(dim: Dim, coordinate: float) -> int:
-    """The grid index of an action coordinate on a one-dimensional action grid."""
-    return int(round((float(coordinate) - dim.low) / dim.resolution))
