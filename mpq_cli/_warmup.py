@@ -21,7 +21,8 @@ __all__ = ["warm_up"]
 def warm_up() -> None:
     """One call of each compiled entry point (the public kernels of ``_tree_kernels`` through
     ``PrototypeTree`` and ``MovingPrototypes``, the table's and the regression tree's batch
-    kernels, the pendulum's integrator). Loads whatever is cached already."""
+    kernels, the pendulum's integrator and its compiled greedy episode). Loads whatever is
+    cached already."""
     from mpq_cli.approx.batch_tree import RegressionTree
     from mpq_cli.approx.moving import MovingPrototypes
     from mpq_cli.approx.table import QTable
@@ -56,12 +57,16 @@ def warm_up() -> None:
     RegressionTree.fit(np.hstack([s, a]), r).predict(np.hstack([s, a]))
 
     try:
-        from mpq_cli.envs.pendulum import PendulumConfig, dynamics, rk4_step
+        from mpq_cli.envs.pendulum import PendulumConfig, PendulumEnv, dynamics, rk4_step
+        from mpq_cli.protocols.pendulum import evaluate, pendulum_domain
     except ImportError:  # gymnasium missing: an environment the package is not installed in yet
         return
     cfg = PendulumConfig().physics()
     rk4_step((0.1, 0.0), 10.0, cfg.dt, cfg.substeps, cfg)
     dynamics((0.1, 0.0), 10.0, cfg)
+    # the compiled greedy evaluation episode, as the pendulum protocol calls it
+    env = PendulumEnv(config=cfg)
+    evaluate(MovingPrototypes(pendulum_domain(cfg)), env, np.zeros((1, 2)), [0], 5)
 
 
 if __name__ == "__main__":

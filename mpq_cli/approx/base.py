@@ -8,11 +8,14 @@ interface, so the same protocol drives all of them.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from mpq_cli.domain import Domain, Point
+
+if TYPE_CHECKING:  # the tree module imports this one
+    from mpq_cli.approx.prototype_tree import PrototypeTree
 
 
 def check_unit(name: str, value: float, low_open: bool) -> float:
@@ -75,6 +78,12 @@ class Approximator(ABC):
         for dim, k in zip(dom.action, idx, strict=True):  # C order, as Domain.action_index
             flat = flat * dim.n + k
         return flat
+
+    def greedy_tree(self) -> PrototypeTree | None:
+        """The prototype tree whose greedy search is this learner's greedy policy, for a
+        protocol that runs whole greedy episodes in compiled code
+        (:meth:`PrototypeTree.greedy_search`); None: the protocol calls ``greedy_index``."""
+        return None
 
     @abstractmethod
     def learn(

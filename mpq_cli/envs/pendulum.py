@@ -121,10 +121,11 @@ def _accel(th: float, om: float, u: float, g: float, ml: float, a: float,
 
 
 @njit(cache=True)
-def _rk4(th: float, om: float, u: float, h: float, substeps: int, g: float, ml: float,
+def rk4_kernel(th: float, om: float, u: float, h: float, substeps: int, g: float, ml: float,
          a: float, l43: float) -> tuple[float, float]:
     """``substeps`` RK4 steps of length ``h``; the same IEEE operations, in the same order,
-    as the plain-Python integrator it replaced (bit-identical results, tested)."""
+    as the plain-Python integrator it replaced (bit-identical results, tested). Compiled
+    callers (the greedy evaluation episode) call it too."""
     h2 = h / 2.0
     for _ in range(substeps):
         k1t, k1w = om, _accel(th, om, u, g, ml, a, l43)
@@ -157,7 +158,7 @@ def dynamics(state: tuple[float, float], u: float,
 
 def _rk4_args(dt: float, substeps: int,
               params: PendulumConfig) -> tuple[float, int, float, float, float, float]:
-    """``_rk4``'s arguments after the state and the force: sub-step length, sub-steps and the
+    """``rk4_kernel``'s arguments after the state and the force: sub-step length, sub-steps and the
     constants ``g``, ``m*l``, ``1/(m+M)`` and ``4l/3``."""
     m = float(params.mass_pole)
     return (dt / substeps, int(substeps), float(params.gravity), m * params.length,
@@ -168,7 +169,8 @@ def rk4_step(state: tuple[float, float], u: float, dt: float, substeps: int,
              params: PendulumConfig) -> tuple[float, float]:
     """The state after ``dt`` seconds under the constant force ``u``: ``substeps`` classic
     Runge-Kutta 4 steps of ``dynamics``."""
-    th, om = _rk4(float(state[0]), float(state[1]), float(u), *_rk4_args(dt, substeps, params))
+    th, om = rk4_kernel(float(state[0]), float(state[1]), float(u),
+                        *_rk4_args(dt, substeps, params))
     return float(th), float(om)
 
 
@@ -277,10 +279,14 @@ class PendulumEnv(gymnasium.Env):
         noise = self._noise
         if noise > 0.0:
             force += float(self.np_random.uniform(-noise, noise))
-        th, om = _rk4(self.state[0], self.state[1], force, *self._rk4_args)
+        th, om = rk4_kernel(self.state[0], self.state[1], force, *self._rk4_args)
         self.state = (float(th), float(om))
         terminated = abs(self.state[0]) > self.failure_angle
         return self._obs(), (-1.0 if terminated else 0.0), terminated, False, {"force": force}
+
+    def integrator_args(self) -> tuple[float, int, float, float, float, float]:
+        """``rk4_kernel``'s arguments after the state and the force, as ``step`` passes them."""
+        return self._rk4_args
 
     def config_dict(self) -> dict[str, Any]:
         """The config as a plain dict (for logs)."""

@@ -15,10 +15,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.envs.pendulum import PendulumEnv, pendulum_domain
+from mpq_cli.approx.prototype_tree import PrototypeTree
+from mpq_cli.envs.pendulum import ACTIONS_N, PendulumEnv, pendulum_domain
+from mpq_cli.protocols._pendulum_episode import tree_episode
 from mpq_cli.protocols.base import (
     NullRecorder,
     Outcome,
@@ -77,24 +80,61 @@ class PendulumProtocolConfig:
 
 
 def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: list[int],
-             cap: int) -> dict[str, Any]:
+             cap: int, compiled: bool = True) -> dict[str, Any]:
     """Run the greedy policy from each start (with its noise seed) for at most ``cap`` steps:
-    ``steps`` per episode, their mean ``balance_steps`` and ``episodes_balanced`` (at cap)."""
+    ``steps`` per episode, their mean ``balance_steps`` and ``episodes_balanced`` (at cap).
+    A learner with a ``greedy_tree`` runs each episode in compiled code (``_tree_episode``;
+    ``compiled=False``: step by step, with the same results, tested so)."""
+    tree = approx.greedy_tree() if compiled else None
     steps: list[int] = []
     for start, seed in zip(starts, seeds, strict=True):
         s, _ = env.reset(seed=seed, options={"state": [float(start[0]), float(start[1])]})
-        n = 0
-        while n < cap:
-            s, _, terminated, _, _ = env.step(approx.greedy_index(s))
-            n += 1
-            if terminated:
-                break
+        n = _tree_episode(tree, env, cap) if tree is not None else None
+        if n is None:
+            n = 0
+            while n < cap:
+                s, _, terminated, _, _ = env.step(approx.greedy_index(s))
+                n += 1
+                if terminated:
+                    break
         steps.append(n)
     return {
         "balance_steps": float(np.mean(steps)),
         "episodes_balanced": sum(1 for n in steps if n >= cap),
         "steps": steps,
     }
+
+
+def _tree_episode(tree: PrototypeTree, env: PendulumEnv, cap: int) -> int | None:
+    """The greedy episode ``env`` was just reset for, run by ``tree_episode``: the steps it
+    took, with the environment left in its final state and the tree's clip count raised
+    as the step-by-step loop would. The noise comes from the environment's generator in
+    one draw of ``cap`` numbers, the ones ``cap`` steps would draw one by one (the
+    generator then stands after ``cap`` draws, but every episode reseeds it). None, with
+    nothing changed but the generator, if a state became NaN (or, before anything is
+    drawn, if the tree is not over the pendulum's grid): the caller replays the
+    episode step by step, which reports it."""
+    dom = tree.domain
+    if dom.n_state != 2 or len(dom.action) != 1 or dom.action[0].n != len(ACTIONS_N):
+        return None  # not the pendulum's own grid: the step-by-step loop handles it
+    search, dlow, dres = tree.greedy_search()
+    box = env.observation_space
+    assert isinstance(box, spaces.Box)
+    bounds = np.array([box.low[0], box.high[0], box.low[1], box.high[1]], dtype=np.float64)
+    noise = env.config.noise
+    noisy = noise > 0.0
+    draws = (env.np_random.uniform(-noise, noise, size=cap) if noisy
+             else np.zeros(0, dtype=np.float64))
+    th, om = env.state
+    n, clips, th, om, ok = tree_episode(search, dlow, dres, bounds, env.integrator_args(),
+                                        np.array(ACTIONS_N, dtype=np.float64), draws, noisy,
+                                        float(env.failure_angle), float(th), float(om),
+                                        int(cap))
+    if not ok:
+        return None
+    tree.count_clips(clips)
+    env.state = (float(th), float(om))
+    return int(n)
 
 
 def _one_step(approx: Approximator, env: PendulumEnv, rng: np.random.Generator,

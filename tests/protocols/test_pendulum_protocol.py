@@ -12,7 +12,7 @@ from mpq_cli.agent import ExplorationConfig, Explorer
 from mpq_cli.approx.base import Update
 from mpq_cli.approx.lspi import LSPIApproximator, LSPIConfig
 from mpq_cli.approx.moving import MovingPrototypes
-from mpq_cli.domain import Domain, Point
+from mpq_cli.domain import Dim, Domain, Point
 from mpq_cli.envs.pendulum import PendulumEnv
 from mpq_cli.protocols.base import BaseRecorder
 from mpq_cli.protocols.pendulum import (
@@ -234,3 +234,60 @@ def test_blocks_of_random_actions_are_one_step_at_a_time(name, mode):
     assert len(rows) == out.experiences and rows == rows1
     assert len({row[1] for row in rows}) > 3  # episodes end inside blocks
     assert evals == evals1 and rest == rest1
+
+
+def _trained_tree(env: PendulumEnv, experiences: int, capacity: int = 400) -> MovingPrototypes:
+    """Moving Prototypes after ``experiences`` random-action pendulum steps."""
+    from mpq_cli.approx.moving import MovingConfig
+
+    approx = MovingPrototypes(pendulum_domain(env.config), MovingConfig(capacity=capacity))
+    rng = np.random.default_rng(1)
+    s, _ = env.reset(seed=3, options={"state": [0.1, 0.0]})
+    for _ in range(experiences):
+        a = int(rng.integers(3))
+        s2, r, terminated, _, _ = env.step(a)
+        approx.learn(s, [float(a)], r, s2, terminated)
+        s = s2 if not terminated else env.reset(options={"state": rng.uniform(-.2, .2, 2)})[0]
+    return approx
+
+
+@pytest.mark.parametrize("overrides", [
+    {"experiment": "small"},
+    {"experiment": "big"},
+    {"experiment": "small", "noise": 0.0},
+    # a grid narrower than the states visited: the observation is clipped on many steps
+    {"experiment": "small", "velocity_range": (-0.5, 0.5), "angle_range": (-0.1, 0.1)},
+])
+def test_compiled_evaluation_is_the_step_by_step_one(overrides):
+    from mpq_cli.protocols.pendulum import evaluate
+
+    env = PendulumEnv(**overrides)
+    approx = _trained_tree(env, 2500)
+    starts = np.random.default_rng(5).uniform(-0.2, 0.2, (6, 2))
+    seeds = [11, 12, 13, 14, 15, 16]
+    outs = []
+    for compiled in (False, True):
+        before = approx.tree.stats["clipped_points"]
+        judge = PendulumEnv(config=env.config)
+        results = evaluate(approx, judge, starts, seeds, 1500, compiled=compiled)
+        outs.append((results, judge.state, approx.tree.stats["clipped_points"] - before))
+    assert outs[0] == outs[1]
+    assert sum(outs[0][0]["steps"]) > 100  # episodes long enough to compare
+    if "velocity_range" in overrides:
+        assert outs[0][2] > 50  # clipped states are counted alike
+
+
+def test_compiled_episode_leaves_odd_cases_to_the_step_by_step_loop():
+    from mpq_cli.approx.moving import MovingConfig
+    from mpq_cli.protocols.pendulum import _tree_episode
+
+    env = PendulumEnv(experiment="small")
+    approx = _trained_tree(env, 300)
+    env.reset(seed=1, options={"state": [0.0, 0.0]})
+    assert _tree_episode(approx.tree, env, 100) is not None
+    env.reset(seed=1, options={"state": [float("nan"), 0.0]})
+    assert _tree_episode(approx.tree, env, 100) is None
+    assert math.isnan(env.state[0])  # nothing changed
+    other = MovingPrototypes(Domain([Dim("x", 0, 1, 0.5)], [Dim("a", 0, 2, 1)]),
+                             MovingConfig(capacity=8))
+    assert _tree_episode(other.tree, env, 100) is None
