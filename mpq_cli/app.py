@@ -109,6 +109,7 @@ def preflight(argv: Sequence[str]) -> int:
     from hydra import compose, initialize_config_dir
     from hydra._internal.utils import get_args_parser
 
+    from mpq_cli._seed_copies import plain_seed
     from mpq_cli.config import validate
     from mpq_cli.runner import build
 
@@ -138,8 +139,7 @@ def preflight(argv: Sequence[str]) -> int:
             check_output_dir(dir_key, str(raw["dir"]))
             for job in jobs:
                 key = tuple(sorted(o for o in job if not o.startswith("seed=")))
-                if key in seen and all(o[5:].isascii() and o[5:].isdigit() for o in job
-                                       if o.startswith("seed=")):
+                if key in seen and all(plain_seed(o) for o in job if o.startswith("seed=")):
                     # only a valid seed differs from a job already composed and built: a
                     # composition costs about 80 ms, and most sweeps are over seeds
                     continue
@@ -239,7 +239,7 @@ def main(argv: Sequence[str]) -> int:
     saved = sys.argv
     sys.argv = ["mpq run", *argv]
     try:
-        with _checked_once():
+        with _checked_once(), _seed_copies():
             app()
     finally:
         sys.argv = saved
@@ -264,3 +264,25 @@ def _checked_once() -> Iterator[None]:
         yield
     finally:
         Sweeper.validate_batch_is_legal = check  # type: ignore[method-assign]
+
+
+
+@contextlib.contextmanager
+def _seed_copies() -> Iterator[None]:
+    """Hydra's sweeps with each job that differs from an earlier one only by its seed
+    copied, not composed again (:class:`mpq_cli._seed_copies.SeedCopyingLoader`). The
+    loader goes to the launcher's workers with each job (pickled by reference to its
+    module), so the copies are made there too."""
+    from hydra._internal import hydra as hydra_module
+
+    from mpq_cli._seed_copies import SeedCopyingLoader
+
+    loader = getattr(hydra_module, "ConfigLoaderImpl", None)
+    if loader is None or not issubclass(SeedCopyingLoader, loader):  # another Hydra
+        yield
+        return
+    hydra_module.ConfigLoaderImpl = SeedCopyingLoader  # type: ignore[misc]
+    try:
+        yield
+    finally:
+        hydra_module.ConfigLoaderImpl = loader  # type: ignore[misc]

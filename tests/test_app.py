@@ -325,3 +325,51 @@ def test_hydras_second_check_of_a_sweep_is_skipped_only_inside_mpq_run():
         assert Sweeper.validate_batch_is_legal is not original
         assert Sweeper.validate_batch_is_legal(object(), [["no_such_key=1"]]) is None
     assert Sweeper.validate_batch_is_legal is original
+
+
+@pytest.mark.parametrize("argv", [
+    ["experiment=capacity_pendulum", "env.preset=small,big", "approx.capacity=100,4000",
+     "seed=0,3,12"],
+    ["experiment=worm", "approx=moving,tiles", "seed=1,2", "agent.experiences=100",
+     "hydra.job.config.override_dirname.exclude_keys=[seed]"],
+    ["env=seller", "approx=moving", "seed=5,05,7", "approx.capacity=300,400"],
+])
+def test_a_job_copied_for_another_seed_is_the_job_composed(argv):
+    # mpq run composes the first job of each set of overrides and copies it for the others,
+    # which differ only by the seed: every copy must be what composing the job would make
+    from hydra import initialize_config_dir
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf
+
+    from mpq_cli import _seed_copies
+    from mpq_cli.app import CONF_DIR, _jobs
+    from mpq_cli.config import register
+
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="mpq"):
+        plain = GlobalHydra.instance().config_loader()
+        assert type(plain) is ConfigLoaderImpl
+        copying = _seed_copies.SeedCopyingLoader(config_search_path=plain.get_search_path())
+        master = plain.load_configuration("config", argv, run_mode=RunMode.MULTIRUN)
+        jobs = _jobs(argv, True, "config")
+        _seed_copies._COMPOSED.clear()
+        for job in jobs:
+            made = copying.load_sweep_config(master, job)
+            want = plain.load_sweep_config(master, job)
+            assert OmegaConf.to_yaml(made) == OmegaConf.to_yaml(want), job
+            assert made.seed == want.seed and type(made.seed) is int
+    assert len(jobs) > len(_seed_copies._COMPOSED) >= 2  # some jobs were copies
+
+
+def test_the_seed_copying_loader_is_hydras_only_inside_mpq_run():
+    from hydra._internal import hydra as hydra_module
+
+    from mpq_cli._seed_copies import SeedCopyingLoader
+    from mpq_cli.app import _seed_copies
+
+    original = hydra_module.ConfigLoaderImpl
+    with _seed_copies():
+        assert hydra_module.ConfigLoaderImpl is SeedCopyingLoader
+    assert hydra_module.ConfigLoaderImpl is original
