@@ -10,12 +10,13 @@ through the ``mcap`` reader. A run that cannot be used — unreadable or invalid
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import yaml
 
@@ -176,6 +177,36 @@ def load_runs(root: str | Path) -> tuple[list[Run], list[Problem]]:
     return runs, problems
 
 
+def _indexed_messages(fh: BinaryIO, summary: Any, out: dict[str, list[Any]]) -> None:
+    """The decoded messages of the topics ``out`` holds, appended to it in file order, read
+    through a finished file's indexes: each chunk's message index gives where in the chunk
+    those topics' messages lie, so only they are parsed, not every experience around them
+    (mcap's own ``iter_messages`` parses each record of each chunk it opens: 20 s of a
+    reproduce's report, for the tuples curves' few ``/approx/stats`` messages a chunk)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Chunk, Message, MessageIndex
+    from mcap.stream_reader import get_chunk_data_stream
+
+    channels = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in out}
+    record_head = 1 + 8  # a record's opcode and length
+    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        wanted = [cid for cid in ci.message_index_offsets if cid in channels]
+        if not wanted:
+            continue
+        at: list[tuple[int, int]] = []
+        for cid in wanted:
+            fh.seek(ci.message_index_offsets[cid] + record_head)
+            at += [(offset, cid) for _, offset in MessageIndex.read(ReadDataStream(fh)).records]
+        fh.seek(ci.chunk_start_offset + record_head)
+        stream, size = get_chunk_data_stream(Chunk.read(ReadDataStream(fh)))
+        data = stream.read(size)
+        for offset, cid in sorted(at):
+            length = int.from_bytes(data[offset + 1:offset + record_head], "little")
+            body = ReadDataStream(io.BytesIO(data[offset + record_head:
+                                                  offset + record_head + length]))
+            out[channels[cid]].append(json.loads(Message.read(body, length).data))
+
+
 def mcap_messages(path: Path, topics: set[str]) -> tuple[dict[str, list[dict[str, Any]]],
                                                           str | None]:
     """The decoded JSON messages of ``topics`` in a ``run.mcap``, in file order, and None;
@@ -185,10 +216,14 @@ def mcap_messages(path: Path, topics: set[str]) -> tuple[dict[str, list[dict[str
     from mcap.stream_reader import StreamReader
 
     out: dict[str, list[dict[str, Any]]] = {t: [] for t in topics}
-    try:  # a finished file: the index lets the reader skip chunks without these topics
+    try:  # a finished file: its indexes lead to these topics' messages
         with open(path, "rb") as fh:
             reader = make_reader(fh)
-            if reader.get_summary() is not None:
+            summary = reader.get_summary()
+            if summary is not None and summary.chunk_indexes:
+                _indexed_messages(fh, summary, out)
+                return out, None
+            if summary is not None:  # finished but not chunked: nothing to skip
                 for _, channel, message in reader.iter_messages(topics=sorted(topics),
                                                                 log_time_order=False):
                     out[channel.topic].append(json.loads(message.data))

@@ -339,3 +339,25 @@ def test_malformed_snapshots_are_value_errors() -> None:
     for snap in bad:
         with pytest.raises(ValueError):
             F.q_from_snapshot(snap)
+
+
+def test_indexed_reading_is_mcaps_own(runs_dir):
+    # the report reads a finished log through its chunk and message indexes; every topic,
+    # alone and together, must come out as mcap's reader gives it, in file order
+    from mcap.reader import make_reader
+
+    from mpq_cli.mcaplog import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS
+    from mpq_cli.report.runs import mcap_messages
+
+    for name in RUNS:
+        path = runs_dir / name / "run.mcap"
+        with open(path, "rb") as fh:
+            reader = make_reader(fh)
+            assert len(reader.get_summary().chunk_indexes) > 1 or name.startswith("worm")
+            everything: dict[str, list] = {}
+            for _, channel, message in reader.iter_messages(log_time_order=False):
+                everything.setdefault(channel.topic, []).append(json.loads(message.data))
+        for topics in ({TOPIC_STATS}, {TOPIC_EVAL, TOPIC_SNAPSHOT}, set(everything)):
+            got, err = mcap_messages(path, topics)
+            assert err is None
+            assert got == {t: everything.get(t, []) for t in topics}
