@@ -6,8 +6,10 @@ Prints learning steps per second of ``WormEnv`` (default config, random actions;
 one gait cycle of ``substeps_per_cycle`` physics sub-steps) against the thesis's budget of
 25,000 steps in 2 minutes (about 210 steps/s), and as a reference a bare pymunk space with
 the same four bodies and three pivot joints stepped the same number of sub-steps, with no
-drag and no muscles: the ratio is the cost of the worm's Python-side drag and servos.
-Figures are the best of ``--repeats`` runs.
+drag and no muscles: the ratio is the cost of the worm's drag and servos. ``WormEnv`` runs
+its sub-steps compiled (``worm_cycles``); the line "Python sub-steps" times the same steps
+through the Python ``_substep`` it falls back to (the same results to the bit). Figures are
+the best of ``--repeats`` runs.
 """
 
 from __future__ import annotations
@@ -23,8 +25,9 @@ from mpq_cli.envs.worm import WormEnv
 THESIS_STEPS_PER_S = 25_000 / 120.0
 
 
-def run_env(steps: int, seed: int) -> None:
+def run_env(steps: int, seed: int, compiled: bool = True) -> None:
     env = WormEnv()
+    env._compiled = env._compiled and compiled
     env.reset(seed=seed)
     actions = np.random.default_rng(seed).integers(0, env.action_space.n, steps)
     for a in actions:
@@ -58,12 +61,17 @@ def main() -> None:
     n = cfg.substeps_per_cycle * cfg.cycles_per_step
     dt = cfg.cycle_period / cfg.substeps_per_cycle
     t_env = best_of(args.repeats, lambda: run_env(args.steps, args.seed))
+    t_python = best_of(args.repeats, lambda: run_env(args.steps, args.seed, compiled=False))
     t_bare = best_of(args.repeats, lambda: run_bare(args.steps * n, dt))
     env_sps = args.steps / t_env
+    python_sps = args.steps / t_python
     bare_sps = args.steps / t_bare
     print(f"physics sub-steps per cycle: {cfg.substeps_per_cycle} "
           f"(dt = {dt:g} s, {cfg.cycles_per_step} cycle(s) per step)")
-    print(f"WormEnv:            {env_sps:9.0f} steps/s ({env_sps * n:,.0f} sub-steps/s)")
+    print(f"WormEnv:            {env_sps:9.0f} steps/s ({env_sps * n:,.0f} sub-steps/s, "
+          f"{1e6 / env_sps:.1f} us a step)")
+    print(f"  Python sub-steps: {python_sps:9.0f} steps/s ({1e6 / python_sps:.1f} us a step; "
+          f"compiled {env_sps / python_sps:.1f}x faster)")
     print(f"bare pymunk space:  {bare_sps:9.0f} steps/s ({bare_sps * n:,.0f} sub-steps/s)")
     print(f"ratio bare / env:   {bare_sps / env_sps:9.1f}x")
     verdict = "meets" if env_sps >= THESIS_STEPS_PER_S else "MISSES"

@@ -21,8 +21,8 @@ __all__ = ["warm_up"]
 def warm_up() -> None:
     """One call of each compiled entry point (the public kernels of ``_tree_kernels`` through
     ``PrototypeTree`` and ``MovingPrototypes``, the table's and the regression tree's batch
-    kernels, the pendulum's integrator and its compiled greedy episode). Loads whatever is
-    cached already."""
+    kernels, the pendulum's integrator and its compiled greedy episode, the worm's sub-steps).
+    Loads whatever is cached already."""
     from mpq_cli.approx.batch_tree import RegressionTree
     from mpq_cli.approx.moving import MovingPrototypes
     from mpq_cli.approx.table import QTable
@@ -67,6 +67,15 @@ def warm_up() -> None:
     # the compiled greedy evaluation episode, as the pendulum protocol calls it
     env = PendulumEnv(config=cfg)
     evaluate(MovingPrototypes(pendulum_domain(cfg)), env, np.zeros((1, 2)), [0], 5)
+
+    # the worm's compiled sub-steps (_worm_kernels imports no pymunk): zero cycles compile
+    # the kernel for the types WormEnv passes and call no C function
+    from mpq_cli.envs._worm_kernels import worm_cycles
+
+    addresses = np.zeros(7, dtype=np.uint64)
+    cursor = np.zeros(4, dtype=np.int32)
+    worm_cycles(addresses, addresses, addresses, np.zeros(20), cursor, np.zeros(12), cursor,
+                np.zeros((42, 3)), 0, 0.05, 1.0, 5.0, 10.0, 10.0 / 12.0)
 
 
 if __name__ == "__main__":

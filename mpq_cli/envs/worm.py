@@ -3,7 +3,8 @@
 The thesis simulated the worm in Framsticks; here it is a planar pymunk model seen from
 above, with resistive-force-theory drag in place of Framsticks' water. ``WormEnv`` is the
 gymnasium environment; ``best_fixed_gaits`` is the exhaustive search over fixed gaits that a
-learned policy is held to (README "Protocols", docs/decisions.md D23).
+learned policy is held to (README "Protocols", docs/decisions.md D23). The physics
+sub-steps run as one compiled loop that calls pymunk's C library (``_worm_kernels``).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from gymnasium import spaces
 
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
+from mpq_cli.envs._worm_kernels import FORCE_FIELDS, STATE_FIELDS, worm_cycles
 
 N_STICKS = 4
 N_MUSCLES = 3
@@ -87,6 +89,53 @@ class WormConfig:
 _set_force = pymunk.Body.force.fset  # type: ignore[attr-defined]
 _set_torque = pymunk.Body.torque.fset  # type: ignore[attr-defined]
 _set_rate = pymunk.SimpleMotor.rate.fset  # type: ignore[attr-defined]
+
+_cp, _ffi = pymunk.cp, pymunk.ffi
+# the compiled sub-steps need pymunk's batch iterators with the FORCE and TORQUE fields (the
+# installed pymunk 7.4 has them); without them the sub-steps run in Python (_substep)
+BATCH_PHYSICS = all(hasattr(_cp, name) for name in (
+    "pmSpaceBodyGetIteratorFuncBatched", "pmSpaceBodySetIteratorFuncBatched", "ANGLE",
+    "VELOCITY", "ANGULAR_VELOCITY", "FORCE", "TORQUE"))
+
+
+def _address(cdata: Any) -> int:
+    return int(_ffi.cast("uintptr_t", cdata))
+
+
+class _BatchLoop:
+    """What ``worm_cycles`` needs to step one worm's space from compiled code: the
+    addresses of the space, the bodies, the motors and the C functions, and the float
+    arrays pymunk's batch iterators read the bodies into and their forces from (numpy
+    arrays, so the kernel reads and writes them in place). Holds the cffi objects, which
+    must live as long as the addresses are used. The addresses come from pymunk's private
+    ``_space``, ``_body`` and ``_constraint`` (the pointers its own methods pass to C)."""
+
+    def __init__(self, space: pymunk.Space, sticks: list[pymunk.Body],
+                 motors: list[pymunk.SimpleMotor]) -> None:
+        assert not space.threaded, "Space.step would call cpHastySpaceStep"
+        n = len(sticks)
+        # pmFloatArrayPush reallocates once fewer than 3 slots are left; numpy owns this
+        # storage, so keep 4 spare and the pushes (from slot 0 every sub-step) never grow it
+        self.state = np.zeros(STATE_FIELDS * n + 4)
+        self.forces = np.zeros(FORCE_FIELDS * n)
+        self._keep: list[Any] = []
+        heads, data = [], []
+        for storage, fields in ((self.state, _cp.ANGLE | _cp.VELOCITY | _cp.ANGULAR_VELOCITY),
+                                (self.forces, _cp.FORCE | _cp.TORQUE)):
+            buf = _ffi.from_buffer("cpFloat[]", storage)
+            array = _ffi.new("pmFloatArray *", {"num": 0, "max": len(storage), "arr": buf})
+            batch = _ffi.new("pmBatchedData *", {"floatArray": array, "fields": fields})
+            self._keep += [buf, array, batch]
+            heads.append(np.frombuffer(_ffi.buffer(array), dtype=np.int32))
+            data.append(_address(batch))
+        self.state_head, self.forces_head = heads
+        functions = [_address(_ffi.addressof(_cp, name)) for name in (
+            "cpSpaceStep", "pmSpaceBodyGetIteratorFuncBatched",
+            "pmSpaceBodySetIteratorFuncBatched", "cpSimpleMotorSetRate")]
+        self.handles = np.array([_address(space._space), *functions, *data], dtype=np.uint64)
+        self.bodies = np.array([_address(b._body) for b in sticks], dtype=np.uint64)
+        self.motors = np.array([_address(m._constraint) for m in motors], dtype=np.uint64)
+        self.space = space
 
 
 def decode_action(action: int) -> tuple[int, int, int]:
@@ -205,8 +254,14 @@ class WormEnv(gym.Env):
         self._sticks: list[pymunk.Body] = []
         self._motors: list[pymunk.SimpleMotor] = []
         self._drag = (0.0, 0.0, 0.0)
-        # muscle targets of each gait over one cycle, made once per (gait, sub-steps, config)
+        # the sub-steps run compiled (worm_cycles) unless pymunk lacks the batch fields or a
+        # subclass rewrote the Python sub-step
+        self._compiled = BATCH_PHYSICS and type(self)._substep is WormEnv._substep
+        self._loop: _BatchLoop | None = None  # made at the first step after a reset
+        # muscle targets of each gait over one cycle, made once per (gait, sub-steps, config),
+        # as lists for _substep and as arrays for worm_cycles
         self._targets: dict[tuple[int, int], list[list[float]]] = {}
+        self._target_arrays: dict[tuple[int, int], np.ndarray] = {}
         self._targets_config = self.config
         self._offset = self.config.offset
         self._last = (0.0, 0.0)
@@ -238,6 +293,7 @@ class WormEnv(gym.Env):
             space.add(pivot, motor)
             motors.append(motor)
         self._space, self._sticks, self._motors = space, sticks, motors
+        self._loop = None
         # resistive-force coefficients of a stick: along it, across it, and of its spin
         self._drag = (c.c_parallel * L, c.c_perpendicular * L,
                       c.c_perpendicular * L ** 3 / 12.0)
@@ -257,12 +313,47 @@ class WormEnv(gym.Env):
     def _cycle_targets(self, action: int, n: int) -> list[list[float]]:
         """``_muscle_targets`` at cycle fractions ``k / n`` for ``k = 0 .. n + 1``."""
         if self._targets_config is not self.config:
-            self._targets, self._targets_config = {}, self.config
+            self._targets, self._target_arrays = {}, {}
+            self._targets_config = self.config
         targets = self._targets.get((action, n))
         if targets is None:
             targets = [self._muscle_targets(action, k / n) for k in range(n + 2)]
             self._targets[(action, n)] = targets
         return targets
+
+    def _cycle_target_array(self, action: int, n: int) -> np.ndarray:
+        """``_cycle_targets`` as an ``(n + 2, 3)`` float64 array (the same floats)."""
+        targets = self._cycle_targets(action, n)  # first: it drops stale caches
+        array = self._target_arrays.get((action, n))
+        if array is None:
+            array = np.array(targets, dtype=np.float64)
+            self._target_arrays[(action, n)] = array
+        return array
+
+    def _cycles(self, action: int) -> None:
+        """Run ``cycles_per_step`` gait cycles of gait ``action``: ``substeps_per_cycle``
+        calls of ``_substep`` a cycle, or ``worm_cycles``, which makes the same calls of
+        pymunk's C library with the same floats (about 12 times faster)."""
+        c = self.config
+        n = c.substeps_per_cycle
+        dt = c.cycle_period / n
+        if self._compiled:
+            assert self._space is not None, "reset() builds the worm before the first step"
+            loop = self._loop
+            if loop is None or loop.space is not self._space:
+                loop = self._loop = _BatchLoop(self._space, self._sticks, self._motors)
+            kpar, kperp, kang = self._drag
+            # float(): an int from a caller would compile another signature (exact: the
+            # Python sub-step's arithmetic turns it into the same float)
+            worm_cycles(loop.handles, loop.bodies, loop.motors, loop.state, loop.state_head,
+                        loop.forces, loop.forces_head, self._cycle_target_array(action, n),
+                        int(c.cycles_per_step), float(dt), float(c.muscle_tracking),
+                        float(kpar), float(kperp), float(kang))
+            return
+        targets = self._cycle_targets(action, n)
+        for _ in range(c.cycles_per_step):
+            for k in range(n):
+                self._substep(dt, targets[k + 1], targets[k + 2])
 
     def _substep(self, dt: float, then: list[float], after: list[float]) -> None:
         """One physics sub-step of length dt, with the muscles due at targets ``then`` at its
@@ -270,9 +361,10 @@ class WormEnv(gym.Env):
 
         pymunk integrates positions with the velocities of the previous sub-step before it
         solves the constraints, so the joint speed set now acts over the next sub-step: it
-        is aimed from the angle this sub-step will end at to ``after``."""
-        # the hot loop of a worm run: each body's state is read once, and written through
-        # the property setters (pymunk's typing mixin adds a __setattr__ call to each write)
+        is aimed from the angle this sub-step will end at to ``after``. ``worm_cycles``
+        (mpq_cli/envs/_worm_kernels.py) is this, compiled: a change here goes there too."""
+        # each body's state is read once, and written through the property setters
+        # (pymunk's typing mixin adds a __setattr__ call to each write)
         sticks = self._sticks
         angles = [body.angle for body in sticks]
         spins = [body.angular_velocity for body in sticks]
@@ -295,35 +387,48 @@ class WormEnv(gym.Env):
     # ---------------------------------------------------------------- measurements
     def points(self) -> np.ndarray:
         """The sticks' end points, head end first: a (5, 2) array (m, world frame)."""
-        half = self.config.stick_length / 2
-        pts = []
-        for body in self._sticks:
-            x, y = body.position
-            pts.append((x + half * math.cos(body.angle), y + half * math.sin(body.angle)))
-        x, y = self._sticks[-1].position
-        a = self._sticks[-1].angle
-        pts.append((x - half * math.cos(a), y - half * math.sin(a)))
-        return np.array(pts, dtype=np.float64)
+        return self._points(*self._pose())
 
     def centre_of_mass(self) -> tuple[float, float]:
-        xs = [b.position.x for b in self._sticks]
-        ys = [b.position.y for b in self._sticks]
+        xs, ys = self._centres()
         return sum(xs) / N_STICKS, sum(ys) / N_STICKS
 
     def heading_deg(self) -> float:
         """Direction from the tail to the head, degrees in [-180, 180) (world frame)."""
-        p = self.points()
-        dx, dy = p[0] - p[-1]
-        return _wrap(math.degrees(math.atan2(dy, dx)))
+        return _heading(self.points())
 
-    def _relative_heading(self) -> float:
-        return _wrap(self.heading_deg() - self._offset)
+    def _centres(self) -> tuple[list[float], list[float]]:
+        """x and y of the sticks' centres, head first."""
+        positions = [body.position for body in self._sticks]
+        return [p.x for p in positions], [p.y for p in positions]
 
-    def _info(self, dx: float, dy: float) -> dict[str, float]:
-        x, y = self.centre_of_mass()
-        return {"x": x, "y": y, "dx": dx, "dy": dy, "heading_deg": self.heading_deg(),
-                "relative_heading_deg": self._relative_heading(),
+    def _pose(self) -> tuple[list[float], list[float], list[float]]:
+        """``_centres`` and the sticks' angles."""
+        return *self._centres(), [body.angle for body in self._sticks]
+
+    def _points(self, xs: list[float], ys: list[float], angles: list[float]) -> np.ndarray:
+        """``points`` of the pose ``_pose`` read."""
+        half = self.config.stick_length / 2
+        pts = [(x + half * math.cos(a), y + half * math.sin(a))
+               for x, y, a in zip(xs, ys, angles, strict=True)]
+        pts.append((xs[-1] - half * math.cos(angles[-1]), ys[-1] - half * math.sin(angles[-1])))
+        return np.array(pts, dtype=np.float64)
+
+    def _observe(self, pose: tuple[list[float], list[float], list[float]], dx: float,
+                 dy: float) -> tuple[int, dict[str, float]]:
+        """The observation and ``info`` of the worm in ``pose`` (``_pose``'s reading of it
+        now), ``dx`` and ``dy`` the last step's; appends its points to ``trajectory``. One
+        reading serves all (points, centre of mass and heading used to read the bodies
+        seven times a step: a third of the step's time once the sub-steps were compiled)."""
+        xs, ys, angles = pose
+        points = self._points(xs, ys, angles)
+        self.trajectory.append(points)
+        heading = _heading(points)
+        relative = _wrap(heading - self._offset)
+        info = {"x": sum(xs) / N_STICKS, "y": sum(ys) / N_STICKS, "dx": dx, "dy": dy,
+                "heading_deg": heading, "relative_heading_deg": relative,
                 "offset": float(self._offset)}
+        return heading_bin(relative), info
 
     # ---------------------------------------------------------------- gymnasium API
     def reset(self, *, seed: int | None = None,
@@ -336,8 +441,8 @@ class WormEnv(gym.Env):
             heading = float(self.np_random.uniform(-180.0, 180.0))
         self._offset = self.config.offset
         self._build(heading)
-        self.trajectory = [self.points()]
-        return heading_bin(self._relative_heading()), self._info(0.0, 0.0)
+        self.trajectory = []
+        return self._observe(self._pose(), 0.0, 0.0)
 
     def step(self, action: int) -> tuple[int, float, bool, bool, dict[str, float]]:
         if self._space is None:
@@ -345,23 +450,24 @@ class WormEnv(gym.Env):
         action = int(action)
         decode_action(action)
         c = self.config
-        n = c.substeps_per_cycle
-        dt = c.cycle_period / n
         x0, y0 = self.centre_of_mass()
-        targets = self._cycle_targets(action, n)
-        for _ in range(c.cycles_per_step):
-            for k in range(n):
-                self._substep(dt, targets[k + 1], targets[k + 2])
-        x1, y1 = self.centre_of_mass()
+        self._cycles(action)
+        pose = self._pose()
+        x1, y1 = sum(pose[0]) / N_STICKS, sum(pose[1]) / N_STICKS
         t = math.radians(self._offset)
         ct, st = math.cos(t), math.sin(t)
         dx = (x1 - x0) * ct + (y1 - y0) * st
         dy = -(x1 - x0) * st + (y1 - y0) * ct
         reward = dx - c.lateral_penalty * abs(dy)
         self._offset = self._offset + c.offset_rate
-        self.trajectory.append(self.points())
-        obs = heading_bin(self._relative_heading())
-        return obs, float(reward), False, False, self._info(dx, dy)
+        obs, info = self._observe(pose, dx, dy)
+        return obs, float(reward), False, False, info
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the compiled loop's cffi objects do not pickle; the next step makes them anew
+        state = self.__dict__.copy()
+        state["_loop"] = None
+        return state
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
@@ -402,6 +508,12 @@ class WormEnv(gym.Env):
 
 def _wrap(deg: float) -> float:
     return (deg + 180.0) % 360.0 - 180.0
+
+
+def _heading(points: np.ndarray) -> float:
+    """``WormEnv.heading_deg`` of the worm with end points ``points``."""
+    dx, dy = points[0] - points[-1]
+    return _wrap(math.degrees(math.atan2(dy, dx)))
 
 
 def best_fixed_gaits(env_kwargs: Mapping[str, Any] | None = None, cycles: int = 4,
