@@ -1,26 +1,39 @@
 """``mpq reproduce``: every thesis experiment in ``experiments/``, then the report.
 
-Each experiment runs as its own ``mpq run -m experiment=<name>`` sweep (joblib, all cores by
-default) into ``OUT/<name>/``, and ``mpq report OUT`` follows. ``--quick`` shrinks every
-experiment (fewer seeds, the small pendulum, short budgets) so that the whole loop runs in
-about a minute; the test suite exercises it. A failed sweep is reported and the others
-still run; the report then lists what is missing.
+Each experiment runs as its own ``mpq run -m experiment=<name>`` sweep into ``OUT/<name>/``,
+and ``mpq report OUT`` follows. The sweeps share the cores (``--jobs``, all by default):
+up to that many sweeps run at once, each in a lane of its own with ``jobs // lanes``
+joblib workers (one each on a machine with fewer cores than experiments, where a sweep then
+runs its jobs in its own process), the longest first, and a lane that finishes takes the
+next experiment. So no core waits for the last job of a sweep, nor for a sweep's start-up
+(docs/decisions.md D51). ``--quick`` shrinks every experiment (fewer seeds, the small
+pendulum, short budgets) so that the whole loop runs in about a minute; the test suite
+exercises it. A failed sweep is reported and the others still run; the report then lists
+what is missing.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import IO
 
-__all__ = ["EXPERIMENTS", "QUICK", "reproduce_main"]
+__all__ = ["EXPERIMENTS", "LONGEST_FIRST", "QUICK", "reproduce_main"]
 
 EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_lspi", "worm",
                "capacity", "capacity_table", "capacity_pendulum")
-"""The experiment files ``mpq reproduce`` runs, in order."""
+"""The experiment files ``mpq reproduce`` runs (the report's order)."""
+
+LONGEST_FIRST = ("worm", "table4_2", "capacity_pendulum", "table4_1", "pendulum_lspi",
+                 "capacity", "table4_2_grid", "pendulum", "capacity_table")
+"""The order the lanes take the experiments in: the longest first, so that the lanes end
+close together (wall times on a 2-core machine, docs/decisions.md D51)."""
 
 QUICK: dict[str, list[str]] = {
     "table4_1": ["seed=0,1", "agent.experiences=600"],
@@ -59,7 +72,7 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
                         help="where the sweeps and the report go (default: "
                              "results/reproduce-<time>, or results/reproduce-quick-<time>)")
     parser.add_argument("--jobs", type=int, default=-1,
-                        help="parallel jobs per sweep (joblib; default: all cores)")
+                        help="jobs at once, over all sweeps (default: all cores)")
     parser.add_argument("--only", nargs="+", choices=EXPERIMENTS, metavar="NAME",
                         help=f"run only these experiments ({', '.join(EXPERIMENTS)})")
     args = parser.parse_args(list(sys.argv[2:] if argv is None else argv))
@@ -72,22 +85,45 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
         return _fail(f"{out} already exists and is not empty; results are never overwritten")
     out.mkdir(parents=True, exist_ok=True)
 
+    names = [n for n in LONGEST_FIRST if n in (args.only or EXPERIMENTS)]
+    cores = args.jobs if args.jobs > 0 else _cores()
+    lanes = max(1, min(cores, len(names)))
+    per_sweep = max(1, cores // lanes)
     failed: list[str] = []
     t0 = time.perf_counter()
-    for name in args.only or EXPERIMENTS:
-        cmd = [sys.executable, "-m", "mpq_cli.cli", "run", "-m", f"experiment={name}",
-               f"hydra.sweep.dir={(out / name).resolve()}", f"hydra.launcher.n_jobs={args.jobs}",
-               "logger.progress=off", *(QUICK[name] if args.quick else [])]
-        t = time.perf_counter()
-        print(f"mpq reproduce: {name} ...", flush=True)
-        proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        took = time.perf_counter() - t
-        if proc.returncode != 0:
-            failed.append(name)
-            last = (proc.stderr.strip().splitlines() or ["(no message)"])[-1]
-            print(f"mpq reproduce: {name} failed after {took:.0f} s: {last}", flush=True)
-        else:
-            print(f"mpq reproduce: {name} done in {took:.0f} s", flush=True)
+    running: dict[str, tuple[subprocess.Popen[str], IO[str], float]] = {}
+    try:
+        while names or running:
+            while names and len(running) < lanes:
+                name = names.pop(0)
+                cmd = [sys.executable, "-m", "mpq_cli.cli", "run", "-m", f"experiment={name}",
+                       f"hydra.sweep.dir={(out / name).resolve()}",
+                       f"hydra.launcher.n_jobs={per_sweep}", "logger.progress=off",
+                       *(QUICK[name] if args.quick else [])]
+                print(f"mpq reproduce: {name} ...", flush=True)
+                # stderr to a file: a pipe nobody reads while other sweeps run would fill up
+                err: IO[str] = tempfile.TemporaryFile("w+")
+                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True)
+                running[name] = (proc, err, time.perf_counter())
+            time.sleep(0.05)
+            for name, (proc, err, started) in list(running.items()):
+                if proc.poll() is None:
+                    continue
+                del running[name]
+                took = time.perf_counter() - started
+                err.seek(0)
+                if proc.returncode != 0:
+                    failed.append(name)
+                    last = (err.read().strip().splitlines() or ["(no message)"])[-1]
+                    print(f"mpq reproduce: {name} failed after {took:.0f} s: {last}",
+                          flush=True)
+                else:
+                    print(f"mpq reproduce: {name} done in {took:.0f} s", flush=True)
+                err.close()
+    finally:  # interrupted: the sweeps got the same signal; let them write what they have
+        for proc, err, _ in running.values():
+            proc.wait()
+            err.close()
 
     from mpq_cli.report.main import report
 
@@ -96,6 +132,15 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
     print(f"mpq reproduce: {len(args.only or EXPERIMENTS) - len(failed)} experiments in "
           f"{total:.0f} s; report: {report_path}", flush=True)
     if failed:
-        print(f"mpq reproduce: failed: {', '.join(failed)}", file=sys.stderr)
+        print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=EXPERIMENTS.index))}",
+              file=sys.stderr)
         return 1
     return 0
+
+
+def _cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1

@@ -8,7 +8,7 @@ import sys
 
 import pandas as pd
 
-from mpq_cli.reproduce import EXPERIMENTS
+from mpq_cli.reproduce import EXPERIMENTS, LONGEST_FIRST
 
 MPQ = [sys.executable, "-m", "mpq_cli.cli"]
 
@@ -18,6 +18,13 @@ def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
     proc = subprocess.run([*MPQ, "reproduce", "--quick", "--out", str(out), "--jobs", "2"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
+    # two lanes share the two jobs: the longest two sweeps start together, and each
+    # experiment starts once and ends once
+    lines = proc.stdout.splitlines()
+    assert lines[:2] == [f"mpq reproduce: {name} ..." for name in LONGEST_FIRST[:2]], lines
+    assert sorted(line.split()[2] for line in lines if line.endswith(" ...")) == sorted(
+        EXPERIMENTS)
+    assert len([line for line in lines if " done in " in line]) == len(EXPERIMENTS)
     for name in EXPERIMENTS:
         summaries = list((out / name).rglob("summary.json"))
         assert summaries, name
@@ -60,3 +67,31 @@ def test_bad_arguments_are_one_line(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0], proc.stderr
     assert (tmp_path / "full" / "x").read_text() == "keep me"
+
+
+def test_lanes_split_the_jobs(monkeypatch, tmp_path):
+    # the sweeps' commands: with more cores than experiments, each lane gets a share of the
+    # cores as joblib workers; with fewer, one each, and no more lanes than --jobs
+    from mpq_cli import reproduce as R
+
+    started: list[list[str]] = []
+
+    class Done:
+        returncode = 0
+
+        def __init__(self, cmd, **kwargs):
+            started.append(cmd)
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(R.subprocess, "Popen", Done)
+    monkeypatch.setattr("mpq_cli.report.main.report", lambda runs, out: out / "REPORT.md")
+    for jobs, only, workers in (("8", ["worm", "pendulum"], "4"), ("1", ["worm"], "1"),
+                                ("3", ["worm", "pendulum", "capacity", "table4_1"], "1")):
+        started.clear()
+        assert R.reproduce_main(["--out", str(tmp_path / jobs), "--jobs", jobs,
+                                 "--only", *only]) == 0
+        assert [c[c.index("run") + 2] for c in started] == [
+            f"experiment={n}" for n in R.LONGEST_FIRST if n in only]
+        assert {c[c.index("run") + 4] for c in started} == {f"hydra.launcher.n_jobs={workers}"}
