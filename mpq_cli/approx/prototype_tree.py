@@ -305,21 +305,34 @@ class PrototypeTree:
                 out.append(n)
         return out
 
-    def _coords(self, idx: np.ndarray) -> tuple[float, ...]:
-        return tuple(float(v) for v in self._arrays.dlow + idx * self._arrays.dres)
+    def _coords(self, idx: np.ndarray) -> list[list[float]]:
+        """The real coordinates of the grid indices in ``idx``'s rows, as lists (all rows in
+        one numpy expression: a snapshot of a full tree converts thousands)."""
+        return (self._arrays.dlow + idx * self._arrays.dres).tolist()  # type: ignore[no-any-return]
+
+    def _leaf_boxes(self) -> tuple[list[list[float]], list[list[float]]]:
+        """The low and the high corners of every leaf, in real coordinates, leaves in
+        depth-first order (left first)."""
+        d = self._d
+        ids = np.array(self._leaf_ids(), dtype=np.int64)
+        ni = self._arrays.ni
+        return self._coords(ni[ids, K.LO:K.LO + d]), self._coords(ni[ids, K.LO + d:K.LO + 2 * d])
+
+    def _live_prototypes(self) -> tuple[list[list[float]], list[float]]:
+        """The points (real coordinates) and values of the live prototypes, by id."""
+        t = self._arrays
+        live = np.flatnonzero(t.prc > 0)
+        return self._coords(t.pp[live]), t.pv[live].tolist()
 
     def leaves(self) -> list[tuple[tuple[float, ...], tuple[float, ...]]]:
         """Every leaf box as ``(low corner, high corner)`` in real coordinates."""
-        d = self._d
-        ni = self._arrays.ni
-        return [(self._coords(ni[n, K.LO:K.LO + d]),
-                 self._coords(ni[n, K.LO + d:K.LO + 2 * d])) for n in self._leaf_ids()]
+        lows, highs = self._leaf_boxes()
+        return [(tuple(lo), tuple(hi)) for lo, hi in zip(lows, highs, strict=True)]
 
     def prototypes(self) -> list[tuple[tuple[float, ...], float]]:
         """Every prototype as ``(point, value)`` in real coordinates."""
-        t = self._arrays
-        live = np.flatnonzero(t.prc > 0)
-        return [(self._coords(t.pp[p]), float(t.pv[p])) for p in live]
+        points, values = self._live_prototypes()
+        return [(tuple(p), v) for p, v in zip(points, values, strict=True)]
 
     def snapshot(self) -> dict[str, Any]:
         """A JSON-serialisable picture of the tree: boxes, prototypes, counts, thresholds."""
@@ -328,8 +341,10 @@ class PrototypeTree:
             "dims": [{"name": d.name, "low": d.low, "high": d.high, "resolution": d.resolution,
                       "kind": "state" if i < self.domain.n_state else "action"}
                      for i, d in enumerate(self.domain.dims)],
-            "leaves": [{"low": list(lo), "high": list(hi)} for lo, hi in self.leaves()],
-            "prototypes": [{"point": list(p), "value": v} for p, v in self.prototypes()],
+            "leaves": [{"low": lo, "high": hi} for lo, hi in zip(*self._leaf_boxes(),
+                                                                   strict=True)],
+            "prototypes": [{"point": p, "value": v} for p, v in zip(*self._live_prototypes(),
+                                                                      strict=True)],
             "counts": {"prototypes": self.n_prototypes, "leaves": self.n_leaves,
                        "nodes": self.n_nodes, "capacity": self.capacity},
             "thresholds": {"breaking": b_th, "merging": m_th, "schedule": self.schedule},
