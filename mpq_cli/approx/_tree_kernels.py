@@ -87,8 +87,8 @@ __all__ = [
     "CRITERION_VALUE", "CRITERION_POLICY", "RUPTURE_POINT", "RUPTURE_HALVE", "RUPTURE_BISECT",
     # the arrays
     "TreeArrays", "allocate", "bind",
-    # look-ups
-    "h_find", "leaf_bound", "value_at", "values_of", "max_over_actions",
+    # look-ups (snap: also the pendulum's compiled evaluation episode's)
+    "snap", "h_find", "leaf_bound", "value_at", "values_of", "max_over_actions",
     # updates
     "update_thresholds", "adjust", "merge_pass", "q_update", "q_update_batch",
 ]
@@ -493,7 +493,7 @@ def _n_free(ni, nfree, state, nid):
 # look-ups
 # =============================================================================================
 @njit(cache=True)
-def _snap(xf, dlow, dres, dtop, out):
+def snap(xf, dlow, dres, dtop, out):
     """Grid indices of the float point ``xf`` into ``out``; True if it had to be clipped."""
     clipped = False
     for i in range(xf.shape[0]):
@@ -1738,14 +1738,14 @@ def q_update(tree, s, a, r, s2, terminal, alpha, gamma, out):
             xf[i] = s2[i]
         for i in range(ns, d):
             xf[i] = dlow[i]
-        if _snap(xf, dlow, dres, dtop, x):
+        if snap(xf, dlow, dres, dtop, x):
             counters[C_CLIPS] += 1
         nxt = max_over_actions(ni, nb, pv, state, settings, dtop, x)
     for i in range(ns):
         xf[i] = s[i]
     for i in range(ns, d):
         xf[i] = a[i - ns]
-    if _snap(xf, dlow, dres, dtop, x):
+    if snap(xf, dlow, dres, dtop, x):
         counters[C_CLIPS] += 1
     q = value_at(ni, pv, state, x)
     delta = alpha * (r + gamma * nxt - q)

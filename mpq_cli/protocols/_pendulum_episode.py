@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from mpq_cli._compile_notice import announce_compiles
-from mpq_cli.approx._tree_kernels import max_over_actions
+from mpq_cli.approx._tree_kernels import max_over_actions, snap
 from mpq_cli.envs.pendulum import rk4_kernel
 
 announce_compiles()
@@ -37,6 +37,7 @@ def tree_episode(search, dlow, dres, box, rk4, forces, noise, noisy, failure, th
     NaN (the caller then replays the episode step by step, which says so)."""
     ni, nb, pv, state, settings, dtop, x = search
     ns = 2
+    obs = np.empty(ns)
     n = 0
     clips = 0
     h, substeps, g, ml, a, l43 = rk4
@@ -44,22 +45,12 @@ def tree_episode(search, dlow, dres, box, rk4, forces, noise, noisy, failure, th
         if math.isnan(th) or math.isnan(om):  # the Box clips infinities, not NaN
             return n, clips, th, om, False
         # the observation (clipped to the Box), snapped to the grid as the tree snaps it
-        o0 = min(max(th, box[0]), box[1])
-        o1 = min(max(om, box[2]), box[3])
-        clipped = False
-        for i in range(ns):
-            k = np.rint(((o0 if i == 0 else o1) - dlow[i]) / dres[i])
-            if k < 0:
-                k = 0.0
-                clipped = True
-            elif k > dtop[i]:
-                k = float(dtop[i])
-                clipped = True
-            x[i] = np.int64(k)
+        obs[0] = min(max(th, box[0]), box[1])
+        obs[1] = min(max(om, box[2]), box[3])
+        if snap(obs, dlow, dres, dtop, x):
+            clips += 1
         for i in range(ns, x.shape[0]):
             x[i] = 0
-        if clipped:
-            clips += 1
         max_over_actions(ni, nb, pv, state, settings, dtop, x)
         force = forces[x[ns]]
         if noisy:
