@@ -24,6 +24,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
+from joblib._parallel_backends import ParallelBackendBase
+
 __all__ = ["EXPERIMENTS", "LONGEST_FIRST", "QUICK", "reproduce_main"]
 
 EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_lspi", "worm",
@@ -89,6 +91,12 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
     cores = args.jobs if args.jobs > 0 else _cores()
     lanes = max(1, min(cores, len(names)))
     per_sweep = max(1, cores // lanes)
+    # the threads each job's BLAS and OpenMP may start: the cores over the jobs running at
+    # once, as joblib's workers would set them (a variable the user set is kept). Without
+    # it, a sweep running its jobs in its own process lets OpenBLAS use every core: too
+    # many threads beside the other lanes, and LSPI's weights change in their last bits
+    threads = str(max(1, cores // (lanes * per_sweep)))
+    env = {**{var: threads for var in ParallelBackendBase.MAX_NUM_THREADS_VARS}, **os.environ}
     failed: list[str] = []
     t0 = time.perf_counter()
     running: dict[str, tuple[subprocess.Popen[str], IO[str], float]] = {}
@@ -103,7 +111,8 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
                 print(f"mpq reproduce: {name} ...", flush=True)
                 # stderr to a file: a pipe nobody reads while other sweeps run would fill up
                 err: IO[str] = tempfile.TemporaryFile("w+")
-                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True)
+                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True,
+                                        env=env)
                 running[name] = (proc, err, time.perf_counter())
             time.sleep(0.05)
             for name, (proc, err, started) in list(running.items()):

@@ -75,12 +75,16 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path):
     from mpq_cli import reproduce as R
 
     started: list[list[str]] = []
+    envs: list[dict[str, str]] = []
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's choice stays
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
 
     class Done:
         returncode = 0
 
         def __init__(self, cmd, **kwargs):
             started.append(cmd)
+            envs.append(kwargs["env"])
 
         def poll(self):
             return 0
@@ -95,3 +99,6 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path):
         assert [c[c.index("run") + 2] for c in started] == [
             f"experiment={n}" for n in R.LONGEST_FIRST if n in only]
         assert {c[c.index("run") + 4] for c in started} == {f"hydra.launcher.n_jobs={workers}"}
+        # one BLAS thread a job, as joblib's workers have
+        assert {(e["OMP_NUM_THREADS"], e["OPENBLAS_NUM_THREADS"], e["MKL_NUM_THREADS"])
+                for e in envs} == {("1", "1", "3")}
