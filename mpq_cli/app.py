@@ -239,7 +239,7 @@ def main(argv: Sequence[str]) -> int:
     saved = sys.argv
     sys.argv = ["mpq run", *argv]
     try:
-        with _checked_once(), _seed_copies():
+        with _checked_once(), _seeds_copied():
             app()
     finally:
         sys.argv = saved
@@ -266,9 +266,8 @@ def _checked_once() -> Iterator[None]:
         Sweeper.validate_batch_is_legal = check  # type: ignore[method-assign]
 
 
-
 @contextlib.contextmanager
-def _seed_copies() -> Iterator[None]:
+def _seeds_copied() -> Iterator[None]:
     """Hydra's sweeps with each job that differs from an earlier one only by its seed
     copied, not composed again (:class:`mpq_cli._seed_copies.SeedCopyingLoader`). The
     loader goes to the launcher's workers with each job (pickled by reference to its

@@ -30,7 +30,7 @@ __all__ = ["EXPERIMENTS", "LONGEST_FIRST", "QUICK", "reproduce_main"]
 
 EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_lspi", "worm",
                "capacity", "capacity_table", "capacity_pendulum")
-"""The experiment files ``mpq reproduce`` runs (the report's order)."""
+"""The experiment files ``mpq reproduce`` runs."""
 
 LONGEST_FIRST = ("worm", "table4_2", "capacity_pendulum", "table4_1", "pendulum_lspi",
                  "capacity", "table4_2_grid", "pendulum", "capacity_table")
@@ -87,7 +87,9 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
         return _fail(f"{out} already exists and is not empty; results are never overwritten")
     out.mkdir(parents=True, exist_ok=True)
 
-    names = [n for n in LONGEST_FIRST if n in (args.only or EXPERIMENTS)]
+    # longest first; an experiment LONGEST_FIRST does not rank goes last
+    names = sorted(dict.fromkeys(args.only or EXPERIMENTS),
+                   key=lambda n: LONGEST_FIRST.index(n) if n in LONGEST_FIRST else len(EXPERIMENTS))
     cores = args.jobs if args.jobs > 0 else _cores()
     lanes = max(1, min(cores, len(names)))
     per_sweep = max(1, cores // lanes)

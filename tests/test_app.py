@@ -367,9 +367,9 @@ def test_the_seed_copying_loader_is_hydras_only_inside_mpq_run():
     from hydra._internal import hydra as hydra_module
 
     from mpq_cli._seed_copies import SeedCopyingLoader
-    from mpq_cli.app import _seed_copies
+    from mpq_cli.app import _seeds_copied
 
     original = hydra_module.ConfigLoaderImpl
-    with _seed_copies():
+    with _seeds_copied():
         assert hydra_module.ConfigLoaderImpl is SeedCopyingLoader
     assert hydra_module.ConfigLoaderImpl is original

@@ -69,6 +69,10 @@ def test_bad_arguments_are_one_line(tmp_path):
     assert (tmp_path / "full" / "x").read_text() == "keep me"
 
 
+def test_every_experiment_has_its_place_in_the_lanes_order():
+    assert sorted(LONGEST_FIRST) == sorted(EXPERIMENTS)
+
+
 def test_lanes_split_the_jobs(monkeypatch, tmp_path):
     # the sweeps' commands: with more cores than experiments, each lane gets a share of the
     # cores as joblib workers; with fewer, one each, and no more lanes than --jobs

@@ -241,8 +241,8 @@ class PrototypeTree:
         return self._max_args, t.dlow, t.dres
 
     def count_clips(self, n: int) -> None:
-        """Count ``n`` more snapped points that had to be clipped to the grid (``stats()``'s
-        ``clips``), for a compiled caller of :meth:`greedy_search`."""
+        """Count ``n`` more snapped points that had to be clipped to the grid (``stats``'
+        ``clipped_points``), for a compiled caller of :meth:`greedy_search`."""
         self._arrays.counters[K.C_CLIPS] += int(n)
 
     # ------------------------------------------------------------------------------- updates

@@ -122,7 +122,7 @@ def _accel(th: float, om: float, u: float, g: float, ml: float, a: float,
 
 @njit(cache=True)
 def rk4_kernel(th: float, om: float, u: float, h: float, substeps: int, g: float, ml: float,
-         a: float, l43: float) -> tuple[float, float]:
+               a: float, l43: float) -> tuple[float, float]:
     """``substeps`` RK4 steps of length ``h``; the same IEEE operations, in the same order,
     as the plain-Python integrator it replaced (bit-identical results, tested). Compiled
     callers (the greedy evaluation episode) call it too."""

@@ -88,9 +88,12 @@ def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: 
     tree = approx.greedy_tree() if compiled else None
     steps: list[int] = []
     for start, seed in zip(starts, seeds, strict=True):
-        s, _ = env.reset(seed=seed, options={"state": [float(start[0]), float(start[1])]})
+        options = {"state": [float(start[0]), float(start[1])]}
+        s, _ = env.reset(seed=seed, options=options)
         n = _tree_episode(tree, env, cap) if tree is not None else None
         if n is None:
+            if tree is not None:  # the compiled try drew the episode's noise: start afresh
+                s, _ = env.reset(seed=seed, options=options)
             n = 0
             while n < cap:
                 s, _, terminated, _, _ = env.step(approx.greedy_index(s))
@@ -112,8 +115,8 @@ def _tree_episode(tree: PrototypeTree, env: PendulumEnv, cap: int) -> int | None
     one draw of ``cap`` numbers, the ones ``cap`` steps would draw one by one (the
     generator then stands after ``cap`` draws, but every episode reseeds it). None, with
     nothing changed but the generator, if a state became NaN (or, before anything is
-    drawn, if the tree is not over the pendulum's grid): the caller replays the
-    episode step by step, which reports it."""
+    drawn, if the tree is not over the pendulum's grid): the caller resets the episode
+    and runs it step by step, which reports the NaN."""
     dom = tree.domain
     if dom.n_state != 2 or len(dom.action) != 1 or dom.action[0].n != len(ACTIONS_N):
         return None  # not the pendulum's own grid: the step-by-step loop handles it

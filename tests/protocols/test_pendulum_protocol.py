@@ -291,3 +291,10 @@ def test_compiled_episode_leaves_odd_cases_to_the_step_by_step_loop():
     other = MovingPrototypes(Domain([Dim("x", 0, 1, 0.5)], [Dim("a", 0, 2, 1)]),
                              MovingConfig(capacity=8))
     assert _tree_episode(other.tree, env, 100) is None
+    # a state gone NaN is reported as the step-by-step loop reports it
+    from mpq_cli.protocols.pendulum import evaluate
+
+    wild = PendulumEnv(experiment="small", gravity=1e300)
+    for compiled in (False, True):
+        with pytest.raises(ValueError, match="state coordinate 0 must be finite, got nan"):
+            evaluate(approx, wild, np.array([[0.01, 0.0]]), [3], 50, compiled=compiled)
