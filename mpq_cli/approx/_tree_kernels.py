@@ -30,8 +30,14 @@ style of scikit-learn's ``_tree``. Each array has one owner, the only code that 
 ``pv``
     a prototype's value. *Written by* ``_p_alloc`` (a new prototype interpolates the leaf
     it appears in) and then only by the update rules: ``adjust`` (at a corner),
-    ``_rupture`` (at the rupture point), ``_set_value``, ``_spread``, ``_convex``. A merge
-    never moves a value it keeps.
+    ``_rupture`` (at the rupture point), ``_set_value``, ``_spread``, ``_convex``,
+    ``_count_steps``. A merge never moves a value it keeps.
+``pc``
+    a prototype's visit weight: how much of the updates' evidence it has taken, 1 for an
+    update at its own point and the interpolation weight for one inside a leaf it is a
+    corner of (docs/decisions.md D52). The ``FALLBACK_COUNTS`` rule divides by it.
+    *Written by* the same code as ``pv``: ``_p_alloc`` (0), ``adjust`` and ``_set_value``
+    at a corner, ``_rupture`` at the rupture point and ``_count_steps``.
 ``hk, hv``
     open-addressing hash map from a point's linear grid key to its prototype id
     (``-1`` empty, ``-2`` deleted), so "is there a prototype at p?" is O(1).
@@ -83,7 +89,8 @@ __all__ = [
     "FP_BTH", "FP_MTH",
     # the settings' codes
     "SCHEDULE_CONSTANT", "SCHEDULE_RISING", "SCALE_ABSOLUTE", "SCALE_RANGE", "ROOM_LOCAL",
-    "ROOM_GLOBAL", "FALLBACK_SPREAD", "FALLBACK_CONVEX", "SMALL_SKIP", "SMALL_ADJUST",
+    "ROOM_GLOBAL", "FALLBACK_SPREAD", "FALLBACK_CONVEX", "FALLBACK_COUNTS", "SMALL_SKIP",
+    "SMALL_ADJUST",
     "CRITERION_VALUE", "CRITERION_POLICY", "RUPTURE_POINT", "RUPTURE_HALVE", "RUPTURE_BISECT",
     # the arrays
     "TreeArrays", "allocate", "bind",
@@ -187,6 +194,7 @@ ROOM_LOCAL = 0
 ROOM_GLOBAL = 1
 FALLBACK_SPREAD = 0
 FALLBACK_CONVEX = 1
+FALLBACK_COUNTS = 2
 SMALL_SKIP = 0
 SMALL_ADJUST = 1
 CRITERION_VALUE = 0
@@ -220,6 +228,7 @@ class TreeArrays(NamedTuple):
     nb: np.ndarray  # node bounds: _refresh_up and the structural steps' bound phases
     pp: np.ndarray  # prototype points: _p_alloc
     pv: np.ndarray  # prototype values: _p_alloc, then the update rules
+    pc: np.ndarray  # prototype visit weights: the same writers as pv
     prc: np.ndarray  # reference counts: _p_alloc, _p_decref, _set_corners
     pfree: np.ndarray  # free prototype ids: _p_alloc, _p_decref
     nfree: np.ndarray  # free node slots: _n_alloc, _n_free
@@ -284,6 +293,7 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
         nb=np.full(n_nodes, np.nan, dtype=np.float64),
         pp=np.zeros((capacity, d), dtype=np.int64),
         pv=np.zeros(capacity, dtype=np.float64),
+        pc=np.zeros(capacity, dtype=np.float64),
         prc=np.zeros(capacity, dtype=np.int64),
         pfree=np.arange(capacity - 1, -1, -1, dtype=np.int64),
         nfree=np.arange(n_nodes - 1, -1, -1, dtype=np.int64),
@@ -349,8 +359,8 @@ def _init_root(tree, value):
     for c in range(1 << d):
         for i in range(d):
             corner[i] = dtop[i] if (c >> i) & 1 else 0
-        _p_alloc(tree.pp, tree.pv, tree.prc, tree.pfree, tree.state, tree.counters, tree.hk,
-                 tree.hv, tree.dstride, corner, value)
+        _p_alloc(tree.pp, tree.pv, tree.pc, tree.prc, tree.pfree, tree.state, tree.counters,
+                 tree.hk, tree.hv, tree.dstride, corner, value)
     _set_corners(ni, tree.prc, tree.hk, tree.hv, tree.dstride, root, d)
     tree.nb[root] = leaf_bound(ni, tree.pv, d, root)
     tree.state[ST_ROOT] = root
@@ -436,7 +446,7 @@ def _h_delete(hk, hv, state, key, pp, prc, dstride):
 # prototype and node allocation
 # =============================================================================================
 @njit(cache=True)
-def _p_alloc(pp, pv, prc, pfree, state, counters, hk, hv, dstride, x, value):
+def _p_alloc(pp, pv, pc, prc, pfree, state, counters, hk, hv, dstride, x, value):
     top = state[ST_PFREE_TOP] - 1
     pid = pfree[top]
     state[ST_PFREE_TOP] = top
@@ -445,6 +455,7 @@ def _p_alloc(pp, pv, prc, pfree, state, counters, hk, hv, dstride, x, value):
     for i in range(x.shape[0]):
         pp[pid, i] = x[i]
     pv[pid] = value
+    pc[pid] = 0.0  # a new prototype has taken no update yet
     prc[pid] = 0
     state[ST_NPROTO] += 1
     if state[ST_NPROTO] > counters[C_MAX_PROTO]:
@@ -786,8 +797,8 @@ def _set_corners(ni, prc, hk, hv, dstride, leaf, d):
 
 
 @njit(cache=True)
-def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, leaf, x, delta,
-             pts):
+def _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dstride, leaf, x,
+             delta, pts):
     """Full cross of ``leaf`` at ``x`` (dimension-index order); prototype at ``x`` := Q + delta
     (with delta 0, a structure-only rupture, an existing prototype at ``x`` is kept)."""
     d = x.shape[0]
@@ -796,7 +807,7 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
     q_old = _interp(ni, pv, d, leaf, x)
     for k in range(pts.shape[0]):
         if h_find(hk, hv, _point_key(pts[k], dstride)) < 0:
-            _p_alloc(pp, pv, prc, pfree, state, counters, hk, hv, dstride, pts[k],
+            _p_alloc(pp, pv, pc, prc, pfree, state, counters, hk, hv, dstride, pts[k],
                      _interp(ni, pv, d, leaf, pts[k]))
     old_corners = ni[leaf, co:co + (1 << d)].copy()
     pieces = np.empty(1 << d, dtype=np.int64)
@@ -845,7 +856,9 @@ def _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride
     if delta != 0.0:
         # a structure-only rupture (delta 0) keeps a prototype that was already at x: it
         # is a corner of the neighbours too, and their Q must not move
-        pv[h_find(hk, hv, _point_key(x, dstride))] = q_old + delta
+        pid = h_find(hk, hv, _point_key(x, dstride))
+        pv[pid] = q_old + delta
+        pc[pid] += 1.0
     # bounds: the new leaves, then the split pieces children-first, then up from the leaf
     for k in range(n_pieces):
         nb[pieces[k]] = leaf_bound(ni, pv, d, pieces[k])
@@ -907,6 +920,29 @@ def _convex(ni, nb, pv, state, dtop, leaf, x, target):
                     np.empty(0, dtype=np.int64), True)
 
 
+@njit(cache=True)
+def _count_steps(ni, nb, pv, pc, state, dtop, leaf, x, target):
+    """The visit-count rule (``FALLBACK_COUNTS``): each corner c of the leaf adds its
+    interpolation weight w_c at x to its visit weight and moves by ``w_c / pc_c`` of the
+    error at x. A corner that has taken no update yet moves by the whole error; one that has
+    taken many moves little, so a prototype averages what it was asked to be instead of
+    being overwritten by the last sample near it. Q(x) moves towards the target and never
+    past it (its change is sum(w_c**2 / pc_c) <= 1 of the error)."""
+    d = x.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    w = np.empty(1 << d)
+    _corner_weights(ni, leaf, x, w)
+    err = target - _interp(ni, pv, d, leaf, x)
+    for c in range(1 << d):
+        if w[c] > 0.0:
+            pid = ni[leaf, co + c]
+            pc[pid] += w[c]
+            pv[pid] += w[c] / pc[pid] * err
+    _corner_sharers(ni, nb, pv, state, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
+                    np.empty(0, dtype=np.int64), True)
+
+
 @njit(cache=True, inline="always")
 def _corner_of(ni, leaf, x):
     """The index of the corner of ``leaf`` at x (bit i set: x is at the high side in
@@ -922,14 +958,18 @@ def _corner_of(ni, leaf, x):
 
 
 @njit(cache=True)
-def _set_value(ni, nb, pv, state, settings, dtop, leaf, x, target):
+def _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
     """Move Q(x) to ``target`` within ``leaf``: exactly at a corner, otherwise by the
-    fallback rule (``_spread`` exactly, ``_convex`` part of the way)."""
+    fallback rule (``_spread`` exactly, ``_convex`` and ``_count_steps`` part of the way)."""
     d = x.shape[0]
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
-        pv[ni[leaf, LO + 2 * d + corner]] = target
+        pid = ni[leaf, LO + 2 * d + corner]
+        pv[pid] = target
+        pc[pid] += 1.0
         _corner_sharers(ni, nb, pv, state, dtop, x, x, np.empty(0, dtype=np.int64), True)
+    elif settings[SET_FALLBACK] == FALLBACK_COUNTS:
+        _count_steps(ni, nb, pv, pc, state, dtop, leaf, x, target)
     elif settings[SET_FALLBACK] == FALLBACK_CONVEX:
         _convex(ni, nb, pv, state, dtop, leaf, x, target)
     else:
@@ -1611,6 +1651,7 @@ def adjust(tree, x, delta):
     """Apply ``delta`` to Q at grid point ``x``. Returns 1 if the tree changed, else 0."""
     ni, nb, pp, pv, prc, pfree = tree.ni, tree.nb, tree.pp, tree.pv, tree.prc, tree.pfree
     nfree, hk, hv, state, settings = tree.nfree, tree.hk, tree.hv, tree.state, tree.settings
+    pc = tree.pc
     counters, fp, dtop = tree.counters, tree.fp, tree.dtop
     dstride = tree.dstride
     d = x.shape[0]
@@ -1655,6 +1696,7 @@ def adjust(tree, x, delta):
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
         pv[ni[leaf, co + corner]] += delta
+        pc[ni[leaf, co + corner]] += 1.0
         counters[C_CORNER_UPDATES] += 1
     elif small or wait:
         if np.isnan(target):
@@ -1665,7 +1707,7 @@ def adjust(tree, x, delta):
             _convex(ni, nb, pv, state, dtop, leaf, x, target)
             counters[C_EVIDENCE_WAITS] += 1
         else:
-            _set_value(ni, nb, pv, state, settings, dtop, leaf, x, target)
+            _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
             counters[C_SMALL_ADJUSTS] += 1
         cand[0] = leaf
         _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
@@ -1694,22 +1736,22 @@ def adjust(tree, x, delta):
             pts = _cross_points(ni, leaf, y, d)
             need = _count_missing(hk, hv, dstride, pts)
         if state[ST_NPROTO] + need > capacity:
-            _set_value(ni, nb, pv, state, settings, dtop, leaf, x, target)
+            _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
             counters[C_FALLBACKS] += 1
             cand[0] = leaf
             _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp,
                         dtop, dstride, cand, np.int64(1), np.int64(-1))
             return 1
         if settings[SET_RUPTURE] == RUPTURE_POINT:
-            _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, leaf, x,
-                     delta, pts)
+            _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dstride,
+                     leaf, x, delta, pts)
         else:
             # structure only, then the update lands in x's new, smaller leaf
             if np.isnan(target):
                 target = _interp(ni, pv, d, leaf, x) + delta
-            _rupture(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, leaf, y,
-                     0.0, pts)
-            _set_value(ni, nb, pv, state, settings, dtop, _find_leaf(ni, state[ST_ROOT], x), x,
+            _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dstride,
+                     leaf, y, 0.0, pts)
+            _set_value(ni, nb, pv, pc, state, settings, dtop, _find_leaf(ni, state[ST_ROOT], x), x,
                        target)
     # the leaves around x: their bounds changed, and they are the merge candidates
     n = _corner_sharers(ni, nb, pv, state, dtop, x, x, cand, True)

@@ -64,9 +64,14 @@ class MovingConfig:
     the round-robin cursor within m_th; "global" merges the cheapest pairs anywhere in the
     tree while each moves Q by less than the update's |delta|."""
     fallback: str = "spread"
-    """The update when no rupture fits: "spread" moves the leaf's corners so Q(s, a) gets
-    exactly its target (w_c / sum w^2, not a non-expansion); "convex" moves each corner
-    towards the target by its interpolation weight (Q stays within the values written)."""
+    """How an update moves the corners of the leaf holding (s, a) when (s, a) is not one of
+    them (small updates, the update after a rupture, and the one when no rupture fits):
+    "spread" moves them so Q(s, a) gets exactly its target (w_c / sum w^2, not a
+    non-expansion); "convex" moves each corner towards the target by its interpolation
+    weight (Q stays within the values written); "counts" moves each corner by
+    w_c / c_c of the error, where c_c, the corner's visit weight, sums the weights of the
+    updates it has taken (1 at its own point), so a prototype averages what it was asked
+    to be (docs/decisions.md D52)."""
     small_updates: str = "adjust"
     """An update with |delta| <= b_th: "adjust" (the default) moves Q(s, a) to its target
     through the owning leaf's corners by the ``fallback`` rule, without rupturing (unless

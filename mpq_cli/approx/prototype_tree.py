@@ -21,7 +21,8 @@ from mpq_cli.domain import Domain, Point
 SCHEDULES = {"constant": K.SCHEDULE_CONSTANT, "rising": K.SCHEDULE_RISING}
 SCALES = {"absolute": K.SCALE_ABSOLUTE, "range": K.SCALE_RANGE}
 ROOMS = {"local": K.ROOM_LOCAL, "global": K.ROOM_GLOBAL}
-FALLBACKS = {"spread": K.FALLBACK_SPREAD, "convex": K.FALLBACK_CONVEX}
+FALLBACKS = {"spread": K.FALLBACK_SPREAD, "convex": K.FALLBACK_CONVEX,
+             "counts": K.FALLBACK_COUNTS}
 SMALLS = {"skip": K.SMALL_SKIP, "adjust": K.SMALL_ADJUST}
 CRITERIA = {"value": K.CRITERION_VALUE, "policy": K.CRITERION_POLICY}
 RUPTURES = {"point": K.RUPTURE_POINT, "halve": K.RUPTURE_HALVE, "bisect": K.RUPTURE_BISECT}
@@ -432,6 +433,8 @@ class PrototypeTree:
         live = np.flatnonzero(prc > 0)
         if len(live) != self.n_prototypes:
             fail(f"{len(live)} live prototypes, {self.n_prototypes} counted")
+        if not np.all(np.isfinite(t.pc[live])) or np.any(t.pc[live] < 0):
+            fail("a live prototype's visit weight is negative or not finite")
         if self.n_prototypes > self.capacity:
             fail(f"{self.n_prototypes} prototypes exceed the capacity {self.capacity}")
         free = t.pfree[: int(state[K.ST_PFREE_TOP])]

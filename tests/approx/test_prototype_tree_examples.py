@@ -478,6 +478,48 @@ def test_spread_fallback_leaves_the_hull_and_convex_does_not():
     assert all(0.0 <= v <= 1.0 for v in q_table(convex).values())
 
 
+def test_the_count_rule_averages_what_a_prototype_was_asked_to_be():
+    # x in 0..4, y in {0, 1}, one leaf: an update at (1, 0) has weights 3/4 on (0, 0) and
+    # 1/4 on (4, 0). Fresh corners have taken nothing, so each moves by its whole share
+    # (w / w): Q(1, 0) reaches the target at once. The same update again finds each corner's
+    # visit weight doubled and moves Q by half the error: the prototypes average the two
+    # targets instead of taking the last one
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=4, merge_budget=0, fallback="counts")
+    tree.write((1, 0), 8.0)
+    assert tree.stats["fallback_spreads"] == 1
+    assert tree.value((1, 0)) == pytest.approx(8.0, abs=TOL)
+    assert tree.value((0, 0)) == pytest.approx(8.0, abs=TOL)
+    assert tree.value((4, 0)) == pytest.approx(8.0, abs=TOL)
+    counts = tree._arrays.pc[tree._arrays.prc > 0]
+    assert sorted(counts.tolist()) == pytest.approx([0.0, 0.0, 0.25, 0.75])
+    tree.write((1, 0), 0.0)  # error -8 at (1, 0); each corner moves by (w / 2w) * -8
+    assert tree.value((1, 0)) == pytest.approx(4.0, abs=TOL)
+    assert tree.value((0, 0)) == pytest.approx(4.0, abs=TOL)
+    assert tree.value((0, 1)) == pytest.approx(0.0, abs=TOL)  # weight 0: untouched
+    # an update at a corner writes it exactly and counts one whole visit there
+    tree.write((0, 0), 2.0)
+    assert tree.value((0, 0)) == pytest.approx(2.0, abs=TOL)
+    t = tree._arrays
+    at_origin = np.flatnonzero((t.pp == [0, 0]).all(axis=1) & (t.prc > 0))
+    assert t.pc[at_origin].tolist() == pytest.approx([2.5])
+    tree.check()
+
+
+def test_the_count_rule_moves_a_well_visited_corner_less_than_a_fresh_one():
+    # after four updates at (0, 0) the corner there has visit weight 4; an update at (2, 0),
+    # halfway, moves it by (1/2) / 4.5 of the error and the fresh corner (4, 0) by its whole
+    # share (1/2) / (1/2)
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=4, merge_budget=0, fallback="counts")
+    for value in (1.0, 2.0, 3.0, 0.0):  # four updates at the corner itself
+        tree.write((0, 0), value)
+    tree.write((2, 0), 9.0)  # Q(2, 0) was 0: error 9
+    assert tree.value((0, 0)) == pytest.approx(9.0 * 0.5 / 4.5, abs=TOL)
+    assert tree.value((4, 0)) == pytest.approx(9.0, abs=TOL)
+    tree.check()
+
+
 def make_full_two_leaf_tree(**kwargs) -> PrototypeTree:
     """x in 0..8, y in {0, 1}, N = 6: one rupture at (2, 0) = 5 fills the tree."""
     dom = Domain(state=[Dim("x", 0, 8, 1)], action=[Dim("y", 0, 1, 1)])

@@ -292,7 +292,7 @@ def test_random_operations_keep_every_invariant(sc: Scenario):
 
 
 VARIANTS = {"threshold_scale": ["absolute", "range"], "make_room": ["local", "global"],
-            "fallback": ["spread", "convex"], "small_updates": ["skip", "adjust"],
+            "fallback": ["spread", "convex", "counts"], "small_updates": ["skip", "adjust"],
             "criterion": ["value", "policy"], "rupture": ["point", "halve", "bisect"],
             "rupture_evidence": [1, 2]}
 
@@ -328,6 +328,34 @@ def test_q_never_leaves_the_hull_of_the_initial_value_and_the_targets(sc: Scenar
         grid = tree.grid_values()
         assert grid.min() >= lo - TOL * max(1.0, abs(lo)), (op, grid.min(), lo)
         assert grid.max() <= hi + TOL * max(1.0, abs(hi)), (op, grid.max(), hi)
+    record_events(tree)
+
+
+@given(scenarios(variants=VARIANTS | {"fallback": ["counts"], "small_updates": ["adjust"]},
+                 max_ops=25, merge_budget=0))
+def test_the_count_rule_moves_q_towards_its_target_and_never_past_it(sc: Scenario):
+    # an update that does not restructure the tree either writes the target (at a corner)
+    # or moves the corners by w / c of the error with c >= w (small updates and the capacity
+    # fallback): Q(x) ends between where it was and its target. No merge may move it
+    # afterwards (merge_budget 0). Left out: a coarse rupture, which may adopt a
+    # neighbour's prototype on its cut and so move Q(x) first, and a leaf waiting for
+    # evidence, whose convex rule pulls each corner towards the target (an averager, which
+    # may move Q(x) itself away from it when corners lie on both sides of the target)
+    tree = sc.tree()
+    dom = sc.domain
+    for op in sc.ops:
+        note(f"op {op}")
+        before = tree.value(op.snapped(dom))
+        ruptures, waits = tree.stats["ruptures"], tree.stats["evidence_waits"]
+        _, applied, target, _, _ = apply(tree, dom, op)
+        after = tree.value(op.snapped(dom))
+        tol = TOL * max(1.0, abs(before), abs(target))
+        checked = (tree.stats["ruptures"] == ruptures and tree.stats["evidence_waits"] == waits)
+        event(f"checked: {checked}")
+        if applied and checked:
+            assert min(before, target) - tol <= after <= max(before, target) + tol, \
+                (op, before, after, target)
+        tree.check()
     record_events(tree)
 
 
