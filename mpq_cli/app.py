@@ -200,6 +200,15 @@ def _remove_if_empty(out: Path) -> None:
         shutil.rmtree(out, ignore_errors=True)
 
 
+def tuning_file(choice: str | None) -> str | None:
+    """The per-problem settings file a job composed, as ``tuning/<env>_<approx>.yaml``, or
+    None. Hydra names the ``tuning`` option ``<env>_<approx>`` whether or not the file exists
+    (the group is optional), so the name counts only where the config tree has the file."""
+    if not choice or not (CONF_DIR / "tuning" / f"{choice}.yaml").is_file():
+        return None
+    return f"tuning/{choice}.yaml"
+
+
 def task(cfg: DictConfig) -> dict[str, Any]:
     """The body of one Hydra job: :func:`mpq_cli.runner.run` into Hydra's output directory."""
     from hydra.core.hydra_config import HydraConfig
@@ -212,6 +221,7 @@ def task(cfg: DictConfig) -> dict[str, Any]:
     out = Path(hc.runtime.output_dir)
     try:
         labels = {"experiment": hc.runtime.choices.get("experiment"),
+                  "tuning": tuning_file(hc.runtime.choices.get("tuning")),
                   "overrides": list(hc.overrides.task)}
         summary = run(cfg, out, labels)
     except ConfigError as exc:

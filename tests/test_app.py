@@ -188,6 +188,17 @@ def test_joblib_multirun_over_two_seeds(tmp_path):
     summaries = [json.loads((d / "summary.json").read_text()) for d in dirs]
     assert sorted(s["seed"] for s in summaries) == [0, 1]
     assert all(s["status"] == "complete" for s in summaries)
+    assert all(s["tuning"] is None for s in summaries)  # no conf/tuning/seller_table.yaml
+
+
+def test_a_run_records_the_tuning_file_it_composed(tmp_path):
+    proc = mpq("env=seller", "approx=moving", "agent.experiences=50", "logger=off", *QUIET,
+               cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    (d,) = run_dirs(tmp_path / "results" / "runs")
+    s = json.loads((d / "summary.json").read_text())
+    assert s["tuning"] == "tuning/seller_moving.yaml"
+    assert yaml.safe_load((d / "config.yaml").read_text())["approx"]["fallback"] == "counts"
 
 
 def _start_long_run(tmp_path: Path, *more: str) -> tuple[subprocess.Popen[str], Path]:

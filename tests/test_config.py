@@ -3,6 +3,8 @@ a one-line ConfigError naming its key."""
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import pytest
 
 from mpq_cli.agent import AgentConfig
@@ -86,3 +88,29 @@ def test_pendulum_preset_and_overrides(compose_run):
     s = validate(compose_run("env.preset=small", "env.failure_angle=0.4"))
     p = s.env.physics()
     assert p.angle_range == (-0.6, 0.6) and p.failure_angle == 0.4
+
+
+def test_each_problem_takes_its_own_tuning_file(compose_run):
+    # conf/tuning/<env>_moving.yaml: one setting per problem (docs/decisions.md D52); the
+    # worm and the grid world keep the learner's defaults
+    seller = validate(compose_run("env=seller")).approx
+    assert (seller.fallback, seller.make_room, seller.rupture_evidence,
+            seller.merging_threshold) == ("counts", "global", 2, 0.01)
+    for env in ("pendulum", "gym"):
+        a = validate(compose_run(f"env={env}")).approx
+        assert (a.rupture_evidence, a.merging_threshold, a.fallback) == (3, 0.01, "spread")
+    defaults = asdict(MovingConfig())
+    for env in ("worm", "gridworld"):
+        a = validate(compose_run(f"env={env}")).approx
+        assert {k: getattr(a, k) for k in defaults} == defaults
+    # the command line still has the last word
+    assert validate(compose_run("env=seller", "approx.fallback=spread")).approx.fallback \
+        == "spread"
+
+
+def test_a_tuning_file_is_named_only_where_it_exists():
+    from mpq_cli.app import tuning_file
+
+    assert tuning_file("seller_moving") == "tuning/seller_moving.yaml"
+    assert tuning_file("seller_table") is None  # Hydra names the optional option anyway
+    assert tuning_file(None) is None
