@@ -29,11 +29,13 @@ from joblib._parallel_backends import ParallelBackendBase
 __all__ = ["EXPERIMENTS", "LONGEST_FIRST", "QUICK", "reproduce_main"]
 
 EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_lspi", "worm",
-               "capacity", "capacity_table", "capacity_pendulum")
+               "capacity", "capacity_table", "capacity_pendulum", "seller_10cent",
+               "seller_10cent_table")
 """The experiment files ``mpq reproduce`` runs."""
 
 LONGEST_FIRST = ("worm", "table4_2", "capacity_pendulum", "table4_1", "pendulum_lspi",
-                 "capacity", "table4_2_grid", "pendulum", "capacity_table")
+                 "capacity", "table4_2_grid", "pendulum", "seller_10cent",
+                 "seller_10cent_table", "capacity_table")
 """The order the lanes take the experiments in: the longest first, so that the lanes end
 close together (wall times on a 2-core machine, docs/decisions.md D51)."""
 
@@ -55,6 +57,8 @@ QUICK: dict[str, list[str]] = {
     "capacity_pendulum": ["env.preset=small", "approx.capacity=20,100", "seed=0",
                           "agent.experiences=216", "protocol.eval_episodes=2",
                           "protocol.eval_cap=100"],
+    "seller_10cent": ["seed=0", "agent.experiences=600", "approx.capacity=100"],
+    "seller_10cent_table": ["seed=0", "agent.experiences=600"],
 }
 """Overrides that make each experiment small (``--quick``)."""
 

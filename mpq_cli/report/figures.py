@@ -847,8 +847,8 @@ def make_figures(runs: list[Run], out: Path) -> tuple[list[Figure], list[Problem
     out = Path(out)
     groups: dict[str, tuple[str, str, list[Run]]] = {}
     for r in runs:
-        if r.capacity_study:  # the capacity study has a figure of its own (below)
-            continue
+        if r.own_table:  # the capacity study has a figure of its own (below), and the
+            continue  # 10-cent seller's runs log nothing to draw (experiments/seller_10cent.yaml)
         slug, title = _group(r)
         groups.setdefault(slug, (title, r.env, []))[2].append(r)
     figures: list[Figure] = []

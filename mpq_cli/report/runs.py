@@ -20,8 +20,8 @@ from typing import Any, BinaryIO
 
 import yaml
 
-__all__ = ["CAPACITY_EXPERIMENTS", "Problem", "Run", "finite_number", "flat_settings",
-           "load_runs", "mcap_messages"]
+__all__ = ["CAPACITY_EXPERIMENTS", "CENT_EXPERIMENTS", "Problem", "Run", "finite_number",
+           "flat_settings", "load_runs", "mcap_messages"]
 
 
 def finite_number(v: Any) -> float | None:
@@ -45,6 +45,10 @@ def flat_settings(node: Any, prefix: str = "") -> dict[str, str]:
 CAPACITY_EXPERIMENTS = ("capacity", "capacity_table", "capacity_pendulum")
 """The experiment labels of the capacity study (``mpq_cli.report.capacity``), which the
 thesis's tables and figures leave to it."""
+
+CENT_EXPERIMENTS = ("seller_10cent", "seller_10cent_table")
+"""The experiment labels of the 10-cent seller (thesis 4.1.6; ``seller_10cent`` in
+``mpq_cli.report.tables``), which Table 4.1 and the figures leave to its own table."""
 
 # the C parser where PyYAML has it: both are safe loaders (plain data, nothing executed)
 _SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -88,6 +92,22 @@ class Run:
     def capacity_study(self) -> bool:
         """Whether the run belongs to the capacity study (``CAPACITY_EXPERIMENTS``)."""
         return self.experiment in CAPACITY_EXPERIMENTS
+
+    @property
+    def own_table(self) -> bool:
+        """Whether the run belongs to a study with a table and figure of its own (the
+        capacity study, the 10-cent seller), which the thesis's figures leave out."""
+        return self.capacity_study or self.experiment in CENT_EXPERIMENTS
+
+    @property
+    def tuning(self) -> str | None:
+        """The per-problem settings file the run composed (``tuning/<env>_<approx>.yaml``),
+        None when there was none, or ``"not recorded"`` for a summary from before the label
+        existed."""
+        if "tuning" not in self.summary:
+            return "not recorded"
+        t = self.summary["tuning"]
+        return None if t is None else str(t)
 
     def setting(self, dotted: str, default: Any = None) -> Any:
         """A value of the resolved config by dotted key (``"approx.batch_size"``)."""

@@ -41,7 +41,7 @@ import pandas as pd
 
 from mpq_cli import registry as R
 from mpq_cli.protocols.seller import SAMPLINGS
-from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings
+from mpq_cli.report.runs import CENT_EXPERIMENTS, Problem, Run, finite_number, flat_settings
 from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
 
 __all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table",
@@ -68,6 +68,8 @@ TITLE = {
     "worm": "Worm (thesis 4.3) — speed reached, steps, tuples, wall time",
     "capacity_seller": "Capacity — seller: fraction of the DP optimum against N",
     "capacity_pendulum": "Capacity — pendulum: seeds balanced against N",
+    "seller_10cent": "Seller at 10-cent prices (thesis 4.1.6) — explicit table and Moving "
+                     "Prototypes",
 }
 
 CI_NOTE = (f"mean [95% CI] over seeds: percentile bootstrap of the mean "
@@ -261,6 +263,20 @@ def _plural(n: int, what: str) -> str:
     return f"{n} {what}" if n == 1 else f"{n} {what}s"
 
 
+def tuning_cell(runs: Sequence[Run]) -> tuple[str, str | None]:
+    """(cell, raw value) naming the per-problem settings file the runs composed
+    (``conf/tuning/<env>_<approx>.yaml``, summary.json's ``tuning``): "none" where they
+    composed none, several names where the group mixes them."""
+    names = sorted({r.tuning or "none" for r in runs})
+    text = ", ".join(names) if names else MISSING
+    return text, text if names else None
+
+
+TUNING_NOTE = ("Tuning: the per-problem settings file each group's runs composed "
+               "(conf/tuning/<env>_<approx>.yaml, summary.json's tuning; \"none\": the "
+               "method's defaults). docs/decisions.md D52 says what each one sets and why.")
+
+
 def _counts(runs: Sequence[Run], key: Callable[[Run], str]) -> str:
     c = Counter(key(r) for r in runs)
     return ", ".join(f"{k} {v}" for k, v in c.items())
@@ -352,6 +368,8 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
             row = _Row()
             row.put("protocol", proto, protocol=proto)
             row.put("method", METHOD[a], method=a)
+            text, raw = tuning_cell(g)
+            row.put("tuning", text, tuning=raw)
             row.put("seeds", str(len(g)), n_runs=len(g))
             row.ci("profit", "profit", _eval_values(g, "profit"), 0, plain_if_constant=True)
             row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
@@ -385,6 +403,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         row = _Row()
         row.put("protocol", "any", protocol="any")
         row.put("method", "DP optimum (300 steps)", method="dp_optimum")
+        row.put("tuning", MISSING, tuning=None)
         row.put("seeds", str(len(best)), n_runs=len(best))
         row.ci("profit", "profit", best, 0, plain_if_constant=True)
         row.ci("normalised reward", "normalised_reward", best, 3, scale=scale,
@@ -407,6 +426,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     notes = [
         f"Runs: seller runs labelled table4_1 or unlabelled, by protocol.sampling — {counts}.",
         f"Numbers are {CI_NOTE}.",
+        TUNING_NOTE,
     ]
     if normed:
         each = "; ".join(f"{p}: {fmt_num(ref, 0)} over {_plural(n, 'run')}"
@@ -812,6 +832,8 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         n = _EXPERIMENT_NO.get(preset)
         row.put("experiment", f"{n} ({preset})" if n else preset, preset=preset)
         row.put("method", METHOD.get(approx, approx), approx=approx)
+        text, raw = tuning_cell(g)
+        row.put("tuning", text, tuning=raw)
         row.put("seeds", str(len(g)), n_runs=len(g))
         row.ci("experiences / samples", "experiences", _field_values(g, "experiences"), 0,
                plain_if_constant=True)
@@ -840,6 +862,7 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         f"Runs: every pendulum run — {_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}"
         ".",
         f"Numbers are {CI_NOTE}.",
+        TUNING_NOTE,
         "Balanced: runs whose greedy policy kept every evaluation episode up to the eval cap "
         "(eval.solved_after set); solved after: the experiences they used, over those runs "
         "only. Balance steps: mean steps of the last evaluation over all runs (at most the "
@@ -879,6 +902,8 @@ def worm_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         g = groups[approx]
         row = _Row()
         row.put("method", METHOD.get(approx, approx), approx=approx)
+        text, raw = tuning_cell(g)
+        row.put("tuning", text, tuning=raw)
         row.put("seeds", str(len(g)), n_runs=len(g))
         row.ci("steps", "experiences", _field_values(g, "experiences"), 0,
                plain_if_constant=True)
@@ -909,6 +934,7 @@ def worm_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     notes = [
         f"Runs: every worm run — {_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
         f"Numbers are {CI_NOTE}.",
+        TUNING_NOTE,
         "Speed: the greedy policy's mean reward per step (displacement along the task's "
         "direction) from random start headings; −x and circle are the same trained agent "
         "judged on the thesis's other tasks.",
@@ -921,6 +947,62 @@ def worm_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     ]
     notes += notes_groups
     return Table("worm", title, frame, data, notes, chosen, problems)
+
+
+# ------------------------------------------------------------------------------ 10 cents
+def seller_10cent_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
+    """The seller at 10-cent prices (thesis 4.1.6: 1,001 prices, so 1,002,001 table
+    entries): the explicit table beside Moving Prototypes with its capacity, on the same
+    seeds and experiences (experiments/seller_10cent.yaml and seller_10cent_table.yaml)."""
+    title = TITLE["seller_10cent"]
+    problems: list[Problem] = []
+    chosen = _usable([r for r in runs if r.env == "seller" and r.experiment in CENT_EXPERIMENTS],
+                     ["fraction_of_best"], "10-cent seller", problems)
+    if not chosen and not problems:
+        return None
+    groups: dict[str, list[Run]] = {}
+    for r in chosen:
+        groups.setdefault(r.approx, []).append(r)
+    ref = _table_reference(groups.get("table", []))
+    scale = 1.0 / ref if ref and math.isfinite(ref) else math.nan
+    rows, notes_groups = [], []
+    for approx in sorted(groups, key=_method_index):
+        g = groups[approx]
+        row = _Row()
+        row.put("method", METHOD.get(approx, approx), method=approx)
+        text, raw = tuning_cell(g)
+        row.put("tuning", text, tuning=raw)
+        row.put("seeds", str(len(g)), n_runs=len(g))
+        caps = sorted({int(c) for r in g if (c := finite_number(r.setting("approx.capacity")))
+                       is not None})
+        row.put("capacity N", ", ".join(f"{c:,}" for c in caps) or MISSING,
+                capacity=caps[0] if len(caps) == 1 else None)
+        fr = _eval_values(g, "fraction_of_best")
+        row.ci("fraction of DP best", "fraction_of_best", fr, 3, plain_if_constant=True)
+        row.put("lowest seed", fmt_num(min(fr), 3) if fr else MISSING,
+                fraction_of_best_min=min(fr) if fr else None)
+        row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
+               scale=scale, plain_if_constant=True)
+        row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0,
+               plain_if_constant=True)
+        row.ci("experiences", "experiences", _field_values(g, "experiences"), 0,
+               plain_if_constant=True)
+        row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+        rows.append(row)
+        notes_groups += _group_notes(METHOD.get(approx, approx), g)
+    frame, data = _frames(rows)
+    notes = [
+        f"Runs: seller runs labelled {' or '.join(CENT_EXPERIMENTS)} — "
+        f"{_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
+        f"Numbers are {CI_NOTE}.",
+        TUNING_NOTE,
+        "Fraction of DP best: the greedy policy's 300-step profit over the optimum by dynamic "
+        "programming on the 10-cent model; normalised reward: over the explicit table's mean "
+        "profit on the same runs. The thesis (4.1.6) argues the table would need 1,002,001 "
+        "entries here and reports no run; these are ours.",
+    ]
+    notes += notes_groups
+    return Table("seller_10cent", title, frame, data, notes, chosen, problems)
 
 
 # ------------------------------------------------------------------------------ all
@@ -952,6 +1034,7 @@ TABLES = (
     TableSpec("worm", TITLE["worm"], worm_table),
     TableSpec("capacity_seller", TITLE["capacity_seller"], _capacity_seller),
     TableSpec("capacity_pendulum", TITLE["capacity_pendulum"], _capacity_pendulum),
+    TableSpec("seller_10cent", TITLE["seller_10cent"], seller_10cent_table),
 )
 
 

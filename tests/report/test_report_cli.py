@@ -100,7 +100,7 @@ def test_an_empty_dir_still_writes_report_md_and_exits_1(tmp_path, capsys, no_fi
     assert "no usable runs" in capsys.readouterr().err
     text = (d / "report" / "REPORT.md").read_text()
     assert "No usable runs were found" in text
-    assert text.count(": no runs") == len(TABLES) == 8  # one line per table of the registry
+    assert text.count(": no runs") == len(TABLES) == 9  # one line per table of the registry
 
 
 def test_the_report_is_deterministic_and_drops_stale_tables(root, tmp_path, no_figures):

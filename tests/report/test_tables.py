@@ -316,7 +316,48 @@ def test_tables_without_runs_are_skipped():
     assert [t.name for t in tables] == ["worm"]
     assert [s.name for s in skipped] == ["table4_1", "table4_2", "table4_2_claims",
                                          "sensitivity", "pendulum", "capacity_seller",
-                                         "capacity_pendulum"]
+                                         "capacity_pendulum", "seller_10cent"]
+
+
+def test_table_4_1_says_which_tuning_file_each_method_used():
+    def seller(approx: str, seed: int, **more: Any) -> Run:
+        return fake(f"{approx}{seed}", {"env": "seller", "approx": approx, "seed": seed,
+                                        "eval": {"profit": 100.0 + seed}, **more})
+    runs = [seller("table", s, tuning=None) for s in range(2)]
+    runs += [seller("moving", s, tuning="tuning/seller_moving.yaml") for s in range(2)]
+    runs += [seller("batch", 0)]  # a summary from before summary.json named its tuning
+    t = table_4_1(runs)
+    assert t is not None
+    assert row(t, "method", "table")["tuning"] == "none"
+    assert row(t, "method", "moving")["tuning"] == "tuning/seller_moving.yaml"
+    assert shown(t, "method", "moving")["tuning"] == "tuning/seller_moving.yaml"
+    assert row(t, "method", "batch")["tuning"] == "not recorded"
+    assert any(n.startswith("Tuning:") for n in t.notes)
+
+
+def test_the_10_cent_seller_has_its_own_table_with_the_explicit_table_beside():
+    def cents(approx: str, seed: int, fraction: float, tuples: int) -> Run:
+        label = "seller_10cent_table" if approx == "table" else "seller_10cent"
+        config = {"approx": {"capacity": 1000}} if approx == "moving" else {}
+        return fake(f"{label}/{seed}", {"env": "seller", "approx": approx, "seed": seed,
+                                        "experiment": label, "tuples_max": tuples,
+                                        "tuning": None if approx == "table" else
+                                        "tuning/seller_moving.yaml",
+                                        "eval": {"profit": 1000.0 * fraction,
+                                                 "fraction_of_best": fraction}}, config)
+    runs = [cents("table", s, f, 1_002_002) for s, f in enumerate((0.84, 0.86))]
+    runs += [cents("moving", s, f, 1001) for s, f in enumerate((0.9, 0.12))]
+    tables, _ = build_tables(runs)
+    assert [t.name for t in tables] == ["seller_10cent"]  # not Table 4.1's, nor anyone else's
+    t = tables[0]
+    assert list(t.data["method"]) == ["table", "moving"]
+    assert row(t, "method", "table")["normalised_reward_mean"] == pytest.approx(1.0)
+    m = row(t, "method", "moving")
+    assert m["normalised_reward_mean"] == pytest.approx(0.51 / 0.85)
+    assert m["fraction_of_best_mean"] == pytest.approx(0.51)
+    assert m["fraction_of_best_min"] == pytest.approx(0.12)
+    assert m["capacity"] == 1000 and m["tuples_max_mean"] == 1001
+    assert m["tuning"] == "tuning/seller_moving.yaml"
 
 
 # ------------------------------------------------------------------------------ files
@@ -326,7 +367,8 @@ def test_every_table_writes_markdown_latex_and_csv(root, runs, tmp_path):
                                         "worm"]
     # the capacity study's tables have runs of their own (tests/report/test_capacity.py), and
     # one protocol needs no sensitivity table (tests/report/test_protocol_tables.py)
-    assert [s.name for s in skipped] == ["sensitivity", "capacity_seller", "capacity_pendulum"]
+    assert [s.name for s in skipped] == ["sensitivity", "capacity_seller", "capacity_pendulum",
+                                         "seller_10cent"]
     for t in tables:
         paths = write_table(t, tmp_path)
         assert set(paths) == {"md", "tex", "csv"}
