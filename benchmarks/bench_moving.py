@@ -4,7 +4,8 @@
 
 Prints experiences per second on the seller grid (101 x 101, one exact max over the 101
 actions per experience, capacity 400) for the per-experience call the runner makes, the
-compiled batch call, and a numpy Q-table fed the same experiences; then the cost per
+compiled batch call (the learner's defaults, and the seller's own setting from
+conf/tuning/seller_moving.yaml), and a numpy Q-table fed the same experiences; then the cost per
 update at capacity 1,000 vs 100,000, and for 2 to 6 dimensions. Figures are the best of
 ``--repeats`` runs (the least disturbed by other load on the machine).
 """
@@ -12,10 +13,14 @@ update at capacity 1,000 vs 100,000, and for 2 to 6 dimensions. Figures are the 
 from __future__ import annotations
 
 import argparse
+from dataclasses import asdict
+from typing import Any
 
 import numpy as np
+import yaml
 from timing import best_of
 
+from mpq_cli.app import CONF_DIR
 from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs.seller_market import SellerMarket
@@ -38,6 +43,13 @@ def seller_experiences(n: int, rng: np.random.Generator,
 
 def seller_domain() -> Domain:
     return Domain(state=[Dim("competitor_price", 0, 100, 1)], action=[Dim("price", 0, 100, 1)])
+
+
+def seller_setting() -> dict[str, Any]:
+    """The approximator settings of conf/tuning/seller_moving.yaml (what ``env=seller
+    approx=moving`` adds to the learner's defaults)."""
+    text = (CONF_DIR / "tuning" / "seller_moving.yaml").read_text()
+    return dict(yaml.safe_load(text)["approx"])
 
 
 def run_moving_loop(domain: Domain, cfg: MovingConfig, exp: tuple[np.ndarray, ...]) -> None:
@@ -104,8 +116,13 @@ def main() -> None:
     run_moving_loop(dom, cfg, tuple(e[:50] for e in exp))
     run_moving_batch(dom, cfg, tuple(e[:50] for e in exp))
 
+    # the seller's own setting (conf/tuning/seller_moving.yaml, what env=seller runs)
+    tuned = MovingConfig(**{**asdict(cfg), **seller_setting()})
+    run_moving_batch(dom, tuned, tuple(e[:50] for e in exp))
+
     t_loop = best_of(args.repeats, lambda: run_moving_loop(dom, cfg, exp))
     t_batch = best_of(args.repeats, lambda: run_moving_batch(dom, cfg, exp))
+    t_tuned = best_of(args.repeats, lambda: run_moving_batch(dom, tuned, exp))
     t_table = best_of(args.repeats, lambda: run_table(exp))
     mp = MovingPrototypes(dom, cfg, alpha=ALPHA, gamma=GAMMA)
     mp.learn_batch(*exp)
@@ -117,9 +134,11 @@ def main() -> None:
     print(f"  {'learner':<36}{'exp/s':>12}{'vs table':>10}")
     rows = [("moving prototypes, learn() per call", t_loop),
             ("moving prototypes, learn_batch()", t_batch),
+            ("  the seller's setting, learn_batch()", t_tuned),
             ("numpy Q-table, per experience", t_table)]
     for name, t in rows:
         print(f"  {name:<36}{n / t:>12,.0f}{t_table / t:>10.2f}")
+    print(f"  (the seller's setting: {seller_setting()})")
 
     print("\ncost per update against capacity (seller grid, compiled batch call)")
     capacity_rows(dom, seller_experiences(max(n, 30_000), rng), args.repeats, target=True)
