@@ -272,6 +272,15 @@ def tuning_cell(runs: Sequence[Run]) -> tuple[str, str | None]:
     return text, text if names else None
 
 
+def _method_cells(row: _Row, approx: str, g: Sequence[Run], key: str = "method") -> None:
+    """The cells that start a method's row: its name (raw ``key``), the tuning file its runs
+    composed and the number of seeds."""
+    row.put("method", METHOD.get(approx, approx), **{key: approx})
+    text, raw = tuning_cell(g)
+    row.put("tuning", text, tuning=raw)
+    row.put("seeds", str(len(g)), n_runs=len(g))
+
+
 TUNING_NOTE = ("Tuning: the per-problem settings file each group's runs composed "
                "(conf/tuning/<env>_<approx>.yaml, summary.json's tuning; \"none\": the "
                "method's defaults). docs/decisions.md D52 says what each one sets and why.")
@@ -367,10 +376,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
             exact |= _exact(g, "profit")
             row = _Row()
             row.put("protocol", proto, protocol=proto)
-            row.put("method", METHOD[a], method=a)
-            text, raw = tuning_cell(g)
-            row.put("tuning", text, tuning=raw)
-            row.put("seeds", str(len(g)), n_runs=len(g))
+            _method_cells(row, a, g)
             row.ci("profit", "profit", _eval_values(g, "profit"), 0, plain_if_constant=True)
             row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
                    scale=scale, plain_if_constant=True)
@@ -831,10 +837,7 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         row = _Row()
         n = _EXPERIMENT_NO.get(preset)
         row.put("experiment", f"{n} ({preset})" if n else preset, preset=preset)
-        row.put("method", METHOD.get(approx, approx), approx=approx)
-        text, raw = tuning_cell(g)
-        row.put("tuning", text, tuning=raw)
-        row.put("seeds", str(len(g)), n_runs=len(g))
+        _method_cells(row, approx, g, key="approx")
         row.ci("experiences / samples", "experiences", _field_values(g, "experiences"), 0,
                plain_if_constant=True)
         solved = [r for r in g if finite_number(r.eval.get("solved_after")) is not None]
@@ -901,10 +904,7 @@ def worm_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     for approx in sorted(groups, key=_approx_order):
         g = groups[approx]
         row = _Row()
-        row.put("method", METHOD.get(approx, approx), approx=approx)
-        text, raw = tuning_cell(g)
-        row.put("tuning", text, tuning=raw)
-        row.put("seeds", str(len(g)), n_runs=len(g))
+        _method_cells(row, approx, g, key="approx")
         row.ci("steps", "experiences", _field_values(g, "experiences"), 0,
                plain_if_constant=True)
         row.ci("speed (+x)", "speed", _eval_values(g, "speed"), 4)
@@ -969,10 +969,7 @@ def seller_10cent_table(runs: Sequence[Run], root: Path | None = None) -> Table 
     for approx in sorted(groups, key=_method_index):
         g = groups[approx]
         row = _Row()
-        row.put("method", METHOD.get(approx, approx), method=approx)
-        text, raw = tuning_cell(g)
-        row.put("tuning", text, tuning=raw)
-        row.put("seeds", str(len(g)), n_runs=len(g))
+        _method_cells(row, approx, g)
         caps = sorted({int(c) for r in g if (c := finite_number(r.setting("approx.capacity")))
                        is not None})
         row.put("capacity N", ", ".join(f"{c:,}" for c in caps) or MISSING,
