@@ -91,9 +91,10 @@ class MovingConfig:
     """A leaf ruptures on the rupture_evidence-th update with |delta| > b_th it receives
     since it was made or merged; the ones before move the leaf's corners towards the target
     by the non-expansive convex rule, so one sample's error neither splits a leaf nor
-    overshoots across it. 1 (the default) is the thesis's rule: rupture on the first. 2,
-    with merging_threshold 0.01, balances the pendulum faster with ~250 prototypes and
-    lifts price_sweep, but costs the worm (docs/decisions.md D40)."""
+    overshoots across it. 1 (the default) is the thesis's rule: rupture on the first. The
+    seller's settings file sets 2 and the pendulum's and gym's 3, each with
+    merging_threshold 0.01 (fewer prototypes, faster balancing); both cost the worm, which
+    keeps 1 (docs/decisions.md D40, D52)."""
 
     def __post_init__(self) -> None:
         # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree
