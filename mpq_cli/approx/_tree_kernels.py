@@ -36,8 +36,9 @@ style of scikit-learn's ``_tree``. Each array has one owner, the only code that 
     a prototype's visit weight: how much of the updates' evidence it has taken, 1 for an
     update at its own point and the interpolation weight for one inside a leaf it is a
     corner of (docs/decisions.md D52). The ``FALLBACK_COUNTS`` rule divides by it.
-    *Written by* the same code as ``pv``: ``_p_alloc`` (0), ``adjust`` and ``_set_value``
-    at a corner, ``_rupture`` at the rupture point and ``_count_steps``.
+    *Written by* ``_p_alloc`` (0), ``_observe`` (an update at the prototype's point:
+    ``adjust`` and ``_set_value`` at a corner, ``_rupture`` at the rupture point) and
+    ``_count_steps``.
 ``hk, hv``
     open-addressing hash map from a point's linear grid key to its prototype id
     (``-1`` empty, ``-2`` deleted), so "is there a prototype at p?" is O(1).
@@ -856,9 +857,7 @@ def _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dst
     if delta != 0.0:
         # a structure-only rupture (delta 0) keeps a prototype that was already at x: it
         # is a corner of the neighbours too, and their Q must not move
-        pid = h_find(hk, hv, _point_key(x, dstride))
-        pv[pid] = q_old + delta
-        pc[pid] += 1.0
+        _observe(pv, pc, h_find(hk, hv, _point_key(x, dstride)), q_old + delta)
     # bounds: the new leaves, then the split pieces children-first, then up from the leaf
     for k in range(n_pieces):
         nb[pieces[k]] = leaf_bound(ni, pv, d, pieces[k])
@@ -920,6 +919,13 @@ def _convex(ni, nb, pv, state, dtop, leaf, x, target):
                     np.empty(0, dtype=np.int64), True)
 
 
+@njit(cache=True, inline="always")
+def _observe(pv, pc, pid, value):
+    """An update at a prototype's own point: it takes ``value`` and one whole visit."""
+    pv[pid] = value
+    pc[pid] += 1.0
+
+
 @njit(cache=True)
 def _count_steps(ni, nb, pv, pc, state, dtop, leaf, x, target):
     """The visit-count rule (``FALLBACK_COUNTS``): each corner c of the leaf adds its
@@ -964,9 +970,7 @@ def _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
     d = x.shape[0]
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
-        pid = ni[leaf, LO + 2 * d + corner]
-        pv[pid] = target
-        pc[pid] += 1.0
+        _observe(pv, pc, ni[leaf, LO + 2 * d + corner], target)
         _corner_sharers(ni, nb, pv, state, dtop, x, x, np.empty(0, dtype=np.int64), True)
     elif settings[SET_FALLBACK] == FALLBACK_COUNTS:
         _count_steps(ni, nb, pv, pc, state, dtop, leaf, x, target)
@@ -1695,8 +1699,8 @@ def adjust(tree, x, delta):
     cand = np.empty((1 << d) + 1, dtype=np.int64)
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
-        pv[ni[leaf, co + corner]] += delta
-        pc[ni[leaf, co + corner]] += 1.0
+        pid = ni[leaf, co + corner]
+        _observe(pv, pc, pid, pv[pid] + delta)
         counters[C_CORNER_UPDATES] += 1
     elif small or wait:
         if np.isnan(target):
