@@ -117,7 +117,8 @@ def main() -> None:
     run_moving_batch(dom, cfg, tuple(e[:50] for e in exp))
 
     # the seller's own setting (conf/tuning/seller_moving.yaml, what env=seller runs)
-    tuned = MovingConfig(**{**asdict(cfg), **seller_setting()})
+    seller = seller_setting()
+    tuned = MovingConfig(**{**asdict(cfg), **seller})
     run_moving_batch(dom, tuned, tuple(e[:50] for e in exp))
 
     t_loop = best_of(args.repeats, lambda: run_moving_loop(dom, cfg, exp))
@@ -138,7 +139,7 @@ def main() -> None:
             ("numpy Q-table, per experience", t_table)]
     for name, t in rows:
         print(f"  {name:<36}{n / t:>12,.0f}{t_table / t:>10.2f}")
-    print(f"  (the seller's setting: {seller_setting()})")
+    print(f"  (the seller's setting: {seller})")
 
     print("\ncost per update against capacity (seller grid, compiled batch call)")
     capacity_rows(dom, seller_experiences(max(n, 30_000), rng), args.repeats, target=True)

@@ -34,8 +34,8 @@ EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_ls
 """The experiment files ``mpq reproduce`` runs."""
 
 LONGEST_FIRST = ("worm", "table4_2", "capacity_pendulum", "table4_1", "pendulum_lspi",
-                 "capacity", "table4_2_grid", "pendulum", "seller_10cent",
-                 "seller_10cent_table", "capacity_table")
+                 "capacity", "table4_2_grid", "pendulum", "seller_10cent", "capacity_table",
+                 "seller_10cent_table")
 """The order the lanes take the experiments in: the longest first, so that the lanes end
 close together (wall times on a 2-core machine, docs/decisions.md D51)."""
 

@@ -30,7 +30,7 @@ from mpq_cli.report.tables import (
     METHOD,
     PRESETS,
     TITLE,
-    TUNING_NOTE,
+    TUNING_TEXT,
     Table,
     _counts,
     _eval_values,
@@ -97,8 +97,8 @@ def capacity_seller_table(runs: Sequence[Run], root: Path | None = None) -> Tabl
         f"{_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
         f"Numbers are {CI_NOTE}.",
         "Tuning of the Moving Prototypes runs: "
-        f"{tuning_cell([r for r in chosen if r.approx == 'moving'])[0]} (every N alike; "
-        f"{TUNING_NOTE[len('Tuning: '):]})",
+        f"{tuning_cell([r for r in chosen if r.approx == 'moving'])} (every N alike; "
+        f"{TUNING_TEXT})",
         "vs table: each seed's fraction of the DP best over the explicit table's mean on the "
         "same sampling protocol. Prototypes held: tuples_max less the experience in hand "
         "(the table holds every grid point).",
@@ -139,7 +139,7 @@ def capacity_pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Ta
     frame, data = _frames(rows)
     notes = [
         f"Runs: pendulum runs labelled capacity_pendulum ({len(chosen)}).",
-        f"Tuning: {tuning_cell(chosen)[0]} (every N alike; {TUNING_NOTE[len('Tuning: '):]})",
+        f"Tuning: {tuning_cell(chosen)} (every N alike; {TUNING_TEXT})",
         "Balanced: every evaluation episode reached the eval cap within the budget; the "
         "medians are over those runs. Prototypes when solved: tuples_final less one.",
         f"Prototypes held: {CI_NOTE}.",

@@ -263,27 +263,37 @@ def _plural(n: int, what: str) -> str:
     return f"{n} {what}" if n == 1 else f"{n} {what}s"
 
 
-def tuning_cell(runs: Sequence[Run]) -> tuple[str, str | None]:
-    """(cell, raw value) naming the per-problem settings file the runs composed
-    (``conf/tuning/<env>_<approx>.yaml``, summary.json's ``tuning``): "none" where they
-    composed none, several names where the group mixes them."""
+def tuning_cell(runs: Sequence[Run]) -> str | None:
+    """The per-problem settings file the runs composed (``conf/tuning/<env>_<approx>.yaml``,
+    summary.json's ``tuning``): "none" where they composed none, several names where the
+    group mixes them; None for no runs."""
     names = sorted({r.tuning or "none" for r in runs})
-    text = ", ".join(names) if names else MISSING
-    return text, text if names else None
+    return ", ".join(names) if names else None
 
 
 def _method_cells(row: _Row, approx: str, g: Sequence[Run], key: str = "method") -> None:
     """The cells that start a method's row: its name (raw ``key``), the tuning file its runs
     composed and the number of seeds."""
     row.put("method", METHOD.get(approx, approx), **{key: approx})
-    text, raw = tuning_cell(g)
-    row.put("tuning", text, tuning=raw)
+    tuning = tuning_cell(g)
+    row.put("tuning", tuning or MISSING, tuning=tuning)
     row.put("seeds", str(len(g)), n_runs=len(g))
 
 
-TUNING_NOTE = ("Tuning: the per-problem settings file each group's runs composed "
+def _setting_cell(row: _Row, column: str, g: Sequence[Run], key: str, raw_key: str) -> None:
+    """A cell of the whole-number setting ``key`` the group's runs used: one value, or
+    several joined (raw: the int, or the values joined by ";"; None where no run sets it)."""
+    vals = sorted({int(v) for r in g if (v := finite_number(r.setting(key))) is not None})
+    row.put(column, ", ".join(f"{v:,}" for v in vals) or MISSING,
+            **{raw_key: vals[0] if len(vals) == 1 else ";".join(map(str, vals)) or None})
+
+
+TUNING_TEXT = ("the per-problem settings file each group's runs composed "
                "(conf/tuning/<env>_<approx>.yaml, summary.json's tuning; \"none\": the "
                "method's defaults). docs/decisions.md D52 says what each one sets and why.")
+"""What a tuning cell is (the capacity tables, with one note for every N, quote it)."""
+
+TUNING_NOTE = f"Tuning: {TUNING_TEXT}"
 
 
 def _counts(runs: Sequence[Run], key: Callable[[Run], str]) -> str:
@@ -846,10 +856,7 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         row.ci("solved after (experiences)", "solved_after",
                _eval_values(solved, "solved_after"), 0, plain_if_constant=True)
         row.ci("balance steps", "balance_steps", _eval_values(g, "balance_steps"), 1)
-        caps = sorted({int(c) for r in g if (c := finite_number(r.setting("protocol.eval_cap")))
-                       is not None})
-        row.put("eval cap (steps)", ", ".join(f"{c:,}" for c in caps) or MISSING,
-                eval_cap=caps[0] if len(caps) == 1 else ";".join(map(str, caps)) or None)
+        _setting_cell(row, "eval cap (steps)", g, "protocol.eval_cap", "eval_cap")
         row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
         row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
         th = THESIS_PENDULUM.get(key, (MISSING, MISSING, MISSING))
@@ -970,10 +977,7 @@ def seller_10cent_table(runs: Sequence[Run], root: Path | None = None) -> Table 
         g = groups[approx]
         row = _Row()
         _method_cells(row, approx, g)
-        caps = sorted({int(c) for r in g if (c := finite_number(r.setting("approx.capacity")))
-                       is not None})
-        row.put("capacity N", ", ".join(f"{c:,}" for c in caps) or MISSING,
-                capacity=caps[0] if len(caps) == 1 else None)
+        _setting_cell(row, "capacity N", g, "approx.capacity", "capacity")
         fr = _eval_values(g, "fraction_of_best")
         row.ci("fraction of DP best", "fraction_of_best", fr, 3, plain_if_constant=True)
         row.put("lowest seed", fmt_num(min(fr), 3) if fr else MISSING,
