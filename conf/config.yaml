@@ -26,6 +26,10 @@ hydra:
   sweep:
     dir: results/sweeps/${now:%Y-%m-%d_%H-%M-%S-%f}
     subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  callbacks:
+    # a sweep's jobs.jsonl and its interrupt handling (mpq_cli/sweep.py)
+    sweep_log:
+      _target_: mpq_cli.sweep.SweepLog
   help:
     app_name: mpq run
     header: |
@@ -33,7 +37,7 @@ hydra:
       Examples:
         mpq run env=pendulum approx=moving
         mpq run -m env=seller approx=moving,table,batch seed=0,1,2,3,4
-        mpq run experiment=table4_1
+        mpq run -m experiment=table4_1
     footer: |
       Every run writes config.yaml, run.mcap, summary.json and run.log to its own
       directory under results/ (sweeps: results/sweeps/<time>/<job>). See the README.

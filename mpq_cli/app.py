@@ -16,6 +16,7 @@ import logging
 import re
 import shutil
 import sys
+import traceback
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from mpq_cli.config import ConfigError, one_line, register
+from mpq_cli.sweep import JOBS
 
 
 def _conf_dir() -> Path:
@@ -49,11 +51,48 @@ def _fail(msg: str) -> None:
 
 
 # ------------------------------------------------------------------------------ pre-flight
-def _hydra_message(exc: BaseException) -> str:
+# Hydra's launcher plugins the [cluster] extra installs, by the name of their config
+_CLUSTER_LAUNCHERS = ("submitit_local", "submitit_slurm", "ray", "ray_aws")
+
+
+def _override_message(exc: BaseException, overrides: Sequence[str]) -> str:
+    """One line for an override Hydra's grammar cannot read, naming it and what to do."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    parser = OverridesParser.create()
+    for line in overrides:
+        try:
+            parser.parse_overrides([line])
+        except OverrideParseException as one:
+            bad, why = line, one
+            break
+    else:
+        return one_line(exc)
+    key, eq, value = bad.partition("=")
+    if not eq:  # a shell split a value at a space: 'hydra.run.dir=a b' gives 'b' alone
+        return (f"{bad!r} is not key=value: quote a value with spaces as a whole, "
+                f"e.g. 'hydra.run.dir=\"my runs/one\"'")
+    if "LexerNoViableAlt" in str(why) or "token recognition error" in str(why):
+        # a character Hydra's grammar has no rule for (a non-ASCII letter, ...)
+        return (f"{key.lstrip('+~')}: Hydra cannot read {value!r} unquoted; quote the "
+                f"value: '{key}=\"{value}\"'")
+    return f"{key.lstrip('+~')}: cannot parse {bad!r}: {one_line(why)}"
+
+
+def _hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
     """One line for a Hydra composition error: the key (or group) first, then what is wrong
     and, for an unknown key or option, what is allowed."""
-    from hydra.errors import MissingConfigException
+    from hydra.errors import MissingConfigException, OverrideParseException
 
+    if isinstance(exc, OverrideParseException):
+        return _override_message(exc, overrides)
+    m = re.search(r"Could not (?:load|find) 'hydra/launcher/([^']+)'", str(exc))
+    if m and m.group(1) in _CLUSTER_LAUNCHERS:
+        inc = re.search(r"In 'hydra/launcher/([^']+)'", str(exc))
+        name = inc.group(1) if inc else m.group(1)
+        return (f"hydra/launcher={name} needs Hydra's {m.group(1)} launcher, which is not "
+                f"installed: pip install 'mpq[cluster]'")
     if isinstance(exc, MissingConfigException):
         m = re.search(r"Could not find '([^']+)/([^'/]+)'", str(exc))
         if m:
@@ -103,9 +142,10 @@ def _jobs(overrides: list[str], multirun: bool, config_name: str) -> list[list[s
     return [list(job) for batch in batches for job in batch]
 
 
-def preflight(argv: Sequence[str]) -> int:
-    """Compose, validate and build every job ``argv`` describes; the number of jobs.
-    A problem exits with code 2 and one line on stderr."""
+def preflight(argv: Sequence[str]) -> tuple[int, bool]:
+    """Compose, validate and build every job ``argv`` describes; the number of jobs, and
+    whether they are a sweep (``-m``). A problem exits with code 2 and one line on
+    stderr."""
     from hydra import compose, initialize_config_dir
     from hydra._internal.utils import get_args_parser
 
@@ -115,7 +155,7 @@ def preflight(argv: Sequence[str]) -> int:
 
     args = get_args_parser().parse_args(list(argv))
     if any(getattr(args, f, False) for f in _INFO_FLAGS):
-        return 0
+        return 0, False
     modes = [flag for flag, on in (("--run", args.run), ("-m/--multirun", args.multirun),
                                    ("--cfg", args.cfg), ("--info", args.info)) if on]
     if len(modes) > 1:
@@ -131,12 +171,20 @@ def preflight(argv: Sequence[str]) -> int:
     try:
         with initialize_config_dir(config_dir=str(conf), version_base="1.3", job_name="mpq"):
             jobs = _jobs(list(args.overrides), bool(args.multirun), name)
-            hydra_cfg = compose(name, overrides=jobs[0], return_hydra_config=True).hydra
+            for job in jobs:
+                _check_experiment_env(job, conf)
+            first = compose(name, overrides=jobs[0], return_hydra_config=True)
+            hydra_cfg = first.hydra
+            if not args.multirun and not args.cfg:  # --cfg shows one job's config anyway
+                _check_not_a_sweep(hydra_cfg, list(args.overrides))
             dir_key = "hydra.sweep.dir" if args.multirun else "hydra.run.dir"
             section = hydra_cfg.sweep if args.multirun else hydra_cfg.run
             raw = OmegaConf.to_container(section, resolve=False)
             assert isinstance(raw, dict)
             check_output_dir(dir_key, str(raw["dir"]))
+            target = _resolved(first, dir_key)
+            if target is not None:
+                check_unused(dir_key, target, bool(args.multirun))
             for job in jobs:
                 key = tuple(sorted(o for o in job if not o.startswith("seed=")))
                 if key in seen and all(plain_seed(o) for o in job if o.startswith("seed=")):
@@ -152,10 +200,88 @@ def preflight(argv: Sequence[str]) -> int:
     except ConfigError as exc:
         _fail(str(exc))
     except Exception as exc:  # noqa: BLE001 - Hydra's composition errors, one line each
-        _fail(_hydra_message(exc))
+        _fail(_hydra_message(exc, list(args.overrides)))
     finally:
         quiet.setLevel(level)
-    return len(jobs)
+    return len(jobs), bool(args.multirun)
+
+
+def _check_not_a_sweep(hydra_cfg: DictConfig, overrides: list[str]) -> None:
+    """ConfigError if the config sweeps (an experiment's ``hydra.sweeper.params``) over a key
+    the command line does not pin to one value, and ``-m`` is missing: without it Hydra
+    would run one job and ignore the grid."""
+    params = hydra_cfg.sweeper.get("params") or {}
+    pinned = {_key(o) for o in overrides}
+    open_keys = [k for k in params if _key(str(k)) not in pinned]
+    if open_keys:
+        experiment = hydra_cfg.runtime.choices.get("experiment")
+        what = f"experiment={experiment}" if experiment else "the config"
+        raise ConfigError(
+            f"{what} is a sweep over {', '.join(map(str, open_keys))} (hydra.sweeper.params): "
+            f"add -m to run it (mpq run -m {' '.join(overrides)}), or give each of those keys "
+            f"one value for a single run")
+
+
+def _key(override: str) -> str:
+    """The key or group an override sets, without Hydra's ``+``/``~``/``++`` prefix."""
+    return override.split("=", 1)[0].lstrip("+~")
+
+
+def _check_experiment_env(job: Sequence[str], conf: Path) -> None:
+    """ConfigError if a job chooses an env other than the one its experiment file fixes
+    (``override /env: X`` in its defaults): Hydra lets the command line win, and the run
+    would carry the experiment's name on another problem."""
+    chosen = {_key(o): o.split("=", 1)[1] for o in job if "=" in o}
+    experiment, env = chosen.get("experiment"), chosen.get("env")
+    if not experiment or not env or experiment == "null":
+        return
+    path = conf / "experiment" / f"{experiment}.yaml"
+    try:
+        loaded = OmegaConf.load(path)
+    except (OSError, ValueError):
+        return  # composition has read it already, or says why it cannot
+    defaults = loaded.get("defaults") if isinstance(loaded, DictConfig) else None
+    fixed = next((str(d[k]) for d in defaults or [] if isinstance(d, DictConfig) for k in d
+                  if str(k).split()[-1].lstrip("/") == "env"), None)
+    if fixed is not None and fixed != env:
+        raise ConfigError(f"env={env}: experiment={experiment} is an env={fixed} experiment "
+                          f"(experiments/{experiment}.yaml); drop env={env}, or choose an "
+                          f"experiment of env={env}")
+
+
+def _resolved(cfg: DictConfig, key: str) -> Path | None:
+    """Where ``key`` (``hydra.run.dir`` or ``hydra.sweep.dir``) of a config composed with its
+    Hydra section points, or None when that cannot be told before Hydra runs."""
+    from hydra.core.hydra_config import HydraConfig
+
+    hc = HydraConfig.instance()
+    saved = hc.cfg
+    try:
+        hc.set_config(cfg)  # for ${hydra:runtime.choices.env} and the like
+        return Path(str(OmegaConf.select(cfg, key, throw_on_resolution_failure=True)))
+    except Exception:  # noqa: BLE001 - an interpolation only a job has (hydra.job.num)
+        return None
+    finally:
+        hc.cfg = saved
+
+
+def check_unused(key: str, target: Path, multirun: bool) -> None:
+    """ConfigError if ``target`` already holds a run (or, for a sweep, a sweep or a run in
+    one of its folders). Checked before Hydra writes anything: Hydra would rewrite
+    ``.hydra/`` (and ``multirun.yaml``) of the run it then refuses."""
+    from mpq_cli.runner import MCAP, SUMMARY
+
+    if not target.is_dir():
+        return
+    held = [target / n for n in (SUMMARY, MCAP) if (target / n).exists()]
+    if multirun:
+        held += [target / n for n in ("multirun.yaml", JOBS) if (target / n).exists()]
+        held += sorted(p for n in (SUMMARY, MCAP) for p in target.glob(f"*/{n}"))
+    if held:
+        what = "sweep" if multirun and held[0].parent == target and held[0].name not in (
+            SUMMARY, MCAP) else "run"
+        raise ConfigError(f"{key}: {target} already holds a {what} ({held[0]}); runs are "
+                          f"never overwritten: choose another {key}")
 
 
 def _os_reason(exc: BaseException) -> str:
@@ -210,50 +336,124 @@ def tuning_file(choice: str | None) -> str | None:
 
 
 def task(cfg: DictConfig) -> dict[str, Any]:
-    """The body of one Hydra job: :func:`mpq_cli.runner.run` into Hydra's output directory."""
+    """The body of one Hydra job: :func:`mpq_cli.runner.run` into Hydra's output directory.
+
+    A single run's problem exits with one line (code 2; 130 after an interrupt). A sweep's
+    job instead records how it ended in the sweep's ``jobs.jsonl`` and prints its ``[k/N]``
+    line, so one job's problem leaves the others running and the sweep's exit code says
+    what happened (:mod:`mpq_cli.sweep`)."""
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
+    hc = HydraConfig.get()
+    out = Path(hc.runtime.output_dir)
+    if hc.mode != RunMode.MULTIRUN:
+        summary = _run_job(cfg, hc, out, _fail)
+        if summary["status"] == "interrupted":
+            raise SystemExit(EXIT_INTERRUPTED)
+        return summary
+    from mpq_cli import sweep
+
+    sweep_dir = Path(str(hc.sweep.dir))
+    if sweep.interrupted(sweep_dir):  # the sweep was interrupted before this job began
+        _remove_if_empty(out)
+        sweep.end(sweep_dir, hc.job.num, sweep.NOT_STARTED, out)
+        return {"status": sweep.NOT_STARTED}
+    if cfg.logger.progress == "auto":
+        # jobs side by side would interleave their bars: each job says one line instead
+        OmegaConf.update(cfg, "logger.progress", "off")
+    failure: list[str] = []
+    try:
+        summary = _run_job(cfg, hc, out, failure.append)
+    except Exception as exc:  # noqa: BLE001 - the run's summary says "failed: ..." already
+        failure.append(one_line(exc) or type(exc).__name__)
+        with contextlib.suppress(OSError):  # the whole story for whoever debugs it
+            with (out / "run.log").open("a") as f:
+                f.write(traceback.format_exc())
+    if failure:
+        summary = {"status": f"failed: {failure[0]}"}
+    status = str(summary["status"])
+    if status == "interrupted":
+        sweep.interrupt(sweep_dir)
+    k = sweep.end(sweep_dir, hc.job.num, status, out)
+    sys.stderr.write(f"mpq run: {k} {_job_result(summary, cfg, out)}\n")
+    return summary
+
+
+def _run_job(cfg: DictConfig, hc: Any, out: Path, fail: Any) -> dict[str, Any]:
+    """:func:`mpq_cli.runner.run` into ``out``; a problem that ends the run goes to ``fail``
+    as one line (a single run exits with it, a sweep's job records it)."""
     from mpq_cli.mcaplog_process import LogWriterError
     from mpq_cli.runner import RunDirError, run
 
-    hc = HydraConfig.get()
-    out = Path(hc.runtime.output_dir)
     try:
         labels = {"experiment": hc.runtime.choices.get("experiment"),
                   "tuning": tuning_file(hc.runtime.choices.get("tuning")),
                   "overrides": list(hc.overrides.task)}
-        summary = run(cfg, out, labels)
+        return run(cfg, out, labels)
     except ConfigError as exc:
         # reached only when pre-flight could not see the job (e.g. a custom sweeper)
         _remove_if_empty(out)
-        _fail(str(exc))
+        fail(str(exc))
     except RunDirError as exc:
-        _fail(str(exc))
+        fail(str(exc))
     except (OSError, LogWriterError) as exc:  # e.g. a full disk: summary.json says so too
         _remove_if_empty(out)  # a directory with nothing of the run's in it
-        _fail(f"{out}: {_os_reason(exc)}")
-    if summary["status"] == "interrupted" and hc.mode == RunMode.RUN:
-        raise SystemExit(EXIT_INTERRUPTED)
-    return summary
+        fail(f"{out}: {_os_reason(exc)}")
+    return {"status": "failed"}
+
+
+def _job_result(summary: dict[str, Any], cfg: DictConfig, out: Path) -> str:
+    """``complete: seller x moving seed 3, fraction_of_best=0.92 -> DIR`` for a job's line
+    (a failure's reason at the end)."""
+    from mpq_cli import registry as R
+
+    status, _, reason = str(summary["status"]).partition(": ")
+    line = f"{status}: {cfg.env.name} x {cfg.approx.name} seed {cfg.seed}"
+    ev = summary.get("eval")
+    key = R.env_spec(str(cfg.env.name)).headline
+    if isinstance(ev, dict) and key in ev:
+        value = ev[key]
+        line += f", {key}={value:.4g}" if isinstance(value, float) else f", {key}={value}"
+    line += f" -> {out}"
+    return line + (f" ({reason})" if reason else "")
 
 
 def main(argv: Sequence[str]) -> int:
-    """``mpq run ARGS``: pre-flight, then hand ``ARGS`` to Hydra as its command line."""
+    """``mpq run ARGS``: pre-flight, then hand ``ARGS`` to Hydra as its command line; the
+    exit code (2 for a bad config, 130 after an interrupt). A sweep ends with one line
+    (:func:`mpq_cli.sweep.Tally.line`): 0 only if every job completed."""
     import hydra
 
+    from mpq_cli import sweep
+
     register()
-    preflight(argv)
+    try:
+        n_jobs, multirun = preflight(argv)
+    except SystemExit as exc:  # one line on stderr already
+        return exc.code if isinstance(exc.code, int) else EXIT_CONFIG
+    sweep.expect(n_jobs if multirun else None)
     app = hydra.main(config_path=str(CONF_DIR), config_name="config",
                      version_base="1.3")(task)
     saved = sys.argv
     sys.argv = ["mpq run", *argv]
+    code = 0
     try:
         with _checked_once(), _seeds_copied():
             app()
+    except SystemExit as exc:  # Hydra's own exit: a job's exception, or a usage error
+        code = exc.code if isinstance(exc.code, int) else 1
+    except KeyboardInterrupt:  # a second interrupt stopped the sweep at once
+        code = EXIT_INTERRUPTED
     finally:
         sys.argv = saved
-    return 0
+        sweep.restore_signals()
+    sweep_dir = sweep.current()
+    if multirun and sweep_dir is not None:
+        tally = sweep.tally(sweep_dir, n_jobs)
+        sys.stderr.write(tally.line(sweep_dir) + "\n")
+        code = code or tally.exit_code
+    return code
 
 
 @contextlib.contextmanager

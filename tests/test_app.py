@@ -76,6 +76,18 @@ BAD = [
     # run directories that cannot be made
     (["hydra.run.dir=/proc/nope"], "hydra.run.dir: cannot make /proc/nope"),
     (["-m", "seed=0,1", "hydra.sweep.dir=/proc/nope/x"], "hydra.sweep.dir: cannot make"),
+    # an experiment's grid needs -m: without it Hydra would run one default job
+    (["experiment=table4_1"], "experiment=table4_1 is a sweep over approx, protocol.sampling, "
+                              "seed (hydra.sweeper.params): add -m to run it"),
+    # an experiment file that fixes its env refuses another one
+    (["experiment=pendulum", "env=seller"],
+     "env=seller: experiment=pendulum is an env=pendulum experiment"),
+    (["-m", "experiment=pendulum", "env=seller"], "experiment=pendulum is an env=pendulum"),
+    # what Hydra's override grammar cannot read, with what to do
+    (["hydra.run.dir=/tmp/caf\u00e9"],
+     "hydra.run.dir: Hydra cannot read '/tmp/caf\u00e9' unquoted; quote the value: "
+     "'hydra.run.dir=\"/tmp/caf\u00e9\"'"),
+    (["hydra.run.dir=my", "runs"], "'runs' is not key=value: quote a value with spaces"),
 ]
 
 
@@ -141,9 +153,8 @@ def test_a_full_disk_mid_run_is_one_line_and_keeps_a_whole_summary(tmp_path, mon
         raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "r" / "run.mcap"))
 
     monkeypatch.setattr(runner, "_run_protocol", full)
-    with pytest.raises(SystemExit) as exit_info:
-        main(["env=gridworld", "approx=table", f"hydra.run.dir={tmp_path / 'r'}", *QUIET])
-    assert exit_info.value.code == 2
+    assert main(["env=gridworld", "approx=table", f"hydra.run.dir={tmp_path / 'r'}",
+                 *QUIET]) == 2
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("[")]
     assert lines == [f"mpq run: error: {tmp_path / 'r'}: No space left on device "
@@ -151,6 +162,39 @@ def test_a_full_disk_mid_run_is_one_line_and_keeps_a_whole_summary(tmp_path, mon
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())  # whole, not half
     assert summary["status"].startswith("failed: ") and "No space left" in summary["status"]
     assert not list((tmp_path / "r").glob("*.tmp"))
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file()}
+
+
+def test_a_refused_run_leaves_the_run_it_refused_untouched(tmp_path):
+    d = tmp_path / "D"
+    assert mpq("env=gridworld", "agent.experiences=100", "logger=off", "seed=0",
+               f"hydra.run.dir={d}", *QUIET, cwd=tmp_path).returncode == 0
+    before = _files(d)
+    assert ".hydra/overrides.yaml" in before
+    proc = mpq("env=gridworld", "approx=tiles", "agent.experiences=100", "logger=off", "seed=5",
+               f"hydra.run.dir={d}", *QUIET, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (f"mpq run: error: hydra.run.dir: {d} already holds a run "
+                                   f"({d / 'summary.json'}); runs are never overwritten: "
+                                   f"choose another hydra.run.dir")
+    assert _files(d) == before  # Hydra's own record of the run too
+
+
+def test_a_refused_sweep_leaves_the_sweep_it_refused_untouched(tmp_path):
+    d = tmp_path / "S"
+    sweep = ["-m", "env=gridworld", "agent.experiences=100", "logger=off", "seed=0,1",
+             f"hydra.sweep.dir={d}", "hydra/launcher=basic", *QUIET]
+    assert mpq(*sweep, cwd=tmp_path).returncode == 0
+    before = _files(d)
+    proc = mpq(*sweep, "approx=tiles", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().startswith(f"mpq run: error: hydra.sweep.dir: {d} already "
+                                          f"holds a sweep ({d / 'multirun.yaml'})")
+    assert _files(d) == before
 
 
 def test_hydra_flags_pass_through(tmp_path):
@@ -189,6 +233,87 @@ def test_joblib_multirun_over_two_seeds(tmp_path):
     assert sorted(s["seed"] for s in summaries) == [0, 1]
     assert all(s["status"] == "complete" for s in summaries)
     assert all(s["tuning"] is None for s in summaries)  # no conf/tuning/seller_table.yaml
+    # off a terminal: no bars, a [k/N] line per finished job, then the sweep's own line
+    assert "exp/s" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("mpq run: ")]
+    assert [ln.split()[2] for ln in lines[:2]] == ["[1/2]", "[2/2]"]
+    assert all(" complete: seller x table seed " in ln for ln in lines[:2])
+    assert lines[-1] == (f"mpq run: 2 jobs: 2 completed, 0 interrupted, 0 failed; sweep: "
+                         f"{Path('results/sweeps') / sweeps[0].name}; next: mpq report "
+                         f"{Path('results/sweeps') / sweeps[0].name}")
+    ends = [json.loads(ln) for ln in (sweeps[0] / "jobs.jsonl").read_text().splitlines()]
+    assert ends[0] == {"event": "start", "jobs": 2}
+    assert sorted(e["num"] for e in ends[1:]) == [0, 1]
+    assert all(e["status"] == "complete" for e in ends[1:])
+
+
+@pytest.mark.skipif(os.name != "posix", reason="signals")
+def test_an_interrupted_sweep_exits_130_and_starts_no_new_job(tmp_path):
+    d = tmp_path / "S"
+    proc = subprocess.Popen(
+        [*MPQ, "run", "-m", "env=worm", "approx=moving", "agent.experiences=1000000",
+         "protocol.eval_every=0", "logger=off", "seed=0,1,2", "hydra.launcher.n_jobs=2",
+         f"hydra.sweep.dir={d}", *QUIET],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True)
+    deadline = time.monotonic() + 90
+    while len(list(d.glob("*/summary.json"))) < 2:
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the jobs did not start"
+        time.sleep(0.1)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole foreground group
+    _, err = proc.communicate(timeout=90)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (
+        f"mpq run: 3 jobs: 0 completed, 2 interrupted, 0 failed, 1 not run; sweep: {d}; "
+        f"next: mpq report {d}")
+    statuses = sorted(json.loads(p.read_text())["status"] for p in d.glob("*/summary.json"))
+    assert statuses == ["interrupted", "interrupted"]  # the third job never ran
+
+
+def test_a_failed_job_fails_the_sweep_but_not_the_other_jobs(tmp_path, monkeypatch, capsys):
+    from mpq_cli import runner
+    from mpq_cli.app import main
+
+    real = runner._run_protocol
+
+    def second_fails(s, *args, **kwargs):
+        if s.seed == 1:
+            raise RuntimeError("a bug in the protocol")
+        return real(s, *args, **kwargs)
+
+    monkeypatch.setattr(runner, "_run_protocol", second_fails)
+    d = tmp_path / "S"
+    code = main(["-m", "hydra/launcher=basic", "env=gridworld", "agent.experiences=100",
+                 "logger=off", "seed=0,1,2", f"hydra.sweep.dir={d}", *QUIET])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert (f"mpq run: 3 jobs: 2 completed, 0 interrupted, 1 failed; sweep: {d}; next: mpq "
+            f"report {d}") == err.strip().splitlines()[-1]
+    failed = [ln for ln in err.splitlines() if " failed: gridworld" in ln]
+    assert len(failed) == 1 and failed[0].endswith("(a bug in the protocol)")
+    bad = next(p.parent for p in d.glob("*/summary.json")
+               if json.loads(p.read_text())["seed"] == 1)
+    assert json.loads((bad / "summary.json").read_text())["status"].startswith("failed: ")
+    assert "RuntimeError: a bug in the protocol" in (bad / "run.log").read_text()
+
+
+def test_a_cluster_launcher_without_its_plugin_says_what_to_install(monkeypatch, capsys):
+    from hydra.core.config_store import ConfigStore
+    from hydra.core.plugins import Plugins
+
+    from mpq_cli.app import main
+
+    Plugins.instance()  # the plugins' configs are in the store now: take the cluster's out
+    launchers = ConfigStore.instance().repo["hydra"]["launcher"]
+    for name in [n for n in launchers if n.startswith(("submitit", "ray"))]:
+        monkeypatch.delitem(launchers, name)
+    assert main(["-m", "hydra/launcher=mpq_slurm", "env=gridworld", "seed=0,1"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        "mpq run: error: hydra/launcher=mpq_slurm needs Hydra's submitit_slurm launcher, "
+        "which is not installed: pip install 'mpq[cluster]'")
 
 
 def test_a_run_records_the_tuning_file_it_composed(tmp_path):
