@@ -26,6 +26,9 @@ from typing import IO
 
 from joblib._parallel_backends import ParallelBackendBase
 
+from mpq_cli.app import check_output_dir
+from mpq_cli.config import ConfigError
+
 __all__ = ["EXPERIMENTS", "LONGEST_FIRST", "QUICK", "reproduce_main"]
 
 EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_lspi", "worm",
@@ -87,9 +90,18 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
     stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
     out = Path(args.out) if args.out else Path("results") / (
         f"reproduce-quick-{stamp}" if args.quick else f"reproduce-{stamp}")
-    if out.exists() and any(out.iterdir()):
-        return _fail(f"{out} already exists and is not empty; results are never overwritten")
-    out.mkdir(parents=True, exist_ok=True)
+    # before any sweep runs: a folder we cannot make would fail every sweep, then the report
+    try:
+        check_output_dir("--out", str(out))
+    except ConfigError as exc:
+        return _fail(str(exc))
+    if out.is_dir() and any(out.iterdir()):
+        return _fail(f"--out: {out} already exists and is not empty; results are never "
+                     f"overwritten")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # the check passed, the folder still refused (a race, a full disk)
+        return _fail(f"--out: cannot make {out}: {exc.strerror or exc}")
 
     # longest first; an experiment LONGEST_FIRST does not rank goes last
     names = sorted(dict.fromkeys(args.only or EXPERIMENTS),
@@ -140,9 +152,13 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
             proc.wait()
             err.close()
 
-    from mpq_cli.report.main import report
+    from mpq_cli.report.main import ReportError, report
 
-    report_path = report(out, out / "report")
+    try:
+        report_path = report(out, out / "report")
+    except ReportError as exc:  # the runs stay; mpq report OUT tries again
+        print(f"mpq reproduce: error: report: {exc}", file=sys.stderr)
+        return 1
     total = time.perf_counter() - t0
     print(f"mpq reproduce: {len(args.only or EXPERIMENTS) - len(failed)} experiments in "
           f"{total:.0f} s; report: {report_path}", flush=True)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
 import pandas as pd
+import pytest
 
 from mpq_cli.reproduce import EXPERIMENTS, LONGEST_FIRST
 
@@ -67,6 +69,54 @@ def test_bad_arguments_are_one_line(tmp_path):
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0], proc.stderr
     assert (tmp_path / "full" / "x").read_text() == "keep me"
+
+
+def test_an_out_that_cannot_be_made_is_one_line_before_any_sweep(tmp_path, monkeypatch,
+                                                                capsys):
+    # a read-only folder (what it does for a user who is not root: mkdir is refused), a
+    # file, and a folder under a file: one line naming --out, exit 2, no sweep started
+    import tempfile
+
+    from mpq_cli import reproduce as R
+
+    def no_sweep(*args, **kwargs):
+        raise AssertionError("a sweep started")
+
+    monkeypatch.setattr(R.subprocess, "Popen", no_sweep)
+    (tmp_path / "a_file").write_text("keep me")
+    for out, expected in ((tmp_path / "a_file", "is not a folder"),
+                          (tmp_path / "a_file" / "sub", "is not a folder")):
+        assert R.reproduce_main(["--quick", "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(
+            f"mpq reproduce: error: --out: cannot make {out}: ") and expected in err[0], err
+    assert (tmp_path / "a_file").read_text() == "keep me"
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", refuse)
+    assert R.reproduce_main(["--quick", "--out", str(tmp_path / "ro" / "sub")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"mpq reproduce: error: --out: cannot make {tmp_path / 'ro' / 'sub'}: "
+                   f"Permission denied (in {tmp_path})"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
+                    reason="root may write into a read-only folder")
+def test_a_read_only_out_is_one_line(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        proc = subprocess.run([*MPQ, "reproduce", "--quick", "--out", str(ro / "sub")],
+                              capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    finally:
+        ro.chmod(0o755)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith(f"mpq reproduce: error: --out: cannot make {ro / 'sub'}")
+    assert proc.stdout == "" and list(ro.iterdir()) == []
 
 
 def test_every_experiment_has_its_place_in_the_lanes_order():
