@@ -6,9 +6,11 @@ tables, links every table file and figure by relative path, counts the runs per 
 and approximator, and names every run left out of the numbers with why. OUT defaults to
 ``DIR/report``.
 
-Exit codes: 0 the report is written; 1 the report is written but incomplete — no usable
-run under DIR (REPORT.md says so) or the figures failed (REPORT.md says why); 2 DIR is
-missing or not a directory, or OUT cannot be written (one line on stderr, nothing written).
+Exit codes: 0 the report is written; 1 nothing to report, or the report is incomplete: no
+run at all under DIR (one line on stderr, nothing written), no usable run (every run found
+is left out; REPORT.md lists them with why) or the figures failed (REPORT.md says why); 2
+DIR is missing or not a directory, or OUT cannot be made or written (one line on stderr;
+OUT is checked before anything is written).
 
 Nothing from a result file is executed: runs are read by :func:`mpq_cli.report.runs.load_runs`
 (JSON, safe YAML, the MCAP reader).
@@ -32,8 +34,8 @@ from mpq_cli.report.tables import TABLES, Table, TableSpec, build_tables, write_
 if TYPE_CHECKING:
     from mpq_cli.report.figures import Figure
 
-__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_USAGE", "ReportError", "ReportResult",
-           "build_report", "report", "report_main"]
+__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_USAGE", "NoRunsError", "ReportError",
+           "ReportResult", "build_report", "report", "report_main"]
 
 EXIT_OK = 0
 EXIT_INCOMPLETE = 1
@@ -44,6 +46,11 @@ REPORT = "REPORT.md"
 
 class ReportError(Exception):
     """The report cannot be made (DIR missing, OUT not writable): a one-line message."""
+
+
+class NoRunsError(ReportError):
+    """Nothing under DIR looks like a run (no ``summary.json``, ``run.mcap`` or
+    ``config.yaml``): nothing is written."""
 
 
 @dataclass
@@ -73,23 +80,41 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
 
 
+def _check_out(dest: Path) -> None:
+    """ReportError unless ``dest`` can be made (or written into), before anything is
+    written: the check of ``mpq run``'s output directory, whose probe leaves nothing.
+    The message names ``--out`` even for the default ``DIR/report``: it is the remedy."""
+    from mpq_cli.app import check_output_dir
+    from mpq_cli.config import ConfigError
+
+    try:
+        check_output_dir("--out", str(dest))
+    except ConfigError as exc:
+        raise ReportError(str(exc)) from None
+
+
 def build_report(root: str | Path, out: str | Path | None = None) -> ReportResult:
     """Read the runs under ``root``, write the tables, figures and ``REPORT.md`` into
     ``out`` (default ``root/report``) and return what was written. Raises
-    :class:`ReportError` if ``root`` is not a directory or ``out`` cannot be written."""
+    :class:`ReportError` if ``root`` is not a directory or ``out`` cannot be written, and
+    :class:`NoRunsError`, writing nothing, if nothing under ``root`` looks like a run."""
     base = Path(root)
     if not base.exists():
         raise ReportError(f"{base}: no such directory")
     if not base.is_dir():
         raise ReportError(f"{base}: not a directory")
     dest = Path(out) if out is not None else base / "report"
+    runs, problems = load_runs(base)
+    if not runs and not problems:  # nothing that looks like a run: nothing to write, and
+        raise NoRunsError(f"no runs under {base} (no summary.json, run.mcap or config.yaml "
+                          f"in it or below); nothing written")  # OUT does not matter
+    _check_out(dest)
     try:
         (dest / "tables").mkdir(parents=True, exist_ok=True)
         (dest / "figures").mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
 
-    runs, problems = load_runs(base)
     tables, skipped = build_tables(runs, base)
     result = ReportResult(dest / REPORT, runs, problems, tables, skipped, [])
     try:
@@ -258,6 +283,9 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
     try:
         result = build_report(args.dir, args.out)
+    except NoRunsError as exc:  # not a usage error: the directory is there, and empty
+        sys.stderr.write(f"mpq report: {exc}\n")
+        return EXIT_INCOMPLETE
     except ReportError as exc:
         sys.stderr.write(f"mpq report: error: {exc}\n")
         return EXIT_USAGE

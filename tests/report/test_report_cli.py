@@ -3,6 +3,7 @@ codes and one-line errors, and that nothing in a result file is ever executed.""
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -93,13 +94,72 @@ def test_unwritable_out_is_exit_2(root, tmp_path, capsys, no_figures):
     assert len(err) == 1 and err[0].startswith("mpq report: error: ")
 
 
-def test_an_empty_dir_still_writes_report_md_and_exits_1(tmp_path, capsys, no_figures):
+def test_an_out_that_cannot_be_made_is_one_line_and_nothing_is_written(root, tmp_path,
+                                                                      monkeypatch, capsys,
+                                                                      no_figures):
+    # a file for OUT, and a read-only folder (what it does for a user who is not root:
+    # mkdir is refused): one line naming --out, exit 2, before anything is written
+    import tempfile
+
+    (tmp_path / "a_file").write_text("keep me")
+    for out in (tmp_path / "a_file", tmp_path / "a_file" / "rep"):
+        assert main(["report", str(root), "--out", str(out)]) == EXIT_USAGE
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"mpq report: error: --out: cannot make {out}: {tmp_path / 'a_file'} "
+                       f"is not a folder"]
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", refuse)
+    out = tmp_path / "ro" / "rep"
+    assert main(["report", str(root), "--out", str(out)]) == EXIT_USAGE
+    captured = capsys.readouterr()
+    assert captured.err.strip().splitlines() == [
+        f"mpq report: error: --out: cannot make {out}: Permission denied (in {tmp_path})"]
+    assert captured.out == "" and sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+    assert (tmp_path / "a_file").read_text() == "keep me"
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
+                    reason="root may write into a read-only folder")
+def test_a_read_only_out_is_one_line(root, tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        proc = mpq("report", str(root), "--out", str(ro / "rep"))
+    finally:
+        ro.chmod(0o755)
+    assert proc.returncode == EXIT_USAGE and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith(f"mpq report: error: --out: cannot make {ro / 'rep'}")
+    assert list(ro.iterdir()) == []
+
+
+def test_a_dir_without_runs_writes_nothing_and_exits_1(tmp_path, capsys):
     d = tmp_path / "empty"
-    d.mkdir()
+    (d / "notes").mkdir(parents=True)
+    (d / "notes" / "todo.txt").write_text("no run here")
+    for args in ([str(d)], [str(d), "--out", str(tmp_path / "a_file" / "rep")]):
+        assert main(["report", *args]) == EXIT_INCOMPLETE  # OUT does not matter then
+        captured = capsys.readouterr()
+        assert captured.out == ""
+        assert captured.err.strip().splitlines() == [
+            f"mpq report: no runs under {d} (no summary.json, run.mcap or config.yaml in it "
+            f"or below); nothing written"]
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == [
+        "empty", "empty/notes", "empty/notes/todo.txt"]
+
+
+def test_a_dir_whose_runs_are_all_left_out_still_writes_report_md_and_exits_1(
+        tmp_path, capsys, no_figures):
+    d = tmp_path / "broken"
+    (d / "run0").mkdir(parents=True)
+    (d / "run0" / "summary.json").write_text("{not json")
     assert main(["report", str(d)]) == EXIT_INCOMPLETE
     assert "no usable runs" in capsys.readouterr().err
     text = (d / "report" / "REPORT.md").read_text()
-    assert "No usable runs were found" in text
+    assert "No usable runs were found" in text and "`run0`" in text
     assert text.count(": no runs") == len(TABLES) == 9  # one line per table of the registry
 
 
