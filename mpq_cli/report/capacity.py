@@ -19,6 +19,7 @@ import math
 from collections.abc import Sequence
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,8 +42,12 @@ from mpq_cli.report.tables import (
     tuning_cell,
 )
 
+if TYPE_CHECKING:
+    from mpq_cli.envs.seller_market import SellerMarket
+    from mpq_cli.report.main import Progress
+
 __all__ = ["ORACLE_THRESHOLDS", "capacity_figure", "capacity_pendulum_table",
-           "capacity_seller_table", "seller_oracle_curve"]
+           "capacity_seller_table", "capacity_steps", "seller_oracle_curve"]
 
 ORACLE_THRESHOLDS = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0)
 """Merging thresholds (dollars) of the oracle's curve."""
@@ -149,47 +154,80 @@ def capacity_pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Ta
 
 
 @lru_cache(maxsize=4)
-def seller_oracle_curve(gamma: float = 0.7,
-                        thresholds: tuple[float, ...] = ORACLE_THRESHOLDS
-                        ) -> tuple[tuple[float, int, float], ...]:
-    """``(m_th, prototypes, fraction of the DP best)`` for the exact Q* at ``gamma`` written
-    into a tree (every grid point a corner) and merged at each threshold until nothing more
-    merges: the fewest prototypes at which a policy that good is representable."""
-    from mpq_cli.approx.prototype_tree import PrototypeTree
-    from mpq_cli.domain import Dim, Domain
-    from mpq_cli.envs.seller import best_profit, optimal_q, policy_profit
+def _seller_model(gamma: float) -> tuple[SellerMarket, np.ndarray, float]:
+    """The seller's market, its exact Q* at ``gamma`` (value iteration) and the DP best."""
+    from mpq_cli.envs.seller import best_profit, optimal_q
     from mpq_cli.envs.seller_market import SellerMarket
 
     market = SellerMarket()
-    q = optimal_q(market, gamma)
-    best = best_profit(market)
+    return market, optimal_q(market, gamma), best_profit(market)
+
+
+@lru_cache(maxsize=32)
+def _oracle_point(gamma: float, m_th: float) -> tuple[float, int, float]:
+    """One point of :func:`seller_oracle_curve` (about 2 s)."""
+    from mpq_cli.approx.prototype_tree import PrototypeTree
+    from mpq_cli.domain import Dim, Domain
+    from mpq_cli.envs.seller import policy_profit
+
+    market, q, best = _seller_model(gamma)
     n = q.shape[0]
     dom = Domain([Dim("competitor_price", 0, n - 1, 1)], [Dim("price", 0, n - 1, 1)])
+    tree = PrototypeTree(dom, capacity=2 * n * n, merging_threshold=m_th, merge_budget=0)
+    for s in range(n):
+        for a in range(n):
+            tree.write((s, a), float(q[s, a]))
+    while tree.merge_pass(4 * tree.n_leaves + 8) > 0:
+        pass
+    policy = tree.grid_values().argmax(axis=1)
+    return m_th, tree.n_prototypes, policy_profit(market, policy) / best
+
+
+def seller_oracle_curve(gamma: float = 0.7,
+                        thresholds: tuple[float, ...] = ORACLE_THRESHOLDS,
+                        progress: Progress | None = None
+                        ) -> tuple[tuple[float, int, float], ...]:
+    """``(m_th, prototypes, fraction of the DP best)`` for the exact Q* at ``gamma`` written
+    into a tree (every grid point a corner) and merged at each threshold until nothing more
+    merges: the fewest prototypes at which a policy that good is representable. Each point
+    is computed once a process; ``progress`` (the report's bar) is told of each, since
+    the curve is most of the report's time (about 10 s)."""
     out = []
     for m_th in thresholds:
-        tree = PrototypeTree(dom, capacity=2 * n * n, merging_threshold=m_th, merge_budget=0)
-        for s in range(n):
-            for a in range(n):
-                tree.write((s, a), float(q[s, a]))
-        while tree.merge_pass(4 * tree.n_leaves + 8) > 0:
-            pass
-        policy = tree.grid_values().argmax(axis=1)
-        out.append((m_th, tree.n_prototypes, policy_profit(market, policy) / best))
+        if progress is not None:
+            progress.step(f"capacity_seller: the oracle at m_th = {m_th:,.0f}")
+        out.append(_oracle_point(gamma, m_th))
     return tuple(out)
 
 
-def capacity_figure(runs: Sequence[Run], out: Path) -> Figure | None:
-    """Seller: fraction of the DP best against the prototypes held, per sampling protocol
-    (mean over seeds at each N, with its 95% interval), the explicit table's level on each
-    protocol, and the oracle's curve; None without capacity runs on the seller."""
-    from mpq_cli.report.figures import _new_figure, _save
-
+def _figure_runs(runs: Sequence[Run]) -> tuple[list[Run], list[Run]]:
+    """The capacity figure's seller runs with a fraction of the DP best, and of them the
+    Moving Prototypes runs with a capacity (no figure without these)."""
     seller = [r for r in runs if r.env == "seller" and r.capacity_study
               and finite_number(r.eval.get("fraction_of_best")) is not None]
-    moving = [r for r in seller if r.approx == "moving" and _capacity(r) is not None]
+    return seller, [r for r in seller if r.approx == "moving" and _capacity(r) is not None]
+
+
+def capacity_steps(runs: Sequence[Run]) -> int:
+    """The steps :func:`capacity_figure` tells its ``progress`` of: the figure and the
+    oracle's points, or none without the figure."""
+    return 1 + len(ORACLE_THRESHOLDS) if _figure_runs(runs)[1] else 0
+
+
+def capacity_figure(runs: Sequence[Run], out: Path, progress: Progress | None = None
+                    ) -> Figure | None:
+    """Seller: fraction of the DP best against the prototypes held, per sampling protocol
+    (mean over seeds at each N, with its 95% interval), the explicit table's level on each
+    protocol, and the oracle's curve; None without capacity runs on the seller.
+    ``progress`` (the report's bar) counts the oracle's points."""
+    from mpq_cli.report.figures import _new_figure, _save
+
+    seller, moving = _figure_runs(runs)
     capacities = {id(r): _capacity(r) or 0 for r in moving}
     if not moving:
         return None
+    if progress is not None:
+        progress.step("capacity_seller")
     fig = _new_figure(7.0, 4.5)
     ax = fig.add_subplot()
     colours = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
@@ -210,7 +248,8 @@ def capacity_figure(runs: Sequence[Run], out: Path) -> Figure | None:
         if table:
             ax.axhline(float(np.mean(table)), color=colour, linestyle="--", linewidth=1,
                        label=f"explicit table, {sampling} (10,201 prototypes)")
-    oracle = seller_oracle_curve(float(moving[0].setting("agent.gamma", 0.7)))
+    oracle = seller_oracle_curve(float(moving[0].setting("agent.gamma", 0.7)),
+                                 progress=progress)
     ax.plot([p for _, p, _ in oracle], [f for _, _, f in oracle], color="black",
             linestyle=":", marker="s", label="oracle: Q* merged at a threshold")
     ax.set_xscale("log")

@@ -62,8 +62,10 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
 
-__all__ = ["GRID_MAX", "HEADLINE", "MAX_MCAP_RUNS", "Figure", "SnapshotQ", "make_figures",
-           "mean_curve", "q_from_snapshot"]
+    from mpq_cli.report.main import Progress
+
+__all__ = ["GRID_MAX", "HEADLINE", "MAX_MCAP_RUNS", "Figure", "SnapshotQ", "figure_steps",
+           "make_figures", "mean_curve", "q_from_snapshot"]
 
 HEADLINE = {name: spec.headline for name, spec in R.ENVS.items()}
 """The evaluation each env's learning curve shows (its registered headline)."""
@@ -841,16 +843,38 @@ def _trajectories(slug: str, title: str, series: list[Series], out: Path,
 
 
 # ------------------------------------------------------------------------------------ entry
-def make_figures(runs: list[Run], out: Path) -> tuple[list[Figure], list[Problem]]:
-    """Write every figure the runs allow into ``out``; the figures, and the runs (or MCAP
-    files) that could not be used, with why."""
-    out = Path(out)
+def _groups(runs: list[Run]) -> dict[str, tuple[str, str, list[Run]]]:
+    """The runs each set of figures is drawn from, by slug: (title, env, runs)."""
     groups: dict[str, tuple[str, str, list[Run]]] = {}
     for r in runs:
         if r.own_table:  # the capacity study has a figure of its own (below), and the
             continue  # 10-cent seller's runs log nothing to draw (experiments/seller_10cent.yaml)
         slug, title = _group(r)
         groups.setdefault(slug, (title, r.env, []))[2].append(r)
+    return groups
+
+
+def _draws(env: str) -> tuple[str, ...]:
+    """The figures of one group, in the order they are drawn."""
+    return ("learning_curves", "tuples", "q_function") + (
+        ("trajectories",) if env == "worm" else ())
+
+
+def figure_steps(runs: list[Run]) -> int:
+    """The steps :func:`make_figures` tells its ``progress`` of (the report bar's total)."""
+    from mpq_cli.report.capacity import capacity_steps
+
+    return (sum(len(_draws(env)) for _, env, _ in _groups(runs).values())
+            + capacity_steps(runs))
+
+
+def make_figures(runs: list[Run], out: Path, progress: Progress | None = None
+                 ) -> tuple[list[Figure], list[Problem]]:
+    """Write every figure the runs allow into ``out``; the figures, and the runs (or MCAP
+    files) that could not be used, with why. ``progress`` (the report's bar) is told of
+    each figure before it is drawn (:func:`figure_steps` of them)."""
+    out = Path(out)
+    groups = _groups(runs)
     figures: list[Figure] = []
     problems: list[Problem] = []
     logs = _Logs()
@@ -859,18 +883,24 @@ def make_figures(runs: list[Run], out: Path) -> tuple[list[Figure], list[Problem
     for slug in sorted(groups):
         title, env, members = groups[slug]
         series = _series(members)
-        made = [
-            _learning_curves(slug, title, env, series, out, problems),
-            _tuples(slug, title, series, out, logs),
-            _q_function(slug, title, series, out, logs),
-            _trajectories(slug, title, series, out, logs) if env == "worm" else None,
-        ]
-        figures.extend(f for f in made if f is not None)
+        for name in _draws(env):
+            if progress is not None:
+                progress.step(f"{name}_{slug}")
+            if name == "learning_curves":
+                fig = _learning_curves(slug, title, env, series, out, problems)
+            elif name == "tuples":
+                fig = _tuples(slug, title, series, out, logs)
+            elif name == "q_function":
+                fig = _q_function(slug, title, series, out, logs)
+            else:
+                fig = _trajectories(slug, title, series, out, logs)
+            if fig is not None:
+                figures.append(fig)
     from mpq_cli.report.capacity import capacity_figure
 
     if any(r.capacity_study for r in runs):
         out.mkdir(parents=True, exist_ok=True)
-        fig = capacity_figure(runs, out)
+        fig = capacity_figure(runs, out, progress)
         if fig is not None:
             figures.append(fig)
     return figures, problems + logs.problems()

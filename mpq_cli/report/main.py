@@ -25,17 +25,19 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from mpq_cli.report.runs import Problem, Run, load_runs
 from mpq_cli.report.stats import N_RESAMPLES
 from mpq_cli.report.tables import TABLES, Table, TableSpec, build_tables, write_table
 
 if TYPE_CHECKING:
+    from tqdm import tqdm
+
     from mpq_cli.report.figures import Figure
 
-__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_USAGE", "NoRunsError", "ReportError",
-           "ReportResult", "build_report", "report", "report_main"]
+__all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_USAGE", "PROGRESS_MODES", "NoRunsError",
+           "Progress", "ReportError", "ReportResult", "build_report", "report", "report_main"]
 
 EXIT_OK = 0
 EXIT_INCOMPLETE = 1
@@ -75,6 +77,61 @@ class ReportResult:
         return bool(self.runs) and self.figure_error is None
 
 
+PROGRESS_MODES = ("auto", "on", "off")
+
+
+def _check_mode(mode: str) -> None:
+    if mode not in PROGRESS_MODES:
+        raise ValueError(f"progress: {mode!r} is not one of {', '.join(PROGRESS_MODES)}")
+
+
+class Progress:
+    """The report's progress: a tqdm bar on stderr over the runs read, the tables built and
+    the figures drawn, named by the step under way. ``mode`` is a run's ``logger.progress``
+    policy (mpq_cli/runner.py): ``auto`` draws the bar only when stderr is a terminal,
+    ``on`` always, ``off`` never; without a bar every method does nothing, so nothing is
+    printed per step off a terminal."""
+
+    def __init__(self, mode: str = "auto", total: int = 0) -> None:
+        _check_mode(mode)
+        self._bar: tqdm[Any] | None = None
+        self._open = False  # a step begun and not yet counted
+        if mode == "on" or (mode == "auto" and sys.stderr.isatty()):
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc="mpq report", unit="step", dynamic_ncols=True,
+                             leave=True)
+
+    def step(self, what: str) -> None:
+        """``what`` begins (the step before it is done): the bar names it while it runs, so
+        a long step (the capacity figure's oracle) shows what it waits for."""
+        if self._bar is None:
+            return
+        if self._open:
+            self._bar.update(1)
+        self._open = True
+        self._bar.set_postfix_str(what)
+
+    def done(self, steps: int, what: str) -> None:
+        """``steps`` steps done, as ``what`` says (the runs, read before the bar starts)."""
+        if self._bar is None:
+            return
+        self._bar.set_postfix_str(what, refresh=False)
+        self._bar.update(steps)
+        self._bar.refresh()  # update draws at most every 0.1 s: this one shows
+
+    def close(self) -> None:
+        if self._bar is None:
+            return
+        if self._open:
+            self._bar.update(1)
+            self._open = False
+        if self._bar.n >= self._bar.total:  # a report that stopped early keeps its last step
+            self._bar.set_postfix_str("done", refresh=False)
+        self._bar.close()
+        self._bar = None
+
+
 def _one_line(exc: BaseException) -> str:
     msg = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
@@ -93,11 +150,14 @@ def _check_out(dest: Path) -> None:
         raise ReportError(str(exc)) from None
 
 
-def build_report(root: str | Path, out: str | Path | None = None) -> ReportResult:
+def build_report(root: str | Path, out: str | Path | None = None,
+                 progress: str = "auto") -> ReportResult:
     """Read the runs under ``root``, write the tables, figures and ``REPORT.md`` into
-    ``out`` (default ``root/report``) and return what was written. Raises
+    ``out`` (default ``root/report``) and return what was written, with a progress bar on
+    stderr as ``progress`` says (:class:`Progress`; the files do not depend on it). Raises
     :class:`ReportError` if ``root`` is not a directory or ``out`` cannot be written, and
     :class:`NoRunsError`, writing nothing, if nothing under ``root`` looks like a run."""
+    _check_mode(progress)  # a caller's mistake: before anything is read
     base = Path(root)
     if not base.exists():
         raise ReportError(f"{base}: no such directory")
@@ -115,7 +175,23 @@ def build_report(root: str | Path, out: str | Path | None = None) -> ReportResul
     except OSError as exc:
         raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
 
-    tables, skipped = build_tables(runs, base)
+    from mpq_cli.report import figures
+
+    # steps of a second or two where they can be: the runs' summaries are read in one (0.1 s
+    # for a quick reproduce's 54), each table and each figure is one, and each point of the
+    # capacity oracle (2 s)
+    bar = Progress(progress, 1 + len(TABLES) + figures.figure_steps(runs))
+    try:
+        bar.done(1, f"{len(runs) + len(problems)} runs read")
+        return _write(base, dest, runs, problems, bar)
+    finally:
+        bar.close()
+
+
+def _write(base: Path, dest: Path, runs: list[Run], problems: list[Problem],
+           bar: Progress) -> ReportResult:
+    """The tables, figures and REPORT.md of ``runs`` into ``dest`` (see build_report)."""
+    tables, skipped = build_tables(runs, base, bar)
     result = ReportResult(dest / REPORT, runs, problems, tables, skipped, [])
     try:
         for t in tables:
@@ -129,7 +205,7 @@ def build_report(root: str | Path, out: str | Path | None = None) -> ReportResul
     from mpq_cli.report import figures
 
     try:
-        figs, fig_problems = figures.make_figures(runs, dest / "figures")
+        figs, fig_problems = figures.make_figures(runs, dest / "figures", bar)
         result.figures, result.figure_problems = list(figs), list(fig_problems)
     except Exception as exc:  # noqa: BLE001 - the tables stand without the figures
         result.figure_error = _one_line(exc)
@@ -144,10 +220,10 @@ def build_report(root: str | Path, out: str | Path | None = None) -> ReportResul
     return result
 
 
-def report(root: str | Path, out: str | Path | None = None) -> Path:
+def report(root: str | Path, out: str | Path | None = None, progress: str = "auto") -> Path:
     """Write the report of the runs under ``root`` into ``out`` (default ``root/report``)
     and return the path of ``REPORT.md`` (see :func:`build_report`)."""
-    return build_report(root, out).path
+    return build_report(root, out, progress).path
 
 
 # ------------------------------------------------------------------------------ REPORT.md

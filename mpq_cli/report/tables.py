@@ -34,7 +34,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -43,6 +43,9 @@ from mpq_cli import registry as R
 from mpq_cli.protocols.seller import SAMPLINGS
 from mpq_cli.report.runs import CENT_EXPERIMENTS, Problem, Run, finite_number, flat_settings
 from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
+
+if TYPE_CHECKING:
+    from mpq_cli.report.main import Progress
 
 __all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table",
            "sensitivity_table", "table_4_1", "table_4_2", "table_4_2_claims", "worm_table",
@@ -1039,11 +1042,14 @@ TABLES = (
 )
 
 
-def build_tables(runs: Sequence[Run], root: Path | None = None
-                 ) -> tuple[list[Table], list[TableSpec]]:
-    """Every table the runs allow, and the specs of those no run matched (skipped)."""
+def build_tables(runs: Sequence[Run], root: Path | None = None,
+                 progress: Progress | None = None) -> tuple[list[Table], list[TableSpec]]:
+    """Every table the runs allow, and the specs of those no run matched (skipped).
+    ``progress`` (the report's bar) is told of each table before it is built."""
     built, skipped = [], []
     for spec in TABLES:
+        if progress is not None:
+            progress.step(spec.name)
         t = spec.build(runs, root)
         if t is None:
             skipped.append(spec)

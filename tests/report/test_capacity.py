@@ -116,3 +116,24 @@ def test_report_writes_the_capacity_tables_and_figure(study, tmp_path):
     assert not any(name.startswith("learning_curves_seller") for name in figs)
     text = result.path.read_text()
     assert "capacity_seller" in text
+
+
+def test_the_progress_bar_is_told_of_every_figure_and_each_point_of_the_oracle(study,
+                                                                               tmp_path):
+    from mpq_cli.report import figures
+    from mpq_cli.report.capacity import ORACLE_THRESHOLDS, capacity_steps
+
+    class Steps:
+        def __init__(self) -> None:
+            self.names: list[str] = []
+
+        def step(self, what: str) -> None:
+            self.names.append(what)
+
+    runs, _ = load_runs(study)
+    steps = Steps()
+    figures.make_figures(runs, tmp_path, steps)  # type: ignore[arg-type]
+    assert len(steps.names) == figures.figure_steps(runs)  # the bar's total is right
+    assert capacity_steps(runs) == 1 + len(ORACLE_THRESHOLDS)
+    assert steps.names[-1 - len(ORACLE_THRESHOLDS):] == ["capacity_seller"] + [
+        f"capacity_seller: the oracle at m_th = {t:,.0f}" for t in ORACLE_THRESHOLDS]

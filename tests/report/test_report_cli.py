@@ -3,6 +3,7 @@ codes and one-line errors, and that nothing in a result file is ever executed.""
 
 from __future__ import annotations
 
+import io
 import os
 import re
 import subprocess
@@ -14,6 +15,7 @@ import pytest
 from mpq_cli.cli import main
 from mpq_cli.report import figures
 from mpq_cli.report.main import EXIT_INCOMPLETE, EXIT_OK, EXIT_USAGE, report
+from mpq_cli.report.runs import load_runs
 from mpq_cli.report.tables import TABLES
 
 from . import copy_sweep, sweep
@@ -29,7 +31,7 @@ def root(tmp_path_factory) -> Path:
 @pytest.fixture
 def no_figures(monkeypatch):
     """The figures are another module's work (and its tests'): skip drawing them here."""
-    monkeypatch.setattr(figures, "make_figures", lambda runs, out: ([], []))
+    monkeypatch.setattr(figures, "make_figures", lambda runs, out, progress=None: ([], []))
 
 
 def mpq(*args: str) -> subprocess.CompletedProcess[str]:
@@ -196,7 +198,7 @@ def test_nothing_in_a_result_file_is_executed(root, tmp_path, no_figures):
 
 
 def test_figure_failures_are_reported_not_raised(root, tmp_path, monkeypatch, capsys):
-    def broken(runs, out):
+    def broken(runs, out, progress=None):
         raise RuntimeError("no backend")
 
     monkeypatch.setattr(figures, "make_figures", broken)
@@ -205,6 +207,62 @@ def test_figure_failures_are_reported_not_raised(root, tmp_path, monkeypatch, ca
     text = (tmp_path / "r" / "REPORT.md").read_text()
     assert "The figures could not be made" in text and "RuntimeError: no backend" in text
     assert (tmp_path / "r" / "tables" / "table4_1.md").is_file()
+
+
+class TtyLike(io.StringIO):
+    """A stderr that says it is a terminal."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_the_progress_bar_is_drawn_on_a_terminal_only_and_changes_no_file(root, tmp_path,
+                                                                          monkeypatch, capsys):
+    # off a terminal (capsys's stderr is not one): nothing on stderr, one closing line
+    assert main(["report", str(root), "--out", str(tmp_path / "off")]) == EXIT_OK
+    captured = capsys.readouterr()
+    assert captured.err == "" and len(captured.out.splitlines()) == 1
+    tty = TtyLike()
+    monkeypatch.setattr(sys, "stderr", tty)
+    assert main(["report", str(root), "--out", str(tmp_path / "tty")]) == EXIT_OK
+    bar = tty.getvalue()
+    runs, problems = load_runs(root)
+    total = 1 + len(TABLES) + figures.figure_steps(runs)
+    assert bar.startswith("\rmpq report:") and f"| {total}/{total} [" in bar, bar[-300:]
+    for step in (f"{len(runs) + len(problems)} runs read", "table4_1", "q_function_seller",
+                 "trajectories_worm", "done"):
+        assert step in bar, step
+    assert capsys.readouterr().out == captured.out.replace(str(tmp_path / "off"),
+                                                           str(tmp_path / "tty"))
+    # the same files, byte for byte (REPORT.md up to its own directory; the SVGs up to the
+    # random element ids matplotlib gives every drawing)
+    off = sorted(p.relative_to(tmp_path / "off") for p in (tmp_path / "off").rglob("*"))
+    assert off == sorted(p.relative_to(tmp_path / "tty") for p in (tmp_path / "tty").rglob("*"))
+    ids = re.compile(rb"\b(image|[a-z])[0-9a-f]{10}\b")
+    for rel in off:
+        a, b = tmp_path / "off" / rel, tmp_path / "tty" / rel
+        if a.is_dir():
+            continue
+        if rel.name == "REPORT.md":
+            assert a.read_text().replace(str(tmp_path / "off"), "") == \
+                b.read_text().replace(str(tmp_path / "tty"), "")
+        elif rel.suffix == ".svg":
+            assert ids.sub(rb"\1", a.read_bytes()) == ids.sub(rb"\1", b.read_bytes()), rel
+        else:
+            assert a.read_bytes() == b.read_bytes(), rel
+    assert any(rel.suffix == ".png" for rel in off) and any(rel.suffix == ".csv" for rel in off)
+
+
+def test_the_progress_modes(tmp_path, monkeypatch, no_figures):
+    from mpq_cli.report.main import Progress, build_report
+
+    monkeypatch.setattr(sys, "stderr", TtyLike())
+    assert Progress("auto")._bar is not None and Progress("off")._bar is None
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert Progress("auto")._bar is None and Progress("on")._bar is not None
+    with pytest.raises(ValueError, match="progress: 'sometimes' is not one of auto, on, off"):
+        build_report(tmp_path, progress="sometimes")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_help_lists_report(capsys):

@@ -48,7 +48,7 @@ def runs(root) -> list[Run]:
 @pytest.fixture
 def no_figures(monkeypatch):
     """The figures are another module's work (and its tests'): skip drawing them here."""
-    monkeypatch.setattr(figures, "make_figures", lambda runs, out: ([], []))
+    monkeypatch.setattr(figures, "make_figures", lambda runs, out, progress=None: ([], []))
 
 
 def row(table, column: str, value: Any) -> pd.Series:
