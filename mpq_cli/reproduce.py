@@ -9,7 +9,8 @@ next experiment. So no core waits for the last job of a sweep, nor for a sweep's
 (docs/decisions.md D51). ``--quick`` shrinks every experiment (fewer seeds, the small
 pendulum, short budgets) so that the whole loop runs in about a minute; the test suite
 exercises it. A failed sweep is reported and the others still run; the report then lists
-what is missing.
+what is missing. ``--out`` is checked before the first sweep (one line and exit 2 if it cannot
+be made, or is not empty); the report's progress bar is drawn when stderr is a terminal.
 """
 
 from __future__ import annotations
@@ -152,21 +153,27 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
             proc.wait()
             err.close()
 
-    from mpq_cli.report.main import ReportError, report
+    from mpq_cli.report.main import NoRunsError, ReportError, ReportResult, build_report
 
+    # the report takes 20 s of its own: a line for it, and its bar on a terminal
+    print("mpq reproduce: report ...", flush=True)
+    started = time.perf_counter()
+    result: ReportResult | None = None
     try:
-        report_path = report(out, out / "report")
+        result = build_report(out, out / "report")
+    except NoRunsError as exc:  # every sweep failed before its first run
+        print(f"mpq reproduce: {exc}", file=sys.stderr)
     except ReportError as exc:  # the runs stay; mpq report OUT tries again
         print(f"mpq reproduce: error: report: {exc}", file=sys.stderr)
-        return 1
-    total = time.perf_counter() - t0
-    print(f"mpq reproduce: {len(args.only or EXPERIMENTS) - len(failed)} experiments in "
-          f"{total:.0f} s; report: {report_path}", flush=True)
+    if result is not None:
+        print(f"mpq reproduce: report done in {time.perf_counter() - started:.0f} s",
+              flush=True)
+        print(f"mpq reproduce: {len(args.only or EXPERIMENTS) - len(failed)} experiments in "
+              f"{time.perf_counter() - t0:.0f} s; report: {result.path}", flush=True)
     if failed:
         print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=EXPERIMENTS.index))}",
               file=sys.stderr)
-        return 1
-    return 0
+    return 1 if failed or result is None else 0
 
 
 def _cores() -> int:

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
 import pandas as pd
 import pytest
 
+from mpq_cli.report.main import NoRunsError, ReportError, ReportResult
 from mpq_cli.reproduce import EXPERIMENTS, LONGEST_FIRST
 
 MPQ = [sys.executable, "-m", "mpq_cli.cli"]
@@ -24,9 +26,14 @@ def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
     # experiment starts once and ends once
     lines = proc.stdout.splitlines()
     assert lines[:2] == [f"mpq reproduce: {name} ..." for name in LONGEST_FIRST[:2]], lines
-    assert sorted(line.split()[2] for line in lines if line.endswith(" ...")) == sorted(
+    assert sorted(line.split()[2] for line in lines[:-3] if line.endswith(" ...")) == sorted(
         EXPERIMENTS)
-    assert len([line for line in lines if " done in " in line]) == len(EXPERIMENTS)
+    assert len([line for line in lines[:-3] if " done in " in line]) == len(EXPERIMENTS)
+    # then the report, announced (its bar is off: stderr is not a terminal), and the total
+    assert lines[-3] == "mpq reproduce: report ..."
+    assert re.fullmatch(r"mpq reproduce: report done in \d+ s", lines[-2]), lines[-2]
+    assert lines[-1].endswith(f"report: {out / 'report' / 'REPORT.md'}"), lines[-1]
+    assert "mpq report" not in proc.stderr
     for name in EXPERIMENTS:
         summaries = list((out / name).rglob("summary.json"))
         assert summaries, name
@@ -119,6 +126,35 @@ def test_a_read_only_out_is_one_line(tmp_path):
     assert proc.stdout == "" and list(ro.iterdir()) == []
 
 
+def test_a_report_that_fails_after_the_sweeps_is_one_line_and_exit_1(tmp_path, monkeypatch,
+                                                                     capsys):
+    from mpq_cli import reproduce as R
+
+    class Done:
+        returncode = 0
+
+        def __init__(self, cmd, **kwargs):
+            pass
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(R.subprocess, "Popen", Done)
+    for k, (exc, expected) in enumerate((
+            (ReportError("x: cannot write the tables (OSError: disk full)"),
+             "mpq reproduce: error: report: x: cannot write the tables (OSError: disk full)"),
+            (NoRunsError("no runs under x; nothing written"),
+             "mpq reproduce: no runs under x; nothing written"))):
+        def fail(runs, out, exc=exc):
+            raise exc
+
+        monkeypatch.setattr("mpq_cli.report.main.build_report", fail)
+        assert R.reproduce_main(["--out", str(tmp_path / str(k)), "--only", "worm"]) == 1
+        captured = capsys.readouterr()
+        assert captured.err.strip().splitlines() == [expected]
+        assert captured.out.splitlines()[-1] == "mpq reproduce: report ..."
+
+
 def test_every_experiment_has_its_place_in_the_lanes_order():
     assert sorted(LONGEST_FIRST) == sorted(EXPERIMENTS)
 
@@ -144,7 +180,8 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path):
             return 0
 
     monkeypatch.setattr(R.subprocess, "Popen", Done)
-    monkeypatch.setattr("mpq_cli.report.main.report", lambda runs, out: out / "REPORT.md")
+    monkeypatch.setattr("mpq_cli.report.main.build_report",
+                        lambda runs, out: ReportResult(out / "REPORT.md", [], [], [], [], []))
     for jobs, only, workers in (("8", ["worm", "pendulum"], "4"), ("1", ["worm"], "1"),
                                 ("3", ["worm", "pendulum", "capacity", "table4_1"], "1")):
         started.clear()
