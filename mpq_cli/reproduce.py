@@ -170,10 +170,13 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
               flush=True)
         print(f"mpq reproduce: {len(args.only or EXPERIMENTS) - len(failed)} experiments in "
               f"{time.perf_counter() - t0:.0f} s; report: {result.path}", flush=True)
+        if result.figure_error is not None:  # as mpq report says it, and exits 1
+            print(f"mpq reproduce: the figures failed ({result.figure_error}); the tables "
+                  f"are written", file=sys.stderr)
     if failed:
         print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=EXPERIMENTS.index))}",
               file=sys.stderr)
-    return 1 if failed or result is None else 0
+    return 1 if failed or result is None or result.figure_error is not None else 0
 
 
 def _cores() -> int:

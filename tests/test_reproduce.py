@@ -153,6 +153,13 @@ def test_a_report_that_fails_after_the_sweeps_is_one_line_and_exit_1(tmp_path, m
         captured = capsys.readouterr()
         assert captured.err.strip().splitlines() == [expected]
         assert captured.out.splitlines()[-1] == "mpq reproduce: report ..."
+    # the figures failed: the report is written (REPORT.md says why), and the exit is 1 as
+    # mpq report's
+    monkeypatch.setattr("mpq_cli.report.main.build_report", lambda runs, out: ReportResult(
+        out / "REPORT.md", [], [], [], [], [], figure_error="RuntimeError: no backend"))
+    assert R.reproduce_main(["--out", str(tmp_path / "figs"), "--only", "worm"]) == 1
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "mpq reproduce: the figures failed (RuntimeError: no backend); the tables are written"]
 
 
 def test_every_experiment_has_its_place_in_the_lanes_order():
