@@ -14,10 +14,11 @@ defaults:
 env:
   id: MountainCar-v0
 protocol:
-  experiences: 100000
   eval_every: 10000
   eval_episodes: 5
 agent:
+  # the budget key (docs/decisions.md): agent.experiences=N on the command line replaces it
+  experiences: 100000
   alpha: 0.5
   gamma: 1.0
   exploration:

@@ -64,9 +64,10 @@ class AgentConfig:
     def __post_init__(self) -> None:
         check_unit("alpha", self.alpha, low_open=True)
         check_unit("gamma", self.gamma, low_open=False)
+        # a run of no experiences judges the initial Q, not a learner: every problem refuses it
         if self.experiences is not None and (
-                int(self.experiences) != self.experiences or self.experiences < 0):
-            raise ValueError(f"experiences must be an integer >= 0 or null, "
+                int(self.experiences) != self.experiences or self.experiences < 1):
+            raise ValueError(f"experiences must be an integer >= 1 or null, "
                              f"got {self.experiences}")
         if isinstance(self.exploration, dict):  # built from plain data
             self.exploration = ExplorationConfig(**self.exploration)

@@ -12,6 +12,7 @@ environment with every approximator through ``run(cfg)`` on them.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, is_dataclass, make_dataclass, replace
 from typing import Any
@@ -44,6 +45,8 @@ from mpq_cli.protocols.seller import (
     run_seller,
 )
 from mpq_cli.protocols.worm import WormProtocolConfig, run_worm
+
+log = logging.getLogger(__name__)
 
 __all__ = ["APPROXES", "ENVS", "ApproxSpec", "EnvSpec", "UnknownComponent", "approx_spec",
            "env_spec", "schema"]
@@ -95,9 +98,11 @@ class ApproxSpec:
     """Its colour in the report's figures (a matplotlib colour)."""
     smoke: tuple[str, ...] = ()
     """Overrides that shrink a run to about a second."""
-    prepare: Callable[[Any, Approximator, bool], Any] | None = None
-    """``prepare(protocol, approx, budget_given) -> protocol``: what the learner needs of
-    the protocol (``budget_given``: the command line set ``agent.experiences``)."""
+    prepare: Callable[[Any, Approximator, str | None], Any] | None = None
+    """``prepare(protocol, approx, given) -> protocol``: what the learner needs of the
+    protocol (``given``: the key that gives the budget, ``agent.experiences`` or
+    ``protocol.experiences``, or None where the protocol's own default stands); raises
+    ValueError, its message starting with the key it names."""
 
 
 # ------------------------------------------------------------------ protocol preparation
@@ -120,22 +125,48 @@ def _pendulum_thesis(proto: PendulumProtocolConfig, env_config: PendulumConfig, 
     return replace(proto, experiences=THESIS_LSPI_SAMPLES[env_config.preset])
 
 
-def _whole_batches(proto: Any, approx: Approximator, budget_given: bool) -> Any:
+def _whole_batches(proto: Any, approx: Approximator, given: str | None) -> Any:
     """A batch learner's budget is whole batches (thesis A.4): a partial last batch would
-    replace the model with a tree fitted on the remainder alone. Evaluations fall on batch
-    boundaries: one mid-batch would fit the partial batch (D28) and so change what the
-    learner does. A protocol that fits after every round of its own is left alone."""
+    replace the model with a tree fitted on the remainder alone. So where the config gives
+    no budget, the protocol feeds ``batch_size * (1 + extra_iterations)`` experiences; a
+    budget given (by the key ``given``) is fed as it is, and ``extra_iterations`` set
+    beside it must agree with it. Evaluations fall on batch boundaries: one mid-batch would
+    fit the partial batch (D28) and so change what the learner does. A protocol that fits
+    after every round of its own is left alone. A budget in whole batches that differs
+    from the protocol's, and a partial last batch, are each one line of the run's log."""
     assert isinstance(approx, BatchTreeLearner)
     if hasattr(proto, "round_size"):
         return proto
-    if not budget_given:
-        proto = replace(proto, experiences=int(approx.total_experiences))
+    size, extra = int(approx.config.batch_size), int(approx.config.extra_iterations)
+    whole = int(approx.total_experiences)
+    if given is None:
+        if proto.experiences != whole:
+            log.info("approx=batch: budget %s experiences, %s (approx.batch_size x (1 + "
+                     "approx.extra_iterations)), instead of protocol.experiences=%s; "
+                     "agent.experiences sets it exactly", f"{whole:,}",
+                     _batches(1 + extra, size), f"{proto.experiences:,}")
+        proto = replace(proto, experiences=whole)
+    elif extra > 0 and proto.experiences != whole:
+        raise ValueError(f"approx.extra_iterations: {extra} makes the budget {whole:,} "
+                         f"experiences ({_batches(1 + extra, size)}), which conflicts with "
+                         f"{given}={proto.experiences}; give one of them")
+    elif proto.experiences % size:
+        full, part = divmod(int(proto.experiences), size)
+        split = (f"{_batches(full, size)} and a partial one of {part:,}, whose tree, "
+                 f"fitted on those alone at the end, replaces the model" if full else
+                 f"less than one batch of {size:,} (approx.batch_size): its one tree is "
+                 f"fitted at the end")
+        log.warning("approx=batch: the budget of %s experiences (%s) is %s",
+                    f"{proto.experiences:,}", given, split)
     every = getattr(proto, "eval_every", 0)
-    size = int(approx.config.batch_size)
-    whole = -(-every // size) * size
-    if every > 0 and whole != every:
-        proto = replace(proto, eval_every=whole)
+    rounded = -(-every // size) * size
+    if every > 0 and rounded != every:
+        proto = replace(proto, eval_every=rounded)
     return proto
+
+
+def _batches(n: int, size: int) -> str:
+    return f"{n:,} whole batch{'' if n == 1 else 'es'} of {size:,}"
 
 
 # ------------------------------------------------------------------------ the registry

@@ -68,6 +68,17 @@ class _RunLogHandler(logging.FileHandler):
         pass
 
 
+class _Kept(logging.Handler):
+    """Keeps the records it is given, for a handler made later."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
 # ------------------------------------------------------------------------------ building
 @dataclass
 class Built:
@@ -92,6 +103,7 @@ def build(s: Settings) -> Built:
     components the registry holds under ``s``'s names; a value that only fails here (a
     capacity below 2**d, an unknown gymnasium id, ...) is a ConfigError."""
     env_spec, approx_spec = R.env_spec(s.env_name), R.approx_spec(s.approx_name)
+    given = _given_budget(s, env_spec.protocol)
     env_config = _plain(s.env, env_spec.config)
     try:
         env, domain = env_spec.make(env_config)
@@ -107,19 +119,42 @@ def build(s: Settings) -> Built:
             proto = env_spec.prepare(proto, env_config, env, s.approx)
         except ValueError as exc:
             raise ConfigError(_prefixed("protocol", exc, proto)) from None
-    if s.agent.experiences is not None:
-        try:
-            proto = replace(proto, experiences=int(s.agent.experiences))
-        except ValueError as exc:  # the budget's own range, e.g. a pendulum budget >= 1
-            raise ConfigError(f"agent.experiences: {s.agent.experiences} is out of range for "
-                              f"env={s.env_name} (protocol.experiences): {exc}") from None
+    if given is not None:
+        key, budget = given
+        if proto.experiences != s.protocol.experiences and proto.experiences != budget:
+            # the protocol's own settings chose a budget (the pendulum's thesis counts)
+            log.info("budget: %s experiences (%s), not the %s that protocol=%s's settings "
+                     "give", f"{budget:,}", key, f"{proto.experiences:,}", s.env_name)
+        proto = replace(proto, experiences=budget)
     if approx_spec.prepare is not None:
         before = getattr(proto, "eval_every", 0)
-        proto = approx_spec.prepare(proto, approx, s.agent.experiences is not None)
+        try:
+            proto = approx_spec.prepare(proto, approx, given[0] if given else None)
+        except ValueError as exc:
+            raise ConfigError(_prefixed("approx", exc, s.approx)) from None
         if getattr(proto, "eval_every", 0) != before:
             log.info("evaluating every %d experiences (whole batches) instead of %d",
                      proto.eval_every, before)
     return Built(env, domain, approx, proto, int(proto.experiences))
+
+
+def _given_budget(s: Settings, protocol: type) -> tuple[str, int] | None:
+    """The budget the config gives, as ``(key, experiences)``, or None when it leaves the
+    protocol's own. ``agent.experiences`` is the budget key; ``protocol.experiences`` counts
+    as given where it differs from the protocol's default (a value equal to the default
+    cannot be told from it). Both given and different is a ConfigError, as is a budget
+    below 1 (a run of no experiences judges the initial Q, not a learner)."""
+    own = s.protocol.experiences
+    if own < 1:  # the pendulum's config refuses it already; the other protocols allow 0
+        raise ConfigError(f"protocol.experiences: must be >= 1, got {own}")
+    default = next(f.default for f in fields(protocol) if f.name == "experiences")
+    agent = s.agent.experiences
+    if agent is None:
+        return None if own == default else ("protocol.experiences", int(own))
+    if own != default and own != agent:
+        raise ConfigError(f"agent.experiences: {agent} conflicts with protocol.experiences="
+                          f"{own}; give the budget once, as agent.experiences")
+    return "agent.experiences", int(agent)
 
 
 def _prefixed(group: str, exc: BaseException, section: Any = None) -> str:
@@ -351,8 +386,18 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
 
     Raises :class:`ConfigError` (before anything is written) for a config the run cannot
     start with and :class:`RunDirError` if ``out_dir`` already holds a run."""
-    settings = validate(cfg)
-    built = build(settings)
+    root = logging.getLogger("mpq_cli")
+    if root.level == logging.NOTSET or root.level > logging.INFO:
+        root.setLevel(logging.INFO)
+    # what building says (a budget in whole batches, ...) is said before run.log may be
+    # made: keep it for run.log too
+    early = _Kept()
+    root.addHandler(early)
+    try:
+        settings = validate(cfg)
+        built = build(settings)
+    finally:
+        root.removeHandler(early)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     for name in (SUMMARY, MCAP):
@@ -366,10 +411,9 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
 
     handler = _RunLogHandler(out / LOG)
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    root = logging.getLogger("mpq_cli")
+    for record in early.records:
+        handler.handle(record)
     root.addHandler(handler)
-    if root.level == logging.NOTSET or root.level > logging.INFO:
-        root.setLevel(logging.INFO)
     try:
         return _execute(settings, built, resolved, out, labels or {})
     finally:

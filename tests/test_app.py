@@ -68,7 +68,12 @@ BAD = [
     (["-m", "seed=0,1", "--cfg", "job"], "-m/--multirun and --cfg cannot be combined"),
     # every out-of-range budget names its key
     (["env=pendulum", "agent.experiences=0"],
-     "agent.experiences: 0 is out of range for env=pendulum (protocol.experiences)"),
+     "agent.experiences: must be an integer >= 1 or null, got 0"),
+    (["env=seller", "agent.experiences=0"],
+     "agent.experiences: must be an integer >= 1 or null, got 0"),
+    (["env=seller", "protocol.experiences=0"], "protocol.experiences: must be >= 1, got 0"),
+    (["env=seller", "agent.experiences=5000", "protocol.experiences=6000"],
+     "agent.experiences: 5000 conflicts with protocol.experiences=6000"),
     (["env=pendulum", "protocol.eval_cap=0"], "protocol.eval_cap: must be >= 1"),
     (["env=pendulum", "protocol.experiences=0"], "protocol.experiences: must be >= 1"),
     (["env=seller", "protocol.eval_steps=0"], "protocol.eval_steps: must be >= 1"),

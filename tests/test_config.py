@@ -114,3 +114,53 @@ def test_a_tuning_file_is_named_only_where_it_exists():
     assert tuning_file("seller_moving") == "tuning/seller_moving.yaml"
     assert tuning_file("seller_table") is None  # Hydra names the optional option anyway
     assert tuning_file(None) is None
+
+
+# ------------------------------------------------------------------------- the budget (issue 26)
+@pytest.mark.parametrize("key", ["agent.experiences", "protocol.experiences"])
+@pytest.mark.parametrize("env", ENVS)
+def test_a_budget_of_no_experiences_is_refused_on_every_problem(compose_run, env, key):
+    with pytest.raises(ConfigError, match=rf"^{key}: must be (an integer )?>= 1"):
+        build(validate(compose_run(f"env={env}", f"{key}=0")))
+
+
+def test_the_budget_is_given_once(compose_run):
+    with pytest.raises(ConfigError, match=r"^agent.experiences: 200 conflicts with "
+                       r"protocol.experiences=300; give the budget once"):
+        build(validate(compose_run("env=seller", "agent.experiences=200",
+                                   "protocol.experiences=300")))
+    # the same number twice is one budget, and protocol.experiences alone is one too
+    assert build(validate(compose_run("env=seller", "agent.experiences=300",
+                                      "protocol.experiences=300"))).budget == 300
+    assert build(validate(compose_run("env=worm", "protocol.experiences=300"))).budget == 300
+
+
+def test_a_batch_learner_keeps_a_budget_given_by_either_key(compose_run):
+    for key in ("agent.experiences", "protocol.experiences"):
+        b = build(validate(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
+                                       f"{key}=300")))
+        assert b.budget == 300, key
+    # no budget given: whole batches, batch_size x (1 + extra_iterations)
+    b = build(validate(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
+                                   "approx.extra_iterations=2")))
+    assert b.budget == 360
+
+
+def test_extra_iterations_must_agree_with_a_given_budget(compose_run):
+    with pytest.raises(ConfigError, match=r"^approx.extra_iterations: 2 makes the budget 360 "
+                       r"experiences \(3 whole batches of 120\), which conflicts with "
+                       r"agent.experiences=500"):
+        build(validate(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
+                                   "approx.extra_iterations=2", "agent.experiences=500")))
+    b = build(validate(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
+                                   "approx.extra_iterations=2", "agent.experiences=360")))
+    assert b.budget == 360
+
+
+def test_a_given_budget_wins_over_the_pendulums_thesis_count(compose_run, caplog):
+    ov = ("env=pendulum", "approx=lspi", "env.preset=small")  # conf/tuning: the thesis's 648
+    assert build(validate(compose_run(*ov))).budget == 648
+    with caplog.at_level("INFO", logger="mpq_cli"):
+        assert build(validate(compose_run(*ov, "protocol.experiences=216"))).budget == 216
+    assert "budget: 216 experiences (protocol.experiences), not the 648" in caplog.text
+

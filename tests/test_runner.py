@@ -205,6 +205,21 @@ def test_a_batch_learner_gets_whole_batches(compose_run, tmp_path):
     assert s["experiences"] == 200  # an explicit budget wins
 
 
+def test_a_batch_learners_budget_is_said_at_the_start_of_its_run(compose_run, tmp_path):
+    ov = ("env=seller", "approx=batch", "approx.batch_size=120", "approx.sweeps=2",
+          "logger=off", "logger.progress=off")
+    run(compose_run(*ov, "approx.extra_iterations=2"), tmp_path / "whole")
+    first = (tmp_path / "whole" / "run.log").read_text().splitlines()[0]
+    assert ("INFO mpq_cli.registry: approx=batch: budget 360 experiences, 3 whole batches of "
+            "120 (approx.batch_size x (1 + approx.extra_iterations)), instead of "
+            "protocol.experiences=10,800") in first
+    s = run(compose_run(*ov, "protocol.experiences=300"), tmp_path / "part")
+    assert s["experiences"] == 300
+    first = (tmp_path / "part" / "run.log").read_text().splitlines()[0]
+    assert ("WARNING mpq_cli.registry: approx=batch: the budget of 300 experiences "
+            "(protocol.experiences) is 2 whole batches of 120 and a partial one of 60") in first
+
+
 def test_a_batch_learners_grid_is_its_batch(compose_run, tmp_path):
     s = run(compose_run("env=seller", "approx=batch", "protocol.sampling=grid",
                         "approx.batch_size=441", "approx.extra_iterations=1",
