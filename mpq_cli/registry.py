@@ -82,6 +82,10 @@ class EnvSpec:
     prepare: Callable[[Any, Any, Any, Any], Any] | None = None
     """``prepare(protocol, env_config, env, approx_config) -> protocol``: settings the
     protocol can only take once the environment exists; raises ValueError."""
+    terminates: bool | None = None
+    """Whether the problem has terminal states: True where episodes end in one (a goal, a
+    fall), False for a continuing task, where ``agent.gamma`` must be below 1 (its
+    undiscounted returns are unbounded), None where it depends (a gymnasium id)."""
 
 
 @dataclass(frozen=True)
@@ -176,14 +180,14 @@ _WORM_SMOKE = ("agent.experiences=30", "protocol.eval_every=15", "protocol.eval_
 
 ENVS: dict[str, EnvSpec] = {spec.name: spec for spec in (
     EnvSpec("seller", SellerConfig, make_seller, SellerProtocolConfig, run_seller,
-            "fraction_of_best", ("agent.experiences=300",), _seller_grid),
+            "fraction_of_best", ("agent.experiences=300",), _seller_grid, terminates=False),
     EnvSpec("pendulum", PendulumConfig, make_pendulum, PendulumProtocolConfig, run_pendulum,
             "balance_steps", ("agent.experiences=216", "protocol.eval_episodes=2",
-                              "protocol.eval_cap=50"), _pendulum_thesis),
+                              "protocol.eval_cap=50"), _pendulum_thesis, terminates=True),
     EnvSpec("worm", WormConfig, make_worm, WormProtocolConfig, run_worm, "speed",
-            _WORM_SMOKE),
+            _WORM_SMOKE, terminates=False),
     EnvSpec("gridworld", GridWorldConfig, make_gridworld, GridWorldProtocolConfig,
-            run_gridworld, "return", ("agent.experiences=200",)),
+            run_gridworld, "return", ("agent.experiences=200",), terminates=True),
     EnvSpec("gym", GymConfig, make_gym, GymProtocolConfig, run_gym, "return",
             ("agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
              "protocol.max_episode_steps=50")),

@@ -104,6 +104,12 @@ def build(s: Settings) -> Built:
     capacity below 2**d, an unknown gymnasium id, ...) is a ConfigError."""
     env_spec, approx_spec = R.env_spec(s.env_name), R.approx_spec(s.approx_name)
     given = _given_budget(s, env_spec.protocol)
+    if s.agent.gamma >= 1 and env_spec.terminates is False:
+        # no episode ends, so the undiscounted return of every policy is unbounded: Q has
+        # no fixed point and grows with every update (docs/decisions.md)
+        raise ConfigError(f"agent.gamma: must be < 1 for env={s.env_name}, a continuing task "
+                          f"(no terminal state, so undiscounted values grow without bound), "
+                          f"got {s.agent.gamma:g}")
     env_config = _plain(s.env, env_spec.config)
     try:
         env, domain = env_spec.make(env_config)

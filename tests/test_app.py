@@ -74,6 +74,7 @@ BAD = [
     (["env=seller", "protocol.experiences=0"], "protocol.experiences: must be >= 1, got 0"),
     (["env=seller", "agent.experiences=5000", "protocol.experiences=6000"],
      "agent.experiences: 5000 conflicts with protocol.experiences=6000"),
+    (["env=seller", "agent.gamma=1"], "agent.gamma: must be < 1 for env=seller, a continuing"),
     (["env=pendulum", "protocol.eval_cap=0"], "protocol.eval_cap: must be >= 1"),
     (["env=pendulum", "protocol.experiences=0"], "protocol.experiences: must be >= 1"),
     (["env=seller", "protocol.eval_steps=0"], "protocol.eval_steps: must be >= 1"),

@@ -164,3 +164,15 @@ def test_a_given_budget_wins_over_the_pendulums_thesis_count(compose_run, caplog
         assert build(validate(compose_run(*ov, "protocol.experiences=216"))).budget == 216
     assert "budget: 216 experiences (protocol.experiences), not the 648" in caplog.text
 
+
+# ---------------------------------------------------------- discounting a continuing task
+@pytest.mark.parametrize("env", ["seller", "worm"])
+def test_gamma_1_is_refused_where_no_episode_ends(compose_run, env):
+    with pytest.raises(ConfigError, match=rf"^agent.gamma: must be < 1 for env={env}, a "
+                       r"continuing task \(no terminal state"):
+        build(validate(compose_run(f"env={env}", "agent.gamma=1")))
+
+
+@pytest.mark.parametrize("env", ["pendulum", "gridworld", "gym"])
+def test_gamma_1_is_allowed_where_episodes_can_end(compose_run, env):
+    assert build(validate(compose_run(f"env={env}", "agent.gamma=1"))).budget >= 1
