@@ -17,7 +17,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, is_dataclass, make_dataclass, replace
 from typing import Any
 
-from mpq_cli.approx.base import Approximator
+from mpq_cli.approx.base import Approximator, check_memory
 from mpq_cli.approx.batch_tree import BatchTreeConfig, BatchTreeLearner
 from mpq_cli.approx.lspi import LSPIConfig, make_lspi
 from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
@@ -162,6 +162,9 @@ def _whole_batches(proto: Any, approx: Approximator, given: str | None) -> Any:
                  f"fitted at the end")
         log.warning("approx=batch: the budget of %s experiences (%s) is %s",
                     f"{proto.experiences:,}", given, split)
+    rows = min(size, int(proto.experiences))  # the most experiences stored at once
+    check_memory(f"approx.batch_size: {size:,} stores {rows:,} experiences at once, which",
+                 approx.held_bytes(rows), "choose a smaller approx.batch_size")
     every = getattr(proto, "eval_every", 0)
     rounded = -(-every // size) * size
     if every > 0 and rounded != every:

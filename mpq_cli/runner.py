@@ -114,7 +114,7 @@ def build(s: Settings) -> Built:
     try:
         env, domain = env_spec.make(env_config)
     except (ValueError, TypeError) as exc:
-        raise ConfigError(_prefixed("env", exc)) from None
+        raise ConfigError(_prefixed("env", exc, env_config)) from None
     try:
         approx = approx_spec.make(domain, s.approx, s.agent.alpha, s.agent.gamma)
     except (ValueError, TypeError) as exc:

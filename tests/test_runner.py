@@ -113,17 +113,68 @@ def test_lspi_gets_a_basis_that_fits_each_problem(compose_run, env):
 
 def test_an_lstdq_system_too_big_for_memory_is_refused_with_its_size(compose_run, tmp_path,
                                                                     monkeypatch):
-    from mpq_cli.approx import lspi
+    from mpq_cli.approx import base
 
-    monkeypatch.setattr(lspi, "available_memory", lambda: 2**30)  # 1 GB free
+    monkeypatch.setattr(base, "available_memory", lambda: 2**30)  # 1 GB free
     cfg = compose_run(*overrides("seller", "lspi", "approx.basis=tabular"))
     with pytest.raises(ConfigError, match=r"^approx.basis: basis 'tabular' makes an LSTDQ "
                        r"system of 10,201 features .* about 2.33 GB, more than the "
                        r"1.00 GB available"):
         run(cfg, tmp_path / "r")
     assert not (tmp_path / "r").exists()
-    monkeypatch.setattr(lspi, "available_memory", lambda: 2**40)
+    monkeypatch.setattr(base, "available_memory", lambda: 2**40)
     run(compose_run(*overrides("seller", "lspi", "approx.basis=polynomial")), tmp_path / "p")
+
+
+def test_a_capacity_beyond_the_grid_is_said_and_changes_nothing(compose_run, tmp_path):
+    ov = overrides("seller", "moving", "logger=off")
+    at_grid = run(compose_run(*ov, "approx.capacity=10201"), tmp_path / "grid")
+    beyond = run(compose_run(*ov, "approx.capacity=1000000"), tmp_path / "beyond")
+    for key in ("experiences", "tuples_max", "eval", "history"):
+        assert at_grid[key] == beyond[key], key
+    assert "approx.capacity: 1,000,000 is more than the grid's 10,201 points, where " \
+           "prototypes sit: the tree is sized for 10,201" in (tmp_path / "beyond" /
+                                                              "run.log").read_text()
+    assert "more than the grid" not in (tmp_path / "grid" / "run.log").read_text()
+
+
+# each key that sizes a model or a table, on a machine with little memory free
+TOO_BIG = [
+    (["approx.capacity=1000000", "env.price_step=0.1"], 2**28,
+     r"^approx.capacity: capacity 1,000,000 makes a tree of 1,000,000 prototypes that needs "
+     r"about 0\.\d\d GB, more than the 0.25 GB available; choose a smaller capacity$"),
+    (["approx=batch", "approx.leaf=interpolated", "approx.hybrid_capacity=1000000",
+      "env.price_step=0.1"], 2**28, r"^approx.hybrid_capacity: hybrid_capacity 1,000,000 "),
+    (["approx=batch", "approx.batch_size=1000000"], 2**28,
+     r"^approx.batch_size: 1,000,000 stores 1,000,000 experiences at once, which needs "),
+    (["env.price_step=0.25"], 2**20, r"^env.price_step: price_step 0.25 makes 401 prices"),
+]
+
+
+@pytest.mark.parametrize("more, free, message", TOO_BIG)
+def test_a_model_too_big_for_memory_is_refused_before_it_is_made(compose_run, monkeypatch,
+                                                                  more, free, message):
+    from mpq_cli.approx import base
+    from mpq_cli.config import validate
+    from mpq_cli.runner import build
+
+    monkeypatch.setattr(base, "available_memory", lambda: free)
+    with pytest.raises(ConfigError, match=message):
+        build(validate(compose_run("env=seller", *more)))
+
+
+def test_a_table_too_big_for_memory_is_refused(compose_run, monkeypatch):
+    from mpq_cli.approx import base
+    from mpq_cli.config import validate
+    from mpq_cli.runner import build
+
+    monkeypatch.setattr(base, "available_memory", lambda: 2**24)  # 16 MB
+    cfg = compose_run("env=pendulum", "approx=table", "env.angle_bins=1001",
+                      "env.velocity_bins=1001")  # 3,012,012 cells, 24 MB
+    with pytest.raises(ConfigError, match=r"^approx: the table of the grid's 3,012,012 points "
+                       r"needs about 0.02 GB, more than the 0.02 GB available; choose a "
+                       r"coarser grid"):
+        build(validate(cfg))
 
 
 TIMING = ("started", "finished", "wall_time_s")

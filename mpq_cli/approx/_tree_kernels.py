@@ -69,6 +69,7 @@ globals, so numba can cache it on disk), and its signature says what it touches.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple, cast
 
@@ -138,7 +139,8 @@ SET_CRITERION = 7  # CRITERION_*: what a merge costs and what an update gains
 SET_RUPTURE = 8  # RUPTURE_*: where a leaf is ruptured
 SET_CATEGORICAL = 9  # bit i set: dimension i is categorical, never halved
 SET_EVIDENCE = 10  # the update above b_th on which a leaf ruptures (1: the first)
-SETTINGS_SIZE = 11
+SET_CAPACITY = 11  # N, the prototype budget the fill is measured by (the arrays may be smaller)
+SETTINGS_SIZE = 12
 
 # --- counters: statistics only, read by no kernel but to update them; each is counted where
 # its event happens, and C_CLIPS also by PrototypeTree for the points it snaps itself
@@ -245,6 +247,32 @@ class TreeArrays(NamedTuple):
     dres: np.ndarray  # grid resolution per dimension: allocate only
 
 
+def prototype_slots(capacity: int, n_points: Sequence[int]) -> int:
+    """The prototypes a tree's arrays hold: ``capacity``, or the grid's point count where
+    that is smaller (prototypes sit at distinct grid points, so no tree holds more)."""
+    return min(int(capacity), math.prod(int(k) for k in n_points))
+
+
+def _sizes(slots: int, d: int) -> tuple[int, int]:
+    """Node slots and hash slots of a tree of ``slots`` prototypes in ``d`` dimensions."""
+    # Leaves never outnumber prototypes (each point is a corner of at most 2**d leaves),
+    # so 2N node slots hold any tree; the slack covers one rupture's temporary pieces (D8).
+    n_nodes = 2 * slots + 2 ** (d + 1) + 8
+    # a power of two (a probe masks the hash) of at least 4N slots
+    h = 16
+    while h < 4 * slots:
+        h *= 2
+    return n_nodes, h
+
+
+def tree_bytes(capacity: int, n_points: Sequence[int]) -> int:
+    """The bytes :func:`allocate` takes for a tree of ``capacity`` prototypes on the grid."""
+    d = len(n_points)
+    slots = prototype_slots(capacity, n_points)
+    n_nodes, h = _sizes(slots, d)
+    return 8 * (n_nodes * (LO + 2 * d + 2**d + 2) + slots * (d + 4) + 2 * h)
+
+
 def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutions: np.ndarray,
              n_state: int, categorical: int, initial_value: float, *, budget: int,
              schedule: int, scale: int, room: int, fallback: int, small: int, criterion: int,
@@ -252,7 +280,8 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
              gain: float) -> TreeArrays:
     """The arrays of a tree holding at most ``capacity`` prototypes on a grid of
     ``n_points[i]`` points in dimension i (from ``lows[i]``, ``resolutions[i]`` apart), sized
-    here once and for all, and its one leaf: the whole domain, Q = ``initial_value``.
+    here once and for all (for :func:`prototype_slots`: a capacity beyond the grid's points
+    holds the same trees), and its one leaf: the whole domain, Q = ``initial_value``.
     ``categorical`` has bit i set when dimension i is categorical; the keywords are the
     settings' codes (``SCHEDULE_*`` ...) and thresholds."""
     d = len(n_points)
@@ -260,17 +289,12 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
     dstride = np.ones(d, dtype=np.int64)  # linear grid key = x . dstride
     for i in range(d - 2, -1, -1):
         dstride[i] = dstride[i + 1] * n[i + 1]
-    # Leaves never outnumber prototypes (each point is a corner of at most 2**d leaves),
-    # so 2N node slots hold any tree; the slack covers one rupture's temporary pieces (D8).
-    n_nodes = 2 * capacity + 2 ** (d + 1) + 8
+    slots = prototype_slots(capacity, n_points)
+    n_nodes, h = _sizes(slots, d)
     ni = np.full((n_nodes, LO + 2 * d + 2**d), -1, dtype=np.int64)
     ni[:, ALIVE] = 0
-    # a power of two (a probe masks the hash) of at least 4N slots
-    h = 16
-    while h < 4 * capacity:
-        h *= 2
     state = np.zeros(STATE_SIZE, dtype=np.int64)
-    state[ST_PFREE_TOP] = capacity
+    state[ST_PFREE_TOP] = slots
     state[ST_NFREE_TOP] = n_nodes
     settings = np.zeros(SETTINGS_SIZE, dtype=np.int64)
     settings[SET_NSTATE] = n_state
@@ -284,6 +308,7 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
     settings[SET_RUPTURE] = rupture
     settings[SET_EVIDENCE] = evidence
     settings[SET_CATEGORICAL] = categorical
+    settings[SET_CAPACITY] = capacity
     fp = np.zeros(FP_SIZE, dtype=np.float64)
     fp[FP_QLO] = fp[FP_QHI] = initial_value
     fp[FP_B0] = breaking
@@ -292,11 +317,11 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
     tree = TreeArrays(
         ni=ni,
         nb=np.full(n_nodes, np.nan, dtype=np.float64),
-        pp=np.zeros((capacity, d), dtype=np.int64),
-        pv=np.zeros(capacity, dtype=np.float64),
-        pc=np.zeros(capacity, dtype=np.float64),
-        prc=np.zeros(capacity, dtype=np.int64),
-        pfree=np.arange(capacity - 1, -1, -1, dtype=np.int64),
+        pp=np.zeros((slots, d), dtype=np.int64),
+        pv=np.zeros(slots, dtype=np.float64),
+        pc=np.zeros(slots, dtype=np.float64),
+        prc=np.zeros(slots, dtype=np.int64),
+        pfree=np.arange(slots - 1, -1, -1, dtype=np.int64),
         nfree=np.arange(n_nodes - 1, -1, -1, dtype=np.int64),
         hk=np.full(h, -1, dtype=np.int64),
         hv=np.full(h, -1, dtype=np.int64),
@@ -366,7 +391,7 @@ def _init_root(tree, value):
     tree.nb[root] = leaf_bound(ni, tree.pv, d, root)
     tree.state[ST_ROOT] = root
     tree.state[ST_NLEAVES] = 1
-    update_thresholds(tree.fp, tree.state, tree.settings, tree.prc.shape[0])
+    update_thresholds(tree.fp, tree.state, tree.settings)
 
 
 # =============================================================================================
@@ -725,9 +750,9 @@ def _best_in_leaf_1d(ni, leaf, d, dtop, v_lo, v_hi):
 # thresholds
 # =============================================================================================
 @njit(cache=True)
-def update_thresholds(fp, state, settings, capacity):
+def update_thresholds(fp, state, settings):
     if settings[SET_SCHEDULE] == SCHEDULE_RISING:
-        fill = state[ST_NPROTO] / capacity
+        fill = state[ST_NPROTO] / settings[SET_CAPACITY]
         factor = 1.0 + fp[FP_GAIN] * fill / (1.0 - fill + _FILL_EPS)
     else:
         factor = 1.0
@@ -1504,7 +1529,7 @@ def _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, coun
 def merge_pass(tree, budget):
     """``budget`` merge attempts on the round-robin cursor, outside any update, with the
     thresholds of the current fill. Returns the number of merges."""
-    update_thresholds(tree.fp, tree.state, tree.settings, tree.prc.shape[0])
+    update_thresholds(tree.fp, tree.state, tree.settings)
     tree.state[ST_LEFT] = budget
     return _merge_pass(tree.ni, tree.nb, tree.pp, tree.pv, tree.prc, tree.pfree, tree.nfree,
                        tree.hk, tree.hv, tree.state, tree.settings, tree.counters, tree.fp,
@@ -1659,6 +1684,7 @@ def adjust(tree, x, delta):
     counters, fp, dtop = tree.counters, tree.fp, tree.dtop
     dstride = tree.dstride
     d = x.shape[0]
+    # the arrays' prototypes: N, or the grid's points where fewer (then no rupture needs room)
     capacity = prc.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
@@ -1670,7 +1696,7 @@ def adjust(tree, x, delta):
             fp[FP_QLO] = target
         if target > fp[FP_QHI]:
             fp[FP_QHI] = target
-    update_thresholds(fp, state, settings, capacity)
+    update_thresholds(fp, state, settings)
     gain = abs(delta)
     if settings[SET_CRITERION] == CRITERION_POLICY:
         # only the part of the change that reaches the max over actions at x's state counts

@@ -7,6 +7,7 @@ interface, so the same protocol drives all of them.
 
 from __future__ import annotations
 
+import os
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -32,6 +33,36 @@ def check_count(name: str, value: Any, low: int) -> None:
     """ValueError naming ``name`` unless ``value`` is an integer (not a bool) >= ``low``."""
     if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
         raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now (``MemAvailable``, else physical memory), or None."""
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def gigabytes(n: float) -> str:
+    """``n`` bytes as ``"1.23 GB"`` (GiB)."""
+    return f"{n / 2**30:.2f} GB"
+
+
+def check_memory(what: str, need: int, fix: str) -> None:
+    """ValueError ``"<what> needs about <need>, more than the <free> available; <fix>"``
+    when ``need`` bytes exceed the memory available now, so a model too big for the machine
+    is refused before it is allocated, with its key (``what`` starts with the field)."""
+    have = available_memory()
+    if have is not None and need > have:
+        raise ValueError(f"{what} needs about {gigabytes(need)}, more than the "
+                         f"{gigabytes(have)} available; {fix}")
 
 
 class Update(NamedTuple):

@@ -14,6 +14,7 @@ with T1 the tree of the previous sweep, T2 is rebuilt from the new ``v`` and T1 
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -22,15 +23,28 @@ import numpy as np
 from numba import njit
 
 from mpq_cli._compile_notice import announce_compiles
-from mpq_cli.approx.base import Approximator, Block, Update, check_count, check_unit
+from mpq_cli.approx import _tree_kernels as K
+from mpq_cli.approx.base import (
+    Approximator,
+    Block,
+    Update,
+    check_count,
+    check_memory,
+    check_unit,
+)
 from mpq_cli.approx.prototype_tree import PrototypeTree
 from mpq_cli.domain import Domain, Point
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
+log = logging.getLogger(__name__)
+
 __all__ = ["BatchTreeConfig", "BatchTreeLearner", "RegressionTree", "best_split"]
 
 LEAVES = ("constant", "interpolated")
+_ROW_BYTES = 600
+"""Bytes a stored experience costs beyond its numbers: its row object and list slot, and the
+regression fit's node arrays and tree (2 nodes a case)."""
 SNAPSHOT_LEAVES = 2000
 """The most leaf boxes a snapshot lists (the counts are always complete)."""
 
@@ -363,6 +377,18 @@ class BatchTreeLearner(Approximator):
         if cfg.leaf == "interpolated" and cfg.hybrid_capacity < 2**domain.d:
             raise ValueError(f"hybrid_capacity must be >= 2**d = {2**domain.d}, "
                              f"got {cfg.hybrid_capacity}")
+        if cfg.leaf == "interpolated":
+            # T1 and T2 are held at once, each sized as PrototypeTree sizes it
+            slots = K.prototype_slots(cfg.hybrid_capacity, domain.shape)
+            check_memory(f"hybrid_capacity {cfg.hybrid_capacity:,} makes a pair of trees "
+                         f"(T1, T2) of {slots:,} prototypes each that",
+                         2 * K.tree_bytes(cfg.hybrid_capacity, domain.shape),
+                         "choose a smaller hybrid_capacity")
+            if slots < cfg.hybrid_capacity:
+                log.info("approx.hybrid_capacity: %s is more than the grid's %s points, "
+                         "where prototypes sit: each tree is sized for %s, and holds the "
+                         "same trees", f"{cfg.hybrid_capacity:,}", f"{slots:,}",
+                         f"{slots:,}")
         self._ns = domain.n_state
         self._na = domain.n_action_dims
         self._low = domain.lows()
@@ -377,6 +403,13 @@ class BatchTreeLearner(Approximator):
         self.tuples_max = self.tuples
 
     # ------------------------------------------------------------------------- helpers
+    def held_bytes(self, rows: int) -> int:
+        """About the bytes ``rows`` stored experiences take, with what fitting them makes
+        (their matrix, the fit's node arrays and the tree it leaves): an estimate, for
+        refusing a batch that cannot fit in memory before the run."""
+        k = 2 * self._ns + self._na + 2  # s, a, r, s', terminal
+        return rows * (_ROW_BYTES + 2 * 8 * k)
+
     @property
     def total_experiences(self) -> int:
         """Experiences the protocol feeds: ``batch_size * (1 + extra_iterations)``."""

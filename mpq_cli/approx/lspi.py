@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -27,7 +26,14 @@ from typing import Any
 
 import numpy as np
 
-from mpq_cli.approx.base import Approximator, Block, Update, check_unit
+from mpq_cli.approx.base import (
+    Approximator,
+    Block,
+    Update,
+    check_memory,
+    check_unit,
+    gigabytes,
+)
 from mpq_cli.domain import Domain, Point
 
 log = logging.getLogger(__name__)
@@ -38,28 +44,11 @@ _LSTDQ_MATRICES = 3
 _LSTDQ_WARN_BYTES = 256 * 2**20
 
 
-def available_memory() -> int | None:
-    """Bytes of memory available now (``MemAvailable``, else physical memory), or None."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
 def lstdq_bytes(features: int) -> int:
     """Memory an LSTDQ solve on ``features`` features needs (float64 matrices)."""
     return _LSTDQ_MATRICES * 8 * features * features
 
 
-def _gb(n: float) -> str:
-    return f"{n / 2**30:.2f} GB"
 
 __all__ = [
     "LSPI",
@@ -444,15 +433,14 @@ class LSPIApproximator(Approximator):
         self.gamma = check_unit("gamma", gamma, low_open=False)
         self.basis = make_basis(domain, cfg)
         features = domain.n_actions * int(self.basis.k)
-        need, have = lstdq_bytes(features), available_memory()
-        if have is not None and need > have:
-            raise ValueError(
-                f"basis {cfg.basis!r} makes an LSTDQ system of {features:,} features "
-                f"({self.basis.k} per action x {domain.n_actions} actions) that needs about "
-                f"{_gb(need)}, more than the {_gb(have)} available; choose a smaller basis")
+        need = lstdq_bytes(features)
+        check_memory(f"basis {cfg.basis!r} makes an LSTDQ system of {features:,} features "
+                     f"({self.basis.k} per action x {domain.n_actions} actions) that", need,
+                     "choose a smaller basis")
         if need > _LSTDQ_WARN_BYTES:
             log.warning("LSPI: the LSTDQ system has %s features and needs about %s; each "
-                        "policy-iteration step solves it (slow)", f"{features:,}", _gb(need))
+                        "policy-iteration step solves it (slow)", f"{features:,}",
+                        gigabytes(need))
         self.lspi = LSPI(self.basis, domain.n_actions, gamma=self.gamma,
                          epsilon=cfg.epsilon, max_iterations=cfg.max_iterations)
         # samples in growing arrays (a ring of max_samples rows when that is set): a

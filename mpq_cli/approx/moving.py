@@ -8,6 +8,7 @@ and the tree ruptures, merges and respects its prototype budget as chapter 3 des
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import asdict, dataclass
 from typing import Any
@@ -28,6 +29,8 @@ from mpq_cli.approx.prototype_tree import (
     PrototypeTree,
 )
 from mpq_cli.domain import Domain, Point
+
+log = logging.getLogger(__name__)
 
 __all__ = ["InvariantError", "MovingConfig", "MovingPrototypes", "PrototypeTree"]
 
@@ -133,6 +136,10 @@ class MovingPrototypes(Approximator):
             make_room=cfg.make_room, fallback=cfg.fallback, small_updates=cfg.small_updates,
             criterion=cfg.criterion, rupture=cfg.rupture,
             rupture_evidence=cfg.rupture_evidence)
+        if self.tree.slots < cfg.capacity:
+            log.info("approx.capacity: %s is more than the grid's %s points, where prototypes "
+                     "sit: the tree is sized for %s, and holds the same trees",
+                     f"{cfg.capacity:,}", f"{self.tree.slots:,}", f"{self.tree.slots:,}")
         self._arrays = self.tree._arrays
         self._out = np.zeros(4)
         self._ns = domain.n_state

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from mpq_cli.approx import _tree_kernels as K
-from mpq_cli.approx.base import check_count
+from mpq_cli.approx.base import check_count, check_memory
 from mpq_cli.domain import Domain, Point
 
 SCHEDULES = {"constant": K.SCHEDULE_CONSTANT, "rising": K.SCHEDULE_RISING}
@@ -119,8 +119,16 @@ class PrototypeTree:
         if not math.isfinite(initial_value):
             raise ValueError(f"initial_value must be finite, got {initial_value!r}")
 
+        # prototypes sit at distinct grid points, so the arrays hold min(capacity, points)
+        # (K.prototype_slots): a larger capacity holds the same trees, in less memory
+        check_memory(f"capacity {int(capacity):,} makes a tree of "
+                     f"{K.prototype_slots(capacity, domain.shape):,} prototypes that",
+                     K.tree_bytes(capacity, domain.shape), "choose a smaller capacity")
+
         self.domain = domain
         self.capacity = int(capacity)
+        self.slots = K.prototype_slots(self.capacity, domain.shape)
+        """Prototypes the arrays hold: the capacity, or the grid's points where fewer."""
         self.schedule = schedule
         self.merge_budget = int(merge_budget)
         self._d = d
@@ -284,7 +292,7 @@ class PrototypeTree:
     def thresholds(self) -> tuple[float, float]:
         """``(b_th, m_th)`` as the schedule sets them for the current fill."""
         t = self._arrays
-        K.update_thresholds(t.fp, t.state, t.settings, self.capacity)
+        K.update_thresholds(t.fp, t.state, t.settings)
         return float(t.fp[K.FP_BTH]), float(t.fp[K.FP_MTH])
 
     @property
@@ -371,7 +379,7 @@ class PrototypeTree:
             fail(f"root {root} has a parent")
         if np.any(ni[root, K.LO:hi0] != 0) or np.any(ni[root, hi0:co] != t.dtop):
             fail("the root's box is not the domain")
-        refs = np.zeros(self.capacity, dtype=np.int64)
+        refs = np.zeros(self.slots, dtype=np.int64)
         seen_nodes = 0
         leaves = 0
         stack = [root]
@@ -415,7 +423,7 @@ class PrototypeTree:
             for c in range(2**d):
                 pid = int(ni[n, co + c])
                 want = np.where([(c >> i) & 1 for i in range(d)], hi, lo)
-                if not 0 <= pid < self.capacity:
+                if not 0 <= pid < self.slots:
                     fail(f"leaf {n} corner {c} has no prototype")
                 if np.any(pp[pid] != want):
                     fail(f"leaf {n} corner {c} points at prototype {pid} at {pp[pid].tolist()}, "
@@ -438,7 +446,7 @@ class PrototypeTree:
         if self.n_prototypes > self.capacity:
             fail(f"{self.n_prototypes} prototypes exceed the capacity {self.capacity}")
         free = t.pfree[: int(state[K.ST_PFREE_TOP])]
-        if len(free) + len(live) != self.capacity or np.any(prc[free] != 0):
+        if len(free) + len(live) != self.slots or np.any(prc[free] != 0):
             fail("the prototype free list does not hold exactly the unused prototypes")
         keys = pp[live] @ t.dstride
         if len(np.unique(keys)) != len(keys):

@@ -8,6 +8,7 @@ with gamma max = 0 at terminal s'.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -15,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from mpq_cli._compile_notice import announce_compiles
-from mpq_cli.approx.base import Approximator, Block, Update, check_unit
+from mpq_cli.approx.base import Approximator, Block, Update, check_memory, check_unit
 from mpq_cli.domain import Domain, Point
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
@@ -60,6 +61,9 @@ class QTable(Approximator):
             raise ValueError(f"initial_value must be finite, got {self.config.initial_value!r}")
         self.alpha = check_unit("alpha", alpha, low_open=True)
         self.gamma = check_unit("gamma", gamma, low_open=False)
+        points = math.prod(domain.shape)
+        check_memory(f"the table of the grid's {points:,} points", 8 * points,
+                     "choose a coarser grid (env.*) or another approximator")
         self.q = np.full(domain.shape, float(self.config.initial_value))
         self.clipped = 0
         self._ns = domain.n_state

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from mpq_cli.approx.base import check_memory
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
 from mpq_cli.envs.seller_market import SellerMarket
@@ -108,6 +109,10 @@ class SellerEnv(gym.Env):
         self._index = len(self.prices) - 1  # the grid index of _price
         # the competitor's replies and the expected rewards, from the market's tables: the
         # numbers step() would compute, to the bit, without numpy's cost on scalars
+        n = len(self.prices)  # the table and its two terms while it is made: 3 n^2 floats
+        check_memory(f"price_step {cfg.price_step:g} makes {n:,} prices, whose table of "
+                     f"expected rewards ({n:,} x {n:,})", 3 * 8 * n * n,
+                     "choose a larger price_step")
         self._rewards, self._reply = expected_rewards(self.market)
 
     def myopic_price(self, learner_price: float) -> float:

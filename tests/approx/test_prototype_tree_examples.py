@@ -1025,3 +1025,29 @@ def test_kernel_argsort_is_numpys_stable_argsort() -> None:
             order, tmp = np.empty(m, np.int64), np.empty(m, np.int64)
             _argsort(keys, order, tmp)
             np.testing.assert_array_equal(order, np.argsort(keys, kind="stable"))
+
+
+# ------------------------------------------------------- a capacity beyond the grid (issue 26)
+def test_a_capacity_beyond_the_grid_holds_the_same_trees_in_arrays_of_the_grid():
+    dom = square(4)  # 25 grid points
+    rng = np.random.default_rng(3)
+    writes = [(tuple(float(c) for c in rng.integers(0, 5, 2)), float(rng.normal()))
+              for _ in range(200)]
+    trees = {}
+    for capacity in (25, 10_000_000):
+        for schedule in ("constant", "rising"):
+            tree = make_tree(dom, capacity=capacity, schedule=schedule,
+                             breaking_threshold=0.1, merging_threshold=0.05)
+            assert tree._arrays.prc.shape[0] == tree.slots == 25  # not 10 million
+            assert tree.capacity == capacity
+            for p, v in writes:
+                tree.adjust(p, v - tree.value(p))
+                tree.check()
+            trees[capacity, schedule] = tree
+    # the constant schedule never sees N: the same trees
+    assert frozen(trees[25, "constant"]) == frozen(trees[10_000_000, "constant"])
+    # the rising one measures its fill by N, not by the arrays' size
+    tree = trees[10_000_000, "rising"]
+    fill = tree.n_prototypes / 10_000_000
+    b_th, _ = tree.thresholds
+    assert b_th == pytest.approx(0.1 * (1 + fill / (1 - fill + 1e-3)))
