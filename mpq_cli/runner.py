@@ -281,8 +281,9 @@ class RunRecorder:
             return
         bar.update(self.experiences - self._shown)
         self._shown = self.experiences
+        # what a budget caps (prototypes, not prototypes + the experience in hand)
         post = {"eps": f"{self.explorer.epsilon(self.experiences):.3g}",
-                "tuples": int(self.approx.tuples)}
+                self.approx.held.split()[0]: self.approx.held_count(int(self.approx.tuples))}
         if self.last_eval is not None:
             post["eval"] = _headline(self.last_eval, self.headline)
         if state:
@@ -492,8 +493,9 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
         stats=_stats(b.approx), finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     )
     _atomic_json(out / SUMMARY, _finite(summary))
-    log.info("%s in %.2f s: %d experiences, %d tuples at most, %s", status, wall, experiences,
-             summary["tuples_max"], _headline(ev or {}, R.env_spec(s.env_name).headline))
+    log.info("%s in %.2f s: %d experiences, at most %s, %s", status, wall, experiences,
+             b.approx.tuples_text(summary["tuples_max"]),
+             _headline(ev or {}, R.env_spec(s.env_name).headline))
     return summary
 
 

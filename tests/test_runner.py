@@ -237,7 +237,7 @@ def test_the_experience_message_matches_what_was_learned(compose_run, tmp_path):
 def test_progress_bar_on_and_off(compose_run, tmp_path, capsys):
     run(compose_run(*overrides("seller", "table")[:-1], "logger.progress=on"), tmp_path / "on")
     shown = capsys.readouterr().err
-    assert "seller/table seed 0" in shown and "300/300" in shown and "tuples=" in shown
+    assert "seller/table seed 0" in shown and "300/300" in shown and "cells=10201" in shown
     assert "eval=fraction_of_best=" in shown
     # "auto" shows nothing when stderr is not a terminal (as under pytest)
     run(compose_run(*overrides("seller", "table")[:-1], "logger.progress=auto"),
@@ -269,6 +269,18 @@ def test_a_batch_learners_budget_is_said_at_the_start_of_its_run(compose_run, tm
     first = (tmp_path / "part" / "run.log").read_text().splitlines()[0]
     assert ("WARNING mpq_cli.registry: approx=batch: the budget of 300 experiences "
             "(protocol.experiences) is 2 whole batches of 120 and a partial one of 60") in first
+
+
+def test_a_prototype_budget_reads_as_kept(compose_run, tmp_path, capsys):
+    s = run(compose_run(*overrides("seller", "moving")[:-1], "approx.capacity=20",
+                        "logger.progress=on"), tmp_path / "r")
+    assert s["tuples_max"] == 21  # the thesis's count: 20 prototypes + the experience in hand
+    last = (tmp_path / "r" / "run.log").read_text().splitlines()[-1]
+    assert "300 experiences, at most 20 prototypes (+1 experience in hand = 21 tuples)" in last
+    assert "prototypes=20" in capsys.readouterr().err  # the progress bar
+    s = run(compose_run(*overrides("seller", "batch"), "logger=off"), tmp_path / "b")
+    last = (tmp_path / "b" / "run.log").read_text().splitlines()[-1]
+    assert f"at most {s['tuples_max']:,} tuples (stored experiences and the trees'" in last
 
 
 def test_a_batch_learners_grid_is_its_batch(compose_run, tmp_path):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import os
 from abc import ABC, abstractmethod
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -90,6 +90,24 @@ class Approximator(ABC):
     """A Q-function over ``domain`` that learns from ``(s, a, r, s', terminal)`` experiences."""
 
     domain: Domain
+    held: ClassVar[str] = "tuples"
+    """What ``tuples`` counts besides the experience in hand ("prototypes", "cells", ...)."""
+    in_hand: ClassVar[int] = 0
+    """The experience being learned, as ``tuples`` counts it: 1 for a learner that holds one
+    at a time (the thesis's count, 4.1.4: the table's 10,201 cells are 10,202 tuples), 0 for
+    one whose ``held`` are the experiences it stores."""
+
+    def held_count(self, tuples: int) -> int:
+        """The ``held`` things in ``tuples`` tuples (a prototype budget N caps these)."""
+        return tuples - self.in_hand
+
+    def tuples_text(self, tuples: int) -> str:
+        """``tuples`` as its parts, so a budget reads as kept: "400 prototypes (+1 experience
+        in hand = 401 tuples)", or "11,568 tuples (stored experiences and tree leaves)"."""
+        if not self.in_hand:
+            return f"{tuples:,} tuples ({self.held})"
+        return (f"{self.held_count(tuples):,} {self.held} (+{self.in_hand} experience in hand "
+                f"= {tuples:,} tuples)")
 
     @abstractmethod
     def value(self, state: Point, action: Point) -> float:

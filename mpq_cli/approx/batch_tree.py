@@ -367,6 +367,8 @@ class BatchTreeLearner(Approximator):
     its box, as for every approximator. Q is T1, the tree of the last sweep (0 before any).
     """
 
+    held = "stored experiences and the trees' leaves or prototypes"
+
     def __init__(self, domain: Domain, config: BatchTreeConfig | None = None,
                  alpha: float = 0.5, gamma: float = 0.7) -> None:
         cfg = config if config is not None else BatchTreeConfig()

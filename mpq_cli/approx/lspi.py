@@ -425,6 +425,8 @@ class LSPIApproximator(Approximator):
     """LSPI (Lagoudakis and Parr 2003) on the approximator interface: ``learn`` stores each
     sample, ``finish`` runs policy iteration on all stored samples from zero weights."""
 
+    held = "weights and stored samples"
+
     def __init__(self, domain: Domain, config: LSPIConfig | None = None,
                  gamma: float = 0.95) -> None:
         cfg = config if config is not None else LSPIConfig()

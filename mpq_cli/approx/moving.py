@@ -121,6 +121,9 @@ class MovingConfig:
 class MovingPrototypes(Approximator):
     """Q-learning with a Moving Prototypes tree as the Q-function."""
 
+    held = "prototypes"
+    in_hand = 1
+
     def __init__(self, domain: Domain, config: MovingConfig | None = None,
                  alpha: float = 0.5, gamma: float = 0.7) -> None:
         cfg = config if config is not None else MovingConfig()

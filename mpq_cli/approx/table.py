@@ -53,6 +53,9 @@ def _coords(v: Point) -> list[float]:
 class QTable(Approximator):
     """Q-learning with a dense array over the domain's grid (state dims, then action dims)."""
 
+    held = "cells"
+    in_hand = 1
+
     def __init__(self, domain: Domain, config: TableConfig | None = None,
                  alpha: float = 0.5, gamma: float = 0.7) -> None:
         self.domain = domain

@@ -65,6 +65,9 @@ class TilesConfig:
 class TileCoding(Approximator):
     """Q-learning on a linear function of hashed tile-coding features (CMAC)."""
 
+    held = "tiles in use"
+    in_hand = 1
+
     def __init__(self, domain: Domain, config: TilesConfig | None = None,
                  alpha: float = 0.5, gamma: float = 0.7) -> None:
         cfg = config if config is not None else TilesConfig()
