@@ -54,10 +54,12 @@ class AgentConfig:
     alpha: float = 0.5
     """Step size of the Q-learning update, in (0, 1] (unused by LSPI)."""
     gamma: float = 0.7
-    """Discount rate, in [0, 1]."""
+    """Discount rate, in [0, 1]; below 1 where no episode ends (the seller, the worm)."""
     experiences: int | None = None
-    """Learning-experience budget; None uses the protocol's own (seller 10,800 experiences,
-    pendulum a 10,800 budget in rounds, worm 25,000 steps)."""
+    """The budget: learning experiences to feed, at least 1. None uses the protocol's own
+    ``protocol.experiences`` (seller 10,800, pendulum a 10,800 budget in rounds, worm 25,000
+    steps), or a batch learner's whole batches; a ``protocol.experiences`` off its default
+    that differs from this is refused."""
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     """Action choice in on-line protocols (worm, gridworld, gym, seller sampling=online)."""
 
