@@ -1,10 +1,18 @@
-"""The ``mpq`` console script: one entry point, one subcommand per job."""
+"""The ``mpq`` console script: one entry point, one subcommand per job.
+
+Output to a reader that went away (``mpq inspect RUN | head -3``) ends the command quietly
+with exit status 141, the status a shell reports for a Unix tool that SIGPIPE stopped
+(128 + 13), so ``set -o pipefail`` sees what it sees for ``cat``; files a command already
+wrote are left as they are.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
+from typing import Any, TextIO
 
 from mpq_cli import __version__
 
@@ -59,7 +67,67 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXIT_BROKEN_PIPE = 141
+"""The exit status after stdout's reader went away (128 + SIGPIPE, as a shell reports it)."""
+
+
+class _ReaderGone(BaseException):
+    """stdout's reader went away. Not an Exception, so that no ``except Exception`` on the
+    way stops it (Hydra's job runner prints a traceback for one: ``mpq run --cfg job``)."""
+
+
+class _GuardedStdout:
+    """``sys.stdout`` whose failed writes for a reader gone raise :class:`_ReaderGone`."""
+
+    def __init__(self, stream: TextIO) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            raise _ReaderGone from None
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            raise _ReaderGone from None
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one ``mpq`` subcommand; its exit status (module docstring for a closed stdout)."""
+    stdout = sys.stdout
+    if stdout is not None:
+        sys.stdout = _GuardedStdout(stdout)  # type: ignore[assignment]
+    try:
+        try:
+            return _dispatch(argv)
+        finally:
+            if sys.stdout is not None:
+                sys.stdout.flush()  # a reader that went away shows here, not at exit
+    except (BrokenPipeError, _ReaderGone):
+        _drop_stdout(stdout)
+        return EXIT_BROKEN_PIPE
+    finally:
+        sys.stdout = stdout
+
+
+def _drop_stdout(stdout: TextIO | None) -> None:
+    """Point stdout at the null device, so the interpreter's flush at exit fails no more
+    (the recipe of Python's ``signal`` documentation, "Note on SIGPIPE")."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, stdout.fileno())  # type: ignore[union-attr]
+        os.close(devnull)
+    except (AttributeError, OSError, ValueError):  # no real stdout, e.g. captured in tests
+        pass
+
+
+def _dispatch(argv: Sequence[str] | None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list and args_list[0] == "reproduce":
         from mpq_cli.reproduce import reproduce_main

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 
 import pytest
 
 from mpq_cli import __version__
-from mpq_cli.cli import main
+from mpq_cli.cli import EXIT_BROKEN_PIPE, main
 from mpq_cli.demo import run_demo
 
 
@@ -58,3 +60,25 @@ def test_inspect_of_a_missing_file_is_one_line_and_exit_2(tmp_path):
                            str(tmp_path / "nope.mcap")], capture_output=True, text=True)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("command", [["inspect", "LOG"], ["inspect", "LOG", "--json"],
+                                     ["run", "--help"], ["run", "env=seller", "--cfg", "job"]])
+def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path, command):
+    """``mpq inspect RUN | head -3``: stdout is a pipe whose reader has gone (closed here
+    before the command starts, so every write fails): exit 141, nothing on stderr."""
+    from mpq_cli.mcaplog import RunLog
+
+    with RunLog(tmp_path, config={"env": "seller"}) as log:
+        for i in range(5):
+            log.experience(i, 0, [1.0], [2.0], 3.0, [4.0], False, 0.5, True)
+    argv = [str(tmp_path / "run.mcap") if a == "LOG" else a for a in command]
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run([sys.executable, "-m", "mpq_cli", *argv], stdout=write_end,
+                              stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write_end)
+    assert (proc.returncode, proc.stderr) == (EXIT_BROKEN_PIPE, "")
+    assert EXIT_BROKEN_PIPE == 128 + signal.SIGPIPE
