@@ -672,6 +672,24 @@ def format_summary(s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _missing_log(path: Path) -> str:
+    """Why ``path``, a log that is not there, is missing, as far as its run directory
+    says: a run made with ``logger=off`` has config.yaml and summary.json but no run.mcap."""
+    config = path.parent / "config.yaml"
+    if path.name == "run.mcap" and config.is_file():
+        import yaml  # with Hydra; only needed here
+
+        try:
+            logger = (yaml.safe_load(config.read_text()) or {}).get("logger")
+        except (OSError, UnicodeDecodeError, AttributeError, yaml.YAMLError):
+            logger = None
+        if isinstance(logger, dict) and logger.get("enabled") is False:
+            return (f"{path.parent}: no run.mcap: the run was made with logger=off "
+                    f"(its config.yaml has logger.enabled: false); summary.json holds its "
+                    f"results")
+    return f"{path}: no such file"
+
+
 def inspect_main(argv: Sequence[str] | None = None) -> int:
     """``mpq inspect FILE [--json]``: summarise an MCAP log. 0 on success, 2 on a bad file."""
     parser = argparse.ArgumentParser(prog="mpq inspect",
@@ -688,7 +706,7 @@ def inspect_main(argv: Sequence[str] | None = None) -> int:
     try:
         s = summarise(path)
     except FileNotFoundError:
-        print(f"mpq inspect: {path}: no such file", file=sys.stderr)
+        print(f"mpq inspect: {_missing_log(path)}", file=sys.stderr)
         return 2
     except (OSError, ValueError) as exc:
         print(f"mpq inspect: {exc}".splitlines()[0], file=sys.stderr)

@@ -216,3 +216,19 @@ def test_inspect_bad_file_is_a_one_line_error(tmp_path, capsys, content):
     assert captured.out == ""
     assert captured.err.count("\n") == 1 and str(path) in captured.err
     assert "Traceback" not in captured.err
+
+
+@pytest.mark.parametrize("target", ["dir", "file"])
+def test_inspect_of_a_run_made_with_logger_off_says_so(compose_run, tmp_path, capsys, target):
+    from mpq_cli.runner import run
+
+    d = tmp_path / "run"
+    run(compose_run("env=seller", "logger=off", "agent.experiences=300",
+                    "logger.progress=off"), d)
+    assert (d / "summary.json").is_file() and not (d / "run.mcap").exists()
+    assert inspect_main([str(d if target == "dir" else d / "run.mcap")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == (f"mpq inspect: {d}: no run.mcap: the run was made with logger=off "
+                            f"(its config.yaml has logger.enabled: false); summary.json holds "
+                            f"its results\n")
