@@ -8,7 +8,9 @@ A run directory holds ``config.yaml`` (the resolved config), ``run.mcap``, ``sum
 and ``run.log``. ``summary.json`` is written with status ``"running"`` before the first
 experience and replaced (atomically) at the end with ``"complete"``, ``"interrupted"``
 (SIGINT or SIGTERM: the file is finished cleanly) or ``"failed: <why>"``; a run killed
-outright keeps ``"running"`` and an MCAP file without its summary section.
+outright keeps ``"running"`` and an MCAP file without its summary section. While it runs,
+the run holds ``run.lock`` (:mod:`mpq_cli.runlock`), so that readers can tell a killed run
+from a running one; ``mpq recover`` makes a killed run's log a complete MCAP file.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from mpq_cli.approx.base import Approximator, Block, Update
 from mpq_cli.config import ConfigError, LoggerConfig, Settings, validate
 from mpq_cli.domain import Domain
 from mpq_cli.protocols.base import Outcome
+from mpq_cli.runlock import LockHeld, RunLock
 
 if TYPE_CHECKING:
     from mpq_cli.mcaplog import RunLogWriter
@@ -411,21 +414,29 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
         if (out / name).exists():
             raise RunDirError(f"{out / name}: the directory already holds a run; runs are "
                               f"never overwritten")
-    container = OmegaConf.to_container(cfg, resolve=True)
-    assert isinstance(container, dict)
-    resolved = {str(k): v for k, v in container.items() if k != "hydra"}
-    _atomic_text(out / CONFIG, OmegaConf.to_yaml(OmegaConf.create(resolved)))
-
-    handler = _RunLogHandler(out / LOG)
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    for record in early.records:
-        handler.handle(record)
-    root.addHandler(handler)
     try:
-        return _execute(settings, built, resolved, out, labels or {})
+        lock = RunLock(out)  # held until summary.json says how the run ended
+    except LockHeld as exc:
+        raise RunDirError(f"{exc}; runs are never overwritten") from None
+    try:
+        container = OmegaConf.to_container(cfg, resolve=True)
+        assert isinstance(container, dict)
+        resolved = {str(k): v for k, v in container.items() if k != "hydra"}
+        _atomic_text(out / CONFIG, OmegaConf.to_yaml(OmegaConf.create(resolved)))
+
+        handler = _RunLogHandler(out / LOG)
+        handler.setFormatter(logging.Formatter(
+            "%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        for record in early.records:
+            handler.handle(record)
+        root.addHandler(handler)
+        try:
+            return _execute(settings, built, resolved, out, labels or {})
+        finally:
+            root.removeHandler(handler)
+            handler.close()
     finally:
-        root.removeHandler(handler)
-        handler.close()
+        lock.release()
 
 
 def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,

@@ -5,7 +5,8 @@ never executes anything from it: ``summary.json`` is parsed with :mod:`json`, ``
 with ``yaml.safe_load`` (plain data; no config object is instantiated), and ``run.mcap`` only
 through the ``mcap`` reader. A run that cannot be used — unreadable or invalid
 ``summary.json``, a status other than ``complete``, missing fields — becomes a
-:class:`Problem` with its path and the reason, and is left out of the numbers.
+:class:`Problem` with its path and the reason, and is left out of the numbers. A run whose
+summary still says ``running`` is "killed" when no process holds its ``run.lock``.
 """
 
 from __future__ import annotations
@@ -19,6 +20,8 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import yaml
+
+from mpq_cli.runlock import INCOMPLETE, KILLED, LOCK, RUNNING, live_status
 
 __all__ = ["CAPACITY_EXPERIMENTS", "CENT_EXPERIMENTS", "Problem", "Run", "finite_number",
            "flat_settings", "load_runs", "mcap_messages"]
@@ -138,7 +141,25 @@ def _summaries(root: Path) -> Iterator[Path]:
             yield p
 
 
-def _check(summary: Any) -> str | None:
+def _unfinished(d: Path, status: Any) -> str:
+    """Why a run whose summary says ``status`` (not "complete") is left out; one that says
+    "running" is told apart by its run lock (:mod:`mpq_cli.runlock`)."""
+    if status == RUNNING:
+        now = live_status(d)
+        if now == KILLED:
+            return (f"killed: status {status!r}, but no process holds its {LOCK} (killed "
+                    f"outright, e.g. SIGKILL or out of memory); `mpq recover` writes a "
+                    f"complete copy of its run.mcap")
+        if now == RUNNING:
+            return f"still running: its process holds {LOCK}"
+        if now == INCOMPLETE:
+            return (f"incomplete: status {status!r}, and no {LOCK} to tell whether its "
+                    f"process is still there (a run of an mpq before run locks)")
+        return f"unfinished: status {status!r} when read, then {now!r}"
+    return f"unfinished: status {status!r}"
+
+
+def _check(summary: Any, d: Path) -> str | None:
     if not isinstance(summary, dict):
         return "summary.json is not a JSON object"
     missing = [k for k in REQUIRED if k not in summary]
@@ -146,7 +167,7 @@ def _check(summary: Any) -> str | None:
         return f"summary.json lacks {', '.join(missing)}"
     status = summary["status"]
     if status != "complete":
-        return f"unfinished: status {status!r}"
+        return _unfinished(d, status)
     if not isinstance(summary["eval"], dict):
         return "summary.json has no evaluation"
     for k in ("experiences", "tuples_max", "wall_time_s", "seed"):
@@ -173,7 +194,7 @@ def load_runs(root: str | Path) -> tuple[list[Run], list[Problem]]:
             problems.append(Problem(d, f"summary.json is unreadable ({type(exc).__name__}: "
                                        f"{' '.join(str(exc).split())})"))
             continue
-        why = _check(summary)
+        why = _check(summary, d)
         if why:
             problems.append(Problem(d, why))
             continue
