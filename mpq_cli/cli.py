@@ -30,6 +30,12 @@ def _inspect(args: argparse.Namespace) -> int:
     return inspect_main([args.file] + (["--json"] if args.json else []))
 
 
+def _recover(args: argparse.Namespace) -> int:
+    from mpq_cli.mcaprecover import recover_main
+
+    return recover_main([args.run] + (["--out", args.out] if args.out is not None else []))
+
+
 def _report(args: argparse.Namespace) -> int:
     from mpq_cli.report.main import report_main
 
@@ -54,6 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
     insp.add_argument("file", help="run.mcap or a run directory")
     insp.add_argument("--json", action="store_true", help="print the summary as JSON")
     insp.set_defaults(func=_inspect)
+    rec = sub.add_parser(
+        "recover", help="write a killed run's log as a complete MCAP file "
+        "(RUN/run.recovered.mcap), leaving run.mcap as it is")
+    rec.add_argument("run", metavar="RUN", help="a run directory or an .mcap file")
+    rec.add_argument("--out", "-o", metavar="OUT", default=None,
+                     help="the file to write (default: RUN/run.recovered.mcap)")
+    rec.set_defaults(func=_recover)
     sub.add_parser(
         "reproduce", add_help=False,
         help="run every thesis experiment, then the report (mpq reproduce --help)")

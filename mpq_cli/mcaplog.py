@@ -22,7 +22,9 @@ Foxglove shows real dates); ``time_source="index"`` stamps it with the experienc
 Chunks are compressed (``zstd`` default, ``lz4`` or ``none``), small (``chunk_size`` bytes of
 uncompressed records, 128 KiB default), written to the OS as soon as they close, and closed at
 least every ``flush_interval_s`` seconds and after every ``/eval``, so a killed run loses at
-most its last chunk. :func:`summarise` reads such an unfinished file record by record.
+most its last chunk. :func:`summarise` reads such an unfinished file record by record
+(:class:`RecordScan`), and ``mpq recover`` (:mod:`mpq_cli.mcaprecover`) writes it as a
+complete file, which mcap's standard reader needs.
 """
 
 from __future__ import annotations
@@ -34,20 +36,33 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, BinaryIO, Protocol
 
 import numpy as np
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+from mcap.records import (
+    Channel,
+    Chunk,
+    Footer,
+    Header,
+    McapRecord,
+    Message,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
+
+from mpq_cli.runlock import INCOMPLETE, KILLED, LOCK, RUNNING, live_status
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = ""  # no ROS profile: plain JSON messages
 LOG_METADATA = "mpq_log"
 UNFINISHED_NOTE = "no summary (unfinished file)"
+RECOVERED = "run.recovered.mcap"
+"""The complete copy of a killed run's log that ``mpq recover RUN`` writes beside it."""
 
 TOPIC_EXPERIENCE = "/experience"
 TOPIC_SNAPSHOT = "/approx/snapshot"
@@ -590,6 +605,43 @@ def _from_summary(fh: io.BufferedReader) -> dict[str, Any] | None:
             "time_source": time_source, "metadata": names, "library": header.library}
 
 
+class RecordScan:
+    """An MCAP file's records front to back, as far as they can be read, with ``mcap``'s
+    stream reader. Iterating yields each record outside chunks as ``(record, [record])``
+    and each chunk as ``(chunk, the records inside it)``, CRC-checked: all of them, or for
+    a damaged chunk none. It stops quietly at a truncated or damaged tail (a killed run's
+    half-written chunk); ``stopped`` then says what stopped it, and ``end`` is the offset
+    just past the last record read. A file that does not start with an MCAP header is a
+    ``ValueError("PATH: not an MCAP file (...)")``."""
+
+    def __init__(self, fh: BinaryIO, path: Path) -> None:
+        self._fh = fh
+        self._path = path
+        self.library: str | None = None
+        self.end = 0
+        self.stopped: str | None = None
+
+    def __iter__(self) -> Iterator[tuple[McapRecord, list[McapRecord]]]:
+        try:
+            for record in StreamReader(self._fh, emit_chunks=True).records:
+                if isinstance(record, Header):
+                    self.library = record.library
+                elif self.library is None:
+                    raise _not_mcap(self._path, "no header record")
+                inner = (breakup_chunk(record, validate_crc=True)
+                         if isinstance(record, Chunk) else [record])
+                self.end = self._fh.tell()
+                yield record, inner
+            self.end = self._fh.tell()  # the closing magic bytes
+        except Exception as exc:  # a truncated or damaged tail: what came before stands
+            if self.library is None:
+                if isinstance(exc, ValueError):
+                    raise
+                raise _not_mcap(self._path,
+                                f"unreadable header: {type(exc).__name__}") from None
+            self.stopped = f"{type(exc).__name__}: {' '.join(str(exc).split())}".rstrip(": ")
+
+
 def _from_records(fh: io.BufferedReader, path: Path) -> dict[str, Any]:
     """Stream the records, stopping quietly at a truncated or damaged tail."""
     schemas: dict[int, Schema] = {}
@@ -599,43 +651,28 @@ def _from_records(fh: io.BufferedReader, path: Path) -> dict[str, Any]:
     compression: set[str] = set()
     chunks = 0
     start = end = None
-    library = None
     time_source = None
     finished = False
-    records = StreamReader(fh, emit_chunks=True).records
-    try:
-        for record in records:
-            if isinstance(record, Header):
-                library = record.library
-            elif library is None:
-                raise _not_mcap(path, "no header record")
-            if isinstance(record, Chunk):
-                chunk_records = breakup_chunk(record, validate_crc=True)  # all or nothing
-                chunks += 1
-                compression.add(record.compression or "none")
-            else:
-                chunk_records = [record]
-            for rec in chunk_records:
-                if isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Message):
-                    counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
-                    start = rec.log_time if start is None else min(start, rec.log_time)
-                    end = rec.log_time if end is None else max(end, rec.log_time)
-                elif isinstance(rec, Metadata):
-                    names.append(rec.name)
-                    if rec.name == LOG_METADATA:
-                        time_source = rec.metadata.get("time_source")
-                elif isinstance(rec, Footer):
-                    finished = True
-    except ValueError as exc:
-        if library is None:
-            raise exc from None
-    except Exception as exc:  # truncated/damaged tail: keep what was read
-        if library is None:
-            raise _not_mcap(path, f"unreadable header: {type(exc).__name__}") from None
+    scan = RecordScan(fh, path)
+    for record, inner in scan:
+        if isinstance(record, Chunk):
+            chunks += 1
+            compression.add(record.compression or "none")
+        for rec in inner:
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
+                start = rec.log_time if start is None else min(start, rec.log_time)
+                end = rec.log_time if end is None else max(end, rec.log_time)
+            elif isinstance(rec, Metadata):
+                names.append(rec.name)
+                if rec.name == LOG_METADATA:
+                    time_source = rec.metadata.get("time_source")
+            elif isinstance(rec, Footer):
+                finished = True
     topics = {}
     for cid, ch in sorted(channels.items()):
         schema = schemas.get(ch.schema_id)
@@ -645,7 +682,7 @@ def _from_records(fh: io.BufferedReader, path: Path) -> dict[str, Any]:
     return {"finished": finished, "topics": topics, "messages": sum(counts.values()),
             "chunks": chunks, "compression": sorted(compression), "start_time": start,
             "end_time": end, "time_source": time_source, "metadata": names,
-            "library": library}
+            "library": scan.library}
 
 
 # ------------------------------------------------------------------------------- mpq inspect
@@ -669,7 +706,22 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"{topic:<{width}}  {info['count']:>8}  {info['schema'] or '-'}")
     lines.append(f"{'total':<{width}}  {s['messages']:>8}")
     lines.append("metadata: " + (", ".join(s["metadata"]) or "-"))
+    status = s.get("run_status")
+    if status is not None:
+        note = _RUN_NOTES.get(status, status)
+        if s.get("recovered"):
+            note = note.split("; `mpq recover")[0] + f"; its complete copy: {s['recovered']}"
+        lines.append("run: " + note.replace("RUN", str(Path(s["path"]).parent)))
     return "\n".join(lines)
+
+
+_RUN_NOTES = {
+    KILLED: (f"killed (summary.json says running, but no process holds its {LOCK}); "
+             f"`mpq recover RUN` writes its log as a complete MCAP file"),
+    RUNNING: f"running (its process holds {LOCK})",
+    INCOMPLETE: (f"incomplete (summary.json says running, and there is no {LOCK} to tell "
+                 f"whether its process is still there: a run of an mpq before run locks)"),
+}
 
 
 def _missing_log(path: Path) -> str:
@@ -705,6 +757,11 @@ def inspect_main(argv: Sequence[str] | None = None) -> int:
         path = path / "run.mcap"
     try:
         s = summarise(path)
+        # the run's status, where the log is in a run directory (mpq_cli.runlock)
+        in_run = path.name == "run.mcap" and (path.parent / "summary.json").is_file()
+        s["run_status"] = live_status(path.parent) if in_run else None
+        copy = path.parent / RECOVERED
+        s["recovered"] = str(copy) if in_run and copy.is_file() else None
     except FileNotFoundError:
         print(f"mpq inspect: {_missing_log(path)}", file=sys.stderr)
         return 2

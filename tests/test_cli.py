@@ -82,3 +82,19 @@ def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path, command):
         os.close(write_end)
     assert (proc.returncode, proc.stderr) == (EXIT_BROKEN_PIPE, "")
     assert EXIT_BROKEN_PIPE == 128 + signal.SIGPIPE
+
+
+def test_recover_writes_a_complete_copy(tmp_path, capsys):
+    from mcap.reader import make_reader
+
+    from mpq_cli.mcaplog import RunLog
+
+    with RunLog(tmp_path / "whole.mcap", chunk_size=512, flush_interval_s=None) as log:
+        for i in range(100):
+            log.experience(i, 0, [1.0], [2.0], 3.0, [4.0], False, 0.5, True)
+    data = (tmp_path / "whole.mcap").read_bytes()
+    (tmp_path / "cut.mcap").write_bytes(data[:len(data) // 2])
+    assert main(["recover", str(tmp_path / "cut.mcap"), "--out", str(tmp_path / "out.mcap")]) == 0
+    assert "wrote" in capsys.readouterr().out
+    with open(tmp_path / "out.mcap", "rb") as fh:
+        assert 0 < sum(1 for _ in make_reader(fh).iter_messages()) < 100
