@@ -93,7 +93,9 @@ def test_recover_writes_a_complete_copy(tmp_path, capsys):
         for i in range(100):
             log.experience(i, 0, [1.0], [2.0], 3.0, [4.0], False, 0.5, True)
     data = (tmp_path / "whole.mcap").read_bytes()
-    (tmp_path / "cut.mcap").write_bytes(data[:len(data) // 2])
+    with open(tmp_path / "whole.mcap", "rb") as fh:
+        last_chunk = make_reader(fh).get_summary().chunk_indexes[-1].chunk_start_offset
+    (tmp_path / "cut.mcap").write_bytes(data[:last_chunk - 10])
     assert main(["recover", str(tmp_path / "cut.mcap"), "--out", str(tmp_path / "out.mcap")]) == 0
     assert "wrote" in capsys.readouterr().out
     with open(tmp_path / "out.mcap", "rb") as fh:

@@ -17,6 +17,7 @@ from mpq_cli.mcaplog import (
     TOPIC_EXPERIENCE,
     TOPIC_SNAPSHOT,
     TOPIC_STATS,
+    TREE_STATS,
     UNFINISHED_NOTE,
     RunLog,
     inspect_main,
@@ -25,9 +26,14 @@ from mpq_cli.mcaplog import (
 
 CONFIG = {"env": "pendulum", "seed": 3, "agent": {"alpha": 0.5, "gamma": 0.9},
           "approx": {"capacity": 400, "name": "moving", "dims": [1, 2]}}
-SNAP = {"leaves": [{"low": (0.0, 0.0), "high": (1.0, 1.0)}],
+SNAP = {"approx": "moving", "config": {"name": "moving", "capacity": 400}, "tuples": 4,
+        "dims": [{"name": n, "low": 0, "high": 1, "resolution": 1, "kind": k}
+                 for n, k in (("x", "state"), ("a", "action"))],
+        "leaves": [{"low": (0.0, 0.0), "high": (1.0, 1.0)}],
         "prototypes": [{"point": (0.0, 1.0), "value": 2.5}],
-        "counts": {"prototypes": 4, "leaves": 1}, "thresholds": {"breaking": 0.0}}
+        "counts": {"prototypes": 4, "leaves": 1, "nodes": 1, "capacity": 400},
+        "thresholds": {"breaking": 0.0, "merging": 0.0, "schedule": "constant"},
+        "stats": dict.fromkeys(TREE_STATS, 0)}
 
 
 def _write(path, n=10, **kw):
@@ -35,9 +41,9 @@ def _write(path, n=10, **kw):
         for i in range(n):
             log.experience(i, i // 5, np.array([0.1 * i, -1.0]), (1.0,), np.float32(0.5),
                            [0.2, np.float64(0.3)], i == n - 1, *Update(0.25 * i, i % 2 == 0))
-            log.stats(i, {"tuples": np.int64(i + 4), "leaves": 1, "splits": 0, "merges": i})
+            log.stats(i, {"tuples": np.int64(i + 4)})
         log.snapshot(n, SNAP)
-        log.eval(n, {"balance_steps": np.float64(12.0), "solved_after": None})
+        log.eval(n, {"profit": np.float64(12.0), "fraction_of_best": None, "best_profit": 0.0})
     return path
 
 
@@ -65,7 +71,8 @@ def test_every_topic_round_trips_through_the_mcap_reader(tmp_path):
     snap = got[TOPIC_SNAPSHOT][0][3]
     assert snap["index"] == 10 and snap["leaves"] == [{"low": [0.0, 0.0], "high": [1.0, 1.0]}]
     assert snap["prototypes"][0]["value"] == 2.5
-    assert got[TOPIC_EVAL][0][3] == {"index": 10, "balance_steps": 12.0, "solved_after": None}
+    assert got[TOPIC_EVAL][0][3] == {"index": 10, "profit": 12.0, "fraction_of_best": None,
+                                     "best_profit": 0.0}
     for topic, rows in got.items():
         schema, channel, _, _ = rows[0]
         assert channel.message_encoding == "json"
@@ -232,3 +239,118 @@ def test_inspect_of_a_run_made_with_logger_off_says_so(compose_run, tmp_path, ca
     assert captured.err == (f"mpq inspect: {d}: no run.mcap: the run was made with logger=off "
                             f"(its config.yaml has logger.enabled: false); summary.json holds "
                             f"its results\n")
+
+
+# ----------------------------------------------------------------- schemas of real runs' messages
+def _objects(schema, where="schema"):
+    """Every (where, subschema) in ``schema`` that describes a JSON object."""
+    if isinstance(schema, dict):
+        types = schema.get("type")
+        if "properties" in schema or types == "object" or (isinstance(types, list)
+                                                             and "object" in types):
+            yield where, schema
+        for key, sub in schema.items():
+            yield from _objects(sub, f"{where}.{key}")
+    elif isinstance(schema, list):
+        for i, sub in enumerate(schema):
+            yield from _objects(sub, f"{where}[{i}]")
+
+
+def test_every_schema_declares_every_field():
+    """Foxglove and other tools build their field lists from the schema: every object in
+    each one lists its properties, each with a type, and allows no others."""
+    for topic, (_, schema) in SCHEMAS.items():
+        jsonschema.Draft7Validator.check_schema(schema)
+        for where, obj in _objects(schema, topic):
+            if ".anyOf[" in where:  # a case of which fields go together: they are declared
+                assert set(obj.get("properties", {})) <= set(schema["properties"]), where
+                continue
+            assert obj.get("additionalProperties") is False, where
+            for name, prop in obj["properties"].items():
+                assert "type" in prop or "const" in prop, f"{where}.{name}"
+
+
+def test_the_schemas_list_what_the_components_write():
+    from dataclasses import fields
+
+    from mpq_cli import registry as R
+    from mpq_cli.approx import _tree_kernels as K
+
+    assert TREE_STATS == tuple(name for name, _ in K.STAT_NAMES)
+    snapshot = SCHEMAS[TOPIC_SNAPSHOT][1]
+    config = snapshot["properties"]["config"]["properties"]
+    written = {"name": str}
+    for spec in R.APPROXES.values():
+        written.update({f.name: f.type for f in fields(spec.config)})
+    assert set(config) == set(written)
+    json_type = {"int": "integer", "float": ["number", "null"], "str": "string"}
+    for name, kind in written.items():
+        if kind in json_type:
+            assert config[name]["type"] == json_type[kind], name
+    assert snapshot["properties"]["approx"]["enum"] == list(R.APPROXES)
+
+
+def _run_messages(compose_run, tmp_path, env, approx, *more):
+    from mpq_cli import registry as R
+    from mpq_cli.runner import run
+
+    run(compose_run(f"env={env}", f"approx={approx}", *R.ENVS[env].smoke,
+                    *R.APPROXES[approx].smoke, *more, "logger.progress=off"), tmp_path / "r")
+    with open(tmp_path / "r" / "run.mcap", "rb") as fh:
+        return [(schema, channel.topic, json.loads(message.data)) for schema, channel, message
+                in make_reader(fh).iter_messages(log_time_order=False)]
+
+
+# Every kind of message at least once: each environment's /eval, the tree's /approx/stats
+# and each approximator's /approx/snapshot, with two of LSPI's bases (pendulum: rbf,
+# gridworld: tabular; the seller's polynomial one takes 5-15 s, so only the slow grid has it)
+# and the batch learner's two kinds of tree.
+SCHEMA_CASES = [("seller", "moving", ()), ("pendulum", "lspi", ()),
+                ("worm", "table", ()), ("worm", "batch", ("approx.leaf=interpolated",)),
+                ("gridworld", "batch", ()), ("gridworld", "lspi", ()), ("gym", "tiles", ())]
+
+
+def _grid():
+    """Every env with every approximator (and the interpolated batch tree), behind the slow
+    marker where SCHEMA_CASES does not have it: about 40 s in all."""
+    from mpq_cli import registry as R
+
+    cases = [(env, approx, ()) for env in R.ENVS for approx in R.APPROXES]
+    cases += [(env, "batch", ("approx.leaf=interpolated",)) for env in R.ENVS]
+    return [c if c in SCHEMA_CASES else pytest.param(*c, marks=pytest.mark.slow)
+            for c in cases]
+
+
+@pytest.mark.parametrize(("env", "approx", "more"), _grid())
+def test_every_message_of_a_real_run_is_what_its_schema_declares(compose_run, tmp_path, env,
+                                                                 approx, more):
+    """A run on the registry's small budgets: each message validates against the schema
+    its channel carries, which allows no undeclared field."""
+    got = _run_messages(compose_run, tmp_path, env, approx, *more)
+    assert {topic for _, topic, _ in got} == set(SCHEMAS)
+    validators = {}
+    for schema, topic, message in got:
+        if topic not in validators:
+            js = json.loads(schema.data)
+            assert js == json.loads(json.dumps(SCHEMAS[topic][1]))
+            assert js["additionalProperties"] is False, topic  # every field declared
+            validators[topic] = jsonschema.Draft7Validator(js)
+        errors = list(validators[topic].iter_errors(message))
+        assert not errors, (topic, message.get("index"), [e.message for e in errors][:3])
+
+
+@pytest.mark.parametrize(("topic", "message"), [
+    (TOPIC_STATS, {"index": 0, "tuples": 4, "splits": 1}),  # an undeclared counter
+    (TOPIC_STATS, {"index": 0, "tuples": 4, "prototypes": 4}),  # a tree's, without the rest
+    (TOPIC_EVAL, {"index": 3}),  # no environment's results
+    (TOPIC_EVAL, {"index": 3, "profit": 1.0, "fraction_of_best": 0.5, "best_profit": 2.0,
+                  "bonus": 1}),
+    (TOPIC_SNAPSHOT, {"index": 0, "approx": "lspi", "config": {"name": "lspi"},
+                      "tuples": 3}),  # lspi without its weights
+    (TOPIC_SNAPSHOT, {"index": 0, "approx": "table", "config": {"name": "table", "x": 1},
+                      "tuples": 3, "shape": [1], "dims": ["x"], "values": [0.0],
+                      "clipped_points": 0}),  # an undeclared setting
+])
+def test_the_schemas_reject_what_no_component_writes(topic, message):
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(message, SCHEMAS[topic][1])

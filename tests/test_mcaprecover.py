@@ -33,11 +33,11 @@ def _messages(path):
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
 def test_every_cut_of_a_log_recovers_to_a_complete_file_with_what_was_kept(tmp_path,
                                                                           compression):
-    whole = _log(tmp_path / "whole.mcap", compression=compression)
+    whole = _log(tmp_path / "whole.mcap", n=1500, compression=compression)
     everything = _messages(whole)
     data = whole.read_bytes()
     kept_counts, cut_inside = set(), 0
-    for k, cut in enumerate(range(200, len(data) - 100, max(1, len(data) // 25))):
+    for k, cut in enumerate(range(200, len(data) - 100, max(1, len(data) // 30))):
         killed = tmp_path / f"killed{k}.mcap"
         killed.write_bytes(data[:cut])
         with pytest.raises(Exception):  # noqa: B017 - why recovering is needed
@@ -61,9 +61,11 @@ def test_every_cut_of_a_log_recovers_to_a_complete_file_with_what_was_kept(tmp_p
 def test_recover_main_writes_run_recovered_mcap_beside_the_log(tmp_path, capsys):
     _log(tmp_path / "whole.mcap")
     data = (tmp_path / "whole.mcap").read_bytes()
+    with open(tmp_path / "whole.mcap", "rb") as fh:  # the /eval closes the last chunk
+        last_chunk = make_reader(fh).get_summary().chunk_indexes[-1].chunk_start_offset
     run = tmp_path / "run"
     run.mkdir()
-    (run / "run.mcap").write_bytes(data[:len(data) * 2 // 3])
+    (run / "run.mcap").write_bytes(data[:last_chunk - 10])
     (run / "summary.json").write_text(json.dumps({"status": "running"}))
     assert recover_main([str(run)]) == 0
     out = capsys.readouterr().out
