@@ -910,6 +910,8 @@ def format_summary(s: dict[str, Any]) -> str:
         note = _RUN_NOTES.get(status, status)
         if s.get("recovered"):
             note = note.split("; `mpq recover")[0] + f"; its complete copy: {s['recovered']}"
+        elif s["finished"] and note.startswith(KILLED):  # the log helper outlived the run
+            note = note.split("; `mpq recover")[0] + "; its log helper finished the log"
         lines.append("run: " + note.replace("RUN", str(Path(s["path"]).parent)))
     return "\n".join(lines)
 

@@ -32,7 +32,8 @@ from mcap.writer import CompressionType, Writer
 from mpq_cli.mcaplog import MAGIC, RECOVERED, RecordScan, _not_mcap
 from mpq_cli.runlock import LOCK, RUNNING, live_status
 
-__all__ = ["RECOVERED", "NothingToRecover", "RecoverError", "recover", "recover_main"]
+__all__ = ["RECOVERED", "NothingToRecover", "RecoverError", "is_complete", "recover",
+           "recover_main"]
 
 _CHUNK_SIZE = 128 * 1024  # RunLog's own
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -47,9 +48,14 @@ class NothingToRecover(RecoverError):
     """The file is complete already."""
 
 
-def _complete(path: Path) -> bool:
-    """Whether ``path`` ends with a footer that leads to a summary section."""
-    with open(path, "rb") as fh:
+def is_complete(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` ends with a footer that leads to a summary section (False for a file
+    that cannot be read)."""
+    try:
+        fh = open(path, "rb")
+    except OSError:
+        return False
+    with fh:
         fh.seek(0, os.SEEK_END)
         if fh.tell() < 2 * len(MAGIC):
             return False
@@ -79,7 +85,7 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> dict[s
         head = fh.read(len(MAGIC))
         if head != MAGIC:
             raise _not_mcap(src, "empty file" if not head else "bad magic bytes")
-    if _complete(src):
+    if is_complete(src):
         raise NothingToRecover(f"{src}: complete already (it has its summary section); "
                                f"nothing to recover")
     if dst.exists():

@@ -354,3 +354,23 @@ def test_every_message_of_a_real_run_is_what_its_schema_declares(compose_run, tm
 def test_the_schemas_reject_what_no_component_writes(topic, message):
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(message, SCHEMAS[topic][1])
+
+
+@pytest.mark.parametrize("log", ["cut", "finished"])
+def test_inspect_says_a_run_was_killed_and_what_to_do(tmp_path, capsys, log):
+    from mpq_cli.runlock import RunLock
+
+    path = _write(tmp_path / "run.mcap", n=400, chunk_size=4096)
+    if log == "cut":  # the run and its log helper killed: no summary section
+        data = path.read_bytes()
+        path.write_bytes(data[:len(data) // 2])
+    # else only the run was killed, and its log helper finished the file
+    (tmp_path / "summary.json").write_text(json.dumps({"status": "running"}))
+    RunLock(tmp_path).release()  # left behind, free
+    assert inspect_main([str(tmp_path)]) == 0
+    last = capsys.readouterr().out.splitlines()[-1]
+    killed = "run: killed (summary.json says running, but no process holds its run.lock); "
+    assert last == killed + (f"`mpq recover {tmp_path}` writes its log as a complete MCAP file"
+                             if log == "cut" else "its log helper finished the log")
+    assert inspect_main([str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["run_status"] == "killed"

@@ -21,6 +21,7 @@ from typing import Any, BinaryIO
 
 import yaml
 
+from mpq_cli.mcaprecover import is_complete
 from mpq_cli.runlock import INCOMPLETE, KILLED, LOCK, RUNNING, live_status
 
 __all__ = ["CAPACITY_EXPERIMENTS", "CENT_EXPERIMENTS", "Problem", "Run", "finite_number",
@@ -147,9 +148,12 @@ def _unfinished(d: Path, status: Any) -> str:
     if status == RUNNING:
         now = live_status(d)
         if now == KILLED:
-            return (f"killed: status {status!r}, but no process holds its {LOCK} (killed "
-                    f"outright, e.g. SIGKILL or out of memory); `mpq recover` writes a "
-                    f"complete copy of its run.mcap")
+            why = (f"killed: status {status!r}, but no process holds its {LOCK} (killed "
+                   f"outright, e.g. SIGKILL or out of memory)")
+            log = d / "run.mcap"
+            if log.is_file() and not is_complete(log):
+                why += "; `mpq recover` writes a complete copy of its run.mcap"
+            return why
         if now == RUNNING:
             return f"still running: its process holds {LOCK}"
         if now == INCOMPLETE:

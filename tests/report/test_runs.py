@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+from mpq_cli.mcaplog import RunLog
 from mpq_cli.report.runs import load_runs
 from mpq_cli.runlock import LOCK, RunLock
 
@@ -19,19 +20,26 @@ def _reasons(root):
 
 
 def test_running_killed_and_incomplete_runs(tmp_path):
-    for name in ("running", "killed", "old"):
+    for name in ("running", "killed", "killed_log_finished", "old"):
         (tmp_path / name).mkdir()
         (tmp_path / name / "summary.json").write_text(json.dumps(SUMMARY))
+    with RunLog(tmp_path / "killed_log_finished", config={"env": "seller"}) as log:
+        for i in range(300):
+            log.experience(i, 0, [1.0], [2.0], 3.0, [4.0], False, 0.5, True)
+    data = (tmp_path / "killed_log_finished" / "run.mcap").read_bytes()
+    (tmp_path / "killed" / "run.mcap").write_bytes(data[:len(data) // 2])
     held = RunLock(tmp_path / "running")
-    RunLock(tmp_path / "killed").release()  # as a killed run leaves it: there, and free
+    for name in ("killed", "killed_log_finished"):  # as a killed run leaves it: there, free
+        RunLock(tmp_path / name).release()
     try:
         reasons = _reasons(tmp_path)
     finally:
         held.release()
     assert reasons["running"] == f"still running: its process holds {LOCK}"
-    assert reasons["killed"].startswith(f"killed: status 'running', but no process holds "
-                                        f"its {LOCK}")
-    assert "mpq recover" in reasons["killed"]
+    killed = (f"killed: status 'running', but no process holds its {LOCK} (killed outright, "
+              f"e.g. SIGKILL or out of memory)")
+    assert reasons["killed"] == killed + "; `mpq recover` writes a complete copy of its run.mcap"
+    assert reasons["killed_log_finished"] == killed  # its log helper finished the file
     assert reasons["old"].startswith(f"incomplete: status 'running', and no {LOCK}")
 
 
