@@ -16,6 +16,7 @@ import functools
 import inspect
 import math
 import re
+import sys
 import textwrap
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass
@@ -37,6 +38,15 @@ class ConfigError(ValueError):
 
 
 # --------------------------------------------------------------------------- logger, run
+PROGRESS_MODES = ("auto", "on", "off")
+"""``logger.progress`` (and ``mpq report``'s bar): "auto" draws on a terminal only."""
+
+
+def shows_progress(mode: str) -> bool:
+    """Whether a progress bar is drawn under ``mode`` (one of :data:`PROGRESS_MODES`)."""
+    return mode == "on" or (mode == "auto" and sys.stderr.isatty())
+
+
 @dataclass
 class LoggerConfig:
     """What the run writes to ``run.mcap`` and shows on the terminal (``logger.*``)."""
@@ -80,7 +90,7 @@ class LoggerConfig:
         if self.time_source not in ("monotonic", "index"):
             raise ValueError(f"time_source must be 'monotonic' or 'index', "
                              f"got {self.time_source!r}")
-        if self.progress not in ("auto", "on", "off"):
+        if self.progress not in PROGRESS_MODES:
             raise ValueError(f"progress must be 'auto', 'on' or 'off', got {self.progress!r}")
         if self.writer not in ("process", "inline"):
             raise ValueError(f"writer must be 'process' or 'inline', got {self.writer!r}")

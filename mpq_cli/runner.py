@@ -19,7 +19,6 @@ import json
 import logging
 import os
 import signal
-import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -34,7 +33,7 @@ from mpq_cli import __version__
 from mpq_cli import registry as R
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator, Block, Update
-from mpq_cli.config import ConfigError, LoggerConfig, Settings, validate
+from mpq_cli.config import ConfigError, LoggerConfig, Settings, shows_progress, validate
 from mpq_cli.domain import Domain
 from mpq_cli.protocols.base import Outcome
 from mpq_cli.runlock import LockHeld, RunLock
@@ -375,7 +374,7 @@ def _open_log(path: Path, lg: LoggerConfig, resolved: dict[str, Any]) -> RunLogW
 
 
 def _progress_bar(mode: str, total: int, desc: str) -> Any | None:
-    if mode == "off" or (mode == "auto" and not sys.stderr.isatty()):
+    if not shows_progress(mode):
         return None
     from tqdm import tqdm
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from mpq_cli.config import PROGRESS_MODES, shows_progress
 from mpq_cli.report.runs import Problem, Run, load_runs
 from mpq_cli.report.stats import N_RESAMPLES
 from mpq_cli.report.tables import TABLES, Table, TableSpec, build_tables, write_table
@@ -77,9 +78,6 @@ class ReportResult:
         return bool(self.runs) and self.figure_error is None
 
 
-PROGRESS_MODES = ("auto", "on", "off")
-
-
 def _check_mode(mode: str) -> None:
     if mode not in PROGRESS_MODES:
         raise ValueError(f"progress: {mode!r} is not one of {', '.join(PROGRESS_MODES)}")
@@ -96,7 +94,7 @@ class Progress:
         _check_mode(mode)
         self._bar: tqdm[Any] | None = None
         self._open = False  # a step begun and not yet counted
-        if mode == "on" or (mode == "auto" and sys.stderr.isatty()):
+        if shows_progress(mode):
             from tqdm import tqdm
 
             self._bar = tqdm(total=total, desc="mpq report", unit="step", dynamic_ncols=True,
