@@ -39,3 +39,17 @@ def compose_run() -> Iterator[Callable[..., DictConfig]]:
     register()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="test"):
         yield lambda *overrides: compose("config", overrides=list(overrides))
+
+
+@pytest.fixture(autouse=True)
+def _logging_restored() -> Iterator[None]:
+    """The logging handlers as they were before the test: ``mpq run`` called in-process
+    lets Hydra install handlers on the test's captured stderr, which is closed after it."""
+    import logging
+
+    loggers = [logging.getLogger()] + [logging.getLogger(n) for n in ("hydra", "mpq_cli")]
+    saved = [(lg, list(lg.handlers), lg.level) for lg in loggers]
+    yield
+    for lg, handlers, level in saved:
+        lg.handlers[:] = handlers
+        lg.setLevel(level)
