@@ -44,7 +44,7 @@ from mpq_cli.report.tables import (
 
 if TYPE_CHECKING:
     from mpq_cli.envs.seller_market import SellerMarket
-    from mpq_cli.report.main import Progress
+    from mpq_cli.report.progress import Progress
 
 __all__ = ["ORACLE_THRESHOLDS", "capacity_figure", "capacity_pendulum_table",
            "capacity_seller_table", "capacity_steps", "seller_oracle_curve"]

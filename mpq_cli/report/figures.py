@@ -62,7 +62,7 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
 
-    from mpq_cli.report.main import Progress
+    from mpq_cli.report.progress import Progress
 
 __all__ = ["GRID_MAX", "HEADLINE", "MAX_MCAP_RUNS", "Figure", "SnapshotQ", "figure_steps",
            "make_figures", "mean_curve", "q_from_snapshot"]

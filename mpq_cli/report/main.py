@@ -25,15 +25,15 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
-from mpq_cli.config import PROGRESS_MODES, shows_progress
+from mpq_cli.config import PROGRESS_MODES
+from mpq_cli.report.progress import Progress, check_mode
 from mpq_cli.report.runs import Problem, Run, load_runs
 from mpq_cli.report.stats import N_RESAMPLES
 from mpq_cli.report.tables import TABLES, Table, TableSpec, build_tables, write_table
 
 if TYPE_CHECKING:
-    from tqdm import tqdm
 
     from mpq_cli.report.figures import Figure
 
@@ -78,58 +78,6 @@ class ReportResult:
         return bool(self.runs) and self.figure_error is None
 
 
-def _check_mode(mode: str) -> None:
-    if mode not in PROGRESS_MODES:
-        raise ValueError(f"progress: {mode!r} is not one of {', '.join(PROGRESS_MODES)}")
-
-
-class Progress:
-    """The report's progress: a tqdm bar on stderr over the runs read, the tables built and
-    the figures drawn, named by the step under way. ``mode`` is a run's ``logger.progress``
-    policy (mpq_cli/runner.py): ``auto`` draws the bar only when stderr is a terminal,
-    ``on`` always, ``off`` never; without a bar every method does nothing, so nothing is
-    printed per step off a terminal."""
-
-    def __init__(self, mode: str = "auto", total: int = 0) -> None:
-        _check_mode(mode)
-        self._bar: tqdm[Any] | None = None
-        self._open = False  # a step begun and not yet counted
-        if shows_progress(mode):
-            from tqdm import tqdm
-
-            self._bar = tqdm(total=total, desc="mpq report", unit="step", dynamic_ncols=True,
-                             leave=True)
-
-    def step(self, what: str) -> None:
-        """``what`` begins (the step before it is done): the bar names it while it runs, so
-        a long step (the capacity figure's oracle) shows what it waits for."""
-        if self._bar is None:
-            return
-        if self._open:
-            self._bar.update(1)
-        self._open = True
-        self._bar.set_postfix_str(what)
-
-    def done(self, steps: int, what: str) -> None:
-        """``steps`` steps done, as ``what`` says (the runs, read before the bar starts)."""
-        if self._bar is None:
-            return
-        self._bar.set_postfix_str(what, refresh=False)
-        self._bar.update(steps)
-        self._bar.refresh()  # update draws at most every 0.1 s: this one shows
-
-    def close(self) -> None:
-        if self._bar is None:
-            return
-        if self._open:
-            self._bar.update(1)
-            self._open = False
-        if self._bar.n >= self._bar.total:  # a report that stopped early keeps its last step
-            self._bar.set_postfix_str("done", refresh=False)
-        self._bar.close()
-        self._bar = None
-
-
 def _one_line(exc: BaseException) -> str:
     msg = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
@@ -155,7 +103,7 @@ def build_report(root: str | Path, out: str | Path | None = None,
     stderr as ``progress`` says (:class:`Progress`; the files do not depend on it). Raises
     :class:`ReportError` if ``root`` is not a directory or ``out`` cannot be written, and
     :class:`NoRunsError`, writing nothing, if nothing under ``root`` looks like a run."""
-    _check_mode(progress)  # a caller's mistake: before anything is read
+    check_mode(progress)  # a caller's mistake: before anything is read
     base = Path(root)
     if not base.exists():
         raise ReportError(f"{base}: no such directory")

@@ -45,7 +45,7 @@ from mpq_cli.report.runs import CENT_EXPERIMENTS, Problem, Run, finite_number, f
 from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
 
 if TYPE_CHECKING:
-    from mpq_cli.report.main import Progress
+    from mpq_cli.report.progress import Progress
 
 __all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table",
            "sensitivity_table", "table_4_1", "table_4_2", "table_4_2_claims", "worm_table",

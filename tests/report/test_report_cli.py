@@ -254,7 +254,8 @@ def test_the_progress_bar_is_drawn_on_a_terminal_only_and_changes_no_file(root, 
 
 
 def test_the_progress_modes(tmp_path, monkeypatch, no_figures):
-    from mpq_cli.report.main import Progress, build_report
+    from mpq_cli.report.main import build_report
+    from mpq_cli.report.progress import Progress
 
     monkeypatch.setattr(sys, "stderr", TtyLike())
     assert Progress("auto")._bar is not None and Progress("off")._bar is None
