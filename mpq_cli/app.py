@@ -17,7 +17,7 @@ import re
 import shutil
 import sys
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -123,10 +123,11 @@ def _sweep_params(primary: DictConfig) -> list[str]:
 
 def _jobs(overrides: list[str], multirun: bool, config_name: str) -> list[list[str]]:
     """The override list of every job the command line describes."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.types import RunMode
+
+    from mpq_cli.hydra_hooks import split_sweep
 
     parser = OverridesParser.create()
     parsed = parser.parse_overrides(overrides)
@@ -138,8 +139,7 @@ def _jobs(overrides: list[str], multirun: bool, config_name: str) -> list[list[s
     loader = GlobalHydra.instance().config_loader()
     primary = loader.load_configuration(config_name, overrides, run_mode=RunMode.MULTIRUN)
     combined = parser.parse_overrides(_sweep_params(primary) + overrides)
-    batches = BasicSweeper.split_arguments(combined, None)
-    return [list(job) for batch in batches for job in batch]
+    return split_sweep(combined)
 
 
 def preflight(argv: Sequence[str]) -> tuple[int, bool]:
@@ -147,13 +147,12 @@ def preflight(argv: Sequence[str]) -> tuple[int, bool]:
     whether they are a sweep (``-m``). A problem exits with code 2 and one line on
     stderr."""
     from hydra import compose, initialize_config_dir
-    from hydra._internal.utils import get_args_parser
 
-    from mpq_cli._seed_copies import plain_seed
     from mpq_cli.config import validate
+    from mpq_cli.hydra_hooks import args_parser, plain_seed
     from mpq_cli.runner import build
 
-    args = get_args_parser().parse_args(list(argv))
+    args = args_parser().parse_args(list(argv))
     if any(getattr(args, f, False) for f in _INFO_FLAGS):
         return 0, False
     modes = [flag for flag, on in (("--run", args.run), ("-m/--multirun", args.multirun),
@@ -426,6 +425,7 @@ def main(argv: Sequence[str]) -> int:
     import hydra
 
     from mpq_cli import sweep
+    from mpq_cli.hydra_hooks import checked_once, seeds_copied
 
     register()
     try:
@@ -439,7 +439,7 @@ def main(argv: Sequence[str]) -> int:
     sys.argv = ["mpq run", *argv]
     code = 0
     try:
-        with _checked_once(), _seeds_copied():
+        with checked_once(), seeds_copied():
             app()
     except SystemExit as exc:  # Hydra's own exit: a job's exception, or a usage error
         code = exc.code if isinstance(exc.code, int) else 1
@@ -454,44 +454,3 @@ def main(argv: Sequence[str]) -> int:
         sys.stderr.write(tally.line(sweep_dir) + "\n")
         code = code or tally.exit_code
     return code
-
-
-@contextlib.contextmanager
-def _checked_once() -> Iterator[None]:
-    """Hydra's sweeper without its own check of a sweep's jobs. Before it launches a batch,
-    Hydra composes every job of it once more to catch composition errors, one after the
-    other while no job runs (``Sweeper.validate_batch_is_legal``: 16.7 s of ``capacity``'s
-    51 s, 160 jobs). Pre-flight has composed and validated each distinct job already (a
-    job that differs only by its seed has its seed checked), so the run skips that."""
-    from hydra.plugins.sweeper import Sweeper
-
-    check = Sweeper.__dict__.get("validate_batch_is_legal")
-    if check is None:  # another Hydra: leave it as it is
-        yield
-        return
-    Sweeper.validate_batch_is_legal = lambda self, batch: None  # type: ignore[method-assign]
-    try:
-        yield
-    finally:
-        Sweeper.validate_batch_is_legal = check  # type: ignore[method-assign]
-
-
-@contextlib.contextmanager
-def _seeds_copied() -> Iterator[None]:
-    """Hydra's sweeps with each job that differs from an earlier one only by its seed
-    copied, not composed again (:class:`mpq_cli._seed_copies.SeedCopyingLoader`). The
-    loader goes to the launcher's workers with each job (pickled by reference to its
-    module), so the copies are made there too."""
-    from hydra._internal import hydra as hydra_module
-
-    from mpq_cli._seed_copies import SeedCopyingLoader
-
-    loader = getattr(hydra_module, "ConfigLoaderImpl", None)
-    if loader is None or not issubclass(SeedCopyingLoader, loader):  # another Hydra
-        yield
-        return
-    hydra_module.ConfigLoaderImpl = SeedCopyingLoader  # type: ignore[misc]
-    try:
-        yield
-    finally:
-        hydra_module.ConfigLoaderImpl = loader  # type: ignore[misc]

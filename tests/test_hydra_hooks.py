@@ -1,0 +1,98 @@
+"""The hooks into Hydra's private parts (mpq_cli/hydra_hooks.py), each against the Hydra
+installed: ``.ci/run`` runs this file again with the lowest Hydra ``pyproject.toml`` allows."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import hydra
+import pytest
+from packaging.requirements import Requirement
+
+
+def test_the_installed_hydra_is_one_pyproject_allows():
+    project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
+    spec = next(Requirement(r) for r in project["project"]["dependencies"]
+                if Requirement(r).name == "hydra-core")
+    assert spec.specifier.contains(hydra.__version__)
+
+
+def test_pre_flight_reads_the_command_line_as_hydra_does():
+    from mpq_cli.hydra_hooks import args_parser
+
+    args = args_parser().parse_args(["-m", "--cfg", "job", "env=seller", "seed=0,1"])
+    assert args.multirun and args.cfg == "job" and args.overrides == ["env=seller", "seed=0,1"]
+
+
+def test_a_sweep_splits_into_hydras_jobs():
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from mpq_cli.hydra_hooks import split_sweep
+
+    parsed = OverridesParser.create().parse_overrides(["env=seller", "approx=moving,table",
+                                                       "seed=range(2)"])
+    assert split_sweep(parsed) == [
+        ["env=seller", "approx=moving", "seed=0"], ["env=seller", "approx=moving", "seed=1"],
+        ["env=seller", "approx=table", "seed=0"], ["env=seller", "approx=table", "seed=1"]]
+
+
+def test_hydras_second_check_of_a_sweep_is_skipped_only_inside_mpq_run():
+    # pre-flight composes and validates a sweep's jobs; Hydra's sweeper would compose each
+    # one again, serially, before the first job starts
+    from hydra.plugins.sweeper import Sweeper
+
+    from mpq_cli.hydra_hooks import checked_once
+
+    original = Sweeper.validate_batch_is_legal
+    with checked_once():
+        assert Sweeper.validate_batch_is_legal is not original
+        assert Sweeper.validate_batch_is_legal(object(), [["no_such_key=1"]]) is None
+    assert Sweeper.validate_batch_is_legal is original
+
+
+@pytest.mark.parametrize("argv", [
+    ["experiment=capacity_pendulum", "env.preset=small,big", "approx.capacity=100,4000",
+     "seed=0,3,12"],
+    ["experiment=worm", "approx=moving,tiles", "seed=1,2", "agent.experiences=100",
+     "hydra.job.config.override_dirname.exclude_keys=[seed]"],
+    ["env=seller", "approx=moving", "seed=5,05,7", "approx.capacity=300,400"],
+])
+def test_a_job_copied_for_another_seed_is_the_job_composed(argv):
+    # mpq run composes the first job of each set of overrides and copies it for the others,
+    # which differ only by the seed: every copy must be what composing the job would make
+    from hydra import initialize_config_dir
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf
+
+    from mpq_cli import hydra_hooks
+    from mpq_cli.app import CONF_DIR, _jobs
+    from mpq_cli.config import register
+
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="mpq"):
+        plain = GlobalHydra.instance().config_loader()
+        assert type(plain) is ConfigLoaderImpl
+        copying = hydra_hooks.SeedCopyingLoader(config_search_path=plain.get_search_path())
+        master = plain.load_configuration("config", argv, run_mode=RunMode.MULTIRUN)
+        jobs = _jobs(argv, True, "config")
+        hydra_hooks._COMPOSED.clear()
+        for job in jobs:
+            made = copying.load_sweep_config(master, job)
+            want = plain.load_sweep_config(master, job)
+            assert OmegaConf.to_yaml(made) == OmegaConf.to_yaml(want), job
+            assert made.seed == want.seed and type(made.seed) is int
+    assert len(jobs) > len(hydra_hooks._COMPOSED) >= 2  # some jobs were copies
+
+
+def test_the_seed_copying_loader_is_hydras_only_inside_mpq_run():
+    from hydra._internal import hydra as hydra_module
+
+    from mpq_cli.hydra_hooks import SeedCopyingLoader, seeds_copied
+
+    original = hydra_module.ConfigLoaderImpl
+    with seeds_copied():
+        assert hydra_module.ConfigLoaderImpl is SeedCopyingLoader
+    assert hydra_module.ConfigLoaderImpl is original
