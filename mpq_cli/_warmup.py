@@ -69,14 +69,19 @@ def warm_up() -> None:
     evaluate(MovingPrototypes(pendulum_domain(cfg)), env, np.zeros((1, 2)), [0], 5)
 
     # the worm's compiled sub-steps (_worm_kernels imports no pymunk): zero cycles compile
-    # the kernel for the types WormEnv passes and call no C function
-    from mpq_cli.envs._worm_kernels import worm_cycles
+    # the kernel for the types WormEnv passes and call no C function; the header reader and
+    # the sub-step's arithmetic, which the pymunk-API sub-step calls, compile on their own
+    from mpq_cli.envs._worm_kernels import float_array_header, substep_commands, worm_cycles
 
-    addresses = np.zeros(7, dtype=np.uint64)
-    cursor = np.zeros(4, dtype=np.int32)
-    worm_cycles(addresses, addresses, addresses, np.zeros(20), cursor, np.zeros(12), cursor,
-                np.zeros((42, 3)), 0, 0.05, 1.0, 5.0, 10.0, 10.0 / 12.0)
-
+    addresses = np.zeros(9, dtype=np.uint64)
+    layout = np.zeros(3, dtype=np.int64)
+    worm_cycles(addresses, addresses[:4], addresses[:3], layout, np.zeros((42, 3)), 0, 0.05,
+                1.0, 5.0, 10.0, 10.0 / 12.0)
+    state = np.zeros(16)
+    substep_commands(state, state[:3], state[:3], 0.05, 1.0, 5.0, 10.0, 10.0 / 12.0,
+                     np.zeros(3), np.zeros(12))
+    words = np.zeros(4, dtype=np.int64)
+    float_array_header(words.ctypes.data, layout)
 
 if __name__ == "__main__":
     warm_up()

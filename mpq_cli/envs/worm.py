@@ -9,6 +9,7 @@ sub-steps run as one compiled loop that calls pymunk's C library (``_worm_kernel
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -21,7 +22,13 @@ from gymnasium import spaces
 
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
-from mpq_cli.envs._worm_kernels import FORCE_FIELDS, STATE_FIELDS, worm_cycles
+from mpq_cli.envs._worm_kernels import (
+    FORCE_FIELDS,
+    STATE_FIELDS,
+    float_array_header,
+    substep_commands,
+    worm_cycles,
+)
 
 N_STICKS = 4
 N_MUSCLES = 3
@@ -91,51 +98,187 @@ _set_torque = pymunk.Body.torque.fset  # type: ignore[attr-defined]
 _set_rate = pymunk.SimpleMotor.rate.fset  # type: ignore[attr-defined]
 
 _cp, _ffi = pymunk.cp, pymunk.ffi
+_log = logging.getLogger(__name__)
+
 # the compiled sub-steps need pymunk's batch iterators with the FORCE and TORQUE fields (the
-# installed pymunk 7.4 has them); without them the sub-steps run in Python (_substep)
+# installed pymunk 7.4 has them); without them the sub-steps run through pymunk's Python API
+# (_substep). That the rest of what the compiled loop assumes holds is checked at first use
+# (compiled_physics_problem).
 BATCH_PHYSICS = all(hasattr(_cp, name) for name in (
     "pmSpaceBodyGetIteratorFuncBatched", "pmSpaceBodySetIteratorFuncBatched", "ANGLE",
-    "VELOCITY", "ANGULAR_VELOCITY", "FORCE", "TORQUE"))
+    "VELOCITY", "ANGULAR_VELOCITY", "FORCE", "TORQUE", "pmFloatArrayNew", "pmFloatArrayFree"))
+
+_C_TYPES = {  # what worm_cycles calls, as the kernel's intrinsics declare it
+    "cpSpaceStep": "void(*)(cpSpace *, double)",
+    "cpSimpleMotorSetRate": "void(*)(cpConstraint *, double)",
+    "pmSpaceBodyGetIteratorFuncBatched": "void(*)(cpBody *, void *)",
+    "pmSpaceBodySetIteratorFuncBatched": "void(*)(cpBody *, void *)",
+}
+
+
+def _float_array_fields() -> np.ndarray:
+    try:
+        return np.array([_ffi.offsetof("pmFloatArray", f) for f in ("num", "max", "arr")],
+                        dtype=np.int64)
+    except Exception:  # a pymunk without the struct: BATCH_PHYSICS is False then too
+        return np.zeros(3, dtype=np.int64)
+
+
+FLOAT_ARRAY_FIELDS = _float_array_fields()
+"""Byte offsets of ``num``, ``max`` and ``arr`` in pymunk's ``pmFloatArray`` (``int num,
+max; cpFloat *arr``): how ``worm_cycles`` reads and resets the C arrays. From cffi's
+declaration; ``compiled_physics_problem`` reads a known array through them."""
+
+_problem: str | None = None
+_checked = False
+
+
+class _LayoutError(Exception):
+    """Something the compiled loop assumes about pymunk does not hold."""
 
 
 def _address(cdata: Any) -> int:
     return int(_ffi.cast("uintptr_t", cdata))
 
 
+def _pointer(obj: Any, attr: str, ctype: str) -> Any:
+    """``obj``'s private cffi pointer ``attr`` (the pointer pymunk's own methods pass to C),
+    checked to be a ``ctype``."""
+    ptr = getattr(obj, attr, None)
+    if not isinstance(ptr, _ffi.CData) or _ffi.typeof(ptr) is not _ffi.typeof(ctype):
+        raise _LayoutError(f"{type(obj).__name__}.{attr} is not a {ctype}")
+    if ptr == _ffi.NULL:
+        raise _LayoutError(f"{type(obj).__name__}.{attr} is NULL")
+    return ptr
+
+
 class _BatchLoop:
     """What ``worm_cycles`` needs to step one worm's space from compiled code: the
-    addresses of the space, the bodies, the motors and the C functions, and the float
-    arrays pymunk's batch iterators read the bodies into and their forces from (numpy
-    arrays, so the kernel reads and writes them in place). Holds the cffi objects, which
-    must live as long as the addresses are used. The addresses come from pymunk's private
-    ``_space``, ``_body`` and ``_constraint`` (the pointers its own methods pass to C)."""
+    addresses of the space, the bodies, the motors and the C functions, and two float
+    arrays of pymunk's C library (``pmFloatArrayNew``, freed with the loop) that pymunk's
+    batch iterators read the bodies into and their forces from. C owns their storage, so a
+    reallocation by ``pmFloatArrayPush`` is C's business; the kernel copies out and in.
+    Holds the cffi objects, which must live as long as the addresses are used. The
+    addresses come from pymunk's private ``_space``, ``_body`` and ``_constraint``, checked
+    for their C types (``_LayoutError`` otherwise)."""
 
     def __init__(self, space: pymunk.Space, sticks: list[pymunk.Body],
                  motors: list[pymunk.SimpleMotor]) -> None:
-        assert not space.threaded, "Space.step would call cpHastySpaceStep"
+        if space.threaded:
+            raise _LayoutError("a threaded Space steps with cpHastySpaceStep")
         n = len(sticks)
-        # pmFloatArrayPush reallocates once fewer than 3 slots are left; numpy owns this
-        # storage, so keep 4 spare and the pushes (from slot 0 every sub-step) never grow it
-        self.state = np.zeros(STATE_FIELDS * n + 4)
-        self.forces = np.zeros(FORCE_FIELDS * n)
+        if len(motors) != n - 1:
+            raise _LayoutError("one motor between each two sticks")
         self._keep: list[Any] = []
-        heads, data = [], []
-        for storage, fields in ((self.state, _cp.ANGLE | _cp.VELOCITY | _cp.ANGULAR_VELOCITY),
-                                (self.forces, _cp.FORCE | _cp.TORQUE)):
-            buf = _ffi.from_buffer("cpFloat[]", storage)
-            array = _ffi.new("pmFloatArray *", {"num": 0, "max": len(storage), "arr": buf})
-            batch = _ffi.new("pmBatchedData *", {"floatArray": array, "fields": fields})
-            self._keep += [buf, array, batch]
-            heads.append(np.frombuffer(_ffi.buffer(array), dtype=np.int32))
+        data = []
+        self.arrays = []
+        for size, fields in ((STATE_FIELDS * n, _cp.ANGLE | _cp.VELOCITY | _cp.ANGULAR_VELOCITY),
+                             (FORCE_FIELDS * n, _cp.FORCE | _cp.TORQUE)):
+            array = _ffi.gc(_cp.pmFloatArrayNew(size), _cp.pmFloatArrayFree)
+            if array == _ffi.NULL or array.max < size or array.arr == _ffi.NULL:
+                raise _LayoutError("pmFloatArrayNew gave no room")
+            ints = _ffi.gc(_cp.pmIntArrayNew(0), _cp.pmIntArrayFree)  # unused: no BODY_ID
+            batch = _ffi.new("pmBatchedData *", {"intArray": ints, "floatArray": array,
+                                                 "fields": fields})
+            self._keep += [array, ints, batch]
             data.append(_address(batch))
-        self.state_head, self.forces_head = heads
+            self.arrays.append(array)
         functions = [_address(_ffi.addressof(_cp, name)) for name in (
             "cpSpaceStep", "pmSpaceBodyGetIteratorFuncBatched",
             "pmSpaceBodySetIteratorFuncBatched", "cpSimpleMotorSetRate")]
-        self.handles = np.array([_address(space._space), *functions, *data], dtype=np.uint64)
-        self.bodies = np.array([_address(b._body) for b in sticks], dtype=np.uint64)
-        self.motors = np.array([_address(m._constraint) for m in motors], dtype=np.uint64)
+        self.handles = np.array(
+            [_address(_pointer(space, "_space", "cpSpace *")), *functions, *data,
+             *(_address(a) for a in self.arrays)], dtype=np.uint64)
+        self.bodies = np.array([_address(_pointer(b, "_body", "cpBody *")) for b in sticks],
+                               dtype=np.uint64)
+        self.motors = np.array(
+            [_address(_pointer(m, "_constraint", "cpConstraint *")) for m in motors],
+            dtype=np.uint64)
+        self.layout = FLOAT_ARRAY_FIELDS.copy()
         self.space = space
+
+
+def _static_problem() -> str | None:
+    """What of the compiled loop's assumptions about pymunk's C side fails, read without
+    any C call that writes (None: all hold)."""
+    if not BATCH_PHYSICS:
+        return "pymunk lacks the batch iterators with FORCE and TORQUE"
+    if _ffi.typeof("cpFloat") is not _ffi.typeof("double") or _ffi.sizeof("void *") != 8:
+        return "cpFloat is not a double or pointers are not 64-bit"
+    for name, ctype in _C_TYPES.items():
+        if _ffi.typeof(_ffi.addressof(_cp, name)) is not _ffi.typeof(ctype):
+            return f"{name} is not a {ctype}"
+    from pymunk.batch import BodyFields, get_body_layout
+
+    state = get_body_layout(BodyFields.ANGLE | BodyFields.VELOCITY
+                            | BodyFields.ANGULAR_VELOCITY)
+    forces = get_body_layout(BodyFields.FORCE | BodyFields.TORQUE)
+    if ([state[BodyFields.ANGLE], state[BodyFields.VELOCITY], state[BodyFields.ANGULAR_VELOCITY],
+         state.float_stride, forces[BodyFields.FORCE], forces[BodyFields.TORQUE],
+         forces.float_stride] != [(0, 1), (1, 2), (3, 1), STATE_FIELDS, (0, 2), (2, 1),
+                                  FORCE_FIELDS]):
+        return "pymunk.batch packs the body fields otherwise"
+    # the array header through the offsets the kernel uses: in bounds, then the values cffi
+    # reads from a known array
+    layout = FLOAT_ARRAY_FIELDS
+    size = _ffi.sizeof("pmFloatArray")
+    if layout.shape != (3,) or any(
+            not 0 <= int(off) <= size - width or int(off) % width
+            for off, width in zip(layout, (4, 4, 8), strict=True)):
+        return f"pmFloatArray field offsets {layout.tolist()} out of its {size} bytes"
+    array = _ffi.gc(_cp.pmFloatArrayNew(7), _cp.pmFloatArrayFree)
+    array.num = 5
+    if float_array_header(_address(array), layout) != (array.num, array.max,
+                                                        _address(array.arr)):
+        return f"pmFloatArray field offsets {layout.tolist()} read other values"
+    return None
+
+
+def _dynamic_problem() -> str | None:
+    """Two fresh worms, one stepped by ``worm_cycles`` and one by the pymunk-API sub-step:
+    None if every body and motor ends the same to the bit."""
+    config = WormConfig(substeps_per_cycle=8, cycle_period=0.4, cycles_per_step=2)
+    worms = []
+    for compiled in (True, False):
+        env = WormEnv(config=config)
+        env.reset(options={"heading": 25.0})
+        for action in (37, 61):
+            if compiled:
+                env._compiled_cycles(action)
+            else:
+                env._api_cycles(action)
+        worms.append(env)
+
+    def reading(env: WormEnv) -> bytes:
+        values = [v for b in env._sticks for v in (*b.position, b.angle, *b.velocity,
+                                                   b.angular_velocity, *b.force, b.torque)]
+        values += [m.rate for m in env._motors]
+        return np.array(values, dtype=np.float64).tobytes()
+    if reading(worms[0]) != reading(worms[1]):
+        return "the compiled sub-steps differ from pymunk's API"
+    return None
+
+
+def compiled_physics_problem() -> str | None:
+    """Why the worm's sub-steps cannot run compiled in this process (None: they can).
+
+    Checked once, at the first compiled step: pymunk's batch iterators, the C functions'
+    types, the batch packing of the fields, the ``pmFloatArray`` offsets (read back from a
+    known array), then a few sub-steps both ways on fresh worms, compared to the bit.
+    When a check fails, one warning says so and every worm runs the pymunk-API sub-step."""
+    global _problem, _checked
+    if not _checked:
+        _checked = True
+        try:
+            _problem = _static_problem() or _dynamic_problem()
+        except _LayoutError as exc:
+            _problem = str(exc)
+        except Exception as exc:  # e.g. a count worm_cycles checks, a struct cffi lacks
+            _problem = f"{type(exc).__name__}: {exc}"
+        if _problem is not None:
+            _log.warning("worm: compiled sub-steps off (%s); using pymunk's Python API",
+                         _problem)
+    return _problem
 
 
 def decode_action(action: int) -> tuple[int, int, int]:
@@ -254,12 +397,14 @@ class WormEnv(gym.Env):
         self._sticks: list[pymunk.Body] = []
         self._motors: list[pymunk.SimpleMotor] = []
         self._drag = (0.0, 0.0, 0.0)
-        # the sub-steps run compiled (worm_cycles) unless pymunk lacks the batch fields or a
-        # subclass rewrote the Python sub-step
+        self._commands = (np.empty(N_MUSCLES), np.empty(FORCE_FIELDS * N_STICKS))
+        # the sub-steps run compiled (worm_cycles) unless pymunk lacks the batch fields, the
+        # check at first use fails (compiled_physics_problem) or a subclass rewrote the
+        # pymunk-API sub-step
         self._compiled = BATCH_PHYSICS and type(self)._substep is WormEnv._substep
         self._loop: _BatchLoop | None = None  # made at the first step after a reset
         # muscle targets of each gait over one cycle, made once per (gait, sub-steps, config),
-        # as lists for _substep and as arrays for worm_cycles
+        # as lists (for subclasses) and as arrays for the sub-steps
         self._targets: dict[tuple[int, int], list[list[float]]] = {}
         self._target_arrays: dict[tuple[int, int], np.ndarray] = {}
         self._targets_config = self.config
@@ -294,6 +439,7 @@ class WormEnv(gym.Env):
             motors.append(motor)
         self._space, self._sticks, self._motors = space, sticks, motors
         self._loop = None
+        self._commands = (np.empty(N_MUSCLES), np.empty(FORCE_FIELDS * N_STICKS))
         # resistive-force coefficients of a stick: along it, across it, and of its spin
         self._drag = (c.c_parallel * L, c.c_perpendicular * L,
                       c.c_perpendicular * L ** 3 / 12.0)
@@ -331,57 +477,77 @@ class WormEnv(gym.Env):
         return array
 
     def _cycles(self, action: int) -> None:
-        """Run ``cycles_per_step`` gait cycles of gait ``action``: ``substeps_per_cycle``
-        calls of ``_substep`` a cycle, or ``worm_cycles``, which makes the same calls of
-        pymunk's C library with the same floats (about 12 times faster)."""
+        """Run ``cycles_per_step`` gait cycles of gait ``action``: compiled
+        (``_compiled_cycles``, about 12 times faster) unless the check at first use failed or
+        a subclass rewrote the sub-step, else through pymunk's API (``_api_cycles``). The two
+        make the same calls of pymunk's C library with the same floats."""
+        if self._space is None:
+            raise RuntimeError("call reset() before step()")
+        if self._compiled and compiled_physics_problem() is not None:
+            self._compiled = False
+        if self._compiled and (self._loop is None or self._loop.space is not self._space):
+            try:
+                self._loop = _BatchLoop(self._space, self._sticks, self._motors)
+            except _LayoutError as exc:  # this worm's space only (the check's passed)
+                _log.warning("worm: compiled sub-steps off for this worm (%s)", exc)
+                self._compiled = False
+        if self._compiled:
+            self._compiled_cycles(action)
+        else:
+            self._api_cycles(action)
+
+    def _compiled_cycles(self, action: int) -> None:
+        """The gait cycles of ``_cycles`` as one ``worm_cycles`` call."""
+        if self._space is None:
+            raise RuntimeError("call reset() before step()")
+        c = self.config
+        n = c.substeps_per_cycle
+        loop = self._loop
+        if loop is None or loop.space is not self._space:
+            loop = self._loop = _BatchLoop(self._space, self._sticks, self._motors)
+        kpar, kperp, kang = self._drag
+        # float(): an int from a caller would compile another signature (exact: the
+        # pymunk-API sub-step turns it into the same float)
+        worm_cycles(loop.handles, loop.bodies, loop.motors, loop.layout,
+                    self._cycle_target_array(action, n), int(c.cycles_per_step),
+                    float(c.cycle_period / n), float(c.muscle_tracking), float(kpar),
+                    float(kperp), float(kang))
+
+    def _api_cycles(self, action: int) -> None:
+        """The gait cycles of ``_cycles``, one ``_substep`` call a sub-step."""
         c = self.config
         n = c.substeps_per_cycle
         dt = c.cycle_period / n
-        if self._compiled:
-            assert self._space is not None, "reset() builds the worm before the first step"
-            loop = self._loop
-            if loop is None or loop.space is not self._space:
-                loop = self._loop = _BatchLoop(self._space, self._sticks, self._motors)
-            kpar, kperp, kang = self._drag
-            # float(): an int from a caller would compile another signature (exact: the
-            # Python sub-step's arithmetic turns it into the same float)
-            worm_cycles(loop.handles, loop.bodies, loop.motors, loop.state, loop.state_head,
-                        loop.forces, loop.forces_head, self._cycle_target_array(action, n),
-                        int(c.cycles_per_step), float(dt), float(c.muscle_tracking),
-                        float(kpar), float(kperp), float(kang))
-            return
-        targets = self._cycle_targets(action, n)
+        targets = self._cycle_target_array(action, n)
         for _ in range(c.cycles_per_step):
             for k in range(n):
                 self._substep(dt, targets[k + 1], targets[k + 2])
 
-    def _substep(self, dt: float, then: list[float], after: list[float]) -> None:
-        """One physics sub-step of length dt, with the muscles due at targets ``then`` at its
-        end and ``after`` one sub-step later.
-
-        pymunk integrates positions with the velocities of the previous sub-step before it
-        solves the constraints, so the joint speed set now acts over the next sub-step: it
-        is aimed from the angle this sub-step will end at to ``after``. ``worm_cycles``
-        (mpq_cli/envs/_worm_kernels.py) is this, compiled: a change here goes there too."""
-        # each body's state is read once, and written through the property setters
-        # (pymunk's typing mixin adds a __setattr__ call to each write)
+    def _substep(self, dt: float, then: np.ndarray, after: np.ndarray) -> None:
+        """One physics sub-step of length dt through pymunk's API, with the muscles due at
+        targets ``then`` at its end and ``after`` one sub-step later: the sticks' state read
+        through pymunk's properties, the motor rates and drag from ``substep_commands`` (the
+        arithmetic ``worm_cycles`` runs), written through pymunk's property setters (called
+        directly: pymunk's typing mixin adds a ``__setattr__`` call to each write)."""
+        if self._space is None:
+            raise RuntimeError("call reset() before step()")
         sticks = self._sticks
-        angles = [body.angle for body in sticks]
-        spins = [body.angular_velocity for body in sticks]
-        k = self.config.muscle_tracking
-        for i, motor in enumerate(self._motors):
-            ends_at = angles[i + 1] - angles[i] + (spins[i + 1] - spins[i]) * dt
-            _set_rate(motor, (after[i] - then[i] + k * (then[i] - ends_at)) / dt)
+        state: list[float] = []
+        for body in sticks:
+            velocity = body.velocity
+            state += (body.angle, velocity.x, velocity.y, body.angular_velocity)
         kpar, kperp, kang = self._drag
-        for body, angle, spin in zip(sticks, angles, spins, strict=True):
-            ca, sa = math.cos(angle), math.sin(angle)
-            vx, vy = body.velocity
-            vpar = vx * ca + vy * sa
-            vperp = -vx * sa + vy * ca
-            fpar, fperp = -kpar * vpar, -kperp * vperp
-            _set_force(body, (fpar * ca - fperp * sa, fpar * sa + fperp * ca))
-            _set_torque(body, -kang * spin)
-        assert self._space is not None, "reset() builds the worm before the first step"
+        rates, forces = self._commands
+        substep_commands(np.array(state), np.asarray(then, dtype=np.float64),
+                         np.asarray(after, dtype=np.float64), float(dt),
+                         float(self.config.muscle_tracking), float(kpar), float(kperp),
+                         float(kang), rates, forces)
+        for motor, rate in zip(self._motors, rates.tolist(), strict=True):
+            _set_rate(motor, rate)
+        f = forces.tolist()
+        for b, body in enumerate(sticks):
+            _set_force(body, (f[FORCE_FIELDS * b], f[FORCE_FIELDS * b + 1]))
+            _set_torque(body, f[FORCE_FIELDS * b + 2])
         self._space.step(dt)
 
     # ---------------------------------------------------------------- measurements

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import gymnasium
 import numpy as np
 import pytest
@@ -171,42 +169,3 @@ def test_best_fixed_gaits_finds_the_best_forward_gait():
     assert all(swim(env, a, 3, 18.0)[2] / 3 <= speed + 1e-12 for a in WAVES)
     assert swim(env, action, 3, 18.0)[2] / 3 == pytest.approx(speed)
     assert speed > 0.1
-
-
-class PlainWorm(WormEnv):
-    """The sub-step written the plain way, through pymunk's public attributes: reading each
-    body when it is used, and recomputing the drag coefficients and muscle targets."""
-
-    def _substep(self, dt, then, after):
-        c = self.config
-        sticks = self._sticks
-        for motor, a, b, t1, t2 in zip(self._motors, sticks[:-1], sticks[1:], then, after,
-                                       strict=True):
-            ends_at = b.angle - a.angle + (b.angular_velocity - a.angular_velocity) * dt
-            motor.rate = (t2 - t1 + c.muscle_tracking * (t1 - ends_at)) / dt
-        L = c.stick_length
-        kpar, kperp = c.c_parallel * L, c.c_perpendicular * L
-        kang = c.c_perpendicular * L ** 3 / 12.0
-        for body in sticks:
-            ca, sa = math.cos(body.angle), math.sin(body.angle)
-            vx, vy = body.velocity
-            vpar = vx * ca + vy * sa
-            vperp = -vx * sa + vy * ca
-            fpar, fperp = -kpar * vpar, -kperp * vperp
-            body.force = (float(fpar * ca - fperp * sa), float(fpar * sa + fperp * ca))
-            body.torque = -kang * body.angular_velocity
-        self._space.step(dt)
-
-    def _cycle_targets(self, action, n):
-        return [self._muscle_targets(action, k / n) for k in range(n + 2)]
-
-
-def test_the_physics_loop_is_the_plain_one_to_the_bit():
-    fast, plain = WormEnv(), PlainWorm()
-    for env in (fast, plain):
-        env.reset(seed=0, options={"heading": 30.0})
-    rng = np.random.default_rng(0)
-    for action in rng.integers(0, 75, 12):
-        out_fast, out_plain = fast.step(int(action)), plain.step(int(action))
-        assert out_fast == out_plain
-    np.testing.assert_array_equal(fast.points(), plain.points())

@@ -1,112 +1,38 @@
-"""The worm's compiled sub-steps (``worm_cycles``) against the Python step they replaced: the
-same rewards, observations, info and trajectories to the bit, for any gaits and configs."""
+"""The worm's two sub-step paths, compiled (``worm_cycles``) and through pymunk's API
+(``WormEnv._substep``), against the plain Python reference (``worm_reference``): the same
+rewards, observations, info and trajectories to the bit, for any gaits and configs; and the
+check at first use that turns the compiled path off, with one warning, when what it assumes
+about pymunk's C side does not hold."""
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-import math
+import json
+import logging
+import os
 import pickle
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
-import pymunk
 import pytest
 
-from mpq_cli.envs._worm_kernels import FORCE_FIELDS, STATE_FIELDS
-from mpq_cli.envs.worm import BATCH_PHYSICS, N_STICKS, WormEnv, heading_bin
+from mpq_cli.envs import worm
+from mpq_cli.envs._worm_kernels import FORCE_FIELDS, STATE_FIELDS, float_array_header
+from mpq_cli.envs.worm import BATCH_PHYSICS, N_STICKS, WormEnv
+
+from .worm_reference import ReferenceWorm
 
 pytestmark = pytest.mark.skipif(not BATCH_PHYSICS, reason="pymunk without batch FORCE/TORQUE")
 
-_set_force = pymunk.Body.force.fset
-_set_torque = pymunk.Body.torque.fset
-_set_rate = pymunk.SimpleMotor.rate.fset
 
-
-class ReferenceWorm(WormEnv):
-    """``WormEnv`` as it was before the sub-steps were compiled: its Python ``_substep`` and
-    step loop, and its measurements (each reading the bodies itself), copied verbatim."""
-
-    def _substep(self, dt, then, after):
-        sticks = self._sticks
-        angles = [body.angle for body in sticks]
-        spins = [body.angular_velocity for body in sticks]
-        k = self.config.muscle_tracking
-        for i, motor in enumerate(self._motors):
-            ends_at = angles[i + 1] - angles[i] + (spins[i + 1] - spins[i]) * dt
-            _set_rate(motor, (after[i] - then[i] + k * (then[i] - ends_at)) / dt)
-        kpar, kperp, kang = self._drag
-        for body, angle, spin in zip(sticks, angles, spins, strict=True):
-            ca, sa = math.cos(angle), math.sin(angle)
-            vx, vy = body.velocity
-            vpar = vx * ca + vy * sa
-            vperp = -vx * sa + vy * ca
-            fpar, fperp = -kpar * vpar, -kperp * vperp
-            _set_force(body, (fpar * ca - fperp * sa, fpar * sa + fperp * ca))
-            _set_torque(body, -kang * spin)
-        assert self._space is not None, "reset() builds the worm before the first step"
-        self._space.step(dt)
-
-    def points(self):
-        half = self.config.stick_length / 2
-        pts = []
-        for body in self._sticks:
-            x, y = body.position
-            pts.append((x + half * math.cos(body.angle), y + half * math.sin(body.angle)))
-        x, y = self._sticks[-1].position
-        a = self._sticks[-1].angle
-        pts.append((x - half * math.cos(a), y - half * math.sin(a)))
-        return np.array(pts, dtype=np.float64)
-
-    def centre_of_mass(self):
-        xs = [b.position.x for b in self._sticks]
-        ys = [b.position.y for b in self._sticks]
-        return sum(xs) / N_STICKS, sum(ys) / N_STICKS
-
-    def heading_deg(self):
-        p = self.points()
-        dx, dy = p[0] - p[-1]
-        return _wrap(math.degrees(math.atan2(dy, dx)))
-
-    def _relative_heading(self):
-        return _wrap(self.heading_deg() - self._offset)
-
-    def _info(self, dx, dy):
-        x, y = self.centre_of_mass()
-        return {"x": x, "y": y, "dx": dx, "dy": dy, "heading_deg": self.heading_deg(),
-                "relative_heading_deg": self._relative_heading(),
-                "offset": float(self._offset)}
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed, options=options)  # builds the worm; its returns are redone
-        self.trajectory = [self.points()]
-        return heading_bin(self._relative_heading()), self._info(0.0, 0.0)
-
-    def step(self, action):
-        if self._space is None:
-            raise RuntimeError("call reset() before step()")
-        action = int(action)
-        c = self.config
-        n = c.substeps_per_cycle
-        dt = c.cycle_period / n
-        x0, y0 = self.centre_of_mass()
-        targets = self._cycle_targets(action, n)
-        for _ in range(c.cycles_per_step):
-            for k in range(n):
-                self._substep(dt, targets[k + 1], targets[k + 2])
-        x1, y1 = self.centre_of_mass()
-        t = math.radians(self._offset)
-        ct, st = math.cos(t), math.sin(t)
-        dx = (x1 - x0) * ct + (y1 - y0) * st
-        dy = -(x1 - x0) * st + (y1 - y0) * ct
-        reward = dx - c.lateral_penalty * abs(dy)
-        self._offset = self._offset + c.offset_rate
-        self.trajectory.append(self.points())
-        obs = heading_bin(self._relative_heading())
-        return obs, float(reward), False, False, self._info(dx, dy)
-
-
-def _wrap(deg):
-    return (deg + 180.0) % 360.0 - 180.0
+@pytest.fixture
+def fresh_check(monkeypatch):
+    """The first-use check made anew in this test (and its verdict put back after)."""
+    monkeypatch.setattr(worm, "_checked", False)
+    monkeypatch.setattr(worm, "_problem", None)
 
 
 def _bits(x) -> bytes:
@@ -203,9 +129,11 @@ def test_resets_and_config_changes_between_steps():
             assert_same_result(fast.step(action), ref.step(action))
 
 
-def test_the_python_fallback_is_the_python_step():
-    fast, ref = WormEnv(), ReferenceWorm()
-    fast._compiled = False  # as without pymunk's batch FORCE / TORQUE fields
+@pytest.mark.parametrize("name", ["default", "two_cycles_seven_substeps", "other_worm",
+                                  "int_fields"])
+def test_the_pymunk_api_path_is_the_python_step(name):
+    fast, ref = WormEnv(**CONFIGS[name]), ReferenceWorm(**CONFIGS[name])
+    fast._compiled = False  # as when the check at first use fails
     assert_same_result(fast.reset(seed=3), ref.reset(seed=3))
     for action in actions(3, 80):
         assert_same_result(fast.step(action), ref.step(action))
@@ -237,27 +165,138 @@ def test_a_subclass_that_rewrites_the_substep_runs_it():
     assert len(calls) == 18 and env._loop is None
 
 
-def test_the_kernel_reads_and_writes_the_batch_layout_it_assumes():
-    from pymunk.batch import BodyFields as F
-    from pymunk.batch import get_body_layout
+def test_the_check_at_first_use_passes_here(fresh_check, caplog):
+    with caplog.at_level(logging.WARNING, logger="mpq_cli.envs.worm"):
+        assert worm.compiled_physics_problem() is None
+        env = WormEnv()
+        env.reset(seed=0)
+        env.step(7)
+    assert env._compiled and env._loop is not None
+    assert caplog.records == []
 
-    state = get_body_layout(F.ANGLE | F.VELOCITY | F.ANGULAR_VELOCITY)
-    assert (state[F.ANGLE], state[F.VELOCITY], state[F.ANGULAR_VELOCITY]) == \
-        ((0, 1), (1, 2), (3, 1))
-    assert state.float_stride == STATE_FIELDS
-    forces = get_body_layout(F.FORCE | F.TORQUE)
-    assert (forces[F.FORCE], forces[F.TORQUE]) == ((0, 2), (2, 1))
-    assert forces.float_stride == FORCE_FIELDS
-    # after a step, the loop's read buffer holds each stick's state as of its last sub-step's
-    # start, in the sticks' order
+
+def test_the_header_reader_reads_a_known_array_through_the_offsets():
+    array = worm._ffi.gc(worm._cp.pmFloatArrayNew(9), worm._cp.pmFloatArrayFree)
+    array.num = 6
+    assert float_array_header(worm._address(array), worm.FLOAT_ARRAY_FIELDS) == \
+        (6, array.max, worm._address(array.arr))
+
+
+def _falls_back_with_one_warning(caplog, reason_part):
+    """Two worms step through pymunk's API, as the reference does, after one warning line."""
+    ref = ReferenceWorm()
+    with caplog.at_level(logging.WARNING, logger="mpq_cli.envs.worm"):
+        envs = [WormEnv(), WormEnv(mirror=True)]
+        assert_same_result(envs[0].reset(seed=4), ref.reset(seed=4))
+        envs[1].reset(seed=4)
+        for action in actions(4, 30):
+            assert_same_result(envs[0].step(action), ref.step(action))
+            envs[1].step(action)
+    assert all(not env._compiled and env._loop is None for env in envs)
+    lines = [r.getMessage() for r in caplog.records if r.name == "mpq_cli.envs.worm"]
+    assert len(lines) == 1 and "\n" not in lines[0], lines  # one line, for every worm
+    assert caplog.records[0].levelno == logging.WARNING
+    assert "compiled sub-steps off" in lines[0] and reason_part in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("wrong", [[4, 0, 8], [0, 4, 0], [0, 8, 4]])
+def test_a_wrong_array_offset_falls_back_and_says_so(fresh_check, monkeypatch, caplog, wrong):
+    monkeypatch.setattr(worm, "FLOAT_ARRAY_FIELDS", np.array(wrong, dtype=np.int64))
+    _falls_back_with_one_warning(caplog, "pmFloatArray field offsets")
+
+
+def test_an_offset_outside_the_struct_is_never_read(fresh_check, monkeypatch, caplog):
+    monkeypatch.setattr(worm, "FLOAT_ARRAY_FIELDS", np.array([0, 4, 4096], dtype=np.int64))
+    monkeypatch.setattr(worm, "float_array_header", None)  # would fail if called
+    _falls_back_with_one_warning(caplog, "out of its")
+
+
+def test_another_field_packing_falls_back(fresh_check, monkeypatch, caplog):
+    monkeypatch.setattr(worm, "STATE_FIELDS", 5)  # as if pymunk packed five floats a body
+    _falls_back_with_one_warning(caplog, "packs the body fields otherwise")
+
+
+def test_a_compiled_loop_that_differs_from_the_api_falls_back(fresh_check, monkeypatch,
+                                                              caplog):
+    # every layout check passes, but the loop gets the spin's drag wrong: the comparison of
+    # a few sub-steps both ways catches it
+    real = worm.worm_cycles
+
+    def off(handles, bodies, motors, layout, targets, cycles, dt, tracking, kpar, kperp,
+            kang):
+        real(handles, bodies, motors, layout, targets, cycles, dt, tracking, kpar, kperp,
+             kang * 1.5)
+
+    monkeypatch.setattr(worm, "worm_cycles", off)
+    _falls_back_with_one_warning(caplog, "differ from pymunk's API")
+
+
+def test_private_pointers_are_checked_for_their_c_types():
+    body = worm.pymunk.Body(1.0, 1.0)
+    assert worm._pointer(body, "_body", "cpBody *") is body._body
+    with pytest.raises(worm._LayoutError, match="Body._body is not a cpSpace"):
+        worm._pointer(body, "_body", "cpSpace *")
+    with pytest.raises(worm._LayoutError, match="Body._gone is not a cpBody"):
+        worm._pointer(body, "_gone", "cpBody *")
+
+
+def test_a_threaded_space_is_not_stepped_compiled(monkeypatch, caplog):
+    space = worm.pymunk.Space(threaded=True)
+    with pytest.raises(worm._LayoutError, match="cpHastySpaceStep"):
+        worm._BatchLoop(space, [], [])
+    # a worm whose own space the loop refuses (the check at first use having passed) steps
+    # through pymunk's API, with one warning
+    assert worm.compiled_physics_problem() is None
+    refuse = worm._BatchLoop
+
+    def refusing(space, sticks, motors):
+        refuse(worm.pymunk.Space(threaded=True), sticks, motors)
+
+    monkeypatch.setattr(worm, "_BatchLoop", refusing)
+    env, ref = WormEnv(), ReferenceWorm()
+    assert_same_result(env.reset(seed=5), ref.reset(seed=5))
+    with caplog.at_level(logging.WARNING, logger="mpq_cli.envs.worm"):
+        for action in actions(5, 10):
+            assert_same_result(env.step(action), ref.step(action))
+    assert not env._compiled and env._loop is None
+    assert [r.getMessage() for r in caplog.records] == [
+        "worm: compiled sub-steps off for this worm (a threaded Space steps with "
+        "cpHastySpaceStep)"]
+
+
+def test_the_kernel_raises_on_counts_it_does_not_expect():
+    env = WormEnv()
+    env.reset(seed=0)
+    env.step(3)
+    loop = env._loop
+    assert loop is not None
+    n = env.config.substeps_per_cycle
+    with pytest.raises(ValueError, match="one motor between"):
+        worm.worm_cycles(loop.handles, loop.bodies, loop.motors[:2], loop.layout,
+                         env._cycle_target_array(3, n), 1, 0.05, 1.0, 5.0, 10.0, 1.0)
+    # five bodies for arrays made for four: pymunk's C code grows the read array (its own
+    # memory), and the drag, which would not fit the write array, is never written
+    bodies = np.concatenate([loop.bodies, loop.bodies[:1]])
+    motors = np.concatenate([loop.motors, loop.motors[:1]])
+    with pytest.raises(RuntimeError, match="the drag array is too small"):
+        worm.worm_cycles(loop.handles, bodies, motors, loop.layout,
+                         np.zeros((n + 2, 4)), 1, 0.05, 1.0, 5.0, 10.0, 1.0)
+    state, forces = loop.arrays
+    assert state.num == STATE_FIELDS * 5 <= state.max
+    assert forces.max == FORCE_FIELDS * N_STICKS
+
+
+def test_the_loops_arrays_are_pymunks_and_read_as_the_api_reads():
     env = WormEnv()
     env.reset(seed=0)
     env.step(7)
     loop = env._loop
     assert loop is not None
-    assert loop.state_head[0] == STATE_FIELDS * N_STICKS  # the read iterator's cursor
-    assert loop.forces_head[0] == FORCE_FIELDS * N_STICKS  # the write iterator's
-    before = loop.state[:STATE_FIELDS * N_STICKS].reshape(N_STICKS, STATE_FIELDS).copy()
+    state, forces = loop.arrays
+    assert state.num == STATE_FIELDS * N_STICKS  # the read iterator's cursor
+    assert forces.num == FORCE_FIELDS * N_STICKS  # the write iterator's
+    # the read array holds each stick's state as of its last sub-step's start
+    before = np.frombuffer(worm._ffi.buffer(state.arr, 8 * state.num)).copy()
     ref = ReferenceWorm()
     ref.reset(seed=0)
     n = ref.config.substeps_per_cycle
@@ -266,3 +305,22 @@ def test_the_kernel_reads_and_writes_the_batch_layout_it_assumes():
         ref._substep(ref.config.cycle_period / n, targets[k + 1], targets[k + 2])
     read = [(b.angle, *b.velocity, b.angular_velocity) for b in ref._sticks]
     assert _bits(before) == _bits(read)
+
+
+def _summary(tmp_path: Path, name: str, *flags: str) -> dict:
+    out = tmp_path / name
+    env = dict(os.environ, PYTHONPATH=str(Path(worm.__file__).resolve().parents[2]))
+    subprocess.run([sys.executable, *flags, "-m", "mpq_cli.cli", "run", "env=worm",
+                    "approx=moving", "seed=1", "agent.experiences=400",
+                    "protocol.eval_every=200", "logger=off", f"hydra.run.dir={out}"],
+                   check=True, env=env, capture_output=True, timeout=600)
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("wall_time_s", "started", "finished"):
+        summary.pop(key)
+    summary["overrides"] = [o for o in summary["overrides"] if not o.startswith("hydra.run")]
+    return summary
+
+
+def test_python_dash_O_runs_the_worm_as_a_normal_run(tmp_path):
+    # no check of a runtime condition is an assert, which python -O would drop
+    assert _summary(tmp_path, "O", "-O") == _summary(tmp_path, "plain")
