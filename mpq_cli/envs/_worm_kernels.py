@@ -29,12 +29,13 @@ calls no C function.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from llvmlite import ir
-from numba import njit, types
+from numba import config, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
@@ -123,6 +124,12 @@ def _sin(typingctx, x):
     return types.float64(x), _libm_codegen("sin")
 
 
+# NUMBA_DISABLE_JIT=1: the arithmetic runs as Python, with math's sin and cos (the C calls
+# above cannot run as Python)
+if getattr(config, "DISABLE_JIT", False):
+    _cos, _sin = math.cos, math.sin
+
+
 
 def _pointer(builder: Any, address: Any, ty: Any) -> Any:
     return builder.inttoptr(address, ty.as_pointer())
@@ -192,7 +199,8 @@ def _store_f64(typingctx, address, value):
     return types.void(address, value), codegen
 
 
-@njit(cache=True)
+# inline: the compiled loop calls it 40 times a step, and a call passes its arrays' structs
+@njit(cache=True, inline="always")
 def substep_commands(state: np.ndarray, then: np.ndarray, after: np.ndarray, dt: float,
                      tracking: float, kpar: float, kperp: float, kang: float,
                      rates: np.ndarray, forces: np.ndarray) -> None:

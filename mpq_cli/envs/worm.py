@@ -538,8 +538,7 @@ class WormEnv(gym.Env):
             state += (body.angle, velocity.x, velocity.y, body.angular_velocity)
         kpar, kperp, kang = self._drag
         rates, forces = self._commands
-        substep_commands(np.array(state), np.asarray(then, dtype=np.float64),
-                         np.asarray(after, dtype=np.float64), float(dt),
+        substep_commands(np.array(state), np.asarray(then), np.asarray(after), float(dt),
                          float(self.config.muscle_tracking), float(kpar), float(kperp),
                          float(kang), rates, forces)
         for motor, rate in zip(self._motors, rates.tolist(), strict=True):

@@ -324,3 +324,21 @@ def _summary(tmp_path: Path, name: str, *flags: str) -> dict:
 def test_python_dash_O_runs_the_worm_as_a_normal_run(tmp_path):
     # no check of a runtime condition is an assert, which python -O would drop
     assert _summary(tmp_path, "O", "-O") == _summary(tmp_path, "plain")
+
+
+def test_with_numba_off_the_worm_steps_through_pymunks_api(tmp_path):
+    # NUMBA_DISABLE_JIT=1 (README): the C calls cannot run as Python, so the check at first
+    # use fails, says so, and the same arithmetic runs as Python, giving the same bits
+    code = ("from mpq_cli.envs.worm import WormEnv\n"
+            "env = WormEnv(); env.reset(seed=2)\n"
+            "print([env.step(a)[1].hex() for a in (5, 5, 40, 71, 0)], env._compiled)\n")
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1",
+               PYTHONPATH=str(Path(worm.__file__).resolve().parents[2]))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True, timeout=300)
+    fast = WormEnv()
+    fast.reset(seed=2)
+    assert out.stdout.strip() == f"{[fast.step(a)[1].hex() for a in (5, 5, 40, 71, 0)]} False"
+    assert fast._compiled
+    warnings = [line for line in out.stderr.splitlines() if "compiled sub-steps off" in line]
+    assert len(warnings) == 1 and "not usable in pure-python" in warnings[0]
