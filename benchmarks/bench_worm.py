@@ -7,9 +7,10 @@ one gait cycle of ``substeps_per_cycle`` physics sub-steps) against the thesis's
 25,000 steps in 2 minutes (about 210 steps/s), and as a reference a bare pymunk space with
 the same four bodies and three pivot joints stepped the same number of sub-steps, with no
 drag and no muscles: the ratio is the cost of the worm's drag and servos. ``WormEnv`` runs
-its sub-steps compiled (``worm_cycles``); the line "Python sub-steps" times the same steps
-through the Python ``_substep`` it falls back to (the same results to the bit). Figures are
-the best of ``--repeats`` runs.
+its sub-steps compiled (``worm_cycles``); the line "pymunk-API sub-steps" times the same
+steps through the sub-step it falls back to when its check at first use fails
+(``WormEnv._substep``, the same results to the bit). Figures are the best of ``--repeats``
+runs.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ def main() -> None:
           f"(dt = {dt:g} s, {cfg.cycles_per_step} cycle(s) per step)")
     print(f"WormEnv:            {env_sps:9.0f} steps/s ({env_sps * n:,.0f} sub-steps/s, "
           f"{1e6 / env_sps:.1f} us a step)")
-    print(f"  Python sub-steps: {python_sps:9.0f} steps/s ({1e6 / python_sps:.1f} us a step; "
+    print(f"  pymunk-API sub-steps: {python_sps:5.0f} steps/s ({1e6 / python_sps:.1f} us a step; "
           f"compiled {env_sps / python_sps:.1f}x faster)")
     print(f"bare pymunk space:  {bare_sps:9.0f} steps/s ({bare_sps * n:,.0f} sub-steps/s)")
     print(f"ratio bare / env:   {bare_sps / env_sps:9.1f}x")

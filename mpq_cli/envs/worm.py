@@ -4,7 +4,10 @@ The thesis simulated the worm in Framsticks; here it is a planar pymunk model se
 above, with resistive-force-theory drag in place of Framsticks' water. ``WormEnv`` is the
 gymnasium environment; ``best_fixed_gaits`` is the exhaustive search over fixed gaits that a
 learned policy is held to (README "Protocols", docs/decisions.md D23). The physics
-sub-steps run as one compiled loop that calls pymunk's C library (``_worm_kernels``).
+sub-steps run as one compiled loop that calls pymunk's C library (``_worm_kernels``); its
+arithmetic, ``substep_commands``, is also what the sub-step through pymunk's Python API
+(``WormEnv._substep``) runs. ``compiled_physics_problem`` checks at the first step that what
+the compiled loop assumes about pymunk holds; if not, one warning, and the API path.
 """
 
 from __future__ import annotations
