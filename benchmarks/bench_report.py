@@ -28,9 +28,10 @@ from timing import best_of, best_of_with_result  # noqa: E402
 
 from mpq_cli.app import CONF_DIR  # noqa: E402
 from mpq_cli.config import register  # noqa: E402
+from mpq_cli.report.catalog import build_tables  # noqa: E402
+from mpq_cli.report.kit import write_table  # noqa: E402
 from mpq_cli.report.main import report  # noqa: E402
 from mpq_cli.report.runs import load_runs  # noqa: E402
-from mpq_cli.report.tables import build_tables, write_table  # noqa: E402
 from mpq_cli.runner import run  # noqa: E402
 
 TARGET_S = 10.0

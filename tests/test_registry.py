@@ -12,7 +12,7 @@ from mpq_cli import registry as R
 from mpq_cli.app import CONF_DIR
 from mpq_cli.config import APPROXES, ENVS, PROTOCOLS, ConfigError, field_docs, settings_help
 from mpq_cli.report.figures import HEADLINE
-from mpq_cli.report.tables import METHOD
+from mpq_cli.report.kit import METHOD
 
 
 def test_unknown_names_raise_with_the_known_ones():

@@ -23,34 +23,41 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mpq_cli.report.figures import Figure
-from mpq_cli.report.runs import Problem, Run, finite_number
-from mpq_cli.report.stats import fmt_num, mean_ci
-from mpq_cli.report.tables import (
+from mpq_cli.report.kit import (
     CI_NOTE,
     METHOD,
-    PRESETS,
-    TITLE,
     TUNING_TEXT,
+    Figure,
+    Row,
     Table,
-    _counts,
-    _eval_values,
-    _field_values,
-    _frames,
-    _Row,
-    _usable,
+    counts_by,
+    eval_values,
+    field_values,
+    frames,
+    new_figure,
+    save,
     tuning_cell,
+    usable,
 )
+from mpq_cli.report.pendulum import PRESETS
+from mpq_cli.report.progress import Progress
+from mpq_cli.report.runs import Problem, Run, finite_number
+from mpq_cli.report.stats import fmt_num, mean_ci
 
 if TYPE_CHECKING:
     from mpq_cli.envs.seller_market import SellerMarket
-    from mpq_cli.report.progress import Progress
 
-__all__ = ["ORACLE_THRESHOLDS", "capacity_figure", "capacity_pendulum_table",
+__all__ = ["ORACLE_THRESHOLDS", "TITLE", "capacity_figure", "capacity_pendulum_table",
            "capacity_seller_table", "capacity_steps", "seller_oracle_curve"]
 
 ORACLE_THRESHOLDS = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0)
 """Merging thresholds (dollars) of the oracle's curve."""
+
+TITLE = {
+    "capacity_seller": "Capacity — seller: fraction of the DP optimum against N",
+    "capacity_pendulum": "Capacity — pendulum: seeds balanced against N",
+}
+"""The capacity tables' titles, by table name."""
 
 def _capacity(run: Run) -> int | None:
     c = finite_number(run.setting("approx.capacity"))
@@ -63,18 +70,18 @@ def _sampling(run: Run) -> str:
 
 def _held(runs: Sequence[Run]) -> list[float]:
     """Prototypes held at most: tuples_max less the one experience in hand."""
-    return [v - 1 for v in _field_values(runs, "tuples_max")]
+    return [v - 1 for v in field_values(runs, "tuples_max")]
 
 
 def capacity_seller_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     problems: list[Problem] = []
-    chosen = _usable([r for r in runs if r.env == "seller" and r.capacity_study
-                      and r.approx in ("moving", "table")], ["fraction_of_best"],
-                     "Capacity table (seller)", problems)
+    chosen = usable([r for r in runs if r.env == "seller" and r.capacity_study
+                     and r.approx in ("moving", "table")], ["fraction_of_best"],
+                    "Capacity table (seller)", problems)
     if not chosen and not problems:
         return None
-    table_level = {s: mean_ci(_eval_values([r for r in chosen if r.approx == "table"
-                                             and _sampling(r) == s], "fraction_of_best"))[0]
+    table_level = {s: mean_ci(eval_values([r for r in chosen if r.approx == "table"
+                                            and _sampling(r) == s], "fraction_of_best"))[0]
                    for s in {_sampling(r) for r in chosen}}
     groups: dict[tuple[str, int, str], list[Run]] = {}
     for r in chosen:
@@ -83,23 +90,23 @@ def capacity_seller_table(runs: Sequence[Run], root: Path | None = None) -> Tabl
     rows = []
     for sampling, n, approx in sorted(groups):
         g = groups[(sampling, n, approx)]
-        row = _Row()
+        row = Row()
         row.put("sampling", sampling, sampling=sampling)
         row.put("method", METHOD.get(approx, approx), approx=approx)
         row.put("N", f"{n:,}" if approx == "moving" else "—",
                 capacity=n if approx == "moving" else None)
         row.put("seeds", str(len(g)), n_runs=len(g))
-        fr = _eval_values(g, "fraction_of_best")
+        fr = eval_values(g, "fraction_of_best")
         row.ci("fraction of DP best", "fraction", fr, 3)
         row.put("lowest seed", fmt_num(min(fr), 3), fraction_min=min(fr))
         level = table_level.get(sampling, math.nan)
         row.ci("vs table", "vs_table", [f / level for f in fr] if level > 0 else [], 3)
         row.ci("prototypes held", "held", _held(g), 0)
         rows.append(row)
-    frame, data = _frames(rows)
+    frame, data = frames(rows)
     notes = [
         f"Runs: seller runs labelled capacity or capacity_table — "
-        f"{_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
+        f"{counts_by(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
         f"Numbers are {CI_NOTE}.",
         "Tuning of the Moving Prototypes runs: "
         f"{tuning_cell([r for r in chosen if r.approx == 'moving'])} (every N alike; "
@@ -114,8 +121,8 @@ def capacity_seller_table(runs: Sequence[Run], root: Path | None = None) -> Tabl
 
 def capacity_pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     problems: list[Problem] = []
-    chosen = _usable([r for r in runs if r.env == "pendulum" and r.capacity_study],
-                     ["balance_steps"], "Capacity table (pendulum)", problems)
+    chosen = usable([r for r in runs if r.env == "pendulum" and r.capacity_study],
+                    ["balance_steps"], "Capacity table (pendulum)", problems)
     if not chosen and not problems:
         return None
     groups: dict[tuple[int, str, int], list[Run]] = {}
@@ -128,20 +135,20 @@ def capacity_pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Ta
         _, preset, n = key
         g = groups[key]
         solved = [r for r in g if finite_number(r.eval.get("solved_after")) is not None]
-        row = _Row()
+        row = Row()
         row.put("experiment", preset, preset=preset)
         row.put("N", f"{n:,}", capacity=n)
         row.put("seeds", str(len(g)), n_runs=len(g))
         row.put("balanced", f"{len(solved)} of {len(g)}", balanced=len(solved))
-        after = _eval_values(solved, "solved_after")
+        after = eval_values(solved, "solved_after")
         row.put("median solved after", fmt_num(np.median(after), 0) if after else "—",
                 solved_after_median=float(np.median(after)) if after else None)
-        held = [v - 1 for v in _field_values(solved, "tuples_final")]
+        held = [v - 1 for v in field_values(solved, "tuples_final")]
         row.put("median prototypes when solved", fmt_num(np.median(held), 0) if held else "—",
                 held_solved_median=float(np.median(held)) if held else None)
         row.ci("prototypes held", "held", _held(g), 0)
         rows.append(row)
-    frame, data = _frames(rows)
+    frame, data = frames(rows)
     notes = [
         f"Runs: pendulum runs labelled capacity_pendulum ({len(chosen)}).",
         f"Tuning: {tuning_cell(chosen)} (every N alike; {TUNING_TEXT})",
@@ -220,15 +227,13 @@ def capacity_figure(runs: Sequence[Run], out: Path, progress: Progress | None = 
     (mean over seeds at each N, with its 95% interval), the explicit table's level on each
     protocol, and the oracle's curve; None without capacity runs on the seller.
     ``progress`` (the report's bar) counts the oracle's points."""
-    from mpq_cli.report.figures import _new_figure, _save
-
     seller, moving = _figure_runs(runs)
     capacities = {id(r): _capacity(r) or 0 for r in moving}
     if not moving:
         return None
     if progress is not None:
         progress.step("capacity_seller")
-    fig = _new_figure(7.0, 4.5)
+    fig = new_figure(7.0, 4.5)
     ax = fig.add_subplot()
     colours = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
     for k, sampling in enumerate(sorted({_sampling(r) for r in moving})):
@@ -236,15 +241,15 @@ def capacity_figure(runs: Sequence[Run], out: Path, progress: Progress | None = 
         xs, ys, los, his = [], [], [], []
         for n in sorted({capacities[id(r)] for r in moving if _sampling(r) == sampling}):
             g = [r for r in moving if _sampling(r) == sampling and capacities[id(r)] == n]
-            m, lo, hi = mean_ci(_eval_values(g, "fraction_of_best"))
+            m, lo, hi = mean_ci(eval_values(g, "fraction_of_best"))
             xs.append(float(np.mean(_held(g))))
             ys.append(m)
             los.append(m - lo if math.isfinite(lo) else 0.0)
             his.append(hi - m if math.isfinite(hi) else 0.0)
         ax.errorbar(xs, ys, yerr=[los, his], color=colour, marker="o", capsize=3,
                     label=f"Moving Prototypes, {sampling}")
-        table = _eval_values([r for r in seller if r.approx == "table"
-                              and _sampling(r) == sampling], "fraction_of_best")
+        table = eval_values([r for r in seller if r.approx == "table"
+                             and _sampling(r) == sampling], "fraction_of_best")
         if table:
             ax.axhline(float(np.mean(table)), color=colour, linestyle="--", linewidth=1,
                        label=f"explicit table, {sampling} (10,201 prototypes)")
@@ -263,4 +268,4 @@ def capacity_figure(runs: Sequence[Run], out: Path, progress: Progress | None = 
                "prototypes held. Dashed: the explicit table on the same protocol "
                "(capacity_table). Dotted: the exact Q* written into a tree and merged at "
                f"m_th = {', '.join(f'{t:,.0f}' for t, _, _ in oracle)} dollars.")
-    return _save(fig, Path(out), "capacity_seller", "Capacity — seller", caption)
+    return save(fig, Path(out), "capacity_seller", "Capacity — seller", caption)

@@ -47,7 +47,7 @@ import json
 import math
 import re
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -55,17 +55,17 @@ import numpy as np
 
 from mpq_cli import registry as R
 from mpq_cli.mcaplog import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS
+from mpq_cli.report.kit import Figure, legend, new_figure, plain, save
+from mpq_cli.report.progress import Progress
 from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings, mcap_messages
-from mpq_cli.report.tables import TABLE_4_2_LABELS
+from mpq_cli.report.seller import TABLE_4_2_LABELS
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
 
-    from mpq_cli.report.progress import Progress
-
-__all__ = ["GRID_MAX", "HEADLINE", "MAX_MCAP_RUNS", "Figure", "SnapshotQ", "figure_steps",
-           "make_figures", "mean_curve", "q_from_snapshot"]
+__all__ = ["GRID_MAX", "HEADLINE", "MAX_MCAP_RUNS", "SnapshotQ", "group_figures", "group_steps",
+           "mean_curve", "q_from_snapshot"]
 
 HEADLINE = {name: spec.headline for name, spec in R.ENVS.items()}
 """The evaluation each env's learning curve shows (its registered headline)."""
@@ -79,25 +79,12 @@ GRID_MAX = 200
 MAX_ACTIONS = 1024
 """Most action grid points the heat map maximises over."""
 
-DPI = 150
 TRAJECTORY_TASKS = ("x", "minus_x", "circle")
 
 _APPROX_ORDER = tuple(R.APPROXES)
 _APPROX_COLOUR = {name: spec.colour for name, spec in R.APPROXES.items()}
 _OTHER_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
 _LINESTYLES = ("-", "--", ":", "-.")
-
-
-@dataclass
-class Figure:
-    """One figure of the report, written as PNG and SVG."""
-
-    name: str
-    """File stem, e.g. ``learning_curves_seller``."""
-    title: str
-    caption: str
-    files: list[Path] = field(default_factory=list)
-    """The written files (``<out>/<name>.png`` and ``<out>/<name>.svg``)."""
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -322,11 +309,6 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("._") or "x"
 
 
-def _plain(text: str) -> str:
-    """Text drawn as it is (matplotlib would read ``$...$`` as mathtext)."""
-    return text.replace("$", r"\$")
-
-
 def _group(run: Run) -> tuple[str, str]:
     """(slug, title) of the problem a run belongs to; Table 4.2's batch variants get their
     own figures, apart from Table 4.1's methods."""
@@ -439,52 +421,9 @@ class _Logs:
                                                 key=lambda kv: (str(kv[0][0]), kv[0][1]))]
 
 
-# ------------------------------------------------------------------------------- drawing
-def _new_figure(width: float, height: float) -> MplFigure:
-    from matplotlib.figure import Figure as MplFigure
-
-    return MplFigure(figsize=(width, height), layout="constrained")
-
-
-def _save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Figure:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
-    files = [out / f"{name}.png", out / f"{name}.svg"]
-    fig.savefig(files[0], dpi=DPI, metadata={"Software": None})
-    fig.set_layout_engine("none")  # keep the laid-out positions: no second layout pass
-    fig.savefig(files[1], metadata={"Date": None})
-    return Figure(name, title, caption, files)
-
-
 LABEL_CHARS = 120
 """Longest list of differing settings a series label shows (Table 4.2's variants differ in
 four: batch size, extra iterations, stopping rule, protocol)."""
-LEGEND_INSIDE = 4
-"""Most legend entries drawn inside the axes; more go to the right of them, off the data."""
-LEGEND_ROW_INCHES = 0.2
-LEGEND_CHAR_INCHES = 0.065
-"""About the height of one legend row and the width of one label character ("small")."""
-
-
-def _legend(ax: Axes) -> None:
-    handles, labels = ax.get_legend_handles_labels()
-    if len(handles) > LEGEND_INSIDE:
-        # beside the axes, in as many columns as its height needs, the figure widened by
-        # about the legend's width so that the axes keep theirs
-        from matplotlib.figure import Figure as _MplFigure
-
-        fig = ax.get_figure()
-        ncol = 1
-        if isinstance(fig, _MplFigure):
-            rows = max(1, int((fig.get_figheight() - 0.8) / LEGEND_ROW_INCHES))
-            ncol = -(-len(handles) // rows)
-            fig.set_figwidth(fig.get_figwidth()
-                             + ncol * (0.6 + LEGEND_CHAR_INCHES * max(map(len, labels))))
-        ax.legend(fontsize="small", frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0),
-                  ncol=ncol)
-    elif handles:
-        ax.legend(fontsize="small", frameon=False)
 
 
 # ------------------------------------------------------------------------ learning curves
@@ -506,7 +445,7 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
     if metric is None:
         return None
     name = f"learning_curves_{slug}"
-    fig = _new_figure(6.4, 4.2)
+    fig = new_figure(6.4, 4.2)
     ax = fig.add_subplot()
     drawn = 0
     counts = []
@@ -522,7 +461,7 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
         if not per_seed:
             continue
         c = mean_curve(per_seed)
-        label = _plain(f"{s.label} (n={len(per_seed)})")
+        label = plain(f"{s.label} (n={len(per_seed)})")
         marker = "o" if len(c.x) <= 30 else None
         ax.plot(c.x, c.mean, color=s.colour, linestyle=s.linestyle, marker=marker,
                 markersize=3, label=label)
@@ -540,9 +479,9 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
             ax.axhline(cap, color="0.5", linestyle=":", linewidth=1)
     ax.set_xlabel("learning experiences")
     ax.set_ylabel(metric)
-    ax.set_title(_plain(f"{title}: {metric}"))
+    ax.set_title(plain(f"{title}: {metric}"))
     ax.grid(alpha=0.3)
-    _legend(ax)
+    legend(ax)
     caption = (f"{metric} of the greedy policy against learning experiences ({title}), from "
                f"each run's summary.json history: mean over seeds (seeds per series: "
                f"{'; '.join(counts)}), shaded the 95% confidence interval of the mean "
@@ -553,14 +492,14 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
         caption += " Dotted: the best response (1)."
     elif env == "pendulum":
         caption += " Dotted: the evaluation's step cap."
-    return _save(fig, out, name, f"Learning curves, {title}", caption)
+    return save(fig, out, name, f"Learning curves, {title}", caption)
 
 
 # ----------------------------------------------------------------------------------- tuples
 def _tuples(slug: str, title: str, series: list[Series], out: Path,
             logs: _Logs) -> Figure | None:
     name = f"tuples_{slug}"
-    fig = _new_figure(6.4, 4.2)
+    fig = new_figure(6.4, 4.2)
     ax = fig.add_subplot()
     lows: list[float] = []
     highs: list[float] = []
@@ -585,7 +524,7 @@ def _tuples(slug: str, title: str, series: list[Series], out: Path,
             xs = sorted(pts)
             ys = [pts[x] for x in xs]
             ax.plot(xs, ys, color=s.colour, linestyle=s.linestyle, linewidth=1.2, alpha=0.8,
-                    label=_plain(s.label) if used == 0 else None)
+                    label=plain(s.label) if used == 0 else None)
             lows.append(min(ys))
             highs.append(max(ys))
             used += 1
@@ -597,15 +536,15 @@ def _tuples(slug: str, title: str, series: list[Series], out: Path,
         ax.set_yscale("log")
     ax.set_xlabel("learning experiences")
     ax.set_ylabel("tuples held")
-    ax.set_title(_plain(f"{title}: tuples held"))
+    ax.set_title(plain(f"{title}: tuples held"))
     ax.grid(alpha=0.3)
-    _legend(ax)
+    legend(ax)
     caption = (f"Tuples held (prototypes plus the experience in hand for Moving Prototypes; "
                f"table entries, stored experiences or samples for the baselines) against "
                f"learning experiences ({title}), from run.mcap's /approx/stats; one line per "
                f"run, for the {MAX_MCAP_RUNS} lowest seeds of each series at most (runs "
                f"drawn: {'; '.join(counts)}).")
-    return _save(fig, out, name, f"Tuples held over time, {title}", caption)
+    return save(fig, out, name, f"Tuples held over time, {title}", caption)
 
 
 # --------------------------------------------------------------------------------- Q maps
@@ -695,8 +634,8 @@ def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
                zorder=3, clip_on=False)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
-    ax.set_xlabel(_plain(q.names[0]))
-    ax.set_ylabel(_plain(q.names[1]))
+    ax.set_xlabel(plain(q.names[0]))
+    ax.set_ylabel(plain(q.names[1]))
     ax.set_title(f"experience index {index}\n{len(boxes)} leaves, {len(q.values)} prototypes",
                  fontsize="medium")
 
@@ -707,8 +646,8 @@ def _qstar_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
     im = ax.imshow(qstar.T, origin="lower", aspect="auto", interpolation="nearest",
                    extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
     fig.colorbar(im, ax=ax, shrink=0.85, label="Q*")
-    ax.set_xlabel(_plain(q.names[0]))
-    ax.set_ylabel(_plain(q.names[1]))
+    ax.set_xlabel(plain(q.names[0]))
+    ax.set_ylabel(plain(q.names[1]))
     ax.set_title(f"Q* by value iteration\n(gamma {gamma:g}, the known model)",
                  fontsize="medium")
 
@@ -742,7 +681,7 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
         scale = None
         if qstar is not None:  # one colour scale, so the learned panels read against Q*
             scale = _scale(qstar, *(_plane_values(q, g) for q, g in planes))
-        fig = _new_figure(4.6 * panels, 4.4)
+        fig = new_figure(4.6 * panels, 4.4)
         for k, ((q, g), m) in enumerate(zip(planes, moments, strict=True)):
             _qmap_panel(fig, fig.add_subplot(1, panels, k + 1), q, g, int(m["index"]), scale)
         if qstar is not None and scale is not None:
@@ -750,8 +689,8 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
             _qstar_panel(fig, fig.add_subplot(1, panels, panels), *planes[-1], qstar, scale,
                          gamma)
         sampling = r.setting("protocol.sampling")
-        fig.suptitle(_plain(f"{title}: Q of Moving Prototypes, seed {r.seed}"
-                            + (f", {sampling} sampling" if sampling else "")))
+        fig.suptitle(plain(f"{title}: Q of Moving Prototypes, seed {r.seed}"
+                           + (f", {sampling} sampling" if sampling else "")))
         q0 = qs[-1]
         reduced = (f"the max over the {math.prod(q0.shape[2:])} action values of Q at each "
                    f"point of the {q0.names[0]} x {q0.names[1]} plane, with the leaf boxes and "
@@ -772,8 +711,8 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
                       "differing from Q*'s at the same point is an error of the learned Q; "
                       if qstar is not None else "on each panel's own scale; ")
                    + "lines: the leaf boxes; dots: the prototypes.")
-        return _save(fig, out, name, f"Q-function with leaf boxes and prototypes, {title}",
-                     caption)
+        return save(fig, out, name, f"Q-function with leaf boxes and prototypes, {title}",
+                    caption)
     return None
 
 
@@ -815,7 +754,7 @@ def _trajectories(slug: str, title: str, series: list[Series], out: Path,
     present = {t for _, _, p in chosen for t in p}
     tasks = [t for t in TRAJECTORY_TASKS if t in present] + sorted(present -
                                                                    set(TRAJECTORY_TASKS))
-    fig = _new_figure(4.2 * len(tasks), 4.4)
+    fig = new_figure(4.2 * len(tasks), 4.4)
     for k, task in enumerate(tasks):
         ax = fig.add_subplot(1, len(tasks), k + 1)
         for s, r, paths in chosen:
@@ -823,23 +762,23 @@ def _trajectories(slug: str, title: str, series: list[Series], out: Path,
             if p is None:
                 continue
             ax.plot(p[:, 0], p[:, 1], color=s.colour, linestyle=s.linestyle, linewidth=1.2,
-                    label=_plain(f"{s.label}, seed {r.seed}"))
+                    label=plain(f"{s.label}, seed {r.seed}"))
             ax.plot(p[0, 0], p[0, 1], marker="o", color=s.colour, markeredgecolor="black",
                     markersize=6, linestyle="none")
             ax.plot(p[-1, 0], p[-1, 1], marker="s", color=s.colour, markersize=4,
                     linestyle="none")
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(_plain(task))
+        ax.set_title(plain(task))
         ax.set_xlabel("x")
         ax.set_ylabel("y")
         ax.grid(alpha=0.3)
         if k == 0:
-            _legend(ax)
-    fig.suptitle(_plain(f"{title}: greedy trajectories after learning"))
+            legend(ax)
+    fig.suptitle(plain(f"{title}: greedy trajectories after learning"))
     caption = (f"The worm's path (x, y) under the greedy policy after learning ({title}), one "
                f"panel per task ({', '.join(tasks)}), from the final /eval message of the "
                f"lowest-seed run of each series; circle: start, square: end; equal aspect.")
-    return _save(fig, out, name, f"Worm trajectories, {title}", caption)
+    return save(fig, out, name, f"Worm trajectories, {title}", caption)
 
 
 # ------------------------------------------------------------------------------------ entry
@@ -847,7 +786,7 @@ def _groups(runs: list[Run]) -> dict[str, tuple[str, str, list[Run]]]:
     """The runs each set of figures is drawn from, by slug: (title, env, runs)."""
     groups: dict[str, tuple[str, str, list[Run]]] = {}
     for r in runs:
-        if r.own_table:  # the capacity study has a figure of its own (below), and the
+        if r.own_table:  # the capacity study has a figure of its own (capacity.py), and the
             continue  # 10-cent seller's runs log nothing to draw (experiments/seller_10cent.yaml)
         slug, title = _group(r)
         groups.setdefault(slug, (title, r.env, []))[2].append(r)
@@ -860,19 +799,17 @@ def _draws(env: str) -> tuple[str, ...]:
         ("trajectories",) if env == "worm" else ())
 
 
-def figure_steps(runs: list[Run]) -> int:
-    """The steps :func:`make_figures` tells its ``progress`` of (the report bar's total)."""
-    from mpq_cli.report.capacity import capacity_steps
-
-    return (sum(len(_draws(env)) for _, env, _ in _groups(runs).values())
-            + capacity_steps(runs))
+def group_steps(runs: list[Run]) -> int:
+    """The steps :func:`group_figures` tells its ``progress`` of."""
+    return sum(len(_draws(env)) for _, env, _ in _groups(runs).values())
 
 
-def make_figures(runs: list[Run], out: Path, progress: Progress | None = None
-                 ) -> tuple[list[Figure], list[Problem]]:
-    """Write every figure the runs allow into ``out``; the figures, and the runs (or MCAP
-    files) that could not be used, with why. ``progress`` (the report's bar) is told of
-    each figure before it is drawn (:func:`figure_steps` of them)."""
+def group_figures(runs: list[Run], out: Path, progress: Progress | None = None
+                  ) -> tuple[list[Figure], list[Problem]]:
+    """Write the figures of every group of runs (the capacity study's runs aside) into
+    ``out``; the figures, and the runs (or MCAP files) that could not be used, with why.
+    ``progress`` (the report's bar) is told of each figure before it is drawn
+    (:func:`group_steps` of them)."""
     out = Path(out)
     groups = _groups(runs)
     figures: list[Figure] = []
@@ -896,11 +833,4 @@ def make_figures(runs: list[Run], out: Path, progress: Progress | None = None
                 fig = _trajectories(slug, title, series, out, logs)
             if fig is not None:
                 figures.append(fig)
-    from mpq_cli.report.capacity import capacity_figure
-
-    if any(r.capacity_study for r in runs):
-        out.mkdir(parents=True, exist_ok=True)
-        fig = capacity_figure(runs, out, progress)
-        if fig is not None:
-            figures.append(fig)
     return figures, problems + logs.problems()

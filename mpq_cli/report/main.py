@@ -1,7 +1,7 @@
 """``mpq report DIR [--out OUT]``: the thesis's tables and the figures from the runs under DIR.
 
 Writes ``OUT/tables/<name>.{md,tex,csv}``, the figures under ``OUT/figures/`` (by
-:func:`mpq_cli.report.figures.make_figures`) and ``OUT/REPORT.md``, which embeds the Markdown
+:func:`mpq_cli.report.catalog.make_figures`) and ``OUT/REPORT.md``, which embeds the Markdown
 tables, links every table file and figure by relative path, counts the runs per environment
 and approximator, and names every run left out of the numbers with why. OUT defaults to
 ``DIR/report``.
@@ -25,17 +25,14 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from mpq_cli.config import PROGRESS_MODES
+from mpq_cli.report import catalog
+from mpq_cli.report.catalog import TABLES, TableSpec, build_tables
+from mpq_cli.report.kit import Figure, Table, write_table
 from mpq_cli.report.progress import Progress, check_mode
 from mpq_cli.report.runs import Problem, Run, load_runs
 from mpq_cli.report.stats import N_RESAMPLES
-from mpq_cli.report.tables import TABLES, Table, TableSpec, build_tables, write_table
-
-if TYPE_CHECKING:
-
-    from mpq_cli.report.figures import Figure
 
 __all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_USAGE", "PROGRESS_MODES", "NoRunsError",
            "Progress", "ReportError", "ReportResult", "build_report", "report", "report_main"]
@@ -121,12 +118,10 @@ def build_report(root: str | Path, out: str | Path | None = None,
     except OSError as exc:
         raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
 
-    from mpq_cli.report import figures
-
     # steps of a second or two where they can be: the runs' summaries are read in one (0.1 s
     # for a quick reproduce's 54), each table and each figure is one, and each point of the
     # capacity oracle (2 s)
-    bar = Progress(progress, 1 + len(TABLES) + figures.figure_steps(runs))
+    bar = Progress(progress, 1 + len(TABLES) + catalog.figure_steps(runs))
     try:
         bar.done(1, f"{len(runs) + len(problems)} runs read")
         return _write(base, dest, runs, problems, bar)
@@ -148,10 +143,8 @@ def _write(base: Path, dest: Path, runs: list[Run], problems: list[Problem],
     except OSError as exc:
         raise ReportError(f"{dest}: cannot write the tables ({_one_line(exc)})") from None
 
-    from mpq_cli.report import figures
-
     try:
-        figs, fig_problems = figures.make_figures(runs, dest / "figures", bar)
+        figs, fig_problems = catalog.make_figures(runs, dest / "figures", bar)
         result.figures, result.figure_problems = list(figs), list(fig_problems)
     except Exception as exc:  # noqa: BLE001 - the tables stand without the figures
         result.figure_error = _one_line(exc)

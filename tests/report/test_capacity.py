@@ -11,8 +11,9 @@ import pytest
 
 from mpq_cli.report.capacity import capacity_pendulum_table, capacity_seller_table
 from mpq_cli.report.main import build_report
+from mpq_cli.report.pendulum import pendulum_table
 from mpq_cli.report.runs import load_runs
-from mpq_cli.report.tables import pendulum_table, table_4_1, table_4_2
+from mpq_cli.report.seller import table_4_1, table_4_2
 
 from . import run_all
 
@@ -84,7 +85,7 @@ def test_pendulum_table_counts_balanced_seeds_per_capacity(study):
 def test_capacity_tables_write_markdown_latex_and_csv(study, tmp_path):
     import pandas as pd
 
-    from mpq_cli.report.tables import write_table
+    from mpq_cli.report.kit import write_table
 
     runs, _ = load_runs(study)
     for t in (capacity_seller_table(runs), capacity_pendulum_table(runs)):
@@ -120,7 +121,7 @@ def test_report_writes_the_capacity_tables_and_figure(study, tmp_path):
 
 def test_the_progress_bar_is_told_of_every_figure_and_each_point_of_the_oracle(study,
                                                                                tmp_path):
-    from mpq_cli.report import figures
+    from mpq_cli.report import catalog
     from mpq_cli.report.capacity import ORACLE_THRESHOLDS, capacity_steps
 
     class Steps:
@@ -132,8 +133,8 @@ def test_the_progress_bar_is_told_of_every_figure_and_each_point_of_the_oracle(s
 
     runs, _ = load_runs(study)
     steps = Steps()
-    figures.make_figures(runs, tmp_path, steps)  # type: ignore[arg-type]
-    assert len(steps.names) == figures.figure_steps(runs)  # the bar's total is right
+    catalog.make_figures(runs, tmp_path, steps)  # type: ignore[arg-type]
+    assert len(steps.names) == catalog.figure_steps(runs)  # the bar's total is right
     assert capacity_steps(runs) == 1 + len(ORACLE_THRESHOLDS)
     assert steps.names[-1 - len(ORACLE_THRESHOLDS):] == ["capacity_seller"] + [
         f"capacity_seller: the oracle at m_th = {t:,.0f}" for t in ORACLE_THRESHOLDS]

@@ -13,6 +13,8 @@ import pytest
 from mpq_cli.approx.prototype_tree import PrototypeTree
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.report import figures as F
+from mpq_cli.report.catalog import make_figures
+from mpq_cli.report.kit import Figure
 from mpq_cli.report.runs import load_runs
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -67,7 +69,7 @@ def _reseed(run: Path, seed: int) -> None:
     path.write_text(json.dumps(summary))
 
 
-def _check_files(fig: F.Figure, out: Path) -> None:
+def _check_files(fig: Figure, out: Path) -> None:
     from matplotlib.image import imread
 
     png, svg = out / f"{fig.name}.png", out / f"{fig.name}.svg"
@@ -84,7 +86,7 @@ def test_every_figure_is_written_as_png_and_svg(runs_dir: Path, tmp_path: Path) 
     runs, problems = load_runs(runs_dir)
     assert problems == [] and len(runs) == len(RUNS)
     out = tmp_path / "figures"
-    figures, problems = F.make_figures(runs, out)
+    figures, problems = make_figures(runs, out)
     assert problems == []
     assert {f.name for f in figures} == EXPECTED
     for fig in figures:
@@ -131,7 +133,7 @@ def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
 
 
 def test_no_runs_no_figures(tmp_path: Path) -> None:
-    assert F.make_figures([], tmp_path / "out") == ([], [])
+    assert make_figures([], tmp_path / "out") == ([], [])
     assert not (tmp_path / "out").exists()
 
 
@@ -149,7 +151,7 @@ def test_damaged_logs_are_problems_and_other_figures_still_made(runs_dir: Path,
     runs, problems = load_runs(root)
     assert problems == [] and len(runs) == len(kept)  # summary.json is intact in both
     out = tmp_path / "figures"
-    figures, problems = F.make_figures(runs, out)
+    figures, problems = make_figures(runs, out)
 
     by_path: dict[Path, list[str]] = {}
     for p in problems:
@@ -180,7 +182,7 @@ def test_a_log_without_snapshots_is_a_problem(runs_dir: Path, tmp_path: Path,
 
     monkeypatch.setattr(F, "mcap_messages", without_snapshots)
     runs, _ = load_runs(root)
-    figures, problems = F.make_figures(runs, tmp_path / "figures")
+    figures, problems = make_figures(runs, tmp_path / "figures")
     assert {f.name for f in figures} == {"learning_curves_worm", "tuples_worm",
                                          "trajectories_worm"}
     assert [p.path for p in problems] == [root / "worm_moving_s0"]
@@ -202,7 +204,7 @@ def test_mcap_reads_are_bounded_per_series(runs_dir: Path, tmp_path: Path,
 
     monkeypatch.setattr(F, "mcap_messages", counting)
     runs, _ = load_runs(root)
-    figures, problems = F.make_figures(runs, tmp_path / "figures")
+    figures, problems = make_figures(runs, tmp_path / "figures")
     assert problems == []
     assert {f.name for f in figures} == {"learning_curves_seller", "tuples_seller",
                                          "q_function_seller"}

@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mpq_cli.report.catalog import build_tables
 from mpq_cli.report.runs import load_runs
+from mpq_cli.report.seller import sensitivity_table, table_4_1, table_4_2
 from mpq_cli.report.stats import mean_ci
-from mpq_cli.report.tables import build_tables, sensitivity_table, table_4_1, table_4_2
 
 from . import run_all, summaries
 
@@ -105,7 +106,7 @@ def test_one_protocol_needs_no_sensitivity_table(runs):
 
 
 def test_table_4_2s_claims_are_judged_from_the_group_means():
-    from mpq_cli.report.tables import table_4_2_claims
+    from mpq_cli.report.seller import table_4_2_claims
 
     from .test_tables import fake
 

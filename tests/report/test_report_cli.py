@@ -13,10 +13,9 @@ from pathlib import Path
 import pytest
 
 from mpq_cli.cli import main
-from mpq_cli.report import figures
+from mpq_cli.report import catalog
 from mpq_cli.report.main import EXIT_INCOMPLETE, EXIT_OK, EXIT_USAGE, report
 from mpq_cli.report.runs import load_runs
-from mpq_cli.report.tables import TABLES
 
 from . import copy_sweep, sweep
 
@@ -31,7 +30,7 @@ def root(tmp_path_factory) -> Path:
 @pytest.fixture
 def no_figures(monkeypatch):
     """The figures are another module's work (and its tests'): skip drawing them here."""
-    monkeypatch.setattr(figures, "make_figures", lambda runs, out, progress=None: ([], []))
+    monkeypatch.setattr(catalog, "make_figures", lambda runs, out, progress=None: ([], []))
 
 
 def mpq(*args: str) -> subprocess.CompletedProcess[str]:
@@ -162,7 +161,7 @@ def test_a_dir_whose_runs_are_all_left_out_still_writes_report_md_and_exits_1(
     assert "no usable runs" in capsys.readouterr().err
     text = (d / "report" / "REPORT.md").read_text()
     assert "No usable runs were found" in text and "`run0`" in text
-    assert text.count(": no runs") == len(TABLES) == 9  # one line per table of the registry
+    assert text.count(": no runs") == len(catalog.TABLES) == 9  # one line per table of the registry
 
 
 def test_the_report_is_deterministic_and_drops_stale_tables(root, tmp_path, no_figures):
@@ -201,7 +200,7 @@ def test_figure_failures_are_reported_not_raised(root, tmp_path, monkeypatch, ca
     def broken(runs, out, progress=None):
         raise RuntimeError("no backend")
 
-    monkeypatch.setattr(figures, "make_figures", broken)
+    monkeypatch.setattr(catalog, "make_figures", broken)
     assert main(["report", str(root), "--out", str(tmp_path / "r")]) == EXIT_INCOMPLETE
     assert "figures failed" in capsys.readouterr().err
     text = (tmp_path / "r" / "REPORT.md").read_text()
@@ -227,7 +226,7 @@ def test_the_progress_bar_is_drawn_on_a_terminal_only_and_changes_no_file(root, 
     assert main(["report", str(root), "--out", str(tmp_path / "tty")]) == EXIT_OK
     bar = tty.getvalue()
     runs, problems = load_runs(root)
-    total = 1 + len(TABLES) + figures.figure_steps(runs)
+    total = 1 + len(catalog.TABLES) + catalog.figure_steps(runs)
     assert bar.startswith("\rmpq report:") and f"| {total}/{total} [" in bar, bar[-300:]
     for step in (f"{len(runs) + len(problems)} runs read", "table4_1", "q_function_seller",
                  "trajectories_worm", "done"):

@@ -17,18 +17,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from mpq_cli.report import figures
+from mpq_cli.report import catalog
+from mpq_cli.report.catalog import build_tables
+from mpq_cli.report.kit import write_table
 from mpq_cli.report.main import build_report
+from mpq_cli.report.pendulum import pendulum_table
 from mpq_cli.report.runs import Run, load_runs
+from mpq_cli.report.seller import table_4_1, table_4_2
 from mpq_cli.report.stats import fmt_ci, fmt_num, mean_ci
-from mpq_cli.report.tables import (
-    build_tables,
-    pendulum_table,
-    table_4_1,
-    table_4_2,
-    worm_table,
-    write_table,
-)
+from mpq_cli.report.worm import worm_table
 
 from . import copy_sweep, summaries, sweep
 
@@ -48,7 +45,7 @@ def runs(root) -> list[Run]:
 @pytest.fixture
 def no_figures(monkeypatch):
     """The figures are another module's work (and its tests'): skip drawing them here."""
-    monkeypatch.setattr(figures, "make_figures", lambda runs, out, progress=None: ([], []))
+    monkeypatch.setattr(catalog, "make_figures", lambda runs, out, progress=None: ([], []))
 
 
 def row(table, column: str, value: Any) -> pd.Series:

@@ -1,12 +1,6 @@
-"""The thesis's tables (4.1, 4.2, the pendulum experiments of 4.2.3 and the worm of 4.3)
-rebuilt from runs, with the thesis's numbers in columns beside ours.
-
-Every table is built from ``list[Run]`` as two pandas DataFrames with one row per group of
-runs: ``frame``, the formatted cells (``mean [low, high]``: mean and 95% bootstrap CI over
-seeds, :func:`mpq_cli.report.stats.mean_ci`) written as Markdown and LaTeX, and ``data``,
-the raw numbers (``<quantity>_mean``, ``_low``, ``_high`` and ``n_runs`` columns) written as
-CSV. :func:`write_table` is the one writer. A builder returns None when no run matches, and
-the report lists the table as "no runs".
+"""The seller's tables: the thesis's Tables 4.1 and 4.2 (4.1.3-4.1.5), Table 4.2's claims,
+the sampling protocols' sensitivity and the seller at 10-cent prices (4.1.6), rebuilt from
+runs with the thesis's numbers in columns beside ours (made with :mod:`mpq_cli.report.kit`).
 
 Which runs go where (``Run.experiment`` is ``summary.json``'s experiment label):
 
@@ -19,41 +13,53 @@ Which runs go where (``Run.experiment`` is ``summary.json``'s experiment label):
   extra iterations, experiences (and ``approx.leaf`` when not constant). The reference is
   the explicit-table seller runs on ``price_sweep`` under the directory, whatever their
   label, or every explicit-table seller run when none is on ``price_sweep``.
+- Table 4.2's claims and the sensitivity table: Table 4.1's and Table 4.2's runs, by
+  protocol.
+- The 10-cent seller: seller runs labelled ``seller_10cent`` or ``seller_10cent_table``.
 - A group whose seeds all give one value (a deterministic protocol) shows that value
   without an interval.
-- Pendulum: every pendulum run, grouped by ``env.preset`` and approximator.
-- Worm: every worm run, grouped by approximator.
 - The capacity study's runs (``Run.capacity_study``) go to its own tables only
-  (``mpq_cli.report.capacity``).
+  (:mod:`mpq_cli.report.capacity`).
+
+A builder returns None when no run matches, and the report lists the table as "no runs".
 """
 
 from __future__ import annotations
 
 import math
-from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from mpq_cli import registry as R
 from mpq_cli.protocols.seller import SAMPLINGS
-from mpq_cli.report.runs import CENT_EXPERIMENTS, Problem, Run, finite_number, flat_settings
-from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
+from mpq_cli.report.kit import (
+    CI_NOTE,
+    METHOD,
+    MISSING,
+    TUNING_NOTE,
+    Row,
+    Table,
+    counts_by,
+    eval_values,
+    field_values,
+    frames,
+    group_notes,
+    method_cells,
+    plural,
+    rel_path,
+    setting_cell,
+    usable,
+)
+from mpq_cli.report.runs import CENT_EXPERIMENTS, Problem, Run, finite_number
+from mpq_cli.report.stats import fmt_num
 
-if TYPE_CHECKING:
-    from mpq_cli.report.progress import Progress
+__all__ = ["DP_OPTIMUM_300", "SELLER_METHODS", "TABLE_4_2_LABELS", "TITLE", "seller_10cent_table",
+           "sensitivity_table", "table_4_1", "table_4_2", "table_4_2_claims"]
 
-__all__ = ["TABLES", "TITLE", "Table", "TableSpec", "build_tables", "pendulum_table",
-           "sensitivity_table", "table_4_1", "table_4_2", "table_4_2_claims", "worm_table",
-           "write_table"]
-
-MISSING = "—"
-METHOD = {name: spec.label for name, spec in R.APPROXES.items()}
-"""What the tables call each registered approximator."""
 SELLER_METHODS = ("table", "batch", "moving")
 """The methods of the thesis's Table 4.1, always listed (other registered approximators
 follow, where they have runs)."""
@@ -67,241 +73,10 @@ TITLE = {
     "table4_2": "Table 4.2 — seller: batch size × extra iterations vs the explicit table",
     "sensitivity": "Seller sampling protocols — fraction of the DP best by method and protocol",
     "table4_2_claims": "Table 4.2's claims — true or false under each batch protocol",
-    "pendulum": "Pendulum (thesis 4.2.3) — experiences used and steps balanced",
-    "worm": "Worm (thesis 4.3) — speed reached, steps, tuples, wall time",
-    "capacity_seller": "Capacity — seller: fraction of the DP optimum against N",
-    "capacity_pendulum": "Capacity — pendulum: seeds balanced against N",
     "seller_10cent": "Seller at 10-cent prices (thesis 4.1.6) — explicit table and Moving "
                      "Prototypes",
 }
-
-CI_NOTE = (f"mean [95% CI] over seeds: percentile bootstrap of the mean "
-           f"({N_RESAMPLES:,} resamples, fixed seed); no interval from a single seed")
-
-
-@dataclass
-class Table:
-    """One table of the report."""
-
-    name: str
-    """File stem (``table4_1``)."""
-    title: str
-    frame: pd.DataFrame
-    """Formatted cells (strings): the Markdown and LaTeX table."""
-    data: pd.DataFrame
-    """Raw numbers: the CSV table."""
-    notes: list[str] = field(default_factory=list)
-    runs: list[Run] = field(default_factory=list)
-    """The runs counted in this table."""
-    problems: list[Problem] = field(default_factory=list)
-    """Runs that matched the table but could not be counted in it (and why)."""
-    left_columns: int = 1
-    """Leading columns aligned left (the group labels); the rest align right."""
-
-    def markdown(self, level: int = 2, heading: bool = True) -> str:
-        """The table as Markdown: a heading, the table, its notes as a list."""
-        parts = [f"{'#' * level} {self.title}\n"] if heading else []
-        shown = self.frame.map(lambda s: str(s).replace("|", "\\|"))
-        align = ["left" if i < self.left_columns else "right"
-                 for i in range(len(shown.columns))]
-        parts.append(shown.to_markdown(index=False, colalign=align, disable_numparse=True) + "\n")
-        if self.notes:
-            parts.append("\n".join(f"- {n}" for n in self.notes) + "\n")
-        return "\n".join(parts)
-
-    def latex(self) -> str:
-        """The table as a LaTeX ``table`` (booktabs rules), its notes under the tabular."""
-        shown = self.frame.map(lambda s: tex(str(s)))
-        shown.columns = [tex(str(c)) for c in shown.columns]
-        fmt = "".join("l" if i < self.left_columns else "r" for i in range(len(shown.columns)))
-        body = shown.to_latex(index=False, escape=False, column_format=fmt,
-                              caption=tex(self.title), label=f"tab:{self.name}")
-        if self.notes:
-            notes = "\n".join(f"\\par {tex(n)}" for n in self.notes)
-            body = body.replace("\\end{table}",
-                                f"\\smallskip\n{{\\footnotesize\n{notes}\\par}}\n\\end{{table}}")
-        return (f"% {tex(self.title)}\n% written by mpq report; needs \\usepackage{{booktabs}}\n"
-                + body)
-
-
-_TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
-        "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
-        "^": r"\textasciicircum{}", "—": "---", "–": "--", "−": "$-$", "×": r"$\times$",
-        "≥": r"$\geq$", "≤": r"$\leq$", "<": "$<$", ">": "$>$", "†": r"\textdagger{}",
-        "≈": r"$\approx$", "`": ""}
-
-
-def tex(s: str) -> str:
-    """``s`` as LaTeX text: special characters escaped, the non-ASCII symbols the tables use
-    as math or text commands (so pdflatex needs nothing beyond booktabs)."""
-    return "".join(_TEX.get(ch, ch) for ch in s)
-
-
-def write_table(table: Table, out_dir: str | Path) -> dict[str, Path]:
-    """Write ``table`` as ``<out_dir>/<name>.md``, ``.tex`` and ``.csv``; the paths by
-    format (``"md"``, ``"tex"``, ``"csv"``)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {ext: out / f"{table.name}.{ext}" for ext in ("md", "tex", "csv")}
-    paths["md"].write_text(table.markdown(level=1))
-    paths["tex"].write_text(table.latex())
-    table.data.to_csv(paths["csv"], index=False)
-    return paths
-
-
-# ------------------------------------------------------------------------------ helpers
-def _rel(path: Path, root: Path | None) -> str:
-    if root is not None:
-        try:
-            rel = path.resolve().relative_to(root.resolve())
-            return rel.as_posix() or "."
-        except ValueError:
-            pass
-    return path.as_posix()
-
-
-class _Row:
-    """One table row: the formatted cells and the raw numbers, filled side by side."""
-
-    def __init__(self) -> None:
-        self.shown: dict[str, str] = {}
-        self.raw: dict[str, Any] = {}
-
-    def put(self, column: str, text: str, **raw: Any) -> None:
-        self.shown[column] = text
-        self.raw.update(raw)
-
-    def ci(self, column: str, key: str, values: Iterable[Any], digits: int, *,
-           scale: float = 1.0, shift: float = 0.0,
-           plain_if_constant: bool = False) -> tuple[float, float, float]:
-        """Mean and CI of ``values`` mapped by ``shift + scale * x`` (a decreasing map swaps
-        the bounds): raw ``<key>_mean/_low/_high``, cell ``mean [low, high]``."""
-        m, lo, hi = mean_ci(values)
-        m, lo, hi = shift + scale * m, shift + scale * lo, shift + scale * hi
-        if scale < 0:
-            lo, hi = hi, lo
-        self.raw.update({f"{key}_mean": m, f"{key}_low": lo, f"{key}_high": hi})
-        if plain_if_constant and not math.isnan(lo) and lo == hi:
-            self.shown[column] = fmt_num(m, digits)
-        else:
-            self.shown[column] = fmt_ci(m, lo, hi, digits)
-        return m, lo, hi
-
-
-_COUNTS = ("n_runs", "min_samples", "batch_size", "extra_iterations", "experiences", "balanced",
-           "thesis_experiences", "thesis_steps")
-"""Raw columns of whole numbers: integers in the CSV even where a row has none."""
-
-
-def _frames(rows: Sequence[_Row]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    shown = pd.DataFrame([r.shown for r in rows]).fillna(MISSING)
-    raw = pd.DataFrame([r.raw for r in rows])
-    for c in _COUNTS:
-        if c in raw.columns:
-            raw[c] = raw[c].astype("Int64")
-    return shown, raw
-
-
-def _eval_values(runs: Iterable[Run], key: str) -> list[float]:
-    return [v for r in runs if (v := finite_number(r.eval.get(key))) is not None]
-
-
-def _field_values(runs: Iterable[Run], key: str) -> list[float]:
-    return [v for r in runs if (v := finite_number(r.summary.get(key))) is not None]
-
-
-def _usable(runs: Iterable[Run], keys: Sequence[str], title: str,
-            problems: list[Problem]) -> list[Run]:
-    """The runs whose eval has a number for every key; the others become problems."""
-    ok = []
-    for r in runs:
-        lacking = [k for k in keys if finite_number(r.eval.get(k)) is None]
-        if lacking:
-            problems.append(Problem(r.path, f"{title}: eval has no {', '.join(lacking)}"))
-        else:
-            ok.append(r)
-    return ok
-
-
-_IGNORED = ("seed", "logger.")
-
-
-def _differences(runs: Sequence[Run], skip: Sequence[str] = ()) -> str:
-    """``"approx.batch_size (100, 150); agent.gamma (0.5, 0.7)"``: the resolved settings
-    the runs of one group do not share (seed, logger and ``skip`` aside); "" if none."""
-    if len(runs) < 2:
-        return ""
-    values: dict[str, set[str]] = {}
-    flats = [flat_settings(r.config) for r in runs]
-    keys = {k for f in flats for k in f}
-    for k in sorted(keys):
-        if k.startswith(_IGNORED) or k in skip:
-            continue
-        vs = {f.get(k, "(unset)") for f in flats}
-        if len(vs) > 1:
-            values[k] = vs
-    parts = []
-    for k, vs in list(values.items())[:6]:
-        shown = sorted(vs)
-        more = f", … {len(shown) - 4} more" if len(shown) > 4 else ""
-        parts.append(f"{k} ({', '.join(shown[:4])}{more})")
-    if len(values) > 6:
-        parts.append(f"and {len(values) - 6} more settings")
-    return "; ".join(parts)
-
-
-def _group_notes(label: str, runs: Sequence[Run], skip: Sequence[str] = ()) -> list[str]:
-    notes = []
-    diff = _differences(runs, skip)
-    if diff:
-        notes.append(f"{label}: the runs differ in {diff}.")
-    dup = sorted(s for s, c in Counter(r.seed for r in runs).items() if c > 1)
-    if dup:
-        notes.append(f"{label}: several runs share seed {', '.join(map(str, dup))} "
-                     f"(each counts as one sample).")
-    return notes
-
-
-def _plural(n: int, what: str) -> str:
-    return f"{n} {what}" if n == 1 else f"{n} {what}s"
-
-
-def tuning_cell(runs: Sequence[Run]) -> str | None:
-    """The per-problem settings file the runs composed (``conf/tuning/<env>_<approx>.yaml``,
-    summary.json's ``tuning``): "none" where they composed none, several names where the
-    group mixes them; None for no runs."""
-    names = sorted({r.tuning or "none" for r in runs})
-    return ", ".join(names) if names else None
-
-
-def _method_cells(row: _Row, approx: str, g: Sequence[Run], key: str = "method") -> None:
-    """The cells that start a method's row: its name (raw ``key``), the tuning file its runs
-    composed and the number of seeds."""
-    row.put("method", METHOD.get(approx, approx), **{key: approx})
-    tuning = tuning_cell(g)
-    row.put("tuning", tuning or MISSING, tuning=tuning)
-    row.put("seeds", str(len(g)), n_runs=len(g))
-
-
-def _setting_cell(row: _Row, column: str, g: Sequence[Run], key: str, raw_key: str) -> None:
-    """A cell of the whole-number setting ``key`` the group's runs used: one value, or
-    several joined (raw: the int, or the values joined by ";"; None where no run sets it)."""
-    vals = sorted({int(v) for r in g if (v := finite_number(r.setting(key))) is not None})
-    row.put(column, ", ".join(f"{v:,}" for v in vals) or MISSING,
-            **{raw_key: vals[0] if len(vals) == 1 else ";".join(map(str, vals)) or None})
-
-
-TUNING_TEXT = ("the per-problem settings file each group's runs composed "
-               "(conf/tuning/<env>_<approx>.yaml, summary.json's tuning; \"none\": the "
-               "method's defaults). docs/decisions.md D52 says what each one sets and why.")
-"""What a tuning cell is (the capacity tables, with one note for every N, quote it)."""
-
-TUNING_NOTE = f"Tuning: {TUNING_TEXT}"
-
-
-def _counts(runs: Sequence[Run], key: Callable[[Run], str]) -> str:
-    c = Counter(key(r) for r in runs)
-    return ", ".join(f"{k} {v}" for k, v in c.items())
+"""The seller tables' titles, by table name."""
 
 
 # ------------------------------------------------------------------------------ Table 4.1
@@ -335,7 +110,7 @@ def _method_index(approx: str) -> int:
 
 def _table_reference(runs: Sequence[Run]) -> float:
     """Mean profit of the explicit-table runs (NaN if none)."""
-    vals = _eval_values(runs, "profit")
+    vals = eval_values(runs, "profit")
     return float(sum(vals) / len(vals)) if vals else math.nan
 
 
@@ -354,7 +129,7 @@ def _by_sampling(runs: Sequence[Run]) -> dict[str, list[Run]]:
 
 def _exact(runs: Sequence[Run], key: str) -> bool:
     """Several runs and one value of eval ``key``: the protocol is deterministic there."""
-    vals = _eval_values(runs, key)
+    vals = eval_values(runs, key)
     return len(vals) > 1 and len(set(vals)) == 1
 
 
@@ -370,7 +145,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     explicit table."""
     title = TITLE["table4_1"]
     problems: list[Problem] = []
-    chosen = _usable(_seller_4_1_runs(runs), ["profit"], "Table 4.1", problems)
+    chosen = usable(_seller_4_1_runs(runs), ["profit"], "Table 4.1", problems)
     if not chosen and not problems:
         return None
     protocols = _by_sampling(chosen)
@@ -387,39 +162,39 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         for a in methods:
             g, th = by[a], THESIS_4_1.get(a, _NO_THESIS)
             exact |= _exact(g, "profit")
-            row = _Row()
+            row = Row()
             row.put("protocol", proto, protocol=proto)
-            _method_cells(row, a, g)
-            row.ci("profit", "profit", _eval_values(g, "profit"), 0, plain_if_constant=True)
-            row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
+            method_cells(row, a, g)
+            row.ci("profit", "profit", eval_values(g, "profit"), 0, plain_if_constant=True)
+            row.ci("normalised reward", "normalised_reward", eval_values(g, "profit"), 3,
                    scale=scale, plain_if_constant=True)
             in_thesis = th["reward"] is not None
             row.put("normalised reward (thesis)",
                     f"{th['reward']:.3f}" if in_thesis else MISSING,
                     thesis_normalised_reward=th["reward"])
             row.ci("fraction of DP best", "fraction_of_best",
-                   _eval_values(g, "fraction_of_best"), 3, plain_if_constant=True)
+                   eval_values(g, "fraction_of_best"), 3, plain_if_constant=True)
             row.put("fraction of DP best (thesis, derived)",
                     f"{th['profit'] / DP_OPTIMUM_300:.3f}" if in_thesis else MISSING,
                     thesis_fraction_of_best=th["profit"] / DP_OPTIMUM_300 if in_thesis
                     else None)
-            row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0,
+            row.ci("max tuples", "tuples_max", field_values(g, "tuples_max"), 0,
                    plain_if_constant=True)
             row.put("max tuples (thesis)", fmt_num(th["tuples"], 0) if in_thesis else MISSING,
                     thesis_tuples=th["tuples"])
-            row.ci("experiences", "experiences", _field_values(g, "experiences"), 0,
+            row.ci("experiences", "experiences", field_values(g, "experiences"), 0,
                    plain_if_constant=True)
-            row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+            row.ci("wall time (s)", "wall_time_s", field_values(g, "wall_time_s"), 2)
             row.put("wall time (thesis)", th["wall"], thesis_wall_time=th["wall"])
             rows.append(row)
             label = METHOD[a] if len(protocols) == 1 else f"{proto}, {METHOD[a]}"
-            notes_groups += _group_notes(label, g)
-    best = _eval_values(chosen, "best_profit")
+            notes_groups += group_notes(label, g)
+    best = eval_values(chosen, "best_profit")
     normed = {p: v for p, v in refs.items() if math.isfinite(v[0]) and v[0]}
     if best:
         ref = next(iter(normed.values()))[0] if normed else math.nan
         scale = 1.0 / ref if math.isfinite(ref) else math.nan
-        row = _Row()
+        row = Row()
         row.put("protocol", "any", protocol="any")
         row.put("method", "DP optimum (300 steps)", method="dp_optimum")
         row.put("tuning", MISSING, tuning=None)
@@ -437,7 +212,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         row.ci("wall time (s)", "wall_time_s", [], 2)
         row.put("wall time (thesis)", MISSING, thesis_wall_time=None)
         rows.append(row)
-    frame, data = _frames(rows)
+    frame, data = frames(rows)
     counts = "; ".join(
         f"{proto}: " + ", ".join(f"{METHOD[a]} {sum(r.approx == a for r in pr)}"
                                  for a in methods)
@@ -448,7 +223,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         TUNING_NOTE,
     ]
     if normed:
-        each = "; ".join(f"{p}: {fmt_num(ref, 0)} over {_plural(n, 'run')}"
+        each = "; ".join(f"{p}: {fmt_num(ref, 0)} over {plural(n, 'run')}"
                          for p, (ref, n) in normed.items())
         notes.append(
             "Normalised reward: a method's profit over the mean profit of the explicit-table "
@@ -533,7 +308,7 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     picked = labelled or [r for r in seller if r.approx == "batch"
                           and r.experiment != "table4_1"]
     problems: list[Problem] = []
-    chosen = _usable(picked, ["profit"], "Table 4.2", problems)
+    chosen = usable(picked, ["profit"], "Table 4.2", problems)
     if not chosen and not problems:
         return None
     tables = [r for r in seller
@@ -558,7 +333,7 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         return (samplings.index(proto) if proto in samplings else len(samplings),
                 {2: 0, 6: 1}.get(ms, 2), ms, leaf != "constant", leaf, bs, extra, exp)
 
-    entries: list[tuple[tuple[Any, ...], _Row]] = []
+    entries: list[tuple[tuple[Any, ...], Row]] = []
     used: set[_Thesis42] = set()
     notes_groups: list[str] = []
     exact = False
@@ -567,7 +342,7 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         if th is not None:
             used.add(th)
         exact |= _exact(g, "profit")
-        row = _Row()
+        row = Row()
         label = _convention(ms, leaf)
         row.put("protocol", proto, protocol=proto)
         row.put("stopping convention", label, convention=label, min_samples=ms, leaf=leaf)
@@ -577,12 +352,12 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         _fill_4_2(row, g, ref if have_ref else math.nan, th)
         entries.append((order(proto, ms, leaf, bs, extra, exp), row))
         where = "" if len(samplings) == 1 else f"{proto}, "
-        notes_groups += _group_notes(f"{where}{label} {bs}×{extra}", g,
-                                     skip=("agent.experiences",))
+        notes_groups += group_notes(f"{where}{label} {bs}×{extra}", g,
+                                    skip=("agent.experiences",))
     for th in THESIS_4_2:
         if th in used:
             continue
-        row = _Row()
+        row = Row()
         label = _convention(th.min_samples, "constant")
         row.put("protocol", MISSING, protocol=None)
         row.put("stopping convention", label, convention=label, min_samples=th.min_samples,
@@ -598,7 +373,7 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         entries.append((order(samplings[0], th.min_samples, "constant", th.batch_size,
                               extra_key, math.inf), row))
     entries.sort(key=lambda e: e[0])
-    frame, data = _frames([row for _, row in entries])
+    frame, data = frames([row for _, row in entries])
 
     if labelled:
         which = f"seller batch runs labelled table4_2 or table4_2_grid ({len(chosen)})"
@@ -607,12 +382,12 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
                  f"table4_1, unlabelled ones included ({len(chosen)})")
     notes = [f"Runs: {which}.", f"Numbers are {CI_NOTE}."]
     if have_ref:
-        paths = ", ".join(f"`{_rel(r.path, root)}`" for r in tables)
+        paths = ", ".join(f"`{rel_path(r.path, root)}`" for r in tables)
         which_t = ("on price_sweep, the order that gives the thesis's table (D43)" if swept
                    else "(any label; none on price_sweep)")
         notes.append(
             f"% worse = 100 × (1 − profit / T), T = {fmt_num(ref, 0)}, the mean profit of "
-            f"the {_plural(len(tables), 'explicit-table seller run')} under the directory "
+            f"the {plural(len(tables), 'explicit-table seller run')} under the directory "
             f"{which_t}: "
             f"{paths}. The interval is the bootstrap over the group's per-seed profits with T "
             f"held fixed; a negative value is better than the table. Every batch protocol is "
@@ -637,10 +412,10 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     return Table("table4_2", title, frame, data, notes, chosen, problems, left_columns=2)
 
 
-def _fill_4_2(row: _Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> None:
+def _fill_4_2(row: Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> None:
     row.put("seeds", str(len(g)), n_runs=len(g))
     scale = -100.0 / ref if math.isfinite(ref) else math.nan
-    row.ci("% worse than table", "pct_worse", _eval_values(g, "profit"), 1, scale=scale,
+    row.ci("% worse than table", "pct_worse", eval_values(g, "profit"), 1, scale=scale,
            shift=100.0, plain_if_constant=True)
     if th is None:
         row.put("thesis % worse", MISSING, thesis_pct_worse=None)
@@ -648,10 +423,10 @@ def _fill_4_2(row: _Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> 
     else:
         row.put("thesis % worse", f"{th.worse:.1f}", thesis_pct_worse=th.worse)
         row.put("thesis measured against", th.against, thesis_against=th.against.rstrip(" †"))
-    row.ci("fraction of DP best", "fraction_of_best", _eval_values(g, "fraction_of_best"), 3,
+    row.ci("fraction of DP best", "fraction_of_best", eval_values(g, "fraction_of_best"), 3,
            plain_if_constant=True)
-    row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0, plain_if_constant=True)
-    row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+    row.ci("max tuples", "tuples_max", field_values(g, "tuples_max"), 0, plain_if_constant=True)
+    row.ci("wall time (s)", "wall_time_s", field_values(g, "wall_time_s"), 2)
 
 
 # ------------------------------------------------------------------------------ 4.2's claims
@@ -662,7 +437,7 @@ iterations, thesis order worst first."""
 
 
 def _mean_fraction(runs: Sequence[Run]) -> float | None:
-    vals = _eval_values(runs, "fraction_of_best")
+    vals = eval_values(runs, "fraction_of_best")
     return float(np.mean(vals)) if vals else None
 
 
@@ -675,8 +450,8 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
     every batch protocol from the groups' mean fractions of the DP best."""
     title = TITLE["table4_2_claims"]
     problems: list[Problem] = []
-    batch = _usable(_table_4_2_runs(runs), ["fraction_of_best"], "Table 4.2's claims",
-                    problems)
+    batch = usable(_table_4_2_runs(runs), ["fraction_of_best"], "Table 4.2's claims",
+                   problems)
     if not batch and not problems:
         return None
     moving = [r for r in _seller_4_1_runs(runs) if r.approx == "moving"
@@ -694,7 +469,7 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
             known = [m for m in means if m is not None]
             holds = (all(a < b for a, b in zip(known, known[1:], strict=False))
                      if len(known) == len(means) else None)
-            row = _Row()
+            row = Row()
             row.put("protocol", proto, protocol=proto)
             row.put("claim", f"441×46 < 2,601×10 < 10,201×10 (min_samples {ms})",
                     claim=f"order_min_samples_{ms}")
@@ -711,7 +486,7 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
             if six is not None and two is not None:
                 pairs.append((bs, ex, six, two))
         below = all(six < two for _, _, six, two in pairs) if pairs else None
-        row = _Row()
+        row = Row()
         row.put("protocol", proto, protocol=proto)
         row.put("claim", "min_samples 6 below min_samples 2 for each batch setting",
                 claim="stopping_rule")
@@ -728,7 +503,7 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
                     if (m := _mean_fraction(group(pruns, ms, bs, ex))) is not None),
                    default=None)
         holds = None if mp_mean is None or best is None else best < mp_mean
-        row = _Row()
+        row = Row()
         row.put("protocol", proto, protocol=proto)
         row.put("claim", f"every batch setting below Moving Prototypes ({against})",
                 claim="below_moving")
@@ -737,7 +512,7 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
                 f"best batch {fmt_num(best, 3)} vs Moving Prototypes {fmt_num(mp_mean, 3)}",
                 numbers=[best, mp_mean])
         rows.append(row)
-    frame, data = _frames(rows)
+    frame, data = frames(rows)
     notes = [
         "Claims from the thesis's 4.1.5 and Table 4.2, judged on the mean fraction of the DP "
         "best of each group of Table 4.2's runs (labelled table4_2 or table4_2_grid) under "
@@ -772,7 +547,7 @@ def sensitivity_table(runs: Sequence[Run], root: Path | None = None) -> Table | 
     title = TITLE["sensitivity"]
     problems: list[Problem] = []
     picked = _seller_4_1_runs(runs) + _table_4_2_runs(runs)
-    chosen = _usable(picked, ["fraction_of_best"], "Sensitivity", problems)
+    chosen = usable(picked, ["fraction_of_best"], "Sensitivity", problems)
     if not {_sampling(r) for r in chosen} - {"uniform"} and not problems:
         return None  # one protocol: Table 4.1 says it all
     protocols = list(_by_sampling(chosen))
@@ -786,16 +561,16 @@ def sensitivity_table(runs: Sequence[Run], root: Path | None = None) -> Table | 
     rows = []
     exact = False
     for label, (_, g) in sorted(groups.items(), key=lambda kv: kv[1][0]):
-        row = _Row()
+        row = Row()
         row.put("method", label, method=label)
         for proto in protocols:
             pg = [r for r in g if _sampling(r) == proto]
             exact |= _exact(pg, "fraction_of_best")
-            row.ci(proto, proto, _eval_values(pg, "fraction_of_best"), 3,
+            row.ci(proto, proto, eval_values(pg, "fraction_of_best"), 3,
                    plain_if_constant=True)
             row.raw[f"{proto}_n_runs"] = len(pg)
         rows.append(row)
-    frame, data = _frames(rows)
+    frame, data = frames(rows)
     for proto in protocols:  # whole numbers, also where a method never ran the protocol
         data[f"{proto}_n_runs"] = data[f"{proto}_n_runs"].astype("Int64")
     notes = [
@@ -809,156 +584,6 @@ def sensitivity_table(runs: Sequence[Run], root: Path | None = None) -> Table | 
     return Table("sensitivity", title, frame, data, notes, chosen, problems)
 
 
-# ------------------------------------------------------------------------------ pendulum
-PRESETS = ("big", "medium", "small")
-THESIS_PENDULUM: dict[tuple[str, str], tuple[str, str, str]] = {
-    ("big", "moving"): ("216", "balanced indefinitely", "< 200"),
-    ("medium", "moving"): ("324", "balanced indefinitely", "< 200"),
-    ("small", "moving"): ("216", "balanced indefinitely", "< 200"),
-    ("big", "lspi"): ("1,902,621", "26 steps", MISSING),
-    ("medium", "lspi"): ("183,618", "170 steps", MISSING),
-    ("small", "lspi"): ("648", "balanced indefinitely", MISSING),
-}
-_EXPERIMENT_NO = {"big": 1, "medium": 2, "small": 3}
-
-
-def _approx_order(a: str) -> tuple[int, str]:
-    return ({"moving": 0, "lspi": 1}.get(a, 2), a)
-
-
-def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
-    """The pendulum experiments (thesis 4.2.3): experiences used and steps balanced,
-    Moving Prototypes against LSPI, per state-space preset."""
-    title = TITLE["pendulum"]
-    problems: list[Problem] = []
-    chosen = _usable([r for r in runs if r.env == "pendulum" and not r.capacity_study],
-                     ["balance_steps"], "Pendulum table", problems)
-    if not chosen and not problems:
-        return None
-    groups: dict[tuple[str, str], list[Run]] = {k: [] for k in THESIS_PENDULUM}
-    for r in chosen:
-        groups.setdefault((str(r.setting("env.preset", "?")), r.approx), []).append(r)
-
-    def order(k: tuple[str, str]) -> tuple[Any, ...]:
-        p = k[0]
-        return (PRESETS.index(p) if p in PRESETS else len(PRESETS), p, *_approx_order(k[1]))
-
-    rows, notes_groups = [], []
-    for key in sorted(groups, key=order):
-        preset, approx = key
-        g = groups[key]
-        row = _Row()
-        n = _EXPERIMENT_NO.get(preset)
-        row.put("experiment", f"{n} ({preset})" if n else preset, preset=preset)
-        _method_cells(row, approx, g, key="approx")
-        row.ci("experiences / samples", "experiences", _field_values(g, "experiences"), 0,
-               plain_if_constant=True)
-        solved = [r for r in g if finite_number(r.eval.get("solved_after")) is not None]
-        row.put("balanced", f"{len(solved)} of {len(g)}" if g else MISSING,
-                balanced=len(solved))
-        row.ci("solved after (experiences)", "solved_after",
-               _eval_values(solved, "solved_after"), 0, plain_if_constant=True)
-        row.ci("balance steps", "balance_steps", _eval_values(g, "balance_steps"), 1)
-        _setting_cell(row, "eval cap (steps)", g, "protocol.eval_cap", "eval_cap")
-        row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
-        row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
-        th = THESIS_PENDULUM.get(key, (MISSING, MISSING, MISSING))
-        row.put("thesis experiences", th[0], thesis_experiences=_thesis_int(th[0]))
-        row.put("thesis result", th[1], thesis_result=th[1] if th[1] != MISSING else None)
-        row.put("thesis tuples", th[2], thesis_tuples=th[2] if th[2] != MISSING else None)
-        rows.append(row)
-        if g:
-            notes_groups += _group_notes(f"{preset} / {METHOD.get(approx, approx)}", g,
-                                         skip=("agent.experiences", "protocol.experiences"))
-    frame, data = _frames(rows)
-    notes = [
-        f"Runs: every pendulum run — {_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}"
-        ".",
-        f"Numbers are {CI_NOTE}.",
-        TUNING_NOTE,
-        "Balanced: runs whose greedy policy kept every evaluation episode up to the eval cap "
-        "(eval.solved_after set); solved after: the experiences they used, over those runs "
-        "only. Balance steps: mean steps of the last evaluation over all runs (at most the "
-        "cap). The thesis's \"indefinitely\" is our cap; its \"time units\" are read as steps.",
-        "Moving Prototypes learn in rounds of 108 experiences and stop once balanced; LSPI is "
-        "given a fixed number of samples (protocol.experiences, protocol.mode=once), fitted "
-        "once and evaluated once.",
-        "Thesis tuples < 200: one sample plus about 170 prototypes (4.2.4.2).",
-        "Rows with 0 seeds are thesis experiments no run here reproduces.",
-    ]
-    notes += notes_groups
-    return Table("pendulum", title, frame, data, notes, chosen, problems, left_columns=2)
-
-
-def _thesis_int(s: str) -> int | None:
-    try:
-        return int(s.replace(",", ""))
-    except ValueError:
-        return None
-
-
-# ------------------------------------------------------------------------------ worm
-def worm_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
-    """The worm (thesis 4.3): speed reached on +x, −x and the circle, steps, tuples, time."""
-    title = TITLE["worm"]
-    problems: list[Problem] = []
-    chosen = _usable([r for r in runs if r.env == "worm" and not r.capacity_study], ["speed"],
-                     "Worm table", problems)
-    if not chosen and not problems:
-        return None
-    groups: dict[str, list[Run]] = {"moving": []}
-    for r in chosen:
-        groups.setdefault(r.approx, []).append(r)
-    rows, notes_groups = [], []
-    any_reference = False
-    for approx in sorted(groups, key=_approx_order):
-        g = groups[approx]
-        row = _Row()
-        _method_cells(row, approx, g, key="approx")
-        row.ci("steps", "experiences", _field_values(g, "experiences"), 0,
-               plain_if_constant=True)
-        row.ci("speed (+x)", "speed", _eval_values(g, "speed"), 4)
-        refs = _eval_values(g, "reference_speed")
-        any_reference = any_reference or bool(refs)
-        row.ci("reference speed (best fixed gait)", "reference_speed", refs, 4,
-               plain_if_constant=True)
-        ratios = [s / ref for r in g
-                  if (s := finite_number(r.eval.get("speed"))) is not None
-                  and (ref := finite_number(r.eval.get("reference_speed"))) is not None and ref > 0]
-        row.ci("speed / reference", "speed_over_reference", ratios, 3)
-        row.ci("speed (−x)", "speed_minus_x", _eval_values(g, "speed_minus_x"), 4)
-        row.ci("speed (circle)", "speed_circle", _eval_values(g, "speed_circle"), 4)
-        row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0)
-        row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
-        thesis = approx == "moving"
-        row.put("thesis steps", "25,000" if thesis else MISSING,
-                thesis_steps=25_000 if thesis else None)
-        row.put("thesis wall time", "< 2 min" if thesis else MISSING,
-                thesis_wall_time="< 2 min" if thesis else None)
-        row.put("thesis tuples", "< 900" if thesis else MISSING,
-                thesis_tuples="< 900" if thesis else None)
-        rows.append(row)
-        if g:
-            notes_groups += _group_notes(METHOD.get(approx, approx), g)
-    frame, data = _frames(rows)
-    notes = [
-        f"Runs: every worm run — {_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
-        f"Numbers are {CI_NOTE}.",
-        TUNING_NOTE,
-        "Speed: the greedy policy's mean reward per step (displacement along the task's "
-        "direction) from random start headings; −x and circle are the same trained agent "
-        "judged on the thesis's other tasks.",
-        "Reference speed: the best fixed gait per heading bin, found by exhaustive search "
-        "(eval.reference_speed); speed / reference is taken per run, then averaged."
-        + ("" if any_reference else " These runs record no reference speed."),
-        "The thesis's worm is a Framsticks creature and reports no speed in comparable "
-        "units, so only steps, wall time and memory have thesis columns (its wall time is "
-        "its own machine's).",
-    ]
-    notes += notes_groups
-    return Table("worm", title, frame, data, notes, chosen, problems)
-
-
 # ------------------------------------------------------------------------------ 10 cents
 def seller_10cent_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     """The seller at 10-cent prices (thesis 4.1.6: 1,001 prices, so 1,002,001 table
@@ -966,8 +591,8 @@ def seller_10cent_table(runs: Sequence[Run], root: Path | None = None) -> Table 
     seeds and experiences (experiments/seller_10cent.yaml and seller_10cent_table.yaml)."""
     title = TITLE["seller_10cent"]
     problems: list[Problem] = []
-    chosen = _usable([r for r in runs if r.env == "seller" and r.experiment in CENT_EXPERIMENTS],
-                     ["fraction_of_best"], "10-cent seller", problems)
+    chosen = usable([r for r in runs if r.env == "seller" and r.experiment in CENT_EXPERIMENTS],
+                    ["fraction_of_best"], "10-cent seller", problems)
     if not chosen and not problems:
         return None
     groups: dict[str, list[Run]] = {}
@@ -978,26 +603,26 @@ def seller_10cent_table(runs: Sequence[Run], root: Path | None = None) -> Table 
     rows, notes_groups = [], []
     for approx in sorted(groups, key=_method_index):
         g = groups[approx]
-        row = _Row()
-        _method_cells(row, approx, g)
-        _setting_cell(row, "capacity N", g, "approx.capacity", "capacity")
-        fr = _eval_values(g, "fraction_of_best")
+        row = Row()
+        method_cells(row, approx, g)
+        setting_cell(row, "capacity N", g, "approx.capacity", "capacity")
+        fr = eval_values(g, "fraction_of_best")
         row.ci("fraction of DP best", "fraction_of_best", fr, 3, plain_if_constant=True)
         row.put("lowest seed", fmt_num(min(fr), 3) if fr else MISSING,
                 fraction_of_best_min=min(fr) if fr else None)
-        row.ci("normalised reward", "normalised_reward", _eval_values(g, "profit"), 3,
+        row.ci("normalised reward", "normalised_reward", eval_values(g, "profit"), 3,
                scale=scale, plain_if_constant=True)
-        row.ci("max tuples", "tuples_max", _field_values(g, "tuples_max"), 0,
+        row.ci("max tuples", "tuples_max", field_values(g, "tuples_max"), 0,
                plain_if_constant=True)
-        row.ci("experiences", "experiences", _field_values(g, "experiences"), 0,
+        row.ci("experiences", "experiences", field_values(g, "experiences"), 0,
                plain_if_constant=True)
-        row.ci("wall time (s)", "wall_time_s", _field_values(g, "wall_time_s"), 2)
+        row.ci("wall time (s)", "wall_time_s", field_values(g, "wall_time_s"), 2)
         rows.append(row)
-        notes_groups += _group_notes(METHOD.get(approx, approx), g)
-    frame, data = _frames(rows)
+        notes_groups += group_notes(METHOD.get(approx, approx), g)
+    frame, data = frames(rows)
     notes = [
         f"Runs: seller runs labelled {' or '.join(CENT_EXPERIMENTS)} — "
-        f"{_counts(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
+        f"{counts_by(chosen, lambda r: METHOD.get(r.approx, r.approx))}.",
         f"Numbers are {CI_NOTE}.",
         TUNING_NOTE,
         "Fraction of DP best: the greedy policy's 300-step profit over the optimum by dynamic "
@@ -1008,51 +633,3 @@ def seller_10cent_table(runs: Sequence[Run], root: Path | None = None) -> Table 
     notes += notes_groups
     return Table("seller_10cent", title, frame, data, notes, chosen, problems)
 
-
-# ------------------------------------------------------------------------------ all
-@dataclass(frozen=True)
-class TableSpec:
-    name: str
-    title: str
-    build: Callable[[Sequence[Run], Path | None], Table | None]
-
-
-def _capacity_seller(runs: Sequence[Run], root: Path | None = None) -> Table | None:
-    from mpq_cli.report.capacity import capacity_seller_table  # it builds on this module
-
-    return capacity_seller_table(runs, root)
-
-
-def _capacity_pendulum(runs: Sequence[Run], root: Path | None = None) -> Table | None:
-    from mpq_cli.report.capacity import capacity_pendulum_table
-
-    return capacity_pendulum_table(runs, root)
-
-
-TABLES = (
-    TableSpec("table4_1", TITLE["table4_1"], table_4_1),
-    TableSpec("table4_2", TITLE["table4_2"], table_4_2),
-    TableSpec("table4_2_claims", TITLE["table4_2_claims"], table_4_2_claims),
-    TableSpec("sensitivity", TITLE["sensitivity"], sensitivity_table),
-    TableSpec("pendulum", TITLE["pendulum"], pendulum_table),
-    TableSpec("worm", TITLE["worm"], worm_table),
-    TableSpec("capacity_seller", TITLE["capacity_seller"], _capacity_seller),
-    TableSpec("capacity_pendulum", TITLE["capacity_pendulum"], _capacity_pendulum),
-    TableSpec("seller_10cent", TITLE["seller_10cent"], seller_10cent_table),
-)
-
-
-def build_tables(runs: Sequence[Run], root: Path | None = None,
-                 progress: Progress | None = None) -> tuple[list[Table], list[TableSpec]]:
-    """Every table the runs allow, and the specs of those no run matched (skipped).
-    ``progress`` (the report's bar) is told of each table before it is built."""
-    built, skipped = [], []
-    for spec in TABLES:
-        if progress is not None:
-            progress.step(spec.name)
-        t = spec.build(runs, root)
-        if t is None:
-            skipped.append(spec)
-        else:
-            built.append(t)
-    return built, skipped

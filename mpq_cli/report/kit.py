@@ -1,0 +1,354 @@
+"""The report's kit: what every table and figure of ``mpq report`` is made with.
+
+Tables: a :class:`Table` is two pandas DataFrames with one row per group of runs:
+``frame``, the formatted cells (``mean [low, high]``: mean and 95% bootstrap CI over seeds,
+:func:`mpq_cli.report.stats.mean_ci`) written as Markdown and LaTeX, and ``data``, the raw
+numbers (``<quantity>_mean``, ``_low``, ``_high`` and ``n_runs`` columns) written as CSV. A
+:class:`Row` fills both side by side, :func:`frames` makes the two DataFrames, and
+:func:`write_table` is the one writer. The rest are the cells and notes several tables share
+(the method, tuning and seeds cells, the settings a group's runs differ in, ...).
+
+Figures: :func:`new_figure` and :func:`save` (``<out>/<name>.png`` at :data:`DPI` and
+``<out>/<name>.svg``, without dates, so the same runs give the same PNG), :func:`legend` and
+:func:`plain`. Matplotlib is driven through :class:`matplotlib.figure.Figure` only (no pyplot,
+no global backend state) and imported when a figure is first drawn.
+
+The tables and figures themselves live in one module per family (``seller``, ``pendulum``,
+``worm``, ``capacity``, and ``figures`` for the figures of every group of runs), listed in
+order by :mod:`mpq_cli.report.catalog`. This module imports none of them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pandas as pd
+
+from mpq_cli import registry as R
+from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings
+from mpq_cli.report.stats import N_RESAMPLES, fmt_ci, fmt_num, mean_ci
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure as MplFigure
+
+__all__ = ["CI_NOTE", "DPI", "METHOD", "MISSING", "TUNING_NOTE", "TUNING_TEXT", "Figure", "Row",
+           "Table", "approx_order", "counts_by", "differences", "eval_values", "field_values",
+           "frames", "group_notes", "legend", "method_cells", "new_figure", "plain", "plural",
+           "rel_path", "save", "setting_cell", "tex", "tuning_cell", "usable", "write_table"]
+
+MISSING = "—"
+METHOD = {name: spec.label for name, spec in R.APPROXES.items()}
+"""What the tables call each registered approximator."""
+
+CI_NOTE = (f"mean [95% CI] over seeds: percentile bootstrap of the mean "
+           f"({N_RESAMPLES:,} resamples, fixed seed); no interval from a single seed")
+
+
+@dataclass
+class Table:
+    """One table of the report."""
+
+    name: str
+    """File stem (``table4_1``)."""
+    title: str
+    frame: pd.DataFrame
+    """Formatted cells (strings): the Markdown and LaTeX table."""
+    data: pd.DataFrame
+    """Raw numbers: the CSV table."""
+    notes: list[str] = field(default_factory=list)
+    runs: list[Run] = field(default_factory=list)
+    """The runs counted in this table."""
+    problems: list[Problem] = field(default_factory=list)
+    """Runs that matched the table but could not be counted in it (and why)."""
+    left_columns: int = 1
+    """Leading columns aligned left (the group labels); the rest align right."""
+
+    def markdown(self, level: int = 2, heading: bool = True) -> str:
+        """The table as Markdown: a heading, the table, its notes as a list."""
+        parts = [f"{'#' * level} {self.title}\n"] if heading else []
+        shown = self.frame.map(lambda s: str(s).replace("|", "\\|"))
+        align = ["left" if i < self.left_columns else "right"
+                 for i in range(len(shown.columns))]
+        parts.append(shown.to_markdown(index=False, colalign=align, disable_numparse=True) + "\n")
+        if self.notes:
+            parts.append("\n".join(f"- {n}" for n in self.notes) + "\n")
+        return "\n".join(parts)
+
+    def latex(self) -> str:
+        """The table as a LaTeX ``table`` (booktabs rules), its notes under the tabular."""
+        shown = self.frame.map(lambda s: tex(str(s)))
+        shown.columns = [tex(str(c)) for c in shown.columns]
+        fmt = "".join("l" if i < self.left_columns else "r" for i in range(len(shown.columns)))
+        body = shown.to_latex(index=False, escape=False, column_format=fmt,
+                              caption=tex(self.title), label=f"tab:{self.name}")
+        if self.notes:
+            notes = "\n".join(f"\\par {tex(n)}" for n in self.notes)
+            body = body.replace("\\end{table}",
+                                f"\\smallskip\n{{\\footnotesize\n{notes}\\par}}\n\\end{{table}}")
+        return (f"% {tex(self.title)}\n% written by mpq report; needs \\usepackage{{booktabs}}\n"
+                + body)
+
+
+_TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#",
+        "_": r"\_", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+        "^": r"\textasciicircum{}", "—": "---", "–": "--", "−": "$-$", "×": r"$\times$",
+        "≥": r"$\geq$", "≤": r"$\leq$", "<": "$<$", ">": "$>$", "†": r"\textdagger{}",
+        "≈": r"$\approx$", "`": ""}
+
+
+def tex(s: str) -> str:
+    """``s`` as LaTeX text: special characters escaped, the non-ASCII symbols the tables use
+    as math or text commands (so pdflatex needs nothing beyond booktabs)."""
+    return "".join(_TEX.get(ch, ch) for ch in s)
+
+
+def write_table(table: Table, out_dir: str | Path) -> dict[str, Path]:
+    """Write ``table`` as ``<out_dir>/<name>.md``, ``.tex`` and ``.csv``; the paths by
+    format (``"md"``, ``"tex"``, ``"csv"``)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {ext: out / f"{table.name}.{ext}" for ext in ("md", "tex", "csv")}
+    paths["md"].write_text(table.markdown(level=1))
+    paths["tex"].write_text(table.latex())
+    table.data.to_csv(paths["csv"], index=False)
+    return paths
+
+
+# ------------------------------------------------------------------------------ helpers
+def rel_path(path: Path, root: Path | None) -> str:
+    if root is not None:
+        try:
+            rel = path.resolve().relative_to(root.resolve())
+            return rel.as_posix() or "."
+        except ValueError:
+            pass
+    return path.as_posix()
+
+
+class Row:
+    """One table row: the formatted cells and the raw numbers, filled side by side."""
+
+    def __init__(self) -> None:
+        self.shown: dict[str, str] = {}
+        self.raw: dict[str, Any] = {}
+
+    def put(self, column: str, text: str, **raw: Any) -> None:
+        self.shown[column] = text
+        self.raw.update(raw)
+
+    def ci(self, column: str, key: str, values: Iterable[Any], digits: int, *,
+           scale: float = 1.0, shift: float = 0.0,
+           plain_if_constant: bool = False) -> tuple[float, float, float]:
+        """Mean and CI of ``values`` mapped by ``shift + scale * x`` (a decreasing map swaps
+        the bounds): raw ``<key>_mean/_low/_high``, cell ``mean [low, high]``."""
+        m, lo, hi = mean_ci(values)
+        m, lo, hi = shift + scale * m, shift + scale * lo, shift + scale * hi
+        if scale < 0:
+            lo, hi = hi, lo
+        self.raw.update({f"{key}_mean": m, f"{key}_low": lo, f"{key}_high": hi})
+        if plain_if_constant and not math.isnan(lo) and lo == hi:
+            self.shown[column] = fmt_num(m, digits)
+        else:
+            self.shown[column] = fmt_ci(m, lo, hi, digits)
+        return m, lo, hi
+
+
+_COUNTS = ("n_runs", "min_samples", "batch_size", "extra_iterations", "experiences", "balanced",
+           "thesis_experiences", "thesis_steps")
+"""Raw columns of whole numbers: integers in the CSV even where a row has none."""
+
+
+def frames(rows: Sequence[Row]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    shown = pd.DataFrame([r.shown for r in rows]).fillna(MISSING)
+    raw = pd.DataFrame([r.raw for r in rows])
+    for c in _COUNTS:
+        if c in raw.columns:
+            raw[c] = raw[c].astype("Int64")
+    return shown, raw
+
+
+def eval_values(runs: Iterable[Run], key: str) -> list[float]:
+    return [v for r in runs if (v := finite_number(r.eval.get(key))) is not None]
+
+
+def field_values(runs: Iterable[Run], key: str) -> list[float]:
+    return [v for r in runs if (v := finite_number(r.summary.get(key))) is not None]
+
+
+def usable(runs: Iterable[Run], keys: Sequence[str], title: str,
+           problems: list[Problem]) -> list[Run]:
+    """The runs whose eval has a number for every key; the others become problems."""
+    ok = []
+    for r in runs:
+        lacking = [k for k in keys if finite_number(r.eval.get(k)) is None]
+        if lacking:
+            problems.append(Problem(r.path, f"{title}: eval has no {', '.join(lacking)}"))
+        else:
+            ok.append(r)
+    return ok
+
+
+_IGNORED = ("seed", "logger.")
+
+
+def differences(runs: Sequence[Run], skip: Sequence[str] = ()) -> str:
+    """``"approx.batch_size (100, 150); agent.gamma (0.5, 0.7)"``: the resolved settings
+    the runs of one group do not share (seed, logger and ``skip`` aside); "" if none."""
+    if len(runs) < 2:
+        return ""
+    values: dict[str, set[str]] = {}
+    flats = [flat_settings(r.config) for r in runs]
+    keys = {k for f in flats for k in f}
+    for k in sorted(keys):
+        if k.startswith(_IGNORED) or k in skip:
+            continue
+        vs = {f.get(k, "(unset)") for f in flats}
+        if len(vs) > 1:
+            values[k] = vs
+    parts = []
+    for k, vs in list(values.items())[:6]:
+        shown = sorted(vs)
+        more = f", … {len(shown) - 4} more" if len(shown) > 4 else ""
+        parts.append(f"{k} ({', '.join(shown[:4])}{more})")
+    if len(values) > 6:
+        parts.append(f"and {len(values) - 6} more settings")
+    return "; ".join(parts)
+
+
+def group_notes(label: str, runs: Sequence[Run], skip: Sequence[str] = ()) -> list[str]:
+    notes = []
+    diff = differences(runs, skip)
+    if diff:
+        notes.append(f"{label}: the runs differ in {diff}.")
+    dup = sorted(s for s, c in Counter(r.seed for r in runs).items() if c > 1)
+    if dup:
+        notes.append(f"{label}: several runs share seed {', '.join(map(str, dup))} "
+                     f"(each counts as one sample).")
+    return notes
+
+
+def plural(n: int, what: str) -> str:
+    return f"{n} {what}" if n == 1 else f"{n} {what}s"
+
+
+def tuning_cell(runs: Sequence[Run]) -> str | None:
+    """The per-problem settings file the runs composed (``conf/tuning/<env>_<approx>.yaml``,
+    summary.json's ``tuning``): "none" where they composed none, several names where the
+    group mixes them; None for no runs."""
+    names = sorted({r.tuning or "none" for r in runs})
+    return ", ".join(names) if names else None
+
+
+def method_cells(row: Row, approx: str, g: Sequence[Run], key: str = "method") -> None:
+    """The cells that start a method's row: its name (raw ``key``), the tuning file its runs
+    composed and the number of seeds."""
+    row.put("method", METHOD.get(approx, approx), **{key: approx})
+    tuning = tuning_cell(g)
+    row.put("tuning", tuning or MISSING, tuning=tuning)
+    row.put("seeds", str(len(g)), n_runs=len(g))
+
+
+def setting_cell(row: Row, column: str, g: Sequence[Run], key: str, raw_key: str) -> None:
+    """A cell of the whole-number setting ``key`` the group's runs used: one value, or
+    several joined (raw: the int, or the values joined by ";"; None where no run sets it)."""
+    vals = sorted({int(v) for r in g if (v := finite_number(r.setting(key))) is not None})
+    row.put(column, ", ".join(f"{v:,}" for v in vals) or MISSING,
+            **{raw_key: vals[0] if len(vals) == 1 else ";".join(map(str, vals)) or None})
+
+
+TUNING_TEXT = ("the per-problem settings file each group's runs composed "
+               "(conf/tuning/<env>_<approx>.yaml, summary.json's tuning; \"none\": the "
+               "method's defaults). docs/decisions.md D52 says what each one sets and why.")
+"""What a tuning cell is (the capacity tables, with one note for every N, quote it)."""
+
+TUNING_NOTE = f"Tuning: {TUNING_TEXT}"
+
+
+def counts_by(runs: Sequence[Run], key: Callable[[Run], str]) -> str:
+    """``"Moving Prototypes 5, explicit table 5"``: the runs counted by ``key``, in the order
+    first met."""
+    c = Counter(key(r) for r in runs)
+    return ", ".join(f"{k} {v}" for k, v in c.items())
+
+
+def approx_order(a: str) -> tuple[int, str]:
+    """The pendulum's and worm's row order: Moving Prototypes, LSPI, then the rest by name."""
+    return ({"moving": 0, "lspi": 1}.get(a, 2), a)
+
+
+# ------------------------------------------------------------------------------ figures
+DPI = 150
+
+
+@dataclass
+class Figure:
+    """One figure of the report, written as PNG and SVG."""
+
+    name: str
+    """File stem, e.g. ``learning_curves_seller``."""
+    title: str
+    caption: str
+    files: list[Path] = field(default_factory=list)
+    """The written files (``<out>/<name>.png`` and ``<out>/<name>.svg``)."""
+
+
+def new_figure(width: float, height: float) -> MplFigure:
+    """A figure of ``width`` x ``height`` inches, laid out by matplotlib's constrained
+    layout, on no global backend."""
+    from matplotlib.figure import Figure as MplFigure
+
+    return MplFigure(figsize=(width, height), layout="constrained")
+
+
+def save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Figure:
+    """Write ``fig`` as ``<out>/<name>.png`` (:data:`DPI`) and ``.svg``, neither with a date
+    or software stamp, and return it as the report's :class:`Figure`."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    files = [out / f"{name}.png", out / f"{name}.svg"]
+    fig.savefig(files[0], dpi=DPI, metadata={"Software": None})
+    fig.set_layout_engine("none")  # keep the laid-out positions: no second layout pass
+    fig.savefig(files[1], metadata={"Date": None})
+    return Figure(name, title, caption, files)
+
+
+def plain(text: str) -> str:
+    """Text drawn as it is (matplotlib would read ``$...$`` as mathtext)."""
+    return text.replace("$", r"\$")
+
+
+LEGEND_INSIDE = 4
+"""Most legend entries drawn inside the axes; more go to the right of them, off the data."""
+LEGEND_ROW_INCHES = 0.2
+LEGEND_CHAR_INCHES = 0.065
+"""About the height of one legend row and the width of one label character ("small")."""
+
+
+def legend(ax: Axes) -> None:
+    """The legend of ``ax``: inside the axes up to :data:`LEGEND_INSIDE` entries, beside
+    them (the figure widened to keep the axes' width) beyond."""
+    handles, labels = ax.get_legend_handles_labels()
+    if len(handles) > LEGEND_INSIDE:
+        # beside the axes, in as many columns as its height needs, the figure widened by
+        # about the legend's width so that the axes keep theirs
+        from matplotlib.figure import Figure as _MplFigure
+
+        fig = ax.get_figure()
+        ncol = 1
+        if isinstance(fig, _MplFigure):
+            rows = max(1, int((fig.get_figheight() - 0.8) / LEGEND_ROW_INCHES))
+            ncol = -(-len(handles) // rows)
+            fig.set_figwidth(fig.get_figwidth()
+                             + ncol * (0.6 + LEGEND_CHAR_INCHES * max(map(len, labels))))
+        ax.legend(fontsize="small", frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  ncol=ncol)
+    elif handles:
+        ax.legend(fontsize="small", frameon=False)
+
