@@ -68,20 +68,11 @@ def warm_up() -> None:
     env = PendulumEnv(config=cfg)
     evaluate(MovingPrototypes(pendulum_domain(cfg)), env, np.zeros((1, 2)), [0], 5)
 
-    # the worm's compiled sub-steps (_worm_kernels imports no pymunk): zero cycles compile
-    # the kernel for the types WormEnv passes and call no C function; the header reader and
-    # the sub-step's arithmetic, which the pymunk-API sub-step calls, compile on their own
-    from mpq_cli.envs._worm_kernels import float_array_header, substep_commands, worm_cycles
+    # the worm's compiled sub-steps (their module imports no pymunk)
+    from mpq_cli.envs import warm_up_worm_kernels
 
-    addresses = np.zeros(9, dtype=np.uint64)
-    layout = np.zeros(3, dtype=np.int64)
-    worm_cycles(addresses, addresses[:4], addresses[:3], layout, np.zeros((42, 3)), 0, 0.05,
-                1.0, 5.0, 10.0, 10.0 / 12.0)
-    state = np.zeros(16)
-    substep_commands(state, state[:3], state[:3], 0.05, 1.0, 5.0, 10.0, 10.0 / 12.0,
-                     np.zeros(3), np.zeros(12))
-    words = np.zeros(4, dtype=np.int64)
-    float_array_header(words.ctypes.data, layout)
+    warm_up_worm_kernels()
+
 
 if __name__ == "__main__":
     warm_up()

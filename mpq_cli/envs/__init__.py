@@ -21,3 +21,11 @@ _ENVS = (
 for _id, _entry, _steps in _ENVS:
     if _id not in gymnasium.registry:
         gymnasium.register(id=_id, entry_point=_entry, max_episode_steps=_steps)
+
+
+def warm_up_worm_kernels() -> None:
+    """Compile the worm's kernels into numba's cache (``mpq_cli._warmup``); they import no
+    pymunk, so this runs in pip's build environment too."""
+    from mpq_cli.envs._worm_kernels import warm_up
+
+    warm_up()

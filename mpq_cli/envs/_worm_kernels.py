@@ -44,7 +44,7 @@ from mpq_cli._compile_notice import announce_compiles
 announce_compiles()
 
 __all__ = ["STATE_FIELDS", "FORCE_FIELDS", "HANDLES", "float_array_header", "substep_commands",
-           "worm_cycles"]
+           "warm_up", "worm_cycles"]
 
 STATE_FIELDS = 4
 """Floats per body the read iterator writes: angle, velocity x, velocity y, angular velocity
@@ -300,3 +300,19 @@ def worm_cycles(handles: np.ndarray, bodies: np.ndarray, motors: np.ndarray,
             if _load_i32(forces_array + num) != n_forces:
                 raise RuntimeError("worm_cycles: pymunk's write iterator read another count")
             _call_pd(step, space, dt)
+
+
+def warm_up() -> None:
+    """Compile this module's kernels for the types ``WormEnv`` passes (``mpq_cli._warmup``),
+    calling no C function."""
+    # zero cycles compile the loop and call nothing; the header reader and the sub-step's
+    # arithmetic, which the pymunk-API sub-step calls, compile on their own
+    addresses = np.zeros(9, dtype=np.uint64)
+    layout = np.zeros(3, dtype=np.int64)
+    worm_cycles(addresses, addresses[:4], addresses[:3], layout, np.zeros((42, 3)), 0, 0.05,
+                1.0, 5.0, 10.0, 10.0 / 12.0)
+    state = np.zeros(16)
+    substep_commands(state, state[:3], state[:3], 0.05, 1.0, 5.0, 10.0, 10.0 / 12.0,
+                     np.zeros(3), np.zeros(12))
+    words = np.zeros(4, dtype=np.int64)
+    float_array_header(words.ctypes.data, layout)
