@@ -327,7 +327,7 @@ def test_python_dash_O_runs_the_worm_as_a_normal_run(tmp_path):
 
 
 def test_with_numba_off_the_worm_steps_through_pymunks_api(tmp_path):
-    # NUMBA_DISABLE_JIT=1 (README): the C calls cannot run as Python, so the check at first
+    # NUMBA_DISABLE_JIT=1 (benchmarks/README.md): the C calls cannot run as Python, so the check at first
     # use fails, says so, and the same arithmetic runs as Python, giving the same bits
     code = ("from mpq_cli.envs.worm import WormEnv\n"
             "env = WormEnv(); env.reset(seed=2)\n"
