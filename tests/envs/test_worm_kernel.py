@@ -327,8 +327,8 @@ def test_python_dash_O_runs_the_worm_as_a_normal_run(tmp_path):
 
 
 def test_with_numba_off_the_worm_steps_through_pymunks_api(tmp_path):
-    # NUMBA_DISABLE_JIT=1 (benchmarks/README.md): the C calls cannot run as Python, so the check at first
-    # use fails, says so, and the same arithmetic runs as Python, giving the same bits
+    # NUMBA_DISABLE_JIT=1 (benchmarks/README.md): the C calls cannot run as Python, so the
+    # check at first use fails, says so, and the same arithmetic runs as Python, the same bits
     code = ("from mpq_cli.envs.worm import WormEnv\n"
             "env = WormEnv(); env.reset(seed=2)\n"
             "print([env.step(a)[1].hex() for a in (5, 5, 40, 71, 0)], env._compiled)\n")
