@@ -19,7 +19,7 @@ __all__ = ["warm_up"]
 
 
 def warm_up() -> None:
-    """One call of each compiled entry point (the public kernels of ``_tree_kernels`` through
+    """One call of each compiled entry point (the public kernels of ``approx._tree`` through
     ``PrototypeTree`` and ``MovingPrototypes``, the table's and the regression tree's batch
     kernels, the pendulum's integrator and its compiled greedy episode, the worm's sub-steps).
     Loads whatever is cached already."""

@@ -274,7 +274,7 @@ def test_the_schemas_list_what_the_components_write():
     from dataclasses import fields
 
     from mpq_cli import registry as R
-    from mpq_cli.approx import _tree_kernels as K
+    from mpq_cli.approx import _tree as K
 
     assert TREE_STATS == tuple(name for name, _ in K.STAT_NAMES)
     snapshot = SCHEMAS[TOPIC_SNAPSHOT][1]

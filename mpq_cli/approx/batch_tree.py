@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from mpq_cli._compile_notice import announce_compiles
-from mpq_cli.approx import _tree_kernels as K
+from mpq_cli.approx import _tree as K
 from mpq_cli.approx.base import (
     Approximator,
     Block,

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from mpq_cli.approx import _tree_kernels as K
+from mpq_cli.approx import _tree as K
 from mpq_cli.approx.base import Approximator, Block, Update, check_count, check_unit
 from mpq_cli.approx.prototype_tree import (
     CRITERIA,

@@ -2,8 +2,8 @@
 Prototypes", ch. 3): a k-d tree whose leaves interpolate value prototypes at their corners,
 ruptured where Q needs detail and merged where it is flat, within a fixed prototype budget.
 
-The arrays and the compiled operations live in ``_tree_kernels``; this class owns them,
-converts between real coordinates and grid indices, and checks the invariants.
+The arrays and the compiled operations live in the private package ``_tree``; this class
+owns them, converts between real coordinates and grid indices, and checks the invariants.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from mpq_cli.approx import _tree_kernels as K
+from mpq_cli.approx import _tree as K
 from mpq_cli.approx.base import check_count, check_memory
 from mpq_cli.domain import Domain, Point
 
@@ -132,7 +132,7 @@ class PrototypeTree:
         self.schedule = schedule
         self.merge_budget = int(merge_budget)
         self._d = d
-        # The arrays and their sizes: _tree_kernels.allocate. The kernels write them; this
+        # The arrays and their sizes: _tree.allocate. The kernels write them; this
         # class reads them (and counts the points it snaps itself in C_CLIPS).
         self._arrays = K.allocate(
             self.capacity, domain.shape, domain.lows(), domain.resolutions(), domain.n_state,

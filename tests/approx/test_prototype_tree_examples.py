@@ -1016,7 +1016,7 @@ def test_written_value_survives_capacity_pressure():
 
 
 def test_kernel_argsort_is_numpys_stable_argsort() -> None:
-    from mpq_cli.approx._tree_kernels import _argsort
+    from mpq_cli.approx._tree import stable_argsort as _argsort
 
     rng = np.random.default_rng(0)
     for m in (0, 1, 2, 3, 7, 64, 257):

@@ -1,0 +1,228 @@
+"""The arrays of one tree: their bundle (``TreeArrays``), their sizes, their allocation with
+the first leaf, and ``bind``, which fetches a kernel's machine code for their types."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple, cast
+
+import numba
+import numpy as np
+from numba import njit
+
+from mpq_cli._compile_notice import announce_compiles
+from mpq_cli.approx._tree.layout import (
+    ALIVE,
+    COUNTERS_SIZE,
+    FP_B0,
+    FP_GAIN,
+    FP_M0,
+    FP_QHI,
+    FP_QLO,
+    FP_SIZE,
+    LO,
+    PARENT,
+    SET_BUDGET,
+    SET_CAPACITY,
+    SET_CATEGORICAL,
+    SET_CRITERION,
+    SET_EVIDENCE,
+    SET_FALLBACK,
+    SET_NSTATE,
+    SET_ROOM,
+    SET_RUPTURE,
+    SET_SCALE,
+    SET_SCHEDULE,
+    SET_SMALL,
+    SETTINGS_SIZE,
+    ST_NFREE_TOP,
+    ST_NLEAVES,
+    ST_PFREE_TOP,
+    ST_ROOT,
+    STATE_SIZE,
+)
+from mpq_cli.approx._tree.lookups import leaf_bound
+from mpq_cli.approx._tree.rupture import _set_corners
+from mpq_cli.approx._tree.storage import _n_alloc, _p_alloc
+from mpq_cli.approx._tree.thresholds import update_thresholds
+
+announce_compiles()  # one line on stderr if numba compiles this module's kernels
+
+
+class TreeArrays(NamedTuple):
+    """Every array of one tree, passed to the entry points as one argument.
+
+    The bundle stops at the entry points: numba passes a named tuple as a struct but updates
+    the reference count of every array in it at each call, and passing it on to the rupture
+    and merge steps made ``learn_batch`` about 15% slower in ``benchmarks/bench_moving.py``'s
+    seller run. For the same reason ``_try_leaf`` and ``_try_merge``, called once per merge
+    attempt and probed face, are inlined into ``_merge_pass``, and ``adjust`` and ``q_update``
+    into their callers in compiled code."""
+
+    # written by (see the package docstring):
+    ni: np.ndarray  # node table: _n_alloc/_n_free, _init_root and the structural steps
+    nb: np.ndarray  # node bounds: _refresh_up and the structural steps' bound phases
+    pp: np.ndarray  # prototype points: _p_alloc
+    pv: np.ndarray  # prototype values: _p_alloc, then the update rules
+    pc: np.ndarray  # prototype visit weights: the same writers as pv
+    prc: np.ndarray  # reference counts: _p_alloc, _p_decref, _set_corners
+    pfree: np.ndarray  # free prototype ids: _p_alloc, _p_decref
+    nfree: np.ndarray  # free node slots: _n_alloc, _n_free
+    hk: np.ndarray  # point map keys: _h_insert, _h_delete, _h_rebuild
+    hv: np.ndarray  # point map ids: the same
+    state: np.ndarray  # ST_*: the kernels named at each slot
+    settings: np.ndarray  # SET_*: allocate only
+    counters: np.ndarray  # C_*: where each event happens (and PrototypeTree, for C_CLIPS)
+    fp: np.ndarray  # FP_*: allocate, update_thresholds (FP_BTH FP_MTH), adjust (FP_QLO FP_QHI)
+    dtop: np.ndarray  # the grid's top index per dimension: allocate only
+    dstride: np.ndarray  # linear grid key strides: allocate only
+    dlow: np.ndarray  # lowest coordinate per dimension: allocate only
+    dres: np.ndarray  # grid resolution per dimension: allocate only
+
+
+def prototype_slots(capacity: int, n_points: Sequence[int]) -> int:
+    """The prototypes a tree's arrays hold: ``capacity``, or the grid's point count where
+    that is smaller (prototypes sit at distinct grid points, so no tree holds more)."""
+    return min(int(capacity), math.prod(int(k) for k in n_points))
+
+
+def _sizes(slots: int, d: int) -> tuple[int, int]:
+    """Node slots and hash slots of a tree of ``slots`` prototypes in ``d`` dimensions."""
+    # Leaves never outnumber prototypes (each point is a corner of at most 2**d leaves),
+    # so 2N node slots hold any tree; the slack covers one rupture's temporary pieces (D8).
+    n_nodes = 2 * slots + 2 ** (d + 1) + 8
+    # a power of two (a probe masks the hash) of at least 4N slots
+    h = 16
+    while h < 4 * slots:
+        h *= 2
+    return n_nodes, h
+
+
+def tree_bytes(capacity: int, n_points: Sequence[int]) -> int:
+    """The bytes :func:`allocate` takes for a tree of ``capacity`` prototypes on the grid."""
+    d = len(n_points)
+    slots = prototype_slots(capacity, n_points)
+    n_nodes, h = _sizes(slots, d)
+    return 8 * (n_nodes * (LO + 2 * d + 2**d + 2) + slots * (d + 4) + 2 * h)
+
+
+def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutions: np.ndarray,
+             n_state: int, categorical: int, initial_value: float, *, budget: int,
+             schedule: int, scale: int, room: int, fallback: int, small: int, criterion: int,
+             rupture: int, evidence: int, breaking: float, merging: float,
+             gain: float) -> TreeArrays:
+    """The arrays of a tree holding at most ``capacity`` prototypes on a grid of
+    ``n_points[i]`` points in dimension i (from ``lows[i]``, ``resolutions[i]`` apart), sized
+    here once and for all (for :func:`prototype_slots`: a capacity beyond the grid's points
+    holds the same trees), and its one leaf: the whole domain, Q = ``initial_value``.
+    ``categorical`` has bit i set when dimension i is categorical; the keywords are the
+    settings' codes (``SCHEDULE_*`` ...) and thresholds."""
+    d = len(n_points)
+    n = np.array(n_points, dtype=np.int64)
+    dstride = np.ones(d, dtype=np.int64)  # linear grid key = x . dstride
+    for i in range(d - 2, -1, -1):
+        dstride[i] = dstride[i + 1] * n[i + 1]
+    slots = prototype_slots(capacity, n_points)
+    n_nodes, h = _sizes(slots, d)
+    ni = np.full((n_nodes, LO + 2 * d + 2**d), -1, dtype=np.int64)
+    ni[:, ALIVE] = 0
+    state = np.zeros(STATE_SIZE, dtype=np.int64)
+    state[ST_PFREE_TOP] = slots
+    state[ST_NFREE_TOP] = n_nodes
+    settings = np.zeros(SETTINGS_SIZE, dtype=np.int64)
+    settings[SET_NSTATE] = n_state
+    settings[SET_BUDGET] = budget
+    settings[SET_SCHEDULE] = schedule
+    settings[SET_SCALE] = scale
+    settings[SET_ROOM] = room
+    settings[SET_FALLBACK] = fallback
+    settings[SET_SMALL] = small
+    settings[SET_CRITERION] = criterion
+    settings[SET_RUPTURE] = rupture
+    settings[SET_EVIDENCE] = evidence
+    settings[SET_CATEGORICAL] = categorical
+    settings[SET_CAPACITY] = capacity
+    fp = np.zeros(FP_SIZE, dtype=np.float64)
+    fp[FP_QLO] = fp[FP_QHI] = initial_value
+    fp[FP_B0] = breaking
+    fp[FP_M0] = merging
+    fp[FP_GAIN] = gain
+    tree = TreeArrays(
+        ni=ni,
+        nb=np.full(n_nodes, np.nan, dtype=np.float64),
+        pp=np.zeros((slots, d), dtype=np.int64),
+        pv=np.zeros(slots, dtype=np.float64),
+        pc=np.zeros(slots, dtype=np.float64),
+        prc=np.zeros(slots, dtype=np.int64),
+        pfree=np.arange(slots - 1, -1, -1, dtype=np.int64),
+        nfree=np.arange(n_nodes - 1, -1, -1, dtype=np.int64),
+        hk=np.full(h, -1, dtype=np.int64),
+        hv=np.full(h, -1, dtype=np.int64),
+        state=state,
+        settings=settings,
+        counters=np.zeros(COUNTERS_SIZE, dtype=np.int64),
+        fp=fp,
+        dtop=n - 1,
+        dstride=dstride,
+        dlow=np.array(lows, dtype=np.float64),
+        dres=np.array(resolutions, dtype=np.float64),
+    )
+    _init_root(tree, float(initial_value))
+    return tree
+
+
+def bind(kernel: Any, *args: Any) -> Callable[..., Any]:
+    """``kernel``'s machine code for the types of ``args``, compiled (or loaded from numba's
+    cache) now, for the calls made once per experience or greedy step. Calling it skips
+    numba's per-call dispatch, which types every argument: for a ``TreeArrays`` bundle that
+    costs about 3 us a call, as much as a greedy step's whole search. Every call must pass
+    arguments of exactly these types, since the machine code does not check them. Under
+    ``NUMBA_DISABLE_JIT=1`` it is the Python function."""
+    compile_sig = getattr(kernel, "compile", None)
+    if compile_sig is None:
+        return cast(Callable[..., Any], kernel)
+    # numba.typeof takes ~0.1 ms for a bundle, ten times a tree's construction: look the
+    # types up by the arrays' layouts instead
+    key = (kernel, _layout(args))
+    entry = _BOUND.get(key)
+    if entry is None:
+        entry = _BOUND[key] = compile_sig(tuple(numba.typeof(a) for a in args))
+    return cast(Callable[..., Any], entry)
+
+
+def _layout(value: Any) -> Any:
+    """What numba's type of ``value`` depends on, for arrays, tuples of them and scalars."""
+    if isinstance(value, np.ndarray):
+        f = value.flags
+        return (value.dtype.str, value.ndim, f.c_contiguous, f.f_contiguous, f.writeable,
+                f.aligned)
+    if isinstance(value, tuple):
+        return (type(value), tuple(_layout(v) for v in value))
+    return type(value)
+
+
+_BOUND: dict[Any, Any] = {}
+
+
+@njit(cache=True)
+def _init_root(tree, value):
+    """The first leaf: the whole domain, its corners prototypes of Q = ``value``."""
+    ni, dtop = tree.ni, tree.dtop
+    d = dtop.shape[0]
+    root = _n_alloc(ni, tree.nfree, tree.state)
+    ni[root, PARENT] = -1
+    for i in range(d):
+        ni[root, LO + i] = 0
+        ni[root, LO + d + i] = dtop[i]
+    corner = np.empty(d, dtype=np.int64)
+    for c in range(1 << d):
+        for i in range(d):
+            corner[i] = dtop[i] if (c >> i) & 1 else 0
+        _p_alloc(tree.pp, tree.pv, tree.pc, tree.prc, tree.pfree, tree.state, tree.counters,
+                 tree.hk, tree.hv, tree.dstride, corner, value)
+    _set_corners(ni, tree.prc, tree.hk, tree.hv, tree.dstride, root, d)
+    tree.nb[root] = leaf_bound(ni, tree.pv, d, root)
+    tree.state[ST_ROOT] = root
+    tree.state[ST_NLEAVES] = 1
+    update_thresholds(tree.fp, tree.state, tree.settings)

@@ -1,0 +1,288 @@
+"""One update (thesis 3.7, steps 2-6): ``adjust`` at a grid point, and the Q-learning
+experience on float coordinates (``q_update``, ``q_update_batch``)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from mpq_cli._compile_notice import announce_compiles
+from mpq_cli.approx._tree.layout import (
+    C_APPLIED,
+    C_ATTEMPTS,
+    C_CLIPS,
+    C_CORNER_UPDATES,
+    C_EVIDENCE_WAITS,
+    C_FALLBACKS,
+    C_ROOM_MERGES,
+    C_SKIPPED,
+    C_SMALL_ADJUSTS,
+    CRITERION_POLICY,
+    EVIDENCE,
+    FP_BTH,
+    FP_QHI,
+    FP_QLO,
+    LO,
+    ROOM_GLOBAL,
+    RUPTURE_BISECT,
+    RUPTURE_POINT,
+    SCALE_RANGE,
+    SET_BUDGET,
+    SET_CATEGORICAL,
+    SET_CRITERION,
+    SET_EVIDENCE,
+    SET_ROOM,
+    SET_RUPTURE,
+    SET_SCALE,
+    SET_SMALL,
+    SMALL_ADJUST,
+    SMALL_SKIP,
+    ST_LEFT,
+    ST_NPROTO,
+    ST_ROOT,
+)
+from mpq_cli.approx._tree.lookups import (
+    _corner_sharers,
+    _find_leaf,
+    _interp,
+    max_over_actions,
+    snap,
+    value_at,
+)
+from mpq_cli.approx._tree.merging import _cheapest_pair, _merge, _merge_pass, _state_gap
+from mpq_cli.approx._tree.rupture import (
+    _convex,
+    _corner_of,
+    _count_missing,
+    _cross_points,
+    _observe,
+    _rupture,
+    _set_value,
+)
+from mpq_cli.approx._tree.thresholds import update_thresholds
+
+announce_compiles()  # one line on stderr if numba compiles this module's kernels
+
+
+@njit(cache=True)
+def _rupture_point(ni, settings, dtop, leaf, x, y):
+    """Where the leaf owning x ruptures: at x itself (thesis 3.7), or with ``RUPTURE_HALVE``
+    at the leaf's middle in every ordered dimension where x is strictly inside (coarse
+    first, as in Munos and Moore's variable-resolution grids), so x lands in a child half
+    the size. ``RUPTURE_BISECT`` cuts one of those ordered dimensions only, the one where
+    the leaf is widest as a fraction of the domain (the lowest index on ties), so a cut
+    adds ``2**(d-1)`` prototypes instead of up to ``3**d - 2**d``. Either way a
+    categorical dimension (``SET_CATEGORICAL``) where x is inside is cut at x: between two
+    codes there is nothing to interpolate."""
+    d = x.shape[0]
+    for i in range(d):
+        y[i] = x[i]
+    if settings[SET_RUPTURE] == RUPTURE_POINT:
+        return
+    best = -1
+    best_w = -1.0
+    for i in range(d):
+        lo = ni[leaf, LO + i]
+        hi = ni[leaf, LO + d + i]
+        if lo < x[i] < hi and not (settings[SET_CATEGORICAL] >> i) & 1:
+            y[i] = (lo + hi) // 2
+            w = (hi - lo) / max(dtop[i], 1)
+            if w > best_w:
+                best_w = w
+                best = i
+    if settings[SET_RUPTURE] == RUPTURE_BISECT:
+        for i in range(d):
+            if i != best and not (settings[SET_CATEGORICAL] >> i) & 1:
+                y[i] = ni[leaf, LO + i]  # on the leaf's face: that dimension is not cut
+
+
+@njit(cache=True)
+def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, dtop, dstride,
+               x, need, gain):
+    """Global make-room: merge the cheapest pairs anywhere in the tree while each costs less
+    than ``gain`` and the rupture at x does not fit, within the update's merge attempts."""
+    d = x.shape[0]
+    capacity = prc.shape[0]
+    skip = np.empty(state[ST_LEFT] + 1, dtype=np.int64)
+    n_skip = np.int64(0)  # not 0: typing would compile _cheapest_pair for Literal[int](0) too
+    pair = np.empty(3, dtype=np.int64)
+    y = np.empty(d, dtype=np.int64)
+    while state[ST_NPROTO] + need > capacity and state[ST_LEFT] > 0:
+        cost = _cheapest_pair(ni, nb, pp, pv, state, settings, dtop, skip, n_skip, pair)
+        if pair[0] < 0 or not cost < gain:
+            return
+        state[ST_LEFT] -= 1
+        counters[C_ATTEMPTS] += 1
+        if _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, pair[0],
+                  pair[1], pair[2]) < 0:
+            skip[n_skip] = pair[0] * d + pair[2]
+            n_skip += 1
+            continue
+        counters[C_ROOM_MERGES] += 1
+        leaf = _find_leaf(ni, state[ST_ROOT], x)
+        _rupture_point(ni, settings, dtop, leaf, x, y)
+        need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, y, d))
+
+
+# inlined into q_update (and so into q_update_batch), so the bundle is not passed on: that
+# took learn_batch from 8.1 to 7.8 us an experience, a334dd4's speed
+@njit(cache=True, inline="always")
+def adjust(tree, x, delta):
+    """Apply ``delta`` to Q at grid point ``x``. Returns 1 if the tree changed, else 0."""
+    ni, nb, pp, pv, prc, pfree = tree.ni, tree.nb, tree.pp, tree.pv, tree.prc, tree.pfree
+    nfree, hk, hv, state, settings = tree.nfree, tree.hk, tree.hv, tree.state, tree.settings
+    pc = tree.pc
+    counters, fp, dtop = tree.counters, tree.fp, tree.dtop
+    dstride = tree.dstride
+    d = x.shape[0]
+    # the arrays' prototypes: N, or the grid's points where fewer (then no rupture needs room)
+    capacity = prc.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    leaf = _find_leaf(ni, state[ST_ROOT], x)
+    target = np.nan  # Q_before(x) + delta, computed only where it is needed
+    if settings[SET_SCALE] == SCALE_RANGE or settings[SET_CRITERION] == CRITERION_POLICY:
+        target = _interp(ni, pv, d, leaf, x) + delta
+        if target < fp[FP_QLO]:
+            fp[FP_QLO] = target
+        if target > fp[FP_QHI]:
+            fp[FP_QHI] = target
+    update_thresholds(fp, state, settings)
+    gain = abs(delta)
+    if settings[SET_CRITERION] == CRITERION_POLICY:
+        # only the part of the change that reaches the max over actions at x's state counts
+        gain -= _state_gap(ni, nb, pv, state, settings, dtop, x, max(target, target - delta))
+        if gain < 0.0:
+            gain = 0.0
+    small = not gain > fp[FP_BTH]
+    wait = False  # a large update the leaf does not rupture for yet
+    if not small and settings[SET_EVIDENCE] > 1:
+        # one large error may be one sample's: the leaf ruptures on its SET_EVIDENCE-th
+        ni[leaf, EVIDENCE] += 1
+        wait = ni[leaf, EVIDENCE] < settings[SET_EVIDENCE]
+    if (wait or small and settings[SET_SMALL] == SMALL_ADJUST) and delta != 0.0 \
+            and settings[SET_CATEGORICAL] != 0:
+        # adjusting would interpolate between categories: separate x's category instead
+        for i in range(d):
+            if (settings[SET_CATEGORICAL] >> i) & 1 and ni[leaf, LO + i] < x[i] < ni[leaf, hi0 + i]:
+                small = False
+                wait = False
+                break
+    if small and (settings[SET_SMALL] == SMALL_SKIP or delta == 0.0):
+        counters[C_SKIPPED] += 1
+        return 0
+    counters[C_APPLIED] += 1
+    state[ST_LEFT] = settings[SET_BUDGET]
+    cand = np.empty((1 << d) + 1, dtype=np.int64)
+    corner = _corner_of(ni, leaf, x)
+    if corner >= 0:
+        pid = ni[leaf, co + corner]
+        _observe(pv, pc, pid, pv[pid] + delta)
+        counters[C_CORNER_UPDATES] += 1
+    elif small or wait:
+        if np.isnan(target):
+            target = _interp(ni, pv, d, leaf, x) + delta
+        if wait:
+            # non-expansive: a large step spread over a coarse leaf would overshoot
+            # (Gordon 1995), and the max over actions would pick the overshoot up
+            _convex(ni, nb, pv, state, dtop, leaf, x, target)
+            counters[C_EVIDENCE_WAITS] += 1
+        else:
+            _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
+            counters[C_SMALL_ADJUSTS] += 1
+        cand[0] = leaf
+        _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
+                    dstride, cand, np.int64(1), np.int64(-1))
+        return 1
+    else:
+        y = np.empty(d, dtype=np.int64)
+        _rupture_point(ni, settings, dtop, leaf, x, y)
+        pts = _cross_points(ni, leaf, y, d)
+        need = _count_missing(hk, hv, dstride, pts)
+        if state[ST_NPROTO] + need > capacity:
+            # free prototypes first, then look again: the owning leaf may have merged, and
+            # Q(x) with it, so the update keeps its target Q_before(x) + delta
+            if np.isnan(target):
+                target = _interp(ni, pv, d, leaf, x) + delta
+            if settings[SET_ROOM] == ROOM_GLOBAL:
+                _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters,
+                           dtop, dstride, x, need, gain)
+            else:
+                cand[0] = leaf
+                _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters,
+                            fp, dtop, dstride, cand, np.int64(1), np.int64(capacity - need))
+            leaf = _find_leaf(ni, state[ST_ROOT], x)
+            delta = target - _interp(ni, pv, d, leaf, x)
+            _rupture_point(ni, settings, dtop, leaf, x, y)
+            pts = _cross_points(ni, leaf, y, d)
+            need = _count_missing(hk, hv, dstride, pts)
+        if state[ST_NPROTO] + need > capacity:
+            _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
+            counters[C_FALLBACKS] += 1
+            cand[0] = leaf
+            _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp,
+                        dtop, dstride, cand, np.int64(1), np.int64(-1))
+            return 1
+        if settings[SET_RUPTURE] == RUPTURE_POINT:
+            _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dstride,
+                     leaf, x, delta, pts)
+        else:
+            # structure only, then the update lands in x's new, smaller leaf
+            if np.isnan(target):
+                target = _interp(ni, pv, d, leaf, x) + delta
+            _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dstride,
+                     leaf, y, 0.0, pts)
+            _set_value(ni, nb, pv, pc, state, settings, dtop, _find_leaf(ni, state[ST_ROOT], x), x,
+                       target)
+    # the leaves around x: their bounds changed, and they are the merge candidates
+    n = _corner_sharers(ni, nb, pv, state, dtop, x, x, cand, True)
+    _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
+                dstride, cand, np.int64(n), np.int64(-1))
+    return 1
+
+
+# inlined into q_update_batch, for the same reason as adjust
+@njit(cache=True, inline="always")
+def q_update(tree, s, a, r, s2, terminal, alpha, gamma, out):
+    """One Q-learning experience (thesis 3.7 step 1, then ``adjust``) on float coordinates.
+
+    ``out`` receives ``(delta, applied, Q(s, a) before, max_a' Q(s', a'))``.
+    """
+    ni, nb, pv, state, settings = tree.ni, tree.nb, tree.pv, tree.state, tree.settings
+    counters, dtop, dlow = tree.counters, tree.dtop, tree.dlow
+    dres = tree.dres
+    d = dtop.shape[0]
+    ns = s.shape[0]
+    x = np.empty(d, dtype=np.int64)
+    xf = np.empty(d)
+    nxt = 0.0
+    if not terminal:
+        for i in range(ns):
+            xf[i] = s2[i]
+        for i in range(ns, d):
+            xf[i] = dlow[i]
+        if snap(xf, dlow, dres, dtop, x):
+            counters[C_CLIPS] += 1
+        nxt = max_over_actions(ni, nb, pv, state, settings, dtop, x)
+    for i in range(ns):
+        xf[i] = s[i]
+    for i in range(ns, d):
+        xf[i] = a[i - ns]
+    if snap(xf, dlow, dres, dtop, x):
+        counters[C_CLIPS] += 1
+    q = value_at(ni, pv, state, x)
+    delta = alpha * (r + gamma * nxt - q)
+    out[0] = delta
+    out[1] = adjust(tree, x, delta)
+    out[2] = q
+    out[3] = nxt
+
+
+@njit(cache=True)
+def q_update_batch(tree, S, A, R, S2, T, alpha, gamma, out):
+    """``q_update`` over rows of experiences; ``out`` is ``(n, 5)``: ``q_update``'s four
+    values, then the prototypes held after the row."""
+    state = tree.state
+    for k in range(S.shape[0]):
+        q_update(tree, S[k], A[k], R[k], S2[k], T[k], alpha, gamma, out[k])
+        out[k, 4] = state[ST_NPROTO]
