@@ -15,8 +15,8 @@ import numpy as np
 
 from mpq_cli.domain import Domain, Point
 
-if TYPE_CHECKING:  # the tree module imports this one
-    from mpq_cli.approx.prototype_tree import PrototypeTree
+if TYPE_CHECKING:  # the annotation only: the numpy-only learners need not import numba
+    from mpq_cli.approx._tree import GreedySearch
 
 
 def check_unit(name: str, value: float, low_open: bool) -> float:
@@ -128,10 +128,10 @@ class Approximator(ABC):
             flat = flat * dim.n + k
         return flat
 
-    def greedy_tree(self) -> PrototypeTree | None:
-        """The prototype tree whose greedy search is this learner's greedy policy, for a
-        protocol that runs whole greedy episodes in compiled code
-        (:meth:`PrototypeTree.greedy_search`); None: the protocol calls ``greedy_index``."""
+    def greedy_search(self) -> GreedySearch | None:
+        """The compiled greedy search that is this learner's greedy policy (its tree's arrays
+        and index buffer), for a protocol that runs whole greedy episodes in compiled code;
+        None: the protocol calls ``greedy_index``."""
         return None
 
     @abstractmethod

@@ -168,8 +168,8 @@ class MovingPrototypes(Approximator):
     def greedy_index(self, state: Point) -> int:
         return self.tree.greedy_index(state)
 
-    def greedy_tree(self) -> PrototypeTree:
-        return self.tree
+    def greedy_search(self) -> K.GreedySearch:
+        return self.tree.greedy_search()
 
     def learn(self, state: Point, action: Point, reward: float,
               next_state: Point, terminal: bool) -> Update:

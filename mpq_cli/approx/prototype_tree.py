@@ -240,19 +240,13 @@ class PrototypeTree:
             return int(x[ns])
         return sum(int(x[ns + k]) * stride for k, stride in enumerate(self._astrides))
 
-    def greedy_search(self) -> tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray]:
+    def greedy_search(self) -> K.GreedySearch:
         """What compiled code needs to run this tree's greedy search itself (the pendulum's
-        evaluation episode): ``max_over_actions``' arguments (the tree's own arrays and its
-        index buffer, whose first ``n_state`` entries it reads and whose rest it writes) and
-        the grid's lows and resolutions, to snap states as :meth:`greedy_index` does. The
-        caller reports the states it had to clip with :meth:`count_clips`."""
-        t = self._arrays
-        return self._max_args, t.dlow, t.dres
-
-    def count_clips(self, n: int) -> None:
-        """Count ``n`` more snapped points that had to be clipped to the grid (``stats``'
-        ``clipped_points``), for a compiled caller of :meth:`greedy_search`."""
-        self._arrays.counters[K.C_CLIPS] += int(n)
+        evaluation episode): the tree's arrays and its index buffer, whose first ``n_state``
+        entries the search reads and whose rest it writes. The caller snaps states as
+        :meth:`greedy_index` does and reports the ones it had to clip with
+        :meth:`~mpq_cli.approx._tree.GreedySearch.count_clips`."""
+        return K.GreedySearch(self._arrays, self._xbuf)
 
     # ------------------------------------------------------------------------------- updates
     def adjust(self, point: Point, delta: float) -> bool:

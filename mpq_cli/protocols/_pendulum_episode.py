@@ -28,8 +28,8 @@ __all__ = ["tree_episode"]
 def tree_episode(search, dlow, dres, box, rk4, forces, noise, noisy, failure, th, om, cap):
     """Greedy steps from ``(th, om)`` until ``|th| > failure`` or ``cap`` steps.
 
-    ``search`` is ``max_over_actions``' arguments (the tree's arrays and its index buffer,
-    ``PrototypeTree.greedy_search``), ``dlow`` and ``dres`` the grid's lows and resolutions,
+    ``search`` is ``max_over_actions``' arguments (the tree's arrays and its index buffer:
+    ``GreedySearch.max_args``), ``dlow`` and ``dres`` the grid's lows and resolutions,
     ``box`` the observation Box ``(angle low, high, velocity low, high)`` and ``rk4`` the
     integrator's arguments after the state and the force. Step ``n`` pushes
     ``forces[action]``, plus ``noise[n]`` when ``noisy``. Returns the steps taken, how many

@@ -18,8 +18,8 @@ import numpy as np
 from gymnasium import spaces
 
 from mpq_cli.agent import Explorer
+from mpq_cli.approx._tree import GreedySearch
 from mpq_cli.approx.base import Approximator
-from mpq_cli.approx.prototype_tree import PrototypeTree
 from mpq_cli.envs.pendulum import ACTIONS_N, PendulumEnv, pendulum_domain
 from mpq_cli.protocols._pendulum_episode import tree_episode
 from mpq_cli.protocols.base import (
@@ -83,16 +83,16 @@ def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: 
              cap: int, compiled: bool = True) -> dict[str, Any]:
     """Run the greedy policy from each start (with its noise seed) for at most ``cap`` steps:
     ``steps`` per episode, their mean ``balance_steps`` and ``episodes_balanced`` (at cap).
-    A learner with a ``greedy_tree`` runs each episode in compiled code (``_tree_episode``;
+    A learner with a ``greedy_search`` runs each episode in compiled code (``_tree_episode``;
     ``compiled=False``: step by step, with the same results, tested so)."""
-    tree = approx.greedy_tree() if compiled else None
+    search = approx.greedy_search() if compiled else None
     steps: list[int] = []
     for start, seed in zip(starts, seeds, strict=True):
         options = {"state": [float(start[0]), float(start[1])]}
         s, _ = env.reset(seed=seed, options=options)
-        n = _tree_episode(tree, env, cap) if tree is not None else None
+        n = _tree_episode(search, env, cap) if search is not None else None
         if n is None:
-            if tree is not None:  # the compiled try drew the episode's noise: start afresh
+            if search is not None:  # the compiled try drew the episode's noise: start afresh
                 s, _ = env.reset(seed=seed, options=options)
             n = 0
             while n < cap:
@@ -108,19 +108,17 @@ def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: 
     }
 
 
-def _tree_episode(tree: PrototypeTree, env: PendulumEnv, cap: int) -> int | None:
+def _tree_episode(search: GreedySearch, env: PendulumEnv, cap: int) -> int | None:
     """The greedy episode ``env`` was just reset for, run by ``tree_episode``: the steps it
     took, with the environment left in its final state and the tree's clip count raised
     as the step-by-step loop would. The noise comes from the environment's generator in
     one draw of ``cap`` numbers, the ones ``cap`` steps would draw one by one (the
     generator then stands after ``cap`` draws, but every episode reseeds it). None, with
     nothing changed but the generator, if a state became NaN (or, before anything is
-    drawn, if the tree is not over the pendulum's grid): the caller resets the episode
+    drawn, if the search is not over the pendulum's grid): the caller resets the episode
     and runs it step by step, which reports the NaN."""
-    dom = tree.domain
-    if dom.n_state != 2 or len(dom.action) != 1 or dom.action[0].n != len(ACTIONS_N):
+    if search.n_state != 2 or search.action_shape != (len(ACTIONS_N),):
         return None  # not the pendulum's own grid: the step-by-step loop handles it
-    search, dlow, dres = tree.greedy_search()
     box = env.observation_space
     assert isinstance(box, spaces.Box)
     bounds = np.array([box.low[0], box.high[0], box.low[1], box.high[1]], dtype=np.float64)
@@ -129,13 +127,15 @@ def _tree_episode(tree: PrototypeTree, env: PendulumEnv, cap: int) -> int | None
     draws = (env.np_random.uniform(-noise, noise, size=cap) if noisy
              else np.zeros(0, dtype=np.float64))
     th, om = env.state
-    n, clips, th, om, ok = tree_episode(search, dlow, dres, bounds, env.integrator_args(),
+    grid = search.arrays
+    n, clips, th, om, ok = tree_episode(search.max_args, grid.dlow, grid.dres, bounds,
+                                        env.integrator_args(),
                                         np.array(ACTIONS_N, dtype=np.float64), draws, noisy,
                                         float(env.failure_angle), float(th), float(om),
                                         int(cap))
     if not ok:
         return None
-    tree.count_clips(clips)
+    search.count_clips(clips)
     env.state = (float(th), float(om))
     return int(n)
 

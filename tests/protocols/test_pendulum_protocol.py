@@ -284,13 +284,13 @@ def test_compiled_episode_leaves_odd_cases_to_the_step_by_step_loop():
     env = PendulumEnv(experiment="small")
     approx = _trained_tree(env, 300)
     env.reset(seed=1, options={"state": [0.0, 0.0]})
-    assert _tree_episode(approx.tree, env, 100) is not None
+    assert _tree_episode(approx.greedy_search(), env, 100) is not None
     env.reset(seed=1, options={"state": [float("nan"), 0.0]})
-    assert _tree_episode(approx.tree, env, 100) is None
+    assert _tree_episode(approx.greedy_search(), env, 100) is None
     assert math.isnan(env.state[0])  # nothing changed
     other = MovingPrototypes(Domain([Dim("x", 0, 1, 0.5)], [Dim("a", 0, 2, 1)]),
                              MovingConfig(capacity=8))
-    assert _tree_episode(other.tree, env, 100) is None
+    assert _tree_episode(other.greedy_search(), env, 100) is None
     # a state gone NaN is reported as the step-by-step loop reports it
     from mpq_cli.protocols.pendulum import evaluate
 

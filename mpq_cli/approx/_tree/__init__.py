@@ -80,24 +80,27 @@ named with a leading underscore, are shared inside the package and nowhere else)
 ``thresholds``
     the thresholds in force;
 ``merging``
-    sibling merges, the guillotine rebuild, the merge cursor and the make-room search;
+    sibling merges, the guillotine rebuild, the merge cursor and the cheapest pair (which
+    ``update``'s global make-room merges);
 ``rupture``
     the full cross, and the update rules that move a leaf's corners;
 ``update``
     one update (``adjust``) and the Q-learning experience (``q_update``, ``q_update_batch``);
 ``arrays``
-    ``TreeArrays``, sizing and ``allocate`` (which makes the first leaf), ``bind``.
+    ``TreeArrays``, sizing and ``allocate`` (which makes the first leaf), ``GreedySearch``,
+    ``bind``.
 
 Every kernel is a module-level ``@njit(cache=True)`` function that the kernels of other
 modules import by name, so each is cached on disk by its own module. Numba checks only the
 caller's own source file against its cache: after editing a module here, clear the caches
-(``find mpq_cli -name '*.nb[ic]' -delete``) or the kernels of the modules below it keep
-machine code compiled from the old text.
+(``find mpq_cli -name '*.nb[ic]' -delete``), or the kernels of the modules that import it
+keep the machine code compiled from its old text.
 """
 
 from __future__ import annotations
 
 from mpq_cli.approx._tree.arrays import (
+    GreedySearch,
     TreeArrays,
     allocate,
     bind,
@@ -164,8 +167,8 @@ __all__ = [
     "SMALL_ADJUST",
     "CRITERION_VALUE", "CRITERION_POLICY", "RUPTURE_POINT", "RUPTURE_HALVE", "RUPTURE_BISECT",
     # the arrays: their bundle, sizes (PrototypeTree and batch_tree's hybrid check memory
-    # with them), allocation and binding
-    "TreeArrays", "prototype_slots", "tree_bytes", "allocate", "bind",
+    # with them), allocation, binding, and the greedy search for compiled callers
+    "TreeArrays", "prototype_slots", "tree_bytes", "allocate", "bind", "GreedySearch",
     # look-ups (snap and max_over_actions: also the pendulum's compiled evaluation episode's)
     "snap", "h_find", "leaf_bound", "value_at", "values_of", "max_over_actions",
     # updates

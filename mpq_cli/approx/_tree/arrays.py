@@ -1,5 +1,6 @@
 """The arrays of one tree: their bundle (``TreeArrays``), their sizes, their allocation with
-the first leaf, and ``bind``, which fetches a kernel's machine code for their types."""
+the first leaf, the bundle handed to compiled callers of the greedy search
+(``GreedySearch``), and ``bind``, which fetches a kernel's machine code for their types."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from numba import njit
 from mpq_cli._compile_notice import announce_compiles
 from mpq_cli.approx._tree.layout import (
     ALIVE,
+    C_CLIPS,
     COUNTERS_SIZE,
     FP_B0,
     FP_GAIN,
@@ -79,6 +81,40 @@ class TreeArrays(NamedTuple):
     dstride: np.ndarray  # linear grid key strides: allocate only
     dlow: np.ndarray  # lowest coordinate per dimension: allocate only
     dres: np.ndarray  # grid resolution per dimension: allocate only
+
+
+class GreedySearch(NamedTuple):
+    """What compiled code needs to run a tree's greedy search itself (the pendulum's
+    evaluation episode), without the tree: its arrays and its index buffer.
+
+    ``max_args`` are ``max_over_actions``' arguments (the index buffer's first ``n_state``
+    entries are read, the rest written with the winning action); states are snapped with
+    ``snap`` and the arrays' ``dlow dres dtop``, as ``PrototypeTree`` snaps them; the caller
+    counts the states it had to clip with :meth:`count_clips`."""
+
+    arrays: TreeArrays
+    x: np.ndarray  # the tree's own grid-index buffer (int64, the domain's d entries)
+
+    @property
+    def n_state(self) -> int:
+        """The state dimensions (the first ones); the others are the action grid's."""
+        return int(self.arrays.settings[SET_NSTATE])
+
+    @property
+    def action_shape(self) -> tuple[int, ...]:
+        """The action grid's points per action dimension."""
+        return tuple(int(k) + 1 for k in self.arrays.dtop[self.n_state:])
+
+    @property
+    def max_args(self) -> tuple[np.ndarray, ...]:
+        """``(ni, nb, pv, state, settings, dtop, x)``: ``max_over_actions``' arguments."""
+        t = self.arrays
+        return t.ni, t.nb, t.pv, t.state, t.settings, t.dtop, self.x
+
+    def count_clips(self, n: int) -> None:
+        """Count ``n`` more snapped points that had to be clipped to the grid (the tree's
+        ``stats["clipped_points"]``)."""
+        self.arrays.counters[C_CLIPS] += int(n)
 
 
 def prototype_slots(capacity: int, n_points: Sequence[int]) -> int:

@@ -1,5 +1,5 @@
-"""Merging face-sharing leaves (thesis 3.7 steps 5-6): sibling merges, the guillotine
-rebuild of non-siblings (D4), the round-robin cursor and the global make-room search."""
+"""Merging face-sharing leaves (thesis 3.7): sibling merges, the guillotine
+rebuild of non-siblings (D4), the round-robin cursor and the cheapest pair."""
 
 from __future__ import annotations
 
