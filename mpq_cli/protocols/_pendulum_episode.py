@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 from mpq_cli._compile_notice import announce_compiles
-from mpq_cli.approx._tree import max_over_actions, snap
+from mpq_cli.approx.search import max_over_actions, snap
 from mpq_cli.envs.pendulum import rk4_kernel
 
 announce_compiles()

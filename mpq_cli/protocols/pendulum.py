@@ -18,8 +18,8 @@ import numpy as np
 from gymnasium import spaces
 
 from mpq_cli.agent import Explorer
-from mpq_cli.approx._tree import GreedySearch
 from mpq_cli.approx.base import Approximator
+from mpq_cli.approx.search import GreedySearch
 from mpq_cli.envs.pendulum import ACTIONS_N, PendulumEnv, pendulum_domain
 from mpq_cli.protocols._pendulum_episode import tree_episode
 from mpq_cli.protocols.base import (

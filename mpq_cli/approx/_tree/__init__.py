@@ -92,13 +92,15 @@ named with a leading underscore, are shared inside the package and nowhere else)
 
 Every kernel is a module-level ``@njit(cache=True)`` function that the kernels of other
 modules import by name, so each is cached on disk by its own module. Numba checks only the
-caller's own source file against its cache: after editing a module here, clear the caches
-(``find mpq_cli -name '*.nb[ic]' -delete``), or the kernels of the modules that import it
-keep the machine code compiled from its old text.
+caller's own source file against its cache, so before any module here defines a kernel,
+``_fresh`` (imported first) has :func:`mpq_cli._kernel_cache.refresh` make numba compile
+the whole family again when any of its sources changed: these modules and the pendulum's
+compiled episode, which calls the search.
 """
 
 from __future__ import annotations
 
+from mpq_cli.approx._tree import _fresh  # noqa: F401 - first: before any kernel is defined
 from mpq_cli.approx._tree.arrays import (
     GreedySearch,
     TreeArrays,
