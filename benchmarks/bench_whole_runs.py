@@ -35,7 +35,7 @@ from mcap.reader import make_reader
 from mpq_cli.app import CONF_DIR
 from mpq_cli.config import register
 from mpq_cli.envs.pendulum import PendulumEnv
-from mpq_cli.mcaplog import TOPIC_EXPERIENCE
+from mpq_cli.log import TOPIC_EXPERIENCE
 from mpq_cli.runner import run
 
 TARGETS = {"table": 5.0, "moving": 8.0}

@@ -382,7 +382,7 @@ def task(cfg: DictConfig) -> dict[str, Any]:
 def _run_job(cfg: DictConfig, hc: Any, out: Path, fail: Any) -> dict[str, Any]:
     """:func:`mpq_cli.runner.run` into ``out``; a problem that ends the run goes to ``fail``
     as one line (a single run exits with it, a sweep's job records it)."""
-    from mpq_cli.mcaplog_process import LogWriterError
+    from mpq_cli.log import LogWriterError
     from mpq_cli.runner import RunDirError, run
 
     try:

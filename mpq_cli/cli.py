@@ -25,13 +25,13 @@ def _demo(_args: argparse.Namespace) -> int:
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    from mpq_cli.mcaplog import inspect_main
+    from mpq_cli.log import inspect_main
 
     return inspect_main([args.file] + (["--json"] if args.json else []))
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from mpq_cli.mcaprecover import recover_main
+    from mpq_cli.log import recover_main
 
     return recover_main([args.run] + (["--out", args.out] if args.out is not None else []))
 

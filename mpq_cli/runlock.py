@@ -5,7 +5,7 @@ says ``"running"`` until after it says how the run ended, and then removes the f
 operating system drops the lock when the process ends, however it ends (SIGKILL, the
 out-of-memory killer), and a lock, unlike a recorded process id, cannot be fooled by the id
 being reused, and works from another host where the file system has ``flock`` (NFS does).
-The run's log helper process (:mod:`mpq_cli.mcaplog_process`) is forked with the lock, so a
+The run's log helper process (:mod:`mpq_cli.log.process_writer`) is forked with the lock, so a
 run whose helper is still finishing its log counts as running. The file holds the process
 id and host, for people.
 

@@ -39,7 +39,7 @@ from mpq_cli.protocols.base import Outcome
 from mpq_cli.runlock import LockHeld, RunLock
 
 if TYPE_CHECKING:
-    from mpq_cli.mcaplog import RunLogWriter
+    from mpq_cli.log import RunLogWriter
 
 __all__ = ["Interrupted", "RunDirError", "build", "run"]
 
@@ -358,13 +358,13 @@ def _interrupts(on_signal: Callable[[], None]) -> Iterator[None]:
 def _open_log(path: Path, lg: LoggerConfig, resolved: dict[str, Any]) -> RunLogWriter:
     """The run's MCAP log, written by a helper process unless ``logger.writer=inline`` (or a
     helper cannot be started here: a daemonic worker may not have children)."""
-    from mpq_cli.mcaplog import RunLog
+    from mpq_cli.log import RunLog
 
     kw: dict[str, Any] = dict(every=lg.every, compression=lg.compression,
                               chunk_size=lg.chunk_size, time_source=lg.time_source,
                               flush_interval_s=lg.flush_interval_s, config=resolved)
     if lg.writer == "process":
-        from mpq_cli.mcaplog_process import ProcessRunLog
+        from mpq_cli.log import ProcessRunLog
 
         try:
             return ProcessRunLog(path, **kw)

@@ -44,7 +44,7 @@ def test_demo_replays_the_walkthrough():
 
 
 def test_inspect_summarises_a_log(tmp_path, capsys):
-    from mpq_cli.mcaplog import RunLog
+    from mpq_cli.log import RunLog
 
     with RunLog(tmp_path, config={"env": "seller"}) as log:
         for i in range(5):
@@ -67,7 +67,7 @@ def test_inspect_of_a_missing_file_is_one_line_and_exit_2(tmp_path):
 def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path, command):
     """``mpq inspect RUN | head -3``: stdout is a pipe whose reader has gone (closed here
     before the command starts, so every write fails): exit 141, nothing on stderr."""
-    from mpq_cli.mcaplog import RunLog
+    from mpq_cli.log import RunLog
 
     with RunLog(tmp_path, config={"env": "seller"}) as log:
         for i in range(5):
@@ -87,7 +87,7 @@ def test_a_reader_that_goes_away_ends_the_command_quietly(tmp_path, command):
 def test_recover_writes_a_complete_copy(tmp_path, capsys):
     from mcap.reader import make_reader
 
-    from mpq_cli.mcaplog import RunLog
+    from mpq_cli.log import RunLog
 
     with RunLog(tmp_path / "whole.mcap", chunk_size=512, flush_interval_s=None) as log:
         for i in range(100):

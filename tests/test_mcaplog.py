@@ -11,7 +11,7 @@ import pytest
 from mcap.reader import make_reader
 
 from mpq_cli.approx.base import Update
-from mpq_cli.mcaplog import (
+from mpq_cli.log import (
     SCHEMAS,
     TOPIC_EVAL,
     TOPIC_EXPERIENCE,

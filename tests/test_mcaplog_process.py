@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from mpq_cli.mcaplog import RunLog
-from mpq_cli.mcaplog_process import LogWriterError, ProcessRunLog
+from mpq_cli.log import LogWriterError, ProcessRunLog, RunLog
 
 
 def feed(log, n: int = 1500) -> None:

@@ -7,8 +7,17 @@ import json
 import pytest
 from mcap.reader import make_reader
 
-from mpq_cli.mcaplog import TOPIC_EVAL, TOPIC_EXPERIENCE, TOPIC_STATS, RunLog, summarise
-from mpq_cli.mcaprecover import NothingToRecover, RecoverError, recover, recover_main
+from mpq_cli.log import (
+    TOPIC_EVAL,
+    TOPIC_EXPERIENCE,
+    TOPIC_STATS,
+    NothingToRecover,
+    RecoverError,
+    RunLog,
+    recover,
+    recover_main,
+    summarise,
+)
 from mpq_cli.runlock import LOCK, RunLock
 
 

@@ -13,8 +13,7 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from mpq_cli.mcaplog import TOPIC_EXPERIENCE, inspect_main, summarise
-from mpq_cli.mcaprecover import recover_main
+from mpq_cli.log import TOPIC_EXPERIENCE, inspect_main, recover_main, summarise
 from mpq_cli.report.runs import load_runs
 from mpq_cli.runlock import (
     INCOMPLETE,

@@ -54,10 +54,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mpq_cli import registry as R
-from mpq_cli.mcaplog import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS
+from mpq_cli.log import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS, read_messages
 from mpq_cli.report.kit import Figure, legend, new_figure, plain, save
 from mpq_cli.report.progress import Progress
-from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings, mcap_messages
+from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings
 from mpq_cli.report.seller import TABLE_4_2_LABELS
 
 if TYPE_CHECKING:
@@ -401,7 +401,7 @@ class _Logs:
                 self.errors[run.path] = "no run.mcap"
                 return None
             try:
-                msgs, err = mcap_messages(path, need)
+                msgs, err = read_messages(path, need)
             except Exception as exc:  # noqa: BLE001 - whatever the damage, the run is a Problem
                 msgs, err = {}, f"{path.name}: {type(exc).__name__}: {exc}"
             if err is not None:

@@ -3,29 +3,29 @@
 A run is a directory holding ``summary.json`` (written by :mod:`mpq_cli.runner`). Reading one
 never executes anything from it: ``summary.json`` is parsed with :mod:`json`, ``config.yaml``
 with ``yaml.safe_load`` (plain data; no config object is instantiated), and ``run.mcap`` only
-through the ``mcap`` reader. A run that cannot be used — unreadable or invalid
-``summary.json``, a status other than ``complete``, missing fields — becomes a
-:class:`Problem` with its path and the reason, and is left out of the numbers. A run whose
-summary still says ``running`` is "killed" when no process holds its ``run.lock``.
+through the ``mcap`` reader (the figures read it with :func:`mpq_cli.log.read_messages`). A
+run that cannot be used — unreadable or invalid ``summary.json``, a status other than
+``complete``, missing fields — becomes a :class:`Problem` with its path and the reason, and
+is left out of the numbers. A run whose summary still says ``running`` is "killed" when no
+process holds its ``run.lock``.
 """
 
 from __future__ import annotations
 
-import io
 import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import yaml
 
-from mpq_cli.mcaprecover import is_complete
+from mpq_cli.log import is_complete
 from mpq_cli.runlock import INCOMPLETE, KILLED, LOCK, RUNNING, live_status
 
 __all__ = ["CAPACITY_EXPERIMENTS", "CENT_EXPERIMENTS", "Problem", "Run", "finite_number",
-           "flat_settings", "load_runs", "mcap_messages"]
+           "flat_settings", "load_runs"]
 
 
 def finite_number(v: Any) -> float | None:
@@ -220,71 +220,3 @@ def load_runs(root: str | Path) -> tuple[list[Run], list[Problem]]:
             seen.add(d)
             problems.append(Problem(d, "no summary.json (the run never finished starting)"))
     return runs, problems
-
-
-def _indexed_messages(fh: BinaryIO, summary: Any, out: dict[str, list[Any]]) -> None:
-    """The decoded messages of the topics ``out`` holds, appended to it in file order, read
-    through a finished file's indexes: each chunk's message index gives where in the chunk
-    those topics' messages lie, so only they are parsed, not every experience around them
-    (mcap's own ``iter_messages`` parses each record of each chunk it opens: 20 s of a
-    reproduce's report, for the tuples curves' few ``/approx/stats`` messages a chunk)."""
-    from mcap.data_stream import ReadDataStream
-    from mcap.records import Chunk, Message, MessageIndex
-    from mcap.stream_reader import get_chunk_data_stream
-
-    channels = {cid: ch.topic for cid, ch in summary.channels.items() if ch.topic in out}
-    record_head = 1 + 8  # a record's opcode and length
-    for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        wanted = [cid for cid in ci.message_index_offsets if cid in channels]
-        if not wanted:
-            continue
-        at: list[tuple[int, int]] = []
-        for cid in wanted:
-            fh.seek(ci.message_index_offsets[cid] + record_head)
-            at += [(offset, cid) for _, offset in MessageIndex.read(ReadDataStream(fh)).records]
-        fh.seek(ci.chunk_start_offset + record_head)
-        stream, size = get_chunk_data_stream(Chunk.read(ReadDataStream(fh)))
-        data = stream.read(size)
-        for offset, cid in sorted(at):
-            length = int.from_bytes(data[offset + 1:offset + record_head], "little")
-            body = ReadDataStream(io.BytesIO(data[offset + record_head:
-                                                  offset + record_head + length]))
-            out[channels[cid]].append(json.loads(Message.read(body, length).data))
-
-
-def mcap_messages(path: Path, topics: set[str]) -> tuple[dict[str, list[dict[str, Any]]],
-                                                          str | None]:
-    """The decoded JSON messages of ``topics`` in a ``run.mcap``, in file order, and None;
-    or what could be read and why the rest could not (a truncated or corrupt file)."""
-    from mcap.reader import make_reader
-    from mcap.records import Channel, Message
-    from mcap.stream_reader import StreamReader
-
-    out: dict[str, list[dict[str, Any]]] = {t: [] for t in topics}
-    try:  # a finished file: its indexes lead to these topics' messages
-        with open(path, "rb") as fh:
-            reader = make_reader(fh)
-            summary = reader.get_summary()
-            if summary is not None and summary.chunk_indexes:
-                _indexed_messages(fh, summary, out)
-                return out, None
-            if summary is not None:  # finished but not chunked: nothing to skip
-                for _, channel, message in reader.iter_messages(topics=sorted(topics),
-                                                                log_time_order=False):
-                    out[channel.topic].append(json.loads(message.data))
-                return out, None
-    except Exception:  # noqa: BLE001 - fall through to reading record by record
-        out = {t: [] for t in topics}
-    channels: dict[int, str] = {}
-    try:
-        with open(path, "rb") as fh:
-            for record in StreamReader(fh, skip_magic=False).records:
-                if isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                elif isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
-                    if topic in out:
-                        out[topic].append(json.loads(record.data))
-    except Exception as exc:  # noqa: BLE001 - any damage: keep what was read, say why
-        return out, f"{path.name}: {type(exc).__name__}: {' '.join(str(exc).split())}"
-    return out, f"{path.name}: unfinished (no summary section); read record by record"

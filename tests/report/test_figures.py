@@ -112,7 +112,7 @@ def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
     runs, _ = load_runs(_copy(runs_dir, tmp_path / "runs", ["seller_moving_s0",
                                                             "pendulum_moving_s0"]))
     seller, pendulum = sorted(runs, key=lambda r: r.env, reverse=True)
-    snap = F.mcap_messages(seller.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
+    snap = F.read_messages(seller.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
     q = F.q_from_snapshot(snap)
     axes = _plane_axes(q)
     assert axes is not None
@@ -126,7 +126,7 @@ def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
     assert lo == min(got.min(), learned.min()) and hi == max(got.max(), learned.max())
     seller.config["agent"]["gamma"] = 1.0  # no infinite-horizon Q* to draw
     assert _seller_q_star(seller, q, axes) is None
-    psnap = F.mcap_messages(pendulum.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
+    psnap = F.read_messages(pendulum.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
     pq = F.q_from_snapshot(psnap)
     paxes = _plane_axes(pq)
     assert paxes is not None and _seller_q_star(pendulum, pq, paxes) is None
@@ -174,13 +174,13 @@ def test_damaged_logs_are_problems_and_other_figures_still_made(runs_dir: Path,
 def test_a_log_without_snapshots_is_a_problem(runs_dir: Path, tmp_path: Path,
                                               monkeypatch: pytest.MonkeyPatch) -> None:
     root = _copy(runs_dir, tmp_path / "runs", ["worm_moving_s0"])
-    real = F.mcap_messages
+    real = F.read_messages
 
     def without_snapshots(path: Path, topics: set[str]):  # type: ignore[no-untyped-def]
         msgs, err = real(path, topics)
         return {t: ([] if t == F.TOPIC_SNAPSHOT else v) for t, v in msgs.items()}, err
 
-    monkeypatch.setattr(F, "mcap_messages", without_snapshots)
+    monkeypatch.setattr(F, "read_messages", without_snapshots)
     runs, _ = load_runs(root)
     figures, problems = make_figures(runs, tmp_path / "figures")
     assert {f.name for f in figures} == {"learning_curves_worm", "tuples_worm",
@@ -196,13 +196,13 @@ def test_mcap_reads_are_bounded_per_series(runs_dir: Path, tmp_path: Path,
         shutil.copytree(runs_dir / "seller_moving_s0", root / f"copy_{6 - seed}")
         _reseed(root / f"copy_{6 - seed}", seed)
     read: list[Path] = []
-    real = F.mcap_messages
+    real = F.read_messages
 
     def counting(path: Path, topics: set[str]):  # type: ignore[no-untyped-def]
         read.append(path.parent)
         return real(path, topics)
 
-    monkeypatch.setattr(F, "mcap_messages", counting)
+    monkeypatch.setattr(F, "read_messages", counting)
     runs, _ = load_runs(root)
     figures, problems = make_figures(runs, tmp_path / "figures")
     assert problems == []
@@ -348,8 +348,7 @@ def test_indexed_reading_is_mcaps_own(runs_dir):
     # alone and together, must come out as mcap's reader gives it, in file order
     from mcap.reader import make_reader
 
-    from mpq_cli.mcaplog import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS
-    from mpq_cli.report.runs import mcap_messages
+    from mpq_cli.log import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS, read_messages
 
     for name in RUNS:
         path = runs_dir / name / "run.mcap"
@@ -360,6 +359,6 @@ def test_indexed_reading_is_mcaps_own(runs_dir):
             for _, channel, message in reader.iter_messages(log_time_order=False):
                 everything.setdefault(channel.topic, []).append(json.loads(message.data))
         for topics in ({TOPIC_STATS}, {TOPIC_EVAL, TOPIC_SNAPSHOT}, set(everything)):
-            got, err = mcap_messages(path, topics)
+            got, err = read_messages(path, topics)
             assert err is None
             assert got == {t: everything.get(t, []) for t in topics}

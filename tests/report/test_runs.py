@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from mpq_cli.mcaplog import RunLog
+from mpq_cli.log import RunLog
 from mpq_cli.report.runs import load_runs
 from mpq_cli.runlock import LOCK, RunLock
 

@@ -8,7 +8,7 @@ length" is nonsense (``RecordLengthLimitExceeded``). No layout of the chunks avo
 since whatever the writer last wrote before the kill ends the file.
 
 :func:`recover` reads the file front to back with ``mcap``'s stream reader
-(:class:`~mpq_cli.mcaplog.RecordScan`: every whole chunk, CRC-checked, up to the cut) and
+(:class:`~mpq_cli.log.reader.RecordScan`: every whole chunk, CRC-checked, up to the cut) and
 writes what it read with ``mcap``'s own writer: the same schemas, channels, messages (log
 and publish times, sequence numbers, data) and metadata, in file order, in chunks of the same
 compression, then the summary section with the chunk and message indexes. The original is
@@ -25,15 +25,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from mpq_cli.mcaplog import MAGIC, RECOVERED, RecordScan, _not_mcap
+from mpq_cli.log.reader import MAGIC, RecordScan, is_complete, not_mcap
 from mpq_cli.runlock import LOCK, RUNNING, live_status
 
-__all__ = ["RECOVERED", "NothingToRecover", "RecoverError", "is_complete", "recover",
-           "recover_main"]
+__all__ = ["RECOVERED", "NothingToRecover", "RecoverError", "recover", "recover_main"]
+
+RECOVERED = "run.recovered.mcap"
+"""The complete copy of a killed run's log that ``mpq recover RUN`` writes beside it."""
 
 _CHUNK_SIZE = 128 * 1024  # RunLog's own
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
@@ -46,27 +47,6 @@ class RecoverError(ValueError):
 
 class NothingToRecover(RecoverError):
     """The file is complete already."""
-
-
-def is_complete(path: str | os.PathLike[str]) -> bool:
-    """Whether ``path`` ends with a footer that leads to a summary section (False for a file
-    that cannot be read)."""
-    try:
-        fh = open(path, "rb")
-    except OSError:
-        return False
-    with fh:
-        fh.seek(0, os.SEEK_END)
-        if fh.tell() < 2 * len(MAGIC):
-            return False
-        fh.seek(-len(MAGIC), os.SEEK_END)
-        if fh.read(len(MAGIC)) != MAGIC:
-            return False
-        fh.seek(0)
-        try:
-            return make_reader(fh).get_summary() is not None
-        except Exception:  # noqa: BLE001 - a damaged end: not complete
-            return False
 
 
 def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> dict[str, Any]:
@@ -84,7 +64,7 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> dict[s
     with open(src, "rb") as fh:
         head = fh.read(len(MAGIC))
         if head != MAGIC:
-            raise _not_mcap(src, "empty file" if not head else "bad magic bytes")
+            raise not_mcap(src, "empty file" if not head else "bad magic bytes")
     if is_complete(src):
         raise NothingToRecover(f"{src}: complete already (it has its summary section); "
                                f"nothing to recover")

@@ -2,14 +2,14 @@
 each experience's numbers (about 2 µs) while the formatting and the ``mcap`` writer (about
 8 µs of pure Python an experience) run on another core.
 
-:class:`ProcessRunLog` has the methods of :class:`~mpq_cli.mcaplog.RunLog` the runner uses and
-produces the same file: the helper runs a ``RunLog``, and every message goes to it through one
-pipe, in order, stamped with its log time in this process. Experiences are sent in batches of
-up to 512, and at least every half ``flush_interval_s``; the helper closes the open chunk at
-least every half ``flush_interval_s`` too (also when nothing arrives), so a run killed with
-SIGKILL loses at most about ``flush_interval_s`` of its log. If only the run is killed, the
-helper sees the pipe close, writes what it has and finishes the file (summary section and
-all). The helper ignores SIGINT and SIGTERM: the run decides when the log ends.
+:class:`ProcessRunLog` has the methods of :class:`~mpq_cli.log.writer.RunLog` the runner uses
+and produces the same file: the helper runs a ``RunLog``, and every message goes to it through
+one pipe, in order, stamped with its log time in this process. Experiences are sent in batches
+of up to 512 (``BATCH``), and at least every half ``flush_interval_s``; the helper closes the
+open chunk at least every half ``flush_interval_s`` too (also when nothing arrives), so a run
+killed with SIGKILL loses at most about ``flush_interval_s`` of its log. If only the run is
+killed, the helper sees the pipe close, writes what it has and finishes the file (summary
+section and all). The helper ignores SIGINT and SIGTERM: the run decides when the log ends.
 """
 
 from __future__ import annotations
@@ -24,20 +24,11 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from mpq_cli.mcaplog import (
-    TOPIC_EVAL,
-    TOPIC_SNAPSHOT,
-    TOPIC_STATS,
-    RunLog,
-    _experience_rows,
-    _floats,
-    _to_container,
-    indexed,
-)
+from mpq_cli.log.encoding import BATCH, experience_rows, floats, indexed, to_container
+from mpq_cli.log.schemas import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS
+from mpq_cli.log.writer import RunLog
 
 __all__ = ["LogWriterError", "ProcessRunLog"]
-
-_BATCH = 512
 
 
 class LogWriterError(RuntimeError):
@@ -68,11 +59,10 @@ def _serve(conn: Connection, run_end: Connection, path: str, kwargs: dict[str, A
                 break  # the run is gone: finish the file with what arrived
             kind = item[0]
             if kind == "exp":
-                log._pending.extend(item[1])
-                log._drain()
+                log.write_rows(item[1])
             elif kind == "msg":
                 _, topic, index, message, t = item
-                log._write(topic, index, message, t)
+                log.write_message(topic, index, message, t)
                 if topic == TOPIC_EVAL:
                     log.flush()
             elif kind == "meta":
@@ -100,7 +90,7 @@ def _context() -> Any:
 
 
 class ProcessRunLog:
-    """A :class:`~mpq_cli.mcaplog.RunLog` in a helper process (module docstring); same
+    """A :class:`~mpq_cli.log.writer.RunLog` in a helper process (module docstring); same
     arguments. Raises :class:`LogWriterError` if the helper cannot open or write the file."""
 
     def __init__(self, path: str | os.PathLike[str], *, every: int = 1,
@@ -121,7 +111,7 @@ class ProcessRunLog:
         self._last_send = time.monotonic()
         kwargs = dict(every=every, compression=compression, chunk_size=chunk_size,
                       time_source=time_source, flush_interval_s=flush_interval_s,
-                      config=_to_container(config) if config is not None else None)
+                      config=to_container(config) if config is not None else None)
         ctx = _context()
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_serve, args=(child, self._conn, str(self.path), kwargs),
@@ -173,10 +163,10 @@ class ProcessRunLog:
             return False
         if not self._open:
             raise ValueError(f"{self.path}: the log is closed")
-        self._pending.append((int(index), int(episode), _floats(s), _floats(a), float(r),
-                              _floats(s_next), bool(terminal), float(delta), bool(applied),
+        self._pending.append((int(index), int(episode), floats(s), floats(a), float(r),
+                              floats(s_next), bool(terminal), float(delta), bool(applied),
                               self._log_time(index)))
-        if (len(self._pending) >= _BATCH
+        if (len(self._pending) >= BATCH
                 or time.monotonic() - self._last_send >= self._send_every):
             self._send_pending()
         return True
@@ -188,10 +178,10 @@ class ProcessRunLog:
             return 0
         if not self._open:
             raise ValueError(f"{self.path}: the log is closed")
-        new = _experience_rows(start, self.every, episode, s, a, r, s_next, terminal, delta,
+        new = experience_rows(start, self.every, episode, s, a, r, s_next, terminal, delta,
                                applied, self._log_time)
         self._pending.extend(new)
-        if (len(self._pending) >= _BATCH
+        if (len(self._pending) >= BATCH
                 or time.monotonic() - self._last_send >= self._send_every):
             self._send_pending()
         return len(new)
