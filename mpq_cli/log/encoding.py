@@ -57,8 +57,8 @@ def floats(v: Any) -> list[float]:
 
 
 def experience_rows(start: int, every: int, episode: Any, s: Any, a: Any, r: Any,
-                     s_next: Any, terminal: Any, delta: Any, applied: Any,
-                     log_time: Callable[[int], int]) -> list[tuple[Any, ...]]:
+                    s_next: Any, terminal: Any, delta: Any, applied: Any,
+                    log_time: Callable[[int], int]) -> list[tuple[Any, ...]]:
     """The pending entries ``experience`` would make for rows ``start, start + 1, ...``:
     those whose index ``every`` selects, with the same Python values. ``episode`` is every
     row's episode, or an array of each row's."""
@@ -91,7 +91,7 @@ def _selection(start: int, every: int, n: int,
 
 
 def experience_data(pending: list[tuple[Any, ...]],
-                     templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
+                    templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
     """Each pending entry's log time and /experience message, formatted from a template
     made for its vector lengths (``%r`` of a float is its shortest round-trip form; kept
     in ``templates``); nan and inf go the slow way, as JSON null."""
@@ -115,9 +115,9 @@ def experience_data(pending: list[tuple[Any, ...]],
 
 
 def experience_block_data(start: int, every: int, episode: Any, s: Any, a: Any, r: Any,
-                           s_next: Any, terminal: Any, delta: Any, applied: Any,
-                           log_time: Callable[[int], int],
-                           templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
+                          s_next: Any, terminal: Any, delta: Any, applied: Any,
+                          log_time: Callable[[int], int],
+                          templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
     """``experience_data(experience_rows(...))`` in one pass over columns: the same
     messages, formatted without making each row's entry first."""
     n = len(r)
@@ -128,7 +128,7 @@ def experience_block_data(start: int, every: int, episode: Any, s: Any, a: Any, 
     r_, d_ = (np.asarray(v, dtype=np.float64).reshape(n)[sel] for v in (r, delta))
     if not all(np.isfinite(v).all() for v in (*cols, r_, d_)):
         return experience_data(experience_rows(start, every, episode, s, a, r, s_next,
-                                                 terminal, delta, applied, log_time), templates)
+                                               terminal, delta, applied, log_time), templates)
     shape = (cols[0].shape[1], cols[1].shape[1], cols[2].shape[1])
     template = templates.get(shape)
     if template is None:

@@ -179,7 +179,7 @@ class ProcessRunLog:
         if not self._open:
             raise ValueError(f"{self.path}: the log is closed")
         new = experience_rows(start, self.every, episode, s, a, r, s_next, terminal, delta,
-                               applied, self._log_time)
+                              applied, self._log_time)
         self._pending.extend(new)
         if (len(self._pending) >= BATCH
                 or time.monotonic() - self._last_send >= self._send_every):

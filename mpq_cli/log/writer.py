@@ -249,7 +249,7 @@ class RunLog:
         if self._fh is None:
             raise ValueError(f"{self.path}: the log is closed")
         new = experience_block_data(start, self.every, episode, s, a, r, s_next, terminal,
-                                     delta, applied, self._log_time, self._templates)
+                                    delta, applied, self._log_time, self._templates)
         if new:
             self._drain()  # what came one by one before it goes first
             self._write_experiences(new)
