@@ -426,6 +426,7 @@ def main(argv: Sequence[str]) -> int:
 
     from mpq_cli import sweep
     from mpq_cli.hydra_hooks import checked_once, seeds_copied
+    from mpq_cli.interrupts import interrupts
 
     register()
     try:
@@ -439,7 +440,9 @@ def main(argv: Sequence[str]) -> int:
     sys.argv = ["mpq run", *argv]
     code = 0
     try:
-        with checked_once(), seeds_copied():
+        # a sweep's launching process: an interrupt starts no new job (sweep.on_interrupt)
+        stopping = interrupts(sweep.on_interrupt) if multirun else contextlib.nullcontext()
+        with checked_once(), seeds_copied(), stopping:
             app()
     except SystemExit as exc:  # Hydra's own exit: a job's exception, or a usage error
         code = exc.code if isinstance(exc.code, int) else 1
@@ -447,7 +450,6 @@ def main(argv: Sequence[str]) -> int:
         code = EXIT_INTERRUPTED
     finally:
         sys.argv = saved
-        sweep.restore_signals()
     sweep_dir = sweep.current()
     if multirun and sweep_dir is not None:
         tally = sweep.tally(sweep_dir, n_jobs)

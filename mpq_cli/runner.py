@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import json
 import logging
+import logging.handlers
 import os
-import signal
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,6 +33,7 @@ from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator, Block, Update
 from mpq_cli.config import ConfigError, LoggerConfig, Settings, shows_progress, validate
 from mpq_cli.domain import Domain
+from mpq_cli.interrupts import interrupts
 from mpq_cli.protocols.base import Outcome
 from mpq_cli.runlock import LockHeld, RunLock
 
@@ -68,17 +67,6 @@ class _RunLogHandler(logging.FileHandler):
 
     def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802 - logging's name
         pass
-
-
-class _Kept(logging.Handler):
-    """Keeps the records it is given, for a handler made later."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.records: list[logging.LogRecord] = []
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.records.append(record)
 
 
 # ------------------------------------------------------------------------------ building
@@ -339,22 +327,6 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-@contextmanager
-def _interrupts(on_signal: Callable[[], None]) -> Iterator[None]:
-    """SIGINT and SIGTERM call ``on_signal`` instead of killing the run (main thread only)."""
-    previous: dict[signal.Signals, Any] = {}
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda *_: on_signal())
-    except ValueError:  # not the main thread: leave signals alone
-        pass
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-
 def _open_log(path: Path, lg: LoggerConfig, resolved: dict[str, Any]) -> RunLogWriter:
     """The run's MCAP log, written by a helper process unless ``logger.writer=inline`` (or a
     helper cannot be started here: a daemonic worker may not have children)."""
@@ -400,7 +372,7 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
         root.setLevel(logging.INFO)
     # what building says (a budget in whole batches, ...) is said before run.log may be
     # made: keep it for run.log too
-    early = _Kept()
+    early = logging.handlers.MemoryHandler(capacity=1 << 20, flushLevel=logging.CRITICAL + 1)
     root.addHandler(early)
     try:
         settings = validate(cfg)
@@ -426,8 +398,8 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
         handler = _RunLogHandler(out / LOG)
         handler.setFormatter(logging.Formatter(
             "%(asctime)s %(levelname)s %(name)s: %(message)s"))
-        for record in early.records:
-            handler.handle(record)
+        early.setTarget(handler)
+        early.close()  # hands the kept records to run.log
         root.addHandler(handler)
         try:
             return _execute(settings, built, resolved, out, labels or {})
@@ -466,7 +438,7 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
     outcome: Outcome | None = None
     status = "complete"
     try:
-        with _interrupts(stop):
+        with interrupts(stop):
             outcome = _run_protocol(s, b, rng, explorer, rec)
     except Interrupted:
         status = "interrupted"

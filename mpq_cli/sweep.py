@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,7 +29,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
 __all__ = ["JOBS", "SweepLog", "Tally", "current", "end", "expect", "interrupt",
-           "interrupted", "restore_signals", "tally"]
+           "interrupted", "on_interrupt", "tally"]
 
 JOBS = "jobs.jsonl"
 
@@ -147,11 +146,7 @@ def tally(sweep_dir: Path, jobs: int) -> Tally:
 
 class SweepLog(Callback):
     """Hydra callback (``hydra.callbacks`` in ``conf/config.yaml``): at the start of a sweep,
-    the ``start`` line, and an interrupt handler for the process that launches the jobs.
-
-    On the first SIGINT or SIGTERM that process records the interrupt (the jobs that run get
-    the same signal from the terminal and stop at their next block), so the launcher's
-    remaining jobs end at once as "not started"; a second one stops it outright."""
+    the ``start`` line, and the sweep directory for :func:`on_interrupt`."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
         global _current
@@ -159,30 +154,16 @@ class SweepLog(Callback):
         sweep_dir.mkdir(parents=True, exist_ok=True)
         _current = sweep_dir
         _append(sweep_dir / JOBS, {"event": "start", "jobs": _expected})
-        _handle_interrupts(sweep_dir)
 
 
-_previous: dict[int, Any] = {}
-
-
-def _handle_interrupts(sweep_dir: Path) -> None:
-    def on_signal(signum: int, frame: Any) -> None:
-        if interrupted(sweep_dir):  # the second: stop now
-            restore_signals()
-            raise KeyboardInterrupt
-        interrupt(sweep_dir)
-        sys.stderr.write("mpq run: interrupted: the running jobs finish their files and no "
-                         "new job starts (interrupt again to stop at once)\n")
-
-    try:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            _previous.setdefault(sig, signal.signal(sig, on_signal))
-    except ValueError:  # not the main thread: Hydra's default handling stays
-        pass
-
-
-def restore_signals() -> None:
-    """Put back the handlers :class:`SweepLog` replaced."""
-    for sig, handler in list(_previous.items()):
-        signal.signal(sig, handler)
-        del _previous[sig]
+def on_interrupt() -> None:
+    """SIGINT or SIGTERM in the process that launches a sweep's jobs. The first records the
+    interrupt (the jobs that run get the same signal from the terminal and stop at their next
+    block), so the launcher's remaining jobs end at once as "not started"; a second one, or
+    one before the sweep has started, stops it outright."""
+    sweep_dir = _current
+    if sweep_dir is None or interrupted(sweep_dir):
+        raise KeyboardInterrupt
+    interrupt(sweep_dir)
+    sys.stderr.write("mpq run: interrupted: the running jobs finish their files and no new "
+                     "job starts (interrupt again to stop at once)\n")
