@@ -27,9 +27,9 @@ from mpq_cli.domain import Domain
 from mpq_cli.envs.gridworld import GridWorldConfig, make_gridworld
 from mpq_cli.envs.gym_adapter import GymConfig, make_gym
 from mpq_cli.envs.pendulum import PendulumConfig, make_pendulum
-from mpq_cli.envs.seller import SellerConfig, make_seller
+from mpq_cli.envs.seller import PriceGridQ, SellerConfig, make_seller, oracle_q
 from mpq_cli.envs.worm import WormConfig, make_worm
-from mpq_cli.protocols.base import Outcome
+from mpq_cli.protocols.base import ProtocolConfig, ProtocolRunner
 from mpq_cli.protocols.gridworld import GridWorldProtocolConfig, run_gridworld
 from mpq_cli.protocols.gym import GymProtocolConfig, run_gym
 from mpq_cli.protocols.pendulum import (
@@ -48,19 +48,48 @@ from mpq_cli.protocols.worm import WormProtocolConfig, run_worm
 
 log = logging.getLogger(__name__)
 
-__all__ = ["APPROXES", "ENVS", "ApproxSpec", "EnvSpec", "UnknownComponent", "approx_spec",
-           "env_spec", "schema"]
+__all__ = ["APPROXES", "ENVS", "ApproxSpec", "EnvSpec", "FigureSpec", "Reference",
+           "UnknownComponent", "approx_spec", "env_spec", "schema"]
 
 EnvFactory = Callable[[Any], tuple[Any, Domain]]
 """``make(config) -> (environment, domain)``."""
 ApproxFactory = Callable[[Domain, Any, float, float], Approximator]
 """``make(domain, config, alpha, gamma) -> approximator``."""
-ProtocolRunner = Callable[..., Outcome]
-"""``run(approx, env, protocol_config, rng, explorer, recorder) -> Outcome``."""
 
 
 class UnknownComponent(ValueError):
     """A name that is not registered; the message lists the registered ones."""
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A dotted line on an environment's learning curves: at ``value``, or where the runs'
+    setting ``setting`` puts it (drawn only when every run drawn has the same value)."""
+
+    caption: str
+    """What the line is, in the figure's caption ("the best response (1)")."""
+    value: float | None = None
+    setting: str | None = None
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """What the report's figures know of one environment's runs."""
+
+    split_by: tuple[str, ...] = ()
+    """Settings whose every value is a problem of its own, with figures of its own (the
+    pendulum's ``env.preset``, a gymnasium ``env.id``)."""
+    apart: tuple[tuple[str, str, str], ...] = ()
+    """``(experiment, slug, title)``: experiments whose runs are drawn apart from the
+    environment's others, all those sharing a slug together (the seller's Table 4.2
+    batches)."""
+    reference: Reference | None = None
+    """The headline's dotted reference line, if it has one."""
+    oracle_q: Callable[[Mapping[str, Any], float], PriceGridQ] | None = None
+    """``oracle_q(env settings, gamma)``: the true Q on the problem's 2-D grid, drawn beside
+    the learned one (the seller's Q* by value iteration on its known market)."""
+    trajectories: bool = False
+    """Whether the final evaluation logs the greedy policy's paths, drawn as a figure."""
 
 
 @dataclass(frozen=True)
@@ -79,13 +108,15 @@ class EnvSpec:
     """The evaluation result a run is judged by first (progress bar, log, learning curves)."""
     smoke: tuple[str, ...] = ()
     """Overrides that shrink a run to about a second (the tests' end-to-end runs)."""
-    prepare: Callable[[Any, Any, Any, Any], Any] | None = None
-    """``prepare(protocol, env_config, env, approx_config) -> protocol``: settings the
-    protocol can only take once the environment exists; raises ValueError."""
+    prepare: Callable[[Any, Any, Any, Approximator], Any] | None = None
+    """``prepare(protocol, env_config, env, approx) -> protocol``: settings the protocol
+    can only take once the environment and the learner exist; raises ValueError."""
     terminates: bool | None = None
     """Whether the problem has terminal states: True where episodes end in one (a goal, a
     fall), False for a continuing task, where ``agent.gamma`` must be below 1 (its
     undiscounted returns are unbounded), None where it depends (a gymnasium id)."""
+    figures: FigureSpec = FigureSpec()
+    """What the report's figures know of its runs."""
 
 
 @dataclass(frozen=True)
@@ -107,39 +138,43 @@ class ApproxSpec:
     protocol (``given``: the key that gives the budget, ``agent.experiences`` or
     ``protocol.experiences``, or None where the protocol's own default stands); raises
     ValueError, its message starting with the key it names."""
+    tree_snapshot: bool = False
+    """Whether its /approx/snapshot is a prototype tree, which the report draws as a Q map."""
 
 
 # ------------------------------------------------------------------ protocol preparation
 def _seller_grid(proto: SellerProtocolConfig, env_config: SellerConfig, env: Any,
-                 approx_config: Any) -> SellerProtocolConfig:
+                 approx: Approximator) -> SellerProtocolConfig:
     """The "grid" samplings' step: given, or one whole batch of a batch learner."""
     if proto.sampling not in GRID_SAMPLINGS:
         return proto
     step = proto.grid_step
     if step is None:  # a batch learner's batch is one whole grid
-        step = grid_step_for(len(env.prices), getattr(approx_config, "batch_size", None))
+        step = grid_step_for(len(env.prices), approx.batch_size)
     check_grid(len(env.prices), step)  # "grid_step must divide ...": the runner adds the group
     return replace(proto, grid_step=step)
 
 
 def _pendulum_thesis(proto: PendulumProtocolConfig, env_config: PendulumConfig, env: Any,
-                     approx_config: Any) -> PendulumProtocolConfig:
+                     approx: Approximator) -> PendulumProtocolConfig:
     if not proto.thesis_experiences:
         return proto
     return replace(proto, experiences=THESIS_LSPI_SAMPLES[env_config.preset])
 
 
-def _whole_batches(proto: Any, approx: Approximator, given: str | None) -> Any:
+def _whole_batches(proto: ProtocolConfig, approx: Approximator,
+                   given: str | None) -> ProtocolConfig:
     """A batch learner's budget is whole batches (thesis A.4): a partial last batch would
     replace the model with a tree fitted on the remainder alone. So where the config gives
     no budget, the protocol feeds ``batch_size * (1 + extra_iterations)`` experiences; a
     budget given (by the key ``given``) is fed as it is, and ``extra_iterations`` set
     beside it must agree with it. Evaluations fall on batch boundaries: one mid-batch would
     fit the partial batch (D28) and so change what the learner does. A protocol that fits
-    after every round of its own is left alone. A budget in whole batches that differs
-    from the protocol's, and a partial last batch, are each one line of the run's log."""
-    assert isinstance(approx, BatchTreeLearner)
-    if hasattr(proto, "round_size"):
+    after every round of its own (``own_rounds``) is left alone. A budget in whole batches
+    that differs from the protocol's, and a partial last batch, are each one line of the
+    run's log."""
+    assert isinstance(approx, BatchTreeLearner)  # its prepare: registered with it below
+    if proto.own_rounds:
         return proto
     size, extra = int(approx.config.batch_size), int(approx.config.extra_iterations)
     whole = int(approx.total_experiences)
@@ -149,7 +184,7 @@ def _whole_batches(proto: Any, approx: Approximator, given: str | None) -> Any:
                      "approx.extra_iterations)), instead of protocol.experiences=%s; "
                      "agent.experiences sets it exactly", f"{whole:,}",
                      _batches(1 + extra, size), f"{proto.experiences:,}")
-        proto = replace(proto, experiences=whole)
+        proto = proto.with_experiences(whole)
     elif extra > 0 and proto.experiences != whole:
         raise ValueError(f"approx.extra_iterations: {extra} makes the budget {whole:,} "
                          f"experiences ({_batches(1 + extra, size)}), which conflicts with "
@@ -165,11 +200,7 @@ def _whole_batches(proto: Any, approx: Approximator, given: str | None) -> Any:
     rows = min(size, int(proto.experiences))  # the most experiences stored at once
     check_memory(f"approx.batch_size: {size:,} stores {rows:,} experiences at once, which",
                  approx.held_bytes(rows), "choose a smaller approx.batch_size")
-    every = getattr(proto, "eval_every", 0)
-    rounded = -(-every // size) * size
-    if every > 0 and rounded != every:
-        proto = replace(proto, eval_every=rounded)
-    return proto
+    return proto.at_batch_ends(size)
 
 
 def _batches(n: int, size: int) -> str:
@@ -181,24 +212,33 @@ _WORM_SMOKE = ("agent.experiences=30", "protocol.eval_every=15", "protocol.eval_
                "protocol.eval_headings=1", "env.substeps_per_cycle=10",
                "protocol.reference_cycles=1")
 
+_SELLER_FIGURES = FigureSpec(
+    apart=(("table4_2", "seller_table4_2", "seller, Table 4.2 batches"),
+           ("table4_2_grid", "seller_table4_2", "seller, Table 4.2 batches")),
+    reference=Reference("the best response (1)", value=1.0), oracle_q=oracle_q)
+
 ENVS: dict[str, EnvSpec] = {spec.name: spec for spec in (
     EnvSpec("seller", SellerConfig, make_seller, SellerProtocolConfig, run_seller,
-            "fraction_of_best", ("agent.experiences=300",), _seller_grid, terminates=False),
+            "fraction_of_best", ("agent.experiences=300",), _seller_grid, terminates=False,
+            figures=_SELLER_FIGURES),
     EnvSpec("pendulum", PendulumConfig, make_pendulum, PendulumProtocolConfig, run_pendulum,
             "balance_steps", ("agent.experiences=216", "protocol.eval_episodes=2",
-                              "protocol.eval_cap=50"), _pendulum_thesis, terminates=True),
+                              "protocol.eval_cap=50"), _pendulum_thesis, terminates=True,
+            figures=FigureSpec(split_by=("env.preset",), reference=Reference(
+                "the evaluation's step cap", setting="protocol.eval_cap"))),
     EnvSpec("worm", WormConfig, make_worm, WormProtocolConfig, run_worm, "speed",
-            _WORM_SMOKE, terminates=False),
+            _WORM_SMOKE, terminates=False, figures=FigureSpec(trajectories=True)),
     EnvSpec("gridworld", GridWorldConfig, make_gridworld, GridWorldProtocolConfig,
             run_gridworld, "return", ("agent.experiences=200",), terminates=True),
     EnvSpec("gym", GymConfig, make_gym, GymProtocolConfig, run_gym, "return",
             ("agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
-             "protocol.max_episode_steps=50")),
+             "protocol.max_episode_steps=50"), figures=FigureSpec(split_by=("env.id",))),
 )}
 """The environments, by ``env=`` name."""
 
 APPROXES: dict[str, ApproxSpec] = {spec.name: spec for spec in (
-    ApproxSpec("moving", MovingConfig, MovingPrototypes, "Moving Prototypes", "tab:blue"),
+    ApproxSpec("moving", MovingConfig, MovingPrototypes, "Moving Prototypes", "tab:blue",
+               tree_snapshot=True),
     ApproxSpec("table", TableConfig, QTable, "explicit table", "tab:orange"),
     ApproxSpec("batch", BatchTreeConfig, BatchTreeLearner, "batch (regression tree)",
                "tab:green", ("approx.batch_size=50", "approx.sweeps=2"), _whole_batches),

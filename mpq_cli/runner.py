@@ -20,10 +20,11 @@ import logging
 import logging.handlers
 import os
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import gymnasium
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
@@ -34,7 +35,7 @@ from mpq_cli.approx.base import Approximator, Block, Update
 from mpq_cli.config import ConfigError, LoggerConfig, Settings, shows_progress, validate
 from mpq_cli.domain import Domain
 from mpq_cli.interrupts import interrupts
-from mpq_cli.protocols.base import Outcome
+from mpq_cli.protocols.base import Outcome, ProtocolConfig
 from mpq_cli.runlock import LockHeld, RunLock
 
 if TYPE_CHECKING:
@@ -74,10 +75,10 @@ class _RunLogHandler(logging.FileHandler):
 class Built:
     """What a validated config builds."""
 
-    env: Any
+    env: gymnasium.Env
     domain: Domain
     approx: Approximator
-    protocol: Any
+    protocol: ProtocolConfig
     """The protocol's config with the agent's budget applied."""
     budget: int
     """The most learning experiences the protocol will feed."""
@@ -112,7 +113,7 @@ def build(s: Settings) -> Built:
     proto = s.protocol
     if env_spec.prepare is not None:
         try:
-            proto = env_spec.prepare(proto, env_config, env, s.approx)
+            proto = env_spec.prepare(proto, env_config, env, approx)
         except ValueError as exc:
             raise ConfigError(_prefixed("protocol", exc, proto)) from None
     if given is not None:
@@ -121,16 +122,12 @@ def build(s: Settings) -> Built:
             # the protocol's own settings chose a budget (the pendulum's thesis counts)
             log.info("budget: %s experiences (%s), not the %s that protocol=%s's settings "
                      "give", f"{budget:,}", key, f"{proto.experiences:,}", s.env_name)
-        proto = replace(proto, experiences=budget)
+        proto = proto.with_experiences(budget)
     if approx_spec.prepare is not None:
-        before = getattr(proto, "eval_every", 0)
         try:
             proto = approx_spec.prepare(proto, approx, given[0] if given else None)
         except ValueError as exc:
             raise ConfigError(_prefixed("approx", exc, s.approx)) from None
-        if getattr(proto, "eval_every", 0) != before:
-            log.info("evaluating every %d experiences (whole batches) instead of %d",
-                     proto.eval_every, before)
     return Built(env, domain, approx, proto, int(proto.experiences))
 
 
@@ -165,16 +162,6 @@ def _prefixed(group: str, exc: BaseException, section: Any = None) -> str:
 
 
 # ------------------------------------------------------------------------------ recording
-def _stats(approx: Approximator) -> dict[str, Any]:
-    out: dict[str, Any] = {"tuples": int(approx.tuples)}
-    tree = getattr(approx, "tree", None)
-    if tree is not None:
-        out["prototypes"] = int(tree.n_prototypes)
-        out["leaves"] = int(tree.n_leaves)
-        out.update(tree.stats)
-    return out
-
-
 class RunRecorder:
     """The protocols' Recorder for a run: MCAP log, tuples high-water mark, progress bar and
     the interrupt check (one flag read per experience)."""
@@ -205,7 +192,7 @@ class RunRecorder:
         if runlog is not None:
             runlog.experience(index, episode, s, a, r, s_next, terminal, update[0], update[1])
             if lg.stats_every and self.experiences % lg.stats_every == 0:
-                runlog.stats(index, _stats(self.approx))
+                runlog.stats(index, self.approx.stats())
             if lg.snapshot_every and self.experiences % lg.snapshot_every == 0:
                 runlog.snapshot(index, self.approx.snapshot())
         if self.progress is not None and self.experiences - self._shown >= 256:
@@ -238,7 +225,7 @@ class RunRecorder:
             runlog.experiences(start, episode, s, a, r, s_next, terminal, block.delta,
                                block.applied)
             if lg.stats_every and end % lg.stats_every == 0:
-                runlog.stats(end - 1, _stats(self.approx))
+                runlog.stats(end - 1, self.approx.stats())
             if lg.snapshot_every and end % lg.snapshot_every == 0:
                 runlog.snapshot(end - 1, self.approx.snapshot())
         if self.progress is not None and self.experiences - self._shown >= 256:
@@ -254,10 +241,10 @@ class RunRecorder:
 
     def evaluation(self, index: int, results: dict[str, Any]) -> None:
         self.tuples_max = max(self.tuples_max, int(self.approx.tuples),
-                              int(getattr(self.approx, "tuples_max", 0)))
+                              int(self.approx.tuples_peak))
         self.last_eval = {k: v for k, v in results.items() if k != "index"}
         if self.log is not None:
-            self.log.stats(index, _stats(self.approx))
+            self.log.stats(index, self.approx.stats())
             self.log.snapshot(index, self.approx.snapshot())
             self.log.eval(index, results)
         log.info("evaluation after %d experiences: %s", index,
@@ -459,7 +446,7 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
     else:
         experiences, ev, history, trajectories = rec.experiences, rec.last_eval, [], {}
     if runlog is not None:
-        stats = _stats(b.approx)
+        stats = b.approx.stats()
         runlog.stats(experiences, stats)
         runlog.snapshot(experiences, b.approx.snapshot())
         if trajectories:
@@ -468,11 +455,11 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
     summary.update(
         experiences=int(experiences),
         tuples_max=max(rec.tuples_max, int(b.approx.tuples),
-                       int(getattr(b.approx, "tuples_max", 0))),
+                       int(b.approx.tuples_peak)),
         tuples_final=int(b.approx.tuples), wall_time_s=wall, status=status, eval=ev,
         history=[{k: v for k, v in h.items() if k not in ("speeds", "steps", "returns")}
                  for h in history],
-        stats=_stats(b.approx), finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        stats=b.approx.stats(), finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     )
     _atomic_json(out / SUMMARY, _finite(summary))
     log.info("%s in %.2f s: %d experiences, at most %s, %s", status, wall, experiences,

@@ -4,7 +4,7 @@ documented."""
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 
 import pytest
 
@@ -81,3 +81,51 @@ def test_the_schema_of_a_frozen_dataclass_is_refused():
 
     with pytest.raises(TypeError, match="not a mutable dataclass"):
         R.schema(Frozen, "frozen", __name__)
+
+
+# ------------------------------------------------------------------- declared capabilities
+@pytest.mark.parametrize("name", list(R.APPROXES))
+def test_every_approximator_declares_what_the_runner_asks(name):
+    """Batches, the tuples high-water mark and the logged counters come from the interface,
+    so the runner needs no field of a concrete class."""
+    from mpq_cli.envs.seller import SellerConfig, make_seller
+
+    _, domain = make_seller(SellerConfig(max_price=10.0, start_price=None))
+    spec = R.approx_spec(name)
+    config = spec.config(**{"batch": {"batch_size": 36}, "lspi": {"basis": "tabular"}}.get(
+        name, {}))
+    approx = spec.make(domain, config, 0.5, 0.7)
+    assert approx.batch_size == (36 if name == "batch" else None)
+    assert approx.tuples_peak >= approx.tuples
+    stats = approx.stats()
+    assert stats["tuples"] == approx.tuples
+    assert ({"prototypes", "leaves", "ruptures"} <= stats.keys()) == spec.tree_snapshot
+    assert (approx.snapshot().get("approx") == name) or not spec.tree_snapshot
+
+
+@pytest.mark.parametrize("name", list(R.ENVS))
+def test_every_protocol_declares_how_batches_meet_it(name):
+    from mpq_cli.protocols.base import EvaluatesEvery, ProtocolConfig
+
+    proto = R.env_spec(name).protocol()
+    assert isinstance(proto, ProtocolConfig)
+    assert proto.with_experiences(7).experiences == 7
+    assert proto.own_rounds == (name == "pendulum")  # it fits after rounds of its own
+    if isinstance(proto, EvaluatesEvery):
+        every = replace(proto, eval_every=250)
+        assert every.at_batch_ends(100).eval_every == 300
+        assert every.at_batch_ends(50) is every
+        assert replace(proto, eval_every=0).at_batch_ends(100).eval_every == 0
+    else:
+        assert proto.at_batch_ends(100) is proto
+
+
+def test_the_figures_split_and_mark_problems_as_the_registry_says():
+    seller, pendulum = R.env_spec("seller").figures, R.env_spec("pendulum").figures
+    assert seller.reference is not None and seller.reference.value == 1.0
+    assert seller.oracle_q is not None and pendulum.oracle_q is None
+    assert pendulum.split_by == ("env.preset",) and pendulum.reference is not None
+    assert R.env_spec("worm").figures.trajectories
+    assert not any(R.env_spec(n).figures.trajectories for n in R.ENVS if n != "worm")
+    q = seller.oracle_q({"max_price": 10.0, "name": "seller"}, 0.7)
+    assert q.values.shape == (11, 11) and (q.low, q.step) == (0.0, 1.0)

@@ -166,6 +166,25 @@ class Approximator(ABC):
         """End of a batch: batch learners fit here; on-line learners do nothing."""
 
     @property
+    def batch_size(self) -> int | None:
+        """Experiences per batch of a learner that learns in batches: it fits each time this
+        many are stored, so a batch ends at every multiple, and an evaluation anywhere else
+        would fit a partial one. None: it learns from each experience as it comes."""
+        return None
+
+    @property
+    def tuples_peak(self) -> int:
+        """The most ``tuples`` held at any moment so far, seen from inside (a batch learner
+        holds a whole batch for an instant before it fits): the runner's high-water mark
+        counts it besides what it sees between experiences."""
+        return self.tuples
+
+    def stats(self) -> dict[str, int | float]:
+        """The counters the run logs on /approx/stats: ``tuples``, and a tree's own counts
+        where the learner has one (its prototypes, leaves, ruptures, merges, ...)."""
+        return {"tuples": int(self.tuples)}
+
+    @property
     @abstractmethod
     def tuples(self) -> int:
         """State-action-value tuples held now (thesis 4.1.4), the memory metric."""

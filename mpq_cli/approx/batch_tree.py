@@ -402,7 +402,7 @@ class BatchTreeLearner(Approximator):
         self.t2: RegressionTree | PrototypeTree | None = None
         self.batches = 0
         self.clips = 0
-        self.tuples_max = self.tuples
+        self._peak = self.tuples
 
     # ------------------------------------------------------------------------- helpers
     def held_bytes(self, rows: int) -> int:
@@ -411,6 +411,14 @@ class BatchTreeLearner(Approximator):
         refusing a batch that cannot fit in memory before the run."""
         k = 2 * self._ns + self._na + 2  # s, a, r, s', terminal
         return rows * (_ROW_BYTES + 2 * 8 * k)
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.config.batch_size)
+
+    @property
+    def tuples_peak(self) -> int:
+        return self._peak
 
     @property
     def total_experiences(self) -> int:
@@ -479,7 +487,7 @@ class BatchTreeLearner(Approximator):
         return self.q_matrix(uniq, model).max(axis=1)[inverse.reshape(-1)]
 
     def _note_tuples(self, extra: int) -> None:
-        self.tuples_max = max(self.tuples_max, extra)
+        self._peak = max(self._peak, extra)
 
     # ------------------------------------------------------------------------- the procedure
     def _process(self) -> None:
@@ -587,7 +595,7 @@ class BatchTreeLearner(Approximator):
             "batches": self.batches,
             "stored": len(self._rows),
             "tuples": self.tuples,
-            "tuples_max": self.tuples_max,
+            "tuples_max": self._peak,
             "clips": self.clips,
             "dims": [{"name": d.name, "low": d.low, "high": d.high, "resolution": d.resolution,
                       "kind": "state" if i < self._ns else "action"}

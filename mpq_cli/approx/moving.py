@@ -204,6 +204,11 @@ class MovingPrototypes(Approximator):
         """Prototypes plus the one experience in hand (thesis 4.1.4)."""
         return self.tree.n_prototypes + 1
 
+    def stats(self) -> dict[str, int | float]:
+        tree = self.tree
+        return {"tuples": int(self.tuples), "prototypes": int(tree.n_prototypes),
+                "leaves": int(tree.n_leaves), **tree.stats}
+
     def snapshot(self) -> dict[str, Any]:
         snap = self.tree.snapshot()
         snap["approx"] = "moving"

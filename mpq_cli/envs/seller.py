@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -190,6 +191,28 @@ def optimal_q(market: SellerMarket, gamma: float, tol: float = 1e-9,
             return new
         q = new
     return q
+
+
+MARKET_SETTINGS = {"shoppers": "shoppers", "random_buyers": "random_buyers_count",
+                   "cost": "cost", "max_price": "max_price", "price_step": "price_step"}
+"""Each ``SellerMarket`` field and the ``env.*`` setting that gives it."""
+
+
+class PriceGridQ(NamedTuple):
+    """Q over the seller's price grid: ``values[other, own]`` at prices ``low + k step``."""
+
+    values: np.ndarray
+    low: float
+    step: float
+
+
+def oracle_q(env: Mapping[str, Any], gamma: float) -> PriceGridQ:
+    """Q* of the market a run's ``env.*`` settings describe (the market's own defaults for
+    any not given), by value iteration at ``gamma``: the oracle the report draws the learned
+    Q against."""
+    given = {k: env.get(key) for k, key in MARKET_SETTINGS.items()}
+    market = SellerMarket(**{k: v for k, v in given.items() if v is not None})
+    return PriceGridQ(optimal_q(market, gamma), market.cost, market.price_step)
 
 
 def policy_profit(market: SellerMarket, policy: np.ndarray, start_price: float = 100.0,

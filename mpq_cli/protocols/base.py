@@ -2,13 +2,67 @@
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, ClassVar, Protocol, Self
 
 import numpy as np
 
 from mpq_cli.approx.base import Approximator, Block, Update
+
+if TYPE_CHECKING:
+    from mpq_cli.agent import Explorer
+
+log = logging.getLogger(__name__)
+
+
+class ProtocolConfig:
+    """What the runner asks of a protocol's settings; every protocol's config dataclass
+    derives from this (or from :class:`EvaluatesEvery`) and so declares it."""
+
+    experiences: int
+    """The most learning experiences the protocol feeds (a field of every subclass)."""
+    own_rounds: ClassVar[bool] = False
+    """True where the protocol itself fits the learner (``finish``) after rounds of its own
+    and stops by its own rule (the pendulum's rounds): a batch learner's batches then set
+    neither its budget nor where it evaluates."""
+
+    def with_experiences(self, experiences: int) -> Self:
+        """These settings with the budget ``experiences``."""
+        return dataclasses.replace(self, experiences=experiences)  # type: ignore[type-var]
+
+    def at_batch_ends(self, size: int) -> Self:
+        """These settings for a learner that learns in batches of ``size``: every periodic
+        evaluation on a batch end, since one mid-batch would fit the partial batch and so
+        change what the learner does. The default has no periodic evaluation to move."""
+        return self
+
+
+class EvaluatesEvery(ProtocolConfig):
+    """A protocol that evaluates the greedy policy every ``eval_every`` experiences (0: only
+    at the end)."""
+
+    eval_every: int
+
+    def at_batch_ends(self, size: int) -> Self:
+        every = self.eval_every
+        rounded = -(-every // size) * size
+        if every <= 0 or rounded == every:
+            return self
+        log.info("evaluating every %d experiences (whole batches) instead of %d", rounded,
+                 every)
+        return dataclasses.replace(self, eval_every=rounded)  # type: ignore[type-var]
+
+
+class ProtocolRunner(Protocol):
+    """A protocol: feed ``approx`` learning experiences from ``env`` as ``config`` says,
+    choosing actions with ``explorer`` and drawing from ``rng``, tell ``recorder`` of each
+    event, and return what the run found."""
+
+    def __call__(self, approx: Approximator, env: Any, config: Any, rng: np.random.Generator,
+                 explorer: Explorer, recorder: Recorder | None = None, /) -> Outcome: ...
 
 
 class Recorder(Protocol):

@@ -14,7 +14,7 @@ import numpy as np
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.envs.gridworld import BRIDGE, GridWorldEnv, gridworld_domain
-from mpq_cli.protocols.base import Outcome, Recorder, check_minimums
+from mpq_cli.protocols.base import EvaluatesEvery, Outcome, Recorder, check_minimums
 from mpq_cli.protocols.online import run_online
 
 __all__ = ["GridWorldProtocolConfig", "evaluate_gridworld", "gridworld_domain",
@@ -22,7 +22,7 @@ __all__ = ["GridWorldProtocolConfig", "evaluate_gridworld", "gridworld_domain",
 
 
 @dataclass
-class GridWorldProtocolConfig:
+class GridWorldProtocolConfig(EvaluatesEvery):
     """Settings of the grid-world protocol (``protocol.*`` for ``env=gridworld``)."""
 
     experiences: int = 2000

@@ -14,14 +14,14 @@ import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.protocols.base import Outcome, Recorder, check_minimums
+from mpq_cli.protocols.base import EvaluatesEvery, Outcome, Recorder, check_minimums
 from mpq_cli.protocols.online import run_online, state_of
 
 __all__ = ["GymProtocolConfig", "evaluate_gym", "make_eval_env", "run_gym"]
 
 
 @dataclass
-class GymProtocolConfig:
+class GymProtocolConfig(EvaluatesEvery):
     """Settings of the gymnasium protocol (``protocol.*`` for ``env=gym``)."""
 
     experiences: int = 20_000

@@ -25,6 +25,7 @@ from mpq_cli.protocols._pendulum_episode import tree_episode
 from mpq_cli.protocols.base import (
     NullRecorder,
     Outcome,
+    ProtocolConfig,
     Recorder,
     check_minimums,
     evaluate_and_record,
@@ -38,8 +39,10 @@ __all__ = ["THESIS_LSPI_SAMPLES", "PendulumProtocolConfig", "evaluate", "pendulu
 
 
 @dataclass
-class PendulumProtocolConfig:
+class PendulumProtocolConfig(ProtocolConfig):
     """Settings of the pendulum protocol (``protocol=pendulum``)."""
+
+    own_rounds = True  # it fits (finish) after each round and stops when solved (4.2.4.1)
 
     round_size: int = 108
     """Learning experiences per round; evaluation follows each round (thesis 4.2.4.1)."""

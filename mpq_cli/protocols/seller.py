@@ -15,6 +15,7 @@ from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator, check_count
 from mpq_cli.envs.seller import SellerEnv, best_profit, expected_rewards
 from mpq_cli.protocols.base import (
+    EvaluatesEvery,
     NullRecorder,
     Outcome,
     Recorder,
@@ -30,7 +31,7 @@ GRID_SAMPLINGS = ("grid", "grid_shifted")
 
 
 @dataclass
-class SellerProtocolConfig:
+class SellerProtocolConfig(EvaluatesEvery):
     """Settings of the seller protocol (``protocol.*`` for ``env=seller``)."""
 
     experiences: int = 10_800

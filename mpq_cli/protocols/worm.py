@@ -17,6 +17,7 @@ from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.envs.worm import WormConfig, WormEnv, best_fixed_gaits
 from mpq_cli.protocols.base import (
+    EvaluatesEvery,
     NullRecorder,
     Outcome,
     Recorder,
@@ -32,7 +33,7 @@ VARIANTS = ("minus_x", "circle")
 
 
 @dataclass
-class WormProtocolConfig:
+class WormProtocolConfig(EvaluatesEvery):
     """Settings of the worm protocol (``protocol.*`` for ``env=worm``)."""
 
     experiences: int = 25_000

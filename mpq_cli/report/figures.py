@@ -58,7 +58,6 @@ from mpq_cli.log import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS, read_messages
 from mpq_cli.report.kit import Figure, legend, new_figure, plain, save
 from mpq_cli.report.progress import Progress
 from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings
-from mpq_cli.report.seller import TABLE_4_2_LABELS
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -309,21 +308,37 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("._") or "x"
 
 
+def _figure_spec(env: str) -> R.FigureSpec:
+    """What the registry says of ``env``'s figures (nothing special for an env it lacks)."""
+    spec = R.ENVS.get(env)
+    return spec.figures if spec is not None else R.FigureSpec()
+
+
 def _group(run: Run) -> tuple[str, str]:
-    """(slug, title) of the problem a run belongs to; Table 4.2's batch variants get their
-    own figures, apart from Table 4.1's methods."""
+    """(slug, title) of the problem a run belongs to: its env, split by the settings its
+    registry entry names (``FigureSpec.split_by``); experiments it draws apart (Table 4.2's
+    batch variants) get their own figures."""
     env = run.env
-    if env == "seller" and run.experiment in TABLE_4_2_LABELS:
-        return "seller_table4_2", "seller, Table 4.2 batches"
-    if env == "pendulum":
-        preset = run.setting("env.preset")
-        if preset is not None:
-            return f"pendulum_{_slug(str(preset))}", f"pendulum ({preset})"
-    if env == "gym":
-        gid = run.setting("env.id")
-        if gid is not None:
-            return f"gym_{_slug(str(gid))}", f"gym {gid}"
+    spec = _figure_spec(env)
+    for experiment, slug, title in spec.apart:
+        if run.experiment == experiment:
+            return slug, title
+    for key in spec.split_by:
+        value = run.setting(key)
+        if value is not None:
+            return f"{_slug(env)}_{_slug(str(value))}", f"{env} ({value})"
     return _slug(env), env
+
+
+def _reference_value(ref: R.Reference, series: list[Series]) -> float | None:
+    """Where ``ref``'s line goes for these series: its value, or the one value its setting
+    has in every run (None when they differ, or it is no number)."""
+    if ref.setting is None:
+        return ref.value
+    values = {r.setting(ref.setting) for s in series for r in s.runs}
+    if len(values) == 1 and isinstance(v := values.pop(), int | float):
+        return float(v)
+    return None
 
 
 def _section(run: Run, name: str, drop: Iterable[str] = ()) -> Any:
@@ -471,12 +486,10 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
         counts.append(f"{s.label}: {len(per_seed)}")
     if not drawn:
         return None
-    if metric == "fraction_of_best":
-        ax.axhline(1.0, color="0.5", linestyle=":", linewidth=1)
-    if env == "pendulum":
-        caps = {r.setting("protocol.eval_cap") for s in series for r in s.runs}
-        if len(caps) == 1 and isinstance(cap := caps.pop(), int | float):
-            ax.axhline(cap, color="0.5", linestyle=":", linewidth=1)
+    ref = _figure_spec(env).reference
+    line = _reference_value(ref, series) if ref is not None else None
+    if line is not None:
+        ax.axhline(line, color="0.5", linestyle=":", linewidth=1)
     ax.set_xlabel("learning experiences")
     ax.set_ylabel(metric)
     ax.set_title(plain(f"{title}: {metric}"))
@@ -488,10 +501,8 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
                f"(Student t over the seeds at each x, n-1 degrees of freedom; none with one "
                f"seed). A run that stopped earlier (a pendulum run stops when solved) carries "
                f"its last evaluation forward to the longest run's end.")
-    if metric == "fraction_of_best":
-        caption += " Dotted: the best response (1)."
-    elif env == "pendulum":
-        caption += " Dotted: the evaluation's step cap."
+    if ref is not None:
+        caption += f" Dotted: {ref.caption}."
     return save(fig, out, name, f"Learning curves, {title}", caption)
 
 
@@ -590,25 +601,22 @@ def _extent(q: SnapshotQ, axes: list[np.ndarray]) -> tuple[float, float, float, 
     return xs[0] - hx, xs[-1] + hx, ys[0] - hy, ys[-1] + hy
 
 
-def _seller_q_star(run: Run, q: SnapshotQ, axes: list[np.ndarray]) -> np.ndarray | None:
-    """The seller's optimal Q (value iteration on the run's market at its gamma) at the heat
-    map's points, or None when the run is no seller run or has no usable gamma."""
-    from mpq_cli.envs.seller import optimal_q
-    from mpq_cli.envs.seller_market import SellerMarket
-
+def _oracle_q(run: Run, q: SnapshotQ, axes: list[np.ndarray]) -> np.ndarray | None:
+    """The true Q (``FigureSpec.oracle_q``: the seller's by value iteration on the run's
+    market at its gamma) at the heat map's points, or None when the env has none, or the
+    run has no usable gamma."""
+    oracle = _figure_spec(run.env).oracle_q
     gamma = finite_number(run.setting("agent.gamma"))
-    if run.env != "seller" or q.d != 2 or gamma is None or not 0.0 <= gamma < 1.0:
+    if oracle is None or q.d != 2 or gamma is None or not 0.0 <= gamma < 1.0:
         return None
-    keys = ("shoppers", "random_buyers", "cost", "max_price", "price_step")
-    names = {"random_buyers": "random_buyers_count"}
-    given = {k: run.setting(f"env.{names.get(k, k)}") for k in keys}
-    market = SellerMarket(**{k: v for k, v in given.items() if v is not None})
-    qstar = optimal_q(market, gamma)
-    index = [np.rint((q.coords(i, axes[i]) - market.cost) / market.price_step).astype(int)
+    env = run.setting("env")
+    qstar = oracle(env if isinstance(env, dict) else {}, gamma)
+    index = [np.rint((q.coords(i, axes[i]) - qstar.low) / qstar.step).astype(int)
              for i in (0, 1)]
-    if any(ix.min() < 0 or ix.max() >= qstar.shape[i] for i, ix in enumerate(index)):
-        return None  # the tree's domain is not the market's price grid
-    return qstar[np.ix_(index[0], index[1])]
+    shape = qstar.values.shape
+    if any(ix.min() < 0 or ix.max() >= shape[i] for i, ix in enumerate(index)):
+        return None  # the tree's domain is not the oracle's grid
+    return qstar.values[np.ix_(index[0], index[1])]
 
 
 def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
@@ -655,17 +663,19 @@ def _qstar_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
 def _q_function(slug: str, title: str, series: list[Series], out: Path,
                 logs: _Logs) -> Figure | None:
     name = f"q_function_{slug}"
-    candidates = sorted((r for s in series if s.approx == "moving" for r in s.runs),
+    drawn = {name for name, spec in R.APPROXES.items() if spec.tree_snapshot}
+    candidates = sorted((r for s in series if s.approx in drawn for r in s.runs),
                         key=lambda r: (r.seed, str(r.path)))
     for r in candidates[:MAX_MCAP_RUNS]:
         msgs = logs.read(r, {TOPIC_SNAPSHOT})
         if msgs is None:
             logs.fail(r, name)
             continue
-        snaps = [m for m in msgs[TOPIC_SNAPSHOT] if m.get("approx") == "moving"]
+        snaps = [m for m in msgs[TOPIC_SNAPSHOT] if m.get("approx") == r.approx]
         moments = _moments(snaps)
         if not moments:
-            logs.fail(r, name, "no Moving Prototypes snapshot on /approx/snapshot in run.mcap")
+            logs.fail(r, name, f"no {R.approx_spec(r.approx).label} snapshot on /approx/snapshot "
+                               f"in run.mcap")
             continue
         try:
             qs = [q_from_snapshot(m) for m in moments]
@@ -676,7 +686,7 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
         if any(g is None for g in grids):
             return None  # no plane to draw this domain on
         planes = [(q, g) for q, g in zip(qs, grids, strict=True) if g is not None]
-        qstar = _seller_q_star(r, *planes[-1])
+        qstar = _oracle_q(r, *planes[-1])
         panels = len(qs) + (qstar is not None)
         scale = None
         if qstar is not None:  # one colour scale, so the learned panels read against Q*
@@ -796,7 +806,7 @@ def _groups(runs: list[Run]) -> dict[str, tuple[str, str, list[Run]]]:
 def _draws(env: str) -> tuple[str, ...]:
     """The figures of one group, in the order they are drawn."""
     return ("learning_curves", "tuples", "q_function") + (
-        ("trajectories",) if env == "worm" else ())
+        ("trajectories",) if _figure_spec(env).trajectories else ())
 
 
 def group_steps(runs: list[Run]) -> int:

@@ -524,8 +524,9 @@ def table_4_2_claims(runs: Sequence[Run], root: Path | None = None) -> Table | N
 
 
 # ------------------------------------------------------------------------------ sensitivity
-TABLE_4_2_LABELS = ("table4_2", "table4_2_grid")
-"""The experiment labels of Table 4.2's batch runs (uniform batches, grid batches)."""
+TABLE_4_2_LABELS = tuple(experiment for experiment, _, _ in R.env_spec("seller").figures.apart)
+"""The experiment labels of Table 4.2's batch runs (uniform batches, grid batches): the
+experiments the seller's registry entry draws apart."""
 
 
 def _table_4_2_runs(runs: Sequence[Run]) -> list[Run]:

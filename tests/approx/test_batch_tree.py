@@ -238,14 +238,14 @@ def test_tuples_count_and_snapshot():
     assert isinstance(t1, RegressionTree)
     assert learner.tuples == t1.n_leaves
     # Peak: all 24 experiences plus the leaves of both trees during a sweep.
-    assert learner.tuples_max >= 24 + 1 + t1.n_leaves
-    assert learner.tuples_max <= 24 + 2 * 12
+    assert learner.tuples_peak >= 24 + 1 + t1.n_leaves
+    assert learner.tuples_peak <= 24 + 2 * 12
     learner.finish()  # nothing stored: nothing happens
     assert learner.batches == 1
     snap = json.loads(json.dumps(learner.snapshot()))
     assert snap["approx"] == "batch"
     assert snap["counts"]["leaves"] == t1.n_leaves == len(snap["leaves"])
-    assert snap["tuples_max"] == learner.tuples_max
+    assert snap["tuples_max"] == learner.tuples_peak
     assert snap["config"]["batch_size"] == 100
     hybrid = BatchTreeLearner(CORRIDOR, BatchTreeConfig(batch_size=24, leaf="interpolated",
                                                         hybrid_capacity=64), 1.0, GAMMA)

@@ -107,7 +107,7 @@ def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
                                                               tmp_path: Path) -> None:
     from mpq_cli.envs.seller import optimal_q
     from mpq_cli.envs.seller_market import SellerMarket
-    from mpq_cli.report.figures import _plane_axes, _scale, _seller_q_star
+    from mpq_cli.report.figures import _oracle_q, _plane_axes, _scale
 
     runs, _ = load_runs(_copy(runs_dir, tmp_path / "runs", ["seller_moving_s0",
                                                             "pendulum_moving_s0"]))
@@ -116,7 +116,7 @@ def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
     q = F.q_from_snapshot(snap)
     axes = _plane_axes(q)
     assert axes is not None
-    got = _seller_q_star(seller, q, axes)
+    got = _oracle_q(seller, q, axes)
     want = optimal_q(SellerMarket(), 0.7)
     assert got is not None and got.shape == (101, 101)
     np.testing.assert_allclose(got, want)
@@ -125,11 +125,11 @@ def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
     lo, hi = _scale(got, learned)
     assert lo == min(got.min(), learned.min()) and hi == max(got.max(), learned.max())
     seller.config["agent"]["gamma"] = 1.0  # no infinite-horizon Q* to draw
-    assert _seller_q_star(seller, q, axes) is None
+    assert _oracle_q(seller, q, axes) is None
     psnap = F.read_messages(pendulum.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
     pq = F.q_from_snapshot(psnap)
     paxes = _plane_axes(pq)
-    assert paxes is not None and _seller_q_star(pendulum, pq, paxes) is None
+    assert paxes is not None and _oracle_q(pendulum, pq, paxes) is None
 
 
 def test_no_runs_no_figures(tmp_path: Path) -> None:
