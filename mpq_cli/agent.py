@@ -9,10 +9,12 @@ follow the agent's own choices on-line.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from mpq_cli.approx.base import Approximator, check_unit
+from mpq_cli.approx.base import Approximator
+from mpq_cli.constraints import Constraint, Interval, Options, check
 from mpq_cli.domain import Point
 
 __all__ = ["AgentConfig", "ExplorationConfig", "Explorer"]
@@ -35,16 +37,13 @@ class ExplorationConfig:
     decay_experiences: int = 0
     """Experiences over which epsilon moves linearly to ``epsilon_end`` (0: no schedule)."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "kind": Options(EXPLORATION_KINDS), "epsilon": Interval(float, 0, 1),
+        "epsilon_end": Interval(float, 0, 1, none=True),
+        "decay_experiences": Interval(int, 0)}
+
     def __post_init__(self) -> None:
-        if self.kind not in EXPLORATION_KINDS:
-            raise ValueError(f"kind must be one of {', '.join(EXPLORATION_KINDS)}, "
-                             f"got {self.kind!r}")
-        check_unit("epsilon", self.epsilon, low_open=False)
-        if self.epsilon_end is not None:
-            check_unit("epsilon_end", self.epsilon_end, low_open=False)
-        if int(self.decay_experiences) != self.decay_experiences or self.decay_experiences < 0:
-            raise ValueError(f"decay_experiences must be an integer >= 0, "
-                             f"got {self.decay_experiences}")
+        check(self)
 
 
 @dataclass
@@ -63,14 +62,13 @@ class AgentConfig:
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     """Action choice in on-line protocols (worm, gridworld, gym, seller sampling=online)."""
 
-    def __post_init__(self) -> None:
-        check_unit("alpha", self.alpha, low_open=True)
-        check_unit("gamma", self.gamma, low_open=False)
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "alpha": Interval(float, 0, 1, closed="right"), "gamma": Interval(float, 0, 1),
         # a run of no experiences judges the initial Q, not a learner: every problem refuses it
-        if self.experiences is not None and (
-                int(self.experiences) != self.experiences or self.experiences < 1):
-            raise ValueError(f"experiences must be an integer >= 1 or null, "
-                             f"got {self.experiences}")
+        "experiences": Interval(int, 1, none=True)}
+
+    def __post_init__(self) -> None:
+        check(self)
         if isinstance(self.exploration, dict):  # built from plain data
             self.exploration = ExplorationConfig(**self.exploration)
 

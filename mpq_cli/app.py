@@ -17,7 +17,7 @@ import re
 import shutil
 import sys
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -379,7 +379,8 @@ def task(cfg: DictConfig) -> dict[str, Any]:
     return summary
 
 
-def _run_job(cfg: DictConfig, hc: Any, out: Path, fail: Any) -> dict[str, Any]:
+def _run_job(cfg: DictConfig, hc: Any, out: Path,
+             fail: Callable[[str], object]) -> dict[str, Any]:
     """:func:`mpq_cli.runner.run` into ``out``; a problem that ends the run goes to ``fail``
     as one line (a single run exits with it, a sweep's job records it)."""
     from mpq_cli.log import LogWriterError

@@ -14,13 +14,11 @@ from __future__ import annotations
 import ast
 import functools
 import inspect
-import math
-import re
 import sys
 import textwrap
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
@@ -28,6 +26,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from mpq_cli import registry as R
 from mpq_cli.agent import AgentConfig
+from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
 from mpq_cli.registry import schema
 
 __all__ = ["ConfigError", "LoggerConfig", "Settings", "register", "validate"]
@@ -76,24 +75,15 @@ class LoggerConfig:
     """Who writes run.mcap: "process" (a helper process, so formatting and the mcap writer
     run beside the learning loop) or "inline" (the run's own process)."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "every": Interval(int, 0), "stats_every": Interval(int, 0),
+        "snapshot_every": Interval(int, 0), "compression": Options(("zstd", "lz4", "none")),
+        "chunk_size": Interval(int, 1), "flush_interval_s": Interval(float, 0, closed="neither"),
+        "time_source": Options(("monotonic", "index")), "progress": Options(PROGRESS_MODES),
+        "writer": Options(("process", "inline"))}
+
     def __post_init__(self) -> None:
-        for name in ("every", "stats_every", "snapshot_every"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.compression not in ("zstd", "lz4", "none"):
-            raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', "
-                             f"got {self.compression!r}")
-        if self.chunk_size < 1:
-            raise ValueError(f"chunk_size must be >= 1, got {self.chunk_size}")
-        if not (self.flush_interval_s > 0 and math.isfinite(self.flush_interval_s)):
-            raise ValueError(f"flush_interval_s must be positive, got {self.flush_interval_s}")
-        if self.time_source not in ("monotonic", "index"):
-            raise ValueError(f"time_source must be 'monotonic' or 'index', "
-                             f"got {self.time_source!r}")
-        if self.progress not in PROGRESS_MODES:
-            raise ValueError(f"progress must be 'auto', 'on' or 'off', got {self.progress!r}")
-        if self.writer not in ("process", "inline"):
-            raise ValueError(f"writer must be 'process' or 'inline', got {self.writer!r}")
+        check(self)
 
 
 @dataclass
@@ -218,25 +208,29 @@ class Settings:
 
 
 def one_line(exc: BaseException) -> str:
-    """An exception's message on one line: OmegaConf's ``full_key`` becomes the prefix and
-    its object-type trailer is dropped."""
-    text = str(exc)
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
-    key = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("full_key:")), "")
-    body = [ln for ln in lines if not ln.startswith(("full_key:", "object_type=",
-                                                     "reference_type="))]
-    msg = "; ".join(body) if body else type(exc).__name__
-    return f"{key}: {msg}" if key else msg
+    """An exception's message on one line; an OmegaConf error's key (``full_key``) in front
+    of its message, without the object-type trailer its text adds."""
+    if isinstance(exc, OmegaConfBaseException) and exc.msg:
+        msg = "; ".join(ln.strip() for ln in str(exc.msg).splitlines() if ln.strip())
+        return f"{exc.full_key}: {msg}" if exc.full_key else msg
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return "; ".join(lines) if lines else type(exc).__name__
 
 
-def _keyed(group: str, exc: BaseException, schema: type) -> ConfigError:
-    """``group.field: what is wrong`` from a dataclass's "field must ..." ValueError."""
-    msg = one_line(exc)
-    m = re.match(r"(\w+)(\[\d+\])?:? (.*)", msg)
-    path = _field_path(schema, m.group(1)) if m else None
-    if m and path:
-        return ConfigError(f"{group}.{path}{m.group(2) or ''}: {m.group(3)}")
-    return ConfigError(f"{group}: {msg}")
+def keyed(group: str, exc: BaseException, schema: type | None = None) -> ConfigError:
+    """The ConfigError for ``exc``, raised while the ``group`` section was read or used:
+    ``group.field: problem`` for a FieldError (its field found among ``schema``'s nested
+    settings: ``agent.exploration.epsilon``), the key it names for one that blames another
+    group's setting, the OmegaConf key for OmegaConf's own errors, else ``group: message``."""
+    if isinstance(exc, FieldError):
+        if exc.group is not None:
+            return ConfigError(f"{exc.where}: {exc.problem}")
+        name, bracket, index = exc.key.partition("[")
+        path = _field_path(schema, name) if schema is not None else None
+        return ConfigError(f"{group}.{path or name}{bracket}{index}: {exc.problem}")
+    if isinstance(exc, OmegaConfBaseException) and exc.msg and exc.full_key:
+        return ConfigError(f"{group}.{one_line(exc)}")
+    return ConfigError(f"{group}: {one_line(exc)}")
 
 
 def _field_path(schema: type, name: str) -> str | None:
@@ -294,4 +288,4 @@ def _section(name: str, node: Any, schema: type) -> Any:
         merged = OmegaConf.merge(OmegaConf.structured(schema), node or {})
         return OmegaConf.to_object(merged)
     except (OmegaConfBaseException, ValueError, TypeError) as exc:
-        raise _keyed(name, exc, schema) from None
+        raise keyed(name, exc, schema) from None

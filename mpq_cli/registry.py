@@ -23,6 +23,7 @@ from mpq_cli.approx.lspi import LSPIConfig, make_lspi
 from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
 from mpq_cli.approx.table import QTable, TableConfig
 from mpq_cli.approx.tiles import TileCoding, TilesConfig
+from mpq_cli.constraints import FieldError
 from mpq_cli.domain import Domain
 from mpq_cli.envs.gridworld import GridWorldConfig, make_gridworld
 from mpq_cli.envs.gym_adapter import GymConfig, make_gym
@@ -186,8 +187,8 @@ def _whole_batches(proto: ProtocolConfig, approx: Approximator,
                      _batches(1 + extra, size), f"{proto.experiences:,}")
         proto = proto.with_experiences(whole)
     elif extra > 0 and proto.experiences != whole:
-        raise ValueError(f"approx.extra_iterations: {extra} makes the budget {whole:,} "
-                         f"experiences ({_batches(1 + extra, size)}), which conflicts with "
+        raise FieldError("extra_iterations", f"{extra} makes the budget {whole:,} experiences "
+                         f"({_batches(1 + extra, size)}), which conflicts with "
                          f"{given}={proto.experiences}; give one of them")
     elif proto.experiences % size:
         full, part = divmod(int(proto.experiences), size)
@@ -198,8 +199,8 @@ def _whole_batches(proto: ProtocolConfig, approx: Approximator,
         log.warning("approx=batch: the budget of %s experiences (%s) is %s",
                     f"{proto.experiences:,}", given, split)
     rows = min(size, int(proto.experiences))  # the most experiences stored at once
-    check_memory(f"approx.batch_size: {size:,} stores {rows:,} experiences at once, which",
-                 approx.held_bytes(rows), "choose a smaller approx.batch_size")
+    check_memory("batch_size", f"{size:,} stores {rows:,} experiences at once, which",
+                 approx.held_bytes(rows), "choose a smaller approx.batch_size", group="approx")
     return proto.at_batch_ends(size)
 
 

@@ -32,7 +32,7 @@ from mpq_cli import __version__
 from mpq_cli import registry as R
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator, Block, Update
-from mpq_cli.config import ConfigError, LoggerConfig, Settings, shows_progress, validate
+from mpq_cli.config import ConfigError, LoggerConfig, Settings, keyed, shows_progress, validate
 from mpq_cli.domain import Domain
 from mpq_cli.interrupts import interrupts
 from mpq_cli.protocols.base import Outcome, ProtocolConfig
@@ -105,17 +105,17 @@ def build(s: Settings) -> Built:
     try:
         env, domain = env_spec.make(env_config)
     except (ValueError, TypeError) as exc:
-        raise ConfigError(_prefixed("env", exc, env_config)) from None
+        raise keyed("env", exc, type(env_config)) from None
     try:
         approx = approx_spec.make(domain, s.approx, s.agent.alpha, s.agent.gamma)
     except (ValueError, TypeError) as exc:
-        raise ConfigError(_prefixed("approx", exc, s.approx)) from None
+        raise keyed("approx", exc, type(s.approx)) from None
     proto = s.protocol
     if env_spec.prepare is not None:
         try:
             proto = env_spec.prepare(proto, env_config, env, approx)
         except ValueError as exc:
-            raise ConfigError(_prefixed("protocol", exc, proto)) from None
+            raise keyed("protocol", exc, type(proto)) from None
     if given is not None:
         key, budget = given
         if proto.experiences != s.protocol.experiences and proto.experiences != budget:
@@ -127,7 +127,7 @@ def build(s: Settings) -> Built:
         try:
             proto = approx_spec.prepare(proto, approx, given[0] if given else None)
         except ValueError as exc:
-            raise ConfigError(_prefixed("approx", exc, s.approx)) from None
+            raise keyed("approx", exc, type(s.approx)) from None
     return Built(env, domain, approx, proto, int(proto.experiences))
 
 
@@ -148,17 +148,6 @@ def _given_budget(s: Settings, protocol: type) -> tuple[str, int] | None:
         raise ConfigError(f"agent.experiences: {agent} conflicts with protocol.experiences="
                           f"{own}; give the budget once, as agent.experiences")
     return "agent.experiences", int(agent)
-
-
-def _prefixed(group: str, exc: BaseException, section: Any = None) -> str:
-    """``group.field: message`` when the message starts with one of ``section``'s fields."""
-    msg = " ".join(str(exc).split())
-    if msg.startswith(tuple(f"{g}." for g in ("env", "approx", "protocol", "agent"))):
-        return msg  # it names its key already
-    first = msg.split(" ", 1)[0].rstrip(":")
-    if section is not None and first in {f.name for f in fields(section)}:
-        return f"{group}.{first}: {msg}"
-    return f"{group}: {msg}"
 
 
 # ------------------------------------------------------------------------------ recording

@@ -11,11 +11,22 @@ import pytest
 from packaging.requirements import Requirement
 
 
-def test_the_installed_hydra_is_one_pyproject_allows():
+def hydra_requirement() -> Requirement:
+    """The ``hydra-core`` requirement of ``pyproject.toml``."""
     project = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
-    spec = next(Requirement(r) for r in project["project"]["dependencies"]
+    return next(Requirement(r) for r in project["project"]["dependencies"]
                 if Requirement(r).name == "hydra-core")
-    assert spec.specifier.contains(hydra.__version__)
+
+
+def lowest_hydra() -> str:
+    """The pin of the lowest Hydra ``pyproject.toml`` allows (``hydra-core==1.3.2``)."""
+    low = next(s.version for s in hydra_requirement().specifier if s.operator == ">=")
+    return f"hydra-core=={low}"
+
+
+def test_the_installed_hydra_is_one_pyproject_allows():
+    assert hydra_requirement().specifier.contains(hydra.__version__)
+    assert hydra_requirement().specifier.contains(lowest_hydra().split("==")[1])
 
 
 def test_pre_flight_reads_the_command_line_as_hydra_does():
@@ -96,3 +107,7 @@ def test_the_seed_copying_loader_is_hydras_only_inside_mpq_run():
     with seeds_copied():
         assert hydra_module.ConfigLoaderImpl is SeedCopyingLoader
     assert hydra_module.ConfigLoaderImpl is original
+
+
+if __name__ == "__main__":  # .ci/run installs this pin to run the file again
+    print(lowest_hydra())

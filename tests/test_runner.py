@@ -300,7 +300,7 @@ def test_a_batch_that_is_no_grid_is_a_config_error(compose_run, tmp_path):
         run(compose_run("env=seller", "approx=batch", "protocol.sampling=grid",
                         "approx.batch_size=1000", "logger=off"), tmp_path / "r")
     with pytest.raises(ConfigError,
-                       match=r"^protocol.grid_step: grid_step must divide the 100 price steps"):
+                       match=r"^protocol.grid_step: must divide the 100 price steps"):
         run(compose_run("env=seller", "approx=table", "protocol.sampling=grid",
                         "protocol.grid_step=3", "logger=off"), tmp_path / "t")
     assert not (tmp_path / "r").exists() and not (tmp_path / "t").exists()

@@ -13,26 +13,11 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from mpq_cli.constraints import FieldError
 from mpq_cli.domain import Domain, Point
 
 if TYPE_CHECKING:  # the annotation only: the numpy-only learners need not import numba
     from mpq_cli.approx._tree import GreedySearch
-
-
-def check_unit(name: str, value: float, low_open: bool) -> float:
-    """``value`` as a float in (0, 1] (``low_open``) or [0, 1], else ValueError naming it."""
-    value = float(value)
-    ok = (0.0 < value <= 1.0) if low_open else (0.0 <= value <= 1.0)
-    if not ok:
-        interval = "(0, 1]" if low_open else "[0, 1]"
-        raise ValueError(f"{name} must be in {interval}, got {value}")
-    return value
-
-
-def check_count(name: str, value: Any, low: int) -> None:
-    """ValueError naming ``name`` unless ``value`` is an integer (not a bool) >= ``low``."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 def available_memory() -> int | None:
@@ -55,14 +40,17 @@ def gigabytes(n: float) -> str:
     return f"{n / 2**30:.2f} GB"
 
 
-def check_memory(what: str, need: int, fix: str) -> None:
-    """ValueError ``"<what> needs about <need>, more than the <free> available; <fix>"``
-    when ``need`` bytes exceed the memory available now, so a model too big for the machine
-    is refused before it is allocated, with its key (``what`` starts with the field)."""
+def check_memory(key: str | None, what: str, need: int, fix: str,
+                 group: str | None = None) -> None:
+    """``"<what> needs about <need>, more than the <free> available; <fix>"`` when ``need``
+    bytes exceed the memory available now, so a model too big for the machine is refused
+    before it is allocated: a FieldError blaming ``key`` (of ``group``, see FieldError), or a
+    plain ValueError where no one setting is to blame (the grid of several)."""
     have = available_memory()
     if have is not None and need > have:
-        raise ValueError(f"{what} needs about {gigabytes(need)}, more than the "
-                         f"{gigabytes(have)} available; {fix}")
+        problem = (f"{what} needs about {gigabytes(need)}, more than the {gigabytes(have)} "
+                   f"available; {fix}")
+        raise FieldError(key, problem, group) if key is not None else ValueError(problem)
 
 
 class Update(NamedTuple):

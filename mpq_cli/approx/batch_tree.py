@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numba import njit
@@ -28,11 +28,19 @@ from mpq_cli.approx.base import (
     Approximator,
     Block,
     Update,
-    check_count,
     check_memory,
-    check_unit,
 )
 from mpq_cli.approx.prototype_tree import PrototypeTree
+from mpq_cli.constraints import (
+    STEP_SIZE,
+    UNIT,
+    Constraint,
+    FieldError,
+    Interval,
+    Options,
+    check,
+    check_value,
+)
 from mpq_cli.domain import Domain, Point
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
@@ -42,6 +50,8 @@ log = logging.getLogger(__name__)
 __all__ = ["BatchTreeConfig", "BatchTreeLearner", "RegressionTree", "best_split"]
 
 LEAVES = ("constant", "interpolated")
+_MIN_SAMPLES = Interval(int, 1)
+_VARIANCE_FRACTION = Interval(float, 0)
 _ROW_BYTES = 600
 """Bytes a stored experience costs beyond its numbers: its row object and list slot, and the
 regression fit's node arrays and tree (2 nodes a case)."""
@@ -244,8 +254,8 @@ class RegressionTree:
             raise ValueError("cannot fit a regression tree on no cases")
         if not (np.all(np.isfinite(X)) and np.all(np.isfinite(y))):
             raise ValueError("X and y must be finite")
-        _check_min_samples(min_samples)
-        _check_variance_fraction(variance_fraction)
+        check_value("min_samples", min_samples, _MIN_SAMPLES)
+        check_value("variance_fraction", variance_fraction, _VARIANCE_FRACTION)
         threshold = float(variance_fraction) * float(y.max() - y.min())
         left, right, feature, thresholds, value, count, depth = _fit_kernel(
             X, y, int(min_samples), threshold)
@@ -306,16 +316,6 @@ class RegressionTree:
         return out
 
 
-def _check_min_samples(value: Any) -> None:
-    check_count("min_samples", value, 1)
-
-
-def _check_variance_fraction(value: Any) -> None:
-    if (isinstance(value, bool) or not isinstance(value, int | float | np.floating)
-            or not math.isfinite(value) or value < 0):
-        raise ValueError(f"variance_fraction must be a finite number >= 0, got {value!r}")
-
-
 # ----------------------------------------------------------------------------- the learner
 @dataclass
 class BatchTreeConfig:
@@ -345,17 +345,14 @@ class BatchTreeConfig:
     hybrid_merging_threshold: float = 0.01
     """``m_th`` of the hybrid's Moving Prototypes trees."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "batch_size": Interval(int, 1), "sweeps": Interval(int, 1),
+        "extra_iterations": Interval(int, 0), "min_samples": _MIN_SAMPLES,
+        "variance_fraction": _VARIANCE_FRACTION, "leaf": Options(LEAVES),
+        "hybrid_capacity": Interval(int, 1), "hybrid_merging_threshold": Interval(float, 0)}
+
     def __post_init__(self) -> None:
-        for name, low in (("batch_size", 1), ("sweeps", 1), ("extra_iterations", 0),
-                          ("hybrid_capacity", 1)):
-            check_count(name, getattr(self, name), low)
-        _check_min_samples(self.min_samples)
-        _check_variance_fraction(self.variance_fraction)
-        if self.leaf not in LEAVES:
-            raise ValueError(f"leaf must be one of {list(LEAVES)}, got {self.leaf!r}")
-        m = self.hybrid_merging_threshold
-        if not isinstance(m, int | float) or not math.isfinite(m) or m < 0:
-            raise ValueError(f"hybrid_merging_threshold must be a finite number >= 0, got {m!r}")
+        check(self)
 
 
 
@@ -374,16 +371,16 @@ class BatchTreeLearner(Approximator):
         cfg = config if config is not None else BatchTreeConfig()
         self.domain = domain
         self.config = cfg
-        self.alpha = check_unit("alpha", alpha, low_open=True)
-        self.gamma = check_unit("gamma", gamma, low_open=False)
+        self.alpha = float(check_value("alpha", alpha, STEP_SIZE))
+        self.gamma = float(check_value("gamma", gamma, UNIT))
         if cfg.leaf == "interpolated" and cfg.hybrid_capacity < 2**domain.d:
-            raise ValueError(f"hybrid_capacity must be >= 2**d = {2**domain.d}, "
-                             f"got {cfg.hybrid_capacity}")
+            raise FieldError("hybrid_capacity", f"must be >= 2**d = {2**domain.d}, "
+                                                f"got {cfg.hybrid_capacity}")
         if cfg.leaf == "interpolated":
             # T1 and T2 are held at once, each sized as PrototypeTree sizes it
             slots = K.prototype_slots(cfg.hybrid_capacity, domain.shape)
-            check_memory(f"hybrid_capacity {cfg.hybrid_capacity:,} makes a pair of trees "
-                         f"(T1, T2) of {slots:,} prototypes each that",
+            check_memory("hybrid_capacity", f"hybrid_capacity {cfg.hybrid_capacity:,} makes a "
+                         f"pair of trees (T1, T2) of {slots:,} prototypes each that",
                          2 * K.tree_bytes(cfg.hybrid_capacity, domain.shape),
                          "choose a smaller hybrid_capacity")
             if slots < cfg.hybrid_capacity:

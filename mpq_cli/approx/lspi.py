@@ -22,7 +22,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -31,8 +31,16 @@ from mpq_cli.approx.base import (
     Block,
     Update,
     check_memory,
-    check_unit,
     gigabytes,
+)
+from mpq_cli.constraints import (
+    UNIT,
+    Constraint,
+    FieldError,
+    Interval,
+    Options,
+    check,
+    check_value,
 )
 from mpq_cli.domain import Domain, Point
 
@@ -216,18 +224,8 @@ def tabular_basis(n_states: int) -> TabularBasis:
 # --------------------------------------------------------------------------- LSTDQ / LSPI
 
 
-def _check_epsilon(epsilon: float) -> float:
-    epsilon = float(epsilon)
-    if not (epsilon > 0 and math.isfinite(epsilon)):
-        raise ValueError(f"epsilon must be positive, got {epsilon}")
-    return epsilon
-
-
-def _check_iterations(max_iterations: int) -> int:
-    if isinstance(max_iterations, bool) or int(max_iterations) != max_iterations \
-            or max_iterations < 1:
-        raise ValueError(f"max_iterations must be an integer >= 1, got {max_iterations}")
-    return int(max_iterations)
+_EPSILON = Interval(float, 0, closed="neither")
+_ITERATIONS = Interval(int, 1)
 
 
 class LSPI:
@@ -244,9 +242,9 @@ class LSPI:
             raise ValueError(f"n_actions must be an integer >= 1, got {n_actions}")
         self.basis = basis
         self.n_actions = int(n_actions)
-        self.gamma = check_unit("gamma", gamma, low_open=False)
-        self.epsilon = _check_epsilon(epsilon)
-        self.max_iterations = _check_iterations(max_iterations)
+        self.gamma = float(check_value("gamma", gamma, UNIT))
+        self.epsilon = float(check_value("epsilon", epsilon, _EPSILON))
+        self.max_iterations = int(check_value("max_iterations", max_iterations, _ITERATIONS))
         self.k = int(basis.k)
         self.weights = np.zeros(self.n_actions * self.k)
         self.iterations = 0
@@ -380,20 +378,14 @@ class LSPIConfig:
     max_samples: int = 0
     """Most samples stored (the oldest are dropped beyond it); 0 keeps them all."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "basis": Options(("pendulum", "rbf", "polynomial", "tabular")),
+        "rbf_per_dim": Interval(int, 1), "rbf_sigma": Interval(float, 0, closed="neither"),
+        "degree": Interval(int, 1), "epsilon": _EPSILON, "max_iterations": _ITERATIONS,
+        "max_samples": Interval(int, 0)}
+
     def __post_init__(self) -> None:
-        if self.basis not in ("pendulum", "rbf", "polynomial", "tabular"):
-            raise ValueError(f"basis must be 'pendulum', 'rbf', 'polynomial' or 'tabular', "
-                             f"got {self.basis!r}")
-        _check_epsilon(self.epsilon)
-        _check_iterations(self.max_iterations)
-        if int(self.max_samples) != self.max_samples or self.max_samples < 0:
-            raise ValueError(f"max_samples must be an integer >= 0, got {self.max_samples}")
-        if int(self.rbf_per_dim) != self.rbf_per_dim or self.rbf_per_dim < 1:
-            raise ValueError(f"rbf_per_dim must be an integer >= 1, got {self.rbf_per_dim}")
-        if not (float(self.rbf_sigma) > 0):
-            raise ValueError(f"rbf_sigma must be positive, got {self.rbf_sigma}")
-        if int(self.degree) != self.degree or self.degree < 1:
-            raise ValueError(f"degree must be an integer >= 1, got {self.degree}")
+        check(self)
 
 
 def make_basis(domain: Domain, cfg: LSPIConfig) -> Basis:
@@ -401,18 +393,18 @@ def make_basis(domain: Domain, cfg: LSPIConfig) -> Basis:
     ds = domain.n_state
     if cfg.basis == "pendulum":
         if ds != 2:
-            raise ValueError(f"basis 'pendulum' needs 2 state dimensions, the domain has {ds}")
+            raise FieldError("basis", f"'pendulum' needs 2 state dimensions, the domain has {ds}")
         return pendulum_basis()
     if cfg.basis == "tabular":
         if ds != 1:
-            raise ValueError(f"basis 'tabular' needs 1 state dimension, the domain has {ds}")
+            raise FieldError("basis", f"'tabular' needs 1 state dimension, the domain has {ds}")
         d = domain.state[0]
         return GridTabularBasis(d.low, d.resolution, d.n)
     if cfg.basis == "rbf":
         if cfg.rbf_centres is not None:
             if len(cfg.rbf_centres) != ds:
-                raise ValueError(f"rbf_centres must list centres for {ds} state dimensions, "
-                                 f"got {len(cfg.rbf_centres)}")
+                raise FieldError("rbf_centres", f"must list centres for {ds} state dimensions, "
+                                                f"got {len(cfg.rbf_centres)}")
             centres = cfg.rbf_centres
         else:
             centres = [np.linspace(d.low, d.high, cfg.rbf_per_dim).tolist()
@@ -432,12 +424,13 @@ class LSPIApproximator(Approximator):
         cfg = config if config is not None else LSPIConfig()
         self.domain = domain
         self.config = cfg
-        self.gamma = check_unit("gamma", gamma, low_open=False)
+        self.gamma = float(check_value("gamma", gamma, UNIT))
         self.basis = make_basis(domain, cfg)
         features = domain.n_actions * int(self.basis.k)
         need = lstdq_bytes(features)
-        check_memory(f"basis {cfg.basis!r} makes an LSTDQ system of {features:,} features "
-                     f"({self.basis.k} per action x {domain.n_actions} actions) that", need,
+        check_memory("basis", f"basis {cfg.basis!r} makes an LSTDQ system of {features:,} "
+                     f"features ({self.basis.k} per action x {domain.n_actions} actions) that",
+                     need,
                      "choose a smaller basis")
         if need > _LSTDQ_WARN_BYTES:
             log.warning("LSPI: the LSTDQ system has %s features and needs about %s; each "

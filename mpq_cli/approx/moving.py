@@ -9,25 +9,15 @@ and the tree ruptures, merges and respects its prototype budget as chapter 3 des
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from mpq_cli.approx import _tree as K
-from mpq_cli.approx.base import Approximator, Block, Update, check_count, check_unit
-from mpq_cli.approx.prototype_tree import (
-    CRITERIA,
-    FALLBACKS,
-    ROOMS,
-    RUPTURES,
-    SCALES,
-    SCHEDULES,
-    SMALLS,
-    InvariantError,
-    PrototypeTree,
-)
+from mpq_cli.approx.base import Approximator, Block, Update
+from mpq_cli.approx.prototype_tree import TREE_CONSTRAINTS, InvariantError, PrototypeTree
+from mpq_cli.constraints import STEP_SIZE, UNIT, Constraint, check, check_value
 from mpq_cli.domain import Domain, Point
 
 log = logging.getLogger(__name__)
@@ -99,23 +89,10 @@ class MovingConfig:
     merging_threshold 0.01 (fewer prototypes, faster balancing); both cost the worm, which
     keeps 1 (docs/decisions.md D40, D52)."""
 
+    constraints: ClassVar[dict[str, Constraint]] = TREE_CONSTRAINTS
+
     def __post_init__(self) -> None:
-        # the domain-dependent bound (capacity >= 2**d) is checked by PrototypeTree
-        for name, low in (("capacity", 0), ("merge_budget", 0), ("rupture_evidence", 1)):
-            check_count(name, getattr(self, name), low)
-        for name in ("breaking_threshold", "merging_threshold", "schedule_gain"):
-            v = getattr(self, name)
-            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        for name, options in (("schedule", SCHEDULES), ("threshold_scale", SCALES),
-                              ("make_room", ROOMS), ("fallback", FALLBACKS),
-                              ("small_updates", SMALLS), ("criterion", CRITERIA),
-                              ("rupture", RUPTURES)):
-            if getattr(self, name) not in options:
-                raise ValueError(f"{name} must be one of {sorted(options)}, "
-                                 f"got {getattr(self, name)!r}")
-        if not math.isfinite(self.initial_value):
-            raise ValueError(f"initial_value must be finite, got {self.initial_value!r}")
+        check(self)  # the domain-dependent bound (capacity >= 2**d): PrototypeTree's
 
 
 class MovingPrototypes(Approximator):
@@ -129,8 +106,8 @@ class MovingPrototypes(Approximator):
         cfg = config if config is not None else MovingConfig()
         self.domain = domain
         self.config = cfg
-        self.alpha = check_unit("alpha", alpha, low_open=True)
-        self.gamma = check_unit("gamma", gamma, low_open=False)
+        self.alpha = float(check_value("alpha", alpha, STEP_SIZE))
+        self.gamma = float(check_value("gamma", gamma, UNIT))
         self.tree = PrototypeTree(
             domain, capacity=cfg.capacity, breaking_threshold=cfg.breaking_threshold,
             merging_threshold=cfg.merging_threshold, schedule=cfg.schedule,

@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from mpq_cli.approx import _tree as K
-from mpq_cli.approx.base import check_count, check_memory
+from mpq_cli.approx.base import check_memory
+from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check_value
 from mpq_cli.domain import Domain, Point
 
 SCHEDULES = {"constant": K.SCHEDULE_CONSTANT, "rising": K.SCHEDULE_RISING}
@@ -26,6 +27,17 @@ FALLBACKS = {"spread": K.FALLBACK_SPREAD, "convex": K.FALLBACK_CONVEX,
 SMALLS = {"skip": K.SMALL_SKIP, "adjust": K.SMALL_ADJUST}
 CRITERIA = {"value": K.CRITERION_VALUE, "policy": K.CRITERION_POLICY}
 RUPTURES = {"point": K.RUPTURE_POINT, "halve": K.RUPTURE_HALVE, "bisect": K.RUPTURE_BISECT}
+
+TREE_CONSTRAINTS: dict[str, Constraint] = {
+    "capacity": Interval(int, 0),  # and at least 2**d, one leaf's corners (the domain's)
+    "breaking_threshold": Interval(float, 0), "merging_threshold": Interval(float, 0),
+    "schedule": Options(tuple(SCHEDULES)), "merge_budget": Interval(int, 0),
+    "schedule_gain": Interval(float, 0), "initial_value": Interval(float),
+    "threshold_scale": Options(tuple(SCALES)), "make_room": Options(tuple(ROOMS)),
+    "fallback": Options(tuple(FALLBACKS)), "small_updates": Options(tuple(SMALLS)),
+    "criterion": Options(tuple(CRITERIA)), "rupture": Options(tuple(RUPTURES)),
+    "rupture_evidence": Interval(int, 1)}
+"""What each of the tree's settings allows; ``MovingConfig`` declares the same."""
 
 # Linear grid keys are int64; keep well clear of overflow.
 _MAX_GRID_POINTS = 2**62
@@ -94,34 +106,21 @@ class PrototypeTree:
             raise ValueError(f"domain: at most {_MAX_DIMS} dimensions are supported, got {d}")
         if math.prod(domain.shape) >= _MAX_GRID_POINTS:
             raise ValueError("domain: the grid has too many points for 64-bit point keys")
-        if not isinstance(capacity, int | np.integer) or isinstance(capacity, bool):
-            raise ValueError(f"capacity must be an integer, got {capacity!r}")
-        if capacity < 2**d:
-            raise ValueError(
-                f"capacity ({capacity}) is too small to hold one leaf's {2**d} corner prototypes"
-            )
-        for name, th in (("breaking_threshold", breaking_threshold),
-                         ("merging_threshold", merging_threshold),
-                         ("schedule_gain", schedule_gain)):
-            if not math.isfinite(th) or th < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {th!r}")
-        for name, value, options in (("schedule", schedule, SCHEDULES),
-                                     ("threshold_scale", threshold_scale, SCALES),
-                                     ("make_room", make_room, ROOMS),
-                                     ("fallback", fallback, FALLBACKS),
-                                     ("small_updates", small_updates, SMALLS),
-                                     ("criterion", criterion, CRITERIA),
-                                     ("rupture", rupture, RUPTURES)):
-            if value not in options:
-                raise ValueError(f"{name} must be one of {sorted(options)}, got {value!r}")
-        check_count("merge_budget", merge_budget, 0)
-        check_count("rupture_evidence", rupture_evidence, 1)
-        if not math.isfinite(initial_value):
-            raise ValueError(f"initial_value must be finite, got {initial_value!r}")
+        given = {"capacity": capacity, "breaking_threshold": breaking_threshold,
+                 "merging_threshold": merging_threshold, "schedule": schedule,
+                 "merge_budget": merge_budget, "schedule_gain": schedule_gain,
+                 "initial_value": initial_value, "threshold_scale": threshold_scale,
+                 "make_room": make_room, "fallback": fallback, "small_updates": small_updates,
+                 "criterion": criterion, "rupture": rupture, "rupture_evidence": rupture_evidence}
+        for name, constraint in TREE_CONSTRAINTS.items():
+            check_value(name, given[name], constraint)
+        if capacity < 2**d:  # the one bound that depends on the domain
+            raise FieldError("capacity", f"{capacity} is too small to hold one leaf's {2**d} "
+                                         f"corner prototypes")
 
         # prototypes sit at distinct grid points, so the arrays hold min(capacity, points)
         # (K.prototype_slots): a larger capacity holds the same trees, in less memory
-        check_memory(f"capacity {int(capacity):,} makes a tree of "
+        check_memory("capacity", f"capacity {int(capacity):,} makes a tree of "
                      f"{K.prototype_slots(capacity, domain.shape):,} prototypes that",
                      K.tree_bytes(capacity, domain.shape), "choose a smaller capacity")
 

@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numba import njit
 
 from mpq_cli._compile_notice import announce_compiles
-from mpq_cli.approx.base import Approximator, Block, Update, check_memory, check_unit
+from mpq_cli.approx.base import Approximator, Block, Update, check_memory
+from mpq_cli.constraints import STEP_SIZE, UNIT, Constraint, Interval, check, check_value
 from mpq_cli.domain import Domain, Point
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
@@ -42,6 +43,11 @@ class TableConfig:
     initial_value: float = 0.0
     """Q in every cell before learning (the thesis uses 0)."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {"initial_value": Interval(float)}
+
+    def __post_init__(self) -> None:
+        check(self)
+
 
 def _coords(v: Point) -> list[float]:
     """A state's or an action's coordinates as a list of numbers (one look-up's path)."""
@@ -60,12 +66,10 @@ class QTable(Approximator):
                  alpha: float = 0.5, gamma: float = 0.7) -> None:
         self.domain = domain
         self.config = config if config is not None else TableConfig()
-        if not np.isfinite(self.config.initial_value):
-            raise ValueError(f"initial_value must be finite, got {self.config.initial_value!r}")
-        self.alpha = check_unit("alpha", alpha, low_open=True)
-        self.gamma = check_unit("gamma", gamma, low_open=False)
+        self.alpha = float(check_value("alpha", alpha, STEP_SIZE))
+        self.gamma = float(check_value("gamma", gamma, UNIT))
         points = math.prod(domain.shape)
-        check_memory(f"the table of the grid's {points:,} points", 8 * points,
+        check_memory(None, f"the table of the grid's {points:,} points", 8 * points,
                      "choose a coarser grid (env.*) or another approximator")
         self.q = np.full(domain.shape, float(self.config.initial_value))
         self.clipped = 0

@@ -24,11 +24,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
-from mpq_cli.approx.base import Approximator, Update, check_count, check_unit
+from mpq_cli.approx.base import Approximator, Update
+from mpq_cli.constraints import (
+    STEP_SIZE,
+    UNIT,
+    Constraint,
+    FieldError,
+    Interval,
+    check,
+    check_value,
+)
 from mpq_cli.domain import Domain, Point
 
 __all__ = ["TileCoding", "TilesConfig"]
@@ -52,14 +61,14 @@ class TilesConfig:
     initial_value: float = 0.0
     """Q everywhere before learning; each weight starts at initial_value / tilings."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "tilings": Interval(int, 1), "tiles": Interval(int, 1), "memory": Interval(int, 1),
+        "initial_value": Interval(float)}
+
     def __post_init__(self) -> None:
-        for name in ("tilings", "tiles", "memory"):
-            check_count(name, getattr(self, name), 1)
+        check(self)
         if self.memory < self.tilings:  # the active tiles of one point could not be distinct
-            raise ValueError(f"memory must be >= tilings ({self.tilings}), got {self.memory}")
-        v = self.initial_value
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ValueError(f"initial_value must be a finite number, got {v!r}")
+            raise FieldError("memory", f"must be >= tilings ({self.tilings}), got {self.memory}")
 
 
 class TileCoding(Approximator):
@@ -73,8 +82,8 @@ class TileCoding(Approximator):
         cfg = config if config is not None else TilesConfig()
         self.domain = domain
         self.config = cfg
-        self.alpha = check_unit("alpha", alpha, low_open=True)
-        self.gamma = check_unit("gamma", gamma, low_open=False)
+        self.alpha = float(check_value("alpha", alpha, STEP_SIZE))
+        self.gamma = float(check_value("gamma", gamma, UNIT))
         self.clipped = 0
         # learning's look-ups that found the table full and shared an index (tiles3's
         # overfullCount): how much the memory bound costs

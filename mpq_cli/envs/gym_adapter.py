@@ -5,11 +5,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
+from mpq_cli.constraints import Constraint, FieldError, Interval, check, check_value
 from mpq_cli.domain import Dim, Domain
 
 
@@ -29,17 +30,20 @@ class GymConfig:
     kwargs: dict[str, Any] = field(default_factory=dict)
     """Keyword arguments for ``gymnasium.make``."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {"bins": Interval(int, 1)}
+
     def __post_init__(self) -> None:
+        check(self)
         for i, b in enumerate(self.bounds or []):
             if b is None:
                 continue
             try:
                 low, high = (float(x) for x in b)
             except (TypeError, ValueError):
-                raise ValueError(f"bounds[{i}] must be [low, high] numbers or null, "
-                                 f"got {b!r}") from None
+                raise FieldError(f"bounds[{i}]", f"must be [low, high] numbers or null, "
+                                                 f"got {b!r}") from None
             if not low < high:
-                raise ValueError(f"bounds[{i}] needs low < high, got {b!r}")
+                raise FieldError(f"bounds[{i}]", f"needs low < high, got {b!r}")
 
 
 def gym_domain(env: gym.Env, bounds: Sequence[Sequence[float] | None] | None = None,
@@ -50,17 +54,16 @@ def gym_domain(env: gym.Env, bounds: Sequence[Sequence[float] | None] | None = N
         raise ValueError(f"env: the observation space must be a 1-D Box, got {obs}")
     if not isinstance(act, gym.spaces.Discrete) or act.n < 2:
         raise ValueError(f"env: the action space must be Discrete with >= 2 actions, got {act}")
-    if not isinstance(bins, int) or bins < 1:
-        raise ValueError(f"env.bins must be an integer >= 1, got {bins!r}")
+    check_value("bins", bins, GymConfig.constraints["bins"])
     n = obs.shape[0]
     if bounds is not None and len(bounds) != n:
-        raise ValueError(f"env.bounds: {n} observation dimensions, got {len(bounds)} bounds")
+        raise FieldError("bounds", f"{n} observation dimensions, got {len(bounds)} bounds")
     dims = []
     for i in range(n):
         given = bounds[i] if bounds is not None else None
         low, high = (float(obs.low[i]), float(obs.high[i])) if given is None else map(float, given)
         if not (np.isfinite(low) and np.isfinite(high)):
-            raise ValueError(f"env.bounds: observation dimension {i} is unbounded "
+            raise FieldError("bounds", f"observation dimension {i} is unbounded "
                              f"({low}, {high}); give [low, high] for it")
         dims.append(Dim(f"obs{i}", low, high, (high - low) / bins))
     start = int(act.start)
@@ -72,5 +75,5 @@ def make_gym(cfg: GymConfig) -> tuple[gym.Env, Domain]:
     try:
         env = gym.make(cfg.id, **dict(cfg.kwargs))
     except gym.error.Error as exc:
-        raise ValueError(f"env.id: cannot make gymnasium environment {cfg.id!r}: {exc}") from None
+        raise FieldError("id", f"cannot make gymnasium environment {cfg.id!r}: {exc}") from None
     return env, gym_domain(env, cfg.bounds, cfg.bins)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
@@ -17,6 +17,7 @@ from gymnasium import spaces
 from numba import njit
 
 from mpq_cli._compile_notice import announce_compiles
+from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
 
@@ -87,22 +88,25 @@ class PendulumConfig:
     length: float = 0.5
     """l, length of the pole (m), as in Lagoudakis and Parr's equation."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "preset": Options(tuple(EXPERIMENTS)),
+        "failure_angle": Interval(float, 0, closed="neither", none=True),
+        "angle_bins": Interval(int, 1), "velocity_bins": Interval(int, 1),
+        "noise": Interval(float, 0), "dt": Interval(float, 0, closed="neither"),
+        "substeps": Interval(int, 1), "gravity": Interval(float),
+        "mass_pole": Interval(float, 0, closed="neither"),
+        "mass_cart": Interval(float, 0, closed="neither"),
+        "length": Interval(float, 0, closed="neither")}
+
     def __post_init__(self) -> None:
-        if self.preset not in EXPERIMENTS:
-            raise ValueError(f"preset must be one of {', '.join(EXPERIMENTS)}, "
-                             f"got {self.preset!r}")
         for name in ("angle_range", "velocity_range"):
             pair = getattr(self, name)
             if pair is not None:  # accept lists (e.g. from YAML) but store tuples of floats
                 pair = tuple(float(x) for x in pair)
                 if len(pair) != 2:
-                    raise ValueError(f"{name} must be a (low, high) pair, got {pair}")
+                    raise FieldError(name, f"must be a (low, high) pair, got {pair}")
                 setattr(self, name, pair)
-        if self.angle_bins < 1 or self.velocity_bins < 1:
-            raise ValueError("angle_bins and velocity_bins must be >= 1")
-        if self.substeps < 1 or self.dt <= 0 or self.noise < 0 or (
-                self.failure_angle is not None and self.failure_angle <= 0):
-            raise ValueError("need substeps >= 1, dt > 0, noise >= 0, failure_angle > 0")
+        check(self)
 
     def physics(self) -> PendulumConfig:
         """This config with the preset's values in the fields left None."""
@@ -303,7 +307,7 @@ def pendulum_domain(env_config: PendulumConfig, angle_bins: int | None = None,
     velocity_bins = cfg.velocity_bins if velocity_bins is None else velocity_bins
     for name, bins in (("angle_bins", angle_bins), ("velocity_bins", velocity_bins)):
         if bins < 1:
-            raise ValueError(f"{name} must be >= 1, got {bins}")
+            raise FieldError(name, f"must be >= 1, got {bins}")
     assert cfg.angle_range is not None and cfg.velocity_range is not None
     alo, ahi = cfg.angle_range
     vlo, vhi = cfg.velocity_range

@@ -5,13 +5,14 @@ from __future__ import annotations
 import functools
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from mpq_cli.approx.base import check_memory
+from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
 from mpq_cli.envs.seller_market import SellerMarket
@@ -41,14 +42,18 @@ class SellerConfig:
     """The competitor's price at reset (the thesis's evaluation starts at 100); None draws
     it uniformly. The protocols set every start themselves."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "shoppers": Interval(int, 0), "random_buyers_count": Interval(int, 0),
+        "cost": Interval(float), "max_price": Interval(float, 0, closed="neither"),
+        "price_step": Interval(float, 0, closed="neither"),
+        "random_buyers": Options(("expected", "sampled")),
+        "start_price": Interval(float, none=True)}
+
     def __post_init__(self) -> None:
-        if self.random_buyers not in ("expected", "sampled"):
-            raise ValueError(f"random_buyers must be 'expected' or 'sampled', "
-                             f"got {self.random_buyers!r}")
-        if self.shoppers < 0 or self.random_buyers_count < 0:
-            raise ValueError("shoppers and random_buyers_count must be >= 0")
-        if not (self.price_step > 0 and self.max_price > self.price_step):
-            raise ValueError("need price_step > 0 and max_price > price_step")
+        check(self)
+        if not self.max_price > self.price_step:
+            raise FieldError("max_price", f"must be > price_step ({self.price_step:g}), "
+                                          f"got {self.max_price:g}")
 
 
 class SellerEnv(gym.Env):
@@ -100,8 +105,8 @@ class SellerEnv(gym.Env):
         self.prices = self.market.prices()
         start_price = cfg.start_price
         if start_price is not None and not self.prices[0] <= start_price <= self.prices[-1]:
-            raise ValueError(f"start_price must be within [{self.prices[0]}, {self.prices[-1]}], "
-                             f"got {start_price}")
+            raise FieldError("start_price", f"must be within [{self.prices[0]}, "
+                                            f"{self.prices[-1]}], got {start_price}")
         self.start_price = start_price
         self.observation_space = spaces.Box(self.prices[:1].copy(), self.prices[-1:].copy(),
                                             shape=(1,), dtype=np.float64)
@@ -111,8 +116,8 @@ class SellerEnv(gym.Env):
         # the competitor's replies and the expected rewards, from the market's tables: the
         # numbers step() would compute, to the bit, without numpy's cost on scalars
         n = len(self.prices)  # the table and its two terms while it is made: 3 n^2 floats
-        check_memory(f"price_step {cfg.price_step:g} makes {n:,} prices, whose table of "
-                     f"expected rewards ({n:,} x {n:,})", 3 * 8 * n * n,
+        check_memory("price_step", f"price_step {cfg.price_step:g} makes {n:,} prices, whose "
+                     f"table of expected rewards ({n:,} x {n:,})", 3 * 8 * n * n,
                      "choose a larger price_step")
         self._rewards, self._reply = expected_rewards(self.market)
 

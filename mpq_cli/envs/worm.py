@@ -16,13 +16,14 @@ import logging
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 import pymunk
 from gymnasium import spaces
 
+from mpq_cli.constraints import Constraint, FieldError, Interval, check
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
 from mpq_cli.envs._worm_kernels import (
@@ -45,6 +46,9 @@ MUSCLE_RANGES_DEG: tuple[tuple[float, float], ...] = ((-120.0, 120.0), (-90.0, 9
 D_RANGES_DEG: tuple[tuple[float, float], ...] = ((-30.0, 120.0), (-120.0, 120.0),
                                                  (-120.0, 30.0))
 """Muscle 1's range for D = 0, 1, 2 (thesis 4.3.1)."""
+
+
+_POSITIVE = Interval(float, 0, closed="neither")
 
 
 @dataclass
@@ -87,11 +91,20 @@ class WormConfig:
     render_scale: float = 50.0
     """Pixels per metre in the rendered image (centred on the worm's centre of mass)."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "offset": Interval(float), "offset_rate": Interval(float),
+        "lateral_penalty": Interval(float), "cycles_per_step": Interval(int, 1),
+        "substeps_per_cycle": Interval(int, 1), "cycle_period": _POSITIVE,
+        "stick_length": _POSITIVE, "stick_mass": _POSITIVE, "c_parallel": _POSITIVE,
+        "c_perpendicular": _POSITIVE, "muscle_tracking": Interval(float, 0, 1),
+        "muscle_max_torque": _POSITIVE, "solver_iterations": Interval(int, 1),
+        "render_size": Interval(int, 1), "render_scale": _POSITIVE}
+
     def __post_init__(self) -> None:
-        if self.cycles_per_step < 1 or self.substeps_per_cycle < 1:
-            raise ValueError("cycles_per_step and substeps_per_cycle must be >= 1")
-        if not 0 < self.c_parallel <= self.c_perpendicular:
-            raise ValueError("need 0 < c_parallel <= c_perpendicular")
+        check(self)
+        if not self.c_parallel <= self.c_perpendicular:
+            raise FieldError("c_perpendicular", f"must be >= c_parallel ({self.c_parallel:g}), "
+                                                f"got {self.c_perpendicular:g}")
 
 
 # pymunk's property setters, called directly on the physics loop's path (see _substep);

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mpq_cli.cli_args import parse_args
 from mpq_cli.log.reader import summarise
 from mpq_cli.log.recover import RECOVERED
 from mpq_cli.runlock import INCOMPLETE, KILLED, LOCK, RUNNING, live_status
@@ -82,10 +83,9 @@ def inspect_main(argv: Sequence[str] | None = None) -> int:
                                      description="Summarise a run's MCAP log.")
     parser.add_argument("file", help="a run.mcap (or the run directory holding it)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    try:
-        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    except SystemExit as exc:
-        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    args = parse_args(parser, argv)
+    if isinstance(args, int):
+        return args
     path = Path(args.file)
     if path.is_dir():
         path = path / "run.mcap"

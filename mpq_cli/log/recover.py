@@ -28,6 +28,7 @@ from typing import Any
 from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
+from mpq_cli.cli_args import parse_args
 from mpq_cli.log.reader import MAGIC, RecordScan, is_complete, not_mcap
 from mpq_cli.runlock import LOCK, RUNNING, live_status
 
@@ -163,10 +164,9 @@ def recover_main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", "-o", default=None,
                         help=f"the file to write (default: {RECOVERED} in the run "
                              f"directory, or FILE.recovered.mcap beside FILE)")
-    try:
-        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    except SystemExit as exc:
-        return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    args = parse_args(parser, argv)
+    if isinstance(args, int):
+        return args
     given = Path(args.run)
     if given.is_dir():
         run_dir, path = given, given / "run.mcap"

@@ -149,15 +149,6 @@ class Outcome:
     on the "x", "minus_x" and "circle" tasks); empty where a protocol records none."""
 
 
-def check_minimums(config: Any, **lows: int) -> None:
-    """ValueError ``"<field> must be >= <low>, got <value>"`` for the first of ``config``'s
-    fields ``lows`` names that is below its low."""
-    for name, low in lows.items():
-        value = getattr(config, name)
-        if value < low:
-            raise ValueError(f"{name} must be >= {low}, got {value}")
-
-
 def evaluate_and_record(approx: Approximator, rec: Recorder, history: list[dict[str, Any]],
                         index: int, judge: Callable[[], dict[str, Any]]) -> dict[str, Any]:
     """One evaluation after ``index`` learning experiences, as every protocol makes it: tell

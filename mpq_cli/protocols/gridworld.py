@@ -6,15 +6,16 @@ water or after ``max_episode_steps``; the greedy policy is judged by driving it 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
+from mpq_cli.constraints import Constraint, Interval, check
 from mpq_cli.envs.gridworld import BRIDGE, GridWorldEnv, gridworld_domain
-from mpq_cli.protocols.base import EvaluatesEvery, Outcome, Recorder, check_minimums
+from mpq_cli.protocols.base import EvaluatesEvery, Outcome, Recorder
 from mpq_cli.protocols.online import run_online
 
 __all__ = ["GridWorldProtocolConfig", "evaluate_gridworld", "gridworld_domain",
@@ -34,8 +35,12 @@ class GridWorldProtocolConfig(EvaluatesEvery):
     bootstrapped target) and the agent starts again from A; the same cap stops the
     evaluation, whose greedy policy may walk in circles."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "experiences": Interval(int, 0), "eval_every": Interval(int, 0),
+        "max_episode_steps": Interval(int, 1)}
+
     def __post_init__(self) -> None:
-        check_minimums(self, experiences=0, eval_every=0, max_episode_steps=1)
+        check(self)
 
 
 def _greedy_move(approx: Approximator, cell: int) -> int:

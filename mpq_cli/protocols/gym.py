@@ -7,14 +7,15 @@ same episode seeds so evaluations compare."""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium
 import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
-from mpq_cli.protocols.base import EvaluatesEvery, Outcome, Recorder, check_minimums
+from mpq_cli.constraints import Constraint, Interval, check
+from mpq_cli.protocols.base import EvaluatesEvery, Outcome, Recorder
 from mpq_cli.protocols.online import run_online, state_of
 
 __all__ = ["GymProtocolConfig", "evaluate_gym", "make_eval_env", "run_gym"]
@@ -35,11 +36,12 @@ class GymProtocolConfig(EvaluatesEvery):
     last experience is not terminal); None leaves it to the environment's own TimeLimit,
     which must then exist."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "experiences": Interval(int, 0), "eval_every": Interval(int, 0),
+        "eval_episodes": Interval(int, 1), "max_episode_steps": Interval(int, 1, none=True)}
+
     def __post_init__(self) -> None:
-        check_minimums(self, experiences=0, eval_every=0, eval_episodes=1)
-        if self.max_episode_steps is not None and self.max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be >= 1 or null, "
-                             f"got {self.max_episode_steps}")
+        check(self)
 
 
 def make_eval_env(env: gymnasium.Env) -> gymnasium.Env:

@@ -12,7 +12,7 @@ once. Every evaluation replays the same starts with the same noise seeds, so rou
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
@@ -20,6 +20,7 @@ from gymnasium import spaces
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.approx.search import GreedySearch
+from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
 from mpq_cli.envs.pendulum import ACTIONS_N, PendulumEnv, pendulum_domain
 from mpq_cli.protocols._pendulum_episode import tree_episode
 from mpq_cli.protocols.base import (
@@ -27,7 +28,6 @@ from mpq_cli.protocols.base import (
     Outcome,
     ProtocolConfig,
     Recorder,
-    check_minimums,
     evaluate_and_record,
 )
 
@@ -69,17 +69,17 @@ class PendulumProtocolConfig(ProtocolConfig):
     """How learning actions are chosen: "random" uniformly at random from the protocol's
     generator (the thesis, 4.2.4.1), "agent" by the explorer (``agent.exploration``)."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "actions": Options(("random", "agent")), "mode": Options(("rounds", "once")),
+        "round_size": Interval(int, 1), "experiences": Interval(int, 1),
+        "eval_episodes": Interval(int, 1), "eval_cap": Interval(int, 1),
+        "start_range": Interval(float, 0)}
+
     def __post_init__(self) -> None:
-        if self.actions not in ("random", "agent"):
-            raise ValueError(f"actions must be 'random' or 'agent', got {self.actions!r}")
-        if self.mode not in ("rounds", "once"):
-            raise ValueError(f"mode must be 'rounds' or 'once', got {self.mode!r}")
+        check(self)
         if self.thesis_experiences and self.mode != "once":
-            raise ValueError("thesis_experiences needs mode='once' (the thesis's LSPI runs "
-                             "were fitted once)")
-        check_minimums(self, round_size=1, experiences=1, eval_episodes=1, eval_cap=1)
-        if self.start_range < 0:
-            raise ValueError(f"start_range must be >= 0, got {self.start_range}")
+            raise FieldError("thesis_experiences", "needs mode='once' (the thesis's LSPI runs "
+                                                   "were fitted once)")
 
 
 def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: list[int],

@@ -7,19 +7,19 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from mpq_cli.agent import Explorer
-from mpq_cli.approx.base import Approximator, check_count
+from mpq_cli.approx.base import Approximator
+from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
 from mpq_cli.envs.seller import SellerEnv, best_profit, expected_rewards
 from mpq_cli.protocols.base import (
     EvaluatesEvery,
     NullRecorder,
     Outcome,
     Recorder,
-    check_minimums,
     evaluate_and_record,
 )
 
@@ -61,13 +61,13 @@ class SellerProtocolConfig(EvaluatesEvery):
     eval_start: float = 100.0
     """The competitor's price at the start of the evaluation (and of "online" sampling)."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "experiences": Interval(int, 0), "sampling": Options(SAMPLINGS),
+        "grid_step": Interval(int, 1, none=True), "eval_every": Interval(int, 0),
+        "eval_steps": Interval(int, 1), "eval_start": Interval(float)}
+
     def __post_init__(self) -> None:
-        if self.sampling not in SAMPLINGS:
-            raise ValueError(f"sampling must be one of {', '.join(map(repr, SAMPLINGS))}, "
-                             f"got {self.sampling!r}")
-        check_minimums(self, experiences=0, eval_every=0, eval_steps=1)
-        if self.grid_step is not None:
-            check_count("grid_step", self.grid_step, 1)
+        check(self)
 
 
 def grid_step_for(n_prices: int, batch_size: int | None) -> int:
@@ -79,16 +79,17 @@ def grid_step_for(n_prices: int, batch_size: int | None) -> int:
     if side < 2 or side * side != batch_size or (n_prices - 1) % (side - 1) != 0:
         sizes = ", ".join(str(k * k) for k in range(2, n_prices + 1)
                           if (n_prices - 1) % (k - 1) == 0)
-        raise ValueError(
-            f"approx.batch_size: {batch_size} is not the number of pairs of a grid of the "
-            f"{n_prices} prices ({sizes}); set protocol.grid_step for the grid samplings")
+        raise FieldError(
+            "batch_size", f"{batch_size} is not the number of pairs of a grid of the "
+            f"{n_prices} prices ({sizes}); set protocol.grid_step for the grid samplings",
+            group="approx")
     return (n_prices - 1) // (side - 1)
 
 
 def check_grid(n_prices: int, step: int) -> None:
     """ValueError unless ``step`` divides the ``n_prices - 1`` price steps."""
     if (n_prices - 1) % step != 0:
-        raise ValueError(f"grid_step must divide the {n_prices - 1} price steps, got {step}")
+        raise FieldError("grid_step", f"must divide the {n_prices - 1} price steps, got {step}")
 
 
 def grid_axis(n_prices: int, step: int, offset: int = 0) -> np.ndarray:

@@ -9,19 +9,19 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
+from mpq_cli.constraints import Constraint, FieldError, Interval, check
 from mpq_cli.envs.worm import WormConfig, WormEnv, best_fixed_gaits
 from mpq_cli.protocols.base import (
     EvaluatesEvery,
     NullRecorder,
     Outcome,
     Recorder,
-    check_minimums,
     evaluate_and_record,
 )
 
@@ -72,21 +72,22 @@ class WormProtocolConfig(EvaluatesEvery):
     reference_cycles: int = 4
     """Steps each gait swims per heading in the exhaustive search."""
 
+    constraints: ClassVar[dict[str, Constraint]] = {
+        "experiences": Interval(int, 0), "eval_every": Interval(int, 0),
+        "eval_steps": Interval(int, 1), "eval_headings": Interval(int, 1),
+        "circle_rate": Interval(float), "trajectory_heading": Interval(float),
+        "reference_cycles": Interval(int, 1)}
+
     def __post_init__(self) -> None:
-        check_minimums(self, reference_cycles=1, experiences=0, eval_every=0, eval_steps=1)
-        if self.eval_headings < 1:
-            raise ValueError(f"eval_headings must be >= 1, got {self.eval_headings}")
+        check(self)
         self.variants = list(self.variants)  # a Hydra ListConfig becomes a plain list
         unknown = [v for v in self.variants if v not in VARIANTS]
         if unknown:
-            raise ValueError(f"variants must be among {', '.join(VARIANTS)}, got {unknown}")
+            raise FieldError("variants", f"must be among {', '.join(VARIANTS)}, got {unknown}")
         if len(set(self.variants)) != len(self.variants):
-            raise ValueError(f"variants must not repeat, got {self.variants}")
-        if not np.isfinite(self.circle_rate) or self.circle_rate == 0:
-            raise ValueError(f"circle_rate must be a finite non-zero number of degrees, "
-                             f"got {self.circle_rate}")
-        if not np.isfinite(self.trajectory_heading):
-            raise ValueError(f"trajectory_heading must be finite, got {self.trajectory_heading}")
+            raise FieldError("variants", f"must not repeat, got {self.variants}")
+        if self.circle_rate == 0:
+            raise FieldError("circle_rate", "must be a non-zero number of degrees, got 0")
 
 
 def task_config(base: WormConfig, task: str, cfg: WormProtocolConfig) -> WormConfig:

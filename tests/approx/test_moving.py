@@ -167,5 +167,5 @@ def test_with_rupture_evidence_a_leafs_first_large_error_moves_it_part_of_the_wa
 
 
 def test_rupture_evidence_below_one_is_rejected():
-    with pytest.raises(ValueError, match="rupture_evidence must be an integer >= 1"):
+    with pytest.raises(ValueError, match="^rupture_evidence: must be an integer >= 1"):
         MovingConfig(rupture_evidence=0)

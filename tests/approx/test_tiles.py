@@ -245,7 +245,7 @@ def test_looking_up_never_gives_out_tiles():
     ({"initial_value": math.inf}, "initial_value"), ({"initial_value": math.nan}, "initial_value"),
 ])
 def test_bad_settings_name_the_field(kw, field):
-    with pytest.raises(ValueError, match=rf"^{field} must"):
+    with pytest.raises(ValueError, match=rf"^{field}: must"):
         TilesConfig(**kw)
 
 
@@ -254,7 +254,7 @@ def test_bad_settings_name_the_field(kw, field):
     ({"gamma": 1.01}, "gamma"),
 ])
 def test_alpha_and_gamma_out_of_range(kw, field):
-    with pytest.raises(ValueError, match=rf"^{field} must be in"):
+    with pytest.raises(ValueError, match=rf"^{field}: must be a number in"):
         TileCoding(DOMAIN, TilesConfig(), **kw)
 
 

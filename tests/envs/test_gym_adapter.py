@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from mpq_cli.approx.table import QTable
+from mpq_cli.constraints import FieldError
 from mpq_cli.envs.gym_adapter import GymConfig, gym_domain, make_gym
 
 
@@ -44,8 +45,9 @@ def test_unbounded_box_needs_bounds():
 
 
 def test_unknown_id_is_a_clear_error():
-    with pytest.raises(ValueError, match="env.id"):
+    with pytest.raises(FieldError, match="^id: cannot make gymnasium environment") as info:
         make_gym(GymConfig(id="NoSuchEnv-v0"))
+    assert info.value.key == "id"  # the runner names env.id from this, not from the text
 
 
 def test_spaces_must_be_box_and_discrete():

@@ -164,12 +164,12 @@ def test_grid_at_step_one_is_the_sweep() -> None:
 
 @pytest.mark.parametrize("step", [0, -1, True])
 def test_a_bad_grid_step_is_rejected(step: Any) -> None:
-    with pytest.raises(ValueError, match="grid_step must be an integer >= 1"):
+    with pytest.raises(ValueError, match="^grid_step: must be an integer >= 1"):
         SellerProtocolConfig(sampling="grid", grid_step=step)
 
 
 def test_a_grid_step_that_does_not_divide_the_prices_is_rejected() -> None:
-    with pytest.raises(ValueError, match="grid_step must divide the 100 price steps, got 3"):
+    with pytest.raises(ValueError, match="^grid_step: must divide the 100 price steps, got 3"):
         grid_pairs("grid", 3, 10)
 
 

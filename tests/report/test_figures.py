@@ -13,6 +13,7 @@ import pytest
 from mpq_cli.approx.prototype_tree import PrototypeTree
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.report import figures as F
+from mpq_cli.report import snapshot as S
 from mpq_cli.report.catalog import make_figures
 from mpq_cli.report.kit import Figure
 from mpq_cli.report.runs import load_runs
@@ -107,14 +108,15 @@ def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
                                                               tmp_path: Path) -> None:
     from mpq_cli.envs.seller import optimal_q
     from mpq_cli.envs.seller_market import SellerMarket
-    from mpq_cli.report.figures import _oracle_q, _plane_axes, _scale
+    from mpq_cli.report.figures import _oracle_q, _scale
+    from mpq_cli.report.snapshot import plane_axes
 
     runs, _ = load_runs(_copy(runs_dir, tmp_path / "runs", ["seller_moving_s0",
                                                             "pendulum_moving_s0"]))
     seller, pendulum = sorted(runs, key=lambda r: r.env, reverse=True)
     snap = F.read_messages(seller.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
-    q = F.q_from_snapshot(snap)
-    axes = _plane_axes(q)
+    q = S.q_from_snapshot(snap)
+    axes = plane_axes(q)
     assert axes is not None
     got = _oracle_q(seller, q, axes)
     want = optimal_q(SellerMarket(), 0.7)
@@ -127,8 +129,8 @@ def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
     seller.config["agent"]["gamma"] = 1.0  # no infinite-horizon Q* to draw
     assert _oracle_q(seller, q, axes) is None
     psnap = F.read_messages(pendulum.mcap, {"/approx/snapshot"})[0]["/approx/snapshot"][-1]
-    pq = F.q_from_snapshot(psnap)
-    paxes = _plane_axes(pq)
+    pq = S.q_from_snapshot(psnap)
+    paxes = plane_axes(pq)
     assert paxes is not None and _oracle_q(pendulum, pq, paxes) is None
 
 
@@ -289,7 +291,7 @@ def test_reconstruction_equals_the_tree_2d(seed: int) -> None:
     domain = Domain([Dim("s", 0.0, 30.0, 1.0)], [Dim("a", -2.0, 2.0, 0.25)])
     tree = _trained(domain, capacity=80, seed=seed)
     snap = json.loads(json.dumps(tree.snapshot()))  # as it comes out of run.mcap
-    q = F.q_from_snapshot(snap)
+    q = S.q_from_snapshot(snap)
     assert q.shape == domain.shape and len(q.leaf_lo) == tree.n_leaves
     np.testing.assert_array_equal(q.grid(), tree.grid_values())
     axes = [np.array([0, 3, 7, 29, 30]), np.array([0, 1, 15, 16])]
@@ -304,10 +306,10 @@ def test_reconstruction_equals_the_tree_with_actions() -> None:
     domain = Domain([Dim("angle", -1.0, 1.0, 0.1), Dim("velocity", -3.0, 3.0, 0.25)],
                     [Dim("action", 0, 2, 1)])
     tree = _trained(domain, capacity=150, seed=3, n=600)
-    q = F.q_from_snapshot(json.loads(json.dumps(tree.snapshot())))
+    q = S.q_from_snapshot(json.loads(json.dumps(tree.snapshot())))
     full = q.grid()
     np.testing.assert_array_equal(full, tree.grid_values())
-    axes = F._plane_axes(q)
+    axes = S.plane_axes(q)
     assert axes is not None and [len(a) for a in axes] == [21, 25, 3]
     best = full.max(axis=2)
     for i in (0, 5, 20):
@@ -319,10 +321,10 @@ def test_reconstruction_equals_the_tree_with_actions() -> None:
 def test_heat_map_grid_is_subsampled_to_at_most_grid_max() -> None:
     domain = Domain([Dim("x", 0.0, 500.0, 1.0)], [Dim("y", 0.0, 10.0, 1.0)])
     tree = _trained(domain, capacity=40, seed=4, n=100)
-    q = F.q_from_snapshot(tree.snapshot())
-    axes = F._plane_axes(q)
+    q = S.q_from_snapshot(tree.snapshot())
+    axes = S.plane_axes(q)
     assert axes is not None
-    assert len(axes[0]) <= F.GRID_MAX and axes[0][0] == 0 and axes[0][-1] == 500
+    assert len(axes[0]) <= S.GRID_MAX and axes[0][0] == 0 and axes[0][-1] == 500
     assert axes[1].tolist() == list(range(11))
     np.testing.assert_array_equal(q.grid(axes), tree.grid_values()[np.ix_(*axes)])
 
@@ -331,7 +333,7 @@ def test_malformed_snapshots_are_value_errors() -> None:
     domain = Domain([Dim("s", 0.0, 4.0, 1.0)], [Dim("a", 0.0, 4.0, 1.0)])
     tree = _trained(domain, capacity=20, seed=5, n=60)
     good = json.loads(json.dumps(tree.snapshot()))
-    q = F.q_from_snapshot(good)
+    q = S.q_from_snapshot(good)
     np.testing.assert_array_equal(q.grid(), tree.grid_values())
     no_corner = json.loads(json.dumps(good))
     no_corner["prototypes"] = [p for p in no_corner["prototypes"]
@@ -340,7 +342,7 @@ def test_malformed_snapshots_are_value_errors() -> None:
            {**good, "leaves": [{"low": [0.0, 0.0], "high": [9.0, 9.0]}]}, no_corner]
     for snap in bad:
         with pytest.raises(ValueError):
-            F.q_from_snapshot(snap)
+            S.q_from_snapshot(snap)
 
 
 def test_indexed_reading_is_mcaps_own(runs_dir):
