@@ -77,6 +77,8 @@ class Reference:
 class FigureSpec:
     """What the report's figures know of one environment's runs."""
 
+    headline_label: str = ""
+    """The headline result in words with its unit, for an axis ("" : the result's key)."""
     split_by: tuple[str, ...] = ()
     """Settings whose every value is a problem of its own, with figures of its own (the
     pendulum's ``env.preset``, a gymnasium ``env.id``)."""
@@ -214,6 +216,7 @@ _WORM_SMOKE = ("agent.experiences=30", "protocol.eval_every=15", "protocol.eval_
                "protocol.reference_cycles=1")
 
 _SELLER_FIGURES = FigureSpec(
+    headline_label="fraction of the best response's profit (300 greedy steps)",
     apart=(("table4_2", "seller_table4_2", "seller, Table 4.2 batches"),
            ("table4_2_grid", "seller_table4_2", "seller, Table 4.2 batches")),
     reference=Reference("the best response (1)", value=1.0), oracle_q=oracle_q)
@@ -225,15 +228,19 @@ ENVS: dict[str, EnvSpec] = {spec.name: spec for spec in (
     EnvSpec("pendulum", PendulumConfig, make_pendulum, PendulumProtocolConfig, run_pendulum,
             "balance_steps", ("agent.experiences=216", "protocol.eval_episodes=2",
                               "protocol.eval_cap=50"), _pendulum_thesis, terminates=True,
-            figures=FigureSpec(split_by=("env.preset",), reference=Reference(
+            figures=FigureSpec("balance steps per evaluation episode (mean)",
+                               split_by=("env.preset",), reference=Reference(
                 "the evaluation's step cap", setting="protocol.eval_cap"))),
     EnvSpec("worm", WormConfig, make_worm, WormProtocolConfig, run_worm, "speed",
-            _WORM_SMOKE, terminates=False, figures=FigureSpec(trajectories=True)),
+            _WORM_SMOKE, terminates=False, figures=FigureSpec(
+                "speed: mean reward per step (m)", trajectories=True)),
     EnvSpec("gridworld", GridWorldConfig, make_gridworld, GridWorldProtocolConfig,
-            run_gridworld, "return", ("agent.experiences=200",), terminates=True),
+            run_gridworld, "return", ("agent.experiences=200",), terminates=True,
+            figures=FigureSpec("return per evaluation episode")),
     EnvSpec("gym", GymConfig, make_gym, GymProtocolConfig, run_gym, "return",
             ("agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
-             "protocol.max_episode_steps=50"), figures=FigureSpec(split_by=("env.id",))),
+             "protocol.max_episode_steps=50"),
+            figures=FigureSpec("return per evaluation episode", split_by=("env.id",))),
 )}
 """The environments, by ``env=`` name."""
 

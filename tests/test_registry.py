@@ -127,5 +127,6 @@ def test_the_figures_split_and_mark_problems_as_the_registry_says():
     assert pendulum.split_by == ("env.preset",) and pendulum.reference is not None
     assert R.env_spec("worm").figures.trajectories
     assert not any(R.env_spec(n).figures.trajectories for n in R.ENVS if n != "worm")
+    assert all(spec.figures.headline_label for spec in R.ENVS.values())  # axes in words
     q = seller.oracle_q({"max_price": 10.0, "name": "seller"}, 0.7)
     assert q.values.shape == (11, 11) and (q.low, q.step) == (0.0, 1.0)

@@ -321,7 +321,7 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
     if line is not None:
         ax.axhline(line, color="0.5", linestyle=":", linewidth=1)
     ax.set_xlabel("learning experiences")
-    ax.set_ylabel(metric)
+    ax.set_ylabel(plain(_figure_spec(env).headline_label or metric))
     ax.set_title(plain(f"{title}: {metric}"))
     ax.grid(alpha=0.3)
     legend(ax)
