@@ -21,8 +21,8 @@ __all__ = ["warm_up"]
 def warm_up() -> None:
     """One call of each compiled entry point (the public kernels of ``approx._tree`` through
     ``PrototypeTree`` and ``MovingPrototypes``, the table's and the regression tree's batch
-    kernels, the pendulum's integrator and its compiled greedy episode, the worm's sub-steps).
-    Loads whatever is cached already."""
+    kernels, the pendulum's integrator, its compiled greedy episode and its random-action
+    steps, the worm's sub-steps). Loads whatever is cached already."""
     from mpq_cli.approx.batch_tree import RegressionTree
     from mpq_cli.approx.moving import MovingPrototypes
     from mpq_cli.approx.table import QTable
@@ -67,6 +67,9 @@ def warm_up() -> None:
     # the compiled greedy evaluation episode, as the pendulum protocol calls it
     env = PendulumEnv(config=cfg)
     evaluate(MovingPrototypes(pendulum_domain(cfg)), env, np.zeros((1, 2)), [0], 5)
+    # the random-action steps of a block, as the pendulum protocol takes them
+    env.reset(seed=0)
+    env.random_steps(np.random.default_rng(0), 3, 0.2, env.observation())
 
     # the worm's compiled sub-steps (their module imports no pymunk)
     from mpq_cli.envs import warm_up_worm_kernels

@@ -25,6 +25,7 @@ announce_compiles()  # one line on stderr if numba compiles this module's kernel
 
 #: Forces (N) of the three actions, before noise: left, none, right.
 ACTIONS_N: tuple[float, float, float] = (-50.0, 0.0, 50.0)
+_FORCES = np.array(ACTIONS_N)
 
 #: Bound (rad/s) of the observation Box's velocity coordinate (never below the config's
 #: velocity range). The pole never gets near it before it fails; see ``PendulumEnv``.
@@ -141,6 +142,42 @@ def rk4_kernel(th: float, om: float, u: float, h: float, substeps: int, g: float
         k4w = _accel(th + h * k3t, k4t, u, g, ml, a, l43)
         th += h / 6.0 * (k1t + 2.0 * k2t + 2.0 * k3t + k4t)
         om += h / 6.0 * (k1w + 2.0 * k2w + 2.0 * k3w + k4w)
+    return th, om
+
+
+@njit(cache=True)
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one coordinate (NaN stays NaN)."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@njit(cache=True)
+def _random_steps_kernel(rng, th, om, obs, noise, forces, failure, restart, box, h, substeps,
+                         g, ml, a, l43, S, A, S2, T):  # pragma: no cover - compiled
+    """``PendulumEnv.random_steps`` on its arrays; the state after the last step."""
+    lo_th, hi_th, lo_om, hi_om = box[0], box[1], box[2], box[3]
+    o_th, o_om = obs[0], obs[1]
+    for i in range(A.shape[0]):
+        S[i, 0] = o_th
+        S[i, 1] = o_om
+        act = rng.integers(0, 3)
+        A[i] = act
+        f = forces[act]
+        if noise.shape[0] > 0:
+            f += noise[i]
+        th, om = rk4_kernel(th, om, f, h, substeps, g, ml, a, l43)
+        o_th, o_om = _clip(th, lo_th, hi_th), _clip(om, lo_om, hi_om)
+        S2[i, 0] = o_th
+        S2[i, 1] = o_om
+        if abs(th) > failure:
+            T[i] = True
+            th = rng.uniform(-restart, restart)
+            om = rng.uniform(-restart, restart)
+            o_th, o_om = _clip(th, lo_th, hi_th), _clip(om, lo_om, hi_om)
     return th, om
 
 
@@ -266,6 +303,10 @@ class PendulumEnv(gymnasium.Env):
             obs = np.clip(obs, box.low, box.high)
         return obs
 
+    def observation(self) -> np.ndarray:
+        """The observation of the current state (as ``reset`` and ``step`` return it)."""
+        return self._obs()
+
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
@@ -287,6 +328,30 @@ class PendulumEnv(gymnasium.Env):
         self.state = (float(th), float(om))
         terminated = abs(self.state[0]) > self.failure_angle
         return self._obs(), (-1.0 if terminated else 0.0), terminated, False, {"force": force}
+
+    def random_steps(self, rng: np.random.Generator, n: int, restart_range: float,
+                     obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``n`` steps from the current state, whose observation is ``obs``, each with the
+        action ``int(rng.integers(3))``, and after each failure a ``reset`` to the state
+        ``rng.uniform(-restart_range, restart_range, size=2)``: what a step-by-step loop
+        does, compiled (a Python ``step`` costs about 10 µs, most of a random-action run of
+        millions). The same states, draws from ``rng`` and from this environment's own
+        generator, in the same order, bit for bit (numba's ``Generator`` methods make
+        numpy's streams; tested). Returns the observations before and after each step, the
+        actions and which steps failed (those ``step`` rewards with -1, the others with 0)."""
+        n = int(n)
+        S, S2 = np.empty((n, 2)), np.empty((n, 2))
+        A = np.empty(n, dtype=np.int64)
+        T = np.zeros(n, dtype=np.bool_)
+        # the noise of every step, as n calls of step draw it (one double each, nothing else)
+        noise = (self.np_random.uniform(-self._noise, self._noise, size=n)
+                 if self._noise > 0.0 else np.empty(0))
+        th, om = _random_steps_kernel(
+            rng, self.state[0], self.state[1], np.asarray(obs, dtype=np.float64), noise,
+            _FORCES, self.failure_angle, float(restart_range), np.array(self._box),
+            *self._rk4_args, S, A, S2, T)
+        self.state = (float(th), float(om))
+        return S, A, S2, T
 
     def integrator_args(self) -> tuple[float, int, float, float, float, float]:
         """``rk4_kernel``'s arguments after the state and the force, as ``step`` passes them."""

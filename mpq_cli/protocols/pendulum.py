@@ -163,30 +163,26 @@ def _random_block(approx: Approximator, env: PendulumEnv, rng: np.random.Generat
                   rec: Recorder, r: float, s: np.ndarray, episode: int, start: int,
                   end: int) -> tuple[np.ndarray, int]:
     """Experiences ``start .. end - 1`` with uniformly random actions: the environment steps
-    one by one, drawing from ``rng`` in the order of a step-by-step loop (the action, and
-    after a failure the next start), then ``learn_block`` learns them and the recorder
-    logs them, exactly as one ``learn`` and one ``experience`` per step would. Returns the
-    state and episode the next experience starts from."""
+    them in compiled code (``PendulumEnv.random_steps``), drawing from ``rng`` in the order
+    of a step-by-step loop (the action, and after a failure the next start), then
+    ``learn_block`` learns them and the recorder logs them, exactly as one ``learn`` and
+    one ``experience`` per step would. Returns the state and episode the next experience
+    starts from."""
+    n = end - start
+    if n <= 0:
+        return s, episode
+    S, A, S2, T = env.random_steps(rng, n, r, s)
+    failures = np.cumsum(T)
+    episodes = episode + failures - T  # a failing step is the last of its episode
+    episode += int(failures[-1])
     dom = approx.domain
-    rows: list[tuple[np.ndarray, int, float, np.ndarray, bool, int]] = []
-    for _ in range(end - start):
-        a = int(rng.integers(3))
-        s2, reward, terminated, _, _ = env.step(a)
-        rows.append((s, a, reward, s2, terminated, episode))
-        if terminated:
-            episode += 1
-            s, _ = env.reset(options={"state": rng.uniform(-r, r, size=2).tolist()})
-        else:
-            s = s2
-    if rows:
-        states, actions, rewards, nexts, terminals, episodes = zip(*rows, strict=True)
-        points = np.array([dom.action_point(a) for a in actions], dtype=np.float64)
-        S, R, S2 = np.array(states), np.array(rewards, dtype=np.float64), np.array(nexts)
-        T = np.array(terminals, dtype=np.bool_)
-        block = approx.learn_block(S, points, R, S2, T)
-        rec.experience_block(start, np.array(episodes, dtype=np.int64), S, points, R, S2, T,
-                             block)
-    return s, episode
+    points = np.array([dom.action_point(a) for a in range(3)], dtype=np.float64)[A]
+    R = np.where(T, -1.0, 0.0)
+    block = approx.learn_block(S, points, R, S2, T)
+    rec.experience_block(start, episodes, S, points, R, S2, T, block)
+    if T[-1]:  # the episode after the block starts where the environment was reset
+        return env.observation(), episode
+    return S2[-1].copy(), episode
 
 
 def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolConfig,

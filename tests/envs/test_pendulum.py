@@ -231,3 +231,36 @@ def test_step_is_rk4_step_on_the_noisy_force(overrides):
         assert terminated == (abs(expected[0]) > env.failure_angle)
         if terminated:
             env.reset(options={"state": [float(rng.uniform(-0.1, 0.1)), 0.0]})
+
+
+@pytest.mark.parametrize("overrides", [{}, {"noise": 0.0}, {"experiment": "small"},
+                                       {"angle_range": (-0.05, 0.05)}])
+def test_random_steps_are_a_step_by_step_loop(overrides):
+    # bit for bit: the states, actions, failures and both generators after; failures come
+    # every few steps here, so restarts land inside the blocks and at their ends
+    runs = []
+    for compiled in (True, False):
+        env = PendulumEnv(**overrides)
+        env.reset(seed=11)
+        rng = np.random.default_rng(5)
+        s, _ = env.reset(options={"state": [0.3, -0.1]})
+        out = []
+        for n in (1, 7, 100, 2000):
+            if compiled:
+                S, A, S2, T = env.random_steps(rng, n, 0.2, s)
+                s = env.observation() if T[-1] else S2[-1]
+                out.append((S.tolist(), A.tolist(), S2.tolist(), T.tolist()))
+                continue
+            rows = []
+            for _ in range(n):
+                a = int(rng.integers(3))
+                s2, reward, failed, _, _ = env.step(a)
+                rows.append((s.tolist(), a, s2.tolist(), failed))
+                assert reward == (-1.0 if failed else 0.0)
+                s = env.reset(options={"state": rng.uniform(-0.2, 0.2, size=2).tolist()})[0] \
+                    if failed else s2
+            out.append(tuple(list(c) for c in zip(*rows, strict=True)))
+        runs.append((out, s.tolist(), env.state, rng.bit_generator.state,
+                     env.np_random.bit_generator.state))
+    assert runs[0] == runs[1]
+    assert sum(sum(o[3]) for o in runs[0][0]) > 100  # many failures
