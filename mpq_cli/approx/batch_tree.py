@@ -479,9 +479,18 @@ class BatchTreeLearner(Approximator):
                              axis=1)
         return self._predict(m, pts).reshape(len(s), na)
 
-    def _max_q(self, model: RegressionTree | PrototypeTree, states: np.ndarray) -> np.ndarray:
+    @staticmethod
+    def _distinct(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The distinct rows of ``states`` and where each row is among them, for
+        :meth:`_max_q`."""
         uniq, inverse = np.unique(states, axis=0, return_inverse=True)
-        return self.q_matrix(uniq, model).max(axis=1)[inverse.reshape(-1)]
+        return uniq, inverse.reshape(-1)
+
+    def _max_q(self, model: RegressionTree | PrototypeTree,
+               distinct: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """max_a Q(s, a) under ``model`` for each row of the states ``distinct`` describes."""
+        uniq, inverse = distinct
+        return self.q_matrix(uniq, model).max(axis=1)[inverse]
 
     def _note_tuples(self, extra: int) -> None:
         self._peak = max(self._peak, extra)
@@ -501,10 +510,14 @@ class BatchTreeLearner(Approximator):
         t1 = self.t1
         t2 = self._fit(points, v)
         self._note_tuples(n + self._model_size(t1) + self._model_size(t2))
+        # the next states are the batch's in every sweep: sort them out once (np.unique on
+        # rows was a fifth of a 10,201-experience batch's time when done every sweep)
+        bootstrap = bool(np.any(live)) and self.gamma > 0
+        distinct = self._distinct(s2[live]) if bootstrap else None
         for _ in range(self.config.sweeps):
             target = r.copy()
-            if np.any(live) and self.gamma > 0:
-                target[live] += self.gamma * self._max_q(t1, s2[live])
+            if distinct is not None:
+                target[live] += self.gamma * self._max_q(t1, distinct)
             v += self.alpha * (target - v)
             t2 = self._fit(points, v)
             self._note_tuples(n + self._model_size(t1) + self._model_size(t2))
