@@ -397,6 +397,7 @@ class BatchTreeLearner(Approximator):
         self._rows: list[np.ndarray] = []  # s, a, r, s', terminal per row
         self.t1: RegressionTree | PrototypeTree = self._zero_model()
         self.t2: RegressionTree | PrototypeTree | None = None
+        self._greedy: dict[bytes, int] = {}  # greedy_index under T1, by snapped state
         self.batches = 0
         self.clips = 0
         self._peak = self.tuples
@@ -439,6 +440,15 @@ class BatchTreeLearner(Approximator):
         k, clipped = self.domain.grid_index(x, offset)
         self.clips += int(clipped.sum())
         return self._low[offset:offset + n] + k * self._res[offset:offset + n]
+
+    def _snap_point(self, v: np.ndarray, offset: int) -> np.ndarray:
+        """``_snap`` of one point, its indices from ``Domain.cell`` (the same indices and
+        clip, without numpy's cost on one row: ``_snap`` was 45% of an on-line batch run)."""
+        k, clipped = self.domain.cell(v.tolist(), offset)
+        self.clips += int(clipped)
+        n = v.shape[0]
+        idx = np.array(k, dtype=np.int64)
+        return self._low[offset:offset + n] + idx * self._res[offset:offset + n]
 
     def _vec(self, v: Point, n: int, what: str) -> np.ndarray:
         a = np.asarray(v, dtype=np.float64).reshape(-1)
@@ -523,6 +533,7 @@ class BatchTreeLearner(Approximator):
             self._note_tuples(n + self._model_size(t1) + self._model_size(t2))
             t1 = t2
         self.t1, self.t2 = t1, t2
+        self._greedy = {}
         self._rows = []
         self.batches += 1
 
@@ -539,14 +550,20 @@ class BatchTreeLearner(Approximator):
         return tuple(float(c) for c in self._actions[k]), float(q[k])
 
     def greedy_index(self, state: Point) -> int:
-        s = self._snap(self._vec(state, self._ns, "a state").reshape(1, -1), 0)
-        return int(np.argmax(self.q_matrix(s)[0]))
+        s = self._snap_point(self._vec(state, self._ns, "a state"), 0)
+        # T1 changes only at a batch's end: an on-line run asks again and again of the same
+        # few grid states in between (the look-up was 40% of such a run)
+        key = s.tobytes()
+        best = self._greedy.get(key)
+        if best is None:
+            best = self._greedy[key] = int(np.argmax(self.q_matrix(s.reshape(1, -1))[0]))
+        return best
 
     def learn(self, state: Point, action: Point, reward: float,
               next_state: Point, terminal: bool) -> Update:
-        s = self._snap(self._vec(state, self._ns, "a state").reshape(1, -1), 0)[0]
-        a = self._snap(self._vec(action, self._na, "an action").reshape(1, -1), self._ns)[0]
-        s2 = self._snap(self._vec(next_state, self._ns, "a next state").reshape(1, -1), 0)[0]
+        s = self._snap_point(self._vec(state, self._ns, "a state"), 0)
+        a = self._snap_point(self._vec(action, self._na, "an action"), self._ns)
+        s2 = self._snap_point(self._vec(next_state, self._ns, "a next state"), 0)
         r = float(reward)
         if not math.isfinite(r):
             raise ValueError(f"reward must be finite, got {reward!r}")
