@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 import shutil
 
@@ -10,7 +9,6 @@ import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
 
 from mpq_cli.approx.base import Update
 from mpq_cli.log import (
@@ -25,7 +23,6 @@ from mpq_cli.log import (
     inspect_main,
     summarise,
 )
-from mpq_cli.log.writer import add_messages
 
 CONFIG = {"env": "pendulum", "seed": 3, "agent": {"alpha": 0.5, "gamma": 0.9},
           "approx": {"capacity": 400, "name": "moving", "dims": [1, 2]}}
@@ -377,40 +374,3 @@ def test_inspect_says_a_run_was_killed_and_what_to_do(tmp_path, capsys, log):
                              if log == "cut" else "its log helper finished the log")
     assert inspect_main([str(tmp_path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["run_status"] == "killed"
-
-
-@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.NONE])
-@pytest.mark.parametrize("chunk_size", [1, 700, 4096, 1 << 20])
-def test_add_messages_writes_what_add_message_writes(compression, chunk_size):
-    # the bulk path must give the same file, byte for byte: chunks, indexes and summary
-    rng = np.random.default_rng(0)
-    batches = [[(int(t), bytes(rng.integers(65, 90, int(rng.integers(0, 300))).tolist()))
-                for t in rng.integers(0, 10**12, int(rng.integers(0, 60)))]
-               for _ in range(12)]
-    files = []
-    for bulk in (False, True):
-        out = io.BytesIO()
-        w = Writer(out, chunk_size=chunk_size, compression=compression)
-        w.start(profile="p", library="l")
-        schema = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
-        exp, other = (w.register_channel(topic=f"/{name}", message_encoding="json",
-                                         schema_id=schema) for name in ("e", "o"))
-        seq, single = 0, w.add_message
-        calls: list[int] = []
-        w.add_message = lambda *a, **kw: (calls.append(1), single(*a, **kw))  # type: ignore[method-assign]
-        for k, batch in enumerate(batches):
-            if bulk:
-                seq = add_messages(w, exp, batch, seq)
-            else:
-                for t, data in batch:
-                    w.add_message(exp, t, data, t, seq)
-                    seq += 1
-            w.add_message(other, 5 * k, b"{}", 5 * k, k)
-            if k % 5 == 4:
-                w.flush()
-        w.finish()
-        files.append(out.getvalue())
-        assert len(calls) == len(batches) + (0 if bulk else sum(len(b) for b in batches))
-    assert files[0] == files[1]
-    messages = list(make_reader(io.BytesIO(files[1])).iter_messages())
-    assert len(messages) == sum(len(b) for b in batches) + len(batches)

@@ -22,13 +22,11 @@ from __future__ import annotations
 import io
 import json
 import os
-import struct
 import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol
 
-from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from mpq_cli.log.encoding import (
@@ -55,75 +53,6 @@ __all__ = ["RunLog", "RunLogWriter"]
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
 _TIME_SOURCES = ("monotonic", "index")
-
-
-_MESSAGE = struct.Struct("<BQHIQQ")
-"""A Message record's opcode, length, channel, sequence, log and publish time (MCAP spec)."""
-
-
-def add_messages(writer: Writer, channel: int, messages: list[tuple[int, bytes]],
-                 seq: int) -> int:
-    """``writer.add_message(channel, t, data, t, seq + i)`` for each ``(t, data)``: the same
-    bytes, the same chunks and the same summary, at about a tenth of the cost (mcap's
-    ``add_message`` builds a record object and makes eight calls per message: 10 µs, most
-    of writing an /experience log of millions). It does the bookkeeping of mcap's
-    ``Writer.add_message`` and ``ChunkBuilder.add_message`` on their attributes, and falls
-    back to ``add_message`` itself for a writer without them (another mcap, or no chunks).
-    The sequence after the last message is returned."""
-    try:
-        chunks = writer._Writer__chunk_builder  # type: ignore[attr-defined]
-        stats = writer._Writer__statistics  # type: ignore[attr-defined]
-        chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
-        finalize = writer._Writer__finalize_chunk  # type: ignore[attr-defined]
-        chunks.record_writer._buffer.tell  # noqa: B018 - the buffer the records go to
-    except AttributeError:
-        chunks = None
-    if chunks is None:
-        for t, data in messages:
-            writer.add_message(channel, t, data, t, seq)
-            seq += 1
-        return seq
-    pack = _MESSAGE.pack
-    k, n = 0, len(messages)
-    while k < n:
-        # one chunk's worth at a time: mcap closes a chunk after the message that takes its
-        # records past chunk_size
-        buf = chunks.record_writer._buffer
-        offset = buf.tell()
-        index = chunks.message_indices.get(channel)
-        if index is None:
-            index = chunks.message_indices[channel] = MessageIndex(channel_id=channel,
-                                                                   records=[])
-        records = index.records
-        lo = chunks.message_start_time if chunks.num_messages else None
-        hi = chunks.message_end_time
-        parts = []
-        first = k
-        while k < n:
-            t, data = messages[k]
-            records.append((t, offset))
-            parts.append(pack(5, 22 + len(data), channel, seq, t, t))
-            parts.append(data)
-            offset += 31 + len(data)
-            lo = t if lo is None or t < lo else lo
-            hi = t if t > hi else hi
-            seq += 1
-            k += 1
-            if offset > chunk_size:
-                break
-        buf.write(b"".join(parts))
-        count = k - first
-        chunks.message_start_time, chunks.message_end_time = lo, hi
-        chunks.num_messages += count
-        times = [t for t, _ in messages[first:k]]
-        stats.message_start_time = (min(times) if stats.message_count == 0
-                                    else min(stats.message_start_time, min(times)))
-        stats.message_end_time = max(stats.message_end_time, max(times))
-        stats.channel_message_counts[channel] += count
-        stats.message_count += count
-        if offset > chunk_size:
-            finalize()
-    return seq
 
 
 class RunLogWriter(Protocol):
@@ -348,9 +277,12 @@ class RunLog:
 
     def _write_experiences(self, messages: list[tuple[int, bytes]]) -> None:
         """Write formatted /experience messages ``(log time, data)``, in order."""
-        self._sequence[TOPIC_EXPERIENCE] = add_messages(
-            self._writer, self._channels[TOPIC_EXPERIENCE], messages,
-            self._sequence[TOPIC_EXPERIENCE])
+        writer, channel = self._writer, self._channels[TOPIC_EXPERIENCE]
+        seq = self._sequence[TOPIC_EXPERIENCE]
+        for t, data in messages:
+            writer.add_message(channel, t, data, t, seq)
+            seq += 1
+        self._sequence[TOPIC_EXPERIENCE] = seq
         if (self.flush_interval_s is not None
                 and time.monotonic() - self._last_flush >= self.flush_interval_s):
             self.flush()
