@@ -1,14 +1,10 @@
-"""The run's MCAP log written by a helper process, so that the ``mcap`` writer and the disk
-work on another core than a run's learning loop.
+"""The run's MCAP log written by a helper process, so that a run's learning loop only copies
+each experience's numbers (about 2 µs) while the formatting and the ``mcap`` writer (about
+8 µs of pure Python an experience) run on another core.
 
 :class:`ProcessRunLog` has the methods of :class:`~mpq_cli.log.writer.RunLog` the runner uses
 and produces the same file: the helper runs a ``RunLog``, and every message goes to it through
-one pipe, in order, stamped with its log time in this process. Experiences are formatted here,
-from the block's columns as ``RunLog`` formats them (about 4 µs an experience), and sent as
-their message bytes: the helper then only writes them (about 2 µs). Sending the numbers for
-the helper to format cost more in all (pickling rows of Python floats, then formatting them
-one by one: about 8 µs an experience over both processes), which counts where every core is
-busy, as in ``mpq reproduce``'s lanes. Experiences are sent in batches
+one pipe, in order, stamped with its log time in this process. Experiences are sent in batches
 of up to 512 (``BATCH``), and at least every half ``flush_interval_s``; the helper closes the
 open chunk at least every half ``flush_interval_s`` too (also when nothing arrives), so a run
 killed with SIGKILL loses at most about ``flush_interval_s`` of its log. If only the run is
@@ -28,14 +24,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from mpq_cli.log.encoding import (
-    BATCH,
-    experience_block_data,
-    experience_data,
-    floats,
-    indexed,
-    to_container,
-)
+from mpq_cli.log.encoding import BATCH, experience_rows, floats, indexed, to_container
 from mpq_cli.log.schemas import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS
 from mpq_cli.log.writer import RunLog
 
@@ -70,7 +59,7 @@ def _serve(conn: Connection, run_end: Connection, path: str, kwargs: dict[str, A
                 break  # the run is gone: finish the file with what arrived
             kind = item[0]
             if kind == "exp":
-                log.write_experience_data(item[1])
+                log.write_rows(item[1])
             elif kind == "msg":
                 _, topic, index, message, t = item
                 log.write_message(topic, index, message, t)
@@ -118,9 +107,7 @@ class ProcessRunLog:
         self._send_every = (flush_interval_s or 2.0) / 2
         self._wall0 = time.time_ns()
         self._mono0 = time.monotonic_ns()
-        self._rows: list[tuple[Any, ...]] = []  # experience()'s, formatted when sent
-        self._pending: list[tuple[int, bytes]] = []  # formatted /experience messages
-        self._templates: dict[tuple[int, int, int], str] = {}
+        self._pending: list[tuple[Any, ...]] = []
         self._last_send = time.monotonic()
         kwargs = dict(every=every, compression=compression, chunk_size=chunk_size,
                       time_source=time_source, flush_interval_s=flush_interval_s,
@@ -162,21 +149,11 @@ class ProcessRunLog:
             self._open = False
             raise LogWriterError(f"{self.path}: the log writer stopped ({exc})") from None
 
-    def _format_rows(self) -> None:
-        if self._rows:
-            rows, self._rows = self._rows, []
-            self._pending.extend(experience_data(rows, self._templates))
-
     def _send_pending(self) -> None:
-        self._format_rows()
         if self._pending:
             batch, self._pending = self._pending, []
             self._send(("exp", batch))
         self._last_send = time.monotonic()
-
-    def _due(self) -> bool:
-        return (len(self._rows) + len(self._pending) >= BATCH
-                or time.monotonic() - self._last_send >= self._send_every)
 
     # -- messages
     def experience(self, index: int, episode: int, s: Any, a: Any, r: float, s_next: Any,
@@ -186,25 +163,26 @@ class ProcessRunLog:
             return False
         if not self._open:
             raise ValueError(f"{self.path}: the log is closed")
-        self._rows.append((int(index), int(episode), floats(s), floats(a), float(r),
-                           floats(s_next), bool(terminal), float(delta), bool(applied),
-                           self._log_time(index)))
-        if self._due():
+        self._pending.append((int(index), int(episode), floats(s), floats(a), float(r),
+                              floats(s_next), bool(terminal), float(delta), bool(applied),
+                              self._log_time(index)))
+        if (len(self._pending) >= BATCH
+                or time.monotonic() - self._last_send >= self._send_every):
             self._send_pending()
         return True
 
     def experiences(self, start: int, episode: Any, s: Any, a: Any, r: Any, s_next: Any,
                     terminal: Any, delta: Any, applied: Any) -> int:
-        """As :meth:`RunLog.experiences`: format the rows now, send them in a batch."""
+        """As :meth:`RunLog.experiences`: copy the rows now, send them in a batch."""
         if self.every == 0:
             return 0
         if not self._open:
             raise ValueError(f"{self.path}: the log is closed")
-        self._format_rows()  # what came one by one before it goes first
-        new = experience_block_data(start, self.every, episode, s, a, r, s_next, terminal,
-                                    delta, applied, self._log_time, self._templates)
+        new = experience_rows(start, self.every, episode, s, a, r, s_next, terminal, delta,
+                              applied, self._log_time)
         self._pending.extend(new)
-        if self._due():
+        if (len(self._pending) >= BATCH
+                or time.monotonic() - self._last_send >= self._send_every):
             self._send_pending()
         return len(new)
 

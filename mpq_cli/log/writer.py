@@ -255,13 +255,6 @@ class RunLog:
             self._write_experiences(new)
         return len(new)
 
-    def write_experience_data(self, messages: list[tuple[int, bytes]]) -> None:
-        """Write formatted /experience messages ``(log time, data)`` (as
-        :func:`~mpq_cli.log.encoding.experience_block_data` makes them), after what is
-        buffered."""
-        self._drain()
-        self._write_experiences(messages)
-
     def write_rows(self, rows: list[tuple[Any, ...]]) -> None:
         """Write experience rows (:mod:`~mpq_cli.log.encoding`: as :meth:`experience` copies
         them, log time included), after what is buffered."""
