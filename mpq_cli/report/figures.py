@@ -14,8 +14,9 @@ one series per batch size, labelled by the keys that differ.
 ``learning_curves_<group>``
     the env's headline evaluation (seller ``fraction_of_best``, pendulum ``balance_steps``,
     worm ``speed``, gridworld and gym ``return``) against learning experiences, from
-    ``summary.json``'s ``history``: mean over seeds and a 95% confidence band (Student t over
-    the seeds at each x, n - 1 degrees of freedom; no band with one seed). A seed whose run
+    ``summary.json``'s ``history``: mean over seeds and a 95% confidence band (the tables'
+    percentile bootstrap of the mean over the seeds at each x; no band from fewer than
+    :data:`MIN_BAND_SEEDS` seeds). A seed whose run
     ended earlier (a pendulum run stops when solved) carries its last evaluation forward to
     the longest run's end; before its first evaluation a seed does not count.
 ``tuples_<group>``
@@ -61,6 +62,7 @@ from mpq_cli.report.kit import Figure, legend, new_figure, plain, save
 from mpq_cli.report.progress import Progress
 from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings
 from mpq_cli.report.snapshot import GRID_MAX, SnapshotQ, plane_axes, q_from_snapshot
+from mpq_cli.report.stats import mean_ci_columns
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -83,22 +85,15 @@ _LINESTYLES = ("-", "--", ":", "-.")
 
 
 # ----------------------------------------------------------------------------- statistics
-# two-sided 95% Student t quantiles, df = 1 .. 30
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
-         2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
-         2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
-
-
-def _t975(df: int) -> float:
-    """The 97.5% quantile of Student's t with ``df`` degrees of freedom (``df >= 1``); beyond
-    30, ``1.96 + 2.5 / df`` (within 0.002 of the exact value)."""
-    return _T975[df - 1] if df <= len(_T975) else 1.96 + 2.5 / df
+MIN_BAND_SEEDS = 3
+"""Fewest seeds a band is drawn from: with two, a bootstrap interval is only their range."""
 
 
 @dataclass
 class Curve:
     """A series' mean curve: at each ``x``, the mean of the seeds' values, the 95% band
-    (``lo``, ``hi``: NaN with fewer than two seeds) and ``n``, the seeds counted."""
+    (``lo``, ``hi``: NaN with fewer than :data:`MIN_BAND_SEEDS` seeds) and ``n``, the seeds
+    counted."""
 
     x: np.ndarray
     mean: np.ndarray
@@ -108,9 +103,10 @@ class Curve:
 
 
 def mean_curve(series: Sequence[Sequence[tuple[float, float]]]) -> Curve:
-    """Mean and 95% t interval over ``series`` (one ``[(x, y), ...]`` per seed) at every x any
-    of them has. Each seed counts from its first x on, with its latest value (carried forward
-    past its last x to the longest run's end)."""
+    """Mean and 95% interval over ``series`` (one ``[(x, y), ...]`` per seed) at every x any
+    of them has: the tables' percentile bootstrap of the mean (:mod:`mpq_cli.report.stats`),
+    so a band stays within the values' range. Each seed counts from its first x on, with its
+    latest value (carried forward past its last x to the longest run's end)."""
     parts = [sorted((float(x), float(y)) for x, y in s) for s in series if len(s)]
     if not parts:
         empty = np.zeros(0)
@@ -123,14 +119,18 @@ def mean_curve(series: Sequence[Sequence[tuple[float, float]]]) -> Curve:
         k = np.searchsorted(sx, xs, side="right") - 1  # the latest evaluation at or before x
         ok = k >= 0
         row[ok] = sy[k[ok]]
-    n = np.sum(~np.isnan(table), axis=0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.nansum(table, axis=0) / n
-        dev = np.where(np.isnan(table), 0.0, table - mean)
-        sd = np.sqrt(np.sum(dev**2, axis=0) / np.maximum(n - 1, 1))
-    half = np.array([_t975(int(m) - 1) if m >= 2 else np.nan for m in n]) * sd / np.sqrt(
-        np.maximum(n, 1))
-    return Curve(xs, mean, mean - half, mean + half, n.astype(np.int64))
+    present = ~np.isnan(table)
+    n = present.sum(axis=0)
+    mean, lo, hi = (np.full(len(xs), np.nan) for _ in range(3))
+    # the x's with the same seeds present share one bootstrap call (mean_ci_columns)
+    masks, which = np.unique(present.T, axis=0, return_inverse=True)
+    for g, mask in enumerate(masks):
+        cols = np.flatnonzero(which.reshape(-1) == g)
+        m, low, high = mean_ci_columns(table[np.ix_(mask, cols)])
+        mean[cols] = m
+        if mask.sum() >= MIN_BAND_SEEDS:
+            lo[cols], hi[cols] = low, high
+    return Curve(xs, mean, lo, hi, n.astype(np.int64))
 
 
 # ------------------------------------------------------------------------------------ runs
@@ -328,9 +328,10 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
     caption = (f"{metric} of the greedy policy against learning experiences ({title}), from "
                f"each run's summary.json history: mean over seeds (seeds per series: "
                f"{'; '.join(counts)}), shaded the 95% confidence interval of the mean "
-               f"(Student t over the seeds at each x, n-1 degrees of freedom; none with one "
-               f"seed). A run that stopped earlier (a pendulum run stops when solved) carries "
-               f"its last evaluation forward to the longest run's end.")
+               f"(the tables' percentile bootstrap over the seeds at each x; none from fewer "
+               f"than {MIN_BAND_SEEDS} seeds). A run that stopped earlier (a pendulum run "
+               f"stops when solved) carries its last evaluation forward to the longest run's "
+               f"end.")
     if ref is not None:
         caption += f" Dotted: {ref.caption}."
     return save(fig, out, name, f"Learning curves, {title}", caption)

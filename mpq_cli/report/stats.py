@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["N_RESAMPLES", "SEED", "fmt_ci", "fmt_num", "mean_ci"]
+__all__ = ["N_RESAMPLES", "SEED", "fmt_ci", "fmt_num", "mean_ci", "mean_ci_columns"]
 
 N_RESAMPLES = 9_999
 SEED = 0
@@ -73,6 +73,33 @@ def mean_ci(values: Iterable[Any], confidence: float = 0.95, *,
                     **{_rng_kwarg(): np.random.default_rng(seed)})
     low, high = float(res.confidence_interval.low), float(res.confidence_interval.high)
     return float(np.mean(x)), low, high
+
+
+def mean_ci_columns(table: np.ndarray, confidence: float = 0.95
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`mean_ci` of every column of ``table`` (rows: seeds, all finite) at once:
+    ``(means, lows, highs)``. One bootstrap call resamples the rows of all columns alike, so
+    each column gets exactly the interval :func:`mean_ci` gives it alone (tested); columns
+    whose values are all equal get a zero-width interval, and a table of one row none."""
+    x = np.asarray(table, dtype=float)
+    if x.ndim != 2 or not np.all(np.isfinite(x)):
+        raise ValueError(f"table must be a finite (seeds, columns) array, got shape {x.shape}")
+    mean = x.mean(axis=0)
+    low, high = np.full(x.shape[1], np.nan), np.full(x.shape[1], np.nan)
+    if x.shape[0] < 2 or x.shape[1] == 0:
+        return mean, low, high
+    flat = np.all(x == x[0], axis=0)
+    low[flat] = high[flat] = x[0, flat]
+    spread = ~flat
+    if np.any(spread):
+        from scipy.stats import bootstrap
+
+        res = bootstrap((x[:, spread],), np.mean, n_resamples=N_RESAMPLES, vectorized=True,
+                        axis=0, confidence_level=confidence, method="percentile",
+                        **{_rng_kwarg(): np.random.default_rng(SEED)})
+        low[spread] = res.confidence_interval.low
+        high[spread] = res.confidence_interval.high
+    return mean, low, high
 
 
 def fmt_num(value: Any, digits: int, missing: str = "—") -> str:

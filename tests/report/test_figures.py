@@ -17,6 +17,7 @@ from mpq_cli.report import snapshot as S
 from mpq_cli.report.catalog import make_figures
 from mpq_cli.report.kit import Figure
 from mpq_cli.report.runs import load_runs
+from mpq_cli.report.stats import mean_ci
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -254,10 +255,26 @@ def test_mean_curve_carries_the_last_value_forward() -> None:
     assert c.x.tolist() == [100, 200, 300]
     assert c.n.tolist() == [2, 3, 3]
     assert c.mean.tolist() == pytest.approx([2.0, 4.0, 13 / 3])
-    sd = np.std([1.0, 3.0], ddof=1)
-    assert c.hi[0] - c.mean[0] == pytest.approx(12.706 * sd / np.sqrt(2))
-    sd3 = np.std([3.0, 4.0, 6.0], ddof=1)
-    assert c.mean[2] - c.lo[2] == pytest.approx(4.303 * sd3 / np.sqrt(3))
+    # two seeds draw no band; three get the tables' own interval, within the values' range
+    assert np.isnan(c.lo[0]) and np.isnan(c.hi[0])
+    for k, values in ((1, [2.0, 4.0, 6.0]), (2, [3.0, 4.0, 6.0])):
+        _, low, high = mean_ci(values)
+        assert (c.lo[k], c.hi[k]) == (low, high)
+        assert min(values) <= c.lo[k] < c.mean[k] < c.hi[k] <= max(values)
+
+
+def test_mean_curve_bands_are_the_tables_bootstrap_at_every_x() -> None:
+    rng = np.random.default_rng(3)
+    seeds = [[(float(x), float(rng.uniform())) for x in range(0, 500, 50)] for _ in range(6)]
+    seeds.append([(200.0, 0.5), (450.0, 0.25)])  # joins late: another set of seeds there
+    c = F.mean_curve(seeds)
+    for k, x in enumerate(c.x):
+        values = [next(y for sx, y in reversed(s) if sx <= x) for s in seeds if s[0][0] <= x]
+        mean, low, high = mean_ci(values)
+        assert c.n[k] == len(values) and c.mean[k] == pytest.approx(mean)
+        assert (c.lo[k], c.hi[k]) == pytest.approx((low, high))
+    flat = F.mean_curve([[(1, 0.5)], [(1, 0.5)], [(1, 0.5)]])  # equal seeds: zero width
+    assert (flat.lo[0], flat.hi[0]) == (0.5, 0.5)
 
 
 def test_mean_curve_one_seed_has_no_band() -> None:
@@ -265,12 +282,6 @@ def test_mean_curve_one_seed_has_no_band() -> None:
     assert c.mean.tolist() == [1.0, 0.5]
     assert np.all(np.isnan(c.lo)) and np.all(np.isnan(c.hi))
     assert F.mean_curve([]).x.size == 0
-
-
-def test_t_quantiles() -> None:
-    assert F._t975(1) == 12.706 and F._t975(30) == 2.042
-    assert F._t975(60) == pytest.approx(2.000, abs=0.002)
-    assert F._t975(1000) == pytest.approx(1.962, abs=0.002)
 
 
 # -------------------------------------------------------------------------- reconstruction
