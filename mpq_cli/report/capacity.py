@@ -34,6 +34,7 @@ from mpq_cli.report.kit import (
     eval_values,
     field_values,
     frames,
+    log_axis,
     new_figure,
     save,
     tuning_cell,
@@ -247,7 +248,7 @@ def capacity_figure(runs: Sequence[Run], out: Path, progress: Progress | None = 
             los.append(m - lo if math.isfinite(lo) else 0.0)
             his.append(hi - m if math.isfinite(hi) else 0.0)
         ax.errorbar(xs, ys, yerr=[los, his], color=colour, marker="o", capsize=3,
-                    label=f"Moving Prototypes, {sampling}")
+                    label=f"Moving Prototypes, {sampling}", clip_on=False)
         table = eval_values([r for r in seller if r.approx == "table"
                              and _sampling(r) == sampling], "fraction_of_best")
         if table:
@@ -256,8 +257,9 @@ def capacity_figure(runs: Sequence[Run], out: Path, progress: Progress | None = 
     oracle = seller_oracle_curve(float(moving[0].setting("agent.gamma", 0.7)),
                                  progress=progress)
     ax.plot([p for _, p, _ in oracle], [f for _, _, f in oracle], color="black",
-            linestyle=":", marker="s", label="oracle: Q* merged at a threshold")
-    ax.set_xscale("log")
+            linestyle=":", marker="s", label="oracle: Q* merged at a threshold", clip_on=False)
+    log_axis(ax, "x")
+    ax.set_title("Seller: the greedy policy's quality against the prototypes held")
     ax.set_xlabel("prototypes held (mean over seeds)")
     ax.set_ylabel("fraction of the 300-step DP optimum")
     ax.set_ylim(bottom=0.0, top=1.02)

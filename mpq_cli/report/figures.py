@@ -58,7 +58,7 @@ import numpy as np
 
 from mpq_cli import registry as R
 from mpq_cli.log import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS, read_messages
-from mpq_cli.report.kit import Figure, legend, new_figure, plain, save
+from mpq_cli.report.kit import Figure, legend, log_axis, new_figure, plain, save
 from mpq_cli.report.progress import Progress
 from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings
 from mpq_cli.report.snapshot import GRID_MAX, SnapshotQ, plane_axes, q_from_snapshot
@@ -375,7 +375,7 @@ def _tuples(slug: str, title: str, series: list[Series], out: Path,
     if not counts:
         return None
     if min(lows) > 0 and max(highs) / min(lows) > 10:
-        ax.set_yscale("log")
+        log_axis(ax, "y")
     ax.set_xlabel("learning experiences")
     ax.set_ylabel("tuples held")
     ax.set_title(plain(f"{title}: tuples held"))

@@ -39,7 +39,8 @@ if TYPE_CHECKING:
 
 __all__ = ["CI_NOTE", "DPI", "METHOD", "MISSING", "TUNING_NOTE", "TUNING_TEXT", "Figure", "Row",
            "Table", "approx_order", "counts_by", "differences", "eval_values", "field_values",
-           "frames", "group_notes", "legend", "method_cells", "new_figure", "plain", "plural",
+           "frames", "group_notes", "legend", "log_axis", "method_cells", "new_figure", "plain",
+           "plural",
            "rel_path", "save", "setting_cell", "tex", "tuning_cell", "usable", "write_table"]
 
 MISSING = "—"
@@ -317,6 +318,19 @@ def save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Figu
     fig.set_layout_engine("none")  # keep the laid-out positions: no second layout pass
     fig.savefig(files[1], metadata={"Date": None})
     return Figure(name, title, caption, files)
+
+
+def log_axis(ax: Axes, which: str = "x") -> None:
+    """``ax``'s ``which`` axis ("x" or "y") on a log scale that reads: major ticks at 1, 2 and
+    5 times each power of ten, labelled as plain numbers (100, 200, 500, 1,000), and no
+    minor labels, which collide on a short decade (``3x10^1 4x10^1``)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    axis = ax.xaxis if which == "x" else ax.yaxis
+    (ax.set_xscale if which == "x" else ax.set_yscale)("log")
+    axis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}" if v >= 1 else f"{v:g}"))
+    axis.set_minor_formatter(NullFormatter())
 
 
 def plain(text: str) -> str:

@@ -375,3 +375,23 @@ def test_indexed_reading_is_mcaps_own(runs_dir):
             got, err = read_messages(path, topics)
             assert err is None
             assert got == {t: everything.get(t, []) for t in topics}
+
+
+@pytest.mark.parametrize("which", ["x", "y"])
+def test_a_log_axis_reads_as_plain_numbers_with_no_minor_labels(which) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from mpq_cli.report.kit import log_axis, new_figure
+
+    fig = new_figure(5.0, 3.0)
+    ax = fig.add_subplot()
+    values = [30.0, 45.0, 120.0, 900.0, 2400.0]
+    ax.plot(values, values)
+    log_axis(ax, which)
+    FigureCanvasAgg(fig).draw()
+    axis = ax.xaxis if which == "x" else ax.yaxis
+    lo, hi = (ax.get_xlim() if which == "x" else ax.get_ylim())
+    major = [t.get_text() for t, v in zip(axis.get_ticklabels(), axis.get_majorticklocs(),
+                                          strict=True) if lo <= v <= hi]
+    assert major and set(major) <= {"50", "100", "200", "500", "1,000", "2,000"}
+    assert not any(t.get_text() for t in axis.get_ticklabels(minor=True))
