@@ -26,6 +26,8 @@ announce_compiles()  # one line on stderr if numba compiles this module's kernel
 #: Forces (N) of the three actions, before noise: left, none, right.
 ACTIONS_N: tuple[float, float, float] = (-50.0, 0.0, 50.0)
 _FORCES = np.array(ACTIONS_N)
+#: Reward of a step that ends in failure; every other step earns 0 (thesis 4.2.1).
+FAILURE_REWARD = -1.0
 
 #: Bound (rad/s) of the observation Box's velocity coordinate (never below the config's
 #: velocity range). The pole never gets near it before it fails; see ``PendulumEnv``.
@@ -327,10 +329,12 @@ class PendulumEnv(gymnasium.Env):
         th, om = rk4_kernel(self.state[0], self.state[1], force, *self._rk4_args)
         self.state = (float(th), float(om))
         terminated = abs(self.state[0]) > self.failure_angle
-        return self._obs(), (-1.0 if terminated else 0.0), terminated, False, {"force": force}
+        reward = FAILURE_REWARD if terminated else 0.0
+        return self._obs(), reward, terminated, False, {"force": force}
 
     def random_steps(self, rng: np.random.Generator, n: int, restart_range: float,
-                     obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                     obs: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``n`` steps from the current state, whose observation is ``obs``, each with the
         action ``int(rng.integers(3))``, and after each failure a ``reset`` to the state
         ``rng.uniform(-restart_range, restart_range, size=2)``: what a step-by-step loop
@@ -338,7 +342,7 @@ class PendulumEnv(gymnasium.Env):
         millions). The same states, draws from ``rng`` and from this environment's own
         generator, in the same order, bit for bit (numba's ``Generator`` methods make
         numpy's streams; tested). Returns the observations before and after each step, the
-        actions and which steps failed (those ``step`` rewards with -1, the others with 0)."""
+        actions, the rewards ``step`` gives them and which steps failed."""
         n = int(n)
         S, S2 = np.empty((n, 2)), np.empty((n, 2))
         A = np.empty(n, dtype=np.int64)
@@ -351,7 +355,7 @@ class PendulumEnv(gymnasium.Env):
             _FORCES, self.failure_angle, float(restart_range), np.array(self._box),
             *self._rk4_args, S, A, S2, T)
         self.state = (float(th), float(om))
-        return S, A, S2, T
+        return S, A, np.where(T, FAILURE_REWARD, 0.0), S2, T
 
     def integrator_args(self) -> tuple[float, int, float, float, float, float]:
         """``rk4_kernel``'s arguments after the state and the force, as ``step`` passes them."""

@@ -171,13 +171,12 @@ def _random_block(approx: Approximator, env: PendulumEnv, rng: np.random.Generat
     n = end - start
     if n <= 0:
         return s, episode
-    S, A, S2, T = env.random_steps(rng, n, r, s)
+    S, A, R, S2, T = env.random_steps(rng, n, r, s)
     failures = np.cumsum(T)
     episodes = episode + failures - T  # a failing step is the last of its episode
     episode += int(failures[-1])
     dom = approx.domain
     points = np.array([dom.action_point(a) for a in range(3)], dtype=np.float64)[A]
-    R = np.where(T, -1.0, 0.0)
     block = approx.learn_block(S, points, R, S2, T)
     rec.experience_block(start, episodes, S, points, R, S2, T, block)
     if T[-1]:  # the episode after the block starts where the environment was reset

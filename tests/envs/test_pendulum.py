@@ -247,15 +247,15 @@ def test_random_steps_are_a_step_by_step_loop(overrides):
         out = []
         for n in (1, 7, 100, 2000):
             if compiled:
-                S, A, S2, T = env.random_steps(rng, n, 0.2, s)
+                S, A, R, S2, T = env.random_steps(rng, n, 0.2, s)
                 s = env.observation() if T[-1] else S2[-1]
-                out.append((S.tolist(), A.tolist(), S2.tolist(), T.tolist()))
+                out.append((S.tolist(), A.tolist(), R.tolist(), S2.tolist(), T.tolist()))
                 continue
             rows = []
             for _ in range(n):
                 a = int(rng.integers(3))
                 s2, reward, failed, _, _ = env.step(a)
-                rows.append((s.tolist(), a, s2.tolist(), failed))
+                rows.append((s.tolist(), a, reward, s2.tolist(), failed))
                 assert reward == (-1.0 if failed else 0.0)
                 s = env.reset(options={"state": rng.uniform(-0.2, 0.2, size=2).tolist()})[0] \
                     if failed else s2
@@ -263,4 +263,4 @@ def test_random_steps_are_a_step_by_step_loop(overrides):
         runs.append((out, s.tolist(), env.state, rng.bit_generator.state,
                      env.np_random.bit_generator.state))
     assert runs[0] == runs[1]
-    assert sum(sum(o[3]) for o in runs[0][0]) > 100  # many failures
+    assert sum(sum(o[4]) for o in runs[0][0]) > 100  # many failures
