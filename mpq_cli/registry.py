@@ -82,6 +82,9 @@ class FigureSpec:
     split_by: tuple[str, ...] = ()
     """Settings whose every value is a problem of its own, with figures of its own (the
     pendulum's ``env.preset``, a gymnasium ``env.id``)."""
+    panel_by: tuple[str, ...] = ()
+    """Settings whose every value gets a panel of its own in the learning-curve and tuples
+    figures, side by side on one y axis (the seller's ``protocol.sampling``)."""
     apart: tuple[tuple[str, str, str], ...] = ()
     """``(experiment, slug, title)``: experiments whose runs are drawn apart from the
     environment's others, all those sharing a slug together (the seller's Table 4.2
@@ -93,6 +96,11 @@ class FigureSpec:
     the learned one (the seller's Q* by value iteration on its known market)."""
     trajectories: bool = False
     """Whether the final evaluation logs the greedy policy's paths, drawn as a figure."""
+    dims: Mapping[str, str] = field(default_factory=dict)
+    """The Q maps' axis labels: each state or action dimension's name in words with its unit
+    ("competitor_price": "competitor's price ($)"); a name it lacks is drawn as it is."""
+    value_label: str = "Q"
+    """What Q is in this problem, with its unit, for the Q maps' colour bar."""
 
 
 @dataclass(frozen=True)
@@ -217,9 +225,12 @@ _WORM_SMOKE = ("agent.experiences=30", "protocol.eval_every=15", "protocol.eval_
 
 _SELLER_FIGURES = FigureSpec(
     headline_label="fraction of the best response's profit (300 greedy steps)",
+    panel_by=("protocol.sampling",),
     apart=(("table4_2", "seller_table4_2", "seller, Table 4.2 batches"),
            ("table4_2_grid", "seller_table4_2", "seller, Table 4.2 batches")),
-    reference=Reference("the best response (1)", value=1.0), oracle_q=oracle_q)
+    reference=Reference("the best response (1)", value=1.0), oracle_q=oracle_q,
+    dims={"competitor_price": "competitor's price ($)", "price": "own price ($)"},
+    value_label="Q: discounted profit ($)")
 
 ENVS: dict[str, EnvSpec] = {spec.name: spec for spec in (
     EnvSpec("seller", SellerConfig, make_seller, SellerProtocolConfig, run_seller,
@@ -230,10 +241,15 @@ ENVS: dict[str, EnvSpec] = {spec.name: spec for spec in (
                               "protocol.eval_cap=50"), _pendulum_thesis, terminates=True,
             figures=FigureSpec("balance steps per evaluation episode (mean)",
                                split_by=("env.preset",), reference=Reference(
-                "the evaluation's step cap", setting="protocol.eval_cap"))),
+                "the evaluation's step cap", setting="protocol.eval_cap"),
+                dims={"angle": "pole angle (rad)", "velocity": "angular velocity (rad/s)",
+                      "action": "force (push left, none, push right)"},
+                value_label="Q: discounted reward (-1 at a fall)")),
     EnvSpec("worm", WormConfig, make_worm, WormProtocolConfig, run_worm, "speed",
             _WORM_SMOKE, terminates=False, figures=FigureSpec(
-                "speed: mean reward per step (m)", trajectories=True)),
+                "speed: mean reward per step (m)", trajectories=True,
+                dims={"heading_bin": "heading (bin of 10)", "gait": "gait (index of 75)"},
+                value_label="Q: discounted progress (m)")),
     EnvSpec("gridworld", GridWorldConfig, make_gridworld, GridWorldProtocolConfig,
             run_gridworld, "return", ("agent.experiences=200",), terminates=True,
             figures=FigureSpec("return per evaluation episode")),

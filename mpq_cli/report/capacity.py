@@ -28,6 +28,7 @@ from mpq_cli.report.kit import (
     METHOD,
     TUNING_TEXT,
     Figure,
+    Plotted,
     Row,
     Table,
     counts_by,
@@ -35,8 +36,15 @@ from mpq_cli.report.kit import (
     field_values,
     frames,
     log_axis,
+    method_colour,
     new_figure,
+    plain,
     save,
+    series_label,
+    setting_words,
+    shades,
+    style,
+    suptitle,
     tuning_cell,
     usable,
 )
@@ -234,40 +242,66 @@ def capacity_figure(runs: Sequence[Run], out: Path, progress: Progress | None = 
         return None
     if progress is not None:
         progress.step("capacity_seller")
+    with style():
+        return _draw(seller, moving, capacities, Path(out), progress)
+
+
+def _draw(seller: list[Run], moving: list[Run], capacities: dict[int, int], out: Path,
+          progress: Progress | None) -> Figure:
     fig = new_figure(7.0, 4.5)
     ax = fig.add_subplot()
-    colours = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
-    for k, sampling in enumerate(sorted({_sampling(r) for r in moving})):
-        colour = colours[k % len(colours)]
-        xs, ys, los, his = [], [], [], []
+    plotted = Plotted()
+    samplings = sorted({_sampling(r) for r in moving})
+    ours = shades(method_colour("moving"), len(samplings))
+    tables = shades(method_colour("table"), len(samplings))
+    styles = ("-", "--", ":", "-.")
+    for k, sampling in enumerate(samplings):
+        colour, style_k = ours[k], styles[k % len(styles)]
+        xs, ys, los, his, lows, highs, seeds = [], [], [], [], [], [], []
         for n in sorted({capacities[id(r)] for r in moving if _sampling(r) == sampling}):
             g = [r for r in moving if _sampling(r) == sampling and capacities[id(r)] == n]
-            m, lo, hi = mean_ci(eval_values(g, "fraction_of_best"))
+            values = eval_values(g, "fraction_of_best")
+            m, lo, hi = mean_ci(values)
             xs.append(float(np.mean(_held(g))))
             ys.append(m)
+            lows.append(lo)
+            highs.append(hi)
+            seeds.append(len(values))
             los.append(m - lo if math.isfinite(lo) else 0.0)
             his.append(hi - m if math.isfinite(hi) else 0.0)
-        ax.errorbar(xs, ys, yerr=[los, his], color=colour, marker="o", capsize=3,
-                    label=f"Moving Prototypes, {sampling}", clip_on=False)
+        label = series_label("moving", [setting_words("sampling", sampling)])
+        ax.errorbar(xs, ys, yerr=[los, his], color=colour, linestyle=style_k, marker="o",
+                    label=plain(label), clip_on=False, zorder=3)
+        plotted.add(label, "moving", xs, ys, lows, highs, seeds, colour=colour,
+                    style=f"{style_k} with markers")
         table = eval_values([r for r in seller if r.approx == "table"
                              and _sampling(r) == sampling], "fraction_of_best")
         if table:
-            ax.axhline(float(np.mean(table)), color=colour, linestyle="--", linewidth=1,
-                       label=f"explicit table, {sampling} (10,201 prototypes)")
+            m, lo, hi = mean_ci(table)
+            label = series_label("table", [setting_words("sampling", sampling),
+                                           "10,201 entries"], len(table))
+            ax.axhline(m, color=tables[k], linestyle=style_k, linewidth=1, label=plain(label))
+            plotted.add(label, "table", [math.nan], m, lo, hi, len(table), colour=tables[k],
+                        style=f"{style_k} level")
     oracle = seller_oracle_curve(float(moving[0].setting("agent.gamma", 0.7)),
                                  progress=progress)
+    label = "oracle: Q* merged at a threshold"
     ax.plot([p for _, p, _ in oracle], [f for _, _, f in oracle], color="black",
-            linestyle=":", marker="s", label="oracle: Q* merged at a threshold", clip_on=False)
+            linestyle=":", marker="s", label=label, clip_on=False, zorder=3)
+    plotted.add(label, "oracle", [p for _, p, _ in oracle], [f for _, _, f in oracle],
+                seeds=1, colour="black", style="dotted with squares",
+                threshold=[t for t, _, _ in oracle])
     log_axis(ax, "x")
-    ax.set_title("Seller: the greedy policy's quality against the prototypes held")
+    suptitle(fig, "Seller: the greedy policy's quality against the prototypes held, Moving "
+                  "Prototypes beside the explicit table and the oracle")
     ax.set_xlabel("prototypes held (mean over seeds)")
     ax.set_ylabel("fraction of the 300-step DP optimum")
     ax.set_ylim(bottom=0.0, top=1.02)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize="small", frameon=False, loc="lower right")
-    caption = ("Each marker is one N of experiments/capacity.yaml: the mean fraction of the "
-               "DP optimum over seeds (bars: 95% bootstrap interval) at the mean number of "
-               "prototypes held. Dashed: the explicit table on the same protocol "
-               "(capacity_table). Dotted: the exact Q* written into a tree and merged at "
-               f"m_th = {', '.join(f'{t:,.0f}' for t, _, _ in oracle)} dollars.")
-    return save(fig, Path(out), "capacity_seller", "Capacity — seller", caption)
+    ax.grid(True, which="major")
+    ax.legend(loc="lower right")
+    caption = ("The fraction of the DP optimum against the prototypes held, for each N of "
+               "experiments/capacity.yaml (mean over seeds with its 95% bootstrap interval), "
+               "beside the explicit table on the same protocol (horizontal lines) and the "
+               "exact Q* merged at m_th = "
+               f"{', '.join(f'{t:,.0f}' for t, _, _ in oracle)} dollars (dotted).")
+    return save(fig, out, "capacity_seller", "Capacity — seller", caption, plotted)

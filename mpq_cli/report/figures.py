@@ -58,11 +58,28 @@ import numpy as np
 
 from mpq_cli import registry as R
 from mpq_cli.log import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS, read_messages
-from mpq_cli.report.kit import Figure, legend, log_axis, new_figure, plain, save
+from mpq_cli.report.kit import (
+    LEGEND_CHAR_INCHES,
+    LEGEND_ROW_INCHES,
+    Figure,
+    Plotted,
+    legend,
+    log_axis,
+    method_colour,
+    new_figure,
+    plain,
+    save,
+    series_label,
+    setting_words,
+    shades,
+    style,
+    suptitle,
+    thousands,
+)
 from mpq_cli.report.progress import Progress
 from mpq_cli.report.runs import Problem, Run, finite_number, flat_settings
-from mpq_cli.report.snapshot import GRID_MAX, SnapshotQ, plane_axes, q_from_snapshot
-from mpq_cli.report.stats import mean_ci_columns
+from mpq_cli.report.snapshot import SnapshotQ, plane_axes, q_from_snapshot
+from mpq_cli.report.stats import mean_ci, mean_ci_columns
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -77,10 +94,9 @@ MAX_MCAP_RUNS = 5
 """Most runs per series whose ``run.mcap`` is read for one figure (the lowest seeds)."""
 
 TRAJECTORY_TASKS = ("x", "minus_x", "circle")
+_TASK_TITLES = {"x": "swim along +x", "minus_x": "swim along -x", "circle": "swim in a circle"}
 
 _APPROX_ORDER = tuple(R.APPROXES)
-_APPROX_COLOUR = {name: spec.colour for name, spec in R.APPROXES.items()}
-_OTHER_COLOURS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray")
 _LINESTYLES = ("-", "--", ":", "-.")
 
 
@@ -187,42 +203,68 @@ def _variant_key(run: Run) -> tuple[str, str]:
 
 @dataclass
 class Series:
-    """The runs of one approximator and configuration in a group, lowest seed first."""
+    """The runs of one approximator and configuration in a group, lowest seed first, with
+    the colour and line style it has in every figure of the group, and the panel it is drawn
+    in (``FigureSpec.panel_by``'s settings in words; "" where the figure has one panel)."""
 
     approx: str
     label: str
+    """In words, without its seeds: "Moving Prototypes · batch size 100"."""
     runs: list[Run]
-    colour: str = "tab:blue"
+    colour: Any = "tab:blue"
     linestyle: str = "-"
+    panel: str = ""
+
+    def labelled(self, seeds: int | None) -> str:
+        if seeds is None:
+            return plain(self.label)
+        return plain(f"{self.label} ({seeds} seed{'s' if seeds != 1 else ''})")
 
 
 def _approx_rank(name: str) -> tuple[int, str]:
     return (_APPROX_ORDER.index(name) if name in _APPROX_ORDER else len(_APPROX_ORDER), name)
 
 
-def _series(runs: list[Run]) -> list[Series]:
-    """The group's runs pooled by approximator and configuration, labelled by what differs."""
+def _words(key: str, text: str | None) -> str:
+    """A flat setting (JSON text, :func:`flat_settings`) in words."""
+    try:
+        value = json.loads(text) if text is not None else None
+    except ValueError:
+        value = text
+    return setting_words(key, value)
+
+
+def _series(runs: list[Run], panel_by: Sequence[str] = ()) -> list[Series]:
+    """The group's runs pooled by approximator and configuration, labelled in words by the
+    settings that differ, and split into panels by ``panel_by``'s. Each method keeps its
+    colour; its configurations take shades of it and line styles in turn (the same in every
+    panel), so no two series of a figure look alike."""
     by_key: dict[tuple[str, str], list[Run]] = {}
     for r in runs:
         by_key.setdefault(_variant_key(r), []).append(r)
     out: list[Series] = []
-    others = iter(_OTHER_COLOURS * 10)
-    for approx in sorted({k[0] for k in by_key}, key=_approx_rank):
+    methods = sorted({k[0] for k in by_key}, key=_approx_rank)
+    for approx in methods:
         keys = sorted(k for k in by_key if k[0] == approx)
         flats = [flat_settings(json.loads(k[1])) for k in keys]
         names = sorted(set().union(*flats))
         differ = [n for n in names if len({f.get(n) for f in flats}) > 1]
-        colour = _APPROX_COLOUR.get(approx) or next(others)
-        for j, (key, flat) in enumerate(zip(keys, flats, strict=True)):
-            label = approx
-            if differ:
-                parts = [f"{n}={flat.get(n, '-')}" for n in differ]
-                text = ", ".join(parts)
-                cut = text if len(text) <= LABEL_CHARS else text[:LABEL_CHARS - 3] + "..."
-                label = f"{approx} ({cut})"
+        shown = [n for n in differ if n not in panel_by]
+        # one method in the figure: its title names it, the labels say what differs
+        labels = [" · ".join(_words(n, f.get(n)) for n in shown)
+                  if len(methods) == 1 and shown
+                  else series_label(approx, [_words(n, f.get(n)) for n in shown])
+                  for f in flats]
+        distinct = list(dict.fromkeys(labels))
+        colours = shades(method_colour(approx), len(distinct))
+        for key, flat, label in zip(keys, flats, labels, strict=True):
+            j = distinct.index(label)
+            if len(label) > LABEL_CHARS:
+                label = label[:LABEL_CHARS - 3] + "..."
+            panel = ", ".join(_words(n, flat.get(n)) for n in panel_by if n in flat)
             members = sorted(by_key[key], key=lambda r: (r.seed, str(r.path)))
-            out.append(Series(approx, label, members, colour,
-                              _LINESTYLES[j % len(_LINESTYLES)]))
+            out.append(Series(approx, label, members, colours[j],
+                              _LINESTYLES[j % len(_LINESTYLES)], panel))
     return out
 
 
@@ -266,9 +308,9 @@ class _Logs:
                                                 key=lambda kv: (str(kv[0][0]), kv[0][1]))]
 
 
-LABEL_CHARS = 120
-"""Longest list of differing settings a series label shows (Table 4.2's variants differ in
-four: batch size, extra iterations, stopping rule, protocol)."""
+LABEL_CHARS = 110
+"""Longest series label (Table 4.2's variants differ in four settings: batch size, extra
+iterations, stopping rule, protocol)."""
 
 
 # ------------------------------------------------------------------------ learning curves
@@ -284,16 +326,89 @@ def _history(run: Run, metric: str) -> list[tuple[float, float]]:
     return points
 
 
+FAR_BUDGET = 20.0
+"""A series whose last evaluation lies this many times beyond the median series' last one
+(LSPI's samples beside on-line learners) is drawn in a panel of its own, so that the on-line
+curves keep the figure's width."""
+
+LARGER_BUDGET = "larger budget"
+"""The title of the panel of the series :data:`FAR_BUDGET` puts apart."""
+
+_MARKERS = {"-": "o", "--": "s", ":": "D", "-.": "^"}
+"""The marker of a series drawn as one point, by its line style."""
+
+_OVERLAY = (0, (3, 3))
+"""The dash of a curve identical to one drawn before it: the one below shows through."""
+
+
+def _style_name(linestyle: Any) -> str:
+    return {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dashdot"}.get(
+        linestyle, "overlaid dashes") if isinstance(linestyle, str) else "overlaid dashes"
+
+
+def _title(title: str) -> str:
+    return title[:1].upper() + title[1:]
+
+
+def _methods(series: Iterable[Series]) -> str:
+    names = list(dict.fromkeys(R.APPROXES[s.approx].label if s.approx in R.APPROXES
+                               else s.approx for s in series))
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
+def _seed_range(counts: Sequence[int]) -> str:
+    lo, hi = min(counts), max(counts)
+    each = " each" if len(counts) > 1 else ""
+    if lo == hi:
+        return f"{lo} seed{'s' if lo != 1 else ''}{each}"
+    return f"{lo}-{hi} seeds"
+
+
+def _panel_axes(fig: MplFigure, titles: Sequence[str], narrow_last: bool) -> list[Axes]:
+    """One axes per panel, side by side on one y axis (a last "larger budget" panel
+    narrower)."""
+    n = len(titles)
+    if n == 1:
+        axes = [fig.add_subplot()]
+        thousands(axes[0])
+        return axes
+    ratios = [3.0] * n
+    if narrow_last:
+        ratios[-1] = 1.2
+    grid = fig.add_gridspec(1, n, width_ratios=ratios)
+    axes = [fig.add_subplot(grid[0, 0])]
+    axes += [fig.add_subplot(grid[0, k], sharey=axes[0]) for k in range(1, n)]
+    for ax in axes[1:]:
+        ax.tick_params(labelleft=False)
+    for ax in axes:
+        thousands(ax)
+    return axes
+
+
+def _figure_legend(fig: MplFigure, axes: Sequence[Axes]) -> None:
+    """One legend below every panel, each label once, in as many columns as fit the
+    figure's width (the figure grows by the rows it needs)."""
+    seen: dict[str, Any] = {}
+    for ax in axes:
+        for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(label, h)
+    if not seen:
+        return
+    longest = max(map(len, seen)) * LEGEND_CHAR_INCHES + 0.6
+    ncols = max(1, min(len(seen), int(fig.get_figwidth() // longest)))
+    rows = -(-len(seen) // ncols)
+    fig.set_figheight(fig.get_figheight() + LEGEND_ROW_INCHES * rows)
+    fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncols=ncols)
+
+
 def _learning_curves(slug: str, title: str, env: str, series: list[Series], out: Path,
                      problems: list[Problem]) -> Figure | None:
     metric = HEADLINE.get(env)
     if metric is None:
         return None
     name = f"learning_curves_{slug}"
-    fig = new_figure(6.4, 4.2)
-    ax = fig.add_subplot()
-    drawn = 0
-    counts = []
+    spec = _figure_spec(env)
+    drawn: list[tuple[Series, list[list[tuple[float, float]]], Curve]] = []
     for s in series:
         per_seed = []
         for r in s.runs:
@@ -303,49 +418,91 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
             else:
                 problems.append(Problem(r.path, f"summary.json history has no {metric}; left "
                                                 f"out of figure {name}"))
-        if not per_seed:
-            continue
-        c = mean_curve(per_seed)
-        label = plain(f"{s.label} (n={len(per_seed)})")
-        marker = "o" if len(c.x) <= 30 else None
-        ax.plot(c.x, c.mean, color=s.colour, linestyle=s.linestyle, marker=marker,
-                markersize=3, label=label)
-        if np.any(np.isfinite(c.lo)):
-            ax.fill_between(c.x, c.lo, c.hi, color=s.colour, alpha=0.2, linewidth=0)
-        drawn += 1
-        counts.append(f"{s.label}: {len(per_seed)}")
+        if per_seed:
+            drawn.append((s, per_seed, mean_curve(per_seed)))
     if not drawn:
         return None
-    ref = _figure_spec(env).reference
+    ends = np.array([float(c.x[-1]) for _, _, c in drawn])
+    far = ends > FAR_BUDGET * float(np.median(ends))
+    panels: dict[str, list[tuple[Series, list[list[tuple[float, float]]], Curve]]] = {}
+    for d, f in zip(drawn, far, strict=True):
+        if not f:
+            panels.setdefault(d[0].panel, []).append(d)
+    order = sorted(panels)
+    if far.any():
+        order.append(LARGER_BUDGET)
+        panels[LARGER_BUDGET] = [d for d, f in zip(drawn, far, strict=True) if f]
+    paneled = any(p for p in order if p != LARGER_BUDGET)
+    width = 6.4 if len(order) == 1 else 3.4 * len(order) + 1.0
+    fig = new_figure(width, 4.2 + (1.0 if paneled else 0.0))
+    axes = _panel_axes(fig, order, narrow_last=bool(far.any()))
+    plotted = Plotted()
+    ref = spec.reference
     line = _reference_value(ref, series) if ref is not None else None
-    if line is not None:
-        ax.axhline(line, color="0.5", linestyle=":", linewidth=1)
-    ax.set_xlabel("learning experiences")
-    ax.set_ylabel(plain(_figure_spec(env).headline_label or metric))
-    ax.set_title(plain(f"{title}: {metric}"))
-    ax.grid(alpha=0.3)
-    legend(ax)
-    caption = (f"{metric} of the greedy policy against learning experiences ({title}), from "
-               f"each run's summary.json history: mean over seeds (seeds per series: "
-               f"{'; '.join(counts)}), shaded the 95% confidence interval of the mean "
-               f"(the tables' percentile bootstrap over the seeds at each x; none from fewer "
-               f"than {MIN_BAND_SEEDS} seeds). A run that stopped earlier (a pendulum run "
-               f"stops when solved) carries its last evaluation forward to the longest run's "
-               f"end.")
-    if ref is not None:
-        caption += f" Dotted: {ref.caption}."
-    return save(fig, out, name, f"Learning curves, {title}", caption)
+    for ax, panel in zip(axes, order, strict=True):
+        members = panels[panel]
+        seen: list[tuple[np.ndarray, np.ndarray, str]] = []
+        for s, per_seed, c in members:
+            label = s.labelled(None if paneled else len(per_seed))
+            if all(len(p) == 1 for p in per_seed):  # evaluated once: a marker and its CI
+                ys = [p[0][1] for p in per_seed]
+                x = float(np.mean([p[0][0] for p in per_seed]))
+                m, lo, hi = mean_ci(ys)
+                if len(ys) < MIN_BAND_SEEDS:
+                    lo = hi = math.nan
+                marker = _MARKERS.get(s.linestyle, "o")
+                yerr = None if math.isnan(lo) else [[m - lo], [hi - m]]
+                ax.errorbar([x], [m], yerr=yerr, color=s.colour, marker=marker,
+                            markersize=6, linestyle="none", label=label, zorder=3)
+                plotted.add(s.label, s.approx, x, m, lo, hi, len(ys), colour=s.colour,
+                            style=f"marker {marker}", panel=panel)
+                continue
+            linestyle: Any = s.linestyle
+            twin = next((other for x0, m0, other in seen
+                         if np.array_equal(x0, c.x) and np.array_equal(m0, c.mean)), None)
+            if twin is not None:  # it would hide the one drawn before it
+                linestyle = _OVERLAY
+                if not paneled:  # (one figure legend keeps each label once)
+                    label = f"{label}, identical to {twin}"
+            seen.append((c.x, c.mean, s.label))
+            marker = "o" if len(c.x) <= 30 else None
+            ax.plot(c.x, c.mean, color=s.colour, linestyle=linestyle, marker=marker,
+                    markersize=3, label=label)
+            if np.any(np.isfinite(c.lo)):
+                ax.fill_between(c.x, c.lo, c.hi, color=s.colour, alpha=0.18, linewidth=0)
+            plotted.add(s.label, s.approx, c.x, c.mean, c.lo, c.hi, c.n, colour=s.colour,
+                        style=_style_name(linestyle), panel=panel)
+        if line is not None and ref is not None:
+            ax.axhline(line, color="0.4", linestyle=":", linewidth=1,
+                       label=plain(ref.caption))
+        ax.set_xlabel("learning experiences")
+        if paneled or len(order) > 1:
+            seeds = _seed_range([len(p) for _, p, _ in members])
+            ax.set_title(plain(f"{panel} ({seeds})") if paneled or panel == LARGER_BUDGET
+                         else plain(panel), fontsize="medium", fontweight="normal")
+    axes[0].set_ylabel(plain(spec.headline_label or metric))
+    suptitle(fig, f"{_title(title)}: learning curves of {_methods(series)}")
+    if paneled:
+        _figure_legend(fig, axes)
+    else:
+        for ax in axes:
+            legend(ax)
+    caption = (f"{_title(spec.headline_label or metric)} of the greedy policy against "
+               f"learning experiences ({title}): the mean over seeds with its 95% bootstrap "
+               f"interval (shaded, from {MIN_BAND_SEEDS} seeds up; a run that stopped early "
+               f"carries its last evaluation forward; a learner evaluated once is a marker "
+               f"with its interval"
+               + (", and one whose budget is over "
+                  f"{FAR_BUDGET:g} times the others' has its own panel" if far.any() else "")
+               + ").")
+    return save(fig, out, name, f"Learning curves, {title}", caption, plotted)
 
 
 # ----------------------------------------------------------------------------------- tuples
 def _tuples(slug: str, title: str, series: list[Series], out: Path,
             logs: _Logs) -> Figure | None:
     name = f"tuples_{slug}"
-    fig = new_figure(6.4, 4.2)
-    ax = fig.add_subplot()
-    lows: list[float] = []
-    highs: list[float] = []
-    counts = []
+    lines: list[tuple[Series, Run, list[float], list[float]]] = []
     for s in series:
         used = 0
         for r in s.runs:
@@ -364,29 +521,56 @@ def _tuples(slug: str, title: str, series: list[Series], out: Path,
                 logs.fail(r, name, "no /approx/stats messages with tuples in run.mcap")
                 continue
             xs = sorted(pts)
-            ys = [pts[x] for x in xs]
-            ax.plot(xs, ys, color=s.colour, linestyle=s.linestyle, linewidth=1.2, alpha=0.8,
-                    label=plain(s.label) if used == 0 else None)
-            lows.append(min(ys))
-            highs.append(max(ys))
+            lines.append((s, r, xs, [pts[x] for x in xs]))
             used += 1
-        if used:
-            counts.append(f"{s.label}: {used}")
-    if not counts:
+    if not lines:
         return None
+    order = sorted({s.panel for s, _, _, _ in lines})
+    paneled = len(order) > 1 or order != [""]
+    fig = new_figure(6.4 if len(order) == 1 else 3.4 * len(order) + 1.0,
+                     4.2 + (1.0 if paneled else 0.0))
+    axes = _panel_axes(fig, order, narrow_last=False)
+    plotted = Plotted()
+    for ax, panel in zip(axes, order, strict=True):
+        seen: list[tuple[list[float], list[float], str]] = []
+        labelled: set[str] = set()
+        for s, r, xs, ys in lines:
+            if s.panel != panel:
+                continue
+            runs = min(len(s.runs), MAX_MCAP_RUNS)
+            label = (s.labelled(None) if paneled else
+                     plain(f"{s.label} ({runs} run{'s' if runs > 1 else ''})"))
+            label_now = label if s.label not in labelled else None
+            labelled.add(s.label)
+            linestyle: Any = s.linestyle
+            twin = next((other for x0, y0, other in seen
+                         if other != s.label and x0 == xs and y0 == ys), None)
+            if twin is not None:  # the same line as another series': both must show
+                linestyle = _OVERLAY
+                if label_now and not paneled:
+                    label_now = f"{label_now}, identical to {twin}"
+            seen.append((xs, ys, s.label))
+            ax.plot(xs, ys, color=s.colour, linestyle=linestyle, linewidth=1.2, alpha=0.85,
+                    label=label_now)
+            plotted.add(s.label, s.approx, xs, ys, seeds=1, colour=s.colour,
+                        style=_style_name(linestyle), panel=panel, seed=r.seed)
+        ax.set_xlabel("learning experiences")
+        if paneled:
+            ax.set_title(plain(panel), fontsize="medium", fontweight="normal")
+    lows = [min(ys) for _, _, _, ys in lines]
+    highs = [max(ys) for _, _, _, ys in lines]
     if min(lows) > 0 and max(highs) / min(lows) > 10:
-        log_axis(ax, "y")
-    ax.set_xlabel("learning experiences")
-    ax.set_ylabel("tuples held")
-    ax.set_title(plain(f"{title}: tuples held"))
-    ax.grid(alpha=0.3)
-    legend(ax)
-    caption = (f"Tuples held (prototypes plus the experience in hand for Moving Prototypes; "
-               f"table entries, stored experiences or samples for the baselines) against "
-               f"learning experiences ({title}), from run.mcap's /approx/stats; one line per "
-               f"run, for the {MAX_MCAP_RUNS} lowest seeds of each series at most (runs "
-               f"drawn: {'; '.join(counts)}).")
-    return save(fig, out, name, f"Tuples held over time, {title}", caption)
+        log_axis(axes[0], "y")
+    axes[0].set_ylabel("tuples held (prototypes, table entries or samples)")
+    suptitle(fig, f"{_title(title)}: memory held by {_methods(series)}")
+    if paneled:
+        _figure_legend(fig, axes)
+    else:
+        legend(axes[0])
+    caption = (f"Tuples held against learning experiences ({title}), from run.mcap's "
+               f"/approx/stats, one line per run for the {MAX_MCAP_RUNS} lowest seeds of "
+               f"each series.")
+    return save(fig, out, name, f"Tuples held over time, {title}", caption, plotted)
 
 
 # --------------------------------------------------------------------------------- Q maps
@@ -450,17 +634,18 @@ def _oracle_q(run: Run, q: SnapshotQ, axes: list[np.ndarray]) -> np.ndarray | No
     return qstar.values[np.ix_(index[0], index[1])]
 
 
-def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
-                index: int, scale: tuple[float, float] | None = None) -> None:
+def _dim_label(spec: R.FigureSpec, name: str) -> str:
+    return plain(spec.dims.get(name, name.replace("_", " ")))
+
+
+def _qmap_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], index: int,
+                scale: tuple[float, float], spec: R.FigureSpec, plotted: Plotted) -> Any:
     from matplotlib.collections import PolyCollection
 
     values = _plane_values(q, axes)
-    vmin, vmax = scale if scale is not None else _scale(values)
     x0, x1, y0, y1 = _extent(q, axes)
     im = ax.imshow(values.T, origin="lower", aspect="auto", interpolation="nearest",
-                   extent=(x0, x1, y0, y1), cmap="viridis", vmin=vmin, vmax=vmax)
-    fig.colorbar(im, ax=ax, shrink=0.85,
-                 label="max over actions of Q" if q.d > 2 else "Q")
+                   extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
     lo = q.coords(0, q.leaf_lo[:, 0]), q.coords(1, q.leaf_lo[:, 1])
     hi = q.coords(0, q.leaf_hi[:, 0]), q.coords(1, q.leaf_hi[:, 1])
     boxes = sorted({(a, b, c, e) for a, b, c, e in zip(lo[0], lo[1], hi[0], hi[1],
@@ -473,22 +658,33 @@ def _qmap_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
                zorder=3, clip_on=False)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
-    ax.set_xlabel(plain(q.names[0]))
-    ax.set_ylabel(plain(q.names[1]))
-    ax.set_title(f"experience index {index}\n{len(boxes)} leaves, {len(q.values)} prototypes",
-                 fontsize="medium")
+    ax.grid(False)
+    ax.set_xlabel(_dim_label(spec, q.names[0]))
+    ax.set_ylabel(_dim_label(spec, q.names[1]))
+    panel = f"experience index {index}"
+    ax.set_title(f"{panel}\n{len(boxes)} leaves, {len(q.values)} prototypes",
+                 fontsize="medium", fontweight="normal")
+    xs, ys = q.coords(0, axes[0]), q.coords(1, axes[1])
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    plotted.add("learned Q", "moving", gx.ravel(), values.ravel(), panel=panel,
+                y=gy.ravel(), leaves=len(boxes), prototypes=len(q.values))
+    return im
 
 
-def _qstar_panel(fig: MplFigure, ax: Axes, q: SnapshotQ, axes: list[np.ndarray],
-                 qstar: np.ndarray, scale: tuple[float, float], gamma: float) -> None:
+def _qstar_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], qstar: np.ndarray,
+                 scale: tuple[float, float], gamma: float, spec: R.FigureSpec,
+                 plotted: Plotted) -> None:
     x0, x1, y0, y1 = _extent(q, axes)
-    im = ax.imshow(qstar.T, origin="lower", aspect="auto", interpolation="nearest",
-                   extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
-    fig.colorbar(im, ax=ax, shrink=0.85, label="Q*")
-    ax.set_xlabel(plain(q.names[0]))
-    ax.set_ylabel(plain(q.names[1]))
+    ax.imshow(qstar.T, origin="lower", aspect="auto", interpolation="nearest",
+              extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
+    ax.grid(False)
+    ax.set_xlabel(_dim_label(spec, q.names[0]))
+    ax.set_ylabel(_dim_label(spec, q.names[1]))
     ax.set_title(f"Q* by value iteration\n(gamma {gamma:g}, the known model)",
-                 fontsize="medium")
+                 fontsize="medium", fontweight="normal")
+    xs, ys = q.coords(0, axes[0]), q.coords(1, axes[1])
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    plotted.add("Q*", "oracle", gx.ravel(), qstar.ravel(), panel="Q*", y=gy.ravel())
 
 
 def _q_function(slug: str, title: str, series: list[Series], out: Path,
@@ -516,44 +712,40 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
         grids = [plane_axes(q) for q in qs]
         if any(g is None for g in grids):
             return None  # no plane to draw this domain on
+        spec = _figure_spec(r.env)
         planes = [(q, g) for q, g in zip(qs, grids, strict=True) if g is not None]
         qstar = _oracle_q(r, *planes[-1])
         panels = len(qs) + (qstar is not None)
-        scale = None
-        if qstar is not None:  # one colour scale, so the learned panels read against Q*
-            scale = _scale(qstar, *(_plane_values(q, g) for q, g in planes))
-        fig = new_figure(4.6 * panels, 4.4)
-        for k, ((q, g), m) in enumerate(zip(planes, moments, strict=True)):
-            _qmap_panel(fig, fig.add_subplot(1, panels, k + 1), q, g, int(m["index"]), scale)
-        if qstar is not None and scale is not None:
-            gamma = float(r.setting("agent.gamma"))
-            _qstar_panel(fig, fig.add_subplot(1, panels, panels), *planes[-1], qstar, scale,
-                         gamma)
-        sampling = r.setting("protocol.sampling")
-        fig.suptitle(plain(f"{title}: Q of Moving Prototypes, seed {r.seed}"
-                           + (f", {sampling} sampling" if sampling else "")))
+        # one colour scale for every panel, so that a colour means one value in the figure
+        scale = _scale(*([qstar] if qstar is not None else []),
+                       *(_plane_values(q, g) for q, g in planes))
+        fig = new_figure(4.0 * panels + 1.0, 4.4)
+        plotted = Plotted()
+        axs = [fig.add_subplot(1, panels, k + 1) for k in range(panels)]
+        im = None
+        for ax, (q, g), m in zip(axs, planes, moments, strict=False):
+            im = _qmap_panel(ax, q, g, int(m["index"]), scale, spec, plotted)
+        if qstar is not None:
+            _qstar_panel(axs[-1], *planes[-1], qstar, scale, float(r.setting("agent.gamma")),
+                         spec, plotted)
         q0 = qs[-1]
-        reduced = (f"the max over the {math.prod(q0.shape[2:])} action values of Q at each "
-                   f"point of the {q0.names[0]} x {q0.names[1]} plane, with the leaf boxes and "
-                   f"prototypes projected onto it" if q0.d > 2
-                   else f"Q over {q0.names[0]} x {q0.names[1]}")
-        which = {1: "its only /approx/snapshot", 2: "its first and last /approx/snapshot",
-                 3: "its first, middle and last /approx/snapshot"}[len(moments)]
-        caption = (f"The Moving Prototypes Q-function of run {r.path.name} ({title}, seed "
-                   f"{r.seed}) at {len(moments)} moment{'s' if len(moments) > 1 else ''} "
-                   f"({which}, at experience index "
-                   f"{', '.join(str(m['index']) for m in moments)}), as in "
-                   f"thesis figure 3.8: {reduced}. Colour: Q reconstructed from the snapshot "
-                   f"(each grid point takes the multilinear interpolation of the corner "
-                   f"prototypes of the leaf box that holds it; every grid point, or {GRID_MAX} "
-                   f"evenly spaced per axis), "
-                   + ("on one colour scale with the last panel, the true Q* from value "
-                      "iteration on the known market at the run's gamma, so that a colour "
-                      "differing from Q*'s at the same point is an error of the learned Q; "
-                      if qstar is not None else "on each panel's own scale; ")
-                   + "lines: the leaf boxes; dots: the prototypes.")
+        fig.colorbar(im, ax=axs, shrink=0.85, label=plain(
+            f"max over actions of {spec.value_label}" if q0.d > 2 else spec.value_label))
+        sampling = r.setting("protocol.sampling")
+        suptitle(fig, f"{_title(title)}: Q of Moving Prototypes as it learns, seed {r.seed}"
+                  + (f", {sampling} sampling" if sampling else "")
+                  + (", beside the true Q*" if qstar is not None else ""))
+        reduced = (f"the max over the {math.prod(q0.shape[2:])} actions on the "
+                   f"{q0.names[0]} x {q0.names[1]} plane" if q0.d > 2 else "")
+        caption = (f"The Moving Prototypes Q-function of the lowest-seed run ({title}, seed "
+                   f"{r.seed}) at experience index "
+                   f"{', '.join(str(m['index']) for m in moments)}"
+                   + (f" ({reduced})" if reduced else "")
+                   + ", with its leaf boxes and prototypes, on one colour scale"
+                   + (" with the true Q* of value iteration" if qstar is not None else "")
+                   + " (thesis figure 3.8).")
         return save(fig, out, name, f"Q-function with leaf boxes and prototypes, {title}",
-                    caption)
+                    caption, plotted)
     return None
 
 
@@ -596,30 +788,43 @@ def _trajectories(slug: str, title: str, series: list[Series], out: Path,
     tasks = [t for t in TRAJECTORY_TASKS if t in present] + sorted(present -
                                                                    set(TRAJECTORY_TASKS))
     fig = new_figure(4.2 * len(tasks), 4.4)
+    plotted = Plotted()
     for k, task in enumerate(tasks):
         ax = fig.add_subplot(1, len(tasks), k + 1)
+        seen: list[tuple[np.ndarray, str]] = []
         for s, r, paths in chosen:
             p = paths.get(task)
             if p is None:
                 continue
-            ax.plot(p[:, 0], p[:, 1], color=s.colour, linestyle=s.linestyle, linewidth=1.2,
-                    label=plain(f"{s.label}, seed {r.seed}"))
+            linestyle: Any = s.linestyle
+            label = plain(f"{s.label}, seed {r.seed}")
+            twin = next((other for p0, other in seen if np.array_equal(p0, p)), None)
+            if twin is not None:  # the same path as another series': both must show
+                linestyle = _OVERLAY
+                label += plain(f", identical to {twin}")
+            seen.append((p, s.label))
+            ax.plot(p[:, 0], p[:, 1], color=s.colour, linestyle=linestyle, linewidth=1.2,
+                    label=label)
             ax.plot(p[0, 0], p[0, 1], marker="o", color=s.colour, markeredgecolor="black",
                     markersize=6, linestyle="none")
             ax.plot(p[-1, 0], p[-1, 1], marker="s", color=s.colour, markersize=4,
                     linestyle="none")
+            plotted.add(s.label, s.approx, p[:, 0], p[:, 1], seeds=1, colour=s.colour,
+                        style=_style_name(linestyle), panel=task, seed=r.seed,
+                        step=np.arange(len(p)))
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(plain(task))
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
-        ax.grid(alpha=0.3)
+        ax.set_title(plain(_TASK_TITLES.get(task, task)), fontsize="medium",
+                     fontweight="normal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
         if k == 0:
             legend(ax)
-    fig.suptitle(plain(f"{title}: greedy trajectories after learning"))
-    caption = (f"The worm's path (x, y) under the greedy policy after learning ({title}), one "
-               f"panel per task ({', '.join(tasks)}), from the final /eval message of the "
-               f"lowest-seed run of each series; circle: start, square: end; equal aspect.")
-    return save(fig, out, name, f"Worm trajectories, {title}", caption)
+    suptitle(fig, f"{_title(title)}: greedy paths after learning, by "
+                   f"{_methods(s for s, _, _ in chosen)}")
+    caption = (f"The worm's path under the greedy policy after learning ({title}), one panel "
+               f"per task, from the final /eval message of each series' lowest-seed run "
+               f"(circle: start, square: end).")
+    return save(fig, out, name, f"Worm trajectories, {title}", caption, plotted)
 
 
 # ------------------------------------------------------------------------------------ entry
@@ -658,9 +863,17 @@ def group_figures(runs: list[Run], out: Path, progress: Progress | None = None
     logs = _Logs()
     if groups:
         out.mkdir(parents=True, exist_ok=True)
+    with style():
+        _draw_groups(groups, out, progress, figures, problems, logs)
+    return figures, problems + logs.problems()
+
+
+def _draw_groups(groups: dict[str, tuple[str, str, list[Run]]], out: Path,
+                 progress: Progress | None, figures: list[Figure], problems: list[Problem],
+                 logs: _Logs) -> None:
     for slug in sorted(groups):
         title, env, members = groups[slug]
-        series = _series(members)
+        series = _series(members, _figure_spec(env).panel_by)
         for name in _draws(env):
             if progress is not None:
                 progress.step(f"{name}_{slug}")
@@ -674,4 +887,3 @@ def group_figures(runs: list[Run], out: Path, progress: Progress | None = None
                 fig = _trajectories(slug, title, series, out, logs)
             if fig is not None:
                 figures.append(fig)
-    return figures, problems + logs.problems()

@@ -8,10 +8,15 @@ numbers (``<quantity>_mean``, ``_low``, ``_high`` and ``n_runs`` columns) writte
 :func:`write_table` is the one writer. The rest are the cells and notes several tables share
 (the method, tuning and seeds cells, the settings a group's runs differ in, ...).
 
-Figures: :func:`new_figure` and :func:`save` (``<out>/<name>.png`` at :data:`DPI` and
-``<out>/<name>.svg``, without dates, so the same runs give the same PNG), :func:`legend` and
-:func:`plain`. Matplotlib is driven through :class:`matplotlib.figure.Figure` only (no pyplot,
-no global backend state) and imported when a figure is first drawn.
+Figures: one visual language, :data:`STYLE` (an ``.mplstyle`` file that :func:`style`
+applies while the report draws), a colour per method (the registry's ``ApproxSpec.colour``)
+with :func:`shades` of it for the series of one method, and labels in words
+(:func:`series_label`); :func:`new_figure` and :func:`save` (``<out>/<name>.png`` at
+:data:`DPI`, ``<out>/<name>.svg``, without dates, so the same runs give the same files, and
+``<out>/<name>.csv``: :class:`Plotted`, exactly the numbers drawn), :func:`legend`,
+:func:`log_axis` and :func:`plain`. Matplotlib is driven through
+:class:`matplotlib.figure.Figure` only (no pyplot, no backend state) and imported when a
+figure is first drawn.
 
 The tables and figures themselves live in one module per family (``seller``, ``pendulum``,
 ``worm``, ``capacity``, and ``figures`` for the figures of every group of runs), listed in
@@ -22,8 +27,10 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from importlib.resources import as_file, files
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -37,11 +44,13 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
 
-__all__ = ["CI_NOTE", "DPI", "METHOD", "MISSING", "TUNING_NOTE", "TUNING_TEXT", "Figure", "Row",
-           "Table", "approx_order", "counts_by", "differences", "eval_values", "field_values",
-           "frames", "group_notes", "legend", "log_axis", "method_cells", "new_figure", "plain",
-           "plural",
-           "rel_path", "save", "setting_cell", "tex", "tuning_cell", "usable", "write_table"]
+__all__ = ["CI_NOTE", "DPI", "LEGEND_CHAR_INCHES", "LEGEND_ROW_INCHES", "METHOD", "MISSING",
+           "PLOTTED_COLUMNS", "STYLE", "TUNING_NOTE", "TUNING_TEXT", "Figure", "Plotted", "Row",
+           "Table", "approx_order", "counts_by",
+           "differences", "eval_values", "field_values", "frames", "group_notes", "legend",
+           "log_axis", "method_cells", "method_colour", "new_figure", "plain", "plural",
+           "rel_path", "save", "series_label", "setting_cell", "setting_words", "shades",
+           "style", "suptitle", "tex", "thousands", "tuning_cell", "usable", "write_table"]
 
 MISSING = "—"
 METHOD = {name: spec.label for name, spec in R.APPROXES.items()}
@@ -289,14 +298,126 @@ DPI = 150
 
 @dataclass
 class Figure:
-    """One figure of the report, written as PNG and SVG."""
+    """One figure of the report, written as PNG and SVG, with the CSV of what it draws."""
 
     name: str
     """File stem, e.g. ``learning_curves_seller``."""
     title: str
     caption: str
+    """One sentence: what the figure shows (REPORT.md prints it under the figure)."""
     files: list[Path] = field(default_factory=list)
-    """The written files (``<out>/<name>.png`` and ``<out>/<name>.svg``)."""
+    """The written files (``<out>/<name>.png``, ``.svg`` and ``.csv``)."""
+
+
+PLOTTED_COLUMNS = ("panel", "series", "method", "x", "mean", "low", "high", "seeds", "colour",
+                   "style")
+"""The columns of every figure's CSV, in order (a figure may add its own after them)."""
+
+
+class Plotted:
+    """What one figure draws, row by row: one row per drawn point of each series (its
+    ``mean``, the 95% interval ``low``/``high`` where one is drawn, the ``seeds`` behind it),
+    with the series' colour and line style, so the CSV beside the figure holds exactly its
+    numbers and says which line is which."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict[str, Any]] = []
+
+    def add(self, series: str, method: str, x: Any, mean: Any, low: Any = math.nan,
+            high: Any = math.nan, seeds: Any = 1, *, colour: Any = "", style: str = "",
+            panel: str = "", **extra: Any) -> None:
+        """Rows for the points ``x`` (a number or an array, the others broadcast to it)."""
+        import numpy as np
+        from matplotlib.colors import to_hex
+
+        xs = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        cols = {"mean": mean, "low": low, "high": high, "seeds": seeds, **extra}
+        arrays = {k: np.broadcast_to(np.asarray(v), xs.shape) for k, v in cols.items()}
+        hexed = to_hex(colour) if colour != "" else ""
+        for i, xv in enumerate(xs):
+            row: dict[str, Any] = {"panel": panel, "series": series, "method": method,
+                                   "x": float(xv)}
+            for k, a in arrays.items():
+                v = a[i].item()
+                row[k] = v
+            row.update(colour=hexed, style=style)
+            self.rows.append(row)
+
+    def frame(self) -> pd.DataFrame:
+        df = pd.DataFrame(self.rows)
+        extra = [c for c in df.columns if c not in PLOTTED_COLUMNS]
+        for c in PLOTTED_COLUMNS:
+            if c not in df.columns:
+                df[c] = math.nan
+        if len(df):
+            df["seeds"] = df["seeds"].astype("Int64")
+        return df[[*PLOTTED_COLUMNS, *extra]]
+
+
+STYLE = "mpq.mplstyle"
+"""The report's matplotlib style, a file of this package: fonts, grid, spines, margins."""
+
+
+@contextmanager
+def style() -> Iterator[None]:
+    """Draw in the report's style (:data:`STYLE`): matplotlib's rcParams from the file for
+    the duration of the block (every figure is drawn and saved inside one)."""
+    import matplotlib as mpl
+
+    with as_file(files(__package__) / STYLE) as path, mpl.rc_context(fname=str(path)):
+        yield
+
+
+def method_colour(approx: str) -> str:
+    """The colour of ``approx`` in every figure: its registered ``ApproxSpec.colour``
+    (grey for a method the registry does not know)."""
+    spec = R.APPROXES.get(approx)
+    return spec.colour if spec is not None else "tab:gray"
+
+
+def shades(colour: Any, n: int) -> list[tuple[float, float, float]]:
+    """``n`` distinct shades of ``colour``, dark to light (the colour itself when ``n`` is
+    1): the series of one method keep its hue and differ in lightness."""
+    from matplotlib.colors import to_rgb
+
+    base = to_rgb(colour)
+    if n <= 1:
+        return [base]
+    out = []
+    half = min(0.5, 0.2 * (n - 1))  # few series: shades near the colour; many: a wider span
+    for k in range(n):
+        t = -0.05 - half + 2 * half * k / (n - 1)  # below 0 mixes in black, above 0 white
+        if t < 0:
+            out.append(tuple(c * (1 + t) for c in base))
+        else:
+            out.append(tuple(c + (1 - c) * t for c in base))
+    return out  # type: ignore[return-value]
+
+
+_WORDS = {"online": "on-line", "offline": "off-line"}
+
+
+def setting_words(key: str, value: Any) -> str:
+    """One setting in words: ``approx.batch_size=100`` reads "batch size 100",
+    ``protocol.sampling="uniform"`` reads "uniform sampling", a boolean "stop early" or
+    "no stop early"."""
+    name = key.rsplit(".", 1)[-1].replace("_", " ")
+    if isinstance(value, bool):
+        return name if value else f"no {name}"
+    if isinstance(value, int | float):
+        return f"{name} {value:,}" if isinstance(value, int) else f"{name} {value:g}"
+    if value is None:
+        return f"no {name}"
+    text = str(value)
+    return f"{_WORDS.get(text, text)} {name}"
+
+
+def series_label(approx: str, settings: Sequence[str] = (), seeds: int | None = None) -> str:
+    """A legend label in words: "Moving Prototypes · uniform sampling (10 seeds)"."""
+    text = " · ".join([METHOD.get(approx, approx), *settings])
+    if seeds is not None:
+        text += f" ({plural(seeds, 'seed')})"
+    return text
 
 
 def new_figure(width: float, height: float) -> MplFigure:
@@ -307,9 +428,11 @@ def new_figure(width: float, height: float) -> MplFigure:
     return MplFigure(figsize=(width, height), layout="constrained")
 
 
-def save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Figure:
+def save(fig: MplFigure, out: Path, name: str, title: str, caption: str,
+         plotted: Plotted | None = None) -> Figure:
     """Write ``fig`` as ``<out>/<name>.png`` (:data:`DPI`) and ``.svg``, neither with a date
-    or software stamp, and return it as the report's :class:`Figure`."""
+    or software stamp, and ``plotted`` as ``<out>/<name>.csv``; return it as the report's
+    :class:`Figure`."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
@@ -317,6 +440,9 @@ def save(fig: MplFigure, out: Path, name: str, title: str, caption: str) -> Figu
     fig.savefig(files[0], dpi=DPI, metadata={"Software": None})
     fig.set_layout_engine("none")  # keep the laid-out positions: no second layout pass
     fig.savefig(files[1], metadata={"Date": None})
+    if plotted is not None:
+        files.append(out / f"{name}.csv")
+        plotted.frame().to_csv(files[-1], index=False)
     return Figure(name, title, caption, files)
 
 
@@ -331,6 +457,27 @@ def log_axis(ax: Axes, which: str = "x") -> None:
     axis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
     axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}" if v >= 1 else f"{v:g}"))
     axis.set_minor_formatter(NullFormatter())
+
+
+def thousands(ax: Axes, which: str = "x") -> None:
+    """``ax``'s ``which`` axis labelled as plain numbers with thousands separators
+    (10,000 and 1,900,000, not 10000 or an offset ``1e6``)."""
+    from matplotlib.ticker import FuncFormatter
+
+    axis = ax.xaxis if which == "x" else ax.yaxis
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}" if abs(v) >= 1000
+                                           else f"{v:g}"))
+
+
+TITLE_CHARS_PER_INCH = 10.5
+"""About how many characters of a figure's title fit in an inch of its width."""
+
+
+def suptitle(fig: MplFigure, text: str) -> None:
+    """The figure's title, drawn as plain text and wrapped to the figure's width."""
+    import textwrap
+
+    fig.suptitle(plain(textwrap.fill(text, int(fig.get_figwidth() * TITLE_CHARS_PER_INCH))))
 
 
 def plain(text: str) -> str:

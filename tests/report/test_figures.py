@@ -8,6 +8,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from mpq_cli.approx.prototype_tree import PrototypeTree
@@ -15,7 +16,7 @@ from mpq_cli.domain import Dim, Domain
 from mpq_cli.report import figures as F
 from mpq_cli.report import snapshot as S
 from mpq_cli.report.catalog import make_figures
-from mpq_cli.report.kit import Figure
+from mpq_cli.report.kit import PLOTTED_COLUMNS, Figure
 from mpq_cli.report.runs import load_runs
 from mpq_cli.report.stats import mean_ci
 
@@ -74,8 +75,10 @@ def _reseed(run: Path, seed: int) -> None:
 def _check_files(fig: Figure, out: Path) -> None:
     from matplotlib.image import imread
 
-    png, svg = out / f"{fig.name}.png", out / f"{fig.name}.svg"
-    assert fig.files == [png, svg]
+    png, svg, csv = (out / f"{fig.name}.{ext}" for ext in ("png", "svg", "csv"))
+    assert fig.files == [png, svg, csv]
+    data = pd.read_csv(csv)
+    assert list(data.columns[:len(PLOTTED_COLUMNS)]) == list(PLOTTED_COLUMNS) and len(data)
     assert png.read_bytes()[:8] == PNG_SIGNATURE
     image = imread(png)
     assert image.ndim == 3 and image.shape[0] > 100 and image.shape[1] > 100
@@ -95,14 +98,14 @@ def test_every_figure_is_written_as_png_and_svg(runs_dir: Path, tmp_path: Path) 
         assert fig.title and fig.caption
         _check_files(fig, out)
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        f"{n}.{ext}" for n in EXPECTED for ext in ("png", "svg"))
+        f"{n}.{ext}" for n in EXPECTED for ext in ("png", "svg", "csv"))
     by_name = {f.name: f for f in figures}
     assert "carries its last evaluation forward" in by_name["learning_curves_pendulum_big"].caption
-    assert "95% confidence interval" in by_name["learning_curves_seller"].caption
-    assert "seller_moving_s0" in by_name["q_function_seller"].caption
-    assert "the true Q* from value iteration" in by_name["q_function_seller"].caption
+    assert "95% bootstrap interval" in by_name["learning_curves_seller"].caption
+    assert "seed 0" in by_name["q_function_seller"].caption
+    assert "the true Q* of value iteration" in by_name["q_function_seller"].caption
     assert "true Q*" not in by_name["q_function_pendulum_big"].caption
-    assert "max over the 3 action values" in by_name["q_function_pendulum_big"].caption
+    assert "max over the 3 actions" in by_name["q_function_pendulum_big"].caption
 
 
 def test_the_seller_heat_map_puts_q_star_beside_the_learned_q(runs_dir: Path,
@@ -171,7 +174,7 @@ def test_damaged_logs_are_problems_and_other_figures_still_made(runs_dir: Path,
     for fig in figures:
         _check_files(fig, out)
     q_seller = next(f for f in figures if f.name == "q_function_seller")
-    assert "seller_moving_s1" in q_seller.caption  # the next seed stood in
+    assert "seed 1" in q_seller.caption  # the next seed stood in
 
 
 def test_a_log_without_snapshots_is_a_problem(runs_dir: Path, tmp_path: Path,
@@ -213,7 +216,8 @@ def test_mcap_reads_are_bounded_per_series(runs_dir: Path, tmp_path: Path,
                                          "q_function_seller"}
     lowest = {root / f"copy_{6 - seed}" for seed in range(F.MAX_MCAP_RUNS)}
     assert set(read) == lowest
-    assert "(n=7)" in (tmp_path / "figures" / "learning_curves_seller.svg").read_text()
+    assert "uniform sampling (7 seeds)" in (
+        tmp_path / "figures" / "learning_curves_seller.svg").read_text()
     assert "seed 0" in next(f for f in figures if f.name == "q_function_seller").caption
 
 
@@ -222,8 +226,9 @@ def test_series_split_by_configuration(runs_dir: Path, tmp_path: Path) -> None:
                               ["seller_moving_s0", "seller_moving_s1"]))
     runs[1].config["approx"]["capacity"] = 300
     series = F._series(runs)
-    assert [s.label for s in series] == ["moving (approx.capacity=300)",
-                                        "moving (approx.capacity=400)"]
+    # one method: the labels say what differs, in words
+    assert [s.label for s in series] == ["capacity 300", "capacity 400"]
+    assert len({s.colour for s in series}) == 2  # two shades of the method's colour
     assert [len(s.runs) for s in series] == [1, 1]
 
 
@@ -232,8 +237,11 @@ def test_series_split_by_sampling_protocol(runs_dir: Path, tmp_path: Path) -> No
                               ["seller_moving_s0", "seller_moving_s1"]))
     runs[1].config["protocol"]["sampling"] = "price_sweep"
     series = F._series(runs)
-    assert [s.label for s in series] == ['moving (protocol.sampling="price_sweep")',
-                                        'moving (protocol.sampling="uniform")']
+    assert [s.label for s in series] == ["price_sweep sampling", "uniform sampling"]
+    paneled = F._series(runs, ("protocol.sampling",))
+    assert [(s.label, s.panel) for s in paneled] == [
+        ("Moving Prototypes", "price_sweep sampling"), ("Moving Prototypes", "uniform sampling")]
+    assert paneled[0].colour == paneled[1].colour  # one configuration, one look
 
 
 def test_table_4_2_batch_runs_get_figures_of_their_own() -> None:
