@@ -103,6 +103,12 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:  # the check passed, the folder still refused (a race, a full disk)
         return _fail(f"--out: cannot make {out}: {exc.strerror or exc}")
+    from mpq_cli.report.quick import write_marker
+
+    try:  # so that the report of these runs says whether they are quick ones
+        write_marker(out, args.quick, args.only or EXPERIMENTS)
+    except OSError as exc:
+        return _fail(f"--out: cannot write into {out}: {exc.strerror or exc}")
 
     # longest first; an experiment LONGEST_FIRST does not rank goes last
     names = sorted(dict.fromkeys(args.only or EXPERIMENTS),

@@ -85,7 +85,8 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
 
-__all__ = ["HEADLINE", "MAX_MCAP_RUNS", "group_figures", "group_steps", "mean_curve"]
+__all__ = ["FAR_BUDGET", "HEADLINE", "LARGER_BUDGET", "MAX_MCAP_RUNS", "far_series",
+           "group_figures", "group_steps", "mean_curve"]
 
 HEADLINE = {name: spec.headline for name, spec in R.ENVS.items()}
 """The evaluation each env's learning curve shows (its registered headline)."""
@@ -327,9 +328,25 @@ def _history(run: Run, metric: str) -> list[tuple[float, float]]:
 
 
 FAR_BUDGET = 20.0
-"""A series whose last evaluation lies this many times beyond the median series' last one
-(LSPI's samples beside on-line learners) is drawn in a panel of its own, so that the on-line
-curves keep the figure's width."""
+"""Where the series' last evaluations, in order, jump by this factor or more (LSPI's
+samples beside on-line learners' experiences), the series beyond the jump are drawn in a
+panel of their own, so that the others keep the figure's width."""
+
+
+def far_series(ends: Sequence[float]) -> np.ndarray:
+    """Which series go to the :data:`LARGER_BUDGET` panel, by their last evaluations
+    ``ends``: those beyond the largest jump between consecutive ends, if it is
+    :data:`FAR_BUDGET` or more."""
+    e = np.asarray(ends, dtype=np.float64)
+    far = np.zeros(len(e), dtype=bool)
+    ordered = np.sort(e[e > 0])
+    if len(ordered) < 2:
+        return far
+    ratios = ordered[1:] / ordered[:-1]
+    k = int(np.argmax(ratios))
+    if ratios[k] >= FAR_BUDGET:
+        far = e >= ordered[k + 1]
+    return far
 
 LARGER_BUDGET = "larger budget"
 """The title of the panel of the series :data:`FAR_BUDGET` puts apart."""
@@ -422,8 +439,7 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
             drawn.append((s, per_seed, mean_curve(per_seed)))
     if not drawn:
         return None
-    ends = np.array([float(c.x[-1]) for _, _, c in drawn])
-    far = ends > FAR_BUDGET * float(np.median(ends))
+    far = far_series([float(c.x[-1]) for _, _, c in drawn])
     panels: dict[str, list[tuple[Series, list[list[tuple[float, float]]], Curve]]] = {}
     for d, f in zip(drawn, far, strict=True):
         if not f:
@@ -465,8 +481,8 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
                 if not paneled:  # (one figure legend keeps each label once)
                     label = f"{label}, identical to {twin}"
             seen.append((c.x, c.mean, s.label))
-            marker = "o" if len(c.x) <= 30 else None
-            ax.plot(c.x, c.mean, color=s.colour, linestyle=linestyle, marker=marker,
+            dots = "o" if len(c.x) <= 30 else None
+            ax.plot(c.x, c.mean, color=s.colour, linestyle=linestyle, marker=dots,
                     markersize=3, label=label)
             if np.any(np.isfinite(c.lo)):
                 ax.fill_between(c.x, c.lo, c.hi, color=s.colour, alpha=0.18, linewidth=0)
@@ -492,8 +508,9 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
                f"interval (shaded, from {MIN_BAND_SEEDS} seeds up; a run that stopped early "
                f"carries its last evaluation forward; a learner evaluated once is a marker "
                f"with its interval"
-               + (", and one whose budget is over "
-                  f"{FAR_BUDGET:g} times the others' has its own panel" if far.any() else "")
+               + (", and those whose budget is over "
+                  f"{FAR_BUDGET:g} times the others' have their own panel" if far.any()
+                  else "")
                + ").")
     return save(fig, out, name, f"Learning curves, {title}", caption, plotted)
 
@@ -722,14 +739,13 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
         fig = new_figure(4.0 * panels + 1.0, 4.4)
         plotted = Plotted()
         axs = [fig.add_subplot(1, panels, k + 1) for k in range(panels)]
-        im = None
-        for ax, (q, g), m in zip(axs, planes, moments, strict=False):
-            im = _qmap_panel(ax, q, g, int(m["index"]), scale, spec, plotted)
+        ims = [_qmap_panel(ax, q, g, int(m["index"]), scale, spec, plotted)
+               for ax, (q, g), m in zip(axs, planes, moments, strict=False)]
         if qstar is not None:
             _qstar_panel(axs[-1], *planes[-1], qstar, scale, float(r.setting("agent.gamma")),
                          spec, plotted)
         q0 = qs[-1]
-        fig.colorbar(im, ax=axs, shrink=0.85, label=plain(
+        fig.colorbar(ims[-1], ax=axs, shrink=0.85, label=plain(
             f"max over actions of {spec.value_label}" if q0.d > 2 else spec.value_label))
         sampling = r.setting("protocol.sampling")
         suptitle(fig, f"{_title(title)}: Q of Moving Prototypes as it learns, seed {r.seed}"

@@ -44,13 +44,13 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
 
-__all__ = ["CI_NOTE", "DPI", "LEGEND_CHAR_INCHES", "LEGEND_ROW_INCHES", "METHOD", "MISSING",
-           "PLOTTED_COLUMNS", "STYLE", "TUNING_NOTE", "TUNING_TEXT", "Figure", "Plotted", "Row",
-           "Table", "approx_order", "counts_by",
-           "differences", "eval_values", "field_values", "frames", "group_notes", "legend",
-           "log_axis", "method_cells", "method_colour", "new_figure", "plain", "plural",
-           "rel_path", "save", "series_label", "setting_cell", "setting_words", "shades",
-           "style", "suptitle", "tex", "thousands", "tuning_cell", "usable", "write_table"]
+__all__ = ["CI_NOTE", "DPI", "LEGEND_CHAR_INCHES", "LEGEND_ROW_INCHES", "MAX_LISTED_RUNS", "METHOD",
+           "MISSING", "PLOTTED_COLUMNS", "STYLE", "TUNING_NOTE", "TUNING_TEXT", "Figure", "Plotted",
+           "Row", "Table", "approx_order", "counts_by", "differences", "eval_values",
+           "field_values", "frames", "group_notes", "legend", "log_axis", "method_cells",
+           "method_colour", "name_runs", "new_figure", "plain", "plural", "rel_path", "save",
+           "series_label", "setting_cell", "setting_words", "shades", "style", "suptitle", "tex",
+           "thousands", "tuning_cell", "usable", "write_table"]
 
 MISSING = "—"
 METHOD = {name: spec.label for name, spec in R.APPROXES.items()}
@@ -78,10 +78,17 @@ class Table:
     """Runs that matched the table but could not be counted in it (and why)."""
     left_columns: int = 1
     """Leading columns aligned left (the group labels); the rest align right."""
+    banner: str = ""
+    """A line above the table (a quick report's warning, :mod:`mpq_cli.report.quick`)."""
+    listed: dict[str, list[str]] = field(default_factory=dict)
+    """Lists of run directories its notes point to, by stem: written as
+    ``<name>_<stem>.csv`` beside the table (:func:`name_runs`)."""
 
     def markdown(self, level: int = 2, heading: bool = True) -> str:
-        """The table as Markdown: a heading, the table, its notes as a list."""
+        """The table as Markdown: a heading, its banner, the table, its notes as a list."""
         parts = [f"{'#' * level} {self.title}\n"] if heading else []
+        if self.banner:
+            parts.append(f"{self.banner}\n")
         shown = self.frame.map(lambda s: str(s).replace("|", "\\|"))
         align = ["left" if i < self.left_columns else "right"
                  for i in range(len(shown.columns))]
@@ -95,8 +102,13 @@ class Table:
         shown = self.frame.map(lambda s: tex(str(s)))
         shown.columns = [tex(str(c)) for c in shown.columns]
         fmt = "".join("l" if i < self.left_columns else "r" for i in range(len(shown.columns)))
+        caption = tex(self.title) + (" (quick runs)" if self.banner else "")
         body = shown.to_latex(index=False, escape=False, column_format=fmt,
-                              caption=tex(self.title), label=f"tab:{self.name}")
+                              caption=caption, label=f"tab:{self.name}")
+        if self.banner:
+            body = body.replace("\\begin{tabular}", "{\\footnotesize\\textbf{"
+                                + tex(self.banner.replace("**", "")) + "}\\par}\n"
+                                "\\begin{tabular}", 1)
         if self.notes:
             notes = "\n".join(f"\\par {tex(n)}" for n in self.notes)
             body = body.replace("\\end{table}",
@@ -127,7 +139,26 @@ def write_table(table: Table, out_dir: str | Path) -> dict[str, Path]:
     paths["md"].write_text(table.markdown(level=1))
     paths["tex"].write_text(table.latex())
     table.data.to_csv(paths["csv"], index=False)
+    for stem, runs in table.listed.items():
+        paths[stem] = out / f"{table.name}_{stem}.csv"
+        pd.DataFrame({"run": runs}).to_csv(paths[stem], index=False)
     return paths
+
+
+MAX_LISTED_RUNS = 3
+"""Most run directories a note names in its text; more go to a CSV beside the table."""
+
+
+def name_runs(runs: Sequence[Run], root: Path | None, table: str, stem: str,
+              listed: dict[str, list[str]]) -> str:
+    """How a note of table ``table`` points to ``runs``: their directories, up to
+    :data:`MAX_LISTED_RUNS` of them, else the CSV that lists them (``<table>_<stem>.csv``,
+    put in ``listed`` for :func:`write_table`)."""
+    paths = [rel_path(r.path, root) for r in runs]
+    if len(paths) <= MAX_LISTED_RUNS:
+        return ", ".join(f"`{p}`" for p in paths)
+    listed[stem] = paths
+    return f"their directories are listed in `{table}_{stem}.csv`"
 
 
 # ------------------------------------------------------------------------------ helpers

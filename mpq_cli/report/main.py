@@ -31,6 +31,7 @@ from mpq_cli.report import catalog
 from mpq_cli.report.catalog import TABLES, TableSpec, build_tables
 from mpq_cli.report.kit import Figure, Table, write_table
 from mpq_cli.report.progress import Progress, check_mode
+from mpq_cli.report.quick import BANNER, is_quick
 from mpq_cli.report.runs import Problem, Run, load_runs
 from mpq_cli.report.stats import N_RESAMPLES
 
@@ -69,6 +70,8 @@ class ReportResult:
     figure_error: str | None = None
     """Why ``make_figures`` failed, if it raised."""
     table_files: dict[str, dict[str, Path]] = field(default_factory=dict)
+    quick: bool = False
+    """Whether the runs came from ``mpq reproduce --quick`` (:mod:`mpq_cli.report.quick`)."""
 
     @property
     def complete(self) -> bool:
@@ -133,7 +136,10 @@ def _write(base: Path, dest: Path, runs: list[Run], problems: list[Problem],
            bar: Progress) -> ReportResult:
     """The tables, figures and REPORT.md of ``runs`` into ``dest`` (see build_report)."""
     tables, skipped = build_tables(runs, base, bar)
-    result = ReportResult(dest / REPORT, runs, problems, tables, skipped, [])
+    result = ReportResult(dest / REPORT, runs, problems, tables, skipped, [],
+                          quick=is_quick(base))
+    for t in tables:
+        t.banner = BANNER if result.quick else ""
     try:
         for t in tables:
             result.table_files[t.name] = write_table(t, dest / "tables")
@@ -193,7 +199,10 @@ def _problem_rows(problems: Sequence[Problem], root: Path) -> list[str]:
 def render(result: ReportResult, root: Path) -> str:
     """The text of ``REPORT.md``."""
     out = result.path.parent
-    runs, lines = result.runs, ["# mpq report", ""]
+    runs = result.runs
+    lines = ["# mpq report: quick runs" if result.quick else "# mpq report", ""]
+    if result.quick:
+        lines += [BANNER, ""]
     lines.append(f"Runs under `{root}`: {len(runs)} counted, {len(result.problems)} left out of "
                  f"the numbers (listed at the end).")
     lines.append("")

@@ -49,8 +49,8 @@ from mpq_cli.report.kit import (
     frames,
     group_notes,
     method_cells,
+    name_runs,
     plural,
-    rel_path,
     setting_cell,
     usable,
 )
@@ -381,8 +381,11 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         which = (f"no run is labelled table4_2, so every seller batch run not labelled "
                  f"table4_1, unlabelled ones included ({len(chosen)})")
     notes = [f"Runs: {which}.", f"Numbers are {CI_NOTE}."]
+    listed: dict[str, list[str]] = {}
     if have_ref:
-        paths = ", ".join(f"`{rel_path(r.path, root)}`" for r in tables)
+        seeds = sorted({r.seed for r in tables})
+        paths = (f"seeds {', '.join(map(str, seeds))}; "
+                 + name_runs(tables, root, "table4_2", "reference_runs", listed))
         which_t = ("on price_sweep, the order that gives the thesis's table (D43)" if swept
                    else "(any label; none on price_sweep)")
         notes.append(
@@ -409,7 +412,8 @@ def table_4_2(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     if exact:
         notes.append(DETERMINISTIC_NOTE)
     notes += notes_groups
-    return Table("table4_2", title, frame, data, notes, chosen, problems, left_columns=2)
+    return Table("table4_2", title, frame, data, notes, chosen, problems, left_columns=2,
+                 listed=listed)
 
 
 def _fill_4_2(row: Row, g: Sequence[Run], ref: float, th: _Thesis42 | None) -> None:
