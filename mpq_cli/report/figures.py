@@ -1,6 +1,7 @@
-"""The report's figures (README "Reproducing the thesis", docs/decisions.md D32), each
-written as ``<out>/<name>.png`` (150 dpi)
-and ``<out>/<name>.svg``.
+"""The report's figures (README "Reproducing the thesis", docs/decisions.md D32 and D67),
+each written as ``<out>/<name>.png`` (150 dpi), ``<out>/<name>.svg`` and ``<out>/<name>.csv``
+(exactly what it draws, :class:`~mpq_cli.report.kit.Plotted`), in the report's one style
+(:func:`~mpq_cli.report.kit.style`).
 
 Runs are grouped into *problems*: the environment, split by the settings its registry entry
 names (``FigureSpec.split_by``: the pendulum's ``env.preset``, a gymnasium ``env.id``),
@@ -9,26 +10,33 @@ ends every figure name
 (``seller``, ``pendulum_big``, ``worm``, ``gym_CartPole-v1``). Within a group, runs are
 pooled into one *series* per approximator and configuration: runs whose ``approx``, ``env``
 and ``agent`` sections (budget aside) agree, so a sweep over, say, ``approx.batch_size`` gives
-one series per batch size, labelled by the keys that differ.
+one series per batch size, labelled in words by the settings that differ. Each method keeps
+its registered colour; its series take shades of it and line styles in turn; the settings
+``FigureSpec.panel_by`` names (the seller's sampling protocol) get a panel each.
 
 ``learning_curves_<group>``
     the env's headline evaluation (seller ``fraction_of_best``, pendulum ``balance_steps``,
     worm ``speed``, gridworld and gym ``return``) against learning experiences, from
     ``summary.json``'s ``history``: mean over seeds and a 95% confidence band (the tables'
     percentile bootstrap of the mean over the seeds at each x; no band from fewer than
-    :data:`MIN_BAND_SEEDS` seeds). A seed whose run
-    ended earlier (a pendulum run stops when solved) carries its last evaluation forward to
-    the longest run's end; before its first evaluation a seed does not count.
+    :data:`MIN_BAND_SEEDS` seeds). A seed whose run ended earlier (a pendulum run stops when
+    solved) carries its last evaluation forward to the longest run's end; before its first
+    evaluation a seed does not count. A series evaluated once per seed (a batch tree) is a
+    marker with its interval; series whose budget lies :data:`FAR_BUDGET` times beyond the
+    others' (LSPI's samples) are drawn in a panel of their own; a curve identical to one
+    drawn before it is dashed over it and says so.
 ``tuples_<group>``
     tuples held (``/approx/stats`` ``tuples``) against experiences, one line per run, for at
     most :data:`MAX_MCAP_RUNS` runs (the lowest seeds) of each series.
 ``q_function_<group>``
     thesis figure 3.8 for the Moving Prototypes run with the lowest seed: Q reconstructed from
     its first, middle and last ``/approx/snapshot`` (:mod:`mpq_cli.report.snapshot`), the
-    leaf boxes outlined and the prototypes dotted. A 2-D domain (seller: competitor price x
-    own price) is drawn as it is; a domain with two state dimensions and actions (pendulum: angle x
-    velocity x force) shows the max over the actions on the state plane, with the leaf boxes
-    and prototypes projected onto it. Other domains get no heat map.
+    leaf boxes outlined and the prototypes dotted, every panel on one colour scale (the
+    seller's beside its true Q*), the axes in words with their units (``FigureSpec.dims``,
+    ``value_label``). A 2-D domain (seller: competitor price x own price) is drawn as it
+    is; a domain with two state dimensions and actions (pendulum: angle x velocity x force)
+    shows the max over the actions on the state plane, with the leaf boxes and prototypes
+    projected onto it. Other domains get no heat map.
 ``trajectories_<group>``
     worm only: the x/y paths of the final ``/eval`` message's ``trajectories`` ("x",
     "minus_x", "circle"), one panel per task, the lowest-seed run of each series.
