@@ -15,6 +15,7 @@ from mpq_cli.log import (
     SCHEMAS,
     TOPIC_EVAL,
     TOPIC_EXPERIENCE,
+    TOPIC_PARTITION,
     TOPIC_SNAPSHOT,
     TOPIC_STATS,
     TREE_STATS,
@@ -259,7 +260,9 @@ def _objects(schema, where="schema"):
 def test_every_schema_declares_every_field():
     """Foxglove and other tools build their field lists from the schema: every object in
     each one lists its properties, each with a type, and allows no others."""
-    for topic, (_, schema) in SCHEMAS.items():
+    for topic, (name, schema) in SCHEMAS.items():
+        if name.startswith("foxglove."):  # Foxglove's own, as published (tests/log_foxglove)
+            continue
         jsonschema.Draft7Validator.check_schema(schema)
         for where, obj in _objects(schema, topic):
             if ".anyOf[" in where:  # a case of which fields go together: they are declared
@@ -327,14 +330,17 @@ def test_every_message_of_a_real_run_is_what_its_schema_declares(compose_run, tm
     """A run on the registry's small budgets: each message validates against the schema
     its channel carries, which allows no undeclared field."""
     got = _run_messages(compose_run, tmp_path, env, approx, *more)
-    assert {topic for _, topic, _ in got} == set(SCHEMAS)
+    trees = approx in ("moving", "batch")  # only a tree learner's snapshots have a partition
+    assert {topic for _, topic, _ in got} == set(SCHEMAS) - (set() if trees
+                                                             else {TOPIC_PARTITION})
     validators = {}
     for schema, topic, message in got:
         if topic not in validators:
             js = json.loads(schema.data)
             assert js == json.loads(json.dumps(SCHEMAS[topic][1]))
-            assert js["additionalProperties"] is False, topic  # every field declared
-            validators[topic] = jsonschema.Draft7Validator(js)
+            if schema.name.startswith("mpq."):
+                assert js["additionalProperties"] is False, topic  # every field declared
+            validators[topic] = jsonschema.validators.validator_for(js)(js)
         errors = list(validators[topic].iter_errors(message))
         assert not errors, (topic, message.get("index"), [e.message for e in errors][:3])
 

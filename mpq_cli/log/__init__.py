@@ -1,6 +1,8 @@
 """A run's MCAP log, ``run.mcap`` (README "Logs"): one module per concern.
 
 - :mod:`~mpq_cli.log.schemas`: the topics, their JSON Schemas, the metadata names
+- :mod:`~mpq_cli.log.partition`: ``/approx/partition``, a tree's partition for Foxglove
+- :mod:`~mpq_cli.log.snapshot_q`: Q rebuilt from a Moving Prototypes snapshot
 - :mod:`~mpq_cli.log.encoding`: what both writers make of what a run logs (message data)
 - :mod:`~mpq_cli.log.writer`: :class:`RunLog`, the log written in the run's process
 - :mod:`~mpq_cli.log.process_writer`: :class:`ProcessRunLog`, the same file through a helper
@@ -26,6 +28,7 @@ from mpq_cli.log.schemas import (
     SCHEMAS,
     TOPIC_EVAL,
     TOPIC_EXPERIENCE,
+    TOPIC_PARTITION,
     TOPIC_SNAPSHOT,
     TOPIC_STATS,
     TREE_STATS,
@@ -33,8 +36,9 @@ from mpq_cli.log.schemas import (
 from mpq_cli.log.writer import RunLog, RunLogWriter
 
 __all__ = [
-    "RECOVERED", "SCHEMAS", "TOPIC_EVAL", "TOPIC_EXPERIENCE", "TOPIC_SNAPSHOT", "TOPIC_STATS",
-    "TREE_STATS", "UNFINISHED_NOTE", "LogWriterError", "NothingToRecover", "ProcessRunLog",
-    "RecoverError", "RunLog", "RunLogWriter", "format_summary", "inspect_main", "is_complete",
-    "read_messages", "recover", "recover_main", "summarise",
+    "RECOVERED", "SCHEMAS", "TOPIC_EVAL", "TOPIC_EXPERIENCE", "TOPIC_PARTITION",
+    "TOPIC_SNAPSHOT", "TOPIC_STATS", "TREE_STATS", "UNFINISHED_NOTE", "LogWriterError",
+    "NothingToRecover", "ProcessRunLog", "RecoverError", "RunLog", "RunLogWriter",
+    "format_summary", "inspect_main", "is_complete", "read_messages", "recover", "recover_main",
+    "summarise",
 ]

@@ -62,7 +62,10 @@ def _serve(conn: Connection, run_end: Connection, path: str, kwargs: dict[str, A
                 log.write_rows(item[1])
             elif kind == "msg":
                 _, topic, index, message, t = item
-                log.write_message(topic, index, message, t)
+                if topic == TOPIC_SNAPSHOT:  # the partition is drawn here, not in the run
+                    log.write_snapshot(index, message, t)
+                else:
+                    log.write_message(topic, index, message, t)
                 if topic == TOPIC_EVAL:
                     log.flush()
             elif kind == "meta":

@@ -14,6 +14,10 @@ fields go together. Topics:
 ``/approx/stats``     ``{"index": i, **counters}`` (tuples; Moving Prototypes: prototypes,
                       leaves and the tree's counters, :data:`TREE_STATS`)
 ``/eval``             ``{"index": experiences, **results}`` (per environment)
+``/approx/partition`` a tree learner's partition, drawn from each snapshot that has leaf
+                      boxes, as Foxglove's ``foxglove.SceneUpdate``
+                      (:mod:`~mpq_cli.log.partition`); its schema is the one Foxglove
+                      publishes, vendored in ``foxglove_schemas/`` (:func:`foxglove_schema`)
 
 Metadata records: :data:`LOG_METADATA` (``"mpq_log"``: how the file was written: time source,
 thinning, chunking) and the resolved config as ``"config"`` (nested keys flattened to dotted
@@ -22,11 +26,15 @@ names; non-string values JSON-dumped).
 
 from __future__ import annotations
 
+import functools
+import json
 from collections.abc import Sequence
+from importlib import resources
 from typing import Any
 
-__all__ = ["LOG_METADATA", "PROFILE", "SCHEMAS", "TOPIC_EVAL", "TOPIC_EXPERIENCE",
-           "TOPIC_SNAPSHOT", "TOPIC_STATS", "TREE_STATS"]
+__all__ = ["FIRST_MESSAGE_CHANNELS", "LOG_METADATA", "PROFILE", "SCHEMAS", "TOPIC_EVAL",
+           "TOPIC_EXPERIENCE", "TOPIC_PARTITION", "TOPIC_SNAPSHOT", "TOPIC_STATS", "TREE_STATS",
+           "foxglove_schema"]
 
 PROFILE = ""  # no ROS profile: plain JSON messages
 LOG_METADATA = "mpq_log"
@@ -35,6 +43,20 @@ TOPIC_EXPERIENCE = "/experience"
 TOPIC_SNAPSHOT = "/approx/snapshot"
 TOPIC_STATS = "/approx/stats"
 TOPIC_EVAL = "/eval"
+TOPIC_PARTITION = "/approx/partition"
+
+FIRST_MESSAGE_CHANNELS = frozenset({TOPIC_PARTITION})
+"""Topics whose schema and channel the writer registers with their first message, not when
+it opens the file: Foxglove's SceneUpdate schema is 23 KB (written twice, in the data
+and the summary), which a run without a tree (table, tiles, LSPI) would carry for nothing."""
+
+
+@functools.cache
+def foxglove_schema(name: str) -> dict[str, Any]:
+    """Foxglove's published JSON Schema ``foxglove.<name>``, as vendored in the package
+    (``mpq_cli/log/foxglove_schemas/``, its NOTICE.md says from where)."""
+    text = (resources.files("mpq_cli.log") / "foxglove_schemas" / f"{name}.json").read_text()
+    return json.loads(text)  # type: ignore[no-any-return]
 
 _NUM = {"type": ["number", "null"]}  # non-finite floats are logged as null
 _VEC = {"type": "array", "items": _NUM}
@@ -269,5 +291,6 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             {"required": ["final", "trajectories"]},  # worm, at the end
         ],
     }),
+    # Foxglove's own schema, unchanged: its 3D panel knows the topic by this name
+    TOPIC_PARTITION: ("foxglove.SceneUpdate", foxglove_schema("SceneUpdate")),
 }
-

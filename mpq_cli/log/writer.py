@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import os
 import time
 from collections.abc import Mapping
@@ -38,17 +39,22 @@ from mpq_cli.log.encoding import (
     indexed,
     jsonable,
 )
+from mpq_cli.log.partition import partition_update
 from mpq_cli.log.schemas import (
+    FIRST_MESSAGE_CHANNELS,
     LOG_METADATA,
     PROFILE,
     SCHEMAS,
     TOPIC_EVAL,
     TOPIC_EXPERIENCE,
+    TOPIC_PARTITION,
     TOPIC_SNAPSHOT,
     TOPIC_STATS,
 )
 
 __all__ = ["RunLog", "RunLogWriter"]
+
+log = logging.getLogger(__name__)
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
@@ -120,13 +126,9 @@ class RunLog:
         self._templates: dict[tuple[int, int, int], str] = {}
         self._pending: list[tuple[Any, ...]] = []
         self._sequence: dict[str, int] = {}
-        for topic, (name, schema) in SCHEMAS.items():
-            schema_id = self._writer.register_schema(
-                name=name, encoding="jsonschema",
-                data=json.dumps(schema, sort_keys=True).encode())
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=schema_id)
-            self._sequence[topic] = 0
+        for topic in SCHEMAS:
+            if topic not in FIRST_MESSAGE_CHANNELS:
+                self._register(topic)
         self.metadata(LOG_METADATA, {
             "time_source": "index" if time_source == "index" else "monotonic_ns",
             "wall_start_ns": self._wall0, "every": self.every, "compression": compression,
@@ -134,6 +136,16 @@ class RunLog:
         if config is not None:
             self.config(config)
         self._fh.flush()  # the header is on disk even if the run dies at once
+
+    def _register(self, topic: str) -> int:
+        """Write ``topic``'s schema and channel records; its channel id."""
+        name, schema = SCHEMAS[topic]
+        schema_id = self._writer.register_schema(
+            name=name, encoding="jsonschema", data=json.dumps(schema, sort_keys=True).encode())
+        self._channels[topic] = self._writer.register_channel(
+            topic=topic, message_encoding="json", schema_id=schema_id)
+        self._sequence[topic] = 0
+        return self._channels[topic]
 
     @staticmethod
     def _library() -> str:
@@ -188,9 +200,12 @@ class RunLog:
             self._drain()  # keep the file in the order things happened
         if t is None:
             t = self._log_time(index)
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._register(topic)
         seq = self._sequence[topic]
         self._sequence[topic] = seq + 1
-        self._writer.add_message(channel_id=self._channels[topic], log_time=t, data=data,
+        self._writer.add_message(channel_id=channel, log_time=t, data=data,
                                  publish_time=t, sequence=seq)
         if (self.flush_interval_s is not None
                 and time.monotonic() - self._last_flush >= self.flush_interval_s):
@@ -286,8 +301,25 @@ class RunLog:
         self.write_message(topic, index, indexed(topic, index, data))
 
     def snapshot(self, index: int, snapshot: Mapping[str, Any]) -> None:
-        """Log ``approximator.snapshot()`` on ``/approx/snapshot``."""
-        self._indexed(TOPIC_SNAPSHOT, index, snapshot)
+        """Log ``approximator.snapshot()`` on ``/approx/snapshot``, and a tree learner's
+        partition on ``/approx/partition``."""
+        self.write_snapshot(index, indexed(TOPIC_SNAPSHOT, index, snapshot))
+
+    def write_snapshot(self, index: int, message: Mapping[str, Any],
+                       t: int | None = None) -> None:
+        """Add a snapshot message (as :func:`~mpq_cli.log.encoding.indexed` makes it) and,
+        if it has leaf boxes, its partition (:func:`~mpq_cli.log.partition.partition_update`)
+        at the same log time ``t`` (default: now, or the index)."""
+        if t is None:
+            t = self._log_time(index)
+        self.write_message(TOPIC_SNAPSHOT, index, message, t)
+        try:
+            update = partition_update(message, t)
+        except ValueError as exc:  # a picture is not worth the run's log
+            log.warning("%s at index %d: no partition drawn (%s)", TOPIC_PARTITION, index, exc)
+            return
+        if update is not None:
+            self.write_message(TOPIC_PARTITION, index, update, t)
 
     def stats(self, index: int, counters: Mapping[str, Any]) -> None:
         """Log counters (tuples, leaves, splits, merges, ...) on ``/approx/stats``."""

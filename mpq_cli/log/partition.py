@@ -1,0 +1,245 @@
+"""``/approx/partition``: a tree learner's partition of the domain as a Foxglove
+``foxglove.SceneUpdate`` (JSON, the schema Foxglove publishes), made from the snapshot the
+run logs on ``/approx/snapshot`` by :func:`partition_update`.
+
+The picture (docs/decisions.md, issue 28): one flat cube per leaf in the frame
+:data:`FRAME_ID`, seen from above. x and y are the plane's two dimensions, each scaled so
+the domain spans :data:`DISPLAY_SIZE` metres from the origin; a cube is the leaf's box in
+that plane, :data:`THICKNESS` thick, coloured by the leaf's value on :data:`VIRIDIS` over
+the drawn leaves' values (Moving Prototypes: the mean of the leaf's corner values; the
+batch learner: its leaf's value). Each leaf is its own entity (``leaf/<k>``), because
+Foxglove keeps metadata per entity: its bounds, value and (Moving Prototypes) the
+prototypes lying in its closed box. The entity ``partition`` labels the axes and carries
+what the picture shows: axis names and ranges, the value range, the slice.
+
+A 2-D domain (one state and one action dimension: seller, worm, gridworld) is drawn whole,
+x = dimension 0, y = dimension 1. Above 2-D the picture is a slice: x, y are the first two
+state dimensions (the first two dimensions when there are fewer states), every other state
+dimension is cut at the grid point at the centre of its range, and the action dimensions at
+the greedy action at the centre of the state domain (the action grid point with the
+greatest Q there). Only the leaves whose box holds the slice point, by the learner's own
+rule for a point on a boundary, are drawn, so the cubes tile the plane.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from mpq_cli.log.snapshot_q import SnapshotQ, q_from_snapshot
+
+__all__ = ["DISPLAY_SIZE", "ENTITY_ID", "FRAME_ID", "THICKNESS", "VIRIDIS", "colour",
+           "partition_update"]
+
+FRAME_ID = "mpq"
+"""The frame every entity is in (the 3D panel's display frame)."""
+ENTITY_ID = "partition"
+"""The entity with the axis labels and the picture's metadata; leaves are ``leaf/<k>``."""
+DISPLAY_SIZE = 10.0
+"""Metres the domain spans along x and along y."""
+THICKNESS = 0.02
+"""The cubes' height (m): flat tiles, seen from above."""
+
+VIRIDIS = ((0.267004, 0.004874, 0.329415), (0.278826, 0.17549, 0.483397),
+           (0.229739, 0.322361, 0.545706), (0.172719, 0.448791, 0.557885),
+           (0.127568, 0.566949, 0.550556), (0.157851, 0.683765, 0.501686),
+           (0.369214, 0.788888, 0.382914), (0.678489, 0.863742, 0.189503),
+           (0.993248, 0.906157, 0.143936))
+"""matplotlib's viridis at 9 even points (tests check them against matplotlib), so the log
+writer need not import matplotlib; between them the colour is interpolated linearly."""
+_NO_VALUE = {"r": 0.5, "g": 0.5, "b": 0.5, "a": 1.0}  # a leaf whose value is null
+_WHITE = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
+_MAX_ACTION_POINTS = 1 << 16  # the greedy action's search; above it, the action grid's centre
+
+
+def colour(t: float) -> dict[str, float]:
+    """The colour at ``t`` in [0, 1] on :data:`VIRIDIS`, as a foxglove.Color."""
+    x = min(max(t, 0.0), 1.0) * (len(VIRIDIS) - 1)
+    k = min(int(x), len(VIRIDIS) - 2)
+    f = x - k
+    r, g, b = (a + f * (c - a) for a, c in zip(VIRIDIS[k], VIRIDIS[k + 1], strict=True))
+    return {"r": r, "g": g, "b": b, "a": 1.0}
+
+
+def _time(log_time: int) -> dict[str, int]:
+    sec, nsec = divmod(int(log_time), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def _number(v: float) -> str:
+    return f"{v:.6g}"
+
+
+def _entity(id_: str, stamp: dict[str, int], metadata: Sequence[tuple[str, str]],
+            cubes: list[Any] | None = None, texts: list[Any] | None = None) -> dict[str, Any]:
+    """A foxglove.SceneEntity (every field present, as its schema requires)."""
+    return {"timestamp": stamp, "frame_id": FRAME_ID, "id": id_,
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+            "metadata": [{"key": k, "value": v} for k, v in metadata],
+            "arrows": [], "cubes": cubes or [], "spheres": [], "cylinders": [], "lines": [],
+            "triangles": [], "texts": texts or [], "models": []}
+
+
+def _pose(x: float, y: float, z: float) -> dict[str, Any]:
+    return {"position": {"x": x, "y": y, "z": z},
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+
+class _Leaves:
+    """A snapshot's leaves as arrays: boxes in real coordinates, values, which rule puts a
+    point on a boundary into which leaf, and (Moving Prototypes) Q itself."""
+
+    def __init__(self, dims: list[Mapping[str, Any]], low: np.ndarray, high: np.ndarray,
+                 values: np.ndarray, upper: bool, q: SnapshotQ | None = None,
+                 counts: np.ndarray | None = None) -> None:
+        self.dims = dims
+        self.low, self.high, self.values = low, high, values
+        self.upper = upper
+        """True: a point on a split goes to the upper leaf (the prototype tree, boxes
+        ``low <= x < high``); False: to the lower (the regression tree, ``low < x <= high``)."""
+        self.q = q
+        self.counts = counts
+        self.d_low = np.array([float(x["low"]) for x in dims])
+        self.d_high = np.array([float(x["high"]) for x in dims])
+        self.res = np.array([float(x["resolution"]) for x in dims])
+
+    def holding(self, point: np.ndarray, axes: Sequence[int]) -> np.ndarray:
+        """Which leaves hold ``point`` along the dimensions ``axes``."""
+        ok = np.ones(len(self.low), dtype=bool)
+        for i in axes:
+            lo, hi, x = self.low[:, i], self.high[:, i], point[i]
+            if self.upper:
+                ok &= (lo <= x) & ((x < hi) | (hi >= self.d_high[i]))
+            else:
+                ok &= ((lo < x) | (lo <= self.d_low[i])) & (x <= hi)
+        return ok
+
+    def greedy(self, state: np.ndarray, actions: Sequence[int]) -> np.ndarray:
+        """``state`` with the action dimensions set to the greedy action there."""
+        sizes = [int(round((self.d_high[i] - self.d_low[i]) / self.res[i])) + 1
+                 for i in actions]
+        point = state.copy()
+        if math.prod(sizes) > _MAX_ACTION_POINTS:
+            for i, n in zip(actions, sizes, strict=True):
+                point[i] = self.d_low[i] + (n - 1) // 2 * self.res[i]
+            return point
+        grid = np.stack(np.meshgrid(*[np.arange(n) for n in sizes], indexing="ij"),
+                        axis=-1).reshape(-1, len(actions))
+        if self.q is not None:  # Q exactly as the tree computes it
+            axes = [np.array([int(round((state[i] - self.d_low[i]) / self.res[i]))])
+                    for i in range(len(self.dims)) if i not in actions]
+            axes += [np.arange(n) for n in sizes]
+            values = self.q.grid(axes).reshape(-1)
+        else:  # the leaf values of the leaves holding each action
+            values = np.full(len(grid), np.nan)
+            for k, idx in enumerate(grid):
+                p = state.copy()
+                p[list(actions)] = self.d_low[list(actions)] + idx * self.res[list(actions)]
+                held = np.flatnonzero(self.holding(p, range(len(self.dims))))
+                if len(held):
+                    values[k] = self.values[held[0]]
+        best = int(np.nanargmax(values)) if np.isfinite(values).any() else 0
+        point[list(actions)] = self.d_low[list(actions)] + grid[best] * self.res[list(actions)]
+        return point
+
+
+def _leaves(snapshot: Mapping[str, Any]) -> _Leaves | None:
+    """The leaves to draw of a snapshot, or None if it has none (not a tree learner)."""
+    approx = snapshot.get("approx")
+    tree: Mapping[str, Any] | None = None
+    if approx == "moving":
+        tree = snapshot
+    elif approx == "batch" and isinstance(snapshot.get("tree"), Mapping):
+        tree = snapshot["tree"]  # approx.leaf=interpolated: a prototype tree
+    if tree is not None:
+        q = q_from_snapshot(dict(tree))
+        low = np.array([lf["low"] for lf in tree["leaves"]], dtype=np.float64)
+        high = np.array([lf["high"] for lf in tree["leaves"]], dtype=np.float64)
+        # the prototypes in each leaf's closed box, on the grid's indices
+        pts = np.rint((q.points - q.low) / q.resolution).astype(np.int64)
+        inside = ((pts[None, :, :] >= q.leaf_lo[:, None, :])
+                  & (pts[None, :, :] <= q.leaf_hi[:, None, :])).all(axis=2)
+        return _Leaves(list(tree["dims"]), low, high, q.corners.mean(axis=1), upper=True, q=q,
+                       counts=inside.sum(axis=1))
+    if approx == "batch" and snapshot.get("leaves"):
+        leaves = snapshot["leaves"]
+        low = np.array([lf["low"] for lf in leaves], dtype=np.float64)
+        high = np.array([lf["high"] for lf in leaves], dtype=np.float64)
+        values = np.array([np.nan if lf.get("value") is None else lf["value"]
+                           for lf in leaves], dtype=np.float64)
+        return _Leaves(list(snapshot["dims"]), low, high, values, upper=False)
+    return None
+
+
+def partition_update(snapshot: Mapping[str, Any], log_time: int) -> dict[str, Any] | None:
+    """The ``foxglove.SceneUpdate`` showing ``snapshot``'s partition (module docstring), with
+    ``log_time`` (ns) as every entity's timestamp; None for a snapshot without leaf boxes
+    (table, tiles, LSPI). Replaces everything the topic showed before (a deletion of all)."""
+    leaves = _leaves(snapshot)
+    if leaves is None or len(leaves.low) == 0:
+        return None
+    dims, d = leaves.dims, len(leaves.dims)
+    kinds = [str(x.get("kind", "state")) for x in dims]
+    states = [i for i in range(d) if kinds[i] == "state"]
+    actions = [i for i in range(d) if kinds[i] != "state"]
+    ax, ay = (states[:2] if len(states) >= 2 else [0, 1])
+    stamp = _time(log_time)
+    meta: list[tuple[str, str]] = [("index", str(snapshot.get("index", ""))),
+                                   ("approx", str(snapshot.get("approx")))]
+    drawn = np.ones(len(leaves.low), dtype=bool)
+    if d > 2:
+        centre = leaves.d_low + np.floor(
+            np.rint((leaves.d_high - leaves.d_low) / leaves.res) / 2) * leaves.res
+        cut = [i for i in range(d) if i not in (ax, ay)]
+        point = leaves.greedy(centre, [i for i in actions if i in cut])
+        drawn = leaves.holding(point, cut)
+        meta.append(("slice", json.dumps({str(dims[i]["name"]): float(point[i])
+                                          for i in cut})))
+        if actions:  # where the greedy action was taken
+            meta.append(("greedy_at", json.dumps({str(dims[i]["name"]): float(centre[i])
+                                                  for i in states})))
+    idx = np.flatnonzero(drawn)
+    vals = leaves.values[idx]
+    finite = vals[np.isfinite(vals)]
+    vmin, vmax = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 0.0)
+    span = vmax - vmin
+    scale = [DISPLAY_SIZE / max(leaves.d_high[i] - leaves.d_low[i], leaves.res[i])
+             for i in (ax, ay)]
+    entities = []
+    for k in idx.tolist():
+        lo, hi, v = leaves.low[k], leaves.high[k], float(leaves.values[k])
+        xl, xh = ((c - leaves.d_low[ax]) * scale[0] for c in (lo[ax], hi[ax]))
+        yl, yh = ((c - leaves.d_low[ay]) * scale[1] for c in (lo[ay], hi[ay]))
+        col = (_NO_VALUE if not math.isfinite(v)
+               else colour((v - vmin) / span if span > 0 else 0.5))
+        cube = {"pose": _pose((xl + xh) / 2, (yl + yh) / 2, THICKNESS / 2),
+                "size": {"x": xh - xl, "y": yh - yl, "z": THICKNESS}, "color": col}
+        leaf_meta = [("low", json.dumps(lo.tolist())), ("high", json.dumps(hi.tolist())),
+                     ("value", _number(v) if math.isfinite(v) else "null")]
+        if leaves.counts is not None:
+            leaf_meta.append(("prototypes", str(int(leaves.counts[k]))))
+        entities.append(_entity(f"leaf/{k}", stamp, leaf_meta, cubes=[cube]))
+    names = [str(dims[i]["name"]) for i in (ax, ay)]
+    meta += [("x", names[0]), ("x_range", json.dumps([leaves.d_low[ax], leaves.d_high[ax]])),
+             ("y", names[1]), ("y_range", json.dumps([leaves.d_low[ay], leaves.d_high[ay]])),
+             ("value_range", json.dumps([vmin, vmax])), ("leaves_drawn", str(len(idx))),
+             ("display_size_m", _number(DISPLAY_SIZE))]
+    if snapshot.get("leaves_truncated"):
+        meta.append(("leaves_truncated", "true"))
+
+    def label(text: str, x: float, y: float) -> dict[str, Any]:
+        return {"pose": _pose(x, y, THICKNESS), "billboard": True, "font_size": 14.0,
+                "scale_invariant": True, "color": _WHITE, "text": text}
+
+    texts = [label(f"{names[0]} [{_number(leaves.d_low[ax])}, {_number(leaves.d_high[ax])}]",
+                   DISPLAY_SIZE / 2, -0.6),
+             label(f"{names[1]} [{_number(leaves.d_low[ay])}, {_number(leaves.d_high[ay])}]",
+                   -0.6, DISPLAY_SIZE / 2),
+             label(f"value {_number(vmin)} .. {_number(vmax)}", DISPLAY_SIZE / 2,
+                   DISPLAY_SIZE + 0.6)]
+    entities.insert(0, _entity(ENTITY_ID, stamp, meta, texts=texts))
+    return {"deletions": [{"timestamp": stamp, "type": 1, "id": ""}], "entities": entities}
