@@ -74,13 +74,22 @@ class LoggerConfig:
     writer: str = "process"
     """Who writes run.mcap: "process" (a helper process, so formatting and the mcap writer
     run beside the learning loop) or "inline" (the run's own process)."""
+    live: bool = False
+    """Serve the run's topics to Foxglove over its WebSocket protocol while it learns, at
+    ws://live_host:live_port (needs pip install 'mpq[live]'; works with enabled=false too)."""
+    live_host: str = "127.0.0.1"
+    """Where the live view listens: this machine only by default; another address lets
+    anyone on that network watch the run."""
+    live_port: int = 8765
+    """The live view's port (0: any free port; the run logs the address)."""
 
     constraints: ClassVar[dict[str, Constraint]] = {
         "every": Interval(int, 0), "stats_every": Interval(int, 0),
         "snapshot_every": Interval(int, 0), "compression": Options(("zstd", "lz4", "none")),
         "chunk_size": Interval(int, 1), "flush_interval_s": Interval(float, 0, closed="neither"),
         "time_source": Options(("monotonic", "index")), "progress": Options(PROGRESS_MODES),
-        "writer": Options(("process", "inline"))}
+        "writer": Options(("process", "inline")), "live": Options((False, True)),
+        "live_port": Interval(int, 0, 65535)}
 
     def __post_init__(self) -> None:
         check(self)

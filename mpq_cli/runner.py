@@ -321,6 +321,24 @@ def _open_log(path: Path, lg: LoggerConfig, resolved: dict[str, Any]) -> RunLogW
     return RunLog(path, **kw)
 
 
+def _start_live(lg: LoggerConfig) -> RunLogWriter | None:
+    """The live view ``logger.live`` asks for, serving already; None when it is off (then
+    nothing of it is imported). Its problems are one-line ConfigErrors naming the setting."""
+    if not lg.live:
+        return None
+    from mpq_cli.log.live import LiveError, LiveView, is_loopback
+
+    if not is_loopback(lg.live_host):
+        log.warning("logger.live_host=%s: the live view listens beyond this machine; anyone "
+                    "who can reach it on that network can watch the run", lg.live_host)
+    try:
+        view = LiveView(lg.live_host, lg.live_port, every=lg.every, time_source=lg.time_source)
+    except LiveError as exc:
+        raise ConfigError(str(exc)) from None
+    log.info("live view: in Foxglove, Open connection > Foxglove WebSocket > %s", view.address)
+    return view
+
+
 def _progress_bar(mode: str, total: int, desc: str) -> Any | None:
     if not shows_progress(mode):
         return None
@@ -353,41 +371,46 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
     try:
         settings = validate(cfg)
         built = build(settings)
+        live = _start_live(settings.logger)  # a taken port stops the run before any file
     finally:
         root.removeHandler(early)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for name in (SUMMARY, MCAP):
-        if (out / name).exists():
-            raise RunDirError(f"{out / name}: the directory already holds a run; runs are "
-                              f"never overwritten")
     try:
-        lock = RunLock(out)  # held until summary.json says how the run ended
-    except LockHeld as exc:
-        raise RunDirError(f"{exc}; runs are never overwritten") from None
-    try:
-        container = OmegaConf.to_container(cfg, resolve=True)
-        assert isinstance(container, dict)
-        resolved = {str(k): v for k, v in container.items() if k != "hydra"}
-        _atomic_text(out / CONFIG, OmegaConf.to_yaml(OmegaConf.create(resolved)))
-
-        handler = _RunLogHandler(out / LOG)
-        handler.setFormatter(logging.Formatter(
-            "%(asctime)s %(levelname)s %(name)s: %(message)s"))
-        early.setTarget(handler)
-        early.close()  # hands the kept records to run.log
-        root.addHandler(handler)
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for name in (SUMMARY, MCAP):
+            if (out / name).exists():
+                raise RunDirError(f"{out / name}: the directory already holds a run; runs are "
+                                  f"never overwritten")
         try:
-            return _execute(settings, built, resolved, out, labels or {})
+            lock = RunLock(out)  # held until summary.json says how the run ended
+        except LockHeld as exc:
+            raise RunDirError(f"{exc}; runs are never overwritten") from None
+        try:
+            container = OmegaConf.to_container(cfg, resolve=True)
+            assert isinstance(container, dict)
+            resolved = {str(k): v for k, v in container.items() if k != "hydra"}
+            _atomic_text(out / CONFIG, OmegaConf.to_yaml(OmegaConf.create(resolved)))
+
+            handler = _RunLogHandler(out / LOG)
+            handler.setFormatter(logging.Formatter(
+                "%(asctime)s %(levelname)s %(name)s: %(message)s"))
+            early.setTarget(handler)
+            early.close()  # hands the kept records to run.log
+            root.addHandler(handler)
+            try:
+                return _execute(settings, built, resolved, out, labels or {}, live)
+            finally:
+                root.removeHandler(handler)
+                handler.close()
         finally:
-            root.removeHandler(handler)
-            handler.close()
+            lock.release()
     finally:
-        lock.release()
+        if live is not None:
+            live.close()  # idempotent: the run has closed it with its log
 
 
 def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
-             labels: dict[str, Any]) -> dict[str, Any]:
+             labels: dict[str, Any], live: RunLogWriter | None = None) -> dict[str, Any]:
     summary: dict[str, Any] = {
         "env": s.env_name, "approx": s.approx_name, "seed": s.seed, "experiences": 0,
         "tuples_max": int(b.approx.tuples), "wall_time_s": 0.0, "status": "running",
@@ -404,6 +427,10 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
     runlog: RunLogWriter | None = None
     if lg.enabled:
         runlog = _open_log(out / MCAP, lg, resolved)
+    if live is not None:
+        from mpq_cli.log import TeeLog
+
+        runlog = live if runlog is None else TeeLog([runlog, live])
     bar = _progress_bar(lg.progress, b.budget, f"{s.env_name}/{s.approx_name} seed {s.seed}")
     rec = RunRecorder(b.approx, s, runlog, explorer, bar)
 

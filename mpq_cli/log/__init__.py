@@ -7,6 +7,8 @@
 - :mod:`~mpq_cli.log.writer`: :class:`RunLog`, the log written in the run's process
 - :mod:`~mpq_cli.log.process_writer`: :class:`ProcessRunLog`, the same file through a helper
 - :mod:`~mpq_cli.log.reader`: reading a finished or unfinished file (inspect, the report)
+- :mod:`~mpq_cli.log.live`: :class:`LiveView`, the topics served to Foxglove as the run learns
+- :mod:`~mpq_cli.log.tee`: :class:`TeeLog`, one writer for several (the file and the live view)
 - :mod:`~mpq_cli.log.recover`: ``mpq recover``, a killed run's log as a complete file
 - :mod:`~mpq_cli.log.inspect`: ``mpq inspect``
 
@@ -15,6 +17,7 @@ it is :mod:`mpq_cli.runlock`, which the runner holds with logging on or off.
 """
 
 from mpq_cli.log.inspect import format_summary, inspect_main
+from mpq_cli.log.live import LiveError, LiveView
 from mpq_cli.log.process_writer import LogWriterError, ProcessRunLog
 from mpq_cli.log.reader import UNFINISHED_NOTE, is_complete, read_messages, summarise
 from mpq_cli.log.recover import (
@@ -33,12 +36,14 @@ from mpq_cli.log.schemas import (
     TOPIC_STATS,
     TREE_STATS,
 )
+from mpq_cli.log.tee import TeeLog
 from mpq_cli.log.writer import RunLog, RunLogWriter
 
 __all__ = [
     "RECOVERED", "SCHEMAS", "TOPIC_EVAL", "TOPIC_EXPERIENCE", "TOPIC_PARTITION",
-    "TOPIC_SNAPSHOT", "TOPIC_STATS", "TREE_STATS", "UNFINISHED_NOTE", "LogWriterError",
-    "NothingToRecover", "ProcessRunLog", "RecoverError", "RunLog", "RunLogWriter",
+    "TOPIC_SNAPSHOT", "TOPIC_STATS", "TREE_STATS", "UNFINISHED_NOTE", "LiveError", "LiveView",
+    "LogWriterError", "NothingToRecover", "ProcessRunLog", "RecoverError", "RunLog",
+    "RunLogWriter", "TeeLog",
     "format_summary", "inspect_main", "is_complete", "read_messages", "recover", "recover_main",
     "summarise",
 ]

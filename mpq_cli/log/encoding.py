@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["BATCH", "experience_block_data", "experience_data", "experience_rows", "flatten",
-           "floats", "indexed", "jsonable", "to_container"]
+           "floats", "indexed", "jsonable", "message_bytes", "to_container"]
 
 
 def jsonable(obj: Any) -> Any:
@@ -175,6 +175,15 @@ def flatten(data: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
             out[name] = json.dumps(jsonable(value), sort_keys=True)
     return out
 
+
+
+def message_bytes(message: Mapping[str, Any]) -> bytes:
+    """A message as compact JSON (numpy values, tuples as keys, nan and inf made plain)."""
+    try:  # plain data (the usual case) needs no conversion
+        text = json.dumps(message, separators=(",", ":"), allow_nan=False)
+    except (TypeError, ValueError):
+        text = json.dumps(jsonable(message), separators=(",", ":"), allow_nan=False)
+    return text.encode()
 
 
 def indexed(topic: str, index: int, data: Mapping[str, Any]) -> dict[str, Any]:

@@ -37,7 +37,7 @@ from mpq_cli.log.encoding import (
     flatten,
     floats,
     indexed,
-    jsonable,
+    message_bytes,
 )
 from mpq_cli.log.partition import partition_update
 from mpq_cli.log.schemas import (
@@ -186,11 +186,7 @@ class RunLog:
                       t: int | None = None) -> None:
         """Add ``message`` (with its index, as :func:`~mpq_cli.log.encoding.indexed` makes
         it) on ``topic``; ``t`` is its log time (default: now, or the index)."""
-        try:  # plain data (the usual case) needs no conversion
-            text = json.dumps(message, separators=(",", ":"), allow_nan=False)
-        except (TypeError, ValueError):  # numpy values, tuples as keys, nan or inf
-            text = json.dumps(jsonable(message), separators=(",", ":"), allow_nan=False)
-        self._write_bytes(topic, index, text.encode(), t)
+        self._write_bytes(topic, index, message_bytes(message), t)
 
     def _write_bytes(self, topic: str, index: int, data: bytes, t: int | None = None) -> None:
         """Add one message; ``t`` is its log time (default: now, or the index)."""
