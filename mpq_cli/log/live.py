@@ -92,6 +92,7 @@ class LiveView:
                                 f"holds it or choose another (logger.live_port=0: any free "
                                 f"port)") from None
             raise LiveError(f"logger.live_host: cannot listen on {host}:{port} ({why})") from None
+        self._context = context  # kept: the server sees no channel of a collected context
         self.host = host
         self.port = int(self._server.port)
         self.address = _url(host, self.port)
