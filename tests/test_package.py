@@ -32,6 +32,17 @@ def test_the_wheel_lists_every_package_and_the_config_tree():
         assert (ROOT / folder / "__init__.py").is_file(), package
 
 
+def test_the_wheel_ships_the_vendored_foxglove_schemas():
+    import fnmatch
+
+    patterns = _pyproject()["tool"]["setuptools"]["package-data"]["mpq_cli.log"]
+    folder = ROOT / "mpq_cli" / "log"
+    files = [p.relative_to(folder).as_posix() for p in (folder / "foxglove_schemas").iterdir()]
+    assert "foxglove_schemas/SceneUpdate.json" in files
+    for name in files:
+        assert any(fnmatch.fnmatch(name, pat) for pat in patterns), name
+
+
 def test_the_config_tree_is_found_with_importlib_resources():
     from mpq_cli.app import CONF_DIR
 
