@@ -14,6 +14,7 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import jsonschema
@@ -143,7 +144,11 @@ def test_the_live_view_listens_on_loopback_only_by_default():
             pass
     finally:
         view.close()
-    assert _listening_addresses(view.port) == set()  # stopped with the run
+    # stopped with the run (the SDK's server thread lets go of the socket soon after stop)
+    deadline = time.monotonic() + 10
+    while _listening_addresses(view.port) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _listening_addresses(view.port) == set()
 
 
 def test_a_taken_port_is_one_line_naming_the_setting(tmp_path):

@@ -28,7 +28,7 @@ from mpq_cli.log.encoding import (
     indexed,
     message_bytes,
 )
-from mpq_cli.log.partition import partition_update
+from mpq_cli.log.partition import partition_json
 from mpq_cli.log.schemas import (
     SCHEMAS,
     TOPIC_EVAL,
@@ -171,13 +171,13 @@ class LiveView:
             self._publish(TOPIC_SNAPSHOT, message_bytes(message), t)
         if self._watched(TOPIC_PARTITION):
             try:
-                update = partition_update(message, t)
+                data = partition_json(message, t)
             except ValueError as exc:  # as the log writer: a picture is not worth the run
                 log.warning("%s at index %d: no partition drawn (%s)", TOPIC_PARTITION,
                             index, exc)
                 return
-            if update is not None:
-                self._publish(TOPIC_PARTITION, message_bytes(update), t)
+            if data is not None:
+                self._publish(TOPIC_PARTITION, data, t)
 
     def stats(self, index: int, counters: Mapping[str, Any]) -> None:
         self._message(TOPIC_STATS, index, counters)

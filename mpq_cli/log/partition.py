@@ -33,7 +33,7 @@ import numpy as np
 from mpq_cli.log.snapshot_q import SnapshotQ, q_from_snapshot
 
 __all__ = ["DISPLAY_SIZE", "ENTITY_ID", "FRAME_ID", "THICKNESS", "VIRIDIS", "colour",
-           "partition_update"]
+           "partition_json", "partition_update"]
 
 FRAME_ID = "mpq"
 """The frame every entity is in (the 3D panel's display frame)."""
@@ -147,6 +147,32 @@ class _Leaves:
         return point
 
 
+_COUNT_GRID_MAX = 1 << 24
+"""Most grid points the prototype counts are summed over (beyond: counted leaf by leaf)."""
+
+
+def _box_counts(q: SnapshotQ) -> np.ndarray:
+    """How many prototypes lie in each leaf's closed box: inclusion-exclusion over a
+    d-dimensional prefix sum of the prototypes on the grid, O(grid + leaves * 2**d)."""
+    pts = np.rint((q.points - q.low) / q.resolution).astype(np.int64)
+    d = q.d
+    if math.prod(q.shape) > _COUNT_GRID_MAX:  # a huge grid: one leaf at a time
+        return np.array([int(((pts >= lo) & (pts <= hi)).all(axis=1).sum())
+                         for lo, hi in zip(q.leaf_lo, q.leaf_hi, strict=True)])
+    grid = np.zeros(tuple(n + 1 for n in q.shape), dtype=np.int64)  # a zero border first
+    np.add.at(grid, tuple(pts[:, i] + 1 for i in range(d)), 1)
+    for i in range(d):
+        np.cumsum(grid, axis=i, out=grid)
+    counts = np.zeros(len(q.leaf_lo), dtype=np.int64)
+    for corner in range(1 << d):  # hi + 1 where bit i is set, else lo (the border's offset)
+        bits = [(corner >> i) & 1 for i in range(d)]
+        idx = tuple(np.where(b, q.leaf_hi[:, i] + 1, q.leaf_lo[:, i]) for i, b in
+                    enumerate(bits))
+        sign = -1 if (d - sum(bits)) % 2 else 1
+        counts += sign * grid[idx]
+    return counts
+
+
 def _leaves(snapshot: Mapping[str, Any]) -> _Leaves | None:
     """The leaves to draw of a snapshot, or None if it has none (not a tree learner)."""
     approx = snapshot.get("approx")
@@ -159,12 +185,8 @@ def _leaves(snapshot: Mapping[str, Any]) -> _Leaves | None:
         q = q_from_snapshot(dict(tree))
         low = np.array([lf["low"] for lf in tree["leaves"]], dtype=np.float64)
         high = np.array([lf["high"] for lf in tree["leaves"]], dtype=np.float64)
-        # the prototypes in each leaf's closed box, on the grid's indices
-        pts = np.rint((q.points - q.low) / q.resolution).astype(np.int64)
-        inside = ((pts[None, :, :] >= q.leaf_lo[:, None, :])
-                  & (pts[None, :, :] <= q.leaf_hi[:, None, :])).all(axis=2)
         return _Leaves(list(tree["dims"]), low, high, q.corners.mean(axis=1), upper=True, q=q,
-                       counts=inside.sum(axis=1))
+                       counts=_box_counts(q))
     if approx == "batch" and snapshot.get("leaves"):
         leaves = snapshot["leaves"]
         low = np.array([lf["low"] for lf in leaves], dtype=np.float64)
@@ -175,10 +197,47 @@ def _leaves(snapshot: Mapping[str, Any]) -> _Leaves | None:
     return None
 
 
+_LEAF = ('{"timestamp":%s,"frame_id":"' + FRAME_ID + '","id":"leaf/%d",'
+         '"lifetime":{"sec":0,"nsec":0},"frame_locked":false,"metadata":[%s],"arrows":[],'
+         '"cubes":[{"pose":{"position":{"x":%r,"y":%r,"z":%r},'
+         '"orientation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}},"size":{"x":%r,"y":%r,"z":%r},'
+         '"color":{"r":%r,"g":%r,"b":%r,"a":1.0}}],"spheres":[],"cylinders":[],"lines":[],'
+         '"triangles":[],"texts":[],"models":[]}')
+"""One leaf's entity as JSON text (every field its schema requires), filled in by
+:func:`partition_json`: a template, because a partition of thousands of leaves is made at
+every snapshot and nested dicts through ``json.dumps`` cost twice as much."""
+
+
+def _colours(t: np.ndarray) -> np.ndarray:
+    """:func:`colour` of every ``t`` at once, as ``(n, 3)`` r, g, b."""
+    table = np.array(VIRIDIS)
+    x = np.clip(t, 0.0, 1.0) * (len(VIRIDIS) - 1)
+    k = np.minimum(x.astype(np.int64), len(VIRIDIS) - 2)
+    f = (x - k)[:, None]
+    return table[k] + f * (table[k + 1] - table[k])
+
+
+def _pairs(metadata: Sequence[tuple[str, str]]) -> str:
+    return ",".join(f'{{"key":{json.dumps(k)},"value":{json.dumps(v)}}}' for k, v in metadata)
+
+
+def _floats(values: Sequence[float]) -> str:
+    """A list of floats as ``json.dumps`` writes it."""
+    return "[" + ", ".join(map(repr, values)) + "]"
+
+
 def partition_update(snapshot: Mapping[str, Any], log_time: int) -> dict[str, Any] | None:
     """The ``foxglove.SceneUpdate`` showing ``snapshot``'s partition (module docstring), with
     ``log_time`` (ns) as every entity's timestamp; None for a snapshot without leaf boxes
-    (table, tiles, LSPI). Replaces everything the topic showed before (a deletion of all)."""
+    (table, tiles, LSPI). :func:`partition_json`'s message, read back."""
+    data = partition_json(snapshot, log_time)
+    return None if data is None else json.loads(data)
+
+
+def partition_json(snapshot: Mapping[str, Any], log_time: int) -> bytes | None:
+    """:func:`partition_update`'s message as the JSON bytes the log writes; None for a
+    snapshot without leaf boxes. Replaces everything the topic showed before (a deletion of
+    all)."""
     leaves = _leaves(snapshot)
     if leaves is None or len(leaves.low) == 0:
         return None
@@ -204,25 +263,30 @@ def partition_update(snapshot: Mapping[str, Any], log_time: int) -> dict[str, An
                                                   for i in states})))
     idx = np.flatnonzero(drawn)
     vals = leaves.values[idx]
-    finite = vals[np.isfinite(vals)]
-    vmin, vmax = (float(finite.min()), float(finite.max())) if len(finite) else (0.0, 0.0)
+    finite = np.isfinite(vals)
+    vmin, vmax = (float(vals[finite].min()), float(vals[finite].max())) if finite.any() \
+        else (0.0, 0.0)
     span = vmax - vmin
     scale = [DISPLAY_SIZE / max(leaves.d_high[i] - leaves.d_low[i], leaves.res[i])
              for i in (ax, ay)]
-    entities = []
-    for k in idx.tolist():
-        lo, hi, v = leaves.low[k], leaves.high[k], float(leaves.values[k])
-        xl, xh = ((c - leaves.d_low[ax]) * scale[0] for c in (lo[ax], hi[ax]))
-        yl, yh = ((c - leaves.d_low[ay]) * scale[1] for c in (lo[ay], hi[ay]))
-        col = (_NO_VALUE if not math.isfinite(v)
-               else colour((v - vmin) / span if span > 0 else 0.5))
-        cube = {"pose": _pose((xl + xh) / 2, (yl + yh) / 2, THICKNESS / 2),
-                "size": {"x": xh - xl, "y": yh - yl, "z": THICKNESS}, "color": col}
-        leaf_meta = [("low", json.dumps(lo.tolist())), ("high", json.dumps(hi.tolist())),
+    lo, hi = leaves.low[idx], leaves.high[idx]
+    xl, xh = ((lo[:, ax] - leaves.d_low[ax]) * scale[0], (hi[:, ax] - leaves.d_low[ax]) * scale[0])
+    yl, yh = ((lo[:, ay] - leaves.d_low[ay]) * scale[1], (hi[:, ay] - leaves.d_low[ay]) * scale[1])
+    rgb = _colours((vals - vmin) / span if span > 0 else np.full(len(vals), 0.5))
+    rgb[~finite] = (_NO_VALUE["r"], _NO_VALUE["g"], _NO_VALUE["b"])
+    ts = json.dumps(stamp, separators=(",", ":"))
+    parts = []
+    for j, k in enumerate(idx.tolist()):
+        v = float(vals[j])
+        leaf_meta = [("low", _floats(leaves.low[k].tolist())),
+                     ("high", _floats(leaves.high[k].tolist())),
                      ("value", _number(v) if math.isfinite(v) else "null")]
         if leaves.counts is not None:
             leaf_meta.append(("prototypes", str(int(leaves.counts[k]))))
-        entities.append(_entity(f"leaf/{k}", stamp, leaf_meta, cubes=[cube]))
+        x0, x1, y0, y1 = float(xl[j]), float(xh[j]), float(yl[j]), float(yh[j])
+        r, g, b = (float(c) for c in rgb[j])
+        parts.append(_LEAF % (ts, k, _pairs(leaf_meta), (x0 + x1) / 2, (y0 + y1) / 2,
+                              THICKNESS / 2, x1 - x0, y1 - y0, THICKNESS, r, g, b))
     names = [str(dims[i]["name"]) for i in (ax, ay)]
     meta += [("x", names[0]), ("x_range", json.dumps([leaves.d_low[ax], leaves.d_high[ax]])),
              ("y", names[1]), ("y_range", json.dumps([leaves.d_low[ay], leaves.d_high[ay]])),
@@ -241,5 +305,6 @@ def partition_update(snapshot: Mapping[str, Any], log_time: int) -> dict[str, An
                    -0.6, DISPLAY_SIZE / 2),
              label(f"value {_number(vmin)} .. {_number(vmax)}", DISPLAY_SIZE / 2,
                    DISPLAY_SIZE + 0.6)]
-    entities.insert(0, _entity(ENTITY_ID, stamp, meta, texts=texts))
-    return {"deletions": [{"timestamp": stamp, "type": 1, "id": ""}], "entities": entities}
+    head = json.dumps(_entity(ENTITY_ID, stamp, meta, texts=texts), separators=(",", ":"))
+    deletion = json.dumps([{"timestamp": stamp, "type": 1, "id": ""}], separators=(",", ":"))
+    return (f'{{"deletions":{deletion},"entities":[{",".join([head, *parts])}]}}').encode()

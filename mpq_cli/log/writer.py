@@ -39,7 +39,7 @@ from mpq_cli.log.encoding import (
     indexed,
     message_bytes,
 )
-from mpq_cli.log.partition import partition_update
+from mpq_cli.log.partition import partition_json
 from mpq_cli.log.schemas import (
     FIRST_MESSAGE_CHANNELS,
     LOG_METADATA,
@@ -304,18 +304,18 @@ class RunLog:
     def write_snapshot(self, index: int, message: Mapping[str, Any],
                        t: int | None = None) -> None:
         """Add a snapshot message (as :func:`~mpq_cli.log.encoding.indexed` makes it) and,
-        if it has leaf boxes, its partition (:func:`~mpq_cli.log.partition.partition_update`)
+        if it has leaf boxes, its partition (:func:`~mpq_cli.log.partition.partition_json`)
         at the same log time ``t`` (default: now, or the index)."""
         if t is None:
             t = self._log_time(index)
         self.write_message(TOPIC_SNAPSHOT, index, message, t)
         try:
-            update = partition_update(message, t)
+            data = partition_json(message, t)
         except ValueError as exc:  # a picture is not worth the run's log
             log.warning("%s at index %d: no partition drawn (%s)", TOPIC_PARTITION, index, exc)
             return
-        if update is not None:
-            self.write_message(TOPIC_PARTITION, index, update, t)
+        if data is not None:
+            self._write_bytes(TOPIC_PARTITION, index, data, t)
 
     def stats(self, index: int, counters: Mapping[str, Any]) -> None:
         """Log counters (tuples, leaves, splits, merges, ...) on ``/approx/stats``."""
