@@ -352,7 +352,7 @@ class Plotted:
     numbers and says which line is which."""
 
     def __init__(self) -> None:
-        self.rows: list[dict[str, Any]] = []
+        self.parts: list[pd.DataFrame] = []
 
     def add(self, series: str, method: str, x: Any, mean: Any, low: Any = math.nan,
             high: Any = math.nan, seeds: Any = 1, *, colour: Any = "", style: str = "",
@@ -362,20 +362,14 @@ class Plotted:
         from matplotlib.colors import to_hex
 
         xs = np.atleast_1d(np.asarray(x, dtype=np.float64))
-        cols = {"mean": mean, "low": low, "high": high, "seeds": seeds, **extra}
-        arrays = {k: np.broadcast_to(np.asarray(v), xs.shape) for k, v in cols.items()}
-        hexed = to_hex(colour) if colour != "" else ""
-        for i, xv in enumerate(xs):
-            row: dict[str, Any] = {"panel": panel, "series": series, "method": method,
-                                   "x": float(xv)}
-            for k, a in arrays.items():
-                v = a[i].item()
-                row[k] = v
-            row.update(colour=hexed, style=style)
-            self.rows.append(row)
+        cols: dict[str, Any] = {"panel": panel, "series": series, "method": method, "x": xs}
+        for k, v in {"mean": mean, "low": low, "high": high, "seeds": seeds, **extra}.items():
+            cols[k] = np.broadcast_to(np.asarray(v), xs.shape)
+        cols.update(colour=to_hex(colour) if colour != "" else "", style=style)
+        self.parts.append(pd.DataFrame(cols, index=range(len(xs))))
 
     def frame(self) -> pd.DataFrame:
-        df = pd.DataFrame(self.rows)
+        df = pd.concat(self.parts, ignore_index=True) if self.parts else pd.DataFrame()
         extra = [c for c in df.columns if c not in PLOTTED_COLUMNS]
         for c in PLOTTED_COLUMNS:
             if c not in df.columns:
