@@ -276,17 +276,23 @@ def partition_json(snapshot: Mapping[str, Any], log_time: int) -> bytes | None:
     rgb[~finite] = (_NO_VALUE["r"], _NO_VALUE["g"], _NO_VALUE["b"])
     ts = json.dumps(stamp, separators=(",", ":"))
     parts = []
+    # the leaves' metadata values are numbers and lists of numbers: no character in them
+    # needs escaping in a JSON string, so they go into the template as they are
+    lows, highs = leaves.low[idx].tolist(), leaves.high[idx].tolist()
+    counts = leaves.counts[idx].tolist() if leaves.counts is not None else None
+    xs = ((xl + xh) / 2).tolist(), ((yl + yh) / 2).tolist(), (xh - xl).tolist(), \
+        (yh - yl).tolist()
+    colours = rgb.tolist()
     for j, k in enumerate(idx.tolist()):
         v = float(vals[j])
-        leaf_meta = [("low", _floats(leaves.low[k].tolist())),
-                     ("high", _floats(leaves.high[k].tolist())),
-                     ("value", _number(v) if math.isfinite(v) else "null")]
-        if leaves.counts is not None:
-            leaf_meta.append(("prototypes", str(int(leaves.counts[k]))))
-        x0, x1, y0, y1 = float(xl[j]), float(xh[j]), float(yl[j]), float(yh[j])
-        r, g, b = (float(c) for c in rgb[j])
-        parts.append(_LEAF % (ts, k, _pairs(leaf_meta), (x0 + x1) / 2, (y0 + y1) / 2,
-                              THICKNESS / 2, x1 - x0, y1 - y0, THICKNESS, r, g, b))
+        pairs = (f'{{"key":"low","value":"{_floats(lows[j])}"}},'
+                 f'{{"key":"high","value":"{_floats(highs[j])}"}},'
+                 f'{{"key":"value","value":"{_number(v) if math.isfinite(v) else "null"}"}}')
+        if counts is not None:
+            pairs += f',{{"key":"prototypes","value":"{counts[j]}"}}'
+        r, g, b = colours[j]
+        parts.append(_LEAF % (ts, k, pairs, xs[0][j], xs[1][j], THICKNESS / 2, xs[2][j],
+                              xs[3][j], THICKNESS, r, g, b))
     names = [str(dims[i]["name"]) for i in (ax, ay)]
     meta += [("x", names[0]), ("x_range", json.dumps([leaves.d_low[ax], leaves.d_high[ax]])),
              ("y", names[1]), ("y_range", json.dumps([leaves.d_low[ay], leaves.d_high[ay]])),
