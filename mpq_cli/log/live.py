@@ -28,7 +28,7 @@ from mpq_cli.log.encoding import (
     indexed,
     message_bytes,
 )
-from mpq_cli.log.partition import partition_json
+from mpq_cli.log.partition import drawn_partition
 from mpq_cli.log.schemas import (
     SCHEMAS,
     TOPIC_EVAL,
@@ -40,7 +40,6 @@ from mpq_cli.log.schemas import (
 
 __all__ = ["INSTALL_HINT", "SEND_EVERY_S", "LiveError", "LiveView", "is_loopback"]
 
-log = logging.getLogger(__name__)
 
 INSTALL_HINT = "pip install 'mpq[live]'"
 SEND_EVERY_S = 0.2
@@ -170,12 +169,7 @@ class LiveView:
         if self._watched(TOPIC_SNAPSHOT):
             self._publish(TOPIC_SNAPSHOT, message_bytes(message), t)
         if self._watched(TOPIC_PARTITION):
-            try:
-                data = partition_json(message, t)
-            except ValueError as exc:  # as the log writer: a picture is not worth the run
-                log.warning("%s at index %d: no partition drawn (%s)", TOPIC_PARTITION,
-                            index, exc)
-                return
+            data = drawn_partition(message, t)
             if data is not None:
                 self._publish(TOPIC_PARTITION, data, t)
 

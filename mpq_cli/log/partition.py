@@ -24,6 +24,7 @@ rule for a point on a boundary, are drawn, so the cubes tile the plane.
 from __future__ import annotations
 
 import json
+import logging
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -32,8 +33,10 @@ import numpy as np
 
 from mpq_cli.log.snapshot_q import SnapshotQ, q_from_snapshot
 
-__all__ = ["DISPLAY_SIZE", "ENTITY_ID", "FRAME_ID", "THICKNESS", "VIRIDIS", "colour",
-           "partition_json", "partition_update"]
+__all__ = ["DISPLAY_SIZE", "ENTITY_ID", "FRAME_ID", "THICKNESS", "VIRIDIS", "colours",
+           "drawn_partition", "partition_json", "partition_update"]
+
+log = logging.getLogger(__name__)
 
 FRAME_ID = "mpq"
 """The frame every entity is in (the 3D panel's display frame)."""
@@ -51,18 +54,9 @@ VIRIDIS = ((0.267004, 0.004874, 0.329415), (0.278826, 0.17549, 0.483397),
            (0.993248, 0.906157, 0.143936))
 """matplotlib's viridis at 9 even points (tests check them against matplotlib), so the log
 writer need not import matplotlib; between them the colour is interpolated linearly."""
-_NO_VALUE = {"r": 0.5, "g": 0.5, "b": 0.5, "a": 1.0}  # a leaf whose value is null
+_NO_VALUE = (0.5, 0.5, 0.5)  # grey: a leaf whose value is null
 _WHITE = {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0}
 _MAX_ACTION_POINTS = 1 << 16  # the greedy action's search; above it, the action grid's centre
-
-
-def colour(t: float) -> dict[str, float]:
-    """The colour at ``t`` in [0, 1] on :data:`VIRIDIS`, as a foxglove.Color."""
-    x = min(max(t, 0.0), 1.0) * (len(VIRIDIS) - 1)
-    k = min(int(x), len(VIRIDIS) - 2)
-    f = x - k
-    r, g, b = (a + f * (c - a) for a, c in zip(VIRIDIS[k], VIRIDIS[k + 1], strict=True))
-    return {"r": r, "g": g, "b": b, "a": 1.0}
 
 
 def _time(log_time: int) -> dict[str, int]:
@@ -208,17 +202,14 @@ _LEAF = ('{"timestamp":%s,"frame_id":"' + FRAME_ID + '","id":"leaf/%d",'
 every snapshot and nested dicts through ``json.dumps`` cost twice as much."""
 
 
-def _colours(t: np.ndarray) -> np.ndarray:
-    """:func:`colour` of every ``t`` at once, as ``(n, 3)`` r, g, b."""
+def colours(t: np.ndarray) -> np.ndarray:
+    """The colours at ``t`` (each in [0, 1]) on :data:`VIRIDIS`, interpolated linearly
+    between its stops, as ``(n, 3)`` r, g, b."""
     table = np.array(VIRIDIS)
     x = np.clip(t, 0.0, 1.0) * (len(VIRIDIS) - 1)
     k = np.minimum(x.astype(np.int64), len(VIRIDIS) - 2)
     f = (x - k)[:, None]
     return table[k] + f * (table[k + 1] - table[k])
-
-
-def _pairs(metadata: Sequence[tuple[str, str]]) -> str:
-    return ",".join(f'{{"key":{json.dumps(k)},"value":{json.dumps(v)}}}' for k, v in metadata)
 
 
 def _floats(values: Sequence[float]) -> str:
@@ -272,8 +263,8 @@ def partition_json(snapshot: Mapping[str, Any], log_time: int) -> bytes | None:
     lo, hi = leaves.low[idx], leaves.high[idx]
     xl, xh = ((lo[:, ax] - leaves.d_low[ax]) * scale[0], (hi[:, ax] - leaves.d_low[ax]) * scale[0])
     yl, yh = ((lo[:, ay] - leaves.d_low[ay]) * scale[1], (hi[:, ay] - leaves.d_low[ay]) * scale[1])
-    rgb = _colours((vals - vmin) / span if span > 0 else np.full(len(vals), 0.5))
-    rgb[~finite] = (_NO_VALUE["r"], _NO_VALUE["g"], _NO_VALUE["b"])
+    rgb = colours((vals - vmin) / span if span > 0 else np.full(len(vals), 0.5))
+    rgb[~finite] = _NO_VALUE
     ts = json.dumps(stamp, separators=(",", ":"))
     parts = []
     # the leaves' metadata values are numbers and lists of numbers: no character in them
@@ -282,7 +273,7 @@ def partition_json(snapshot: Mapping[str, Any], log_time: int) -> bytes | None:
     counts = leaves.counts[idx].tolist() if leaves.counts is not None else None
     xs = ((xl + xh) / 2).tolist(), ((yl + yh) / 2).tolist(), (xh - xl).tolist(), \
         (yh - yl).tolist()
-    colours = rgb.tolist()
+    rgbs = rgb.tolist()
     for j, k in enumerate(idx.tolist()):
         v = float(vals[j])
         pairs = (f'{{"key":"low","value":"{_floats(lows[j])}"}},'
@@ -290,7 +281,7 @@ def partition_json(snapshot: Mapping[str, Any], log_time: int) -> bytes | None:
                  f'{{"key":"value","value":"{_number(v) if math.isfinite(v) else "null"}"}}')
         if counts is not None:
             pairs += f',{{"key":"prototypes","value":"{counts[j]}"}}'
-        r, g, b = colours[j]
+        r, g, b = rgbs[j]
         parts.append(_LEAF % (ts, k, pairs, xs[0][j], xs[1][j], THICKNESS / 2, xs[2][j],
                               xs[3][j], THICKNESS, r, g, b))
     names = [str(dims[i]["name"]) for i in (ax, ay)]
@@ -314,3 +305,15 @@ def partition_json(snapshot: Mapping[str, Any], log_time: int) -> bytes | None:
     head = json.dumps(_entity(ENTITY_ID, stamp, meta, texts=texts), separators=(",", ":"))
     deletion = json.dumps([{"timestamp": stamp, "type": 1, "id": ""}], separators=(",", ":"))
     return (f'{{"deletions":{deletion},"entities":[{",".join([head, *parts])}]}}').encode()
+
+
+def drawn_partition(snapshot: Mapping[str, Any], log_time: int) -> bytes | None:
+    """:func:`partition_json` for a writer (the log and the live view): None, after one
+    warning, for a snapshot it cannot draw, because a picture is not worth the run's log."""
+    try:
+        return partition_json(snapshot, log_time)
+    except ValueError as exc:
+        log.warning("/approx/partition at index %s: no partition drawn (%s)",
+                    snapshot.get("index"), exc)
+        return None
+

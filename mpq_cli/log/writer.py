@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import io
 import json
-import logging
 import os
 import time
 from collections.abc import Mapping
@@ -39,7 +38,7 @@ from mpq_cli.log.encoding import (
     indexed,
     message_bytes,
 )
-from mpq_cli.log.partition import partition_json
+from mpq_cli.log.partition import drawn_partition
 from mpq_cli.log.schemas import (
     FIRST_MESSAGE_CHANNELS,
     LOG_METADATA,
@@ -53,8 +52,6 @@ from mpq_cli.log.schemas import (
 )
 
 __all__ = ["RunLog", "RunLogWriter"]
-
-log = logging.getLogger(__name__)
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}
@@ -304,16 +301,12 @@ class RunLog:
     def write_snapshot(self, index: int, message: Mapping[str, Any],
                        t: int | None = None) -> None:
         """Add a snapshot message (as :func:`~mpq_cli.log.encoding.indexed` makes it) and,
-        if it has leaf boxes, its partition (:func:`~mpq_cli.log.partition.partition_json`)
+        if it has leaf boxes, its partition (:func:`~mpq_cli.log.partition.drawn_partition`)
         at the same log time ``t`` (default: now, or the index)."""
         if t is None:
             t = self._log_time(index)
         self.write_message(TOPIC_SNAPSHOT, index, message, t)
-        try:
-            data = partition_json(message, t)
-        except ValueError as exc:  # a picture is not worth the run's log
-            log.warning("%s at index %d: no partition drawn (%s)", TOPIC_PARTITION, index, exc)
-            return
+        data = drawn_partition(message, t)
         if data is not None:
             self._write_bytes(TOPIC_PARTITION, index, data, t)
 
