@@ -25,6 +25,7 @@ import numpy as np
 
 from mpq_cli.report.kit import (
     CI_NOTE,
+    LINESTYLES,
     METHOD,
     TUNING_TEXT,
     Figure,
@@ -254,9 +255,8 @@ def _draw(seller: list[Run], moving: list[Run], capacities: dict[int, int], out:
     samplings = sorted({_sampling(r) for r in moving})
     ours = shades(method_colour("moving"), len(samplings))
     tables = shades(method_colour("table"), len(samplings))
-    styles = ("-", "--", ":", "-.")
     for k, sampling in enumerate(samplings):
-        colour, style_k = ours[k], styles[k % len(styles)]
+        colour, style_k = ours[k], LINESTYLES[k % len(LINESTYLES)]
         xs, ys, los, his, lows, highs, seeds = [], [], [], [], [], [], []
         for n in sorted({capacities[id(r)] for r in moving if _sampling(r) == sampling}):
             g = [r for r in moving if _sampling(r) == sampling and capacities[id(r)] == n]

@@ -69,6 +69,7 @@ from mpq_cli.log import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS, read_messages
 from mpq_cli.report.kit import (
     LEGEND_CHAR_INCHES,
     LEGEND_ROW_INCHES,
+    LINESTYLES,
     Figure,
     Plotted,
     legend,
@@ -106,7 +107,6 @@ TRAJECTORY_TASKS = ("x", "minus_x", "circle")
 _TASK_TITLES = {"x": "swim along +x", "minus_x": "swim along -x", "circle": "swim in a circle"}
 
 _APPROX_ORDER = tuple(R.APPROXES)
-_LINESTYLES = ("-", "--", ":", "-.")
 
 
 # ----------------------------------------------------------------------------- statistics
@@ -273,7 +273,7 @@ def _series(runs: list[Run], panel_by: Sequence[str] = ()) -> list[Series]:
             panel = ", ".join(_words(n, flat.get(n)) for n in panel_by if n in flat)
             members = sorted(by_key[key], key=lambda r: (r.seed, str(r.path)))
             out.append(Series(approx, label, members, colours[j],
-                              _LINESTYLES[j % len(_LINESTYLES)], panel))
+                              LINESTYLES[j % len(LINESTYLES)], panel))
     return out
 
 

@@ -44,13 +44,13 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure as MplFigure
 
-__all__ = ["CI_NOTE", "DPI", "LEGEND_CHAR_INCHES", "LEGEND_ROW_INCHES", "MAX_LISTED_RUNS", "METHOD",
-           "MISSING", "PLOTTED_COLUMNS", "STYLE", "TUNING_NOTE", "TUNING_TEXT", "Figure", "Plotted",
-           "Row", "Table", "approx_order", "counts_by", "differences", "eval_values",
-           "field_values", "frames", "group_notes", "legend", "log_axis", "method_cells",
-           "method_colour", "name_runs", "new_figure", "plain", "plural", "rel_path", "save",
-           "series_label", "setting_cell", "setting_words", "shades", "style", "suptitle", "tex",
-           "thousands", "tuning_cell", "usable", "write_table"]
+__all__ = ["CI_NOTE", "DPI", "LEGEND_CHAR_INCHES", "LEGEND_ROW_INCHES", "LINESTYLES",
+           "MAX_LISTED_RUNS", "METHOD", "MISSING", "PLOTTED_COLUMNS", "STYLE", "TUNING_NOTE",
+           "TUNING_TEXT", "Figure", "Plotted", "Row", "Table", "approx_order", "counts_by",
+           "differences", "eval_values", "field_values", "frames", "group_notes", "legend",
+           "log_axis", "method_cells", "method_colour", "name_runs", "new_figure", "plain",
+           "plural", "rel_path", "save", "series_label", "setting_cell", "setting_words", "shades",
+           "style", "suptitle", "tex", "thousands", "tuning_cell", "usable", "write_table"]
 
 MISSING = "—"
 METHOD = {name: spec.label for name, spec in R.APPROXES.items()}
@@ -378,6 +378,9 @@ class Plotted:
             df["seeds"] = df["seeds"].astype("Int64")
         return df[[*PLOTTED_COLUMNS, *extra]]
 
+
+LINESTYLES = ("-", "--", ":", "-.")
+"""The line styles a method's configurations take in turn (their colours are shades)."""
 
 STYLE = "mpq.mplstyle"
 """The report's matplotlib style, a file of this package: fonts, grid, spines, margins."""
