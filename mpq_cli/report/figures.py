@@ -366,6 +366,24 @@ _OVERLAY = (0, (3, 3))
 """The dash of a curve identical to one drawn before it: the one below shows through."""
 
 
+class _Drawn:
+    """What one panel has drawn so far, to find the series a new one would hide."""
+
+    def __init__(self) -> None:
+        self._lines: list[tuple[tuple[np.ndarray, ...], str]] = []
+
+    def twin(self, label: str, *arrays: Any) -> str | None:
+        """The label of another series drawn before with exactly these ``arrays`` (its x and
+        y, or its path), or None; the new one is recorded as drawn."""
+        new = tuple(np.asarray(a, dtype=np.float64) for a in arrays)
+        found = next((other for old, other in self._lines if other != label
+                      and len(old) == len(new)
+                      and all(np.array_equal(o, n) for o, n in zip(old, new, strict=True))),
+                     None)
+        self._lines.append((new, label))
+        return found
+
+
 def _style_name(linestyle: Any) -> str:
     return {"-": "solid", "--": "dashed", ":": "dotted", "-.": "dashdot"}.get(
         linestyle, "overlaid dashes") if isinstance(linestyle, str) else "overlaid dashes"
@@ -465,7 +483,7 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
     line = _reference_value(ref, series) if ref is not None else None
     for ax, panel in zip(axes, order, strict=True):
         members = panels[panel]
-        seen: list[tuple[np.ndarray, np.ndarray, str]] = []
+        drawn_here = _Drawn()
         for s, per_seed, c in members:
             label = s.labelled(None if paneled else len(per_seed))
             if all(len(p) == 1 for p in per_seed):  # evaluated once: a marker and its CI
@@ -482,13 +500,11 @@ def _learning_curves(slug: str, title: str, env: str, series: list[Series], out:
                             style=f"marker {marker}", panel=panel)
                 continue
             linestyle: Any = s.linestyle
-            twin = next((other for x0, m0, other in seen
-                         if np.array_equal(x0, c.x) and np.array_equal(m0, c.mean)), None)
+            twin = drawn_here.twin(s.label, c.x, c.mean)
             if twin is not None:  # it would hide the one drawn before it
                 linestyle = _OVERLAY
                 if not paneled:  # (one figure legend keeps each label once)
                     label = f"{label}, identical to {twin}"
-            seen.append((c.x, c.mean, s.label))
             dots = "o" if len(c.x) <= 30 else None
             ax.plot(c.x, c.mean, color=s.colour, linestyle=linestyle, marker=dots,
                     markersize=3, label=label)
@@ -557,7 +573,7 @@ def _tuples(slug: str, title: str, series: list[Series], out: Path,
     axes = _panel_axes(fig, order, narrow_last=False)
     plotted = Plotted()
     for ax, panel in zip(axes, order, strict=True):
-        seen: list[tuple[list[float], list[float], str]] = []
+        drawn_here = _Drawn()
         labelled: set[str] = set()
         for s, r, xs, ys in lines:
             if s.panel != panel:
@@ -568,13 +584,11 @@ def _tuples(slug: str, title: str, series: list[Series], out: Path,
             label_now = label if s.label not in labelled else None
             labelled.add(s.label)
             linestyle: Any = s.linestyle
-            twin = next((other for x0, y0, other in seen
-                         if other != s.label and x0 == xs and y0 == ys), None)
+            twin = drawn_here.twin(s.label, xs, ys)
             if twin is not None:  # the same line as another series': both must show
                 linestyle = _OVERLAY
                 if label_now and not paneled:
                     label_now = f"{label_now}, identical to {twin}"
-            seen.append((xs, ys, s.label))
             ax.plot(xs, ys, color=s.colour, linestyle=linestyle, linewidth=1.2, alpha=0.85,
                     label=label_now)
             plotted.add(s.label, s.approx, xs, ys, seeds=1, colour=s.colour,
@@ -815,18 +829,17 @@ def _trajectories(slug: str, title: str, series: list[Series], out: Path,
     plotted = Plotted()
     for k, task in enumerate(tasks):
         ax = fig.add_subplot(1, len(tasks), k + 1)
-        seen: list[tuple[np.ndarray, str]] = []
+        drawn_here = _Drawn()
         for s, r, paths in chosen:
             p = paths.get(task)
             if p is None:
                 continue
             linestyle: Any = s.linestyle
             label = plain(f"{s.label}, seed {r.seed}")
-            twin = next((other for p0, other in seen if np.array_equal(p0, p)), None)
+            twin = drawn_here.twin(s.label, p)
             if twin is not None:  # the same path as another series': both must show
                 linestyle = _OVERLAY
                 label += plain(f", identical to {twin}")
-            seen.append((p, s.label))
             ax.plot(p[:, 0], p[:, 1], color=s.colour, linestyle=linestyle, linewidth=1.2,
                     label=label)
             ax.plot(p[0, 0], p[0, 1], marker="o", color=s.colour, markeredgecolor="black",

@@ -403,3 +403,19 @@ def test_a_log_axis_reads_as_plain_numbers_with_no_minor_labels(which) -> None:
                                           strict=True) if lo <= v <= hi]
     assert major and set(major) <= {"50", "100", "200", "500", "1,000", "2,000"}
     assert not any(t.get_text() for t in axis.get_ticklabels(minor=True))
+
+
+def test_a_curve_identical_to_another_is_dashed_over_it_and_says_so(runs_dir: Path,
+                                                                    tmp_path: Path) -> None:
+    runs, _ = load_runs(_copy(runs_dir, tmp_path / "runs", ["worm_moving_s0"]))
+    twin = tmp_path / "runs" / "worm_tiles_s0"  # the same history under another method
+    shutil.copytree(runs_dir / "worm_moving_s0", twin)
+    summary = json.loads((twin / "summary.json").read_text())
+    (twin / "summary.json").write_text(json.dumps({**summary, "approx": "tiles"}))
+    runs, _ = load_runs(tmp_path / "runs")
+    fig = F._learning_curves("worm", "worm", "worm", F._series(runs), tmp_path, [])
+    assert fig is not None
+    data = pd.read_csv(tmp_path / "learning_curves_worm.csv")
+    styles = dict(zip(data["method"], data["style"], strict=False))
+    assert styles == {"moving": "solid", "tiles": "overlaid dashes"}
+    assert "identical to Moving Prototypes" in (tmp_path / "learning_curves_worm.svg").read_text()
