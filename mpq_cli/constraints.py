@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal
 
 import numpy as np
 
 __all__ = ["STEP_SIZE", "UNIT", "Constraint", "FieldError", "Interval", "Options", "check",
-           "check_value"]
+           "check_value", "declared", "setting"]
 
 
 class FieldError(ValueError):
@@ -123,3 +123,16 @@ def check(config: Any, constraints: Mapping[str, Constraint] | None = None) -> N
     declared = type(config).constraints if constraints is None else constraints
     for name, constraint in declared.items():
         check_value(name, getattr(config, name), constraint)
+
+
+def setting(default: Any, allows: Constraint, kernel: str | None = None) -> Any:
+    """A dataclass field with its default and what it allows, declared together (and, for
+    the tree's settings, which of the kernels' arrays reads it: ``approx/tree_config.py``);
+    :func:`declared` collects the constraints of a class's fields."""
+    return field(default=default, metadata={"allows": allows, "kernel": kernel})
+
+
+def declared(cls: type) -> dict[str, Constraint]:
+    """The constraints of ``cls``'s fields declared with :func:`setting`, in field order:
+    a class's ``constraints``."""
+    return {f.name: f.metadata["allows"] for f in fields(cls) if "allows" in f.metadata}

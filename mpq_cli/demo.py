@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from mpq_cli.approx.prototype_tree import PrototypeTree
+from mpq_cli.approx.prototype_tree import THESIS_RULES, PrototypeTree
 from mpq_cli.domain import Dim, Domain
 
 STEPS: tuple[tuple[str, tuple[float, float], float], ...] = (
@@ -24,7 +24,7 @@ STEPS: tuple[tuple[str, tuple[float, float], float], ...] = (
 def walkthrough_tree() -> PrototypeTree:
     """The fresh tree of figure 3.9: a 3 x 2 grid, Q = 0, one leaf, four prototypes."""
     domain = Domain(state=[Dim("x", 0, 2, 1)], action=[Dim("y", 0, 1, 1)])
-    return PrototypeTree(domain, capacity=400, breaking_threshold=0.0,
+    return PrototypeTree(domain, THESIS_RULES, capacity=400, breaking_threshold=0.0,
                          merging_threshold=0.01, schedule="constant", merge_budget=8)
 
 

@@ -79,3 +79,5 @@ def test_the_tree_package_stamps_its_family_when_imported():
     compiled_callers = {p.name for p in _fresh._PACKAGE.rglob("*.py")
                         if "njit" in p.read_text() and "approx.search" in p.read_text()}
     assert compiled_callers <= {p.name for p in _fresh.FAMILY}
+    # the settings' declarations give the layout its slots: a change there is the family's
+    assert _fresh._PACKAGE / "approx" / "tree_config.py" in _fresh.FAMILY

@@ -30,7 +30,7 @@ from mpq_cli.approx.base import (
     Update,
     check_memory,
 )
-from mpq_cli.approx.prototype_tree import PrototypeTree
+from mpq_cli.approx.prototype_tree import THESIS_RULES, PrototypeTree
 from mpq_cli.constraints import (
     STEP_SIZE,
     UNIT,
@@ -429,7 +429,7 @@ class BatchTreeLearner(Approximator):
         return self._prototype_tree()
 
     def _prototype_tree(self) -> PrototypeTree:
-        return PrototypeTree(self.domain, capacity=int(self.config.hybrid_capacity),
+        return PrototypeTree(self.domain, THESIS_RULES, capacity=int(self.config.hybrid_capacity),
                              breaking_threshold=0.0,
                              merging_threshold=float(self.config.hybrid_merging_threshold),
                              schedule="rising", merge_budget=8)

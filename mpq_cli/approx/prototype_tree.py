@@ -10,34 +10,24 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import fields, replace
 from typing import Any
 
 import numpy as np
 
 from mpq_cli.approx import _tree as K
 from mpq_cli.approx.base import check_memory
-from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check_value
+from mpq_cli.approx.tree_config import MovingConfig
+from mpq_cli.constraints import FieldError
 from mpq_cli.domain import Domain, Point
 
-SCHEDULES = {"constant": K.SCHEDULE_CONSTANT, "rising": K.SCHEDULE_RISING}
-SCALES = {"absolute": K.SCALE_ABSOLUTE, "range": K.SCALE_RANGE}
-ROOMS = {"local": K.ROOM_LOCAL, "global": K.ROOM_GLOBAL}
-FALLBACKS = {"spread": K.FALLBACK_SPREAD, "convex": K.FALLBACK_CONVEX,
-             "counts": K.FALLBACK_COUNTS}
-SMALLS = {"skip": K.SMALL_SKIP, "adjust": K.SMALL_ADJUST}
-CRITERIA = {"value": K.CRITERION_VALUE, "policy": K.CRITERION_POLICY}
-RUPTURES = {"point": K.RUPTURE_POINT, "halve": K.RUPTURE_HALVE, "bisect": K.RUPTURE_BISECT}
+__all__ = ["THESIS_RULES", "InvariantError", "PrototypeTree"]
 
-TREE_CONSTRAINTS: dict[str, Constraint] = {
-    "capacity": Interval(int, 0),  # and at least 2**d, one leaf's corners (the domain's)
-    "breaking_threshold": Interval(float, 0), "merging_threshold": Interval(float, 0),
-    "schedule": Options(tuple(SCHEDULES)), "merge_budget": Interval(int, 0),
-    "schedule_gain": Interval(float, 0), "initial_value": Interval(float),
-    "threshold_scale": Options(tuple(SCALES)), "make_room": Options(tuple(ROOMS)),
-    "fallback": Options(tuple(FALLBACKS)), "small_updates": Options(tuple(SMALLS)),
-    "criterion": Options(tuple(CRITERIA)), "rupture": Options(tuple(RUPTURES)),
-    "rupture_evidence": Interval(int, 1)}
-"""What each of the tree's settings allows; ``MovingConfig`` declares the same."""
+THESIS_RULES = MovingConfig(breaking_threshold=0.0, merging_threshold=0.01,
+                            threshold_scale="absolute", small_updates="skip", rupture="point")
+"""The tree as thesis 3.7 describes it: a leaf ruptures with a full cross at the update's
+point on every update above b_th (0), thresholds are in Q's units and updates below b_th
+change nothing; merges within m_th = 0.01."""
 
 # Linear grid keys are int64; keep well clear of overflow.
 _MAX_GRID_POINTS = 2**62
@@ -56,64 +46,29 @@ class PrototypeTree:
     ----------
     domain:
         The box (state dims then action dims) and its grid.
-    capacity:
-        N, the most prototypes held at any time (thesis 3.2). At least ``2**d``.
-    breaking_threshold:
-        ``b_th``: an update with ``|delta| <= b_th`` changes nothing (thesis 3.7 step 2).
-    merging_threshold:
-        ``m_th``: two face-sharing leaves merge when every prototype they lose is within
-        ``m_th`` of the merged leaf's interpolation.
-    schedule:
-        ``"constant"`` thresholds, or ``"rising"``: ``th = th0 (1 + gain fill / (1 - fill + eps))``
-        with ``fill = prototypes / capacity`` (thesis 3.7, last paragraphs).
-    merge_budget:
-        Most merge attempts per update (0 disables merging); one attempt probes one leaf's
-        faces and merges it with the first neighbour that passes.
-    schedule_gain:
-        ``gain`` of the rising schedule.
-    initial_value:
-        Q everywhere before learning (the thesis initialises to 0).
-    rupture_evidence:
-        A leaf ruptures on the ``rupture_evidence``-th update larger than b_th it receives
-        (counted from when it was made or merged); the ones before move its corners towards
-        the target by their interpolation weights (non-expansive, like ``fallback="convex"``).
-        1, the thesis's rule, ruptures on the first.
+    config:
+        The tree's settings (:class:`~mpq_cli.approx.tree_config.MovingConfig`, each
+        documented there): the same class, with the same defaults, as ``approx=moving``'s.
+    **overrides:
+        Any of its fields, replacing ``config``'s (``PrototypeTree(domain, capacity=64)``).
 
-    The remaining keywords are the switches of docs/decisions.md D37-D40, documented on
-    :class:`~mpq_cli.approx.moving.MovingConfig`.
+    The thesis's own rules (thesis 3.7: rupture at the point, thresholds in Q's units, updates
+    below b_th skipped) are ``PrototypeTree(domain, THESIS_RULES)``.
     """
 
-    def __init__(
-        self,
-        domain: Domain,
-        capacity: int = 400,
-        breaking_threshold: float = 0.0,
-        merging_threshold: float = 0.01,
-        schedule: str = "constant",
-        merge_budget: int = 8,
-        schedule_gain: float = 1.0,
-        initial_value: float = 0.0,
-        threshold_scale: str = "absolute",
-        make_room: str = "local",
-        fallback: str = "spread",
-        small_updates: str = "skip",
-        criterion: str = "value",
-        rupture: str = "point",
-        rupture_evidence: int = 1,
-    ) -> None:
+    def __init__(self, domain: Domain, config: MovingConfig | None = None,
+                 **overrides: Any) -> None:
         d = domain.d
         if d > _MAX_DIMS:
             raise ValueError(f"domain: at most {_MAX_DIMS} dimensions are supported, got {d}")
         if math.prod(domain.shape) >= _MAX_GRID_POINTS:
             raise ValueError("domain: the grid has too many points for 64-bit point keys")
-        given = {"capacity": capacity, "breaking_threshold": breaking_threshold,
-                 "merging_threshold": merging_threshold, "schedule": schedule,
-                 "merge_budget": merge_budget, "schedule_gain": schedule_gain,
-                 "initial_value": initial_value, "threshold_scale": threshold_scale,
-                 "make_room": make_room, "fallback": fallback, "small_updates": small_updates,
-                 "criterion": criterion, "rupture": rupture, "rupture_evidence": rupture_evidence}
-        for name, constraint in TREE_CONSTRAINTS.items():
-            check_value(name, given[name], constraint)
+        base = config if config is not None else MovingConfig()
+        unknown = sorted(set(overrides) - {f.name for f in fields(MovingConfig)})
+        if unknown:
+            raise TypeError(f"PrototypeTree: unknown setting {unknown[0]!r}")
+        cfg = replace(base, **overrides) if overrides else base  # replace() checks it again
+        capacity = cfg.capacity
         if capacity < 2**d:  # the one bound that depends on the domain
             raise FieldError("capacity", f"{capacity} is too small to hold one leaf's {2**d} "
                                          f"corner prototypes")
@@ -125,22 +80,19 @@ class PrototypeTree:
                      K.tree_bytes(capacity, domain.shape), "choose a smaller capacity")
 
         self.domain = domain
+        self.config = cfg
+        """The settings the tree was made with."""
         self.capacity = int(capacity)
         self.slots = K.prototype_slots(self.capacity, domain.shape)
         """Prototypes the arrays hold: the capacity, or the grid's points where fewer."""
-        self.schedule = schedule
-        self.merge_budget = int(merge_budget)
+        self.schedule = cfg.schedule
+        self.merge_budget = int(cfg.merge_budget)
         self._d = d
         # The arrays and their sizes: _tree.allocate. The kernels write them; this
         # class reads them (and counts the points it snaps itself in C_CLIPS).
         self._arrays = K.allocate(
-            self.capacity, domain.shape, domain.lows(), domain.resolutions(), domain.n_state,
-            sum(1 << i for i, dim in enumerate(domain.dims) if dim.categorical),
-            float(initial_value), budget=self.merge_budget, schedule=SCHEDULES[schedule],
-            scale=SCALES[threshold_scale], room=ROOMS[make_room], fallback=FALLBACKS[fallback],
-            small=SMALLS[small_updates], criterion=CRITERIA[criterion],
-            rupture=RUPTURES[rupture], evidence=rupture_evidence,
-            breaking=breaking_threshold, merging=merging_threshold, gain=schedule_gain)
+            cfg, domain.shape, domain.lows(), domain.resolutions(), domain.n_state,
+            sum(1 << i for i, dim in enumerate(domain.dims) if dim.categorical))
         t = self._arrays
         # plain-float copies for max_over_actions' snapping, and its index buffer
         self._lo = [float(v) for v in t.dlow]
@@ -151,6 +103,9 @@ class PrototypeTree:
         # contiguous: Domain.index) on the first adjust(): learners update through q_update,
         # and compiling adjust on its own costs 2.6 s of a first run that never calls it
         self._adjust: Callable[..., Any] | None = None
+        # the Q-learning update, bound likewise on the first learn()
+        self._q_update: Callable[..., Any] | None = None
+        self._out = np.zeros(4)
         # the greedy search, bound to the tree's own arrays: it runs on every step of an
         # evaluation or an on-line protocol
         self._max_args = (t.ni, t.nb, t.pv, t.state, t.settings, t.dtop, self._xbuf)
@@ -255,6 +210,33 @@ class PrototypeTree:
         if self._adjust is None:
             self._adjust = K.bind(K.adjust, self._arrays, self._xbuf, 0.0)
         return bool(self._adjust(self._arrays, self._index(point), float(delta)))
+
+    def learn(self, state: np.ndarray, action: np.ndarray, reward: float,
+              next_state: np.ndarray, terminal: bool, alpha: float,
+              gamma: float) -> tuple[float, bool]:
+        """One Q-learning experience (thesis 3.7 step 1, then :meth:`adjust`) on real
+        coordinates: ``delta = alpha (r + gamma max_a' Q(s', a') - Q(s, a))`` (no future
+        term when ``terminal``). ``state``, ``action`` and ``next_state`` are float64
+        vectors (the compiled update is bound to those types). Returns ``(delta, applied)``."""
+        out = self._out
+        if self._q_update is None:
+            self._q_update = K.bind(K.q_update, self._arrays, state, action, 0.0, next_state,
+                                    False, 0.5, 0.5, out)
+        self._q_update(self._arrays, state, action, float(reward), next_state, bool(terminal),
+                       float(alpha), float(gamma), out)
+        return float(out[0]), bool(out[1])
+
+    def learn_batch(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                    next_states: np.ndarray, terminals: np.ndarray, alpha: float,
+                    gamma: float) -> np.ndarray:
+        """:meth:`learn` over rows, in order, in one compiled call (``(n, n_state)`` float64
+        states and next states, ``(n, n_action)`` actions, ``(n,)`` rewards and bool
+        terminals, all C-contiguous). Returns ``(n, 5)`` rows of ``(delta, applied, Q(s, a)
+        before, max Q(s', .), prototypes after)``."""
+        out = np.zeros((states.shape[0], 5))
+        K.q_update_batch(self._arrays, states, actions, rewards, next_states, terminals,
+                         float(alpha), float(gamma), out)
+        return out
 
     def write(self, point: Point, value: float) -> bool:
         """``adjust(point, value - value(point))``."""

@@ -32,6 +32,9 @@ from collections.abc import Sequence
 from importlib import resources
 from typing import Any
 
+from mpq_cli.approx.tree_config import MovingConfig
+from mpq_cli.constraints import Options, declared
+
 __all__ = ["FIRST_MESSAGE_CHANNELS", "LOG_METADATA", "PROFILE", "SCHEMAS", "TOPIC_EVAL",
            "TOPIC_EXPERIENCE", "TOPIC_PARTITION", "TOPIC_SNAPSHOT", "TOPIC_STATS", "TREE_STATS",
            "foxglove_schema"]
@@ -118,14 +121,29 @@ _PROTOTYPE_TREE = _object(_TREE_PARTS, list(_TREE_PARTS),
                           "PrototypeTree.snapshot(): the batch learner's interpolated leaves")
 # every approximator's config (asdict of its config dataclass, with the option's name; the
 # tests check these against the registry's config classes)
+def _declared(config: type) -> dict[str, Any]:
+    """The JSON Schema of each field of ``config`` that declares what it allows
+    (:func:`mpq_cli.constraints.setting`): an option's values as an enum, an integer with
+    its lower bound, any other number as a number or null."""
+    out: dict[str, Any] = {}
+    for name, allows in declared(config).items():
+        if isinstance(allows, Options):
+            kinds = {type(v) for v in allows.values}
+            kind = "string" if kinds == {str} else "boolean" if kinds == {bool} else None
+            out[name] = {"type": kind, "enum": list(allows.values)} if kind else {}
+        elif allows.kind is int:
+            out[name] = _INT if allows.low is None else {"type": "integer",
+                                                          "minimum": allows.low}
+        else:
+            out[name] = _NUM
+    return out
+
+
 _CONFIG = _object({
     "name": _STR,
-    # moving (MovingConfig)
-    "capacity": _COUNT, "breaking_threshold": _NUM, "merging_threshold": _NUM,
-    "schedule": _STR, "schedule_gain": _NUM, "merge_budget": _COUNT, "threshold_scale": _STR,
-    "make_room": _STR, "fallback": _STR, "small_updates": _STR, "criterion": _STR,
-    "rupture": _STR, "rupture_evidence": _COUNT,
-    # moving, table, tiles
+    # moving: from MovingConfig's declarations
+    **_declared(MovingConfig),
+    # table, tiles (and moving)
     "initial_value": _NUM,
     # batch (BatchTreeConfig)
     "batch_size": _COUNT, "sweeps": _COUNT, "extra_iterations": _COUNT, "min_samples": _COUNT,

@@ -183,14 +183,15 @@ def _seller_model(gamma: float) -> tuple[SellerMarket, np.ndarray, float]:
 @lru_cache(maxsize=32)
 def _oracle_point(gamma: float, m_th: float) -> tuple[float, int, float]:
     """One point of :func:`seller_oracle_curve` (about 2 s)."""
-    from mpq_cli.approx.prototype_tree import PrototypeTree
+    from mpq_cli.approx.prototype_tree import THESIS_RULES, PrototypeTree
     from mpq_cli.domain import Dim, Domain
     from mpq_cli.envs.seller import policy_profit
 
     market, q, best = _seller_model(gamma)
     n = q.shape[0]
     dom = Domain([Dim("competitor_price", 0, n - 1, 1)], [Dim("price", 0, n - 1, 1)])
-    tree = PrototypeTree(dom, capacity=2 * n * n, merging_threshold=m_th, merge_budget=0)
+    tree = PrototypeTree(dom, THESIS_RULES, capacity=2 * n * n, merging_threshold=m_th,
+                         merge_budget=0)
     for s in range(n):
         for a in range(n):
             tree.write((s, a), float(q[s, a]))

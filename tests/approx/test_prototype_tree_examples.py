@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from mpq_cli.approx.prototype_tree import InvariantError, PrototypeTree
+from mpq_cli.approx.prototype_tree import THESIS_RULES, InvariantError, PrototypeTree
 from mpq_cli.domain import Dim, Domain
 
 TOL = 1e-9
@@ -61,7 +61,7 @@ def frozen(tree: PrototypeTree) -> tuple:
 def make_tree(domain: Domain, **kwargs) -> PrototypeTree:
     """A tree with the constant schedule unless a test asks otherwise (the default may change)."""
     kwargs.setdefault("schedule", "constant")
-    return PrototypeTree(domain, **kwargs)
+    return PrototypeTree(domain, THESIS_RULES, **kwargs)
 
 
 def walkthrough_domain() -> Domain:
@@ -74,7 +74,7 @@ def square(n: int) -> Domain:
 
 # ---------------------------------------------------------------- thesis figures 3.9 - 3.13
 def test_thesis_walkthrough_figures_3_9_to_3_13():
-    tree = PrototypeTree(walkthrough_domain(), capacity=400, breaking_threshold=0.0,
+    tree = PrototypeTree(walkthrough_domain(), THESIS_RULES, capacity=400, breaking_threshold=0.0,
                          merging_threshold=0.01, schedule="constant", merge_budget=8)
     q = {p: 0.0 for p in grid_points(tree.domain)}
 
@@ -886,7 +886,7 @@ def test_check_detects_a_corrupted_tree():
 def test_bad_tree_parameters_raise(kwargs, match):
     params = {"capacity": 16} | kwargs
     with pytest.raises(ValueError, match=match):
-        PrototypeTree(walkthrough_domain(), **params)
+        PrototypeTree(walkthrough_domain(), THESIS_RULES, **params)
 
 
 def test_capacity_must_hold_one_leaf_in_three_dims():

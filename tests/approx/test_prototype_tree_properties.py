@@ -19,7 +19,7 @@ import pytest
 from hypothesis import event, given, note
 from hypothesis import strategies as st
 
-from mpq_cli.approx.prototype_tree import PrototypeTree
+from mpq_cli.approx.prototype_tree import THESIS_RULES, PrototypeTree
 from mpq_cli.domain import Dim, Domain
 
 TOL = 1e-9
@@ -96,10 +96,10 @@ class Scenario:
     ops: list[Op] = field(default_factory=list)
 
     def tree(self) -> PrototypeTree:
-        return PrototypeTree(self.domain, **self.params)
+        return PrototypeTree(self.domain, THESIS_RULES, **self.params)
 
     def __repr__(self) -> str:  # a reproduction, as hypothesis prints it on failure
-        lines = [f"tree = PrototypeTree({self.domain!r}, **{self.params!r})"]
+        lines = [f"tree = PrototypeTree({self.domain!r}, THESIS_RULES, **{self.params!r})"]
         for op in self.ops:
             lines.append(f"tree.{op.kind}({op.point(self.domain)!r}, {op.number!r})"
                          f"  # grid {op.grid_index(self.domain)}")

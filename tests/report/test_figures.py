@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mpq_cli.approx.prototype_tree import PrototypeTree
+from mpq_cli.approx.prototype_tree import THESIS_RULES, PrototypeTree
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.report import figures as F
 from mpq_cli.report import snapshot as S
@@ -294,7 +294,7 @@ def test_mean_curve_one_seed_has_no_band() -> None:
 
 # -------------------------------------------------------------------------- reconstruction
 def _trained(domain: Domain, capacity: int, seed: int, n: int = 400) -> PrototypeTree:
-    tree = PrototypeTree(domain, capacity=capacity, merging_threshold=0.05)
+    tree = PrototypeTree(domain, THESIS_RULES, capacity=capacity, merging_threshold=0.05)
     rng = np.random.default_rng(seed)
     lows, highs = domain.lows(), domain.lows() + (np.array(domain.shape) - 1) * domain.resolutions()
     for _ in range(n):

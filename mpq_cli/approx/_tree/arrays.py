@@ -17,26 +17,13 @@ from mpq_cli.approx._tree.layout import (
     ALIVE,
     C_CLIPS,
     COUNTERS_SIZE,
-    FP_B0,
-    FP_GAIN,
-    FP_M0,
     FP_QHI,
     FP_QLO,
     FP_SIZE,
     LO,
     PARENT,
-    SET_BUDGET,
-    SET_CAPACITY,
     SET_CATEGORICAL,
-    SET_CRITERION,
-    SET_EVIDENCE,
-    SET_FALLBACK,
     SET_NSTATE,
-    SET_ROOM,
-    SET_RUPTURE,
-    SET_SCALE,
-    SET_SCHEDULE,
-    SET_SMALL,
     SETTINGS_SIZE,
     ST_NFREE_TOP,
     ST_NLEAVES,
@@ -48,6 +35,7 @@ from mpq_cli.approx._tree.lookups import leaf_bound
 from mpq_cli.approx._tree.rupture import _set_corners
 from mpq_cli.approx._tree.storage import _n_alloc, _p_alloc
 from mpq_cli.approx._tree.thresholds import update_thresholds
+from mpq_cli.approx.tree_config import KERNEL, MovingConfig, kernel_value
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
@@ -143,22 +131,20 @@ def tree_bytes(capacity: int, n_points: Sequence[int]) -> int:
     return 8 * (n_nodes * (LO + 2 * d + 2**d + 2) + slots * (d + 4) + 2 * h)
 
 
-def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutions: np.ndarray,
-             n_state: int, categorical: int, initial_value: float, *, budget: int,
-             schedule: int, scale: int, room: int, fallback: int, small: int, criterion: int,
-             rupture: int, evidence: int, breaking: float, merging: float,
-             gain: float) -> TreeArrays:
-    """The arrays of a tree holding at most ``capacity`` prototypes on a grid of
-    ``n_points[i]`` points in dimension i (from ``lows[i]``, ``resolutions[i]`` apart), sized
-    here once and for all (for :func:`prototype_slots`: a capacity beyond the grid's points
-    holds the same trees), and its one leaf: the whole domain, Q = ``initial_value``.
-    ``categorical`` has bit i set when dimension i is categorical; the keywords are the
-    settings' codes (``SCHEDULE_*`` ...) and thresholds."""
+def allocate(config: MovingConfig, n_points: Sequence[int], lows: np.ndarray,
+             resolutions: np.ndarray, n_state: int, categorical: int) -> TreeArrays:
+    """The arrays of a tree with ``config``'s settings, holding at most ``config.capacity``
+    prototypes on a grid of ``n_points[i]`` points in dimension i (from ``lows[i]``,
+    ``resolutions[i]`` apart), sized here once and for all (for :func:`prototype_slots`: a
+    capacity beyond the grid's points holds the same trees), and its one leaf: the whole
+    domain, Q = ``config.initial_value``. ``categorical`` has bit i set when dimension i is
+    categorical. Every setting the kernels read goes where :data:`KERNEL` puts it."""
     d = len(n_points)
     n = np.array(n_points, dtype=np.int64)
     dstride = np.ones(d, dtype=np.int64)  # linear grid key = x . dstride
     for i in range(d - 2, -1, -1):
         dstride[i] = dstride[i + 1] * n[i + 1]
+    capacity = int(config.capacity)
     slots = prototype_slots(capacity, n_points)
     n_nodes, h = _sizes(slots, d)
     ni = np.full((n_nodes, LO + 2 * d + 2**d), -1, dtype=np.int64)
@@ -168,22 +154,14 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
     state[ST_NFREE_TOP] = n_nodes
     settings = np.zeros(SETTINGS_SIZE, dtype=np.int64)
     settings[SET_NSTATE] = n_state
-    settings[SET_BUDGET] = budget
-    settings[SET_SCHEDULE] = schedule
-    settings[SET_SCALE] = scale
-    settings[SET_ROOM] = room
-    settings[SET_FALLBACK] = fallback
-    settings[SET_SMALL] = small
-    settings[SET_CRITERION] = criterion
-    settings[SET_RUPTURE] = rupture
-    settings[SET_EVIDENCE] = evidence
     settings[SET_CATEGORICAL] = categorical
-    settings[SET_CAPACITY] = capacity
     fp = np.zeros(FP_SIZE, dtype=np.float64)
+    for name in KERNEL.ints:
+        settings[KERNEL.slot(name)] = kernel_value(config, name)
+    for name in KERNEL.floats:
+        fp[KERNEL.slot(name)] = kernel_value(config, name)
+    initial_value = float(config.initial_value)
     fp[FP_QLO] = fp[FP_QHI] = initial_value
-    fp[FP_B0] = breaking
-    fp[FP_M0] = merging
-    fp[FP_GAIN] = gain
     tree = TreeArrays(
         ni=ni,
         nb=np.full(n_nodes, np.nan, dtype=np.float64),
@@ -204,7 +182,7 @@ def allocate(capacity: int, n_points: Sequence[int], lows: np.ndarray, resolutio
         dlow=np.array(lows, dtype=np.float64),
         dres=np.array(resolutions, dtype=np.float64),
     )
-    _init_root(tree, float(initial_value))
+    _init_root(tree, initial_value)
     return tree
 
 

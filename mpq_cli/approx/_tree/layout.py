@@ -1,8 +1,12 @@
 """The layout of a tree's arrays: the columns of a node row, the slots of ``state``,
 ``settings``, ``counters`` and ``fp``, and the settings' codes (the arrays and their owners:
-the package docstring)."""
+the package docstring). The settings' slots and codes come from their declarations in
+``MovingConfig`` (:data:`~mpq_cli.approx.tree_config.KERNEL`): plain integers still, which
+numba compiles in as constants."""
 
 from __future__ import annotations
+
+from mpq_cli.approx.tree_config import KERNEL
 
 # --- node row columns -------------------------------------------------------------------------
 LEFT = 0
@@ -29,20 +33,22 @@ ST_LEFT = 10  # merge attempts left in the current update: adjust and merge_pass
 # _merge_pass and _make_room spend it
 STATE_SIZE = 11
 
-# --- settings slots: fixed by allocate, read-only for the kernels ----------------------------
-SET_NSTATE = 0  # state dimensions (the first ones); the rest are action dimensions
-SET_BUDGET = 1  # merge attempts per update
-SET_SCHEDULE = 2  # SCHEDULE_*: how the thresholds follow the fill
-SET_SCALE = 3  # SCALE_*: thresholds absolute or relative to the range of targets
-SET_ROOM = 4  # ROOM_*: how a rupture in a full tree makes room
-SET_FALLBACK = 5  # FALLBACK_*: the update when no rupture fits
-SET_SMALL = 6  # SMALL_*: what an update with |delta| <= b_th does
-SET_CRITERION = 7  # CRITERION_*: what a merge costs and what an update gains
-SET_RUPTURE = 8  # RUPTURE_*: where a leaf is ruptured
-SET_CATEGORICAL = 9  # bit i set: dimension i is categorical, never halved
-SET_EVIDENCE = 10  # the update above b_th on which a leaf ruptures (1: the first)
-SET_CAPACITY = 11  # N, the prototype budget the fill is measured by (the arrays may be smaller)
-SETTINGS_SIZE = 12
+# --- settings slots: fixed by allocate, read-only for the kernels. Each is the slot the one
+# declaration in MovingConfig (approx/tree_config.py) gives it; a kernel names here the ones
+# it reads ------------------------------------------------------------------------------
+SET_NSTATE = KERNEL.slot("n_state")  # state dimensions (the first ones); the rest are actions
+SET_CATEGORICAL = KERNEL.slot("categorical")  # bit i set: dimension i is categorical
+SET_CAPACITY = KERNEL.slot("capacity")  # N, the budget the fill is measured by
+SET_SCHEDULE = KERNEL.slot("schedule")  # SCHEDULE_*: how the thresholds follow the fill
+SET_BUDGET = KERNEL.slot("merge_budget")  # merge attempts per update
+SET_SCALE = KERNEL.slot("threshold_scale")  # SCALE_*: absolute or relative to the targets
+SET_ROOM = KERNEL.slot("make_room")  # ROOM_*: how a rupture in a full tree makes room
+SET_FALLBACK = KERNEL.slot("fallback")  # FALLBACK_*: the update when no rupture fits
+SET_SMALL = KERNEL.slot("small_updates")  # SMALL_*: an update with |delta| <= b_th
+SET_CRITERION = KERNEL.slot("criterion")  # CRITERION_*: a merge's cost, an update's gain
+SET_RUPTURE = KERNEL.slot("rupture")  # RUPTURE_*: where a leaf is ruptured
+SET_EVIDENCE = KERNEL.slot("rupture_evidence")  # the update above b_th a leaf ruptures on
+SETTINGS_SIZE = KERNEL.n_ints
 
 # --- counters: statistics only, read by no kernel but to update them; each is counted where
 # its event happens, and C_CLIPS also by PrototypeTree for the points it snaps itself
@@ -81,29 +87,31 @@ STAT_NAMES = (
     ("evidence_waits", C_EVIDENCE_WAITS),
 )
 
-# --- float parameters -------------------------------------------------------------------------
-FP_B0 = 0
-FP_M0 = 1
-FP_GAIN = 2
-FP_BTH = 3
-FP_MTH = 4
-FP_QLO = 5  # the lowest and highest value the tree was initialised with or asked to reach
-FP_QHI = 6
-FP_SIZE = 8
+# --- float parameters: the float settings first (their declarations' order), then what the
+# kernels keep -------------------------------------------------------------------------------
+FP_B0 = KERNEL.slot("breaking_threshold")
+FP_M0 = KERNEL.slot("merging_threshold")
+FP_GAIN = KERNEL.slot("schedule_gain")
+FP_BTH = len(KERNEL.floats)  # the thresholds in force: update_thresholds
+FP_MTH = FP_BTH + 1
+FP_QLO = FP_BTH + 2  # the lowest and highest value the tree was initialised with or asked
+FP_QHI = FP_BTH + 3  # to reach: allocate, then adjust
+FP_SIZE = FP_BTH + 4
 
-SCHEDULE_CONSTANT = 0
-SCHEDULE_RISING = 1
-SCALE_ABSOLUTE = 0
-SCALE_RANGE = 1
-ROOM_LOCAL = 0
-ROOM_GLOBAL = 1
-FALLBACK_SPREAD = 0
-FALLBACK_CONVEX = 1
-FALLBACK_COUNTS = 2
-SMALL_SKIP = 0
-SMALL_ADJUST = 1
-CRITERION_VALUE = 0
-CRITERION_POLICY = 1
-RUPTURE_POINT = 0
-RUPTURE_HALVE = 1
-RUPTURE_BISECT = 2
+# --- the options' codes ------------------------------------------------------------------------
+SCHEDULE_CONSTANT = KERNEL.code("schedule", "constant")
+SCHEDULE_RISING = KERNEL.code("schedule", "rising")
+SCALE_ABSOLUTE = KERNEL.code("threshold_scale", "absolute")
+SCALE_RANGE = KERNEL.code("threshold_scale", "range")
+ROOM_LOCAL = KERNEL.code("make_room", "local")
+ROOM_GLOBAL = KERNEL.code("make_room", "global")
+FALLBACK_SPREAD = KERNEL.code("fallback", "spread")
+FALLBACK_CONVEX = KERNEL.code("fallback", "convex")
+FALLBACK_COUNTS = KERNEL.code("fallback", "counts")
+SMALL_SKIP = KERNEL.code("small_updates", "skip")
+SMALL_ADJUST = KERNEL.code("small_updates", "adjust")
+CRITERION_VALUE = KERNEL.code("criterion", "value")
+CRITERION_POLICY = KERNEL.code("criterion", "policy")
+RUPTURE_POINT = KERNEL.code("rupture", "point")
+RUPTURE_HALVE = KERNEL.code("rupture", "halve")
+RUPTURE_BISECT = KERNEL.code("rupture", "bisect")
