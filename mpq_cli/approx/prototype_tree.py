@@ -77,7 +77,8 @@ class PrototypeTree:
         # (K.prototype_slots): a larger capacity holds the same trees, in less memory
         check_memory("capacity", f"capacity {int(capacity):,} makes a tree of "
                      f"{K.prototype_slots(capacity, domain.shape):,} prototypes that",
-                     K.tree_bytes(capacity, domain.shape), "choose a smaller capacity")
+                     K.tree_bytes(capacity, domain.shape, K.stat_slots(cfg), cfg.stat_bins),
+                     "choose a smaller capacity")
 
         self.domain = domain
         self.config = cfg
@@ -431,3 +432,37 @@ class PrototypeTree:
                 fail(f"the point map does not find prototype {live_id}")
         if state[K.ST_HLIVE] != len(live):
             fail(f"the point map holds {state[K.ST_HLIVE]} points, {len(live)} are live")
+        self._check_statistics(fail)
+
+    def _check_statistics(self, fail: Callable[[str], None]) -> None:
+        """The statistics pool (docs/decisions.md D69): a node names a slot only while it is
+        a leaf, the slot names it back, its bins cover the leaf's box from its low corner,
+        and every dimension's bins hold the slot's samples."""
+        d = self._d
+        t = self._arrays
+        ni, sl, sm, sf = t.ni, t.sl, t.sm, t.sf
+        owners: dict[int, int] = {}
+        for n in np.flatnonzero(ni[:, K.ALIVE] == 1):
+            s = int(ni[n, K.STATS])
+            if s < 0:
+                continue
+            if ni[n, K.DIM] >= 0:
+                fail(f"inner node {n} holds statistics slot {s}")
+            if not 0 <= s < sl.shape[0] or sl[s, K.SL_LEAF] != n or s in owners:
+                fail(f"leaf {n} names statistics slot {s}, which is not its own")
+            owners[s] = int(n)
+            lo, hi = ni[n, K.LO:K.LO + d], ni[n, K.LO + d:K.LO + 2 * d]
+            first = sl[s, K.SL_LO:K.SL_LO + d]
+            width = sl[s, K.SL_LO + d:K.SL_LO + 2 * d]
+            count = sl[s, K.SL_LO + 2 * d:K.SL_LO + 3 * d]
+            if np.any(first != lo) or np.any(width < 1) or np.any(count < 1) or np.any(
+                    count > sm.shape[2]):
+                fail(f"statistics slot {s}'s bins do not start at leaf {n}'s box")
+            categorical = int(t.settings[K.SET_CATEGORICAL])
+            ordered = [i for i in range(d) if not (categorical >> i) & 1]
+            if any(width[i] * count[i] < hi[i] - lo[i] for i in ordered):
+                fail(f"statistics slot {s}'s bins do not cover leaf {n}'s box")
+            for i in range(d):
+                if not math.isclose(float(sm[s, i, :, 0].sum()), float(sf[s, K.SF_N])):
+                    fail(f"statistics slot {s}'s bins in dimension {i} do not hold its "
+                         f"{sf[s, K.SF_N]} samples")

@@ -62,7 +62,7 @@ class MovingConfig:
     """How a rupture that does not fit makes room: "local" merges around the updated leaf and
     the round-robin cursor within m_th; "global" merges the cheapest pairs anywhere in the
     tree while each moves Q by less than the update's |delta|."""
-    fallback: str = setting("spread", Options(("spread", "convex", "counts")), INT)
+    fallback: str = setting("spread", Options(("spread", "convex", "counts", "average")), INT)
     """How an update moves the corners of the leaf holding (s, a) when (s, a) is not one of
     them (small updates, the update after a rupture, and the one when no rupture fits):
     "spread" moves them so Q(s, a) gets exactly its target (w_c / sum w^2, not a
@@ -70,22 +70,41 @@ class MovingConfig:
     weight (Q stays within the values written); "counts" moves each corner by
     w_c / c_c of the error, where c_c, the corner's visit weight, sums the weights of the
     updates it has taken (1 at its own point), so a prototype averages what it was asked
-    to be (docs/decisions.md D52)."""
+    to be (docs/decisions.md D52); "average" moves each corner towards the target itself by
+    w_c / c_c (each prototype is the weighted mean of the targets asked of it, Gordon
+    1995's averager; D69)."""
     small_updates: str = setting("adjust", Options(("skip", "adjust")), INT)
     """An update with |delta| <= b_th: "adjust" (the default) moves Q(s, a) to its target
     through the owning leaf's corners by the ``fallback`` rule, without rupturing (unless
     the leaf spans several categories of a categorical dimension at (s, a): then it
     ruptures); "skip" changes nothing (thesis 3.7 step 2)."""
     criterion: str = setting("value", Options(("value", "policy")), INT)
-    """What a merge costs and an update gains: "value", the change of Q itself; "policy",
-    only the part of it that reaches max_a Q at that state (all Q-learning reads)."""
-    rupture: str = setting("bisect", Options(("point", "halve", "bisect")), INT)
+    """What a merge within m_th costs: "value", the largest change of Q at a prototype it
+    loses; "policy", that change only where it reaches max_a Q at the prototype's state
+    (all Q-learning reads)."""
+    gain_criterion: str = setting("value", Options(("value", "policy")), INT)
+    """What an update gains, held against b_th and a make-room merge's cost: "value", its
+    |delta|; "policy", |delta| only where the update can reach max_a Q at its state (its
+    point is within |delta| of that max, before or after), else nothing."""
+    room_criterion: str = setting("value", Options(("value", "policy")), INT)
+    """What a make-room merge (``make_room="global"``) costs: "value", the largest change of
+    Q at a prototype it loses; "policy", only the part of that change that reaches max_a Q
+    at the prototype's state (so memory is taken first where the greedy policy is not
+    decided)."""
+    policy_margin: float = setting(0.0, Interval(float, 0), FLOAT)
+    """With a "policy" criterion, a change counts as reaching its state's max when it comes
+    within this margin of it (in the units of b_th and m_th: a fraction of the range of
+    values written, or absolute), since that max may itself fall later."""
+    rupture: str = setting("bisect", Options(("point", "halve", "bisect", "placed")), INT)
     """Where a leaf ruptures: "point", a full cross at (s, a) (thesis 3.7); "halve"
     (docs/decisions.md D38), a full cross at the leaf's middle in the dimensions where
     (s, a) is inside; "bisect" (the default, D39), one cut at the middle of the dimension
     where the leaf is widest as a fraction of the domain. After "halve" or "bisect" Q(s, a)
     moves to its target in the smaller leaf (exactly at a corner, otherwise by the fallback
-    rule). Categorical dimensions (the worm's gait codes) are cut at (s, a) itself."""
+    rule). Categorical dimensions (the worm's gait codes) are cut at (s, a) itself. "placed":
+    one cut at the (dimension, position) where the leaf's statistics say the cut removes the
+    most squared error (``stat_*``), when it removes at least ``placed_fraction`` of it;
+    otherwise as "bisect" (docs/decisions.md D69)."""
     rupture_evidence: int = setting(1, Interval(int, 1), INT)
     """A leaf ruptures on the rupture_evidence-th update with |delta| > b_th it receives
     since it was made or merged; the ones before move the leaf's corners towards the target
@@ -94,6 +113,30 @@ class MovingConfig:
     seller's settings file sets 2 and the pendulum's and gym's 3, each with
     merging_threshold 0.01 (fewer prototypes, faster balancing); both cost the worm, which
     keeps 1 (docs/decisions.md D40, D52)."""
+    trigger: str = setting("errors", Options(("errors", "statistics")), INT)
+    """When a leaf ruptures: "errors", on its ``rupture_evidence``-th update above b_th;
+    "statistics", when its statistics show a cut that removes at least ``placed_fraction``
+    of the squared error, a mean squared error above b_th**2, and (after each
+    ``grace_period`` samples) a best dimension reliably better than the others (a Hoeffding
+    bound at ``split_confidence``, or ``tie_threshold``)."""
+    stat_leaves: int = setting(32, Interval(int, 0), INT)
+    """How many leaves keep statistics at once (the active pool; the least recently
+    updated gives its slot up). Used by rupture="placed" and trigger="statistics"."""
+    stat_bins: int = setting(8, Interval(int, 2), INT)
+    """Candidate cut positions per dimension of a leaf with statistics: every grid position
+    where the leaf is at most this many steps wide, this many equal bins where it is wider."""
+    grace_period: int = setting(10, Interval(int, 1), INT)
+    """Samples a leaf's statistics hold before a cut is placed by them (and between two
+    checks of trigger="statistics")."""
+    split_confidence: float = setting(0.05, Interval(float, 0, 1, closed="neither"), FLOAT)
+    """delta of the Hoeffding bound trigger="statistics" compares the best dimension's cut
+    with the others' with."""
+    tie_threshold: float = setting(0.05, Interval(float, 0), FLOAT)
+    """tau: trigger="statistics" cuts when the Hoeffding bound is below it, whichever
+    dimension is best."""
+    placed_fraction: float = setting(0.3, Interval(float, 0, 1), FLOAT)
+    """The fraction of a leaf's squared error (about the mean) a cut placed by statistics
+    must remove."""
 
     constraints: ClassVar[dict[str, Constraint]] = {}  # from the declarations, below
 

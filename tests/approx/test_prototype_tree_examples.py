@@ -578,14 +578,29 @@ def test_policy_criterion_merges_detail_below_the_max_over_actions():
                    for x in range(5))
 
 
-def test_policy_criterion_skips_updates_that_stay_below_the_max():
+@pytest.mark.parametrize("margin", [0.0, 8.0])
+def test_policy_gain_skips_updates_that_stay_below_the_max(margin: float):
     dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
-    tree = make_tree(dom, capacity=20, breaking_threshold=0.5, criterion="policy")
+    tree = make_tree(dom, capacity=20, breaking_threshold=0.5, gain_criterion="policy",
+                     policy_margin=margin)
     tree.write((0, 1), 10.0)
     tree.write((4, 1), 10.0)
-    assert not tree.adjust((2, 0), 3.0)  # 3 stays 7 below the max 10 at x = 2
-    assert tree.adjust((2, 0), 9.8)  # 9.8 comes within 0.2 of it: 9.8 - 0.2 > b_th
-    assert tree.value((2, 0)) == pytest.approx(9.8, abs=TOL)
+    # 3 stays 7 below the max 10 at x = 2: it gains nothing unless the margin covers that
+    assert tree.adjust((2, 0), 3.0) is (margin > 7.0)
+    before = tree.stats["ruptures"]
+    assert tree.adjust((2, 0), 9.8 - tree.value((2, 0)))  # within 0.2 of the max: all of
+    assert tree.value((2, 0)) == pytest.approx(9.8, abs=TOL)  # |delta| counts
+    assert tree.stats["ruptures"] == before + (margin <= 7.0)
+
+
+def test_the_value_gain_counts_an_update_far_below_the_max():
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=20, breaking_threshold=0.5, criterion="policy",
+                     merge_budget=0)  # (which would merge the 3 away: it costs no policy)
+    tree.write((0, 1), 10.0)
+    tree.write((4, 1), 10.0)
+    assert tree.adjust((2, 0), 3.0)  # the merge criterion alone leaves the gain |delta|
+    assert tree.value((2, 0)) == pytest.approx(3.0, abs=TOL)
 
 
 def test_halving_rupture_splits_the_leaf_in_the_middle_then_moves_q_to_its_target():

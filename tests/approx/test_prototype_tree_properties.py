@@ -20,6 +20,7 @@ from hypothesis import event, given, note
 from hypothesis import strategies as st
 
 from mpq_cli.approx.prototype_tree import THESIS_RULES, PrototypeTree
+from mpq_cli.approx.tree_config import KERNEL
 from mpq_cli.domain import Dim, Domain
 
 TOL = 1e-9
@@ -291,10 +292,12 @@ def test_random_operations_keep_every_invariant(sc: Scenario):
     record_events(tree)
 
 
-VARIANTS = {"threshold_scale": ["absolute", "range"], "make_room": ["local", "global"],
-            "fallback": ["spread", "convex", "counts"], "small_updates": ["skip", "adjust"],
-            "criterion": ["value", "policy"], "rupture": ["point", "halve", "bisect"],
-            "rupture_evidence": [1, 2]}
+# every value of every option setting the tree declares (a new one is drawn without being
+# listed here), and the statistics pool small enough to be shared, evicted and placed from
+VARIANTS = {name: list(values) for name, values in KERNEL.options.items()} | {
+    "rupture_evidence": [1, 2], "stat_leaves": [0, 1, 3], "stat_bins": [2, 3, 8],
+    "grace_period": [1, 2, 5], "placed_fraction": [0.0, 0.3], "policy_margin": [0.0, 0.5],
+    "split_confidence": [0.05, 0.5], "tie_threshold": [0.0, 0.05]}
 
 
 @given(scenarios(variants=VARIANTS, max_ops=25))
@@ -310,13 +313,14 @@ def test_every_full_tree_mechanism_keeps_every_invariant(sc: Scenario):
     event(f"room_merges > 0: {tree.stats['room_merges'] > 0}")
 
 
-@given(scenarios(variants=VARIANTS | {"fallback": ["convex"]}, max_ops=25,
+@given(scenarios(variants=VARIANTS | {"fallback": ["convex", "average"]}, max_ops=25,
                  capacity="tiny"),
        st.sampled_from([0.0, -2.0, 7.5]))
 def test_q_never_leaves_the_hull_of_the_initial_value_and_the_targets(sc: Scenario,
                                                                        initial: float):
     # ruptures write the target and interpolate, merges interpolate kept prototypes, corner
-    # updates write the target, and the convex fallback mixes corners with the target: every
+    # updates write the target, and the convex and averaging fallbacks mix corners with the
+    # target (each corner's step w / c is at most 1 for the average): every
     # value stays between the lowest and the highest value ever asked for
     sc.params["initial_value"] = initial
     tree = sc.tree()

@@ -6,17 +6,20 @@ Everything works on integer grid coordinates and on preallocated arrays, in the
 style of scikit-learn's ``_tree``. Each array has one owner, the only code that writes it:
 
 ``ni`` (int64, one row per node slot)
-    ``LEFT RIGHT PARENT DIM SPLIT ALIVE EVIDENCE`` then ``d`` columns of the box's
+    ``LEFT RIGHT PARENT DIM SPLIT ALIVE EVIDENCE STATS`` then ``d`` columns of the box's
     low corner, ``d`` of its high corner and ``2**d`` prototype ids of its corners
     (leaves only). ``LEFT = RIGHT = DIM = -1`` for a leaf. A leaf's ``EVIDENCE``
     counts the updates above b_th it has received since it was made or merged
-    (``SET_EVIDENCE``). Boxes are half-open ``[lo, hi)`` in every dimension, closed at
+    (``SET_EVIDENCE``); its ``STATS`` is its slot in the statistics pool, or -1.
+    Boxes are half-open ``[lo, hi)`` in every dimension, closed at
     the domain's upper bound. Corner ``c`` takes ``hi`` in dimension ``i`` when bit
     ``i`` of ``c`` is set.
     *Written by* the structural steps: ``_n_alloc`` / ``_n_free`` (a slot's life),
     ``_init_root``, ``_rupture``, ``_merge_siblings`` and ``_commit_rebuild`` (links,
     splits, boxes), ``_set_corners`` (a new leaf's corner ids); the ``EVIDENCE`` column by
-    ``adjust`` (counts) and ``_merge`` (resets).
+    ``adjust`` (counts) and ``_merge`` (resets); the ``STATS`` column by ``stats``'
+    ``_stat_take`` (a slot given or taken back), and reset to -1 by ``_n_alloc``,
+    ``_n_free``, ``_rupture`` and ``_merge`` (the box it described is gone).
 ``nb`` (float64, one per node slot)
     an upper bound of Q over the node's box: the largest corner value of its leaves
     (slightly inflated to cover rounding). The max over actions skips subtrees whose
@@ -32,14 +35,22 @@ style of scikit-learn's ``_tree``. Each array has one owner, the only code that 
     a prototype's value. *Written by* ``_p_alloc`` (a new prototype interpolates the leaf
     it appears in) and then only by the update rules: ``adjust`` (at a corner),
     ``_rupture`` (at the rupture point), ``_set_value``, ``_spread``, ``_convex``,
-    ``_count_steps``. A merge never moves a value it keeps.
+    ``_count_steps``, ``_average``. A merge never moves a value it keeps.
 ``pc``
     a prototype's visit weight: how much of the updates' evidence it has taken, 1 for an
     update at its own point and the interpolation weight for one inside a leaf it is a
-    corner of (docs/decisions.md D52). The ``FALLBACK_COUNTS`` rule divides by it.
+    corner of (docs/decisions.md D52). The ``FALLBACK_COUNTS`` and ``FALLBACK_AVERAGE``
+    rules divide by it.
     *Written by* ``_p_alloc`` (0), ``_observe`` (an update at the prototype's point:
     ``adjust`` and ``_set_value`` at a corner, ``_rupture`` at the rupture point) and
-    ``_count_steps``.
+    ``_count_steps`` and ``_average``.
+``sl, sm, sf``
+    the statistics pool (docs/decisions.md D69): for each of ``stat_leaves`` slots, the
+    leaf holding it and when it was last updated, its bins' first position, width and
+    count per dimension (``sl``, ``SL_*``), the count and the sum of the errors in each bin
+    (``sm``) and the slot's sample count, error sum and sum of squares (``sf``, ``SF_*``).
+    Empty unless a rule reads them (``rupture="placed"``, ``trigger="statistics"``).
+    *Written by* ``stats``' kernels only.
 ``hk, hv``
     open-addressing hash map from a point's linear grid key to its prototype id
     (``-1`` empty, ``-2`` deleted), so "is there a prototype at p?" is O(1).
@@ -79,6 +90,8 @@ named with a leading underscore, are shared inside the package and nowhere else)
     snapping, the owning leaf, interpolation, the bounds and the exact max over actions;
 ``thresholds``
     the thresholds in force;
+``stats``
+    the statistics pool: a leaf's slot, its samples, and the cut they place;
 ``merging``
     sibling merges, the guillotine rebuild, the merge cursor and the cheapest pair (which
     ``update``'s global make-room merges);
@@ -107,6 +120,7 @@ from mpq_cli.approx._tree.arrays import (
     allocate,
     bind,
     prototype_slots,
+    stat_slots,
     tree_bytes,
 )
 from mpq_cli.approx._tree.layout import (
@@ -129,11 +143,16 @@ from mpq_cli.approx._tree.layout import (
     ROOM_LOCAL,
     RUPTURE_BISECT,
     RUPTURE_HALVE,
+    RUPTURE_PLACED,
     RUPTURE_POINT,
     SCALE_ABSOLUTE,
     SCALE_RANGE,
     SCHEDULE_CONSTANT,
     SCHEDULE_RISING,
+    SET_CATEGORICAL,
+    SF_N,
+    SL_LEAF,
+    SL_LO,
     SMALL_ADJUST,
     SMALL_SKIP,
     SPLIT,
@@ -143,6 +162,7 @@ from mpq_cli.approx._tree.layout import (
     ST_PFREE_TOP,
     ST_ROOT,
     STAT_NAMES,
+    STATS,
 )
 from mpq_cli.approx._tree.lookups import (
     leaf_bound,
@@ -159,7 +179,9 @@ from mpq_cli.approx._tree.update import adjust, q_update, q_update_batch
 # What the modules outside the package use; nothing outside imports anything else from it.
 __all__ = [
     # node row columns, read by PrototypeTree's snapshot and check()
-    "LEFT", "RIGHT", "PARENT", "DIM", "SPLIT", "ALIVE", "EVIDENCE", "LO",
+    "LEFT", "RIGHT", "PARENT", "DIM", "SPLIT", "ALIVE", "EVIDENCE", "STATS", "LO",
+    # the statistics pool's slots and the domain's categorical bits, read by check()
+    "SL_LEAF", "SL_LO", "SF_N", "SET_CATEGORICAL",
     # the state, counter and float slots PrototypeTree reads (and C_CLIPS, which it counts)
     "ST_ROOT", "ST_NPROTO", "ST_NLEAVES", "ST_PFREE_TOP", "ST_HLIVE", "C_CLIPS", "STAT_NAMES",
     "FP_BTH", "FP_MTH",
@@ -168,9 +190,11 @@ __all__ = [
     "ROOM_GLOBAL", "FALLBACK_SPREAD", "FALLBACK_CONVEX", "FALLBACK_COUNTS", "SMALL_SKIP",
     "SMALL_ADJUST",
     "CRITERION_VALUE", "CRITERION_POLICY", "RUPTURE_POINT", "RUPTURE_HALVE", "RUPTURE_BISECT",
+    "RUPTURE_PLACED",
     # the arrays: their bundle, sizes (PrototypeTree and batch_tree's hybrid check memory
     # with them), allocation, binding, and the greedy search for compiled callers
-    "TreeArrays", "prototype_slots", "tree_bytes", "allocate", "bind", "GreedySearch",
+    "TreeArrays", "prototype_slots", "stat_slots", "tree_bytes", "allocate", "bind",
+    "GreedySearch",
     # look-ups (snap and max_over_actions: also the pendulum's compiled evaluation episode's)
     "snap", "h_find", "leaf_bound", "value_at", "values_of", "max_over_actions",
     # updates

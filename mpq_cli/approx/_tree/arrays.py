@@ -25,6 +25,8 @@ from mpq_cli.approx._tree.layout import (
     SET_CATEGORICAL,
     SET_NSTATE,
     SETTINGS_SIZE,
+    SF_SIZE,
+    SL_LO,
     ST_NFREE_TOP,
     ST_NLEAVES,
     ST_PFREE_TOP,
@@ -69,6 +71,9 @@ class TreeArrays(NamedTuple):
     dstride: np.ndarray  # linear grid key strides: allocate only
     dlow: np.ndarray  # lowest coordinate per dimension: allocate only
     dres: np.ndarray  # grid resolution per dimension: allocate only
+    sl: np.ndarray  # statistics slots: leaf, clock, bins (SL_*): stats.py's kernels
+    sm: np.ndarray  # statistics bins: (slots, d, bins, 2) count and sum of errors: stats.py
+    sf: np.ndarray  # statistics totals (SF_*): stats.py
 
 
 class GreedySearch(NamedTuple):
@@ -123,12 +128,22 @@ def _sizes(slots: int, d: int) -> tuple[int, int]:
     return n_nodes, h
 
 
-def tree_bytes(capacity: int, n_points: Sequence[int]) -> int:
-    """The bytes :func:`allocate` takes for a tree of ``capacity`` prototypes on the grid."""
+def stat_slots(config: MovingConfig) -> int:
+    """The leaves that can keep statistics at once: ``config.stat_leaves`` where its rules read
+    statistics (rupture="placed", trigger="statistics"), else none."""
+    uses = config.rupture == "placed" or config.trigger == "statistics"
+    return int(config.stat_leaves) if uses else 0
+
+
+def tree_bytes(capacity: int, n_points: Sequence[int], stat_leaves: int = 0,
+               stat_bins: int = 0) -> int:
+    """The bytes :func:`allocate` takes for a tree of ``capacity`` prototypes on the grid, with
+    statistics for ``stat_leaves`` leaves of ``stat_bins`` bins per dimension."""
     d = len(n_points)
     slots = prototype_slots(capacity, n_points)
     n_nodes, h = _sizes(slots, d)
-    return 8 * (n_nodes * (LO + 2 * d + 2**d + 2) + slots * (d + 4) + 2 * h)
+    stats = stat_leaves * (2 + 3 * d + SF_SIZE + 2 * d * stat_bins)
+    return 8 * (n_nodes * (LO + 2 * d + 2**d + 2) + slots * (d + 4) + 2 * h + stats)
 
 
 def allocate(config: MovingConfig, n_points: Sequence[int], lows: np.ndarray,
@@ -146,6 +161,7 @@ def allocate(config: MovingConfig, n_points: Sequence[int], lows: np.ndarray,
         dstride[i] = dstride[i + 1] * n[i + 1]
     capacity = int(config.capacity)
     slots = prototype_slots(capacity, n_points)
+    n_stats = stat_slots(config)
     n_nodes, h = _sizes(slots, d)
     ni = np.full((n_nodes, LO + 2 * d + 2**d), -1, dtype=np.int64)
     ni[:, ALIVE] = 0
@@ -181,6 +197,9 @@ def allocate(config: MovingConfig, n_points: Sequence[int], lows: np.ndarray,
         dstride=dstride,
         dlow=np.array(lows, dtype=np.float64),
         dres=np.array(resolutions, dtype=np.float64),
+        sl=np.full((n_stats, SL_LO + 3 * d), -1, dtype=np.int64),
+        sm=np.zeros((n_stats, d, int(config.stat_bins), 2), dtype=np.float64),
+        sf=np.zeros((n_stats, SF_SIZE), dtype=np.float64),
     )
     _init_root(tree, initial_value)
     return tree

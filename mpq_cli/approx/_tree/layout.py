@@ -16,7 +16,8 @@ DIM = 3
 SPLIT = 4
 ALIVE = 5
 EVIDENCE = 6  # a leaf's updates above b_th since it was made or merged
-LO = 7  # low corner: LO .. LO+d-1; high corner: LO+d .. LO+2d-1; corner ids: LO+2d ..
+STATS = 7  # a leaf's slot in the statistics pool, or -1
+LO = 8  # low corner: LO .. LO+d-1; high corner: LO+d .. LO+2d-1; corner ids: LO+2d ..
 
 # --- state slots: where the tree is; each slot written only by the kernels named ----------------
 ST_ROOT = 0  # _init_root; the root keeps its slot for good
@@ -31,7 +32,9 @@ ST_HLIVE = 8  # live and deleted hash slots: _h_insert, _h_delete, _h_rebuild
 ST_HTOMB = 9
 ST_LEFT = 10  # merge attempts left in the current update: adjust and merge_pass set it,
 # _merge_pass and _make_room spend it
-STATE_SIZE = 11
+ST_CLOCK = 11  # updates so far, the statistics pool's clock: adjust
+ST_STAT_USED = 12  # statistics slots in use when one was last taken: adjust
+STATE_SIZE = 13
 
 # --- settings slots: fixed by allocate, read-only for the kernels. Each is the slot the one
 # declaration in MovingConfig (approx/tree_config.py) gives it; a kernel names here the ones
@@ -45,9 +48,13 @@ SET_SCALE = KERNEL.slot("threshold_scale")  # SCALE_*: absolute or relative to t
 SET_ROOM = KERNEL.slot("make_room")  # ROOM_*: how a rupture in a full tree makes room
 SET_FALLBACK = KERNEL.slot("fallback")  # FALLBACK_*: the update when no rupture fits
 SET_SMALL = KERNEL.slot("small_updates")  # SMALL_*: an update with |delta| <= b_th
-SET_CRITERION = KERNEL.slot("criterion")  # CRITERION_*: a merge's cost, an update's gain
+SET_CRITERION = KERNEL.slot("criterion")  # CRITERION_*: what a merge within m_th costs
+SET_ROOM_CRITERION = KERNEL.slot("room_criterion")  # CRITERION_* of a make-room merge
+SET_GAIN_CRITERION = KERNEL.slot("gain_criterion")  # CRITERION_* of an update's gain
 SET_RUPTURE = KERNEL.slot("rupture")  # RUPTURE_*: where a leaf is ruptured
 SET_EVIDENCE = KERNEL.slot("rupture_evidence")  # the update above b_th a leaf ruptures on
+SET_TRIGGER = KERNEL.slot("trigger")  # TRIGGER_*: when a leaf ruptures
+SET_GRACE = KERNEL.slot("grace_period")  # samples before statistics place or trigger a cut
 SETTINGS_SIZE = KERNEL.n_ints
 
 # --- counters: statistics only, read by no kernel but to update them; each is counted where
@@ -67,7 +74,10 @@ C_CORNER_UPDATES = 11
 C_ROOM_MERGES = 12
 C_SMALL_ADJUSTS = 13
 C_EVIDENCE_WAITS = 14  # updates above b_th that moved a leaf convexly instead of rupturing
-COUNTERS_SIZE = 15
+C_PLACED = 15  # cuts placed by a leaf's statistics
+C_STAT_EVICTIONS = 16  # statistics slots taken from the least recently updated leaf
+C_STAT_MAX = 17  # the most numbers the statistics held at once
+COUNTERS_SIZE = 18
 
 STAT_NAMES = (
     ("ruptures", C_RUPTURES),
@@ -85,6 +95,9 @@ STAT_NAMES = (
     ("room_merges", C_ROOM_MERGES),
     ("small_adjusts", C_SMALL_ADJUSTS),
     ("evidence_waits", C_EVIDENCE_WAITS),
+    ("placed_cuts", C_PLACED),
+    ("statistics_evictions", C_STAT_EVICTIONS),
+    ("statistics_max", C_STAT_MAX),
 )
 
 # --- float parameters: the float settings first (their declarations' order), then what the
@@ -92,11 +105,16 @@ STAT_NAMES = (
 FP_B0 = KERNEL.slot("breaking_threshold")
 FP_M0 = KERNEL.slot("merging_threshold")
 FP_GAIN = KERNEL.slot("schedule_gain")
+FP_DELTA = KERNEL.slot("split_confidence")
+FP_TAU = KERNEL.slot("tie_threshold")
+FP_PLACED = KERNEL.slot("placed_fraction")
+FP_POLICY_MARGIN = KERNEL.slot("policy_margin")
 FP_BTH = len(KERNEL.floats)  # the thresholds in force: update_thresholds
 FP_MTH = FP_BTH + 1
 FP_QLO = FP_BTH + 2  # the lowest and highest value the tree was initialised with or asked
 FP_QHI = FP_BTH + 3  # to reach: allocate, then adjust
-FP_SIZE = FP_BTH + 4
+FP_MARGIN = FP_BTH + 4  # the policy margin in force: update_thresholds
+FP_SIZE = FP_BTH + 5
 
 # --- the options' codes ------------------------------------------------------------------------
 SCHEDULE_CONSTANT = KERNEL.code("schedule", "constant")
@@ -108,10 +126,27 @@ ROOM_GLOBAL = KERNEL.code("make_room", "global")
 FALLBACK_SPREAD = KERNEL.code("fallback", "spread")
 FALLBACK_CONVEX = KERNEL.code("fallback", "convex")
 FALLBACK_COUNTS = KERNEL.code("fallback", "counts")
+FALLBACK_AVERAGE = KERNEL.code("fallback", "average")
 SMALL_SKIP = KERNEL.code("small_updates", "skip")
 SMALL_ADJUST = KERNEL.code("small_updates", "adjust")
 CRITERION_VALUE = KERNEL.code("criterion", "value")
 CRITERION_POLICY = KERNEL.code("criterion", "policy")
+# the same codes for every criterion setting
+assert KERNEL.options["room_criterion"] == KERNEL.options["criterion"]
+assert KERNEL.options["gain_criterion"] == KERNEL.options["criterion"]
 RUPTURE_POINT = KERNEL.code("rupture", "point")
 RUPTURE_HALVE = KERNEL.code("rupture", "halve")
 RUPTURE_BISECT = KERNEL.code("rupture", "bisect")
+RUPTURE_PLACED = KERNEL.code("rupture", "placed")
+TRIGGER_ERRORS = KERNEL.code("trigger", "errors")
+TRIGGER_STATISTICS = KERNEL.code("trigger", "statistics")
+
+# --- the statistics pool: a slot's row of ``sl`` (int64) and ``sf`` (float64) ------------------
+SL_LEAF = 0  # the leaf holding the slot (the slot is free unless ni[leaf, STATS] is the slot)
+SL_LAST = 1  # the clock when it was last updated
+SL_LO = 2  # d entries: the first bin's position; then d bin widths; then d bin counts
+SF_N = 0  # samples
+SF_SUM = 1  # their errors' sum
+SF_SQ = 2  # and sum of squares
+SF_CHECK = 3  # samples at the last check of trigger="statistics"
+SF_SIZE = 4

@@ -17,6 +17,7 @@ from mpq_cli.approx._tree.layout import (
     CRITERION_VALUE,
     DIM,
     EVIDENCE,
+    FP_MARGIN,
     FP_MTH,
     LEFT,
     LO,
@@ -24,6 +25,7 @@ from mpq_cli.approx._tree.layout import (
     RIGHT,
     SET_BUDGET,
     SET_CRITERION,
+    SET_ROOM_CRITERION,
     SPLIT,
     ST_CURSOR_DIR,
     ST_CURSOR_NODE,
@@ -31,6 +33,7 @@ from mpq_cli.approx._tree.layout import (
     ST_NLEAVES,
     ST_NODE_HW,
     ST_NPROTO,
+    STATS,
 )
 from mpq_cli.approx._tree.lookups import _refresh_up, leaf_bound, max_over_actions
 from mpq_cli.approx._tree.storage import _n_alloc, _n_free, _p_decref
@@ -113,16 +116,19 @@ def _state_gap(ni, nb, pv, state, settings, dtop, point, v):
 
 
 @njit(cache=True)
-def _merge_cost(ni, nb, pp, pv, state, settings, dtop, a, b, j):
-    """What merging A (lower in j) and B costs: with the value criterion the largest change
-    of Q at a lost corner (``_merge_deviation``); with the policy criterion only the part of
-    each change that can reach the max over actions at that corner's state, since Q-learning
-    reads Q only through that max (backups and the greedy policy).
+def _merge_cost(ni, nb, pp, pv, state, settings, fp, dtop, a, b, j, criterion):
+    """What merging A (lower in j) and B costs under ``criterion`` (``CRITERION_*``): with the
+    value criterion the largest change of Q at a lost corner (``_merge_deviation``); with the
+    policy criterion the largest change at a lost corner whose change reaches the max over
+    actions at that corner's state (raised above it, or lowered from it), since Q-learning
+    reads Q only through that max (backups and the greedy policy). A change that lifts a
+    corner above its state's max costs all of it, not only the part above: the greedy
+    action would move there, and what it is worth is the value before the merge.
 
     The policy path keeps its own loop: one loop with the policy branch inside made the
     default (value) path about 13% slower in ``benchmarks/bench_moving.py``."""
     d = dtop.shape[0]
-    if settings[SET_CRITERION] == CRITERION_VALUE:
+    if criterion == CRITERION_VALUE:
         return _merge_deviation(ni, pv, d, a, b, j)
     co = LO + 2 * d
     lo = ni[a, LO + j]
@@ -132,12 +138,13 @@ def _merge_cost(ni, nb, pp, pv, state, settings, dtop, a, b, j):
     for c in range(1 << d):
         if c & bit:
             continue
-        dev = _lost_deviation(ni, pv, co, a, b, bit, c, t)
-        if dev > worst:
-            pid = ni[a, co + c + bit]
-            dev -= _state_gap(ni, nb, pv, state, settings, dtop, pp[pid], pv[pid])
-            if dev > worst:
-                worst = dev
+        pid = ni[a, co + c + bit]
+        v = pv[pid]
+        change = (1.0 - t) * pv[ni[a, co + c]] + t * pv[ni[b, co + c + bit]] - v
+        if abs(change) > worst:
+            gap = _state_gap(ni, nb, pv, state, settings, dtop, pp[pid], v)
+            if change > gap - fp[FP_MARGIN] or (change < 0.0 and gap <= fp[FP_MARGIN]):
+                worst = abs(change)
     return worst
 
 
@@ -435,7 +442,8 @@ def _try_merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, count
     if settings[SET_CRITERION] == CRITERION_VALUE:  # the hot path: keep it a plain call
         cost = _merge_deviation(ni, pv, dstride.shape[0], a, b, j)
     else:
-        cost = _merge_cost(ni, nb, pp, pv, state, settings, dtop, a, b, j)
+        cost = _merge_cost(ni, nb, pp, pv, state, settings, fp, dtop, a, b, j,
+                           settings[SET_CRITERION])
     if cost > fp[FP_MTH]:
         return -1
     return _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, a, b, j)
@@ -478,6 +486,7 @@ def _merge(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, counters, dstride, 
         return -1
     counters[C_MERGES] += 1
     ni[merged, EVIDENCE] = 0  # a merged leaf gathers its evidence afresh
+    ni[merged, STATS] = -1  # and its statistics: a slot it had described a smaller box
     return merged
 
 
@@ -569,7 +578,7 @@ def merge_pass(tree, budget):
 
 
 @njit(cache=True)
-def _cheapest_pair(ni, nb, pp, pv, state, settings, dtop, skip, n_skip, out):
+def _cheapest_pair(ni, nb, pp, pv, state, settings, fp, dtop, skip, n_skip, out):
     """The face-sharing pair of leaves whose merge moves Q least: ``out`` = (A, B, j) with A
     the lower leaf in dimension j; returns its deviation (inf if there is none). Pairs
     ``a * d + j`` listed in ``skip[:n_skip]`` (failed rebuilds) are passed over."""
@@ -585,7 +594,8 @@ def _cheapest_pair(ni, nb, pp, pv, state, settings, dtop, skip, n_skip, out):
             other = _face_neighbor(ni, dtop, node, j, np.int64(1))
             if other < 0:
                 continue
-            dev = _merge_cost(ni, nb, pp, pv, state, settings, dtop, node, other, j)
+            dev = _merge_cost(ni, nb, pp, pv, state, settings, fp, dtop, node, other, j,
+                              settings[SET_ROOM_CRITERION])
             if dev < best:
                 skipped = False
                 for k in range(n_skip):

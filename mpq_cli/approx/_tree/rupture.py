@@ -10,6 +10,7 @@ from mpq_cli._compile_notice import announce_compiles
 from mpq_cli.approx._tree.layout import (
     C_RUPTURES,
     DIM,
+    FALLBACK_AVERAGE,
     FALLBACK_CONVEX,
     FALLBACK_COUNTS,
     LEFT,
@@ -19,6 +20,7 @@ from mpq_cli.approx._tree.layout import (
     SET_FALLBACK,
     SPLIT,
     ST_NLEAVES,
+    STATS,
 )
 from mpq_cli.approx._tree.lookups import _corner_sharers, _interp, _refresh_up, leaf_bound
 from mpq_cli.approx._tree.storage import _n_alloc, _p_alloc, _p_decref, _point_key, h_find
@@ -140,6 +142,7 @@ def _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dst
         ni[leaf, co + c] = -1
     state[ST_NLEAVES] += n_pieces - 1
     counters[C_RUPTURES] += 1
+    ni[leaf, STATS] = -1  # its statistics slot, if any, is free: the box is gone
     if delta != 0.0:
         # a structure-only rupture (delta 0) keeps a prototype that was already at x: it
         # is a corner of the neighbours too, and their Q must not move
@@ -235,6 +238,27 @@ def _count_steps(ni, nb, pv, pc, state, dtop, leaf, x, target):
                     np.empty(0, dtype=np.int64), True)
 
 
+@njit(cache=True)
+def _average(ni, nb, pv, pc, state, dtop, leaf, x, target):
+    """The averaging rule (``FALLBACK_AVERAGE``): each corner c of the leaf adds its
+    interpolation weight w_c at x to its visit weight and moves towards the target itself by
+    ``w_c / pc_c``, so a prototype is the weighted mean of the targets asked of the points
+    around it (Gordon 1995's averager, with visit-count steps); the first sample near a
+    fresh prototype sets it."""
+    d = x.shape[0]
+    hi0 = LO + d
+    co = LO + 2 * d
+    w = np.empty(1 << d)
+    _corner_weights(ni, leaf, x, w)
+    for c in range(1 << d):
+        if w[c] > 0.0:
+            pid = ni[leaf, co + c]
+            pc[pid] += w[c]
+            pv[pid] += w[c] / pc[pid] * (target - pv[pid])
+    _corner_sharers(ni, nb, pv, state, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
+                    np.empty(0, dtype=np.int64), True)
+
+
 @njit(cache=True, inline="always")
 def _corner_of(ni, leaf, x):
     """The index of the corner of ``leaf`` at x (bit i set: x is at the high side in
@@ -252,7 +276,8 @@ def _corner_of(ni, leaf, x):
 @njit(cache=True)
 def _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
     """Move Q(x) to ``target`` within ``leaf``: exactly at a corner, otherwise by the
-    fallback rule (``_spread`` exactly, ``_convex`` and ``_count_steps`` part of the way)."""
+    fallback rule (``_spread`` exactly, ``_convex``, ``_count_steps`` and ``_average`` part
+    of the way)."""
     d = x.shape[0]
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
@@ -260,6 +285,8 @@ def _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
         _corner_sharers(ni, nb, pv, state, dtop, x, x, np.empty(0, dtype=np.int64), True)
     elif settings[SET_FALLBACK] == FALLBACK_COUNTS:
         _count_steps(ni, nb, pv, pc, state, dtop, leaf, x, target)
+    elif settings[SET_FALLBACK] == FALLBACK_AVERAGE:
+        _average(ni, nb, pv, pc, state, dtop, leaf, x, target)
     elif settings[SET_FALLBACK] == FALLBACK_CONVEX:
         _convex(ni, nb, pv, state, dtop, leaf, x, target)
     else:

@@ -21,6 +21,7 @@ from mpq_cli.approx._tree.layout import (
     ST_NODE_HW,
     ST_NPROTO,
     ST_PFREE_TOP,
+    STATS,
 )
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
@@ -147,6 +148,7 @@ def _n_alloc(ni, nfree, state):
     ni[nid, DIM] = -1
     ni[nid, SPLIT] = 0
     ni[nid, EVIDENCE] = 0
+    ni[nid, STATS] = -1
     ni[nid, ALIVE] = 1
     if nid + 1 > state[ST_NODE_HW]:
         state[ST_NODE_HW] = nid + 1
@@ -156,6 +158,7 @@ def _n_alloc(ni, nfree, state):
 @njit(cache=True)
 def _n_free(ni, nfree, state, nid):
     ni[nid, ALIVE] = 0
+    ni[nid, STATS] = -1
     ni[nid, DIM] = -1
     ni[nid, LEFT] = -1
     ni[nid, RIGHT] = -1

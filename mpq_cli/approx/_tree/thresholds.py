@@ -11,7 +11,9 @@ from mpq_cli.approx._tree.layout import (
     FP_BTH,
     FP_GAIN,
     FP_M0,
+    FP_MARGIN,
     FP_MTH,
+    FP_POLICY_MARGIN,
     FP_QHI,
     FP_QLO,
     SCALE_RANGE,
@@ -40,3 +42,5 @@ def update_thresholds(fp, state, settings):
         factor *= fp[FP_QHI] - fp[FP_QLO]
     fp[FP_BTH] = fp[FP_B0] * factor
     fp[FP_MTH] = fp[FP_M0] * factor
+    scale = fp[FP_QHI] - fp[FP_QLO] if settings[SET_SCALE] == SCALE_RANGE else 1.0
+    fp[FP_MARGIN] = fp[FP_POLICY_MARGIN] * scale

@@ -14,32 +14,46 @@ from mpq_cli.approx._tree.layout import (
     C_CORNER_UPDATES,
     C_EVIDENCE_WAITS,
     C_FALLBACKS,
+    C_PLACED,
     C_ROOM_MERGES,
     C_SKIPPED,
     C_SMALL_ADJUSTS,
+    C_STAT_MAX,
     CRITERION_POLICY,
     EVIDENCE,
+    FALLBACK_AVERAGE,
+    FALLBACK_COUNTS,
     FP_BTH,
+    FP_MARGIN,
     FP_QHI,
     FP_QLO,
     LO,
     ROOM_GLOBAL,
-    RUPTURE_BISECT,
+    RUPTURE_HALVE,
+    RUPTURE_PLACED,
     RUPTURE_POINT,
     SCALE_RANGE,
     SET_BUDGET,
     SET_CATEGORICAL,
-    SET_CRITERION,
     SET_EVIDENCE,
+    SET_FALLBACK,
+    SET_GAIN_CRITERION,
     SET_ROOM,
     SET_RUPTURE,
     SET_SCALE,
     SET_SMALL,
+    SET_TRIGGER,
+    SF_SIZE,
     SMALL_ADJUST,
     SMALL_SKIP,
+    ST_CLOCK,
     ST_LEFT,
+    ST_NLEAVES,
     ST_NPROTO,
     ST_ROOT,
+    ST_STAT_USED,
+    TRIGGER_ERRORS,
+    TRIGGER_STATISTICS,
 )
 from mpq_cli.approx._tree.lookups import (
     _corner_sharers,
@@ -59,26 +73,39 @@ from mpq_cli.approx._tree.rupture import (
     _rupture,
     _set_value,
 )
+from mpq_cli.approx._tree.stats import _stat_add, _stat_cut, _stat_slot, _stat_take
 from mpq_cli.approx._tree.thresholds import update_thresholds
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
 
 @njit(cache=True)
-def _rupture_point(ni, settings, dtop, leaf, x, y):
+def _rupture_point(ni, sl, sm, sf, settings, fp, dtop, leaf, x, y):
     """Where the leaf owning x ruptures: at x itself (thesis 3.7), or with ``RUPTURE_HALVE``
     at the leaf's middle in every ordered dimension where x is strictly inside (coarse
     first, as in Munos and Moore's variable-resolution grids), so x lands in a child half
     the size. ``RUPTURE_BISECT`` cuts one of those ordered dimensions only, the one where
     the leaf is widest as a fraction of the domain (the lowest index on ties), so a cut
-    adds ``2**(d-1)`` prototypes instead of up to ``3**d - 2**d``. Either way a
-    categorical dimension (``SET_CATEGORICAL``) where x is inside is cut at x: between two
-    codes there is nothing to interpolate."""
+    adds ``2**(d-1)`` prototypes instead of up to ``3**d - 2**d``. ``RUPTURE_PLACED`` cuts
+    one ordered dimension where the leaf's statistics place the cut (``_stat_cut``), and
+    as ``RUPTURE_BISECT`` when they place none. Either way a categorical dimension
+    (``SET_CATEGORICAL``) where x is inside is cut at x: between two codes there is nothing
+    to interpolate. Returns True when the statistics placed the cut."""
     d = x.shape[0]
     for i in range(d):
         y[i] = x[i]
     if settings[SET_RUPTURE] == RUPTURE_POINT:
-        return
+        return False
+    if settings[SET_RUPTURE] == RUPTURE_PLACED:
+        s = _stat_slot(ni, sl, leaf)
+        cut = np.empty(2, dtype=np.int64)
+        if s >= 0 and _stat_cut(sl, sm, sf, settings, fp, s, d, cut, False):
+            for i in range(d):
+                if not ((settings[SET_CATEGORICAL] >> i) & 1
+                        and ni[leaf, LO + i] < x[i] < ni[leaf, LO + d + i]):
+                    y[i] = ni[leaf, LO + i]  # on the leaf's face: not cut there
+            y[cut[0]] = cut[1]
+            return True
     best = -1
     best_w = -1.0
     for i in range(d):
@@ -90,15 +117,16 @@ def _rupture_point(ni, settings, dtop, leaf, x, y):
             if w > best_w:
                 best_w = w
                 best = i
-    if settings[SET_RUPTURE] == RUPTURE_BISECT:
+    if settings[SET_RUPTURE] != RUPTURE_HALVE:
         for i in range(d):
             if i != best and not (settings[SET_CATEGORICAL] >> i) & 1:
                 y[i] = ni[leaf, LO + i]  # on the leaf's face: that dimension is not cut
+    return False
 
 
 @njit(cache=True)
-def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, dtop, dstride,
-               x, need, gain):
+def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
+               dstride, sl, sm, sf, x, need, gain):
     """Global make-room: merge the cheapest pairs anywhere in the tree while each costs less
     than ``gain`` and the rupture at x does not fit, within the update's merge attempts."""
     d = x.shape[0]
@@ -108,7 +136,7 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, count
     pair = np.empty(3, dtype=np.int64)
     y = np.empty(d, dtype=np.int64)
     while state[ST_NPROTO] + need > capacity and state[ST_LEFT] > 0:
-        cost = _cheapest_pair(ni, nb, pp, pv, state, settings, dtop, skip, n_skip, pair)
+        cost = _cheapest_pair(ni, nb, pp, pv, state, settings, fp, dtop, skip, n_skip, pair)
         if pair[0] < 0 or not cost < gain:
             return
         state[ST_LEFT] -= 1
@@ -120,8 +148,24 @@ def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, count
             continue
         counters[C_ROOM_MERGES] += 1
         leaf = _find_leaf(ni, state[ST_ROOT], x)
-        _rupture_point(ni, settings, dtop, leaf, x, y)
+        _rupture_point(ni, sl, sm, sf, settings, fp, dtop, leaf, x, y)
         need = _count_missing(hk, hv, dstride, _cross_points(ni, leaf, y, d))
+
+
+@njit(cache=True)
+def _count_statistics(state, settings, counters, sm):
+    """The numbers the statistics hold now, into ``C_STAT_MAX`` if it is the most so far:
+    each slot in use (as counted when one was last taken: an upper bound), each live
+    prototype's visit weight where the value rule reads it, and each leaf's count of large
+    errors where a leaf waits for more than one."""
+    d = sm.shape[1]
+    n = state[ST_STAT_USED] * (2 * d * sm.shape[2] + SF_SIZE)
+    if settings[SET_FALLBACK] == FALLBACK_COUNTS or settings[SET_FALLBACK] == FALLBACK_AVERAGE:
+        n += state[ST_NPROTO]
+    if settings[SET_EVIDENCE] > 1 and settings[SET_TRIGGER] == TRIGGER_ERRORS:
+        n += state[ST_NLEAVES]
+    if n > counters[C_STAT_MAX]:
+        counters[C_STAT_MAX] = n
 
 
 # inlined into q_update (and so into q_update_batch), so the bundle is not passed on: that
@@ -134,6 +178,7 @@ def adjust(tree, x, delta):
     pc = tree.pc
     counters, fp, dtop = tree.counters, tree.fp, tree.dtop
     dstride = tree.dstride
+    sl, sm, sf = tree.sl, tree.sm, tree.sf
     d = x.shape[0]
     # the arrays' prototypes: N, or the grid's points where fewer (then no rupture needs room)
     capacity = prc.shape[0]
@@ -141,7 +186,7 @@ def adjust(tree, x, delta):
     co = LO + 2 * d
     leaf = _find_leaf(ni, state[ST_ROOT], x)
     target = np.nan  # Q_before(x) + delta, computed only where it is needed
-    if settings[SET_SCALE] == SCALE_RANGE or settings[SET_CRITERION] == CRITERION_POLICY:
+    if settings[SET_SCALE] == SCALE_RANGE or settings[SET_GAIN_CRITERION] == CRITERION_POLICY:
         target = _interp(ni, pv, d, leaf, x) + delta
         if target < fp[FP_QLO]:
             fp[FP_QLO] = target
@@ -149,14 +194,29 @@ def adjust(tree, x, delta):
             fp[FP_QHI] = target
     update_thresholds(fp, state, settings)
     gain = abs(delta)
-    if settings[SET_CRITERION] == CRITERION_POLICY:
-        # only the part of the change that reaches the max over actions at x's state counts
-        gain -= _state_gap(ni, nb, pv, state, settings, dtop, x, max(target, target - delta))
-        if gain < 0.0:
+    if settings[SET_GAIN_CRITERION] == CRITERION_POLICY:
+        # a change counts only where it can reach the max over actions at x's state (x is
+        # within |delta| of it, before or after): elsewhere no backup and no greedy choice
+        # reads it
+        if not _state_gap(ni, nb, pv, state, settings, dtop, x, max(target, target - delta)) \
+                < gain + fp[FP_MARGIN]:
             gain = 0.0
     small = not gain > fp[FP_BTH]
     wait = False  # a large update the leaf does not rupture for yet
-    if not small and settings[SET_EVIDENCE] > 1:
+    if sl.shape[0] > 0:
+        # the leaf's statistics: a slot once it has a large error, then every update's error
+        state[ST_CLOCK] += 1
+        slot = _stat_slot(ni, sl, leaf)
+        if slot < 0 and not small:
+            slot, used = _stat_take(ni, sl, sm, sf, state, settings, counters, dtop, leaf)
+            state[ST_STAT_USED] = used
+        if slot >= 0:
+            _stat_add(sl, sm, sf, state, slot, x, delta)
+        if settings[SET_TRIGGER] == TRIGGER_STATISTICS and not small:
+            # the leaf ruptures when its statistics say so, not on one update's size
+            cut = np.empty(2, dtype=np.int64)
+            wait = not (slot >= 0 and _stat_cut(sl, sm, sf, settings, fp, slot, d, cut, True))
+    if not small and settings[SET_TRIGGER] == TRIGGER_ERRORS and settings[SET_EVIDENCE] > 1:
         # one large error may be one sample's: the leaf ruptures on its SET_EVIDENCE-th
         ni[leaf, EVIDENCE] += 1
         wait = ni[leaf, EVIDENCE] < settings[SET_EVIDENCE]
@@ -182,7 +242,7 @@ def adjust(tree, x, delta):
     elif small or wait:
         if np.isnan(target):
             target = _interp(ni, pv, d, leaf, x) + delta
-        if wait:
+        if wait and settings[SET_TRIGGER] == TRIGGER_ERRORS:
             # non-expansive: a large step spread over a coarse leaf would overshoot
             # (Gordon 1995), and the max over actions would pick the overshoot up
             _convex(ni, nb, pv, state, dtop, leaf, x, target)
@@ -193,10 +253,11 @@ def adjust(tree, x, delta):
         cand[0] = leaf
         _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
                     dstride, cand, np.int64(1), np.int64(-1))
+        _count_statistics(state, settings, counters, sm)
         return 1
     else:
         y = np.empty(d, dtype=np.int64)
-        _rupture_point(ni, settings, dtop, leaf, x, y)
+        placed = _rupture_point(ni, sl, sm, sf, settings, fp, dtop, leaf, x, y)
         pts = _cross_points(ni, leaf, y, d)
         need = _count_missing(hk, hv, dstride, pts)
         if state[ST_NPROTO] + need > capacity:
@@ -206,14 +267,14 @@ def adjust(tree, x, delta):
                 target = _interp(ni, pv, d, leaf, x) + delta
             if settings[SET_ROOM] == ROOM_GLOBAL:
                 _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters,
-                           dtop, dstride, x, need, gain)
+                           fp, dtop, dstride, sl, sm, sf, x, need, gain)
             else:
                 cand[0] = leaf
                 _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters,
                             fp, dtop, dstride, cand, np.int64(1), np.int64(capacity - need))
             leaf = _find_leaf(ni, state[ST_ROOT], x)
             delta = target - _interp(ni, pv, d, leaf, x)
-            _rupture_point(ni, settings, dtop, leaf, x, y)
+            placed = _rupture_point(ni, sl, sm, sf, settings, fp, dtop, leaf, x, y)
             pts = _cross_points(ni, leaf, y, d)
             need = _count_missing(hk, hv, dstride, pts)
         if state[ST_NPROTO] + need > capacity:
@@ -222,6 +283,7 @@ def adjust(tree, x, delta):
             cand[0] = leaf
             _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp,
                         dtop, dstride, cand, np.int64(1), np.int64(-1))
+            _count_statistics(state, settings, counters, sm)
             return 1
         if settings[SET_RUPTURE] == RUPTURE_POINT:
             _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dstride,
@@ -232,12 +294,15 @@ def adjust(tree, x, delta):
                 target = _interp(ni, pv, d, leaf, x) + delta
             _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dstride,
                      leaf, y, 0.0, pts)
-            _set_value(ni, nb, pv, pc, state, settings, dtop, _find_leaf(ni, state[ST_ROOT], x), x,
-                       target)
+            if placed:
+                counters[C_PLACED] += 1
+            _set_value(ni, nb, pv, pc, state, settings, dtop,
+                       _find_leaf(ni, state[ST_ROOT], x), x, target)
     # the leaves around x: their bounds changed, and they are the merge candidates
     n = _corner_sharers(ni, nb, pv, state, dtop, x, x, cand, True)
     _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
                 dstride, cand, np.int64(n), np.int64(-1))
+    _count_statistics(state, settings, counters, sm)
     return 1
 
 
