@@ -477,6 +477,9 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
                  for h in history],
         stats=b.approx.stats(), finished=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     )
+    # the most numbers the learner's statistics held at once, where it counts them (Moving
+    # Prototypes: docs/decisions.md D69), beside tuples_max
+    summary["statistics_max"] = summary["stats"].get("statistics_max")
     _atomic_json(out / SUMMARY, _finite(summary))
     log.info("%s in %.2f s: %d experiences, at most %s, %s", status, wall, experiences,
              b.approx.tuples_text(summary["tuples_max"]),

@@ -182,6 +182,9 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
                    plain_if_constant=True)
             row.put("max tuples (thesis)", fmt_num(th["tuples"], 0) if in_thesis else MISSING,
                     thesis_tuples=th["tuples"])
+            # the numbers a learner's statistics held at most (Moving Prototypes only)
+            row.ci("max statistics", "statistics_max", field_values(g, "statistics_max"), 0,
+                   plain_if_constant=True)
             row.ci("experiences", "experiences", field_values(g, "experiences"), 0,
                    plain_if_constant=True)
             row.ci("wall time (s)", "wall_time_s", field_values(g, "wall_time_s"), 2)
@@ -208,6 +211,7 @@ def table_4_1(runs: Sequence[Run], root: Path | None = None) -> Table | None:
         row.put("fraction of DP best (thesis, derived)", "1.000", thesis_fraction_of_best=1.0)
         row.ci("max tuples", "tuples_max", [], 0)
         row.put("max tuples (thesis)", MISSING, thesis_tuples=None)
+        row.ci("max statistics", "statistics_max", [], 0)
         row.ci("experiences", "experiences", [], 0)
         row.ci("wall time (s)", "wall_time_s", [], 2)
         row.put("wall time (thesis)", MISSING, thesis_wall_time=None)
