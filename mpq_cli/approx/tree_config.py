@@ -95,6 +95,11 @@ class MovingConfig:
     """With a "policy" criterion, a change counts as reaching its state's max when it comes
     within this margin of it (in the units of b_th and m_th: a fraction of the range of
     values written, or absolute), since that max may itself fall later."""
+    guard_max: bool = setting(False, Options((False, True)), INT)
+    """With the "counts" and "average" rules: an update at another point of a leaf may raise
+    a corner up to the max over actions at the corner's state (as it was before the update),
+    never past it, so only a sample at a prototype's own point can make it its state's
+    greedy action, the one backups and the greedy policy read (docs/decisions.md D69)."""
     rupture: str = setting("bisect", Options(("point", "halve", "bisect", "placed")), INT)
     """Where a leaf ruptures: "point", a full cross at (s, a) (thesis 3.7); "halve"
     (docs/decisions.md D38), a full cross at the leaf's middle in the dimensions where

@@ -553,6 +553,26 @@ def test_global_make_room_keeps_detail_worth_more_than_the_update():
     assert local.stats["merges"] == 0 and local.stats["fallback_spreads"] == 1
 
 
+@pytest.mark.parametrize("fallback", ["counts", "average"])
+@pytest.mark.parametrize("guard", [False, True])
+def test_guard_max_keeps_an_update_elsewhere_from_making_a_corner_greedy(fallback: str,
+                                                                         guard: bool):
+    # one leaf over 3 x 3 points; every update is small, so it moves the corners by the rule
+    dom = Domain(state=[Dim("x", 0, 2, 1)], action=[Dim("y", 0, 2, 1)])
+    tree = make_tree(dom, capacity=20, breaking_threshold=1e6, small_updates="adjust",
+                     fallback=fallback, merge_budget=0, guard_max=guard)
+    tree.write((0, 0), 10.0)  # a corner: exact, and the greedy action at x = 0
+    assert tree.max_over_actions((0,)) == ((0.0,), pytest.approx(10.0))
+    tree.write((1, 1), 100.0)  # the middle: a quarter of the weight at each corner
+    tree.check()
+    if guard:  # no corner rises past its state's max before the update: 10 at x = 0, 0 at 2
+        assert tree.max_over_actions((0,)) == ((0.0,), pytest.approx(10.0))
+        assert tree.value((0, 2)) == pytest.approx(10.0) and tree.value((2, 2)) == 0.0
+    else:  # the far corner (0, 2) takes the sample's whole share and the greedy action
+        action, best = tree.max_over_actions((0,))
+        assert action == (2.0,) and best > 10.0
+
+
 def test_policy_criterion_merges_detail_below_the_max_over_actions():
     # y = 1 is worth 10 everywhere; a bump of 1 at (2, 0) never reaches the max at x = 2, so
     # under the policy criterion it costs nothing to merge away, under the value criterion 1

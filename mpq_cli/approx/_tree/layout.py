@@ -54,6 +54,8 @@ SET_GAIN_CRITERION = KERNEL.slot("gain_criterion")  # CRITERION_* of an update's
 SET_RUPTURE = KERNEL.slot("rupture")  # RUPTURE_*: where a leaf is ruptured
 SET_EVIDENCE = KERNEL.slot("rupture_evidence")  # the update above b_th a leaf ruptures on
 SET_TRIGGER = KERNEL.slot("trigger")  # TRIGGER_*: when a leaf ruptures
+SET_GUARD_MAX = KERNEL.slot("guard_max")  # 1: an update elsewhere never lifts a corner past
+# the max over actions at its state (the counts and average rules)
 SET_GRACE = KERNEL.slot("grace_period")  # samples before statistics place or trigger a cut
 SETTINGS_SIZE = KERNEL.n_ints
 

@@ -18,11 +18,18 @@ from mpq_cli.approx._tree.layout import (
     PARENT,
     RIGHT,
     SET_FALLBACK,
+    SET_GUARD_MAX,
     SPLIT,
     ST_NLEAVES,
     STATS,
 )
-from mpq_cli.approx._tree.lookups import _corner_sharers, _interp, _refresh_up, leaf_bound
+from mpq_cli.approx._tree.lookups import (
+    _corner_sharers,
+    _interp,
+    _refresh_up,
+    leaf_bound,
+    max_over_actions,
+)
 from mpq_cli.approx._tree.storage import _n_alloc, _p_alloc, _p_decref, _point_key, h_find
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
@@ -216,45 +223,76 @@ def _observe(pv, pc, pid, value):
 
 
 @njit(cache=True)
-def _count_steps(ni, nb, pv, pc, state, dtop, leaf, x, target):
+def _caps(ni, nb, pv, state, settings, dtop, leaf, w, caps):
+    """With ``SET_GUARD_MAX``, ``caps[c]`` is the max over actions at the state of corner c
+    of ``leaf`` (for each corner with weight ``w[c] > 0``), before the update moves any: an
+    update at another point may raise the corner up to it, never past it, so only a sample
+    at a prototype's own point can make the prototype its state's greedy action (what the
+    backups and the greedy policy read). Without it, ``caps`` is +inf."""
+    d = dtop.shape[0]
+    y = np.empty(d, dtype=np.int64)
+    for c in range(1 << d):
+        caps[c] = np.inf
+        if settings[SET_GUARD_MAX] == 0 or not w[c] > 0.0:
+            continue
+        for i in range(d):
+            y[i] = ni[leaf, LO + d + i] if (c >> i) & 1 else ni[leaf, LO + i]
+        caps[c] = max_over_actions(ni, nb, pv, state, settings, dtop, y)
+
+
+@njit(cache=True, inline="always")
+def _capped(old, new, cap):
+    """``new``, lowered to ``cap`` (but never below ``old``) when it would rise past it."""
+    if new > cap:
+        return old if old > cap else cap
+    return new
+
+
+@njit(cache=True)
+def _count_steps(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
     """The visit-count rule (``FALLBACK_COUNTS``): each corner c of the leaf adds its
     interpolation weight w_c at x to its visit weight and moves by ``w_c / pc_c`` of the
     error at x. A corner that has taken no update yet moves by the whole error; one that has
     taken many moves little, so a prototype averages what it was asked to be instead of
     being overwritten by the last sample near it. Q(x) moves towards the target and never
-    past it (its change is sum(w_c**2 / pc_c) <= 1 of the error)."""
+    past it (its change is sum(w_c**2 / pc_c) <= 1 of the error; ``_caps`` may hold a
+    corner back)."""
     d = x.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
     w = np.empty(1 << d)
     _corner_weights(ni, leaf, x, w)
+    caps = np.empty(1 << d)
+    _caps(ni, nb, pv, state, settings, dtop, leaf, w, caps)
     err = target - _interp(ni, pv, d, leaf, x)
     for c in range(1 << d):
         if w[c] > 0.0:
             pid = ni[leaf, co + c]
             pc[pid] += w[c]
-            pv[pid] += w[c] / pc[pid] * err
+            pv[pid] = _capped(pv[pid], pv[pid] + w[c] / pc[pid] * err, caps[c])
     _corner_sharers(ni, nb, pv, state, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
                     np.empty(0, dtype=np.int64), True)
 
 
 @njit(cache=True)
-def _average(ni, nb, pv, pc, state, dtop, leaf, x, target):
+def _average(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
     """The averaging rule (``FALLBACK_AVERAGE``): each corner c of the leaf adds its
     interpolation weight w_c at x to its visit weight and moves towards the target itself by
     ``w_c / pc_c``, so a prototype is the weighted mean of the targets asked of the points
     around it (Gordon 1995's averager, with visit-count steps); the first sample near a
-    fresh prototype sets it."""
+    fresh prototype sets it. ``_caps`` may hold a corner back."""
     d = x.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
     w = np.empty(1 << d)
     _corner_weights(ni, leaf, x, w)
+    caps = np.empty(1 << d)
+    _caps(ni, nb, pv, state, settings, dtop, leaf, w, caps)
     for c in range(1 << d):
         if w[c] > 0.0:
             pid = ni[leaf, co + c]
             pc[pid] += w[c]
-            pv[pid] += w[c] / pc[pid] * (target - pv[pid])
+            pv[pid] = _capped(pv[pid], pv[pid] + w[c] / pc[pid] * (target - pv[pid]), caps[c])
     _corner_sharers(ni, nb, pv, state, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
                     np.empty(0, dtype=np.int64), True)
 
@@ -284,9 +322,9 @@ def _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
         _observe(pv, pc, ni[leaf, LO + 2 * d + corner], target)
         _corner_sharers(ni, nb, pv, state, dtop, x, x, np.empty(0, dtype=np.int64), True)
     elif settings[SET_FALLBACK] == FALLBACK_COUNTS:
-        _count_steps(ni, nb, pv, pc, state, dtop, leaf, x, target)
+        _count_steps(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
     elif settings[SET_FALLBACK] == FALLBACK_AVERAGE:
-        _average(ni, nb, pv, pc, state, dtop, leaf, x, target)
+        _average(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
     elif settings[SET_FALLBACK] == FALLBACK_CONVEX:
         _convex(ni, nb, pv, state, dtop, leaf, x, target)
     else:
