@@ -677,24 +677,31 @@ def _dim_label(spec: R.FigureSpec, name: str) -> str:
     return plain(spec.dims.get(name, name.replace("_", " ")))
 
 
-def _qmap_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], index: int,
-                scale: tuple[float, float], spec: R.FigureSpec, plotted: Plotted) -> Any:
+def _draw_leaves(ax: Axes, q: SnapshotQ) -> list[tuple[float, float, float, float]]:
+    """The snapshot's leaf boxes on the plane (outlines) and its prototypes (dots); returns
+    the boxes drawn, as (x0, y0, x1, y1)."""
     from matplotlib.collections import PolyCollection
 
-    values = _plane_values(q, axes)
-    x0, x1, y0, y1 = _extent(q, axes)
-    im = ax.imshow(values.T, origin="lower", aspect="auto", interpolation="nearest",
-                   extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
     lo = q.coords(0, q.leaf_lo[:, 0]), q.coords(1, q.leaf_lo[:, 1])
     hi = q.coords(0, q.leaf_hi[:, 0]), q.coords(1, q.leaf_hi[:, 1])
-    boxes = sorted({(a, b, c, e) for a, b, c, e in zip(lo[0], lo[1], hi[0], hi[1],
-                                                         strict=True)})
+    boxes = sorted({(float(a), float(b), float(c), float(e))
+                    for a, b, c, e in zip(lo[0], lo[1], hi[0], hi[1], strict=True)})
     ax.add_collection(PolyCollection(
         [[(x0, y0), (x1, y0), (x1, y1), (x0, y1)] for x0, y0, x1, y1 in boxes],
         facecolors="none", edgecolors="black", linewidths=0.5))
     pts = np.unique(q.points[:, :2], axis=0)
     ax.scatter(pts[:, 0], pts[:, 1], s=7, c="white", edgecolors="black", linewidths=0.4,
                zorder=3, clip_on=False)
+    return boxes
+
+
+def _qmap_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], index: int,
+                scale: tuple[float, float], spec: R.FigureSpec, plotted: Plotted) -> Any:
+    values = _plane_values(q, axes)
+    x0, x1, y0, y1 = _extent(q, axes)
+    im = ax.imshow(values.T, origin="lower", aspect="auto", interpolation="nearest",
+                   extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
+    boxes = _draw_leaves(ax, q)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.grid(False)
@@ -785,6 +792,89 @@ def _q_function(slug: str, title: str, series: list[Series], out: Path,
         return save(fig, out, name, f"Q-function with leaf boxes and prototypes, {title}",
                     caption, plotted)
     return None
+
+
+# -------------------------------------------------------------------------------- partitions
+MAX_PARTITIONS = 4
+"""Most configurations the partitions figure sets side by side."""
+
+
+def _partitions(slug: str, title: str, series: list[Series], out: Path,
+                logs: _Logs) -> Figure | None:
+    """Where each configuration of a tree learner put its cuts: the final partition of its
+    lowest-seed run drawn over the true Q*, one panel per configuration on one colour scale
+    (one structural rule beside another: docs/decisions.md D69). Configurations are
+    compared within one panel (the seller's sampling protocol), the first that has two or
+    more; None if none has, or the env has no oracle Q on a 2-D domain."""
+    name = f"partitions_{slug}"
+    drawn = {n for n, spec in R.APPROXES.items() if spec.tree_snapshot}
+    by_panel: dict[str, list[Series]] = {}
+    for s in series:
+        if s.approx in drawn:
+            by_panel.setdefault(s.panel, []).append(s)
+    trees = next((v for _, v in sorted(by_panel.items()) if len(v) >= 2), [])
+    if not trees or _figure_spec(trees[0].runs[0].env).oracle_q is None:
+        return None
+    picks = []
+    for s in trees[:MAX_PARTITIONS]:
+        for r in s.runs[:MAX_MCAP_RUNS]:
+            msgs = logs.read(r, {TOPIC_SNAPSHOT})
+            if msgs is None:
+                logs.fail(r, name)
+                continue
+            last = _moments([m for m in msgs[TOPIC_SNAPSHOT] if m.get("approx") == r.approx])
+            if not last:
+                logs.fail(r, name, f"no {R.approx_spec(r.approx).label} snapshot on "
+                                   f"/approx/snapshot in run.mcap")
+                continue
+            try:
+                q = q_from_snapshot(last[-1])
+            except ValueError as exc:
+                logs.fail(r, name, f"an /approx/snapshot message is unusable ({exc})")
+                continue
+            axes = plane_axes(q)
+            qstar = _oracle_q(r, q, axes) if axes is not None else None
+            if axes is None or qstar is None:
+                return None  # no 2-D domain, or not the oracle's grid
+            picks.append((s, r, q, axes, qstar, int(last[-1]["index"])))
+            break
+    if len(picks) < 2:
+        return None
+    spec = _figure_spec(picks[0][1].env)
+    scale = _scale(*(p[4] for p in picks))
+    fig = new_figure(4.2 * len(picks) + 1.0, 4.8)
+    plotted = Plotted()
+    axs = [fig.add_subplot(1, len(picks), k + 1) for k in range(len(picks))]
+    im = None
+    for ax, (s, r, q, axes, qstar, index) in zip(axs, picks, strict=True):
+        x0, x1, y0, y1 = _extent(q, axes)
+        im = ax.imshow(qstar.T, origin="lower", aspect="auto", interpolation="nearest",
+                       extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
+        boxes = _draw_leaves(ax, q)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.grid(False)
+        ax.set_xlabel(_dim_label(spec, q.names[0]))
+        ax.set_ylabel(_dim_label(spec, q.names[1]))
+        headline = finite_number(r.eval.get(HEADLINE[r.env])) if HEADLINE.get(r.env) else None
+        result = f", {HEADLINE[r.env].replace('_', ' ')} {headline:.3f}" if headline is not None \
+            else ""
+        ax.set_title(plain(f"{s.label}\nseed {r.seed}: {len(boxes)} leaves, "
+                           f"{len(q.values)} prototypes{result}"),
+                     fontsize="medium", fontweight="normal")
+        panel = f"{s.label}, seed {r.seed}, experience index {index}"
+        b = np.array(boxes)
+        plotted.add("leaf box", s.approx, b[:, 0], b[:, 1], colour=s.colour, panel=panel,
+                    x_high=b[:, 2], y_high=b[:, 3], prototypes=len(q.values))
+    assert im is not None
+    fig.colorbar(im, ax=axs, shrink=0.85, label=plain(f"Q* ({spec.value_label})"))
+    where = f", {trees[0].panel}" if trees[0].panel else ""
+    suptitle(fig, f"{_title(title)}{where}: where each configuration cut, over the true Q*")
+    caption = ("The final partition (leaf boxes and prototypes) of the lowest-seed run of each "
+               f"configuration ({title}), drawn over the true Q* of value iteration on one "
+               "colour scale, so that the cuts can be read against Q*'s cliffs. The CSV "
+               "lists each leaf box: x, mean (its low corner), x_high, y_high.")
+    return save(fig, out, name, f"Partitions over Q*, {title}", caption, plotted)
 
 
 # ------------------------------------------------------------------------------ trajectories
@@ -878,7 +968,7 @@ def _groups(runs: list[Run]) -> dict[str, tuple[str, str, list[Run]]]:
 
 def _draws(env: str) -> tuple[str, ...]:
     """The figures of one group, in the order they are drawn."""
-    return ("learning_curves", "tuples", "q_function") + (
+    return ("learning_curves", "tuples", "q_function", "partitions") + (
         ("trajectories",) if _figure_spec(env).trajectories else ())
 
 
@@ -920,6 +1010,8 @@ def _draw_groups(groups: dict[str, tuple[str, str, list[Run]]], out: Path,
                 fig = _tuples(slug, title, series, out, logs)
             elif name == "q_function":
                 fig = _q_function(slug, title, series, out, logs)
+            elif name == "partitions":
+                fig = _partitions(slug, title, series, out, logs)
             else:
                 fig = _trajectories(slug, title, series, out, logs)
             if fig is not None:

@@ -419,3 +419,75 @@ def test_a_curve_identical_to_another_is_dashed_over_it_and_says_so(runs_dir: Pa
     styles = dict(zip(data["method"], data["style"], strict=False))
     assert styles == {"moving": "solid", "tiles": "overlaid dashes"}
     assert "identical to Moving Prototypes" in (tmp_path / "learning_curves_worm.svg").read_text()
+
+
+def test_the_partitions_figure_sets_two_structural_rules_side_by_side(runs_dir: Path,
+                                                                     tmp_path: Path) -> None:
+    from hydra import compose, initialize_config_dir
+
+    from mpq_cli.app import CONF_DIR
+    from mpq_cli.config import register
+    from mpq_cli.runner import run
+
+    root = _copy(runs_dir, tmp_path / "runs", ["seller_moving_s0", "seller_table_s0"])
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3",
+                               job_name="test_partitions"):
+        run(compose("config", overrides=[*RUNS["seller_moving_s0"], "approx.rupture=placed",
+                                         "logger.progress=off"]), root / "placed")
+    runs, problems = load_runs(root)
+    assert problems == []
+    out = tmp_path / "figures"
+    figures, problems = make_figures(runs, out)
+    assert problems == []
+    fig = {f.name: f for f in figures}["partitions_seller"]
+    _check_files(fig, out)
+    assert "true Q*" in fig.caption
+    data = pd.read_csv(out / "partitions_seller.csv")
+    # one panel per Moving Prototypes configuration (the table has no tree), each listing
+    # every leaf of that run's last snapshot
+    panels = sorted(data["panel"].unique())
+    assert len(panels) == 2 and all("seed 0" in p for p in panels)
+    assert any("placed" in p for p in panels)
+    for run_name in ("seller_moving_s0", "placed"):
+        snaps = [m for m in _snapshots(root / run_name)]
+        q = S.q_from_snapshot(snaps[-1])
+        leaves = {(float(a), float(b), float(c), float(e)) for a, b, c, e in zip(
+            q.coords(0, q.leaf_lo[:, 0]), q.coords(1, q.leaf_lo[:, 1]),
+            q.coords(0, q.leaf_hi[:, 0]), q.coords(1, q.leaf_hi[:, 1]), strict=True)}
+        rows = data[data["panel"].str.contains("placed") == (run_name == "placed")]
+        drawn = set(zip(rows["x"], rows["mean"], rows["x_high"], rows["y_high"], strict=True))
+        assert drawn == leaves
+
+
+def _snapshots(run: Path) -> list[dict]:
+    from mpq_cli.log import TOPIC_SNAPSHOT, read_messages
+
+    msgs, err = read_messages(run / "run.mcap", {TOPIC_SNAPSHOT})
+    assert err is None
+    return sorted((m for m in msgs[TOPIC_SNAPSHOT] if m.get("approx") == "moving"),
+                  key=lambda m: m["index"])
+
+
+def test_configurations_under_different_protocols_are_not_set_side_by_side(
+        runs_dir: Path, tmp_path: Path) -> None:
+    from hydra import compose, initialize_config_dir
+
+    from mpq_cli.app import CONF_DIR
+    from mpq_cli.config import register
+    from mpq_cli.runner import run
+
+    # one Moving Prototypes configuration per sampling protocol: each is its own panel, and
+    # the partitions figure compares configurations within a panel only
+    root = _copy(runs_dir, tmp_path / "runs", ["seller_moving_s0"])
+    register()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3",
+                               job_name="test_partitions_panels"):
+        run(compose("config", overrides=[*RUNS["seller_moving_s0"],
+                                         "protocol.sampling=price_sweep",
+                                         "logger.progress=off"]), root / "sweep")
+    runs, _ = load_runs(root)
+    figures, problems = make_figures(runs, tmp_path / "figures")
+    assert problems == []
+    names = {f.name for f in figures}
+    assert "q_function_seller" in names and "partitions_seller" not in names
