@@ -35,7 +35,7 @@ style of scikit-learn's ``_tree``. Each array has one owner, the only code that 
     a prototype's value. *Written by* ``_p_alloc`` (a new prototype interpolates the leaf
     it appears in) and then only by the update rules: ``adjust`` (at a corner),
     ``_rupture`` (at the rupture point), ``_set_value``, ``_spread``, ``_convex``,
-    ``_count_steps``, ``_average``. A merge never moves a value it keeps.
+    ``_count_steps``. A merge never moves a value it keeps.
 ``pc``
     a prototype's visit weight: how much of the updates' evidence it has taken, 1 for an
     update at its own point and the interpolation weight for one inside a leaf it is a
@@ -43,7 +43,7 @@ style of scikit-learn's ``_tree``. Each array has one owner, the only code that 
     rules divide by it.
     *Written by* ``_p_alloc`` (0), ``_observe`` (an update at the prototype's point:
     ``adjust`` and ``_set_value`` at a corner, ``_rupture`` at the rupture point) and
-    ``_count_steps`` and ``_average``.
+    ``_count_steps``.
 ``sl, sm, sf``
     the statistics pool (docs/decisions.md D69): for each of ``stat_leaves`` slots, the
     leaf holding it and when it was last updated, its bins' first position, width and

@@ -249,14 +249,16 @@ def _capped(old, new, cap):
 
 
 @njit(cache=True)
-def _count_steps(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
-    """The visit-count rule (``FALLBACK_COUNTS``): each corner c of the leaf adds its
-    interpolation weight w_c at x to its visit weight and moves by ``w_c / pc_c`` of the
-    error at x. A corner that has taken no update yet moves by the whole error; one that has
-    taken many moves little, so a prototype averages what it was asked to be instead of
-    being overwritten by the last sample near it. Q(x) moves towards the target and never
-    past it (its change is sum(w_c**2 / pc_c) <= 1 of the error; ``_caps`` may hold a
-    corner back)."""
+def _count_steps(ni, nb, pv, pc, state, settings, dtop, leaf, x, target, average):
+    """The visit-count rules: each corner c of the leaf adds its interpolation weight w_c at
+    x to its visit weight and moves by ``w_c / pc_c``, so a prototype averages what it was
+    asked to be instead of being overwritten by the last sample near it; a corner that has
+    taken no update yet moves by its whole share. ``FALLBACK_COUNTS`` (``average`` False)
+    moves it by that fraction of the error at x, so Q(x) moves towards the target and never
+    past it (its change is sum(w_c**2 / pc_c) <= 1 of the error). ``FALLBACK_AVERAGE``
+    (``average`` True) moves it that fraction of the way to the target itself, so a
+    prototype is the weighted mean of the targets asked of the points around it (Gordon
+    1995's averager, with visit-count steps). ``_caps`` may hold a corner back."""
     d = x.shape[0]
     hi0 = LO + d
     co = LO + 2 * d
@@ -269,30 +271,8 @@ def _count_steps(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
         if w[c] > 0.0:
             pid = ni[leaf, co + c]
             pc[pid] += w[c]
-            pv[pid] = _capped(pv[pid], pv[pid] + w[c] / pc[pid] * err, caps[c])
-    _corner_sharers(ni, nb, pv, state, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
-                    np.empty(0, dtype=np.int64), True)
-
-
-@njit(cache=True)
-def _average(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
-    """The averaging rule (``FALLBACK_AVERAGE``): each corner c of the leaf adds its
-    interpolation weight w_c at x to its visit weight and moves towards the target itself by
-    ``w_c / pc_c``, so a prototype is the weighted mean of the targets asked of the points
-    around it (Gordon 1995's averager, with visit-count steps); the first sample near a
-    fresh prototype sets it. ``_caps`` may hold a corner back."""
-    d = x.shape[0]
-    hi0 = LO + d
-    co = LO + 2 * d
-    w = np.empty(1 << d)
-    _corner_weights(ni, leaf, x, w)
-    caps = np.empty(1 << d)
-    _caps(ni, nb, pv, state, settings, dtop, leaf, w, caps)
-    for c in range(1 << d):
-        if w[c] > 0.0:
-            pid = ni[leaf, co + c]
-            pc[pid] += w[c]
-            pv[pid] = _capped(pv[pid], pv[pid] + w[c] / pc[pid] * (target - pv[pid]), caps[c])
+            step = target - pv[pid] if average else err
+            pv[pid] = _capped(pv[pid], pv[pid] + w[c] / pc[pid] * step, caps[c])
     _corner_sharers(ni, nb, pv, state, dtop, ni[leaf, LO:hi0], ni[leaf, hi0:co],
                     np.empty(0, dtype=np.int64), True)
 
@@ -314,17 +294,16 @@ def _corner_of(ni, leaf, x):
 @njit(cache=True)
 def _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target):
     """Move Q(x) to ``target`` within ``leaf``: exactly at a corner, otherwise by the
-    fallback rule (``_spread`` exactly, ``_convex``, ``_count_steps`` and ``_average`` part
-    of the way)."""
+    fallback rule (``_spread`` exactly, ``_convex`` and ``_count_steps`` part of the
+    way)."""
     d = x.shape[0]
     corner = _corner_of(ni, leaf, x)
     if corner >= 0:
         _observe(pv, pc, ni[leaf, LO + 2 * d + corner], target)
         _corner_sharers(ni, nb, pv, state, dtop, x, x, np.empty(0, dtype=np.int64), True)
-    elif settings[SET_FALLBACK] == FALLBACK_COUNTS:
-        _count_steps(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
-    elif settings[SET_FALLBACK] == FALLBACK_AVERAGE:
-        _average(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
+    elif settings[SET_FALLBACK] == FALLBACK_COUNTS or settings[SET_FALLBACK] == FALLBACK_AVERAGE:
+        _count_steps(ni, nb, pv, pc, state, settings, dtop, leaf, x, target,
+                     settings[SET_FALLBACK] == FALLBACK_AVERAGE)
     elif settings[SET_FALLBACK] == FALLBACK_CONVEX:
         _convex(ni, nb, pv, state, dtop, leaf, x, target)
     else:
