@@ -695,18 +695,30 @@ def _draw_leaves(ax: Axes, q: SnapshotQ) -> list[tuple[float, float, float, floa
     return boxes
 
 
-def _qmap_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], index: int,
-                scale: tuple[float, float], spec: R.FigureSpec, plotted: Plotted) -> Any:
-    values = _plane_values(q, axes)
+def _heat_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], grid: np.ndarray,
+                scale: tuple[float, float], spec: R.FigureSpec, leaves: bool
+                ) -> tuple[Any, list[tuple[float, float, float, float]]]:
+    """``grid`` (values at the plane's points) as a heat map on ``scale``, with the
+    snapshot's leaf boxes and prototypes over it when ``leaves``; the image and the boxes
+    drawn (none without ``leaves``)."""
     x0, x1, y0, y1 = _extent(q, axes)
-    im = ax.imshow(values.T, origin="lower", aspect="auto", interpolation="nearest",
+    im = ax.imshow(grid.T, origin="lower", aspect="auto", interpolation="nearest",
                    extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
-    boxes = _draw_leaves(ax, q)
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
+    boxes = []
+    if leaves:
+        boxes = _draw_leaves(ax, q)
+        ax.set_xlim(x0, x1)  # the prototypes' dots are not clipped: keep the plane's extent
+        ax.set_ylim(y0, y1)
     ax.grid(False)
     ax.set_xlabel(_dim_label(spec, q.names[0]))
     ax.set_ylabel(_dim_label(spec, q.names[1]))
+    return im, boxes
+
+
+def _qmap_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], index: int,
+                scale: tuple[float, float], spec: R.FigureSpec, plotted: Plotted) -> Any:
+    values = _plane_values(q, axes)
+    im, boxes = _heat_panel(ax, q, axes, values, scale, spec, leaves=True)
     panel = f"experience index {index}"
     ax.set_title(f"{panel}\n{len(boxes)} leaves, {len(q.values)} prototypes",
                  fontsize="medium", fontweight="normal")
@@ -720,12 +732,7 @@ def _qmap_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], index: int,
 def _qstar_panel(ax: Axes, q: SnapshotQ, axes: list[np.ndarray], qstar: np.ndarray,
                  scale: tuple[float, float], gamma: float, spec: R.FigureSpec,
                  plotted: Plotted) -> None:
-    x0, x1, y0, y1 = _extent(q, axes)
-    ax.imshow(qstar.T, origin="lower", aspect="auto", interpolation="nearest",
-              extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
-    ax.grid(False)
-    ax.set_xlabel(_dim_label(spec, q.names[0]))
-    ax.set_ylabel(_dim_label(spec, q.names[1]))
+    _heat_panel(ax, q, axes, qstar, scale, spec, leaves=False)
     ax.set_title(f"Q* by value iteration\n(gamma {gamma:g}, the known model)",
                  fontsize="medium", fontweight="normal")
     xs, ys = q.coords(0, axes[0]), q.coords(1, axes[1])
@@ -847,15 +854,7 @@ def _partitions(slug: str, title: str, series: list[Series], out: Path,
     axs = [fig.add_subplot(1, len(picks), k + 1) for k in range(len(picks))]
     im = None
     for ax, (s, r, q, axes, qstar, index) in zip(axs, picks, strict=True):
-        x0, x1, y0, y1 = _extent(q, axes)
-        im = ax.imshow(qstar.T, origin="lower", aspect="auto", interpolation="nearest",
-                       extent=(x0, x1, y0, y1), cmap="viridis", vmin=scale[0], vmax=scale[1])
-        boxes = _draw_leaves(ax, q)
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0, y1)
-        ax.grid(False)
-        ax.set_xlabel(_dim_label(spec, q.names[0]))
-        ax.set_ylabel(_dim_label(spec, q.names[1]))
+        im, boxes = _heat_panel(ax, q, axes, qstar, scale, spec, leaves=True)
         headline = finite_number(r.eval.get(HEADLINE[r.env])) if HEADLINE.get(r.env) else None
         result = f", {HEADLINE[r.env].replace('_', ' ')} {headline:.3f}" if headline is not None \
             else ""
