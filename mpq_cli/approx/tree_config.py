@@ -100,6 +100,13 @@ class MovingConfig:
     a corner up to the max over actions at the corner's state (as it was before the update),
     never past it, so only a sample at a prototype's own point can make it its state's
     greedy action, the one backups and the greedy policy read (docs/decisions.md D69)."""
+    guard_states: bool = setting(False, Options((False, True)), INT)
+    """With rupture="point": storing Q(x) exactly moves Q over the leaves around x. Before it
+    does, each state of x's leaf along each state dimension is checked at x's actions (where
+    that change is largest): when it would lift Q there above the max over actions at that
+    state, or lower the point that is that max, the leaf is first cut at the state next to
+    x's, so the change stays within one grid step of x's state and moves no other state's
+    greedy action (docs/decisions.md D69)."""
     rupture: str = setting("bisect", Options(("point", "halve", "bisect", "placed")), INT)
     """Where a leaf ruptures: "point", a full cross at (s, a) (thesis 3.7); "halve"
     (docs/decisions.md D38), a full cross at the leaf's middle in the dimensions where

@@ -99,7 +99,7 @@ TREE_STATS = ("ruptures", "merges", "sibling_merges", "nonsibling_merges", "rebu
               "fallback_spreads", "clipped_points", "updates_applied",
               "updates_below_threshold", "merge_attempts", "max_prototypes", "corner_updates",
               "room_merges", "small_adjusts", "evidence_waits", "placed_cuts",
-              "statistics_evictions", "statistics_max")
+              "statistics_evictions", "statistics_max", "guard_cuts")
 _TREE_COUNTERS = {name: _COUNT for name in TREE_STATS}
 
 # /approx/snapshot: the parts of a snapshot (each approximator's snapshot())

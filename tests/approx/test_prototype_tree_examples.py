@@ -1086,3 +1086,42 @@ def test_a_capacity_beyond_the_grid_holds_the_same_trees_in_arrays_of_the_grid()
     fill = tree.n_prototypes / 10_000_000
     b_th, _ = tree.thresholds
     assert b_th == pytest.approx(0.1 * (1 + fill / (1 - fill + 1e-3)))
+
+
+@pytest.mark.parametrize("guard", [False, True])
+def test_guard_states_keeps_a_point_rupture_from_moving_another_states_greedy_action(
+        guard: bool):
+    # one leaf over x = 0..4; y = 1 is worth 5 at x = 4, so it is the greedy action at x = 2
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=30, breaking_threshold=0.0, merge_budget=0,
+                     guard_states=guard)
+    tree.write((4, 1), 5.0)  # a corner: exact
+    assert tree.max_over_actions((2,)) == ((1.0,), pytest.approx(2.5))
+    tree.write((1, 0), 10.0)  # inside the leaf along x: a point rupture, exact at (1, 0)
+    tree.check()
+    assert tree.value((1, 0)) == pytest.approx(10.0)
+    if guard:  # cut at x = 2 first: Q(2, 0) would have passed the max at x = 2 (2.5)
+        assert tree.stats["guard_cuts"] == 1 and tree.n_leaves == 3
+        assert tree.max_over_actions((2,)) == ((1.0,), pytest.approx(2.5))
+        assert tree.value((3, 0)) == 0.0
+    else:  # the cross's leaf [1, 4] carries 10 at (1, 0) to x = 2 and 3 on y = 0
+        assert tree.stats["guard_cuts"] == 0 and tree.n_leaves == 2
+        assert tree.max_over_actions((2,)) == ((0.0,), pytest.approx(20 / 3))
+
+
+@pytest.mark.parametrize("guard", [False, True])
+def test_guard_states_keeps_a_lowered_point_from_lowering_another_states_max(guard: bool):
+    dom = Domain(state=[Dim("x", 0, 4, 1)], action=[Dim("y", 0, 1, 1)])
+    tree = make_tree(dom, capacity=30, breaking_threshold=0.0, merge_budget=0,
+                     guard_states=guard)
+    tree.write((0, 0), 10.0)
+    tree.write((4, 0), 10.0)  # y = 0 is worth 10, and the max, at every x
+    tree.write((1, 0), 0.0)  # a point rupture lowering (1, 0), which is the max at x = 1
+    tree.check()
+    assert tree.value((1, 0)) == pytest.approx(0.0)
+    if guard:  # the max at x = 2 and x = 3 stays 10: cut at x = 2 first
+        assert tree.stats["guard_cuts"] == 1
+        assert [tree.value((x, 0)) for x in (2, 3)] == [pytest.approx(10.0)] * 2
+    else:
+        assert [tree.value((x, 0)) for x in (2, 3)] == [pytest.approx(10 / 3),
+                                                        pytest.approx(20 / 3)]

@@ -56,6 +56,8 @@ SET_EVIDENCE = KERNEL.slot("rupture_evidence")  # the update above b_th a leaf r
 SET_TRIGGER = KERNEL.slot("trigger")  # TRIGGER_*: when a leaf ruptures
 SET_GUARD_MAX = KERNEL.slot("guard_max")  # 1: an update elsewhere never lifts a corner past
 # the max over actions at its state (the counts and average rules)
+SET_GUARD_STATES = KERNEL.slot("guard_states")  # 1: a point rupture first cuts beside x's
+# state where storing Q(x) would move another state's greedy action
 SET_GRACE = KERNEL.slot("grace_period")  # samples before statistics place or trigger a cut
 SETTINGS_SIZE = KERNEL.n_ints
 
@@ -79,7 +81,8 @@ C_EVIDENCE_WAITS = 14  # updates above b_th that moved a leaf convexly instead o
 C_PLACED = 15  # cuts placed by a leaf's statistics
 C_STAT_EVICTIONS = 16  # statistics slots taken from the least recently updated leaf
 C_STAT_MAX = 17  # the most numbers the statistics held at once
-COUNTERS_SIZE = 18
+C_GUARD_CUTS = 18  # cuts beside x's state made by SET_GUARD_STATES
+COUNTERS_SIZE = 19
 
 STAT_NAMES = (
     ("ruptures", C_RUPTURES),
@@ -100,6 +103,7 @@ STAT_NAMES = (
     ("placed_cuts", C_PLACED),
     ("statistics_evictions", C_STAT_EVICTIONS),
     ("statistics_max", C_STAT_MAX),
+    ("guard_cuts", C_GUARD_CUTS),
 )
 
 # --- float parameters: the float settings first (their declarations' order), then what the

@@ -14,6 +14,7 @@ from mpq_cli.approx._tree.layout import (
     C_CORNER_UPDATES,
     C_EVIDENCE_WAITS,
     C_FALLBACKS,
+    C_GUARD_CUTS,
     C_PLACED,
     C_ROOM_MERGES,
     C_SKIPPED,
@@ -38,6 +39,8 @@ from mpq_cli.approx._tree.layout import (
     SET_EVIDENCE,
     SET_FALLBACK,
     SET_GAIN_CRITERION,
+    SET_GUARD_STATES,
+    SET_NSTATE,
     SET_ROOM,
     SET_RUPTURE,
     SET_SCALE,
@@ -125,17 +128,56 @@ def _rupture_point(ni, sl, sm, sf, settings, fp, dtop, leaf, x, y):
 
 
 @njit(cache=True)
+def _guard_cuts(ni, nb, pv, state, settings, dtop, leaf, x, delta, out):
+    """The cuts ``SET_GUARD_STATES`` asks for before Q(x) moves by ``delta`` in a point
+    rupture of ``leaf``: ``out[k]`` = (state dimension, position next to x's); returns k.
+
+    After the cross at x, Q at a point p of the leaf moves by delta times x's weight at p. On
+    the line through x along state dimension i that weight is largest, and at p's state only
+    the points at x's actions move, so they are where another state's max over actions can
+    change. A side of x needs its cut when, at some state of the leaf on that side, the moved
+    value would pass that state's max (delta > 0) or the point is that max (delta < 0)."""
+    d = x.shape[0]
+    n = 0
+    if delta == 0.0:
+        return n
+    p = np.empty(d, dtype=np.int64)
+    for i in range(settings[SET_NSTATE]):
+        lo = ni[leaf, LO + i]
+        hi = ni[leaf, LO + d + i]
+        if (settings[SET_CATEGORICAL] >> i) & 1 or not lo < x[i] < hi:
+            continue
+        for side in (-1, 1):
+            far = lo if side < 0 else hi
+            for k in range(1, abs(far - x[i])):
+                for m in range(d):
+                    p[m] = x[m]
+                p[i] = x[i] + side * k
+                before = _interp(ni, pv, d, leaf, p)
+                after = before + delta * (p[i] - far) / (x[i] - far)
+                # a copy: max_over_actions writes its argmax into the actions of its point
+                best = max_over_actions(ni, nb, pv, state, settings, dtop, p.copy())
+                if (after > best) if delta > 0.0 else (before >= best):
+                    out[n, 0] = i
+                    out[n, 1] = x[i] + side
+                    n += 1
+                    break
+    return n
+
+
+@njit(cache=True)
 def _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters, fp, dtop,
-               dstride, sl, sm, sf, x, need, gain):
+               dstride, sl, sm, sf, x, need, extra, gain):
     """Global make-room: merge the cheapest pairs anywhere in the tree while each costs less
-    than ``gain`` and the rupture at x does not fit, within the update's merge attempts."""
+    than ``gain`` and the rupture at x (with ``extra`` prototypes besides its cross) does not
+    fit, within the update's merge attempts."""
     d = x.shape[0]
     capacity = prc.shape[0]
     skip = np.empty(state[ST_LEFT] + 1, dtype=np.int64)
     n_skip = np.int64(0)  # not 0: typing would compile _cheapest_pair for Literal[int](0) too
     pair = np.empty(3, dtype=np.int64)
     y = np.empty(d, dtype=np.int64)
-    while state[ST_NPROTO] + need > capacity and state[ST_LEFT] > 0:
+    while state[ST_NPROTO] + need + extra > capacity and state[ST_LEFT] > 0:
         cost = _cheapest_pair(ni, nb, pp, pv, state, settings, fp, dtop, skip, n_skip, pair)
         if pair[0] < 0 or not cost < gain:
             return
@@ -260,24 +302,52 @@ def adjust(tree, x, delta):
         placed = _rupture_point(ni, sl, sm, sf, settings, fp, dtop, leaf, x, y)
         pts = _cross_points(ni, leaf, y, d)
         need = _count_missing(hk, hv, dstride, pts)
-        if state[ST_NPROTO] + need > capacity:
+        guard = settings[SET_GUARD_STATES] != 0 and settings[SET_RUPTURE] == RUPTURE_POINT
+        cuts = np.empty((2 * d, 2), dtype=np.int64)
+        n_cuts = 0
+        if guard:
+            n_cuts = _guard_cuts(ni, nb, pv, state, settings, dtop, leaf, x, delta, cuts)
+        extra = n_cuts << (d - 1)  # a cut's new prototypes: the corners of its face
+        if state[ST_NPROTO] + need + extra > capacity:
             # free prototypes first, then look again: the owning leaf may have merged, and
             # Q(x) with it, so the update keeps its target Q_before(x) + delta
             if np.isnan(target):
                 target = _interp(ni, pv, d, leaf, x) + delta
             if settings[SET_ROOM] == ROOM_GLOBAL:
                 _make_room(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters,
-                           fp, dtop, dstride, sl, sm, sf, x, need, gain)
+                           fp, dtop, dstride, sl, sm, sf, x, need, extra, gain)
             else:
                 cand[0] = leaf
                 _merge_pass(ni, nb, pp, pv, prc, pfree, nfree, hk, hv, state, settings, counters,
-                            fp, dtop, dstride, cand, np.int64(1), np.int64(capacity - need))
+                            fp, dtop, dstride, cand, np.int64(1),
+                            np.int64(capacity - need - extra))
             leaf = _find_leaf(ni, state[ST_ROOT], x)
             delta = target - _interp(ni, pv, d, leaf, x)
             placed = _rupture_point(ni, sl, sm, sf, settings, fp, dtop, leaf, x, y)
             pts = _cross_points(ni, leaf, y, d)
             need = _count_missing(hk, hv, dstride, pts)
+            if guard:
+                n_cuts = _guard_cuts(ni, nb, pv, state, settings, dtop, leaf, x, delta, cuts)
+        if n_cuts > 0 and np.isnan(target):
+            target = _interp(ni, pv, d, leaf, x) + delta
+        for k in range(n_cuts):
+            # structure only, each where it still fits beside x's cross
+            for i in range(d):
+                y[i] = ni[leaf, LO + i]  # on the leaf's face: not cut there
+            y[cuts[k, 0]] = cuts[k, 1]
+            cut_pts = _cross_points(ni, leaf, y, d)
+            if state[ST_NPROTO] + _count_missing(hk, hv, dstride, cut_pts) + need > capacity:
+                continue
+            _rupture(ni, nb, pp, pv, pc, prc, pfree, nfree, hk, hv, state, counters, dstride,
+                     leaf, y, 0.0, cut_pts)
+            counters[C_GUARD_CUTS] += 1
+            leaf = _find_leaf(ni, state[ST_ROOT], x)
+            delta = target - _interp(ni, pv, d, leaf, x)  # a cut keeps Q, bar existing points
+            pts = _cross_points(ni, leaf, x, d)
+            need = _count_missing(hk, hv, dstride, pts)
         if state[ST_NPROTO] + need > capacity:
+            if np.isnan(target):
+                target = _interp(ni, pv, d, leaf, x) + delta
             _set_value(ni, nb, pv, pc, state, settings, dtop, leaf, x, target)
             counters[C_FALLBACKS] += 1
             cand[0] = leaf
