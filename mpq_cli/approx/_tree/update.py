@@ -331,10 +331,15 @@ def adjust(tree, x, delta):
         if n_cuts > 0 and np.isnan(target):
             target = _interp(ni, pv, d, leaf, x) + delta
         for k in range(n_cuts):
-            # structure only, each where it still fits beside x's cross
-            for i in range(d):
-                y[i] = ni[leaf, LO + i]  # on the leaf's face: not cut there
-            y[cuts[k, 0]] = cuts[k, 1]
+            # structure only, each where it still fits beside x's cross; an earlier cut
+            # shrank the leaf on another side, so the position is still inside it (checked:
+            # a cross with no inner dimension would leave the leaf without corners)
+            i = cuts[k, 0]
+            if not ni[leaf, LO + i] < cuts[k, 1] < ni[leaf, hi0 + i]:
+                continue
+            for m in range(d):
+                y[m] = ni[leaf, LO + m]  # on the leaf's face: not cut there
+            y[i] = cuts[k, 1]
             cut_pts = _cross_points(ni, leaf, y, d)
             if state[ST_NPROTO] + _count_missing(hk, hv, dstride, cut_pts) + need > capacity:
                 continue
