@@ -115,6 +115,15 @@ def _state_gap(ni, nb, pv, state, settings, dtop, point, v):
     return g if g > 0.0 else 0.0
 
 
+@njit(cache=True, inline="always")
+def _reaches_max(change, gap, margin):
+    """Whether a ``change`` of Q at a point ``gap`` below its state's max over actions (as
+    ``_state_gap`` gives it) moves that max: it rises to within ``margin`` of it or past it,
+    or it falls at a point within ``margin`` of it (the policy criterion's test, and
+    ``guard_states``' with no margin)."""
+    return change > gap - margin or (change < 0.0 and gap <= margin)
+
+
 @njit(cache=True)
 def _merge_cost(ni, nb, pp, pv, state, settings, fp, dtop, a, b, j, criterion):
     """What merging A (lower in j) and B costs under ``criterion`` (``CRITERION_*``): with the
@@ -143,7 +152,7 @@ def _merge_cost(ni, nb, pp, pv, state, settings, fp, dtop, a, b, j, criterion):
         change = (1.0 - t) * pv[ni[a, co + c]] + t * pv[ni[b, co + c + bit]] - v
         if abs(change) > worst:
             gap = _state_gap(ni, nb, pv, state, settings, dtop, pp[pid], v)
-            if change > gap - fp[FP_MARGIN] or (change < 0.0 and gap <= fp[FP_MARGIN]):
+            if _reaches_max(change, gap, fp[FP_MARGIN]):
                 worst = abs(change)
     return worst
 

@@ -66,7 +66,13 @@ from mpq_cli.approx._tree.lookups import (
     snap,
     value_at,
 )
-from mpq_cli.approx._tree.merging import _cheapest_pair, _merge, _merge_pass, _state_gap
+from mpq_cli.approx._tree.merging import (
+    _cheapest_pair,
+    _merge,
+    _merge_pass,
+    _reaches_max,
+    _state_gap,
+)
 from mpq_cli.approx._tree.rupture import (
     _convex,
     _corner_of,
@@ -136,7 +142,8 @@ def _guard_cuts(ni, nb, pv, state, settings, dtop, leaf, x, delta, out):
     the line through x along state dimension i that weight is largest, and at p's state only
     the points at x's actions move, so they are where another state's max over actions can
     change. A side of x needs its cut when, at some state of the leaf on that side, the moved
-    value would pass that state's max (delta > 0) or the point is that max (delta < 0)."""
+    value would pass that state's max (delta > 0) or the point is that max (delta < 0):
+    ``_reaches_max``, the policy criterion's test, with no margin."""
     d = x.shape[0]
     n = 0
     if delta == 0.0:
@@ -154,10 +161,8 @@ def _guard_cuts(ni, nb, pv, state, settings, dtop, leaf, x, delta, out):
                     p[m] = x[m]
                 p[i] = x[i] + side * k
                 before = _interp(ni, pv, d, leaf, p)
-                after = before + delta * (p[i] - far) / (x[i] - far)
-                # a copy: max_over_actions writes its argmax into the actions of its point
-                best = max_over_actions(ni, nb, pv, state, settings, dtop, p.copy())
-                if (after > best) if delta > 0.0 else (before >= best):
+                gap = _state_gap(ni, nb, pv, state, settings, dtop, p, before)
+                if _reaches_max(delta * (p[i] - far) / (x[i] - far), gap, 0.0):
                     out[n, 0] = i
                     out[n, 1] = x[i] + side
                     n += 1
