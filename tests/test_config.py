@@ -176,3 +176,21 @@ def test_gamma_1_is_refused_where_no_episode_ends(compose_run, env):
 @pytest.mark.parametrize("env", ["pendulum", "gridworld", "gym"])
 def test_gamma_1_is_allowed_where_episodes_can_end(compose_run, env):
     assert build(validate(compose_run(f"env={env}", "agent.gamma=1"))).budget >= 1
+
+
+@pytest.mark.parametrize("override", [
+    "+approx.capcity=100", "++approx.capcity=100", "+protocol.sampling_=uniform",
+    "+logger.evry=3", "+agent.alpah=0.3", "++agent.exploration.epsilonn=0.2",
+    "+env.price_stpe=2"])
+def test_a_key_added_with_plus_is_checked_like_any_other(compose_run, override):
+    # Hydra lets + and ++ add a key to a structured node; OmegaConf's merge would keep it,
+    # so the typo would be recorded in config.yaml and never read
+    key = override.lstrip("+").split("=")[0]
+    with pytest.raises(ConfigError, match=rf"^{key.replace('.', r'[.]')}: unknown key; "
+                                          r"allowed here: "):
+        validate(compose_run("env=seller", override))
+
+
+def test_a_free_form_mapping_still_takes_added_keys(compose_run):
+    s = validate(compose_run("env=gym", "+env.kwargs.max_episode_steps=50"))
+    assert s.env.kwargs == {"max_episode_steps": 50}
