@@ -16,6 +16,58 @@ import numpy as np
 Point = Sequence[float] | np.ndarray
 """Coordinates in the domain's units: a sequence or a 1-D array."""
 
+
+
+def finite_reward(reward: float) -> float:
+    """``reward`` as a float, or the one line every learner refuses a non-finite reward
+    with: a NaN or infinite reward would reach every value that bootstraps from it."""
+    r = float(reward)
+    if not math.isfinite(r):
+        raise ValueError(f"reward must be finite, got {r!r}")
+    return r
+
+
+def finite_rewards(rewards: np.ndarray) -> None:
+    """:func:`finite_reward` for every entry of ``rewards``, checked before any is learnt."""
+    bad = ~np.isfinite(rewards)
+    if bad.any():
+        finite_reward(float(np.asarray(rewards)[bad][0]))
+
+
+def coordinate_error(j: int, n_state: int, c: float, state: str = "state") -> ValueError:
+    """The one line for a non-finite coordinate ``j`` of a point (state dims first; ``state``
+    names the state part: "state" or "next state")."""
+    where = f"{state} coordinate {j}" if j < n_state else f"action coordinate {j - n_state}"
+    return ValueError(f"{where} must be finite, got {c!r}")
+
+
+def check_finite(point: Point, n_state: int, state: str = "state") -> None:
+    """Refuse a point (or a state alone) with a coordinate that is not finite, with
+    :func:`coordinate_error`'s line; plain floats, as cheap as one learning step needs."""
+    for j, c in enumerate(point):
+        if not math.isfinite(c):
+            raise coordinate_error(j, n_state, float(c), state)
+
+
+def check_experiences(states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
+                      next_states: np.ndarray, terminals: np.ndarray) -> None:
+    """Refuse rows of experiences (``(n, state dims)``, ``(n, action dims)``, ``(n,)``,
+    ``(n, state dims)``, ``(n,)``) holding a number that is not finite, before any is
+    learnt, with the one line of :func:`finite_reward` or :func:`coordinate_error`; a next
+    state only where it is read (not terminal)."""
+    finite_rewards(rewards)
+    s = np.asarray(states, dtype=np.float64)
+    ns = s.shape[1]
+    pairs = np.concatenate([s, np.asarray(actions, dtype=np.float64).reshape(len(s), -1)],
+                           axis=1)
+    read = ~np.asarray(terminals, dtype=np.bool_).reshape(len(s))
+    for what, rows in (("state", pairs), ("next state", np.asarray(next_states)[read])):
+        bad = ~np.isfinite(rows)
+        if bad.any():
+            r, j = np.argwhere(bad)[0]
+            raise coordinate_error(int(j), ns, float(rows[r, j]), what)
+
+
 # How far (in grid steps) a range may be from a whole number of steps and still count as whole.
 _WHOLE_STEPS_TOLERANCE = 1e-6
 
@@ -134,13 +186,19 @@ class Domain:
                    first: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Grid indices of rows of coordinates for dimensions ``first, first + 1, ...``
         (snapped to the nearest grid point, clipped into the box), and which rows were
-        clipped. A single row gives ``(k,)`` indices and a 0-d flag."""
+        clipped. A single row gives ``(k,)`` indices and a 0-d flag. A coordinate that is
+        not finite is refused: NaN has no grid point, and an infinity is a broken input,
+        not a far one."""
         x = np.asarray(points, dtype=np.float64)
         rows = np.atleast_2d(x)
         k = rows.shape[1]
         if first < 0 or first + k > self.d:
             raise ValueError(f"domain: dimensions {first}..{first + k - 1} are not among its "
                              f"{self.d}")
+        finite = np.isfinite(rows)
+        if not finite.all():
+            r, j = np.argwhere(~finite)[0]
+            raise coordinate_error(first + int(j), self.n_state, float(rows[r, j]))
         q = np.rint((rows - self._lows[first:first + k]) / self._res[first:first + k])
         top = self._top[first:first + k]
         clipped = np.any((q < 0) | (q > top), axis=1)
@@ -153,7 +211,7 @@ class Domain:
         ``coords`` for dimensions ``first, first + 1, ...`` and whether it was clipped.
         The same indices (``round()`` and ``np.rint`` both round half to even) without
         numpy's cost per call, which on one point is most of a learning step's; a
-        coordinate that is not finite goes through ``grid_index``."""
+        coordinate that is not finite is refused as ``grid_index`` refuses it."""
         k = len(coords)
         if first < 0 or first + k > self.d:
             raise ValueError(f"domain: dimensions {first}..{first + k - 1} are not among its "
@@ -164,8 +222,7 @@ class Domain:
         for j in range(k):
             c = float(coords[j])
             if not math.isfinite(c):
-                idx, clip = self.grid_index(np.asarray(coords, dtype=np.float64), first)
-                return tuple(int(v) for v in idx), bool(clip)
+                raise coordinate_error(first + j, self.n_state, c)
             q = round((c - lows[first + j]) / res[first + j])
             if q < 0:
                 q, clipped = 0, True

@@ -170,12 +170,17 @@ def test_cell_is_grid_index_of_one_point(first):
         np.array(dom.shape[first:]) - 1)
     points = [rng.uniform(lows - 1, highs + 1) for _ in range(500)]
     points += [lows + dom.resolutions()[first:] * (np.arange(k) + 0.5)]  # ties go to even
-    points += [np.array([np.nan] * k), np.array([np.inf] + [0.0] * (k - 1))]
     for p in points:
-        with np.errstate(invalid="ignore"):  # nan has no integer index
-            idx, clipped = dom.grid_index(p, first)
-            got, got_clipped = dom.cell(p.tolist(), first)
+        idx, clipped = dom.grid_index(p, first)
+        got, got_clipped = dom.cell(p.tolist(), first)
         assert got == tuple(int(v) for v in idx) and got_clipped == bool(clipped), p
         assert all(type(v) is int for v in got) and type(got_clipped) is bool
+    # NaN has no grid point, and an infinity is a broken input: both refuse it, alike
+    where = f"state coordinate {first}"  # both dims from `first` on are the state's
+    for bad in (np.nan, np.inf):
+        p = np.array([bad] + [0.0] * (k - 1))
+        for snap in (lambda p: dom.grid_index(p, first), lambda p: dom.cell(p.tolist(), first)):
+            with pytest.raises(ValueError, match=f"^{where} must be finite, got {bad}$"):
+                snap(p)
     with pytest.raises(ValueError, match="not among"):
         dom.cell([0.0] * (k + 1), first)

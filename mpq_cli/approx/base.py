@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 import numpy as np
 
 from mpq_cli.constraints import FieldError
-from mpq_cli.domain import Domain, Point
+from mpq_cli.domain import Domain, Point, check_experiences
 
 if TYPE_CHECKING:  # the annotation only: the numpy-only learners need not import numba
     from mpq_cli.approx._tree import GreedySearch
@@ -142,6 +142,8 @@ class Approximator(ABC):
         with one vectorised or compiled call. The rows are ``(n, state dims)``,
         ``(n, action dims)``, ``(n,)``, ``(n, state dims)`` and ``(n,)``."""
         n = len(rewards)
+        check_experiences(np.asarray(states, dtype=np.float64).reshape(n, -1), actions, rewards,
+                          next_states, terminals)  # a bad row refused before any is learnt
         delta, applied = np.zeros(n), np.zeros(n, dtype=np.bool_)
         tuples = np.zeros(n, dtype=np.int64)
         for k in range(n):

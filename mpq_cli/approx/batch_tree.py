@@ -15,7 +15,6 @@ with T1 the tree of the previous sweep, T2 is rebuilt from the new ``v`` and T1 
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
@@ -41,7 +40,7 @@ from mpq_cli.constraints import (
     check,
     check_value,
 )
-from mpq_cli.domain import Domain, Point
+from mpq_cli.domain import Domain, Point, finite_reward, finite_rewards
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
@@ -564,9 +563,7 @@ class BatchTreeLearner(Approximator):
         s = self._snap_point(self._vec(state, self._ns, "a state"), 0)
         a = self._snap_point(self._vec(action, self._na, "an action"), self._ns)
         s2 = self._snap_point(self._vec(next_state, self._ns, "a next state"), 0)
-        r = float(reward)
-        if not math.isfinite(r):
-            raise ValueError(f"reward must be finite, got {reward!r}")
+        r = finite_reward(reward)
         self._rows.append(np.concatenate([s, a, [r], s2, [1.0 if terminal else 0.0]]))
         self._note_tuples(self.tuples)
         if len(self._rows) >= self.config.batch_size:
@@ -581,8 +578,7 @@ class BatchTreeLearner(Approximator):
         a = self._snap(np.asarray(actions, dtype=np.float64).reshape(n, na), ns)
         s2 = self._snap(np.asarray(next_states, dtype=np.float64).reshape(n, ns), 0)
         r = np.asarray(rewards, dtype=np.float64).reshape(n)
-        if not np.all(np.isfinite(r)):
-            raise ValueError(f"reward must be finite, got {r[~np.isfinite(r)][0]!r}")
+        finite_rewards(r)
         term = np.asarray(terminals, dtype=np.bool_).reshape(n).astype(np.float64)
         rows = np.concatenate([s, a, r[:, None], s2, term[:, None]], axis=1)
         tuples = np.empty(n, dtype=np.int64)

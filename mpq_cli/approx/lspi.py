@@ -42,7 +42,7 @@ from mpq_cli.constraints import (
     check,
     check_value,
 )
-from mpq_cli.domain import Domain, Point
+from mpq_cli.domain import Domain, Point, check_experiences, coordinate_error
 
 log = logging.getLogger(__name__)
 
@@ -469,7 +469,7 @@ class LSPIApproximator(Approximator):
             # one action dimension (every thesis problem): plain floats, as grid_index rounds
             c = float(action[0])
             if not math.isfinite(c):
-                raise ValueError(f"an action must be finite, got {c!r}")
+                raise coordinate_error(self._ns, self._ns, c)
             k = round((c - self._a_low) / self._a_res)
             if k < 0 or k > self._a_top:
                 self.clipped += 1
@@ -498,6 +498,8 @@ class LSPIApproximator(Approximator):
               next_state: Point, terminal: bool) -> Update:
         s, s2 = self._state(state), self._state(next_state, "a next state")
         a = self.action_index(action)
+        check_experiences(s[None, :], np.zeros((1, 0)), np.array([float(reward)]),
+                          s2[None, :], np.array([terminal]))
         i = self._free_row()
         self._s[i], self._a[i], self._r[i] = s, a, float(reward)
         self._s2[i], self._t[i] = s2, bool(terminal)
@@ -520,6 +522,7 @@ class LSPIApproximator(Approximator):
         a = self._action_indices(np.asarray(actions, dtype=np.float64).reshape(n, -1))
         r = np.asarray(rewards, dtype=np.float64).reshape(n)
         t = np.asarray(terminals, dtype=np.bool_).reshape(n)
+        check_experiences(s, np.zeros((n, 0)), r, s2, t)  # actions are checked as indices
         tuples = np.empty(n, dtype=np.int64)
         done = 0
         while done < n:

@@ -19,7 +19,7 @@ from mpq_cli.approx import _tree as K
 from mpq_cli.approx.base import check_memory
 from mpq_cli.approx.tree_config import MovingConfig
 from mpq_cli.constraints import FieldError
-from mpq_cli.domain import Domain, Point
+from mpq_cli.domain import Domain, Point, check_experiences, coordinate_error
 
 __all__ = ["THESIS_RULES", "InvariantError", "PrototypeTree"]
 
@@ -167,7 +167,7 @@ class PrototypeTree:
         for i in range(ns):
             c = float(state[i])
             if not math.isfinite(c):
-                raise ValueError(f"state coordinate {i} must be finite, got {c!r}")
+                raise coordinate_error(i, ns, c)
             k = round((c - self._lo[i]) / self._res[i])
             if k < 0:
                 k, clipped = 0, True
@@ -225,6 +225,9 @@ class PrototypeTree:
                                     False, 0.5, 0.5, out)
         self._q_update(self._arrays, state, action, float(reward), next_state, bool(terminal),
                        float(alpha), float(gamma), out)
+        if out[1] < 0.0:  # the kernel found a number that is not finite and changed nothing
+            check_experiences(state[None, :], action[None, :], np.array([reward]),
+                               next_state[None, :], np.array([terminal]))
         return float(out[0]), bool(out[1])
 
     def learn_batch(self, states: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
@@ -234,6 +237,7 @@ class PrototypeTree:
         states and next states, ``(n, n_action)`` actions, ``(n,)`` rewards and bool
         terminals, all C-contiguous). Returns ``(n, 5)`` rows of ``(delta, applied, Q(s, a)
         before, max Q(s', .), prototypes after)``."""
+        check_experiences(states, actions, rewards, next_states, terminals)
         out = np.zeros((states.shape[0], 5))
         K.q_update_batch(self._arrays, states, actions, rewards, next_states, terminals,
                          float(alpha), float(gamma), out)
@@ -466,3 +470,4 @@ class PrototypeTree:
                 if not math.isclose(float(sm[s, i, :, 0].sum()), float(sf[s, K.SF_N])):
                     fail(f"statistics slot {s}'s bins in dimension {i} do not hold its "
                          f"{sf[s, K.SF_N]} samples")
+

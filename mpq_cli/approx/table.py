@@ -18,7 +18,7 @@ from numba import njit
 from mpq_cli._compile_notice import announce_compiles
 from mpq_cli.approx.base import Approximator, Block, Update, check_memory
 from mpq_cli.constraints import STEP_SIZE, UNIT, Constraint, Interval, check, check_value
-from mpq_cli.domain import Domain, Point
+from mpq_cli.domain import Domain, Point, finite_reward, finite_rewards
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
@@ -113,7 +113,7 @@ class QTable(Approximator):
               terminal: bool) -> Update:
         cell = self._cell(state, action)
         future = 0.0 if terminal else self.gamma * float(self.q[self._state_cell(next_state)].max())
-        delta = self.alpha * (float(reward) + future - float(self.q[cell]))
+        delta = self.alpha * (finite_reward(reward) + future - float(self.q[cell]))
         self.q[cell] += delta
         return Update(delta, True)
 
@@ -126,6 +126,8 @@ class QTable(Approximator):
         a = np.asarray(actions, dtype=np.float64).reshape(n, na)
         s2 = np.asarray(next_states, dtype=np.float64).reshape(n, ns)
         term = np.asarray(terminals, dtype=np.bool_).reshape(n)
+        r = np.asarray(rewards, dtype=np.float64).reshape(n)
+        finite_rewards(r)  # before any row is learnt
         si, s_clipped = dom.grid_index(s)
         ai, a_clipped = dom.grid_index(a, ns)
         s2i, s2_clipped = dom.grid_index(s2)
@@ -138,9 +140,7 @@ class QTable(Approximator):
         delta = np.zeros(n)
         q = self.q.view()
         q.shape = (-1, self._n_actions)  # a view of the table (raises if it needed a copy)
-        _q_learning(q, flat_s, flat_a,
-                    np.asarray(rewards, dtype=np.float64).reshape(n), flat_s2, term,
-                    self.alpha, self.gamma, delta)
+        _q_learning(q, flat_s, flat_a, r, flat_s2, term, self.alpha, self.gamma, delta)
         return Block(delta, np.ones(n, dtype=np.bool_), np.full(n, self.tuples, dtype=np.int64))
 
     @property

@@ -38,7 +38,7 @@ from mpq_cli.constraints import (
     check,
     check_value,
 )
-from mpq_cli.domain import Domain, Point
+from mpq_cli.domain import Domain, Point, check_finite, coordinate_error, finite_reward
 
 __all__ = ["TileCoding", "TilesConfig"]
 
@@ -129,10 +129,10 @@ class TileCoding(Approximator):
                 raise ValueError(f"a state has {self._ns} coordinates, got {len(x)}")
         # scalar arithmetic: with a handful of dimensions numpy's call overhead dominates
         n, q, clipped = self._n, [], False
-        for v, (low, high, width) in zip(x, self._bounds, strict=True):
+        for j, (v, (low, high, width)) in enumerate(zip(x, self._bounds, strict=True)):
             if not low <= v <= high:  # outside the box, or NaN
                 if not math.isfinite(v):
-                    raise ValueError(f"a state's coordinates must be finite, got {x}")
+                    raise coordinate_error(j, self._ns, v)
                 clipped = True
                 v = min(max(v, low), high)
             # tiles3's tiles(): q = floor(f * n) on f in tile widths from the box's low end
@@ -151,8 +151,6 @@ class TileCoding(Approximator):
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape[0] != self._na:
             raise ValueError(f"an action has {self._na} coordinates, got {a.shape[0]}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"an action's coordinates must be finite, got {a.tolist()}")
         idx, clipped = self.domain.grid_index(a, self._ns)
         return tuple(int(k) for k in idx), bool(clipped)
 
@@ -258,6 +256,9 @@ class TileCoding(Approximator):
 
     def learn(self, state: Point, action: Point, reward: float, next_state: Point,
               terminal: bool) -> Update:
+        reward = finite_reward(reward)  # before any tile is given out
+        if not terminal:
+            check_finite(next_state, self._ns, "next state")
         idx = self.active(state, action)
         w = self._weights
         q = 0.0
@@ -266,7 +267,7 @@ class TileCoding(Approximator):
         future = 0.0
         if not terminal:
             future = self.gamma * max(self._all_sums(self._state(next_state)))
-        err = float(reward) + future - q
+        err = reward + future - q
         step = self._step * err
         mirror = self._mirror if self._vectorised else None
         for k in idx:  # a shared index (a full table) moves once per tile, as in tiles3

@@ -96,3 +96,39 @@ def test_learn_block_is_learn_row_by_row(name):
     two.finish()
     grid = [([x, y], [m]) for x in range(5) for y in range(4) for m in (-1, 0, 1)]
     assert [two.value(*p) for p in grid] == [one.value(*p) for p in grid]
+
+
+def _learner(name: str) -> Approximator:
+    if name == "tiles":
+        from mpq_cli.approx.tiles import TileCoding, TilesConfig
+
+        return TileCoding(PLANE, TilesConfig(), alpha=0.5, gamma=0.9)
+    return make_plane(name)
+
+
+BAD_INPUTS = [
+    ({"reward": float("nan")}, "reward must be finite, got nan"),
+    ({"reward": float("inf")}, "reward must be finite, got inf"),
+    ({"state": [1.0, float("nan")]}, "state coordinate 1 must be finite, got nan"),
+    ({"action": [float("-inf")]}, "action coordinate 0 must be finite, got -inf"),
+    ({"next_state": [float("nan"), 0.0]}, "state coordinate 0 must be finite, got nan"),
+]
+
+
+@pytest.mark.parametrize("name", ["moving", "table", "batch", "lspi", "tiles"])
+@pytest.mark.parametrize(("bad", "line"), BAD_INPUTS)
+def test_a_number_that_is_not_finite_is_refused_and_changes_nothing(name, bad, line):
+    # one NaN reward would otherwise reach every value that bootstraps from it
+    ap = _learner(name)
+    ap.learn([1.0, 1.0], [0.0], 1.0, [2.0, 1.0], False)
+    before = json.dumps(ap.snapshot(), sort_keys=True)
+    one = {"state": [1.0, 2.0], "action": [1.0], "reward": 0.5, "next_state": [2.0, 2.0],
+           "terminal": False} | bad
+    with pytest.raises(ValueError, match=line):
+        ap.learn(**one)
+    rows = {k: np.array([v, v]) for k, v in one.items()}
+    rows["reward"] = np.array([0.5, one["reward"]])  # the bad row second: nothing is learnt
+    with pytest.raises(ValueError, match=line):
+        ap.learn_block(rows["state"], rows["action"], rows["reward"], rows["next_state"],
+                       rows["terminal"])
+    assert json.dumps(ap.snapshot(), sort_keys=True) == before

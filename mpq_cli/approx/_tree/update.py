@@ -386,13 +386,37 @@ def adjust(tree, x, delta):
     return 1
 
 
+@njit(cache=True, inline="always")
+def _finite_experience(s, a, r, s2, terminal):
+    """Whether every number ``q_update`` reads is finite."""
+    if not np.isfinite(r):
+        return False
+    for i in range(s.shape[0]):
+        if not np.isfinite(s[i]):
+            return False
+    for i in range(a.shape[0]):
+        if not np.isfinite(a[i]):
+            return False
+    if not terminal:
+        for i in range(s2.shape[0]):
+            if not np.isfinite(s2[i]):
+                return False
+    return True
+
+
 # inlined into q_update_batch, for the same reason as adjust
 @njit(cache=True, inline="always")
 def q_update(tree, s, a, r, s2, terminal, alpha, gamma, out):
     """One Q-learning experience (thesis 3.7 step 1, then ``adjust``) on float coordinates.
 
-    ``out`` receives ``(delta, applied, Q(s, a) before, max_a' Q(s', a'))``.
+    ``out`` receives ``(delta, applied, Q(s, a) before, max_a' Q(s', a'))``. A reward or
+    coordinate that is not finite (the next state's only when it is read) changes nothing
+    and sets ``applied`` to -1, for the caller to refuse.
     """
+    if not _finite_experience(s, a, r, s2, terminal):
+        out[0] = 0.0
+        out[1] = -1.0
+        return
     ni, nb, pv, state, settings = tree.ni, tree.nb, tree.pv, tree.state, tree.settings
     counters, dtop, dlow = tree.counters, tree.dtop, tree.dlow
     dres = tree.dres
@@ -431,3 +455,5 @@ def q_update_batch(tree, S, A, R, S2, T, alpha, gamma, out):
     for k in range(S.shape[0]):
         q_update(tree, S[k], A[k], R[k], S2[k], T[k], alpha, gamma, out[k])
         out[k, 4] = state[ST_NPROTO]
+        if out[k, 1] < 0.0:  # refused: the rows after it are not learnt
+            break
