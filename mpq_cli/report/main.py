@@ -275,8 +275,8 @@ def render(result: ReportResult, root: Path) -> str:
 
     lines += ["## Left out of the numbers", ""]
     if result.problems:
-        lines += ["Runs that could not be read or did not finish; none of their numbers are "
-                  "in the tables or figures.", ""]
+        lines += ["Runs that could not be read, did not finish or have no headline result; "
+                  "none of their numbers are in the tables or figures.", ""]
         lines += _problem_rows(result.problems, root) + [""]
     else:
         lines += ["No run under the directory was left out.", ""]

@@ -5,9 +5,11 @@ never executes anything from it: ``summary.json`` is parsed with :mod:`json`, ``
 with ``yaml.safe_load`` (plain data; no config object is instantiated), and ``run.mcap`` only
 through the ``mcap`` reader (the figures read it with :func:`mpq_cli.log.read_messages`). A
 run that cannot be used — unreadable or invalid ``summary.json``, a status other than
-``complete``, missing fields — becomes a :class:`Problem` with its path and the reason, and
-is left out of the numbers. A run whose summary still says ``running`` is "killed" when no
-process holds its ``run.lock``.
+``complete``, missing fields, no finite number for its environment's headline result
+(``eval.<headline>`` of :mod:`mpq_cli.registry`: the seller's ``fraction_of_best``, ...) —
+becomes a :class:`Problem` with its path and the reason, and is left out of every table and
+figure, since they are all built from :func:`load_runs`'s runs. A run whose summary still
+says ``running`` is "killed" when no process holds its ``run.lock``.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from mpq_cli import registry as R
 from mpq_cli.log import is_complete
 from mpq_cli.runlock import INCOMPLETE, KILLED, LOCK, RUNNING, live_status
 
@@ -142,6 +145,25 @@ def _summaries(root: Path) -> Iterator[Path]:
             yield p
 
 
+def _headline(env: str, results: dict[str, Any]) -> str | None:
+    """Why a complete run's evaluation is no result: no finite number for its env's
+    headline (None if it has one, or if the env is not registered, so its key is unknown)."""
+    spec = R.ENVS.get(env)
+    if spec is None:
+        return None
+    key = spec.headline
+    if key not in results:
+        return f"no headline result: eval.{key} is missing" + ("" if results else
+                                                              " (eval is empty)")
+    v = results[key]
+    if finite_number(v) is not None:
+        return None
+    what = ("null" if v is None else "NaN" if isinstance(v, float) and math.isnan(v) else
+            str(v) if isinstance(v, float) else
+            f"not a number ({json.dumps(v, default=str)[:40]})")
+    return f"no headline result: eval.{key} is {what}"
+
+
 def _unfinished(d: Path, status: Any) -> str:
     """Why a run whose summary says ``status`` (not "complete") is left out; one that says
     "running" is told apart by its run lock (:mod:`mpq_cli.runlock`)."""
@@ -178,7 +200,7 @@ def _check(summary: Any, d: Path) -> str | None:
         v = summary[k]
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
             return f"summary.json: {k} is not a number ({v!r})"
-    return None
+    return _headline(str(summary["env"]), summary["eval"])
 
 
 def load_runs(root: str | Path) -> tuple[list[Run], list[Problem]]:

@@ -81,3 +81,19 @@ def summaries(root: Path, prefix: str) -> list[dict[str, Any]]:
     """The summary.json of every run whose directory starts with ``prefix`` (read here with
     json, independently of the report's loader)."""
     return [json.loads(p.read_text()) for p in sorted(root.glob(f"{prefix}*/summary.json"))]
+
+
+#: the summary.json of a made-up complete seller run (what :func:`write_run` starts from)
+RUN: dict[str, Any] = {"env": "seller", "approx": "moving", "seed": 0, "experiences": 300,
+                       "tuples_max": 10, "wall_time_s": 0.5, "status": "complete",
+                       "experiment": None,
+                       "eval": {"profit": 100.0, "fraction_of_best": 0.5, "best_profit": 200.0}}
+
+
+def write_run(root: Path, rel: str, **summary: Any) -> Path:
+    """A made-up run at ``root / rel``: a ``summary.json`` of :data:`RUN` with ``summary``
+    over it (written as ``json`` writes it, so a NaN stands as ``NaN``), no log or config."""
+    d = root / rel
+    d.mkdir(parents=True)
+    (d / "summary.json").write_text(json.dumps({**RUN, **summary}))
+    return d

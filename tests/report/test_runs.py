@@ -1,13 +1,20 @@
 """Reading runs for the report: a run whose summary still says "running" is told apart by its
-run lock (``mpq_cli.runlock``)."""
+run lock (``mpq_cli.runlock``); a complete run without a number for its headline result is
+left out, with why."""
 
 from __future__ import annotations
 
 import json
+import math
 
+import pytest
+
+from mpq_cli import registry as R
 from mpq_cli.log import RunLog
 from mpq_cli.report.runs import load_runs
 from mpq_cli.runlock import LOCK, RunLock
+
+from . import write_run
 
 SUMMARY = {"env": "seller", "approx": "table", "seed": 0, "experiences": 10, "tuples_max": 5,
            "wall_time_s": 1.0, "status": "running", "eval": None}
@@ -48,3 +55,32 @@ def test_other_statuses_are_as_the_summary_says(tmp_path):
     (tmp_path / "r" / "summary.json").write_text(json.dumps({**SUMMARY,
                                                             "status": "interrupted"}))
     assert _reasons(tmp_path) == {"r": "unfinished: status 'interrupted'"}
+
+
+@pytest.mark.parametrize(("env", "results", "why"), [
+    ("seller", {"profit": 1.0, "fraction_of_best": math.nan}, "eval.fraction_of_best is NaN"),
+    ("seller", {"profit": 1.0, "fraction_of_best": None}, "eval.fraction_of_best is null"),
+    ("seller", {}, "eval.fraction_of_best is missing (eval is empty)"),
+    ("seller", {"profit": 1.0}, "eval.fraction_of_best is missing"),
+    ("seller", {"fraction_of_best": "0.9"}, 'eval.fraction_of_best is not a number ("0.9")'),
+    ("seller", {"fraction_of_best": True}, "eval.fraction_of_best is not a number (true)"),
+    ("seller", {"fraction_of_best": math.inf}, "eval.fraction_of_best is inf"),
+    ("pendulum", {"balance_time_s": 3.0}, "eval.balance_steps is missing"),
+    ("worm", {"speed": math.nan}, "eval.speed is NaN"),
+    ("gym", {"return": None}, "eval.return is null"),
+    ("gridworld", {}, "eval.return is missing (eval is empty)"),
+])
+def test_a_complete_run_without_a_number_for_its_headline_is_left_out(tmp_path, env, results,
+                                                                     why):
+    write_run(tmp_path, "bad", env=env, eval=results)
+    good = {R.env_spec(env).headline: 0.0}  # zero is a result
+    write_run(tmp_path, "good", env=env, eval=good)
+    runs, problems = load_runs(tmp_path)
+    assert [r.path.name for r in runs] == ["good"]
+    assert [(p.path.name, p.reason) for p in problems] == [
+        ("bad", f"no headline result: {why}")]
+
+
+def test_an_env_the_registry_does_not_know_keeps_its_runs(tmp_path):
+    write_run(tmp_path, "r", env="retired", eval={})  # its headline key is unknown
+    assert [r.env for r in load_runs(tmp_path)[0]] == ["retired"]
