@@ -163,12 +163,14 @@ def name_runs(runs: Sequence[Run], root: Path | None, table: str, stem: str,
 
 # ------------------------------------------------------------------------------ helpers
 def rel_path(path: Path, root: Path | None) -> str:
+    """``path`` relative to ``root`` as found under it (a run read through a symlink by
+    the link's path), else as resolved, else as it is."""
     if root is not None:
-        try:
-            rel = path.resolve().relative_to(root.resolve())
-            return rel.as_posix() or "."
-        except ValueError:
-            pass
+        for p, r in ((path, root), (path.resolve(), root.resolve())):
+            try:
+                return p.relative_to(r).as_posix() or "."
+            except ValueError:
+                pass
     return path.as_posix()
 
 

@@ -29,7 +29,7 @@ from pathlib import Path
 from mpq_cli.config import PROGRESS_MODES
 from mpq_cli.report import catalog
 from mpq_cli.report.catalog import TABLES, TableSpec, build_tables
-from mpq_cli.report.kit import Figure, Table, write_table
+from mpq_cli.report.kit import Figure, Table, rel_path, write_table
 from mpq_cli.report.progress import Progress, check_mode
 from mpq_cli.report.quick import BANNER, is_quick
 from mpq_cli.report.runs import Problem, Run, load_runs
@@ -62,7 +62,8 @@ class ReportResult:
     """``OUT/REPORT.md``."""
     runs: list[Run]
     problems: list[Problem]
-    """Runs the loader left out of the numbers."""
+    """Runs the loader left out of the numbers (and symlink loops it did not follow,
+    ``Problem.run`` False)."""
     tables: list[Table]
     skipped: list[TableSpec]
     figures: list[Figure]
@@ -76,6 +77,11 @@ class ReportResult:
     @property
     def complete(self) -> bool:
         return bool(self.runs) and self.figure_error is None
+
+    @property
+    def left_out(self) -> list[Problem]:
+        """The runs left out of the numbers (``problems`` but the symlink loops)."""
+        return [p for p in self.problems if p.run]
 
 
 def _one_line(exc: BaseException) -> str:
@@ -111,9 +117,9 @@ def build_report(root: str | Path, out: str | Path | None = None,
         raise ReportError(f"{base}: not a directory")
     dest = Path(out) if out is not None else base / "report"
     runs, problems = load_runs(base)
-    if not runs and not problems:  # nothing that looks like a run: nothing to write, and
+    if not runs and not any(p.run for p in problems):  # nothing that looks like a run:
         raise NoRunsError(f"no runs under {base} (no summary.json, run.mcap or config.yaml "
-                          f"in it or below); nothing written")  # OUT does not matter
+                          f"in it or below); nothing written")  # nothing to write, whatever OUT
     _check_out(dest)
     try:
         (dest / "tables").mkdir(parents=True, exist_ok=True)
@@ -126,7 +132,7 @@ def build_report(root: str | Path, out: str | Path | None = None,
     # capacity oracle (2 s)
     bar = Progress(progress, 1 + len(TABLES) + catalog.figure_steps(runs))
     try:
-        bar.done(1, f"{len(runs) + len(problems)} runs read")
+        bar.done(1, f"{len(runs) + sum(p.run for p in problems)} runs read")
         return _write(base, dest, runs, problems, bar)
     finally:
         bar.close()
@@ -173,10 +179,7 @@ def report(root: str | Path, out: str | Path | None = None, progress: str = "aut
 
 # ------------------------------------------------------------------------------ REPORT.md
 def _rel(path: Path, root: Path) -> str:
-    try:
-        return path.resolve().relative_to(root.resolve()).as_posix() or "."
-    except ValueError:
-        return path.as_posix()
+    return rel_path(path, root)
 
 
 def _link(target: Path, start: Path) -> str:
@@ -189,8 +192,8 @@ def _cell(s: str) -> str:
     return " ".join(s.split()).replace("|", "\\|")
 
 
-def _problem_rows(problems: Sequence[Problem], root: Path) -> list[str]:
-    rows = ["| run | reason |", "|:--|:--|"]
+def _problem_rows(problems: Sequence[Problem], root: Path, what: str = "run") -> list[str]:
+    rows = [f"| {what} | reason |", "|:--|:--|"]
     for p in problems:
         rows.append(f"| `{_cell(_rel(p.path, root)).replace('`', '')}` | {_cell(p.reason)} |")
     return rows
@@ -203,8 +206,8 @@ def render(result: ReportResult, root: Path) -> str:
     lines = ["# mpq report: quick runs" if result.quick else "# mpq report", ""]
     if result.quick:
         lines += [BANNER, ""]
-    lines.append(f"Runs under `{root}`: {len(runs)} counted, {len(result.problems)} left out of "
-                 f"the numbers (listed at the end).")
+    lines.append(f"Runs under `{root}`: {len(runs)} counted, {len(result.left_out)} left out "
+                 f"of the numbers (listed at the end).")
     lines.append("")
     if not runs:
         lines += ["**No usable runs were found under this directory**, so there are no tables "
@@ -274,12 +277,16 @@ def render(result: ReportResult, root: Path) -> str:
             lines += [text, ""]
 
     lines += ["## Left out of the numbers", ""]
-    if result.problems:
+    if result.left_out:
         lines += ["Runs that could not be read, did not finish or have no headline result; "
                   "none of their numbers are in the tables or figures.", ""]
-        lines += _problem_rows(result.problems, root) + [""]
+        lines += _problem_rows(result.left_out, root) + [""]
     else:
         lines += ["No run under the directory was left out.", ""]
+    loops = [p for p in result.problems if not p.run]
+    if loops:
+        lines += ["Symlinks not followed:", ""]
+        lines += _problem_rows(loops, root, "link") + [""]
     table_problems = [(t, p) for t in result.tables for p in t.problems]
     if table_problems:
         lines += ["Runs read but left out of one table:", ""]
@@ -314,7 +321,7 @@ def report_main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write(f"mpq report: error: {exc}\n")
         return EXIT_USAGE
     print(f"wrote {result.path}: {len(result.runs)} runs, {len(result.tables)} tables, "
-          f"{len(result.figures)} figures; {len(result.problems)} runs left out")
+          f"{len(result.figures)} figures; {len(result.left_out)} runs left out")
     if not result.runs:
         sys.stderr.write(f"mpq report: no usable runs under {args.dir} (REPORT.md says so)\n")
         return EXIT_INCOMPLETE

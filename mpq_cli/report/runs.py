@@ -10,13 +10,20 @@ run that cannot be used — unreadable or invalid ``summary.json``, a status oth
 becomes a :class:`Problem` with its path and the reason, and is left out of every table and
 figure, since they are all built from :func:`load_runs`'s runs. A run whose summary still
 says ``running`` is "killed" when no process holds its ``run.lock``.
+
+Symlinked runs and sweeps under the directory are followed, the real folders before the
+links, and each folder (so each run) is read once, by its resolved path. A link to a folder
+that holds it (``loop -> ..``) is not followed: it becomes a :class:`Problem` that is no run
+(``Problem.run`` False) and a logged warning.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
-from collections.abc import Iterator
+import os
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,6 +63,8 @@ thesis's tables and figures leave to it."""
 CENT_EXPERIMENTS = ("seller_10cent", "seller_10cent_table")
 """The experiment labels of the 10-cent seller (thesis 4.1.6; ``seller_10cent`` in
 ``mpq_cli.report.tables``), which Table 4.1 and the figures leave to its own table."""
+
+log = logging.getLogger(__name__)
 
 # the C parser where PyYAML has it: both are safe loaders (plain data, nothing executed)
 _SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
@@ -137,12 +146,74 @@ class Problem:
 
     path: Path
     reason: str
+    run: bool = True
+    """False for a path that is no run but was passed over (a symlink loop)."""
 
 
-def _summaries(root: Path) -> Iterator[Path]:
-    for p in sorted(root.rglob("summary.json")):
-        if ".hydra" not in p.parts:
-            yield p
+_SKIPPED_DIRS = (".hydra",)
+"""Folders never searched for runs (Hydra's copy of a job's config)."""
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def _folders(base: Path, skip: Collection[Path] = ()) -> tuple[list[Path], list[Problem]]:
+    """Every folder under ``base`` (itself included) once, sorted, as found under ``base``
+    (through a symlink if only a link leads there), and the symlinks not followed because
+    they lead to a folder that holds them. The real tree is walked first, then each link
+    found (in order, links found inside a link's tree after it), so that a folder that is
+    both under ``base`` and linked to is read under its own path. ``skip``: folders (by
+    resolved path) not searched, e.g. the report's own output."""
+    skipped = {Path(p).resolve() for p in skip}
+    seen: set[Path] = set()
+    found: list[Path] = []
+    loops: list[Problem] = []
+    links: list[Path] = []
+    tops = [base]
+    while tops:
+        for dirpath, dirnames, _ in os.walk(tops.pop(0)):  # links are not followed here
+            here = Path(dirpath)
+            real = here.resolve()
+            if real in seen or real in skipped:
+                dirnames[:] = []
+                continue
+            seen.add(real)
+            found.append(here)
+            keep = []
+            for name in sorted(dirnames):
+                if name in _SKIPPED_DIRS:
+                    continue
+                if (here / name).is_symlink():
+                    links.append(here / name)
+                else:
+                    keep.append(name)
+            dirnames[:] = keep
+        while links and not tops:
+            link = links.pop(0)
+            try:
+                target = link.resolve(strict=True)
+            except (OSError, RuntimeError) as exc:  # dangling, or a loop of links themselves
+                if isinstance(exc, FileNotFoundError):
+                    log.debug("%s: a dangling symlink, not followed", link)
+                    continue
+                target = None
+            if target is not None and not target.is_dir():
+                continue  # a link to a file: not a folder of runs
+            holders = [a.resolve() for a in (link.parent, *link.parent.parents)
+                       if _inside(a, base)]
+            if target is None or any(_inside(h, target) for h in holders):
+                why = ("a symlink loop: the link leads back to itself; not followed"
+                       if target is None else
+                       f"a symlink loop: it points to {os.readlink(link)}, a folder that "
+                       f"holds it; not followed")
+                log.warning("%s: %s", link, why)
+                loops.append(Problem(link, why, run=False))
+            elif target in seen or target in skipped:
+                log.debug("%s: leads to %s, already read", link, target)
+            else:
+                tops.append(link)
+    return sorted(found), loops
 
 
 def _headline(env: str, results: dict[str, Any]) -> str | None:
@@ -203,16 +274,22 @@ def _check(summary: Any, d: Path) -> str | None:
     return _headline(str(summary["env"]), summary["eval"])
 
 
-def load_runs(root: str | Path) -> tuple[list[Run], list[Problem]]:
+def load_runs(root: str | Path, skip: Collection[Path] = ()
+              ) -> tuple[list[Run], list[Problem]]:
     """Every usable run under ``root`` (sorted by path) and every run left out, with why.
     A directory with ``run.mcap`` or ``config.yaml`` but no ``summary.json`` is a problem
-    too (a run that never started or lost its summary)."""
+    too (a run that never started or lost its summary), and so is a symlink loop (one that
+    is no run). Symlinks are followed, each folder read once (module docstring); the
+    folders ``skip`` are not searched."""
     base = Path(root)
     runs: list[Run] = []
     problems: list[Problem] = []
+    folders, loops = _folders(base, skip)
     seen: set[Path] = set()
-    for path in _summaries(base):
-        d = path.parent
+    for d in folders:
+        path = d / "summary.json"
+        if not path.is_file():
+            continue
         seen.add(d)
         try:
             summary = json.loads(path.read_text())
@@ -235,10 +312,9 @@ def load_runs(root: str | Path) -> tuple[list[Run], list[Problem]]:
                 continue
         runs.append(Run(d, summary, config))
     for marker in ("run.mcap", "config.yaml"):
-        for p in sorted(base.rglob(marker)):
-            d = p.parent
-            if ".hydra" in p.parts or d in seen:
+        for d in folders:
+            if d in seen or not (d / marker).is_file():
                 continue
             seen.add(d)
             problems.append(Problem(d, "no summary.json (the run never finished starting)"))
-    return runs, problems
+    return runs, problems + loops

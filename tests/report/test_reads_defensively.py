@@ -1,6 +1,7 @@
 """``mpq report`` reads defensively (issue 35): a run without a number for its headline result
-is in no table or figure and is listed with why, also when it is the only run. Made-up run
-directories (``write_run``), figures stood in for by one file per environment."""
+is in no table or figure and is listed with why, also when it is the only run; symlinked
+runs count once and a link loop is listed. Made-up run directories (``write_run``), figures
+stood in for by one file per environment."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 from mpq_cli.cli import main
 from mpq_cli.report import catalog
 from mpq_cli.report.kit import Figure
-from mpq_cli.report.main import EXIT_INCOMPLETE, build_report
+from mpq_cli.report.main import EXIT_INCOMPLETE, EXIT_OK, NoRunsError, build_report
 
 from . import write_run
 
@@ -76,3 +77,32 @@ def test_a_lone_run_without_a_headline_writes_report_md_not_a_traceback(tmp_path
     text = (d / "report" / "REPORT.md").read_text()
     assert f"| `seed0` | no headline result: eval.fraction_of_best {why} |" in text
     assert sorted(p.name for p in (d / "report").iterdir()) == ["REPORT.md", "tables"]
+
+
+# -------------------------------------------------------------------------- 3. symlinks
+def test_symlinked_runs_count_once_and_a_loop_is_listed(tmp_path, drawn, capsys):
+    d = tmp_path / "runs"
+    seller(d, 0, 100.0, 0.5)
+    seller(tmp_path / "elsewhere", 1, 140.0, 0.7)
+    seller(tmp_path / "elsewhere", 2, 1e6, None)
+    (d / "linked").symlink_to(tmp_path / "elsewhere")
+    (d / "again").symlink_to("moving")
+    (d / "loop").symlink_to(".")
+    assert main(["report", str(d)]) == EXIT_OK
+    text = (d / "report" / "REPORT.md").read_text()
+    assert ": 2 counted, 1 left out of the numbers" in text
+    assert "| seller | moving | 2 | (unlabelled) (2) |" in text
+    # named by its path under DIR, not where the link leads
+    assert "| `linked/moving/seed2` | no headline result: eval.fraction_of_best is null |" \
+        in text
+    section = text[text.index("Symlinks not followed:"):]
+    assert "| `loop` | a symlink loop: it points to ., a folder that holds it; not followed |" \
+        in section
+    assert drawn == [[d / "linked" / "moving" / "seed1", d / "moving" / "seed0"]]
+
+
+def test_a_dir_with_nothing_but_a_link_loop_has_no_runs(tmp_path):
+    (tmp_path / "loop").symlink_to(".")
+    with pytest.raises(NoRunsError):
+        build_report(tmp_path)
+    assert [p.name for p in tmp_path.iterdir()] == ["loop"]
