@@ -6,11 +6,19 @@ tables, links every table file and figure by relative path, counts the runs per 
 and approximator, and names every run left out of the numbers with why. OUT defaults to
 ``DIR/report``.
 
+OUT holds this report's files only: the report is built in a new folder beside OUT
+(``.OUT.<random>.tmp``) and moved into place once REPORT.md is written, the old OUT renamed
+aside first and then removed; so a report that fails or is interrupted leaves the previous
+one whole (and no temporary folder, unless it is killed outright), and the figures of runs
+removed since are gone. An OUT that holds anything but a report's ``REPORT.md``,
+``tables/`` and ``figures/`` is not replaced (exit 2). OUT and such temporary folders are
+never searched for runs.
+
 Exit codes: 0 the report is written; 1 nothing to report, or the report is incomplete: no
 run at all under DIR (one line on stderr, nothing written), no usable run (every run found
 is left out; REPORT.md lists them with why) or the figures failed (REPORT.md says why); 2
-DIR is missing or not a directory, or OUT cannot be made or written (one line on stderr;
-OUT is checked before anything is written).
+DIR is missing or not a directory, or OUT cannot be made or written, or holds other files
+than a report's (one line on stderr; OUT is checked before anything is written).
 
 Nothing from a result file is executed: runs are read by :func:`mpq_cli.report.runs.load_runs`
 (JSON, safe YAML, the MCAP reader).
@@ -20,6 +28,8 @@ from __future__ import annotations
 
 import argparse
 import os
+import secrets
+import shutil
 import sys
 from collections import Counter
 from collections.abc import Sequence
@@ -43,6 +53,9 @@ EXIT_INCOMPLETE = 1
 EXIT_USAGE = 2
 
 REPORT = "REPORT.md"
+
+OWN = (REPORT, "tables", "figures")
+"""What a report folder holds: an OUT that holds anything else is not replaced."""
 
 
 class ReportError(Exception):
@@ -100,6 +113,62 @@ def _check_out(dest: Path) -> None:
         check_output_dir("--out", str(dest))
     except ConfigError as exc:
         raise ReportError(str(exc)) from None
+    if dest.is_dir():
+        other = sorted(p.name for p in dest.iterdir() if p.name not in OWN)
+        if other:
+            shown = ", ".join(other[:5]) + (f" and {len(other) - 5} more" if len(other) > 5
+                                            else "")
+            raise ReportError(f"--out: {dest} holds files that are not a report's ({shown}); "
+                              f"the report replaces its folder whole, so choose another "
+                              f"--out or move them")
+
+
+def _temporaries(dest: Path) -> list[Path]:
+    """The folders a report into ``dest`` builds in or renames aside (``.<name>.*.tmp``,
+    ``.<name>.*.old``), there now: left by a report killed outright."""
+    if not dest.parent.is_dir():
+        return []
+    return [p for p in dest.parent.iterdir() if p.name.startswith(f".{dest.name}.")
+            and p.suffix in (".tmp", ".old") and p.is_dir()]
+
+
+def _sibling(dest: Path, suffix: str) -> Path:
+    """A name beside ``dest`` that is not taken, ``.<name>.<random><suffix>``."""
+    while True:
+        p = dest.parent / f".{dest.name}.{secrets.token_hex(4)}{suffix}"
+        if not os.path.lexists(p):
+            return p
+
+
+def _new_folder(dest: Path) -> Path:
+    """A new empty folder beside ``dest`` to build the report in (made as ``mkdir`` makes
+    one, so with the permissions OUT would have had)."""
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        p = _sibling(dest, ".tmp")
+        try:
+            p.mkdir()
+            return p
+        except FileExistsError:
+            continue
+
+
+def _replace(dest: Path, new: Path) -> None:
+    """``new`` in place of ``dest``: the old folder renamed aside, the new one renamed in,
+    then the old one removed (two renames in one folder: the old report stands until the
+    new one is whole)."""
+    old = None
+    if os.path.lexists(dest):
+        old = _sibling(dest, ".old")
+        os.replace(dest, old)
+    try:
+        os.replace(new, dest)
+    except BaseException:  # an error, or interrupted between the two renames
+        if old is not None and not os.path.lexists(dest):
+            os.replace(old, dest)  # the old report back where it was
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def build_report(root: str | Path, out: str | Path | None = None,
@@ -116,14 +185,17 @@ def build_report(root: str | Path, out: str | Path | None = None,
     if not base.is_dir():
         raise ReportError(f"{base}: not a directory")
     dest = Path(out) if out is not None else base / "report"
-    runs, problems = load_runs(base)
+    if dest.is_symlink():  # the link stays, and leads to the new report
+        dest = dest.resolve()
+    here = base.resolve()  # OUT is not searched, unless DIR is in it (then it is refused)
+    runs, problems = load_runs(base, skip=[p for p in (dest, *_temporaries(dest))
+                                           if not here.is_relative_to(p.resolve())])
     if not runs and not any(p.run for p in problems):  # nothing that looks like a run:
         raise NoRunsError(f"no runs under {base} (no summary.json, run.mcap or config.yaml "
                           f"in it or below); nothing written")  # nothing to write, whatever OUT
     _check_out(dest)
     try:
-        (dest / "tables").mkdir(parents=True, exist_ok=True)
-        (dest / "figures").mkdir(parents=True, exist_ok=True)
+        build = _new_folder(dest)
     except OSError as exc:
         raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
 
@@ -133,25 +205,44 @@ def build_report(root: str | Path, out: str | Path | None = None,
     bar = Progress(progress, 1 + len(TABLES) + catalog.figure_steps(runs))
     try:
         bar.done(1, f"{len(runs) + sum(p.run for p in problems)} runs read")
-        return _write(base, dest, runs, problems, bar)
+        result = _write(base, build, runs, problems, bar)
+        try:
+            _replace(dest, build)
+        except OSError as exc:
+            raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
+        return _moved(result, build, dest)
     finally:
         bar.close()
+        shutil.rmtree(build, ignore_errors=True)  # gone already unless the report failed
+
+
+def _moved(result: ReportResult, build: Path, dest: Path) -> ReportResult:
+    """``result`` with the paths of what it wrote into ``build`` now under ``dest``."""
+    def at(p: Path) -> Path:
+        return dest / Path(p).relative_to(build)
+
+    result.path = at(result.path)
+    result.table_files = {k: {ext: at(f) for ext, f in files.items()}
+                          for k, files in result.table_files.items()}
+    for fig in result.figures:
+        fig.files = [at(f) for f in fig.files]
+    return result
 
 
 def _write(base: Path, dest: Path, runs: list[Run], problems: list[Problem],
            bar: Progress) -> ReportResult:
-    """The tables, figures and REPORT.md of ``runs`` into ``dest`` (see build_report)."""
+    """The tables, figures and REPORT.md of ``runs`` into ``dest``, a new folder (see
+    build_report)."""
     tables, skipped = build_tables(runs, base, bar)
     result = ReportResult(dest / REPORT, runs, problems, tables, skipped, [],
                           quick=is_quick(base))
     for t in tables:
         t.banner = BANNER if result.quick else ""
     try:
+        (dest / "tables").mkdir()
+        (dest / "figures").mkdir()
         for t in tables:
             result.table_files[t.name] = write_table(t, dest / "tables")
-        for spec in skipped:  # a table no run matches any more: no stale files beside it
-            for ext in ("md", "tex", "csv"):
-                (dest / "tables" / f"{spec.name}.{ext}").unlink(missing_ok=True)
     except OSError as exc:
         raise ReportError(f"{dest}: cannot write the tables ({_one_line(exc)})") from None
 

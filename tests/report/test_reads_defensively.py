@@ -1,11 +1,14 @@
 """``mpq report`` reads defensively (issue 35): a run without a number for its headline result
-is in no table or figure and is listed with why, also when it is the only run; symlinked
-runs count once and a link loop is listed. Made-up run directories (``write_run``), figures
-stood in for by one file per environment."""
+is in no table or figure and is listed with why, also when it is the only run; the output
+folder holds only what the last report wrote and an interrupted report leaves the previous
+one whole; symlinked runs count once and a link loop is listed. Made-up run directories
+(``write_run``), figures stood in for by one file per environment."""
 
 from __future__ import annotations
 
 import math
+import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -13,7 +16,7 @@ import pytest
 from mpq_cli.cli import main
 from mpq_cli.report import catalog
 from mpq_cli.report.kit import Figure
-from mpq_cli.report.main import EXIT_INCOMPLETE, EXIT_OK, NoRunsError, build_report
+from mpq_cli.report.main import EXIT_INCOMPLETE, EXIT_OK, EXIT_USAGE, NoRunsError, build_report
 
 from . import write_run
 
@@ -39,6 +42,16 @@ def drawn(monkeypatch) -> list[list[Path]]:
 def seller(root: Path, seed: int, profit: float, fraction: float | None) -> Path:
     return write_run(root, f"moving/seed{seed}", seed=seed,
                      eval={"profit": profit, "fraction_of_best": fraction, "best_profit": 200.0})
+
+
+def files(d: Path) -> dict[str, bytes]:
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*"))
+            if p.is_file()}
+
+
+def leftovers(d: Path) -> list[str]:
+    """The report's temporary folders beside ``d / "report"``."""
+    return sorted(p.name for p in d.iterdir() if p.name.startswith(".report."))
 
 
 # ------------------------------------------------------------------ 1. no headline result
@@ -77,6 +90,94 @@ def test_a_lone_run_without_a_headline_writes_report_md_not_a_traceback(tmp_path
     text = (d / "report" / "REPORT.md").read_text()
     assert f"| `seed0` | no headline result: eval.fraction_of_best {why} |" in text
     assert sorted(p.name for p in (d / "report").iterdir()) == ["REPORT.md", "tables"]
+
+
+# --------------------------------------------------------------------- 2. the output folder
+def two_envs(d: Path) -> None:
+    seller(d, 0, 100.0, 0.5)
+    write_run(d, "pendulum/seed0", env="pendulum", approx="moving",
+              eval={"balance_steps": 10.0})
+
+
+def test_a_second_report_holds_only_what_it_wrote(tmp_path, drawn):
+    d = tmp_path / "runs"
+    two_envs(d)
+    build_report(d)
+    assert sorted(p.name for p in (d / "report" / "figures").iterdir()) == [
+        "pendulum.png", "seller.png"]
+    assert (d / "report" / "tables" / "pendulum.md").is_file()
+    (d / "report" / "figures" / "from_an_older_mpq.png").write_bytes(b"png")
+    shutil.rmtree(d / "pendulum")
+    result = build_report(d)
+    assert sorted(p.name for p in (d / "report" / "figures").iterdir()) == ["seller.png"]
+    assert not list((d / "report" / "tables").glob("pendulum.*"))
+    assert result.path == d / "report" / "REPORT.md" and result.path.is_file()
+    assert all(Path(f).is_file() for fig in result.figures for f in fig.files)
+    assert all(f.is_file() for fs in result.table_files.values() for f in fs.values())
+    assert leftovers(d) == []
+
+
+def test_an_interrupted_report_leaves_the_previous_one_whole(tmp_path, drawn, monkeypatch):
+    d = tmp_path / "runs"
+    two_envs(d)
+    build_report(d)
+    before = files(d / "report")
+    shutil.rmtree(d / "pendulum")  # the next report would drop the pendulum's table
+
+    def interrupted(runs, out, progress=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(catalog, "make_figures", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        build_report(d)
+    assert files(d / "report") == before
+    assert leftovers(d) == []
+
+
+def test_a_report_interrupted_between_its_two_renames_puts_the_old_one_back(tmp_path, drawn,
+                                                                           monkeypatch):
+    d = tmp_path / "runs"
+    two_envs(d)
+    build_report(d)
+    before = files(d / "report")
+    shutil.rmtree(d / "pendulum")
+    replace = os.replace
+
+    def interrupted(src, dst):
+        if Path(src).name.endswith(".tmp"):  # the new report, after the old one went aside
+            raise KeyboardInterrupt
+        replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        build_report(d)
+    assert files(d / "report") == before
+    assert leftovers(d) == []
+
+
+def test_an_out_holding_other_files_is_not_replaced(tmp_path, capsys, drawn):
+    d = tmp_path / "runs"
+    two_envs(d)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    assert main(["report", str(d), "--out", str(mine)]) == EXIT_USAGE
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"mpq report: error: --out: {mine} holds files that are not a report's (notes.txt); "
+        f"the report replaces its folder whole, so choose another --out or move them"]
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+    assert main(["report", str(d), "--out", str(d)]) == EXIT_USAGE  # DIR itself: its runs
+    assert sorted(p.name for p in d.iterdir()) == ["moving", "pendulum"]
+
+
+def test_the_reports_own_folders_are_not_searched_for_runs(tmp_path, drawn):
+    d = tmp_path / "runs"
+    seller(d, 0, 100.0, 0.5)
+    write_run(d, "report/figures/a_copied_run", seed=7)
+    write_run(d, ".report.0badcafe.tmp/a_run", seed=8)  # a report killed outright left it
+    result = build_report(d)
+    assert [r.seed for r in result.runs] == [0] and result.problems == []
+    assert result.complete
 
 
 # -------------------------------------------------------------------------- 3. symlinks
