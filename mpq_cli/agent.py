@@ -45,6 +45,20 @@ class ExplorationConfig:
     def __post_init__(self) -> None:
         check(self)
 
+    def unread(self) -> dict[str, str]:
+        """The exploration settings these leave unread, each with what reads it."""
+        key = "agent.exploration"
+        if self.kind == "uniform":
+            return {f"{key}.{k}": "read only with agent.exploration.kind=epsilon_greedy "
+                                  "(this run: uniform)"
+                    for k in ("epsilon", "epsilon_end", "decay_experiences")}
+        if self.epsilon_end is None:
+            return {f"{key}.decay_experiences": "read only with an agent.exploration.epsilon_end"}
+        if self.decay_experiences == 0:
+            return {f"{key}.epsilon_end": "read only with agent.exploration.decay_experiences "
+                                          "above 0 (this run: 0, no schedule)"}
+        return {}
+
 
 @dataclass
 class AgentConfig:

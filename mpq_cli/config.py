@@ -14,6 +14,7 @@ from __future__ import annotations
 import ast
 import functools
 import inspect
+import re
 import sys
 import textwrap
 import typing
@@ -29,7 +30,8 @@ from mpq_cli.agent import AgentConfig
 from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
 from mpq_cli.registry import schema
 
-__all__ = ["ConfigError", "LoggerConfig", "Settings", "register", "validate"]
+__all__ = ["ConfigError", "LoggerConfig", "Settings", "check_unread", "register", "unread",
+           "validate"]
 
 
 class ConfigError(ValueError):
@@ -148,16 +150,21 @@ def field_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def _settings_help(prefix: str, cls: type, out: list[str]) -> None:
+def _settings_help(prefix: str, cls: type, out: list[str],
+                   unread_here: dict[str, str]) -> None:
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
     for f in fields(cls):
         key = f"{prefix}.{f.name}"
         sub = hints.get(f.name)
         if isinstance(sub, type) and is_dataclass(sub):
-            _settings_help(key, sub, out)
+            _settings_help(key, sub, out, unread_here)
             continue
         text = " ".join(docs.get(f.name, "(undocumented)").split())
+        why = next((w for k, w in unread_here.items() if key == k or key.startswith(k + ".")),
+                   None)
+        if why is not None:
+            text += f" [Not read with the defaults above: {why}.]"
         out.append(textwrap.fill(text, width=92, initial_indent=f"  {key}: ",
                                  subsequent_indent="      "))
 
@@ -166,6 +173,11 @@ def settings_help(env: str, approx: str) -> str:
     """Every setting of the chosen ``env`` and ``approx`` options, their protocol, the agent
     and the logger, each with its documentation (the end of ``mpq run --help``)."""
     out: list[str] = []
+    try:  # what the options' defaults leave unread, said beside each such setting
+        here = unread(Settings(0, ENVS[env](), APPROXES[approx](), PROTOCOLS[env](),
+                               AgentConfig(), LoggerConfig()))
+    except (KeyError, ValueError, TypeError):
+        here = {}
     for title, group, cls in (
             (f"env={env}", "env", ENVS.get(env)), (f"approx={approx}", "approx",
                                                    APPROXES.get(approx)),
@@ -174,7 +186,7 @@ def settings_help(env: str, approx: str) -> str:
         if cls is None:
             continue
         out.append(f"{title}:")
-        _settings_help(group, cls, out)
+        _settings_help(group, cls, out, here)
     return "\n".join(out)
 
 
@@ -216,14 +228,27 @@ class Settings:
         return str(self.approx.name)
 
 
+# OmegaConf's trailer lines (its own wording of where, not what) and its conversion message
+_TRAILER = ("full_key:", "reference_type=", "object_type=")
+_CONVERSION = re.compile(r"Value '(.*)' of type '\w+' could not be converted to (\w+)")
+_KINDS = {"Integer": "an integer", "Float": "a number", "Boolean": "true or false"}
+
+
 def one_line(exc: BaseException) -> str:
     """An exception's message on one line; an OmegaConf error's key (``full_key``) in front
-    of its message, without the object-type trailer its text adds."""
-    if isinstance(exc, OmegaConfBaseException) and exc.msg:
-        msg = "; ".join(ln.strip() for ln in str(exc.msg).splitlines() if ln.strip())
-        return f"{exc.full_key}: {msg}" if exc.full_key else msg
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return "; ".join(lines) if lines else type(exc).__name__
+    of its message, without the trailer its text adds, and a value of the wrong type as
+    ``must be an integer, got 'abc'``."""
+    omega = exc if isinstance(exc, OmegaConfBaseException) else None
+    text = str(omega.msg) if omega is not None and omega.msg else str(exc)
+    lines = [ln.strip() for ln in text.splitlines()
+             if ln.strip() and not ln.strip().startswith(_TRAILER)]
+    msg = "; ".join(lines)
+    m = _CONVERSION.fullmatch(msg)
+    if m and m.group(2) in _KINDS:
+        msg = f"must be {_KINDS[m.group(2)]}, got {m.group(1)!r}"
+    if omega is not None and omega.full_key:
+        return f"{omega.full_key}: {msg}"
+    return msg or type(exc).__name__
 
 
 def keyed(group: str, exc: BaseException, schema: type | None = None) -> ConfigError:
@@ -311,6 +336,45 @@ def _unknown_key(prefix: str, node: Any, schema: type) -> str | None:
             if deeper:
                 return deeper
     return None
+
+
+def unread(settings: Settings) -> dict[str, str]:
+    """The run's settings that its components leave unread (dotted keys; a section stands for
+    every field under it), each with the line saying what reads it: what each env, approx
+    and protocol config declares with an ``unread()`` method."""
+    out: dict[str, str] = {}
+    # the protocol's first: where it never explores, its line is the one a change meets
+    for part in (settings.protocol, settings.env, settings.approx, settings.agent.exploration):
+        declared = getattr(part, "unread", None)
+        if declared is not None:
+            out.update(declared())
+    return out
+
+
+def check_unread(cfg: DictConfig, preset: DictConfig, settings: Settings) -> None:
+    """ConfigError naming the first setting of ``cfg`` that the run leaves unread
+    (:func:`unread`) and that differs from ``preset``, the same choices of env, approx,
+    protocol and agent with no value set: so a setting the user gives is either used or
+    refused, while a preset's default that this protocol ignores stays silent."""
+    for key, why in unread(settings).items():
+        changed = _first_change(key, OmegaConf.select(cfg, key), OmegaConf.select(preset, key))
+        if changed is not None:
+            raise ConfigError(f"{changed}: not read by this run; {why}")
+
+
+def _first_change(key: str, got: Any, base: Any) -> str | None:
+    """The dotted key of the first leaf where ``got`` differs from ``base``, or None."""
+    if isinstance(got, DictConfig):
+        got = OmegaConf.to_container(got, resolve=True)
+    if isinstance(base, DictConfig):
+        base = OmegaConf.to_container(base, resolve=True)
+    if isinstance(got, dict) and isinstance(base, dict):
+        for k in got:
+            deeper = _first_change(f"{key}.{k}", got[k], base.get(k))
+            if deeper is not None:
+                return deeper
+        return None
+    return None if got == base else key
 
 
 def _section(name: str, node: Any, schema: type) -> Any:

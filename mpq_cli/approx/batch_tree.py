@@ -353,6 +353,15 @@ class BatchTreeConfig:
     def __post_init__(self) -> None:
         check(self)
 
+    def unread(self) -> dict[str, str]:
+        """The settings these leave unread, each with what reads it."""
+        if self.leaf == "interpolated":
+            return {f"approx.{k}": "the interpolated hybrid's trees are grown to every "
+                                   "prototype (approx.leaf=interpolated)"
+                    for k in ("min_samples", "variance_fraction")}
+        return {f"approx.{k}": f"read only with approx.leaf=interpolated (this run: {self.leaf})"
+                for k in ("hybrid_capacity", "hybrid_merging_threshold")}
+
 
 
 class BatchTreeLearner(Approximator):

@@ -387,6 +387,16 @@ class LSPIConfig:
     def __post_init__(self) -> None:
         check(self)
 
+    def unread(self) -> dict[str, str]:
+        """The run's settings LSPI leaves unread (see ``ProtocolConfig.unread``)."""
+        out = {"agent.alpha": "approx=lspi solves for its weights and takes no step size"}
+        for key, basis in (("rbf_centres", "rbf"), ("rbf_per_dim", "rbf"), ("rbf_sigma", "rbf"),
+                           ("degree", "polynomial")):
+            if self.basis != basis:
+                out[f"approx.{key}"] = (f"read only with approx.basis={basis} "
+                                        f"(this run: {self.basis})")
+        return out
+
 
 def make_basis(domain: Domain, cfg: LSPIConfig) -> Basis:
     """The basis ``cfg`` names, for ``domain``'s state dimensions."""

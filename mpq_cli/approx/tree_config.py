@@ -155,6 +155,38 @@ class MovingConfig:
     def __post_init__(self) -> None:
         check(self)  # the domain-dependent bound (capacity >= 2**d): PrototypeTree's
 
+    def unread(self) -> dict[str, str]:
+        """The settings these leave unread, each with what reads it (``mpq run`` refuses a
+        change to one of them from its preset)."""
+        out: dict[str, str] = {}
+
+        def needs(keys: tuple[str, ...], what: str, now: str) -> None:
+            for key in keys:
+                out[f"approx.{key}"] = f"read only with approx.{what} (this run: {now})"
+
+        if self.schedule != "rising":
+            needs(("schedule_gain",), "schedule=rising", self.schedule)
+        if self.make_room != "global":
+            needs(("room_criterion",), "make_room=global", self.make_room)
+        policy = {"criterion": self.criterion, "gain_criterion": self.gain_criterion}
+        if self.make_room == "global":
+            policy["room_criterion"] = self.room_criterion
+        if "policy" not in policy.values():
+            needs(("policy_margin",), "criterion, gain_criterion or room_criterion=policy",
+                  ", ".join(f"{k}={v}" for k, v in policy.items()))
+        if self.fallback not in ("counts", "average"):
+            needs(("guard_max",), "fallback=counts or average", f"fallback={self.fallback}")
+        if self.rupture != "point":
+            needs(("guard_states",), "rupture=point", f"rupture={self.rupture}")
+        if self.rupture != "placed" and self.trigger != "statistics":
+            needs(("stat_leaves", "stat_bins", "grace_period", "placed_fraction"),
+                  "rupture=placed or trigger=statistics",
+                  f"rupture={self.rupture}, trigger={self.trigger}")
+        if self.trigger != "statistics":
+            needs(("split_confidence", "tie_threshold"), "trigger=statistics",
+                  f"trigger={self.trigger}")
+        return out
+
 
 MovingConfig.constraints = declared(MovingConfig)
 

@@ -106,6 +106,12 @@ class WormConfig:
             raise FieldError("c_perpendicular", f"must be >= c_parallel ({self.c_parallel:g}), "
                                                 f"got {self.c_perpendicular:g}")
 
+    def unread(self) -> dict[str, str]:
+        """The settings ``mpq run`` leaves unread: it never renders the worm (its logs and
+        the report draw the trajectories from the logged positions)."""
+        return {f"env.{k}": "read only by WormEnv.render(), which mpq run never calls"
+                for k in ("render_size", "render_scale")}
+
 
 # pymunk's property setters, called directly on the physics loop's path (see _substep);
 # pymunk types the properties as overloads, so mypy does not see their fset

@@ -29,6 +29,13 @@ class ProtocolConfig:
     and stops by its own rule (the pendulum's rounds): a batch learner's batches then set
     neither its budget nor where it evaluates."""
 
+    def unread(self) -> dict[str, str]:
+        """The run's settings these protocol settings leave unread, as dotted keys
+        (``agent.exploration``: every field under it), each with the one line saying what
+        would read it. ``mpq run`` refuses a change to one of them from its preset; the
+        default is none."""
+        return {}
+
     def with_experiences(self, experiences: int) -> Self:
         """These settings with the budget ``experiences``."""
         return dataclasses.replace(self, experiences=experiences)  # type: ignore[type-var]

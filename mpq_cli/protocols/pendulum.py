@@ -81,6 +81,18 @@ class PendulumProtocolConfig(ProtocolConfig):
             raise FieldError("thesis_experiences", "needs mode='once' (the thesis's LSPI runs "
                                                    "were fitted once)")
 
+    def unread(self) -> dict[str, str]:
+        out = {}
+        if self.actions == "random":  # the thesis's random actions: no explorer
+            out["agent.exploration"] = ("protocol=pendulum reads it only with "
+                                        "protocol.actions=agent (this run: random)")
+        if self.mode == "once":
+            out["protocol.round_size"] = "read only with protocol.mode=rounds (this run: once)"
+        # its own rounds set the batch learner's batches (own_rounds)
+        out["approx.extra_iterations"] = ("protocol=pendulum fits a batch learner after each "
+                                          "of its own rounds, so it reads no extra iterations")
+        return out
+
 
 def evaluate(approx: Approximator, env: PendulumEnv, starts: np.ndarray, seeds: list[int],
              cap: int, compiled: bool = True) -> dict[str, Any]:

@@ -69,6 +69,17 @@ class SellerProtocolConfig(EvaluatesEvery):
     def __post_init__(self) -> None:
         check(self)
 
+    def unread(self) -> dict[str, str]:
+        out = {"env.start_price": "protocol=seller sets every start itself "
+                                  "(protocol.eval_start for the evaluation)"}
+        if self.sampling != "online":  # the other samplings choose every price themselves
+            out["agent.exploration"] = (f"protocol=seller reads it only with "
+                                        f"protocol.sampling=online (this run: {self.sampling})")
+        if self.sampling not in ("grid", "grid_shifted"):
+            out["protocol.grid_step"] = (f"read only with protocol.sampling=grid or "
+                                         f"grid_shifted (this run: {self.sampling})")
+        return out
+
 
 def grid_step_for(n_prices: int, batch_size: int | None) -> int:
     """The grid step whose grid of the ``n_prices`` prices holds ``batch_size`` pairs (1, every
