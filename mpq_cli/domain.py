@@ -72,6 +72,13 @@ def check_experiences(states: np.ndarray, actions: np.ndarray, rewards: np.ndarr
 _WHOLE_STEPS_TOLERANCE = 1e-6
 
 
+def on_grid(value: float, low: float, step: float) -> bool:
+    """Whether ``value`` is a whole number of ``step`` from ``low`` (to a millionth of a
+    step, so 0.1-steps written in decimals count as whole)."""
+    k = (value - low) / step
+    return abs(k - round(k)) <= _WHOLE_STEPS_TOLERANCE
+
+
 @dataclass(frozen=True)
 class Dim:
     """One dimension of the domain: a closed range ``[low, high]`` on a grid of ``resolution``."""
@@ -99,7 +106,7 @@ class Dim:
                 f"dimension {self.name!r}: resolution must be positive, got {self.resolution}"
             )
         steps = (self.high - self.low) / self.resolution
-        if abs(steps - round(steps)) > _WHOLE_STEPS_TOLERANCE:
+        if not on_grid(self.high, self.low, self.resolution):
             raise ValueError(
                 f"dimension {self.name!r}: range [{self.low}, {self.high}] is not a whole number "
                 f"of steps of {self.resolution} ({steps:.6g} steps)"

@@ -28,7 +28,7 @@ from mpq_cli.domain import Domain
 from mpq_cli.envs.gridworld import GridWorldConfig, make_gridworld
 from mpq_cli.envs.gym_adapter import GymConfig, make_gym
 from mpq_cli.envs.pendulum import PendulumConfig, make_pendulum
-from mpq_cli.envs.seller import PriceGridQ, SellerConfig, make_seller, oracle_q
+from mpq_cli.envs.seller import PriceGridQ, SellerConfig, check_price, make_seller, oracle_q
 from mpq_cli.envs.worm import WormConfig, make_worm
 from mpq_cli.protocols.base import ProtocolConfig, ProtocolRunner
 from mpq_cli.protocols.gridworld import GridWorldProtocolConfig, run_gridworld
@@ -156,7 +156,9 @@ class ApproxSpec:
 # ------------------------------------------------------------------ protocol preparation
 def _seller_grid(proto: SellerProtocolConfig, env_config: SellerConfig, env: Any,
                  approx: Approximator) -> SellerProtocolConfig:
-    """The "grid" samplings' step: given, or one whole batch of a batch learner."""
+    """The evaluation's start checked against the price grid, and the "grid" samplings'
+    step: given, or one whole batch of a batch learner."""
+    check_price("eval_start", proto.eval_start, env_config)
     if proto.sampling not in GRID_SAMPLINGS:
         return proto
     step = proto.grid_step

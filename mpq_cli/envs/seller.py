@@ -13,7 +13,7 @@ from gymnasium import spaces
 
 from mpq_cli.approx.base import check_memory
 from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
-from mpq_cli.domain import Dim, Domain
+from mpq_cli.domain import Dim, Domain, on_grid
 from mpq_cli.envs._config import with_overrides
 from mpq_cli.envs.seller_market import SellerMarket
 
@@ -54,6 +54,23 @@ class SellerConfig:
         if not self.max_price > self.price_step:
             raise FieldError("max_price", f"must be > price_step ({self.price_step:g}), "
                                           f"got {self.max_price:g}")
+        if not on_grid(self.max_price, 0.0, self.price_step):
+            raise FieldError("price_step", f"must divide max_price ({self.max_price:g}) into "
+                                           f"whole steps, got {self.price_step:g} "
+                                           f"({self.max_price / self.price_step:.6g} steps)")
+
+    def grid_text(self) -> str:
+        """The price grid in the user's units and keys, for a message."""
+        return (f"{self.cost:g} .. {self.cost + self.max_price:g} in steps of "
+                f"{self.price_step:g} (env.cost, env.max_price, env.price_step)")
+
+
+def check_price(key: str, price: float, cfg: SellerConfig) -> None:
+    """FieldError naming ``key`` unless ``price`` is a price of ``cfg``'s grid: the one check
+    of every setting that names a price (``env.start_price``, ``protocol.eval_start``)."""
+    if not (cfg.cost <= price <= cfg.cost + cfg.max_price
+            and on_grid(price, cfg.cost, cfg.price_step)):
+        raise FieldError(key, f"{price:g} is not a price of the grid {cfg.grid_text()}")
 
 
 class SellerEnv(gym.Env):
@@ -103,11 +120,7 @@ class SellerEnv(gym.Env):
                                    price_step=cfg.price_step)
         self.random_buyers = cfg.random_buyers
         self.prices = self.market.prices()
-        start_price = cfg.start_price
-        if start_price is not None and not self.prices[0] <= start_price <= self.prices[-1]:
-            raise FieldError("start_price", f"must be within [{self.prices[0]}, "
-                                            f"{self.prices[-1]}], got {start_price}")
-        self.start_price = start_price
+        self.start_price = cfg.start_price  # checked where it is read: reset()
         self.observation_space = spaces.Box(self.prices[:1].copy(), self.prices[-1:].copy(),
                                             shape=(1,), dtype=np.float64)
         self.action_space = spaces.Discrete(len(self.prices))
@@ -140,7 +153,8 @@ class SellerEnv(gym.Env):
             self._index = self.snap_index(float(options["price"]))
         elif self.start_price is None:
             self._index = self.snap_index(float(self.np_random.choice(self.prices)))
-        else:
+        else:  # mpq run's protocols always give the price, so only here is it read
+            check_price("start_price", self.start_price, self.config)
             self._index = self.snap_index(self.start_price)
         self._price = float(self.prices[self._index])
         return np.array([self._price]), {"competitor_price": self._price}

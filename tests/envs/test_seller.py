@@ -100,8 +100,11 @@ def test_finite_horizon_dp_equals_brute_force_on_a_tiny_grid():
 def test_bad_settings_raise():
     with pytest.raises(ValueError, match="random_buyers"):
         SellerEnv(random_buyers="some")
-    with pytest.raises(ValueError, match="start_price"):
-        SellerEnv(start_price=500)
+    # read, and so checked, where a reset without a price option starts from it
+    with pytest.raises(ValueError, match="start_price: 500 is not a price of the grid"):
+        SellerEnv(start_price=500).reset()
+    with pytest.raises(ValueError, match="price_step: must divide max_price"):
+        SellerEnv(price_step=0.3)
     with pytest.raises(ValueError, match="gamma"):
         optimal_q(SellerMarket(), 1.0)
 
