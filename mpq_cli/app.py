@@ -19,11 +19,12 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from omegaconf import DictConfig, OmegaConf
 
 from mpq_cli.config import ConfigError, one_line, register
+from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
 from mpq_cli.sweep import JOBS
 
 
@@ -94,13 +95,14 @@ def _hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
         return (f"hydra/launcher={name} needs Hydra's {m.group(1)} launcher, which is not "
                 f"installed: pip install 'mpq[cluster]'")
     if isinstance(exc, MissingConfigException):
-        m = re.search(r"Could not find '([^']+)/([^'/]+)'", str(exc))
+        m = re.search(r"Could not find '([^']+)/([^'/]*)'", str(exc))
         if m:
             group, name = m.groups()
             options = sorted(o for o in (exc.options or []) if not o.startswith("base_"))
             where = (f"choose one of {', '.join(options)}" if options
                      else f"no {group} options are installed")
-            return f"{group}: unknown option {name!r}; {where}"
+            what = f"unknown option {name!r}" if name else "no option given"
+            return f"{group}: {what}; {where}"
     cause = exc.__cause__
     if cause is not None and "full_key:" in str(cause):
         msg = one_line(cause)
@@ -142,19 +144,32 @@ def _jobs(overrides: list[str], multirun: bool, config_name: str) -> list[list[s
     return split_sweep(combined)
 
 
-def preflight(argv: Sequence[str]) -> tuple[int, bool]:
-    """Compose, validate and build every job ``argv`` describes; the number of jobs, and
-    whether they are a sweep (``-m``). A problem exits with code 2 and one line on
-    stderr."""
+class Preflight(NamedTuple):
+    """What pre-flight found: the number of jobs, whether they are a sweep (``-m``), and the
+    directory the command will write (``hydra.run.dir`` or ``hydra.sweep.dir``, resolved;
+    None where nothing is written or only a job can resolve it)."""
+
+    n_jobs: int
+    multirun: bool
+    dir_key: str = "hydra.run.dir"
+    target: Path | None = None
+    echo: bool = False
+    """The launcher runs the jobs where their stderr is not ours (submitit's): the
+    launching process says their ``[k/N]`` lines (:class:`~mpq_cli.sweep.Echo`)."""
+
+
+def preflight(argv: Sequence[str]) -> Preflight:
+    """Compose, validate and build every job ``argv`` describes (:class:`Preflight`). A
+    problem exits with code 2 and one line on stderr."""
     from hydra import compose, initialize_config_dir
 
-    from mpq_cli.config import validate
+    from mpq_cli.config import check_unread, validate
     from mpq_cli.hydra_hooks import args_parser, plain_seed
     from mpq_cli.runner import build
 
     args = args_parser().parse_args(list(argv))
     if any(getattr(args, f, False) for f in _INFO_FLAGS):
-        return 0, False
+        return Preflight(0, False)
     modes = [flag for flag, on in (("--run", args.run), ("-m/--multirun", args.multirun),
                                    ("--cfg", args.cfg), ("--info", args.info)) if on]
     if len(modes) > 1:
@@ -163,6 +178,8 @@ def preflight(argv: Sequence[str]) -> tuple[int, bool]:
     conf = Path(args.config_dir).resolve() if args.config_dir else CONF_DIR
     name = args.config_name or "config"
     seen: set[tuple[str, ...]] = set()
+    presets: dict[tuple[str, ...], DictConfig] = {}
+    ports: dict[int, int] = {}  # jobs serving the live view on each fixed port
     # what building says (warnings, notes) the run itself says again, in its log
     quiet = logging.getLogger("mpq_cli")
     level = quiet.level
@@ -170,10 +187,14 @@ def preflight(argv: Sequence[str]) -> tuple[int, bool]:
     try:
         with initialize_config_dir(config_dir=str(conf), version_base="1.3", job_name="mpq"):
             jobs = _jobs(list(args.overrides), bool(args.multirun), name)
+            if not jobs:
+                raise ConfigError(_empty_sweep(list(args.overrides)))
             for job in jobs:
                 _check_experiment_env(job, conf)
             first = compose(name, overrides=jobs[0], return_hydra_config=True)
             hydra_cfg = first.hydra
+            if args.multirun:
+                _check_launcher(hydra_cfg)
             if not args.multirun and not args.cfg:  # --cfg shows one job's config anyway
                 _check_not_a_sweep(hydra_cfg, list(args.overrides))
             dir_key = "hydra.sweep.dir" if args.multirun else "hydra.run.dir"
@@ -184,25 +205,97 @@ def preflight(argv: Sequence[str]) -> tuple[int, bool]:
             target = _resolved(first, dir_key)
             if target is not None:
                 check_unused(dir_key, target, bool(args.multirun))
+            live: dict[tuple[str, ...], int | None] = {}  # each job's fixed live port
             for job in jobs:
                 key = tuple(sorted(o for o in job if not o.startswith("seed=")))
+                if key in live:
+                    _count_port(live[key], ports)
                 if key in seen and all(plain_seed(o) for o in job if o.startswith("seed=")):
                     # only a valid seed differs from a job already composed and built: a
                     # composition costs about 80 ms, and most sweeps are over seeds
                     continue
-                cfg = compose(name, overrides=job)
+                cfg = compose(name, overrides=job, return_hydra_config=True)
                 if key in seen:
                     validate(cfg)
                     continue
                 seen.add(key)
-                build(validate(cfg))
+                settings = validate(cfg)
+                lg = settings.logger
+                live[key] = lg.live_port if lg.live and lg.live_port != 0 else None
+                _count_port(live[key], ports)
+                check_unread(cfg, _preset(name, cfg.hydra.runtime.choices, presets), settings)
+                build(settings)
+            shared = [p for p, n in ports.items() if n > 1]
+            if shared:
+                raise ConfigError(
+                    f"logger.live_port: {ports[shared[0]]} jobs of the sweep would each serve "
+                    f"the live view on port {shared[0]}, and all but one would fail; use "
+                    f"logger.live_port=0 (each job takes a free port and logs it)")
     except ConfigError as exc:
         _fail(str(exc))
     except Exception as exc:  # noqa: BLE001 - Hydra's composition errors, one line each
         _fail(_hydra_message(exc, list(args.overrides)))
     finally:
         quiet.setLevel(level)
-    return len(jobs), bool(args.multirun)
+    launcher = str((hydra_cfg.get("launcher") or {}).get("_target_", ""))
+    return Preflight(len(jobs), bool(args.multirun), dir_key, None if args.cfg else target,
+                     bool(args.multirun) and "submitit" in launcher)
+
+
+def _count_port(port: int | None, ports: dict[int, int]) -> None:
+    if port is not None:
+        ports[port] = ports.get(port, 0) + 1
+
+
+def _empty_sweep(overrides: list[str]) -> str:
+    """The line for a sweep that describes no job: the override whose values are none."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    for o in OverridesParser.create().parse_overrides(overrides):
+        if o.is_sweep_override() and not list(o.sweep_string_iterator()):
+            values = (o.input_line or "").split("=", 1)[-1]
+            return (f"{o.get_key_element()}: the sweep {values} has no values; a sweep needs "
+                    f"at least one")
+    return "the sweep describes no job"
+
+
+# Launcher settings that count workers, and the least each allows (joblib's n_jobs: any
+# integer but 0, where -1 is every core)
+_WORKER_COUNTS = {"array_parallelism": 1, "tasks_per_node": 1, "nodes": 1, "cpus_per_task": 1,
+                  "max_num_timeout": 0}
+
+
+def _check_launcher(hydra_cfg: DictConfig) -> None:
+    """ConfigError for a launcher worker count that no launcher could start with, before a
+    sweep directory exists."""
+    launcher = hydra_cfg.get("launcher") or {}
+    if "n_jobs" in launcher:
+        n = launcher.get("n_jobs")
+        if not isinstance(n, int) or isinstance(n, bool) or n == 0:
+            raise ConfigError(f"hydra.launcher.n_jobs: must be a whole number other than 0 "
+                              f"(the jobs run at once; -1: one per core), got {n!r}")
+    for key, low in _WORKER_COUNTS.items():
+        n = launcher.get(key) if key in launcher else None
+        if n is not None and (not isinstance(n, int) or isinstance(n, bool) or n < low):
+            raise ConfigError(f"hydra.launcher.{key}: must be a whole number >= {low}, "
+                              f"got {n!r}")
+
+
+# the groups whose choice makes a preset; a value any other override or an experiment sets
+# is the user's
+_PRESET_GROUPS = ("env", "approx", "protocol", "agent")
+
+
+def _preset(name: str, choices: DictConfig,
+            cache: dict[tuple[str, ...], DictConfig]) -> DictConfig:
+    """The config the same group choices compose to with no value set (tuning files
+    follow env and approx): what an unread setting is compared with."""
+    from hydra import compose
+
+    overrides = tuple(f"{g}={choices[g]}" for g in _PRESET_GROUPS)
+    if overrides not in cache:
+        cache[overrides] = compose(name, overrides=list(overrides))
+    return cache[overrides]
 
 
 def _check_not_a_sweep(hydra_cfg: DictConfig, overrides: list[str]) -> None:
@@ -264,6 +357,36 @@ def _resolved(cfg: DictConfig, key: str) -> Path | None:
         hc.cfg = saved
 
 
+def claim_dir(key: str, target: Path, what: str, multirun: bool = False) -> DirClaim:
+    """Claim ``target`` for this command before anything writes into it (one writer per
+    directory, :class:`~mpq_cli.runlock.DirClaim`), then check again that it holds no run
+    (or sweep): another command may have finished one there since pre-flight. A
+    ConfigError names ``key`` and leaves every file as it was."""
+    created = not target.exists()
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        claim = DirClaim(target / CLAIM, what)
+    except ClaimHeld as exc:
+        raise ConfigError(f"{key}: {target}: {exc}; runs are never overwritten: choose "
+                          f"another {key}") from None
+    except OSError as exc:
+        raise ConfigError(f"{key}: cannot make {target}: {_os_reason(exc)}") from None
+    try:
+        check_unused(key, target, multirun)
+    except ConfigError:
+        claim.release()
+        if created:
+            with contextlib.suppress(OSError):
+                target.rmdir()
+        raise
+    return claim
+
+
+def _quoted(value: str) -> str:
+    """``value`` as a quoted string of Hydra's override grammar."""
+    return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+
+
 def check_unused(key: str, target: Path, multirun: bool) -> None:
     """ConfigError if ``target`` already holds a run (or, for a sweep, a sweep or a run in
     one of its folders). Checked before Hydra writes anything: Hydra would rewrite
@@ -321,7 +444,8 @@ def _remove_if_empty(out: Path) -> None:
     """Remove a run directory that holds nothing but Hydra's own files."""
     if not out.is_dir():
         return
-    if all(p.name in (".hydra", "run.log") or p.name.endswith(".log") for p in out.iterdir()):
+    if all(p.name in (".hydra", "run.log", CLAIM) or p.name.endswith(".log")
+           for p in out.iterdir()):
         shutil.rmtree(out, ignore_errors=True)
 
 
@@ -347,7 +471,10 @@ def task(cfg: DictConfig) -> dict[str, Any]:
     hc = HydraConfig.get()
     out = Path(hc.runtime.output_dir)
     if hc.mode != RunMode.MULTIRUN:
-        summary = _run_job(cfg, hc, out, _fail)
+        try:
+            summary = _run_job(cfg, hc, out, _fail)
+        except Exception as exc:  # noqa: BLE001 - summary.json says "failed: ..." already
+            _fail(_unexpected(exc, out))
         if summary["status"] == "interrupted":
             raise SystemExit(EXIT_INTERRUPTED)
         return summary
@@ -365,18 +492,30 @@ def task(cfg: DictConfig) -> dict[str, Any]:
     try:
         summary = _run_job(cfg, hc, out, failure.append)
     except Exception as exc:  # noqa: BLE001 - the run's summary says "failed: ..." already
-        failure.append(one_line(exc) or type(exc).__name__)
-        with contextlib.suppress(OSError):  # the whole story for whoever debugs it
-            with (out / "run.log").open("a") as f:
-                f.write(traceback.format_exc())
+        failure.append(_unexpected(exc, out, where=False))  # its line names the run dir
     if failure:
         summary = {"status": f"failed: {failure[0]}"}
     status = str(summary["status"])
     if status == "interrupted":
         sweep.interrupt(sweep_dir)
-    k = sweep.end(sweep_dir, hc.job.num, status, out)
-    sys.stderr.write(f"mpq run: {k} {_job_result(summary, cfg, out)}\n")
+    line = _job_result(summary, cfg, out)
+    k = sweep.end(sweep_dir, hc.job.num, status, out, line)
+    sys.stderr.write(f"mpq run: {k} {line}\n")
     return summary
+
+
+def _unexpected(exc: BaseException, out: Path, where: bool = True) -> str:
+    """The one line for a job that failed after it started: the reason, as summary.json
+    records it, and (``where``) where the traceback went: appended to the run's
+    ``run.log``, the whole story for whoever debugs it."""
+    reason = one_line(exc) or type(exc).__name__
+    log = out / "run.log"
+    try:
+        with log.open("a") as f:
+            f.write(traceback.format_exc())
+    except OSError:
+        return reason
+    return f"{reason} (traceback in {log})" if where else reason
 
 
 def _run_job(cfg: DictConfig, hc: Any, out: Path,
@@ -431,9 +570,19 @@ def main(argv: Sequence[str]) -> int:
 
     register()
     try:
-        n_jobs, multirun = preflight(argv)
+        n_jobs, multirun, dir_key, target, echo = preflight(argv)
     except SystemExit as exc:  # one line on stderr already
         return exc.code if isinstance(exc.code, int) else EXIT_CONFIG
+    claim: DirClaim | None = None
+    if target is not None:
+        try:
+            claim = claim_dir(dir_key, target, "mpq run -m" if multirun else "mpq run",
+                              multirun)
+        except ConfigError as exc:
+            sys.stderr.write(f"mpq run: error: {exc}\n")
+            return EXIT_CONFIG
+        # Hydra writes exactly the directory claimed (its ${now:...} would give another)
+        argv = [*argv, f"{dir_key}={_quoted(str(target))}"]
     sweep.expect(n_jobs if multirun else None)
     app = hydra.main(config_path=str(CONF_DIR), config_name="config",
                      version_base="1.3")(task)
@@ -443,14 +592,21 @@ def main(argv: Sequence[str]) -> int:
     try:
         # a sweep's launching process: an interrupt starts no new job (sweep.on_interrupt)
         stopping = interrupts(sweep.on_interrupt) if multirun else contextlib.nullcontext()
-        with checked_once(), seeds_copied(), stopping:
-            app()
+        echoing = sweep.Echo(target) if echo and target is not None else None
+        try:
+            with checked_once(), seeds_copied(), stopping:
+                app()
+        finally:
+            if echoing is not None:
+                echoing.stop()
     except SystemExit as exc:  # Hydra's own exit: a job's exception, or a usage error
         code = exc.code if isinstance(exc.code, int) else 1
     except KeyboardInterrupt:  # a second interrupt stopped the sweep at once
         code = EXIT_INTERRUPTED
     finally:
         sys.argv = saved
+        if claim is not None:
+            claim.release()
     sweep_dir = sweep.current()
     if multirun and sweep_dir is not None:
         tally = sweep.tally(sweep_dir, n_jobs)

@@ -29,6 +29,7 @@ from joblib._parallel_backends import ParallelBackendBase
 
 from mpq_cli.app import check_output_dir
 from mpq_cli.config import ConfigError
+from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
 
 __all__ = ["EXPERIMENTS", "LONGEST_FIRST", "QUICK", "reproduce_main"]
 
@@ -96,13 +97,22 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
         check_output_dir("--out", str(out))
     except ConfigError as exc:
         return _fail(str(exc))
-    if out.is_dir() and any(out.iterdir()):
-        return _fail(f"--out: {out} already exists and is not empty; results are never "
-                     f"overwritten")
     try:
         out.mkdir(parents=True, exist_ok=True)
+        claim = DirClaim(out / CLAIM, "mpq reproduce")
+    except ClaimHeld as exc:  # another reproduce into the same folder, running now
+        return _fail(f"--out: {out}: {exc}; results are never overwritten")
     except OSError as exc:  # the check passed, the folder still refused (a race, a full disk)
         return _fail(f"--out: cannot make {out}: {exc.strerror or exc}")
+    with claim:  # one writer per directory: until the report is written
+        return _reproduce(args, out)
+
+
+def _reproduce(args: argparse.Namespace, out: Path) -> int:
+    """Every experiment's sweep into ``out`` (claimed), then the report."""
+    if any(p.name != CLAIM for p in out.iterdir()):
+        return _fail(f"--out: {out} already exists and is not empty; results are never "
+                     f"overwritten")
     from mpq_cli.report.quick import write_marker
 
     try:  # so that the report of these runs says whether they are quick ones

@@ -27,8 +27,8 @@ try:
 except ImportError:  # Windows: no flock, so no run can be told killed
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["INCOMPLETE", "KILLED", "LOCK", "RUNNING", "LockHeld", "RunLock", "lock_held",
-           "live_status"]
+__all__ = ["CLAIM", "INCOMPLETE", "KILLED", "LOCK", "RUNNING", "ClaimHeld", "DirClaim",
+           "LockHeld", "RunLock", "lock_held", "live_status"]
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,10 @@ LOCK = "run.lock"
 RUNNING = "running"
 KILLED = "killed"
 INCOMPLETE = "incomplete"
+
+
+CLAIM = ".mpq.claim"
+"""The file a command holds while it writes a directory (:class:`DirClaim`)."""
 
 
 class LockHeld(RuntimeError):
@@ -119,3 +123,69 @@ def live_status(run_dir: str | os.PathLike[str]) -> str | None:
     if after != RUNNING:
         return after
     return KILLED if held is False else INCOMPLETE
+
+
+class ClaimHeld(RuntimeError):
+    """Another command is writing the directory (:class:`DirClaim`)."""
+
+
+class DirClaim:
+    """One writer per directory: the exclusive ``flock`` a command (``mpq run``, ``mpq run
+    -m``, ``mpq report``, ``mpq reproduce``) takes on ``path`` before it writes anything into
+    the directory that file guards, held until the command ends. A second command is
+    refused with :class:`ClaimHeld` before it touches a file. The operating system drops
+    the lock however the command ends, so a killed command's claim file is free for the
+    next one, which then finds what the killed one left (and refuses to overwrite it).
+    ``what`` says who holds it, for the refused command's message.
+
+    Where the file system cannot lock, the command goes on without the claim (one
+    warning), as :class:`RunLock` does."""
+
+    def __init__(self, path: str | os.PathLike[str], what: str) -> None:
+        self.path = Path(path)
+        self._fd: int | None = None
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                if fcntl is not None:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = _text(fd)
+                os.close(fd)
+                raise ClaimHeld(f"another command is writing it ({holder})") from None
+            except OSError as exc:  # e.g. ENOLCK: a file system without flock
+                log.warning("%s: cannot lock (%s); two commands writing this directory at "
+                            "once cannot be told apart", self.path, exc)
+            try:  # a holder that just let go removed the file: claim the new one instead
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        self._fd = fd
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{what}, pid {os.getpid()} on {socket.gethostname()}".encode())
+
+    def release(self) -> None:
+        """Let go of the claim and remove its file (idempotent): the file first, while still
+        held, so no waiting command locks a file that is then removed."""
+        if self._fd is None:
+            return
+        self.path.unlink(missing_ok=True)
+        os.close(self._fd)
+        self._fd = None
+
+    def __enter__(self) -> DirClaim:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _text(fd: int) -> str:
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        return os.read(fd, 4096).decode(errors="replace").strip() or "a process"
+    except OSError:
+        return "a process"

@@ -91,15 +91,55 @@ def interrupted(sweep_dir: Path) -> bool:
     return any(r.get("event") == "interrupt" for r in _records(sweep_dir / JOBS))
 
 
-def end(sweep_dir: Path, num: int, status: str, out: Path) -> str:
-    """Record that job ``num`` ended with ``status``; its ``[k/N]`` prefix."""
+def end(sweep_dir: Path, num: int, status: str, out: Path, line: str = "") -> str:
+    """Record that job ``num`` ended with ``status`` (``line``: what its ``[k/N]`` line
+    says after the prefix, for :class:`Echo`); its ``[k/N]`` prefix."""
     short = status.split(":", 1)[0]
     offset = _append(sweep_dir / JOBS, {"event": "end", "num": num, "status": short,
-                                        "dir": os.path.relpath(out, sweep_dir)})
+                                        "dir": os.path.relpath(out, sweep_dir), "line": line})
     before = _records(sweep_dir / JOBS, offset)
+    return _prefix(before)
+
+
+def _prefix(before: list[dict[str, Any]]) -> str:
+    """``[k/N]`` of the last end line of ``before`` (the records up to and including it)."""
     k = sum(r.get("event") == "end" for r in before)
     n = next((r["jobs"] for r in before if r.get("event") == "start"), None)
     return f"[{k}/{n}]" if n else f"[{k}]"
+
+
+class Echo:
+    """The ``[k/N]`` lines of a sweep whose jobs' stderr is not this process's (submitit's
+    jobs write theirs into ``.submitit/``): a thread that reads ``jobs.jsonl`` as the end
+    lines land and says each one here, until :meth:`stop`."""
+
+    def __init__(self, sweep_dir: Path, every_s: float = 0.5) -> None:
+        import threading
+
+        self._path = sweep_dir / JOBS
+        self._said = 0
+        self._every = every_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="mpq-sweep-echo", daemon=True)
+        self._thread.start()
+
+    def _say(self) -> None:
+        records = _records(self._path)
+        ends = [i for i, r in enumerate(records) if r.get("event") == "end"]
+        for i in ends[self._said:]:
+            line = records[i].get("line") or f"{records[i].get('status')}: {records[i].get('dir')}"
+            sys.stderr.write(f"mpq run: {_prefix(records[:i + 1])} {line}\n")
+        self._said = len(ends)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._every):
+            self._say()
+
+    def stop(self) -> None:
+        """Say what is left, then end the thread."""
+        self._stop.set()
+        self._thread.join()
+        self._say()
 
 
 @dataclass

@@ -60,7 +60,7 @@ BAD = [
     (["seed=0,1"], "a sweep needs -m"),
     (["-m", "seed=0,1", "agent.gamma=7"], "agent.gamma:"),
     # pre-flight skips composing a job whose only difference is a valid seed, not others
-    (["-m", "seed=0,1,x"], "seed: Value 'x' of type 'str' could not be converted"),
+    (["-m", "seed=0,1,x"], "seed: must be an integer, got 'x'"),
     (["-m", "seed=0,1,-3"], "seed: must be an integer >= 0, got -3"),
     (["experiment=no_such_table"], "experiment: unknown option"),
     (["env=gym", "env.id=Nope-v9"], "env.id:"),
@@ -94,6 +94,30 @@ BAD = [
      "hydra.run.dir: Hydra cannot read '/tmp/caf\u00e9' unquoted; quote the value: "
      "'hydra.run.dir=\"/tmp/caf\u00e9\"'"),
     (["hydra.run.dir=my", "runs"], "'runs' is not key=value: quote a value with spaces"),
+    # a key added with + is checked as a plain one is
+    (["env=seller", "+approx.capcity=100"], "approx.capcity: unknown key; allowed here: "),
+    (["-m", "env=seller", "++approx.capcity=100,200"], "approx.capcity: unknown key"),
+    # a setting the run does not read is refused, naming what reads it
+    (["env=seller", "agent.exploration.epsilon=0.9"],
+     "agent.exploration.epsilon: not read by this run; protocol=seller reads it only with "
+     "protocol.sampling=online (this run: uniform)"),
+    (["env=pendulum", "agent.exploration.kind=uniform"],
+     "agent.exploration.kind: not read by this run; protocol=pendulum reads it only with "
+     "protocol.actions=agent"),
+    (["env=pendulum", "approx=lspi", "agent.alpha=0.2"], "agent.alpha: not read by this run"),
+    (["env=seller", "approx.guard_states=true"],
+     "approx.guard_states: not read by this run; read only with approx.rupture=point"),
+    # launch settings, before a sweep directory exists
+    (["-m", "seed=0,1", "hydra.launcher.n_jobs=0"], "hydra.launcher.n_jobs: must be a whole "
+                                                   "number other than 0"),
+    (["-m", "seed=range(0,0)"], "seed: the sweep range(0,0) has no values"),
+    (["-m", "seed=0,1", "logger.live=true"],
+     "logger.live_port: 2 jobs of the sweep would each serve the live view on port 8765"),
+    # a price off the grid is blamed on the key that names it, in dollars
+    (["env=seller", "env.price_step=0.3"],
+     "env.price_step: must divide max_price (100) into whole steps, got 0.3"),
+    (["env=seller", "protocol.eval_start=100.5"],
+     "protocol.eval_start: 100.5 is not a price of the grid 0 .. 100 in steps of 1"),
 ]
 
 
@@ -453,3 +477,67 @@ def test_each_env_runs_through_the_console_script(tmp_path, env):
     assert s["status"] == "complete" and s["env"] == env
     assert s["approx"] == COMMANDS[env][0].split("=")[1]
     assert s["experiences"] > 0 and s["eval"]
+
+
+def test_a_run_that_fails_after_it_started_is_one_line_naming_its_log(tmp_path):
+    # gymnasium's human rendering needs pygame, which the test install leaves out
+    pytest.importorskip("gymnasium")
+    try:
+        import pygame  # noqa: F401
+        pytest.skip("pygame is installed: the render mode works")
+    except ImportError:
+        pass
+    d = tmp_path / "r"
+    proc = mpq("env=gym", "+env.kwargs.render_mode=human", "agent.experiences=50",
+               "logger=off", f"hydra.run.dir={d}", *QUIET, cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    status = json.loads((d / "summary.json").read_text())["status"]
+    assert status.startswith("failed: ")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("mpq run: error: ")]
+    assert lines == [f"mpq run: error: {status.removeprefix('failed: ')} "
+                     f"(traceback in {d / 'run.log'})"]
+    assert "Traceback (most recent call last)" in (d / "run.log").read_text()
+
+
+def _file_limit(kib: int):
+    import resource
+
+    def limit() -> None:  # what `ulimit -f` does: a write past it fails with EFBIG
+        resource.setrlimit(resource.RLIMIT_FSIZE, (kib * 1024, kib * 1024))
+    return limit
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE semantics as on Linux")
+def test_a_log_too_large_for_the_disk_is_one_line_and_keeps_what_was_written(tmp_path):
+    d = tmp_path / "r"
+    proc = subprocess.run([*MPQ, "run", "env=seller", "approx=moving", f"hydra.run.dir={d}",
+                           *QUIET], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          preexec_fn=_file_limit(100))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("mpq run: error: ")]
+    assert errors == [f"mpq run: error: {d}: {d / 'run.mcap'}: OSError: [Errno 27] File too "
+                      f"large"]
+    summary = json.loads((d / "summary.json").read_text())
+    assert summary["status"] == f"failed: {d / 'run.mcap'}: OSError: [Errno 27] File too large"
+    # what reached the disk is readable
+    seen = subprocess.run([*MPQ, "inspect", str(d)], capture_output=True, text=True, timeout=120)
+    assert seen.returncode == 0 and "/experience" in seen.stdout, seen.stderr
+    back = subprocess.run([*MPQ, "recover", str(d)], capture_output=True, text=True,
+                          timeout=120)
+    assert back.returncode == 0 and back.stdout.startswith(
+        f"mpq recover: wrote {d / 'run.recovered.mcap'}: "), back.stdout + back.stderr
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE semantics as on Linux")
+def test_a_sweep_goes_on_past_a_job_whose_log_is_too_large(tmp_path):
+    d = tmp_path / "S"
+    proc = subprocess.run([*MPQ, "run", "-m", "env=seller", "approx=moving",
+                           "agent.experiences=10800,300", f"hydra.sweep.dir={d}",
+                           "hydra/launcher=basic", *QUIET], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300, preexec_fn=_file_limit(100))
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.strip().splitlines()[-1].startswith(
+        f"mpq run: 2 jobs: 1 completed, 0 interrupted, 1 failed; sweep: {d}")
+    statuses = sorted(json.loads(p.read_text())["status"].split(":")[0]
+                      for p in d.glob("*/summary.json"))
+    assert statuses == ["complete", "failed"]

@@ -101,6 +101,10 @@ def test_submitit_local_runs_a_two_job_sweep(tmp_path):
     proc = mpq("-m", "hydra/launcher=submitit_local", *SWEEP, cwd=tmp_path)
     assert_two_complete_runs(tmp_path, proc)
     assert "Submitit 'local' sweep output dir" in proc.stdout + proc.stderr
+    # the jobs' own stderr goes to .submitit/: the launching process says their lines
+    said = sorted(ln.split(" ", 3)[2] for ln in proc.stderr.splitlines()
+                  if ln.startswith("mpq run: [") and " complete: gridworld x table" in ln)
+    assert said == ["[1/2]", "[2/2]"], proc.stderr
 
 
 def test_mpq_slurm_composes_to_the_submitit_slurm_launcher(tmp_path):

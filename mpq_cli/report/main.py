@@ -44,6 +44,7 @@ from mpq_cli.report.progress import Progress, check_mode
 from mpq_cli.report.quick import BANNER, is_quick
 from mpq_cli.report.runs import Problem, Run, load_runs
 from mpq_cli.report.stats import N_RESAMPLES
+from mpq_cli.runlock import ClaimHeld, DirClaim
 
 __all__ = ["EXIT_INCOMPLETE", "EXIT_OK", "EXIT_USAGE", "PROGRESS_MODES", "NoRunsError",
            "Progress", "ReportError", "ReportResult", "build_report", "report", "report_main"]
@@ -100,6 +101,19 @@ class ReportResult:
 def _one_line(exc: BaseException) -> str:
     msg = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {msg}" if msg else type(exc).__name__
+
+
+def _claim(dest: Path) -> DirClaim:
+    """This report's claim on ``dest`` (``.<OUT>.claim`` beside it, since OUT itself is
+    replaced whole): a second report into the same OUT is refused while this one runs."""
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        return DirClaim(dest.parent / f".{dest.name}.claim", "mpq report")
+    except ClaimHeld as exc:
+        raise ReportError(f"--out: {dest}: {exc}; wait for it, or choose another --out") \
+            from None
+    except OSError as exc:
+        raise ReportError(f"--out: cannot make {dest.parent}: {_one_line(exc)}") from None
 
 
 def _check_out(dest: Path) -> None:
@@ -193,27 +207,29 @@ def build_report(root: str | Path, out: str | Path | None = None,
     if not runs and not any(p.run for p in problems):  # nothing that looks like a run:
         raise NoRunsError(f"no runs under {base} (no summary.json, run.mcap or config.yaml "
                           f"in it or below); nothing written")  # nothing to write, whatever OUT
-    _check_out(dest)
-    try:
-        build = _new_folder(dest)
-    except OSError as exc:
-        raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
-
-    # steps of a second or two where they can be: the runs' summaries are read in one (0.1 s
-    # for a quick reproduce's 54), each table and each figure is one, and each point of the
-    # capacity oracle (2 s)
-    bar = Progress(progress, 1 + len(TABLES) + catalog.figure_steps(runs))
-    try:
-        bar.done(1, f"{len(runs) + sum(p.run for p in problems)} runs read")
-        result = _write(base, build, runs, problems, bar)
+    _check_out(dest)  # before the claim makes OUT's folder
+    with _claim(dest):  # one report into OUT at a time
+        _check_out(dest)  # again: another report may have finished into it meanwhile
         try:
-            _replace(dest, build)
+            build = _new_folder(dest)
         except OSError as exc:
             raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
-        return _moved(result, build, dest)
-    finally:
-        bar.close()
-        shutil.rmtree(build, ignore_errors=True)  # gone already unless the report failed
+
+        # steps of a second or two where they can be: the runs' summaries are read in one (0.1 s
+        # for a quick reproduce's 54), each table and each figure is one, and each point of the
+        # capacity oracle (2 s)
+        bar = Progress(progress, 1 + len(TABLES) + catalog.figure_steps(runs))
+        try:
+            bar.done(1, f"{len(runs) + sum(p.run for p in problems)} runs read")
+            result = _write(base, build, runs, problems, bar)
+            try:
+                _replace(dest, build)
+            except OSError as exc:
+                raise ReportError(f"{dest}: cannot write the report ({_one_line(exc)})") from None
+            return _moved(result, build, dest)
+        finally:
+            bar.close()
+            shutil.rmtree(build, ignore_errors=True)  # gone already unless the report failed
 
 
 def _moved(result: ReportResult, build: Path, dest: Path) -> ReportResult:
