@@ -328,13 +328,13 @@ def _start_live(lg: LoggerConfig) -> RunLogWriter | None:
         return None
     from mpq_cli.log.live import LiveError, LiveView, is_loopback
 
-    if not is_loopback(lg.live_host):
-        log.warning("logger.live_host=%s: the live view listens beyond this machine; anyone "
-                    "who can reach it on that network can watch the run", lg.live_host)
     try:
         view = LiveView(lg.live_host, lg.live_port, every=lg.every, time_source=lg.time_source)
     except LiveError as exc:
         raise ConfigError(str(exc)) from None
+    if not is_loopback(lg.live_host):  # said once it listens: a host it cannot use fails
+        log.warning("logger.live_host=%s: the live view listens beyond this machine; anyone "
+                    "who can reach it on that network can watch the run", lg.live_host)
     log.info("live view: in Foxglove, Open connection > Foxglove WebSocket > %s", view.address)
     return view
 
@@ -481,9 +481,10 @@ def _execute(s: Settings, b: Built, resolved: dict[str, Any], out: Path,
     # Prototypes: docs/decisions.md D69), beside tuples_max
     summary["statistics_max"] = summary["stats"].get("statistics_max")
     _atomic_json(out / SUMMARY, _finite(summary))
-    log.info("%s in %.2f s: %d experiences, at most %s, %s", status, wall, experiences,
-             b.approx.tuples_text(summary["tuples_max"]),
-             _headline(ev or {}, R.env_spec(s.env_name).headline))
+    # an interrupted run may have no evaluation yet: then the line ends at what it held
+    parts = [f"{experiences} experiences", f"at most {b.approx.tuples_text(summary['tuples_max'])}",
+             _headline(ev or {}, R.env_spec(s.env_name).headline)]
+    log.info("%s in %.2f s: %s", status, wall, ", ".join(p for p in parts if p))
     return summary
 
 

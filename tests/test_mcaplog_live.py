@@ -167,18 +167,30 @@ def test_a_taken_port_is_one_line_naming_the_setting(tmp_path):
     assert not (tmp_path / "r").exists()  # nothing written
 
 
-def test_another_host_warns_and_a_bad_one_is_one_line(tmp_path):
+def test_a_bad_host_is_one_line_without_the_warning_for_another_host(tmp_path):
     proc = subprocess.run(
         _mpq("run", "env=seller", "approx=moving", "logger.live=true",
              "logger.live_host=no-such-host.invalid", f"hydra.run.dir={tmp_path / 'r'}"),
         capture_output=True, text=True, env=_env(), timeout=120)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
-    assert "Traceback" not in proc.stderr and len(lines) == 2, proc.stderr
-    assert "logger.live_host=no-such-host.invalid: the live view listens beyond this " \
-           "machine; anyone who can reach it on that network can watch the run" in lines[0]
-    assert lines[1].startswith("mpq run: error: logger.live_host: cannot listen on "
+    # the warning that it listens beyond this machine is for a view that listens
+    assert "Traceback" not in proc.stderr and len(lines) == 1, proc.stderr
+    assert lines[0].startswith("mpq run: error: logger.live_host: cannot listen on "
                                "no-such-host.invalid:8765")
+
+
+def test_every_interface_warns_and_is_reached_by_this_machines_name(tmp_path):
+    import socket
+
+    proc = subprocess.run(
+        _mpq("run", "env=seller", "approx=table", "agent.experiences=200", "logger.live=true",
+             "logger.live_host=0.0.0.0", "logger.live_port=0", "logger=off",
+             f"hydra.run.dir={tmp_path / 'r'}"),
+        capture_output=True, text=True, env=_env(), timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "logger.live_host=0.0.0.0: the live view listens beyond this machine" in proc.stderr
+    assert f"Foxglove WebSocket > ws://{socket.gethostname()}:" in proc.stderr, proc.stderr
 
 
 _PROBE = """

@@ -131,3 +131,15 @@ def test_out_must_not_exist(tmp_path):
     with pytest.raises(RecoverError, match="taken.mcap: exists"):
         recover(tmp_path / "cut.mcap", tmp_path / "taken.mcap")
     assert (tmp_path / "taken.mcap").read_bytes() == b"mine"
+
+
+def test_an_out_in_a_missing_folder_blames_out(tmp_path, capsys):
+    _log(tmp_path / "whole.mcap")
+    data = (tmp_path / "whole.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:len(data) // 2])
+    assert recover_main([str(cut), "--out", str(tmp_path / "missing" / "x.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert err == f"mpq recover: --out: {tmp_path / 'missing'}: no such folder\n"
+    assert recover_main([str(tmp_path / "nothing.mcap")]) == 2  # a missing input is its own
+    assert capsys.readouterr().err == f"mpq recover: {tmp_path / 'nothing.mcap'}: no such file\n"

@@ -51,9 +51,9 @@ def gym_domain(env: gym.Env, bounds: Sequence[Sequence[float] | None] | None = N
     """The domain of ``env``: one state dim per Box coordinate, one action dim of the indices."""
     obs, act = env.observation_space, env.action_space
     if not isinstance(obs, gym.spaces.Box) or len(obs.shape) != 1:
-        raise ValueError(f"env: the observation space must be a 1-D Box, got {obs}")
+        raise ValueError(f"the observation space must be a 1-D Box, got {obs}")
     if not isinstance(act, gym.spaces.Discrete) or act.n < 2:
-        raise ValueError(f"env: the action space must be Discrete with >= 2 actions, got {act}")
+        raise ValueError(f"the action space must be Discrete with >= 2 actions, got {act}")
     check_value("bins", bins, GymConfig.constraints["bins"])
     n = obs.shape[0]
     if bounds is not None and len(bounds) != n:
@@ -76,4 +76,9 @@ def make_gym(cfg: GymConfig) -> tuple[gym.Env, Domain]:
         env = gym.make(cfg.id, **dict(cfg.kwargs))
     except gym.error.Error as exc:
         raise FieldError("id", f"cannot make gymnasium environment {cfg.id!r}: {exc}") from None
-    return env, gym_domain(env, cfg.bounds, cfg.bins)
+    try:
+        return env, gym_domain(env, cfg.bounds, cfg.bins)
+    except FieldError:
+        raise
+    except ValueError as exc:  # a space this adapter cannot grid: the id chose it
+        raise FieldError("id", f"{cfg.id}: {exc}") from None

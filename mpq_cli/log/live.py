@@ -16,6 +16,7 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
+import socket
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -61,6 +62,10 @@ def is_loopback(host: str) -> bool:
 
 
 def _url(host: str, port: int) -> str:
+    """The address to connect to: a server on every interface (0.0.0.0, ::) is reached by
+    this machine's name, which is no address a client can dial itself."""
+    if host in ("0.0.0.0", "::", ""):
+        host = socket.gethostname()
     return f"ws://[{host}]:{port}" if ":" in host else f"ws://{host}:{port}"
 
 

@@ -150,7 +150,19 @@ class ProcessRunLog:
             self._conn.send(item)
         except (BrokenPipeError, OSError) as exc:
             self._open = False
-            raise LogWriterError(f"{self.path}: the log writer stopped ({exc})") from None
+            raise LogWriterError(f"{self.path}: {self._why_stopped(exc)}") from None
+
+    def _why_stopped(self, exc: BaseException) -> str:
+        """Why the helper stopped: its own last word if it left one (a full disk, a file
+        too large), else what the broken pipe says."""
+        try:
+            if self._conn.poll(0):
+                kind, error = self._conn.recv()
+                if kind == "closed" and error:
+                    return str(error)
+        except (EOFError, OSError, ValueError):
+            pass
+        return f"the log writer stopped ({exc})"
 
     def _send_pending(self) -> None:
         if self._pending:
@@ -228,8 +240,10 @@ class ProcessRunLog:
                 kind, error = self._conn.recv()
             else:
                 error = f"the log writer did not finish within {timeout:.0f} s"
-        except (EOFError, OSError, LogWriterError) as exc:
-            error = f"the log writer stopped ({exc})"
+        except LogWriterError as exc:  # _send said why already
+            error = str(exc).removeprefix(f"{self.path}: ")
+        except (EOFError, OSError) as exc:
+            error = self._why_stopped(exc)
         finally:
             self._open = False
             self._conn.close()

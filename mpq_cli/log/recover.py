@@ -178,8 +178,12 @@ def recover_main(argv: Sequence[str] | None = None) -> int:
         print(f"mpq recover: {run_dir}: the run is still running (its process holds "
               f"{LOCK}); recover its log once it has ended", file=sys.stderr)
         return 2
+    out = Path(args.out) if args.out is not None else default
+    if args.out is not None and not out.parent.is_dir():  # blame --out, not the run
+        print(f"mpq recover: --out: {out.parent}: no such folder", file=sys.stderr)
+        return 2
     try:
-        r = recover(path, args.out if args.out is not None else default)
+        r = recover(path, out)
     except NothingToRecover as exc:
         print(f"mpq recover: {exc}")
         return 0
