@@ -17,7 +17,7 @@ import re
 import shutil
 import sys
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -558,6 +558,23 @@ def _job_result(summary: dict[str, Any], cfg: DictConfig, out: Path) -> str:
     return line + (f" ({reason})" if reason else "")
 
 
+@contextlib.contextmanager
+def _hydra_raises() -> Iterator[None]:
+    """Hydra re-raises what fails in its own code (HYDRA_FULL_ERROR) instead of printing a
+    traceback and exiting 1; the jobs catch their own exceptions (:func:`task`)."""
+    import os
+
+    saved = os.environ.get("HYDRA_FULL_ERROR")
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = saved
+
+
 def main(argv: Sequence[str]) -> int:
     """``mpq run ARGS``: pre-flight, then hand ``ARGS`` to Hydra as its command line; the
     exit code (2 for a bad config, 130 after an interrupt). A sweep ends with one line
@@ -594,13 +611,22 @@ def main(argv: Sequence[str]) -> int:
         stopping = interrupts(sweep.on_interrupt) if multirun else contextlib.nullcontext()
         echoing = sweep.Echo(target) if echo and target is not None else None
         try:
-            with checked_once(), seeds_copied(), stopping:
+            # Hydra's own writes (.hydra/, multirun.yaml) reach us as exceptions, not as
+            # its printed traceback: a full disk there is one line too
+            with checked_once(), seeds_copied(), stopping, _hydra_raises():
                 app()
         finally:
             if echoing is not None:
                 echoing.stop()
     except SystemExit as exc:  # Hydra's own exit: a job's exception, or a usage error
         code = exc.code if isinstance(exc.code, int) else 1
+    except OSError as exc:  # e.g. ENOSPC or EFBIG while Hydra wrote its record
+        where = f"{target}: " if target is not None and not exc.filename else ""
+        sys.stderr.write(f"mpq run: error: {where}{_os_reason(exc)}\n")
+        code = EXIT_CONFIG
+    except Exception as exc:  # noqa: BLE001 - what Hydra would print as its short error
+        sys.stderr.write(f"mpq run: error: {_hydra_message(exc)}\n")
+        code = 1
     except KeyboardInterrupt:  # a second interrupt stopped the sweep at once
         code = EXIT_INTERRUPTED
     finally:

@@ -541,3 +541,14 @@ def test_a_sweep_goes_on_past_a_job_whose_log_is_too_large(tmp_path):
     statuses = sorted(json.loads(p.read_text())["status"].split(":")[0]
                       for p in d.glob("*/summary.json"))
     assert statuses == ["complete", "failed"]
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE semantics as on Linux")
+def test_a_full_disk_while_hydra_writes_its_record_is_one_line(tmp_path):
+    d = tmp_path / "r"
+    proc = subprocess.run([*MPQ, "run", "env=seller", "approx=table", "agent.experiences=50",
+                           "logger=off", f"hydra.run.dir={d}", *QUIET], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120,
+                          preexec_fn=_file_limit(1))
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f"mpq run: error: {d}: File too large"]
