@@ -1,12 +1,12 @@
 """Every setting a run composes is used, or the run refuses it: each config field of every
 component (env, protocol, approx, agent), under every problem's protocol, changed from its
-preset, either changes the run's summary or is refused with one line (a field the run
-declares unread, or a value that cannot be built there)."""
+preset, either changes the run (its summary, else its log: every experience, snapshot and
+evaluation) or is refused with one line (a field the run declares unread, or a value that
+cannot be built there)."""
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import typing
 from collections.abc import Iterator
@@ -85,16 +85,6 @@ CHANGE: dict[str, Any] = {
 }
 
 
-# Read, but no run short enough for this test shows it; each says why.
-SHOWS_ONLY_IN_LONGER_RUNS: dict[str, str] = {
-    "pendulum:env.substeps": "1 RK4 step instead of 10 moves the state by about 1e-6 rad a "
-                             "step, below the learner's grid within a short run",
-    "worm:approx.gain_criterion": "while every Q is near 0 each update is within |delta| of "
-                                  "its state's max, so policy and value gains agree",
-    "worm:approx.sweeps": "the worm's few batches of short runs converge in one sweep",
-}
-
-
 def _fields(prefix: str, cls: type) -> Iterator[tuple[str, dataclasses.Field[Any], type]]:
     """``(dotted key, field, owner)`` of every field under ``prefix``, nested ones too."""
     hints = typing.get_type_hints(cls)
@@ -132,23 +122,28 @@ def _changed(env: str, key: str, value: Any, f: dataclasses.Field[Any], owner: t
     return None
 
 
+def _messages(path: Path) -> list[tuple[str, bytes]]:
+    """Every message of a run's log (the metadata, which holds the config, left out): each
+    experience's numbers, each snapshot of the learner, each evaluation."""
+    from mcap.reader import make_reader
+
+    with (path / "run.mcap").open("rb") as f:
+        return [(c.topic, m.data) for _, c, m in make_reader(f).iter_messages()]
+
+
+def _logged(cfg: DictConfig) -> DictConfig:
+    """``cfg`` with its log on, in experience-index time: the same run gives the same bytes."""
+    out = cfg.copy()
+    for k, v in (("logger.enabled", True), ("logger.time_source", "index"),
+                 ("logger.writer", "inline")):
+        OmegaConf.update(out, k, v, merge=False)
+    return out
+
+
 def _summary(path: Path) -> dict[str, Any]:
     s = json.loads((path / "summary.json").read_text())
     return {k: s.get(k) for k in ("experiences", "tuples_max", "tuples_final", "eval",
                                   "history", "stats", "trajectories", "status", "error")}
-
-
-@functools.cache
-def _components(env: str) -> list[tuple[str, str, type]]:
-    """``(approx, dotted key, owning class)`` rows: every approx's fields under ``env``
-    (the approx its own), then the env's, its protocol's and the agent's under moving."""
-    rows = []
-    for approx in R.APPROXES:
-        rows += [(approx, k, o) for k, _, o in _fields("approx", APPROXES[approx])]
-    for prefix, cls in (("env", ENVS[env]), ("protocol", PROTOCOLS[env]),
-                        ("agent", AgentConfig)):
-        rows += [("moving", k, o) for k, _, o in _fields(prefix, cls)]
-    return rows
 
 
 @pytest.mark.parametrize("env", list(R.ENVS))
@@ -186,13 +181,12 @@ def test_every_setting_changes_the_run_or_is_refused(env, tmp_path):
                 for prefix, cls in (("env", ENVS[env]), ("protocol", PROTOCOLS[env]),
                                     ("agent", AgentConfig)):
                     rows += list(_fields(prefix, cls))
+            logged: list[tuple[str, bytes]] | None = None  # the base run's log, if needed
             for n, (key, f, owner) in enumerate(rows):
                 value = OmegaConf.select(base, key)
                 new = _changed(env, key, value, f, owner)
                 if new is None:
                     silent.append(f"{approx}: {key}: no value to change it to; add one")
-                    continue
-                if f"{env}:{key}" in SHOWS_ONLY_IN_LONGER_RUNS:
                     continue
                 cfg = base.copy()
                 also: dict[str, Any] = {}
@@ -206,6 +200,11 @@ def test_every_setting_changes_the_run_or_is_refused(env, tmp_path):
                     # is made of)
                     assert key in got, f"{key}={new!r}: refused without naming it: {got}"
                     continue
-                if got == first:
-                    silent.append(f"{approx}: {key}={new!r}")
+                if got == first:  # the same results: do the experiences or values differ?
+                    if logged is None:
+                        run(_logged(base), tmp_path / f"{approx}_base_log")
+                        logged = _messages(tmp_path / f"{approx}_base_log")
+                    run(_logged(cfg), tmp_path / f"{approx}_{n}_log")
+                    if _messages(tmp_path / f"{approx}_{n}_log") == logged:
+                        silent.append(f"{approx}: {key}={new!r}")
     assert not silent, f"env={env}: accepted and did not change the run: {silent}"
