@@ -245,6 +245,8 @@ class PrototypeTree:
 
     def write(self, point: Point, value: float) -> bool:
         """``adjust(point, value - value(point))``."""
+        if not math.isfinite(value):  # the line a non-finite reward or coordinate gets
+            raise ValueError(f"value must be finite, got {float(value)!r}")
         return self.adjust(point, value - self.value(point))
 
     def merge_pass(self, budget: int | None = None) -> int:

@@ -132,3 +132,15 @@ def test_a_number_that_is_not_finite_is_refused_and_changes_nothing(name, bad, l
         ap.learn_block(rows["state"], rows["action"], rows["reward"], rows["next_state"],
                        rows["terminal"])
     assert json.dumps(ap.snapshot(), sort_keys=True) == before
+
+
+def test_a_tree_refuses_a_value_or_point_that_is_not_finite():
+    from mpq_cli.approx.prototype_tree import PrototypeTree
+
+    tree = PrototypeTree(PLANE, MovingConfig(capacity=24))
+    with pytest.raises(ValueError, match="^value must be finite, got nan$"):
+        tree.write((1, 1, 0), float("nan"))
+    with pytest.raises(ValueError, match="^state coordinate 1 must be finite, got inf$"):
+        tree.write((1, float("inf"), 0), 1.0)
+    assert tree.value((1, 1, 0)) == 0.0 and tree.n_prototypes == 8
+
