@@ -18,7 +18,7 @@ import re
 import sys
 import textwrap
 import typing
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from typing import Any, ClassVar
 
 from hydra.core.config_store import ConfigStore
@@ -355,26 +355,44 @@ def check_unread(cfg: DictConfig, preset: DictConfig, settings: Settings) -> Non
     """ConfigError naming the first setting of ``cfg`` that the run leaves unread
     (:func:`unread`) and that differs from ``preset``, the same choices of env, approx,
     protocol and agent with no value set: so a setting the user gives is either used or
-    refused, while a preset's default that this protocol ignores stays silent."""
+    refused, while a preset's default that this protocol ignores stays silent. A value set
+    back to its schema's own default is no setting either: ``decay_experiences: 0`` beside
+    ``epsilon_end: null`` says "no schedule" twice, and reads nothing."""
     for key, why in unread(settings).items():
-        changed = _first_change(key, OmegaConf.select(cfg, key), OmegaConf.select(preset, key))
-        if changed is not None:
-            raise ConfigError(f"{changed}: not read by this run; {why}")
+        for leaf in _changes(key, OmegaConf.select(cfg, key), OmegaConf.select(preset, key)):
+            if not _is_default(settings, leaf):
+                raise ConfigError(f"{leaf}: not read by this run; {why}")
 
 
-def _first_change(key: str, got: Any, base: Any) -> str | None:
-    """The dotted key of the first leaf where ``got`` differs from ``base``, or None."""
+def _changes(key: str, got: Any, base: Any) -> list[str]:
+    """The dotted keys of the leaves where ``got`` differs from ``base``, in order."""
     if isinstance(got, DictConfig):
         got = OmegaConf.to_container(got, resolve=True)
     if isinstance(base, DictConfig):
         base = OmegaConf.to_container(base, resolve=True)
     if isinstance(got, dict) and isinstance(base, dict):
-        for k in got:
-            deeper = _first_change(f"{key}.{k}", got[k], base.get(k))
-            if deeper is not None:
-                return deeper
-        return None
-    return None if got == base else key
+        return [leaf for k in got for leaf in _changes(f"{key}.{k}", got[k], base.get(k))]
+    return [] if got == base else [key]
+
+
+def _is_default(settings: Settings, key: str) -> bool:
+    """Whether the setting ``key`` holds its config class's own default."""
+    obj: Any = settings
+    *path, name = key.split(".")
+    for part in path:
+        obj = getattr(obj, part, None)
+    if obj is None or not is_dataclass(obj):
+        return False
+    f = next((f for f in fields(obj) if f.name == name), None)
+    if f is None:
+        return False
+    if f.default is not MISSING:
+        default = f.default
+    elif f.default_factory is not MISSING:
+        default = f.default_factory()
+    else:
+        return False
+    return bool(getattr(obj, name) == default)
 
 
 def _section(name: str, node: Any, schema: type) -> Any:

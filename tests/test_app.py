@@ -552,3 +552,16 @@ def test_a_full_disk_while_hydra_writes_its_record_is_one_line(tmp_path):
                           preexec_fn=_file_limit(1))
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [f"mpq run: error: {d}: File too large"]
+
+
+def test_the_mountain_car_experiment_passes_pre_flight(tmp_path):
+    # not in mpq reproduce, so its file is checked here: it sets decay_experiences: 0 beside
+    # epsilon_end: null, both "no schedule" (back to their defaults, so not refused)
+    from mpq_cli.app import preflight
+    from mpq_cli.config import register
+
+    register()  # the schemas the config tree starts from, as main() stores them
+    found = preflight(["-m", "experiment=mountain_car", "approx=moving,tiles",
+                       f"hydra.sweep.dir={tmp_path / 'S'}"])
+    assert (found.n_jobs, found.multirun) == (6, True)
+    assert not (tmp_path / "S").exists()  # pre-flight writes nothing
