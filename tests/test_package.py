@@ -43,6 +43,29 @@ def test_the_wheel_ships_the_vendored_foxglove_schemas():
         assert any(fnmatch.fnmatch(name, pat) for pat in patterns), name
 
 
+def test_the_wheel_ships_py_typed():
+    assert "py.typed" in _pyproject()["tool"]["setuptools"]["package-data"]["mpq_cli"]
+    assert (ROOT / "mpq_cli" / "py.typed").is_file()
+
+
+def test_the_public_names_load_lazily_and_each_is_its_modules():
+    import importlib
+
+    import mpq_cli
+
+    assert mpq_cli.__all__ == ["__version__", *mpq_cli._PUBLIC]  # the literal list agrees
+    for name, module in mpq_cli._PUBLIC.items():
+        assert getattr(mpq_cli, name) is getattr(importlib.import_module(module), name), name
+    with pytest.raises(AttributeError, match="has no attribute 'nothing'"):
+        mpq_cli.nothing  # noqa: B018
+    # a fresh interpreter: the import itself loads no compiler, physics or numpy
+    probe = ("import sys, mpq_cli; print(sorted(m for m in ('numba', 'pymunk', 'numpy', "
+             "'hydra') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"
+
+
 def test_the_config_tree_is_found_with_importlib_resources():
     from mpq_cli.app import CONF_DIR
 

@@ -75,7 +75,13 @@ class Block(NamedTuple):
 
 
 class Approximator(ABC):
-    """A Q-function over ``domain`` that learns from ``(s, a, r, s', terminal)`` experiences."""
+    """A Q-function over ``domain`` that learns from ``(s, a, r, s', terminal)`` experiences.
+
+    States and actions are coordinates in the domain's units: ``learn``, ``value`` and
+    ``greedy`` take an action as its coordinates on the action grid (the price 99; a
+    gymnasium action 2), and ``greedy`` gives it back so. ``greedy_index`` gives the same
+    action as its flat index on the action grid (``Domain.action_index`` /
+    ``Domain.action_point`` convert), for a protocol that indexes actions from 0."""
 
     domain: Domain
     held: ClassVar[str] = "tuples"
