@@ -4,7 +4,8 @@ The thesis simulated the worm in Framsticks; here it is a planar pymunk model se
 above, with resistive-force-theory drag in place of Framsticks' water. ``WormEnv`` is the
 gymnasium environment; ``best_fixed_gaits`` is the exhaustive search over fixed gaits that a
 learned policy is held to (README "Protocols", docs/decisions.md D23). The physics
-sub-steps run as one compiled loop that calls pymunk's C library (``_worm_kernels``); its
+sub-steps run as one compiled loop that calls pymunk's C library (``_worm_kernels``), through
+the bridge into pymunk's internals (``_worm_physics``, the only module that reads them); its
 arithmetic, ``substep_commands``, is also what the sub-step through pymunk's Python API
 (``WormEnv._substep``) runs. ``compiled_physics_problem`` checks at the first step that what
 the compiled loop assumes about pymunk holds; if not, one warning, and the API path.
@@ -26,12 +27,12 @@ from gymnasium import spaces
 from mpq_cli.constraints import Constraint, FieldError, Interval, check
 from mpq_cli.domain import Dim, Domain
 from mpq_cli.envs._config import with_overrides
-from mpq_cli.envs._worm_kernels import (
-    FORCE_FIELDS,
-    STATE_FIELDS,
-    float_array_header,
-    substep_commands,
-    worm_cycles,
+from mpq_cli.envs._worm_kernels import FORCE_FIELDS, substep_commands, worm_cycles
+from mpq_cli.envs._worm_physics import (
+    BATCH_PHYSICS,
+    BatchLoop,
+    LayoutError,
+    static_problem,
 )
 
 N_STICKS = 4
@@ -119,141 +120,9 @@ _set_force = pymunk.Body.force.fset  # type: ignore[attr-defined]
 _set_torque = pymunk.Body.torque.fset  # type: ignore[attr-defined]
 _set_rate = pymunk.SimpleMotor.rate.fset  # type: ignore[attr-defined]
 
-_cp, _ffi = pymunk.cp, pymunk.ffi
 _log = logging.getLogger(__name__)
-
-# the compiled sub-steps need pymunk's batch iterators with the FORCE and TORQUE fields (the
-# installed pymunk 7.4 has them); without them the sub-steps run through pymunk's Python API
-# (_substep). That the rest of what the compiled loop assumes holds is checked at first use
-# (compiled_physics_problem).
-BATCH_PHYSICS = all(hasattr(_cp, name) for name in (
-    "pmSpaceBodyGetIteratorFuncBatched", "pmSpaceBodySetIteratorFuncBatched", "ANGLE",
-    "VELOCITY", "ANGULAR_VELOCITY", "FORCE", "TORQUE", "pmFloatArrayNew", "pmFloatArrayFree"))
-
-_C_TYPES = {  # what worm_cycles calls, as the kernel's intrinsics declare it
-    "cpSpaceStep": "void(*)(cpSpace *, double)",
-    "cpSimpleMotorSetRate": "void(*)(cpConstraint *, double)",
-    "pmSpaceBodyGetIteratorFuncBatched": "void(*)(cpBody *, void *)",
-    "pmSpaceBodySetIteratorFuncBatched": "void(*)(cpBody *, void *)",
-}
-
-
-def _float_array_fields() -> np.ndarray:
-    try:
-        return np.array([_ffi.offsetof("pmFloatArray", f) for f in ("num", "max", "arr")],
-                        dtype=np.int64)
-    except Exception:  # a pymunk without the struct: BATCH_PHYSICS is False then too
-        return np.zeros(3, dtype=np.int64)
-
-
-FLOAT_ARRAY_FIELDS = _float_array_fields()
-"""Byte offsets of ``num``, ``max`` and ``arr`` in pymunk's ``pmFloatArray`` (``int num,
-max; cpFloat *arr``): how ``worm_cycles`` reads and resets the C arrays. From cffi's
-declaration; ``compiled_physics_problem`` reads a known array through them."""
-
 _problem: str | None = None
 _checked = False
-
-
-class _LayoutError(Exception):
-    """Something the compiled loop assumes about pymunk does not hold."""
-
-
-def _address(cdata: Any) -> int:
-    return int(_ffi.cast("uintptr_t", cdata))
-
-
-def _pointer(obj: Any, attr: str, ctype: str) -> Any:
-    """``obj``'s private cffi pointer ``attr`` (the pointer pymunk's own methods pass to C),
-    checked to be a ``ctype``."""
-    ptr = getattr(obj, attr, None)
-    if not isinstance(ptr, _ffi.CData) or _ffi.typeof(ptr) is not _ffi.typeof(ctype):
-        raise _LayoutError(f"{type(obj).__name__}.{attr} is not a {ctype}")
-    if ptr == _ffi.NULL:
-        raise _LayoutError(f"{type(obj).__name__}.{attr} is NULL")
-    return ptr
-
-
-class _BatchLoop:
-    """What ``worm_cycles`` needs to step one worm's space from compiled code: the
-    addresses of the space, the bodies, the motors and the C functions, and two float
-    arrays of pymunk's C library (``pmFloatArrayNew``, freed with the loop) that pymunk's
-    batch iterators read the bodies into and their forces from. C owns their storage, so a
-    reallocation by ``pmFloatArrayPush`` is C's business; the kernel copies out and in.
-    Holds the cffi objects, which must live as long as the addresses are used. The
-    addresses come from pymunk's private ``_space``, ``_body`` and ``_constraint``, checked
-    for their C types (``_LayoutError`` otherwise)."""
-
-    def __init__(self, space: pymunk.Space, sticks: list[pymunk.Body],
-                 motors: list[pymunk.SimpleMotor]) -> None:
-        if space.threaded:
-            raise _LayoutError("a threaded Space steps with cpHastySpaceStep")
-        n = len(sticks)
-        if len(motors) != n - 1:
-            raise _LayoutError("one motor between each two sticks")
-        self._keep: list[Any] = []
-        data = []
-        self.arrays = []
-        for size, fields in ((STATE_FIELDS * n, _cp.ANGLE | _cp.VELOCITY | _cp.ANGULAR_VELOCITY),
-                             (FORCE_FIELDS * n, _cp.FORCE | _cp.TORQUE)):
-            array = _ffi.gc(_cp.pmFloatArrayNew(size), _cp.pmFloatArrayFree)
-            if array == _ffi.NULL or array.max < size or array.arr == _ffi.NULL:
-                raise _LayoutError("pmFloatArrayNew gave no room")
-            ints = _ffi.gc(_cp.pmIntArrayNew(0), _cp.pmIntArrayFree)  # unused: no BODY_ID
-            batch = _ffi.new("pmBatchedData *", {"intArray": ints, "floatArray": array,
-                                                 "fields": fields})
-            self._keep += [array, ints, batch]
-            data.append(_address(batch))
-            self.arrays.append(array)
-        functions = [_address(_ffi.addressof(_cp, name)) for name in (
-            "cpSpaceStep", "pmSpaceBodyGetIteratorFuncBatched",
-            "pmSpaceBodySetIteratorFuncBatched", "cpSimpleMotorSetRate")]
-        self.handles = np.array(
-            [_address(_pointer(space, "_space", "cpSpace *")), *functions, *data,
-             *(_address(a) for a in self.arrays)], dtype=np.uint64)
-        self.bodies = np.array([_address(_pointer(b, "_body", "cpBody *")) for b in sticks],
-                               dtype=np.uint64)
-        self.motors = np.array(
-            [_address(_pointer(m, "_constraint", "cpConstraint *")) for m in motors],
-            dtype=np.uint64)
-        self.layout = FLOAT_ARRAY_FIELDS.copy()
-        self.space = space
-
-
-def _static_problem() -> str | None:
-    """What of the compiled loop's assumptions about pymunk's C side fails, read without
-    any C call that writes (None: all hold)."""
-    if not BATCH_PHYSICS:
-        return "pymunk lacks the batch iterators with FORCE and TORQUE"
-    if _ffi.typeof("cpFloat") is not _ffi.typeof("double") or _ffi.sizeof("void *") != 8:
-        return "cpFloat is not a double or pointers are not 64-bit"
-    for name, ctype in _C_TYPES.items():
-        if _ffi.typeof(_ffi.addressof(_cp, name)) is not _ffi.typeof(ctype):
-            return f"{name} is not a {ctype}"
-    from pymunk.batch import BodyFields, get_body_layout
-
-    state = get_body_layout(BodyFields.ANGLE | BodyFields.VELOCITY
-                            | BodyFields.ANGULAR_VELOCITY)
-    forces = get_body_layout(BodyFields.FORCE | BodyFields.TORQUE)
-    if ([state[BodyFields.ANGLE], state[BodyFields.VELOCITY], state[BodyFields.ANGULAR_VELOCITY],
-         state.float_stride, forces[BodyFields.FORCE], forces[BodyFields.TORQUE],
-         forces.float_stride] != [(0, 1), (1, 2), (3, 1), STATE_FIELDS, (0, 2), (2, 1),
-                                  FORCE_FIELDS]):
-        return "pymunk.batch packs the body fields otherwise"
-    # the array header through the offsets the kernel uses: in bounds, then the values cffi
-    # reads from a known array
-    layout = FLOAT_ARRAY_FIELDS
-    size = _ffi.sizeof("pmFloatArray")
-    if layout.shape != (3,) or any(
-            not 0 <= int(off) <= size - width or int(off) % width
-            for off, width in zip(layout, (4, 4, 8), strict=True)):
-        return f"pmFloatArray field offsets {layout.tolist()} out of its {size} bytes"
-    array = _ffi.gc(_cp.pmFloatArrayNew(7), _cp.pmFloatArrayFree)
-    array.num = 5
-    if float_array_header(_address(array), layout) != (array.num, array.max,
-                                                        _address(array.arr)):
-        return f"pmFloatArray field offsets {layout.tolist()} read other values"
-    return None
 
 
 def _dynamic_problem() -> str | None:
@@ -292,8 +161,8 @@ def compiled_physics_problem() -> str | None:
     if not _checked:
         _checked = True
         try:
-            _problem = _static_problem() or _dynamic_problem()
-        except _LayoutError as exc:
+            _problem = static_problem() or _dynamic_problem()
+        except LayoutError as exc:
             _problem = str(exc)
         except Exception as exc:  # e.g. a count worm_cycles checks, a struct cffi lacks
             _problem = f"{type(exc).__name__}: {exc}"
@@ -424,7 +293,7 @@ class WormEnv(gym.Env):
         # check at first use fails (compiled_physics_problem) or a subclass rewrote the
         # pymunk-API sub-step
         self._compiled = BATCH_PHYSICS and type(self)._substep is WormEnv._substep
-        self._loop: _BatchLoop | None = None  # made at the first step after a reset
+        self._loop: BatchLoop | None = None  # made at the first step after a reset
         # muscle targets of each gait over one cycle, made once per (gait, sub-steps, config),
         # as lists (for subclasses) and as arrays for the sub-steps
         self._targets: dict[tuple[int, int], list[list[float]]] = {}
@@ -509,8 +378,8 @@ class WormEnv(gym.Env):
             self._compiled = False
         if self._compiled and (self._loop is None or self._loop.space is not self._space):
             try:
-                self._loop = _BatchLoop(self._space, self._sticks, self._motors)
-            except _LayoutError as exc:  # this worm's space only (the check's passed)
+                self._loop = BatchLoop(self._space, self._sticks, self._motors)
+            except LayoutError as exc:  # this worm's space only (the check's passed)
                 _log.warning("worm: compiled sub-steps off for this worm (%s)", exc)
                 self._compiled = False
         if self._compiled:
@@ -526,7 +395,7 @@ class WormEnv(gym.Env):
         n = c.substeps_per_cycle
         loop = self._loop
         if loop is None or loop.space is not self._space:
-            loop = self._loop = _BatchLoop(self._space, self._sticks, self._motors)
+            loop = self._loop = BatchLoop(self._space, self._sticks, self._motors)
         kpar, kperp, kang = self._drag
         # float(): an int from a caller would compile another signature (exact: the
         # pymunk-API sub-step turns it into the same float)

@@ -19,9 +19,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mpq_cli.envs import _worm_physics as physics
 from mpq_cli.envs import worm
 from mpq_cli.envs._worm_kernels import FORCE_FIELDS, STATE_FIELDS, float_array_header
-from mpq_cli.envs.worm import BATCH_PHYSICS, N_STICKS, WormEnv
+from mpq_cli.envs._worm_physics import BATCH_PHYSICS
+from mpq_cli.envs.worm import N_STICKS, WormEnv
 
 from .worm_reference import ReferenceWorm
 
@@ -176,10 +178,10 @@ def test_the_check_at_first_use_passes_here(fresh_check, caplog):
 
 
 def test_the_header_reader_reads_a_known_array_through_the_offsets():
-    array = worm._ffi.gc(worm._cp.pmFloatArrayNew(9), worm._cp.pmFloatArrayFree)
+    array = physics._ffi.gc(physics._cp.pmFloatArrayNew(9), physics._cp.pmFloatArrayFree)
     array.num = 6
-    assert float_array_header(worm._address(array), worm.FLOAT_ARRAY_FIELDS) == \
-        (6, array.max, worm._address(array.arr))
+    assert float_array_header(physics.address(array), physics.FLOAT_ARRAY_FIELDS) == \
+        (6, array.max, physics.address(array.arr))
 
 
 def _falls_back_with_one_warning(caplog, reason_part):
@@ -201,18 +203,18 @@ def _falls_back_with_one_warning(caplog, reason_part):
 
 @pytest.mark.parametrize("wrong", [[4, 0, 8], [0, 4, 0], [0, 8, 4]])
 def test_a_wrong_array_offset_falls_back_and_says_so(fresh_check, monkeypatch, caplog, wrong):
-    monkeypatch.setattr(worm, "FLOAT_ARRAY_FIELDS", np.array(wrong, dtype=np.int64))
+    monkeypatch.setattr(physics, "FLOAT_ARRAY_FIELDS", np.array(wrong, dtype=np.int64))
     _falls_back_with_one_warning(caplog, "pmFloatArray field offsets")
 
 
 def test_an_offset_outside_the_struct_is_never_read(fresh_check, monkeypatch, caplog):
-    monkeypatch.setattr(worm, "FLOAT_ARRAY_FIELDS", np.array([0, 4, 4096], dtype=np.int64))
-    monkeypatch.setattr(worm, "float_array_header", None)  # would fail if called
+    monkeypatch.setattr(physics, "FLOAT_ARRAY_FIELDS", np.array([0, 4, 4096], dtype=np.int64))
+    monkeypatch.setattr(physics, "float_array_header", None)  # would fail if called
     _falls_back_with_one_warning(caplog, "out of its")
 
 
 def test_another_field_packing_falls_back(fresh_check, monkeypatch, caplog):
-    monkeypatch.setattr(worm, "STATE_FIELDS", 5)  # as if pymunk packed five floats a body
+    monkeypatch.setattr(physics, "STATE_FIELDS", 5)  # as if pymunk packed five floats a body
     _falls_back_with_one_warning(caplog, "packs the body fields otherwise")
 
 
@@ -233,26 +235,26 @@ def test_a_compiled_loop_that_differs_from_the_api_falls_back(fresh_check, monke
 
 def test_private_pointers_are_checked_for_their_c_types():
     body = worm.pymunk.Body(1.0, 1.0)
-    assert worm._pointer(body, "_body", "cpBody *") is body._body
-    with pytest.raises(worm._LayoutError, match="Body._body is not a cpSpace"):
-        worm._pointer(body, "_body", "cpSpace *")
-    with pytest.raises(worm._LayoutError, match="Body._gone is not a cpBody"):
-        worm._pointer(body, "_gone", "cpBody *")
+    assert physics.pointer(body, "_body", "cpBody *") is body._body
+    with pytest.raises(physics.LayoutError, match="Body._body is not a cpSpace"):
+        physics.pointer(body, "_body", "cpSpace *")
+    with pytest.raises(physics.LayoutError, match="Body._gone is not a cpBody"):
+        physics.pointer(body, "_gone", "cpBody *")
 
 
 def test_a_threaded_space_is_not_stepped_compiled(monkeypatch, caplog):
     space = worm.pymunk.Space(threaded=True)
-    with pytest.raises(worm._LayoutError, match="cpHastySpaceStep"):
-        worm._BatchLoop(space, [], [])
+    with pytest.raises(physics.LayoutError, match="cpHastySpaceStep"):
+        physics.BatchLoop(space, [], [])
     # a worm whose own space the loop refuses (the check at first use having passed) steps
     # through pymunk's API, with one warning
     assert worm.compiled_physics_problem() is None
-    refuse = worm._BatchLoop
+    refuse = physics.BatchLoop
 
     def refusing(space, sticks, motors):
         refuse(worm.pymunk.Space(threaded=True), sticks, motors)
 
-    monkeypatch.setattr(worm, "_BatchLoop", refusing)
+    monkeypatch.setattr(worm, "BatchLoop", refusing)
     env, ref = WormEnv(), ReferenceWorm()
     assert_same_result(env.reset(seed=5), ref.reset(seed=5))
     with caplog.at_level(logging.WARNING, logger="mpq_cli.envs.worm"):
@@ -296,7 +298,7 @@ def test_the_loops_arrays_are_pymunks_and_read_as_the_api_reads():
     assert state.num == STATE_FIELDS * N_STICKS  # the read iterator's cursor
     assert forces.num == FORCE_FIELDS * N_STICKS  # the write iterator's
     # the read array holds each stick's state as of its last sub-step's start
-    before = np.frombuffer(worm._ffi.buffer(state.arr, 8 * state.num)).copy()
+    before = np.frombuffer(physics._ffi.buffer(state.arr, 8 * state.num)).copy()
     ref = ReferenceWorm()
     ref.reset(seed=0)
     n = ref.config.substeps_per_cycle
