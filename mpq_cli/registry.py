@@ -103,7 +103,7 @@ class FigureSpec:
     """What Q is in this problem, with its unit, for the Q maps' colour bar."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)  # rows say which field each value is
 class EnvSpec:
     """One environment (``env=<name>``) and the protocol that runs it
     (``protocol=<name>``)."""
@@ -130,7 +130,7 @@ class EnvSpec:
     """What the report's figures know of its runs."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class ApproxSpec:
     """One Q-function approximator (``approx=<name>``)."""
 
@@ -235,41 +235,50 @@ _SELLER_FIGURES = FigureSpec(
     value_label="Q: discounted profit ($)")
 
 ENVS: dict[str, EnvSpec] = {spec.name: spec for spec in (
-    EnvSpec("seller", SellerConfig, make_seller, SellerProtocolConfig, run_seller,
-            "fraction_of_best", ("agent.experiences=300",), _seller_grid, terminates=False,
+    EnvSpec(name="seller", config=SellerConfig, make=make_seller,
+            protocol=SellerProtocolConfig, run=run_seller, headline="fraction_of_best",
+            smoke=("agent.experiences=300",), prepare=_seller_grid, terminates=False,
             figures=_SELLER_FIGURES),
-    EnvSpec("pendulum", PendulumConfig, make_pendulum, PendulumProtocolConfig, run_pendulum,
-            "balance_steps", ("agent.experiences=216", "protocol.eval_episodes=2",
-                              "protocol.eval_cap=50"), _pendulum_thesis, terminates=True,
+    EnvSpec(name="pendulum", config=PendulumConfig, make=make_pendulum,
+            protocol=PendulumProtocolConfig, run=run_pendulum, headline="balance_steps",
+            smoke=("agent.experiences=216", "protocol.eval_episodes=2",
+                   "protocol.eval_cap=50"),
+            prepare=_pendulum_thesis, terminates=True,
             figures=FigureSpec("balance steps per evaluation episode (mean)",
                                split_by=("env.preset",), reference=Reference(
                 "the evaluation's step cap", setting="protocol.eval_cap"),
                 dims={"angle": "pole angle (rad)", "velocity": "angular velocity (rad/s)",
                       "action": "force (push left, none, push right)"},
                 value_label="Q: discounted reward (-1 at a fall)")),
-    EnvSpec("worm", WormConfig, make_worm, WormProtocolConfig, run_worm, "speed",
-            _WORM_SMOKE, terminates=False, figures=FigureSpec(
+    EnvSpec(name="worm", config=WormConfig, make=make_worm, protocol=WormProtocolConfig,
+            run=run_worm, headline="speed", smoke=_WORM_SMOKE, terminates=False,
+            figures=FigureSpec(
                 "speed: mean reward per step (m)", trajectories=True,
                 dims={"heading_bin": "heading (bin of 10)", "gait": "gait (index of 75)"},
                 value_label="Q: discounted progress (m)")),
-    EnvSpec("gridworld", GridWorldConfig, make_gridworld, GridWorldProtocolConfig,
-            run_gridworld, "return", ("agent.experiences=200",), terminates=True,
+    EnvSpec(name="gridworld", config=GridWorldConfig, make=make_gridworld,
+            protocol=GridWorldProtocolConfig, run=run_gridworld, headline="return",
+            smoke=("agent.experiences=200",), terminates=True,
             figures=FigureSpec("return per evaluation episode")),
-    EnvSpec("gym", GymConfig, make_gym, GymProtocolConfig, run_gym, "return",
-            ("agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
-             "protocol.max_episode_steps=50"),
+    EnvSpec(name="gym", config=GymConfig, make=make_gym, protocol=GymProtocolConfig,
+            run=run_gym, headline="return",
+            smoke=("agent.experiences=300", "protocol.eval_every=150",
+                   "protocol.eval_episodes=1", "protocol.max_episode_steps=50"),
             figures=FigureSpec("return per evaluation episode", split_by=("env.id",))),
 )}
 """The environments, by ``env=`` name."""
 
 APPROXES: dict[str, ApproxSpec] = {spec.name: spec for spec in (
-    ApproxSpec("moving", MovingConfig, MovingPrototypes, "Moving Prototypes", "tab:blue",
-               tree_snapshot=True),
-    ApproxSpec("table", TableConfig, QTable, "explicit table", "tab:orange"),
-    ApproxSpec("batch", BatchTreeConfig, BatchTreeLearner, "batch (regression tree)",
-               "tab:green", ("approx.batch_size=50", "approx.sweeps=2"), _whole_batches),
-    ApproxSpec("lspi", LSPIConfig, make_lspi, "LSPI", "tab:red"),
-    ApproxSpec("tiles", TilesConfig, TileCoding, "tile coding (CMAC)", "tab:purple"),
+    ApproxSpec(name="moving", config=MovingConfig, make=MovingPrototypes,
+               label="Moving Prototypes", colour="tab:blue", tree_snapshot=True),
+    ApproxSpec(name="table", config=TableConfig, make=QTable, label="explicit table",
+               colour="tab:orange"),
+    ApproxSpec(name="batch", config=BatchTreeConfig, make=BatchTreeLearner,
+               label="batch (regression tree)", colour="tab:green",
+               smoke=("approx.batch_size=50", "approx.sweeps=2"), prepare=_whole_batches),
+    ApproxSpec(name="lspi", config=LSPIConfig, make=make_lspi, label="LSPI", colour="tab:red"),
+    ApproxSpec(name="tiles", config=TilesConfig, make=TileCoding, label="tile coding (CMAC)",
+               colour="tab:purple"),
 )}
 """The approximators, by ``approx=`` name, in the order the report lists them."""
 
