@@ -25,13 +25,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import IO
 
-from joblib._parallel_backends import ParallelBackendBase
-
 from mpq_cli.app import check_output_dir
 from mpq_cli.config import ConfigError
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
 
 __all__ = ["EXPERIMENTS", "LONGEST_FIRST", "QUICK", "reproduce_main"]
+
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+               "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS",
+               "NUMEXPR_NUM_THREADS")
+"""The variables that cap a process's BLAS, OpenMP and numba threads: the ones joblib's
+workers set (its private ``MAX_NUM_THREADS_VARS``, which tests/test_reproduce.py holds this
+list to), so a sweep run in its own process is capped as a joblib worker would be."""
 
 EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_lspi", "worm",
                "capacity", "capacity_table", "capacity_pendulum", "seller_10cent",
@@ -131,7 +136,7 @@ def _reproduce(args: argparse.Namespace, out: Path) -> int:
     # it, a sweep running its jobs in its own process lets OpenBLAS use every core: too
     # many threads beside the other lanes, and LSPI's weights change in their last bits
     threads = str(max(1, cores // (lanes * per_sweep)))
-    env = {**{var: threads for var in ParallelBackendBase.MAX_NUM_THREADS_VARS}, **os.environ}
+    env = {**{var: threads for var in THREAD_VARS}, **os.environ}
     failed: list[str] = []
     t0 = time.perf_counter()
     running: dict[str, tuple[subprocess.Popen[str], IO[str], float]] = {}
