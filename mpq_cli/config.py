@@ -317,11 +317,12 @@ def validate(cfg: DictConfig) -> Settings:
                     logger=logger)
 
 
-def _unknown_key(prefix: str, node: Any, schema: type) -> str | None:
+def _unknown_key(prefix: str, node: Any, schema: type) -> tuple[str, type] | None:
     """The first key of ``node`` that ``schema`` (or a dataclass nested in it) does not
-    declare, as a dotted path under ``prefix``. Hydra lets ``+key=value`` and ``++key=value``
-    add a key to a structured node, and OmegaConf's merge into the same type keeps it, so
-    without this walk such a typo would be recorded in config.yaml and never read."""
+    declare, as a dotted path under ``prefix``, with the class that would declare it. Hydra
+    lets ``+key=value`` and ``++key=value`` add a key to a structured node, and OmegaConf's
+    merge into the same type keeps it, so without this walk such a typo would be recorded in
+    config.yaml and never read."""
     if not isinstance(node, DictConfig):
         return None
     hints = typing.get_type_hints(schema)
@@ -329,7 +330,7 @@ def _unknown_key(prefix: str, node: Any, schema: type) -> str | None:
     for key in node.keys():
         key = str(key)
         if key not in declared:
-            return f"{prefix}.{key}"
+            return f"{prefix}.{key}", schema
         t = hints.get(key)
         if isinstance(t, type) and is_dataclass(t):
             deeper = _unknown_key(f"{prefix}.{key}", node._get_node(key), t)
@@ -398,12 +399,9 @@ def _is_default(settings: Settings, key: str) -> bool:
 def _section(name: str, node: Any, schema: type) -> Any:
     bad = _unknown_key(name, node, schema)
     if bad is not None:
-        owner = bad.rsplit(".", 1)[0]
-        where = schema
-        for part in owner.split(".")[1:]:
-            where = typing.get_type_hints(where)[part]
-        allowed = ", ".join(f.name for f in fields(where))
-        raise ConfigError(f"{bad}: unknown key; allowed here: {allowed}")
+        key, owner = bad
+        allowed = ", ".join(f.name for f in fields(owner))
+        raise ConfigError(f"{key}: unknown key; allowed here: {allowed}")
     try:
         merged = OmegaConf.merge(OmegaConf.structured(schema), node or {})
         return OmegaConf.to_object(merged)

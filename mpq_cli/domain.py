@@ -17,7 +17,6 @@ Point = Sequence[float] | np.ndarray
 """Coordinates in the domain's units: a sequence or a 1-D array."""
 
 
-
 def finite_reward(reward: float) -> float:
     """``reward`` as a float, or the one line every learner refuses a non-finite reward
     with: a NaN or infinite reward would reach every value that bootstraps from it."""

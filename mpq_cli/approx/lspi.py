@@ -507,9 +507,9 @@ class LSPIApproximator(Approximator):
     def learn(self, state: Point, action: Point, reward: float,
               next_state: Point, terminal: bool) -> Update:
         s, s2 = self._state(state), self._state(next_state, "a next state")
-        a = self.action_index(action)
         check_experiences(s[None, :], np.zeros((1, 0)), np.array([float(reward)]),
-                          s2[None, :], np.array([terminal]))
+                          s2[None, :], np.array([terminal]))  # before the clip count moves
+        a = self.action_index(action)
         i = self._free_row()
         self._s[i], self._a[i], self._r[i] = s, a, float(reward)
         self._s2[i], self._t[i] = s2, bool(terminal)

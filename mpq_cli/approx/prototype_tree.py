@@ -472,4 +472,3 @@ class PrototypeTree:
                 if not math.isclose(float(sm[s, i, :, 0].sum()), float(sf[s, K.SF_N])):
                     fail(f"statistics slot {s}'s bins in dimension {i} do not hold its "
                          f"{sf[s, K.SF_N]} samples")
-
