@@ -45,7 +45,7 @@ BASE = {
                      "table4_1"),
     "pendulum_moving": ([*PENDULUM, "approx=moving", "agent.experiences=216"], None),
     "pendulum_lspi": ([*PENDULUM, "approx=lspi", "protocol.thesis_experiences=false",
-                       "protocol.experiences=300"], None),
+                       "agent.experiences=300"], None),
     "worm_moving": (["env=worm", "approx=moving", "agent.experiences=20",
                      "protocol.eval_every=10", "protocol.eval_steps=5",
                      "protocol.eval_headings=1", "env.substeps_per_cycle=10"], None),

@@ -1,6 +1,7 @@
 # mpq run: the primary config. Groups: env, approx, protocol (follows env), agent (per env
-# defaults), logger, experiment (files in experiments/). Every group option starts from its
-# structured-config schema in mpq_cli/config.py, which documents and validates each field.
+# defaults), logger, experiment (files in experiments/). The env, approx, protocol and agent
+# options come from the components' registrations (no files here): each is its structured
+# config schema (mpq_cli/config.py), which documents and validates each field.
 defaults:
   - /schema/config@_here_
   - env: pendulum

@@ -15,6 +15,15 @@ defaults:
 logger:
   every: 10
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 30  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - "approx.capacity=20,60"
+    - "seed=0,1"
+    - agent.experiences=300
+
 hydra:
   sweeper:
     params:

@@ -11,6 +11,18 @@ defaults:
 logger:
   every: 10
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 60  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - env.preset=small
+    - "approx.capacity=20,100"
+    - seed=0
+    - agent.experiences=216
+    - protocol.eval_episodes=2
+    - protocol.eval_cap=100
+
 hydra:
   sweeper:
     params:

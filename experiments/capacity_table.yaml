@@ -10,6 +10,14 @@ defaults:
 logger:
   every: 10
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 10  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - seed=0
+    - agent.experiences=300
+
 hydra:
   sweeper:
     params:

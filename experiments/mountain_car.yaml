@@ -27,6 +27,18 @@ agent:
     epsilon_end: null
     decay_experiences: 0
 
+# what mpq reproduce does with this file (mpq run reads none of it): MountainCar is
+# not a thesis experiment (docs/decisions.md D47), so a reproduce leaves it out;
+# mpq reproduce --only mountain_car runs it, and --quick with it its quick version
+reproduce:
+  include: false
+  cost: 600  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - seed=0
+    - agent.experiences=2000
+    - protocol.eval_every=1000
+    - protocol.eval_episodes=1
+
 hydra:
   sweeper:
     params:

@@ -9,6 +9,16 @@ defaults:
   - override /env: pendulum
   - override /approx: lspi
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 40  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - env.preset=small
+    - seed=0
+    - protocol.eval_episodes=2
+    - protocol.eval_cap=100
+
 hydra:
   sweeper:
     params:

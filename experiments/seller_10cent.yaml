@@ -20,6 +20,15 @@ agent:
 approx:
   capacity: 1000
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 15  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - seed=0
+    - agent.experiences=600
+    - approx.capacity=100
+
 hydra:
   sweeper:
     params:

@@ -13,6 +13,14 @@ env:
 agent:
   experiences: 108000
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 8  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - seed=0
+    - agent.experiences=600
+
 hydra:
   sweeper:
     params:

@@ -23,6 +23,14 @@ logger:
 protocol:
   eval_every: 1080
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 50  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - "seed=0,1"
+    - agent.experiences=600
+
 hydra:
   sweeper:
     params:

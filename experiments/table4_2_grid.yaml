@@ -15,6 +15,16 @@ defaults:
 protocol:
   eval_every: 1
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 25  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - "+batch_setting=b441_x46"
+    - approx.extra_iterations=1
+    - approx.sweeps=2
+    - "approx.min_samples=2,6"
+
 hydra:
   sweeper:
     params:

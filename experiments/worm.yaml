@@ -10,6 +10,19 @@
 defaults:
   - override /env: worm
 
+# what mpq reproduce does with this file (mpq run reads none of it)
+reproduce:
+  include: true
+  cost: 120  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  quick:
+    - seed=0
+    - agent.experiences=200
+    - protocol.eval_every=100
+    - protocol.eval_steps=10
+    - protocol.eval_headings=1
+    - env.substeps_per_cycle=10
+    - protocol.reference_cycles=1
+
 hydra:
   sweeper:
     params:

@@ -69,10 +69,10 @@ class AgentConfig:
     gamma: float = 0.7
     """Discount rate, in [0, 1]; below 1 where no episode ends (the seller, the worm)."""
     experiences: int | None = None
-    """The budget: learning experiences to feed, at least 1. None uses the protocol's own
-    ``protocol.experiences`` (seller 10,800, pendulum a 10,800 budget in rounds, worm 25,000
-    steps), or a batch learner's whole batches; a ``protocol.experiences`` off its default
-    that differs from this is refused."""
+    """The budget: learning experiences to feed, at least 1, the one key that sets it. None
+    uses the protocol's own (seller 10,800, pendulum a 10,800 budget in rounds or LSPI's
+    thesis count with ``protocol.thesis_experiences``, worm 25,000 steps, grid world 2,000,
+    gymnasium 20,000), or a batch learner's whole batches."""
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     """Action choice in on-line protocols (worm, gridworld, gym, seller sampling=online)."""
 

@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 
 from omegaconf import DictConfig, OmegaConf
 
-from mpq_cli.config import ConfigError, one_line, register
+from mpq_cli.config import ConfigError, moved, one_line, register
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
 from mpq_cli.sweep import JOBS
 
@@ -108,6 +108,11 @@ def _hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
         msg = one_line(cause)
         obj = getattr(cause, "object_type", None)
         if "not in" in msg and dataclasses.is_dataclass(obj):
+            key = msg.split(':', 1)[0]
+            given = [o.partition("=")[2] for o in overrides if _key(o) == key]
+            gone = moved(key, given[-1] if given else None)
+            if gone is not None:
+                return gone
             allowed = ", ".join(f.name for f in dataclasses.fields(obj))
             return f"{msg.split(':', 1)[0]}: unknown key; allowed here: {allowed}"
         return msg
@@ -175,6 +180,10 @@ def preflight(argv: Sequence[str]) -> Preflight:
     if len(modes) > 1:
         _fail(f"{' and '.join(modes)} cannot be combined (Hydra runs one mode at a time; "
               f"--cfg shows one job's config: give it a single value per key, without -m)")
+    given = [o for o in args.overrides if _key(o).split(".")[0] == "reproduce"]
+    if given:  # an experiment file's section for mpq reproduce, not a setting of a run
+        _fail(f"{_key(given[0])}: read by mpq reproduce from the experiment file, not a "
+              f"setting of mpq run; give the settings themselves (its quick overrides, say)")
     conf = Path(args.config_dir).resolve() if args.config_dir else CONF_DIR
     name = args.config_name or "config"
     seen: set[tuple[str, ...]] = set()

@@ -141,7 +141,18 @@ def _drop_stdout(stdout: TextIO | None) -> None:
 
 
 def _dispatch(argv: Sequence[str] | None) -> int:
+    from mpq_cli.registry import ComponentError
+
     args_list = list(sys.argv[1:] if argv is None else argv)
+    try:
+        return _command(args_list)
+    except ComponentError as exc:  # an installed package's component that cannot be read
+        command = f"mpq {args_list[0]}" if args_list else "mpq"
+        sys.stderr.write(f"{command}: error: {exc}\n")
+        return 2
+
+
+def _command(args_list: list[str]) -> int:
     if args_list and args_list[0] == "reproduce":
         from mpq_cli.reproduce import reproduce_main
 

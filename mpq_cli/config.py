@@ -3,10 +3,12 @@ in Hydra's ConfigStore so that composition type-checks every value and rejects u
 and :func:`validate`, which turns a composed config into typed settings and range-checks them.
 
 The ``env``, ``approx`` and ``protocol`` schemas are the registered components' own config
-classes plus their name (``mpq_cli.registry``). Each group file in ``conf/`` starts from its
-schema (``defaults: [/schema/<group>/<option>@_here_, _self_]``), so the YAML only states
-what differs from the dataclass defaults, and the dataclasses stay the one place where a
-setting is defined and documented.
+classes plus their name (``mpq_cli.registry``), and each is also the group's option of that
+name (``agent=<env>`` is the agent's schema with the environment's ``EnvSpec.agent``
+defaults), so a component needs no YAML file. A preset in ``conf/<group>/`` starts from its
+schema (``defaults: [/schema/<group>/<option>@_here_, _self_]``) and states only what differs
+from the dataclass defaults, so the dataclasses stay the one place where a setting is defined
+and documented.
 """
 
 from __future__ import annotations
@@ -30,12 +32,28 @@ from mpq_cli.agent import AgentConfig
 from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
 from mpq_cli.registry import schema
 
-__all__ = ["ConfigError", "LoggerConfig", "Settings", "check_unread", "register", "unread",
-           "validate"]
+__all__ = ["MOVED", "ConfigError", "LoggerConfig", "Settings", "check_unread", "moved",
+           "register", "unread", "validate"]
 
 
 class ConfigError(ValueError):
     """A config value the run cannot start with; the message is one line naming the key."""
+
+
+MOVED: dict[str, tuple[str, str]] = {
+    "protocol.experiences": ("agent.experiences", "the budget"),
+}
+"""Keys that are gone, each with the key that took its place and what that key is."""
+
+
+def moved(key: str, value: str | None = None) -> str | None:
+    """The one line for a key that is gone (:data:`MOVED`), naming the key to use instead
+    (with ``value``, as the override to give), or None for any other key."""
+    if key not in MOVED:
+        return None
+    new, what = MOVED[key]
+    use = f"give {new}={value}" if value is not None else f"give {new} instead"
+    return f"{key}: no longer a key; {what} is {new}: {use}"
 
 
 # --------------------------------------------------------------------------- logger, run
@@ -98,6 +116,20 @@ class LoggerConfig:
 
 
 @dataclass
+class ReproduceConfig:
+    """What ``mpq reproduce`` does with an experiment file: its ``reproduce:`` section.
+    ``mpq run`` reads none of it (and refuses it on the command line)."""
+
+    include: bool = False
+    """Whether ``mpq reproduce`` runs the experiment (``--only`` runs it either way)."""
+    cost: float = 0.0
+    """Its sweep's rough wall time in a full reproduce on 2 cores (s): the lanes take the
+    costliest first, so that they end close together."""
+    quick: list[str] = field(default_factory=list)
+    """The overrides that make it small, for ``mpq reproduce --quick``."""
+
+
+@dataclass
 class RunSchema:
     """The top level of ``conf/config.yaml``."""
 
@@ -108,6 +140,9 @@ class RunSchema:
     protocol: Any = None
     agent: AgentConfig = field(default_factory=AgentConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
+    reproduce: ReproduceConfig | None = None
+    """An experiment file's ``reproduce:`` section (:class:`ReproduceConfig`), read by
+    ``mpq reproduce`` only; None for a run of no experiment."""
 
 
 ENVS: dict[str, type] = {name: schema(spec.config, name, __name__)
@@ -205,6 +240,16 @@ def register() -> None:
             cs.store(group=f"schema/{group}", name=option, node=node)
     cs.store(group="schema/agent", name="agent", node=AgentConfig)
     cs.store(group="schema/logger", name="logger", node=LoggerConfig)
+    # every registered component is an option of its group with no YAML file: env=<name>,
+    # protocol=<name> and agent=<name> (its agent defaults) for an environment,
+    # approx=<name> for an approximator; a conf/<group>/<name>.yaml, where there is one, is
+    # found first (Hydra searches the config directory before the ConfigStore)
+    for group, options in GROUPS.items():
+        for option, node in options.items():
+            cs.store(group=group, name=option, node=node)
+    for name, spec in R.ENVS.items():
+        cs.store(group="agent", name=name,
+                 node=OmegaConf.merge(OmegaConf.structured(AgentConfig), dict(spec.agent)))
 
 
 # ------------------------------------------------------------------------------ validation
@@ -396,10 +441,17 @@ def _is_default(settings: Settings, key: str) -> bool:
     return bool(getattr(obj, name) == default)
 
 
+def _value(value: Any) -> str | None:
+    return None if value is None or isinstance(value, DictConfig) else str(value)
+
+
 def _section(name: str, node: Any, schema: type) -> Any:
     bad = _unknown_key(name, node, schema)
     if bad is not None:
         key, owner = bad
+        gone = moved(key, _value(OmegaConf.select(node, key.partition(".")[2])))
+        if gone is not None:
+            raise ConfigError(gone)
         allowed = ", ".join(f.name for f in fields(owner))
         raise ConfigError(f"{key}: unknown key; allowed here: {allowed}")
     try:

@@ -1,10 +1,19 @@
 """Every component ``mpq run`` can put together, each registered once.
 
 An environment brings its config class, the factory that makes it and the learners' domain
-over it, its protocol (config class and runner) and the evaluation figure it is judged by;
-an approximator brings its config class, its factory and how the report names it. The
-config store (``mpq_cli.config``), the runner, the report and the tests read these tables,
-so adding a component is its module, one entry here and one YAML file in ``conf/``.
+over it, its protocol (config class and runner), the evaluation figure it is judged by and
+what its evaluations log; an approximator brings its config class, its factory, how the
+report names it and what its snapshots log. Each declares all of it in one
+:class:`EnvSpec` or :class:`ApproxSpec`, next to its code. The config store
+(``mpq_cli.config``), the runner, the log schemas and the report read these tables, so
+adding a component is its module and its registration: no YAML file is needed, and a
+``conf/<group>/<name>.yaml`` is only a preset over the registered defaults.
+
+The tables are filled on first use, not at import: from :data:`BUILTIN`, then from every
+installed package's entry points in the group ``mpq.components`` (:data:`ENTRY_POINTS`),
+each naming one spec or a sequence of specs. So ``import mpq_cli.registry`` loads no
+component, and a package that ships an entry point adds its components to ``mpq run``,
+the report and the tests' loops over the registry.
 
 Each entry's ``smoke`` overrides shrink a run to about a second; the tests run every
 environment with every approximator through ``run(cfg)`` on them.
@@ -12,54 +21,38 @@ environment with every approximator through ``run(cfg)`` on them.
 
 from __future__ import annotations
 
-import logging
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, is_dataclass, make_dataclass, replace
-from typing import Any
+import functools
+import importlib
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field, is_dataclass, make_dataclass
+from importlib.metadata import entry_points
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
-from mpq_cli.approx.base import Approximator, check_memory
-from mpq_cli.approx.batch_tree import BatchTreeConfig, BatchTreeLearner
-from mpq_cli.approx.lspi import LSPIConfig, make_lspi
-from mpq_cli.approx.moving import MovingConfig, MovingPrototypes
-from mpq_cli.approx.table import QTable, TableConfig
-from mpq_cli.approx.tiles import TileCoding, TilesConfig
-from mpq_cli.constraints import FieldError
-from mpq_cli.domain import Domain
-from mpq_cli.envs.gridworld import GridWorldConfig, make_gridworld
-from mpq_cli.envs.gym_adapter import GymConfig, make_gym
-from mpq_cli.envs.pendulum import PendulumConfig, make_pendulum
-from mpq_cli.envs.seller import PriceGridQ, SellerConfig, check_price, make_seller, oracle_q
-from mpq_cli.envs.worm import WormConfig, make_worm
-from mpq_cli.protocols.base import ProtocolConfig, ProtocolRunner
-from mpq_cli.protocols.gridworld import GridWorldProtocolConfig, run_gridworld
-from mpq_cli.protocols.gym import GymProtocolConfig, run_gym
-from mpq_cli.protocols.pendulum import (
-    THESIS_LSPI_SAMPLES,
-    PendulumProtocolConfig,
-    run_pendulum,
-)
-from mpq_cli.protocols.seller import (
-    GRID_SAMPLINGS,
-    SellerProtocolConfig,
-    check_grid,
-    grid_step_for,
-    run_seller,
-)
-from mpq_cli.protocols.worm import WormProtocolConfig, run_worm
+from mpq_cli.logfields import LogFields
 
-log = logging.getLogger(__name__)
+if TYPE_CHECKING:
+    from mpq_cli.approx.base import Approximator
+    from mpq_cli.domain import Domain
+    from mpq_cli.envs.seller import PriceGridQ
+    from mpq_cli.protocols.base import ProtocolRunner
 
-__all__ = ["APPROXES", "ENVS", "ApproxSpec", "EnvSpec", "FigureSpec", "Reference",
-           "UnknownComponent", "approx_spec", "env_spec", "schema"]
+__all__ = ["APPROXES", "BUILTIN", "ENTRY_POINTS", "ENVS", "ApproxSpec", "ComponentError",
+           "EnvSpec", "FigureSpec", "LogFields", "Reference", "UnknownComponent",
+           "approx_spec", "env_spec", "schema"]
 
-EnvFactory = Callable[[Any], tuple[Any, Domain]]
+EnvFactory = Callable[[Any], "tuple[Any, Domain]"]
 """``make(config) -> (environment, domain)``."""
-ApproxFactory = Callable[[Domain, Any, float, float], Approximator]
+ApproxFactory = Callable[["Domain", Any, float, float], "Approximator"]
 """``make(domain, config, alpha, gamma) -> approximator``."""
 
 
 class UnknownComponent(ValueError):
     """A name that is not registered; the message lists the registered ones."""
+
+
+class ComponentError(RuntimeError):
+    """A registration that cannot be read (an entry point that fails to load, a name taken
+    twice); the message is one line naming the entry point."""
 
 
 @dataclass(frozen=True)
@@ -113,10 +106,17 @@ class EnvSpec:
     """Its settings, a dataclass: the ``env.*`` keys."""
     make: EnvFactory
     protocol: type
-    """The protocol's settings, a dataclass with an ``experiences`` budget: ``protocol.*``."""
+    """The protocol's settings, a dataclass (``protocol.*``) deriving from
+    :class:`~mpq_cli.protocols.base.ProtocolConfig`, whose ``experiences`` default is the
+    protocol's own budget."""
     run: ProtocolRunner
     headline: str
     """The evaluation result a run is judged by first (progress bar, log, learning curves)."""
+    eval: LogFields
+    """The fields of its ``/eval`` messages (the log's closed schema is built from these)."""
+    agent: Mapping[str, Any] = field(default_factory=dict)
+    """The ``agent.*`` defaults of ``agent=<name>`` (the option ``env=<name>`` chooses), as
+    a nested mapping: ``{"gamma": 0.9, "exploration": {"epsilon": 0.2}}``."""
     smoke: tuple[str, ...] = ()
     """Overrides that shrink a run to about a second (the tests' end-to-end runs)."""
     prepare: Callable[[Any, Any, Any, Approximator], Any] | None = None
@@ -142,144 +142,115 @@ class ApproxSpec:
     """What the report calls it."""
     colour: str
     """Its colour in the report's figures (a matplotlib colour)."""
+    snapshot: LogFields
+    """The fields its ``snapshot()`` adds to ``/approx/snapshot`` (beside ``index``,
+    ``approx``, ``config`` and ``tuples``, which every snapshot has)."""
+    stats: LogFields | None = None
+    """The counters its ``stats()`` adds to ``/approx/stats`` beside ``tuples``, if any."""
     smoke: tuple[str, ...] = ()
     """Overrides that shrink a run to about a second."""
     prepare: Callable[[Any, Approximator, str | None], Any] | None = None
     """``prepare(protocol, approx, given) -> protocol``: what the learner needs of the
-    protocol (``given``: the key that gives the budget, ``agent.experiences`` or
-    ``protocol.experiences``, or None where the protocol's own default stands); raises
-    ValueError, its message starting with the key it names."""
+    protocol (``given``: ``"agent.experiences"`` where the config gives the budget, None
+    where the protocol's own default stands); raises ValueError, its message starting with
+    the key it names."""
     tree_snapshot: bool = False
     """Whether its /approx/snapshot is a prototype tree, which the report draws as a Q map."""
 
 
-# ------------------------------------------------------------------ protocol preparation
-def _seller_grid(proto: SellerProtocolConfig, env_config: SellerConfig, env: Any,
-                 approx: Approximator) -> SellerProtocolConfig:
-    """The evaluation's start checked against the price grid, and the "grid" samplings'
-    step: given, or one whole batch of a batch learner."""
-    check_price("eval_start", proto.eval_start, env_config)
-    if proto.sampling not in GRID_SAMPLINGS:
-        return proto
-    step = proto.grid_step
-    if step is None:  # a batch learner's batch is one whole grid
-        step = grid_step_for(len(env.prices), approx.batch_size)
-    check_grid(len(env.prices), step)  # "grid_step must divide ...": the runner adds the group
-    return replace(proto, grid_step=step)
-
-
-def _pendulum_thesis(proto: PendulumProtocolConfig, env_config: PendulumConfig, env: Any,
-                     approx: Approximator) -> PendulumProtocolConfig:
-    if not proto.thesis_experiences:
-        return proto
-    return replace(proto, experiences=THESIS_LSPI_SAMPLES[env_config.preset])
-
-
-def _whole_batches(proto: ProtocolConfig, approx: Approximator,
-                   given: str | None) -> ProtocolConfig:
-    """A batch learner's budget is whole batches (thesis A.4): a partial last batch would
-    replace the model with a tree fitted on the remainder alone. So where the config gives
-    no budget, the protocol feeds ``batch_size * (1 + extra_iterations)`` experiences; a
-    budget given (by the key ``given``) is fed as it is, and ``extra_iterations`` set
-    beside it must agree with it. Evaluations fall on batch boundaries: one mid-batch would
-    fit the partial batch (D28) and so change what the learner does. A protocol that fits
-    after every round of its own (``own_rounds``) is left alone. A budget in whole batches
-    that differs from the protocol's, and a partial last batch, are each one line of the
-    run's log."""
-    assert isinstance(approx, BatchTreeLearner)  # its prepare: registered with it below
-    if proto.own_rounds:
-        return proto
-    size, extra = int(approx.config.batch_size), int(approx.config.extra_iterations)
-    whole = int(approx.total_experiences)
-    if given is None:
-        if proto.experiences != whole:
-            log.info("approx=batch: budget %s experiences, %s (approx.batch_size x (1 + "
-                     "approx.extra_iterations)), instead of protocol.experiences=%s; "
-                     "agent.experiences sets it exactly", f"{whole:,}",
-                     _batches(1 + extra, size), f"{proto.experiences:,}")
-        proto = proto.with_experiences(whole)
-    elif extra > 0 and proto.experiences != whole:
-        raise FieldError("extra_iterations", f"{extra} makes the budget {whole:,} experiences "
-                         f"({_batches(1 + extra, size)}), which conflicts with "
-                         f"{given}={proto.experiences}; give one of them")
-    elif proto.experiences % size:
-        full, part = divmod(int(proto.experiences), size)
-        split = (f"{_batches(full, size)} and a partial one of {part:,}, whose tree, "
-                 f"fitted on those alone at the end, replaces the model" if full else
-                 f"less than one batch of {size:,} (approx.batch_size): its one tree is "
-                 f"fitted at the end")
-        log.warning("approx=batch: the budget of %s experiences (%s) is %s",
-                    f"{proto.experiences:,}", given, split)
-    rows = min(size, int(proto.experiences))  # the most experiences stored at once
-    check_memory("batch_size", f"{size:,} stores {rows:,} experiences at once, which",
-                 approx.held_bytes(rows), "choose a smaller approx.batch_size", group="approx")
-    return proto.at_batch_ends(size)
-
-
-def _batches(n: int, size: int) -> str:
-    return f"{n:,} whole batch{'' if n == 1 else 'es'} of {size:,}"
-
-
 # ------------------------------------------------------------------------ the registry
-_WORM_SMOKE = ("agent.experiences=30", "protocol.eval_every=15", "protocol.eval_steps=5",
-               "protocol.eval_headings=1", "env.substeps_per_cycle=10",
-               "protocol.reference_cycles=1")
+BUILTIN = (
+    "mpq_cli.protocols.seller:COMPONENT", "mpq_cli.protocols.pendulum:COMPONENT",
+    "mpq_cli.protocols.worm:COMPONENT", "mpq_cli.protocols.gridworld:COMPONENT",
+    "mpq_cli.protocols.gym:COMPONENT",
+    "mpq_cli.approx.moving:COMPONENT", "mpq_cli.approx.table:COMPONENT",
+    "mpq_cli.approx.batch_tree:COMPONENT", "mpq_cli.approx.lspi:COMPONENT",
+    "mpq_cli.approx.tiles:COMPONENT",
+)
+"""The package's own components, as ``module:attribute`` (the form of an entry point), in
+the order the report lists them."""
 
-_SELLER_FIGURES = FigureSpec(
-    headline_label="fraction of the best response's profit (300 greedy steps)",
-    panel_by=("protocol.sampling",),
-    apart=(("table4_2", "seller_table4_2", "seller, Table 4.2 batches"),
-           ("table4_2_grid", "seller_table4_2", "seller, Table 4.2 batches")),
-    reference=Reference("the best response (1)", value=1.0), oracle_q=oracle_q,
-    dims={"competitor_price": "competitor's price ($)", "price": "own price ($)"},
-    value_label="Q: discounted profit ($)")
+ENTRY_POINTS = "mpq.components"
+"""The entry-point group other packages register components in: each entry point names an
+:class:`EnvSpec`, an :class:`ApproxSpec` or a sequence of them, e.g. in pyproject.toml::
 
-ENVS: dict[str, EnvSpec] = {spec.name: spec for spec in (
-    EnvSpec(name="seller", config=SellerConfig, make=make_seller,
-            protocol=SellerProtocolConfig, run=run_seller, headline="fraction_of_best",
-            smoke=("agent.experiences=300",), prepare=_seller_grid, terminates=False,
-            figures=_SELLER_FIGURES),
-    EnvSpec(name="pendulum", config=PendulumConfig, make=make_pendulum,
-            protocol=PendulumProtocolConfig, run=run_pendulum, headline="balance_steps",
-            smoke=("agent.experiences=216", "protocol.eval_episodes=2",
-                   "protocol.eval_cap=50"),
-            prepare=_pendulum_thesis, terminates=True,
-            figures=FigureSpec("balance steps per evaluation episode (mean)",
-                               split_by=("env.preset",), reference=Reference(
-                "the evaluation's step cap", setting="protocol.eval_cap"),
-                dims={"angle": "pole angle (rad)", "velocity": "angular velocity (rad/s)",
-                      "action": "force (push left, none, push right)"},
-                value_label="Q: discounted reward (-1 at a fall)")),
-    EnvSpec(name="worm", config=WormConfig, make=make_worm, protocol=WormProtocolConfig,
-            run=run_worm, headline="speed", smoke=_WORM_SMOKE, terminates=False,
-            figures=FigureSpec(
-                "speed: mean reward per step (m)", trajectories=True,
-                dims={"heading_bin": "heading (bin of 10)", "gait": "gait (index of 75)"},
-                value_label="Q: discounted progress (m)")),
-    EnvSpec(name="gridworld", config=GridWorldConfig, make=make_gridworld,
-            protocol=GridWorldProtocolConfig, run=run_gridworld, headline="return",
-            smoke=("agent.experiences=200",), terminates=True,
-            figures=FigureSpec("return per evaluation episode")),
-    EnvSpec(name="gym", config=GymConfig, make=make_gym, protocol=GymProtocolConfig,
-            run=run_gym, headline="return",
-            smoke=("agent.experiences=300", "protocol.eval_every=150",
-                   "protocol.eval_episodes=1", "protocol.max_episode_steps=50"),
-            figures=FigureSpec("return per evaluation episode", split_by=("env.id",))),
-)}
+    [project.entry-points."mpq.components"]
+    chain = "mpq_chain.chain:COMPONENT"
+"""
+
+
+def _specs(value: Any, where: str) -> list[EnvSpec | ApproxSpec]:
+    items = value if isinstance(value, (list, tuple)) else [value]
+    for item in items:
+        if not isinstance(item, (EnvSpec, ApproxSpec)):
+            raise ComponentError(f"{where}: names {type(item).__name__}, not an EnvSpec or "
+                                 f"ApproxSpec (mpq_cli.registry)")
+    return list(items)
+
+
+@functools.cache
+def _tables() -> dict[type, dict[str, Any]]:
+    """Every registered component by kind and name: the package's, then the entry
+    points' (sorted by name, so the order does not depend on the install order)."""
+    found: list[tuple[str, Any]] = []
+    for ref in BUILTIN:
+        module, _, attr = ref.partition(":")
+        found.append((ref, getattr(importlib.import_module(module), attr)))
+    for ep in sorted(entry_points(group=ENTRY_POINTS), key=lambda e: (e.name, e.value)):
+        where = f"entry point {ep.name} = {ep.value!r} ({ENTRY_POINTS}, package {_dist(ep)})"
+        try:
+            found.append((where, ep.load()))
+        except Exception as exc:  # a broken plugin: one line naming it, not a traceback
+            raise ComponentError(f"{where}: cannot be loaded: {type(exc).__name__}: "
+                                 f"{exc}") from exc
+    tables: dict[type, dict[str, Any]] = {EnvSpec: {}, ApproxSpec: {}}
+    owner: dict[tuple[type, str], str] = {}
+    for where, value in found:
+        for spec in _specs(value, where):
+            kind = type(spec)
+            if spec.name in tables[kind]:
+                group = "env" if kind is EnvSpec else "approx"
+                raise ComponentError(f"{where}: {group}={spec.name} is registered already, by "
+                                     f"{owner[kind, spec.name]}")
+            tables[kind][spec.name] = spec
+            owner[kind, spec.name] = where
+    return tables
+
+
+def _dist(ep: Any) -> str:
+    dist = getattr(ep, "dist", None)
+    return str(getattr(dist, "name", None) or "?")
+
+
+T = TypeVar("T")
+
+
+class _Registered(Mapping[str, T]):
+    """A read-only view of one kind of component, filled on first use."""
+
+    def __init__(self, kind: type) -> None:
+        self._kind = kind
+
+    def _table(self) -> dict[str, T]:
+        return _tables()[self._kind]
+
+    def __getitem__(self, name: str) -> T:
+        return self._table()[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._table())
+
+    def __len__(self) -> int:
+        return len(self._table())
+
+    def __repr__(self) -> str:
+        return f"{{{', '.join(self._table())}}}"
+
+
+ENVS: Mapping[str, EnvSpec] = _Registered(EnvSpec)
 """The environments, by ``env=`` name."""
 
-APPROXES: dict[str, ApproxSpec] = {spec.name: spec for spec in (
-    ApproxSpec(name="moving", config=MovingConfig, make=MovingPrototypes,
-               label="Moving Prototypes", colour="tab:blue", tree_snapshot=True),
-    ApproxSpec(name="table", config=TableConfig, make=QTable, label="explicit table",
-               colour="tab:orange"),
-    ApproxSpec(name="batch", config=BatchTreeConfig, make=BatchTreeLearner,
-               label="batch (regression tree)", colour="tab:green",
-               smoke=("approx.batch_size=50", "approx.sweeps=2"), prepare=_whole_batches),
-    ApproxSpec(name="lspi", config=LSPIConfig, make=make_lspi, label="LSPI", colour="tab:red"),
-    ApproxSpec(name="tiles", config=TilesConfig, make=TileCoding, label="tile coding (CMAC)",
-               colour="tab:purple"),
-)}
+APPROXES: Mapping[str, ApproxSpec] = _Registered(ApproxSpec)
 """The approximators, by ``approx=`` name, in the order the report lists them."""
 
 
@@ -305,12 +276,18 @@ def approx_spec(name: str) -> ApproxSpec:
 def schema(config: type, name: str, module: str) -> type:
     """The Hydra schema of one option: ``config`` itself plus its ``name`` (the option's
     name, fixed), as a subclass, so every field keeps its one definition and its docs.
-    ``module`` must hold the class under its ``__name__`` (sweep workers unpickle it)."""
+    ``module`` must hold the class under its ``__name__`` (sweep workers unpickle it).
+    The fields ``config.runtime_fields`` names are left out: the runner sets them."""
     params = getattr(config, "__dataclass_params__", None)
     if not is_dataclass(config) or params is None or params.frozen:
         # Hydra cannot override the fields of a frozen dataclass
         raise TypeError(f"{config!r} is not a mutable dataclass")
-    made = make_dataclass(f"{config.__name__}Option", [("name", str, field(default=name))],
+    # a field the runner fills in (ProtocolConfig.runtime_fields: the budget) is a class
+    # variable of the schema, which hides it from Hydra, --help and the config's keys
+    hidden = [(f, ClassVar[Any], getattr(config, f, None))
+              for f in getattr(config, "runtime_fields", ())]
+    made = make_dataclass(f"{config.__name__}Option",
+                          [("name", str, field(default=name)), *hidden],
                           bases=(config,),
                           namespace={"__doc__": f"``{name}``: {config.__doc__ or ''}"})
     made.__module__ = module

@@ -1,16 +1,20 @@
-"""``mpq reproduce``: every thesis experiment in ``experiments/``, then the report.
+"""``mpq reproduce``: every experiment in ``experiments/`` whose file includes it (the
+thesis's; not MountainCar), then the report.
 
 Each experiment runs as its own ``mpq run -m experiment=<name>`` sweep into ``OUT/<name>/``,
-and ``mpq report OUT`` follows. The sweeps share the cores (``--jobs``, all by default):
-up to that many sweeps run at once, each in a lane of its own with ``jobs // lanes``
-joblib workers (one each on a machine with fewer cores than experiments, where a sweep then
-runs its jobs in its own process), the longest first, and a lane that finishes takes the
-next experiment. So no core waits for the last job of a sweep, nor for a sweep's start-up
-(docs/decisions.md D51). ``--quick`` shrinks every experiment (fewer seeds, the small
-pendulum, short budgets) so that the whole loop runs in about a minute; the test suite
-exercises it. A failed sweep is reported and the others still run; the report then lists
-what is missing. ``--out`` is checked before the first sweep (one line and exit 2 if it cannot
-be made, or is not empty); the report's progress bar is drawn when stderr is a terminal.
+and ``mpq report OUT`` follows. The sweeps share the cores (``--jobs``, all by default): up
+to that many sweeps run at once, each in a lane of its own with ``jobs // lanes`` joblib
+workers (one each on a machine with fewer cores than experiments, where a sweep then runs
+its jobs in its own process), the longest first, and a lane that finishes takes the next
+experiment. So no core waits for the last job of a sweep, nor for a sweep's start-up
+(docs/decisions.md D51). Each experiment file says, in its ``reproduce:`` section
+(:class:`~mpq_cli.config.ReproduceConfig`), whether ``mpq reproduce`` runs it, its rough
+cost (the lanes take the costliest first) and its quick version: ``--quick`` shrinks every
+experiment (fewer seeds, the small pendulum, short budgets) so that the whole loop runs in
+about a minute; the test suite exercises it. A failed sweep is reported and the others still
+run; the report then lists what is missing. ``--out`` is checked before the first sweep (one
+line and exit 2 if it cannot be made, or is not empty); the report's progress bar is drawn
+when stderr is a terminal.
 """
 
 from __future__ import annotations
@@ -22,14 +26,19 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
 
-from mpq_cli.app import check_output_dir
-from mpq_cli.config import ConfigError
+import yaml
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from mpq_cli.app import CONF_DIR, check_output_dir
+from mpq_cli.config import ConfigError, ReproduceConfig, one_line
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
 
-__all__ = ["EXPERIMENTS", "LONGEST_FIRST", "QUICK", "reproduce_main"]
+__all__ = ["Experiment", "ExperimentFileError", "experiments", "reproduce_main"]
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS",
@@ -38,39 +47,39 @@ THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 workers set (its private ``MAX_NUM_THREADS_VARS``, which tests/test_reproduce.py holds this
 list to), so a sweep run in its own process is capped as a joblib worker would be."""
 
-EXPERIMENTS = ("table4_1", "table4_2", "table4_2_grid", "pendulum", "pendulum_lspi", "worm",
-               "capacity", "capacity_table", "capacity_pendulum", "seller_10cent",
-               "seller_10cent_table")
-"""The experiment files ``mpq reproduce`` runs."""
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment file of ``experiments/`` and its ``reproduce:`` section."""
 
-LONGEST_FIRST = ("worm", "table4_2", "capacity_pendulum", "table4_1", "pendulum_lspi",
-                 "capacity", "table4_2_grid", "pendulum", "seller_10cent", "capacity_table",
-                 "seller_10cent_table")
-"""The order the lanes take the experiments in: the longest first, so that the lanes end
-close together (wall times on a 2-core machine, docs/decisions.md D51)."""
+    name: str
+    include: bool
+    """Whether a plain ``mpq reproduce`` runs it."""
+    cost: float
+    """Its rough wall time in a full reproduce (s): the lanes take the costliest first."""
+    quick: tuple[str, ...]
+    """Its ``--quick`` overrides."""
 
-QUICK: dict[str, list[str]] = {
-    "table4_1": ["seed=0,1", "agent.experiences=600"],
-    "table4_2": ["+batch_setting=b441_x46", "approx.extra_iterations=1", "approx.sweeps=2",
-                 "approx.min_samples=2,6", "seed=0,1"],
-    "table4_2_grid": ["+batch_setting=b441_x46", "approx.extra_iterations=1",
-                      "approx.sweeps=2", "approx.min_samples=2,6"],
-    "pendulum": ["env.preset=small", "seed=0,1", "agent.experiences=216",
-                 "protocol.eval_episodes=2", "protocol.eval_cap=100"],
-    "pendulum_lspi": ["env.preset=small", "seed=0", "protocol.eval_episodes=2",
-                      "protocol.eval_cap=100"],
-    "worm": ["seed=0", "agent.experiences=200", "protocol.eval_every=100",
-             "protocol.eval_steps=10", "protocol.eval_headings=1", "env.substeps_per_cycle=10",
-             "protocol.reference_cycles=1"],
-    "capacity": ["approx.capacity=20,60", "seed=0,1", "agent.experiences=300"],
-    "capacity_table": ["seed=0", "agent.experiences=300"],
-    "capacity_pendulum": ["env.preset=small", "approx.capacity=20,100", "seed=0",
-                          "agent.experiences=216", "protocol.eval_episodes=2",
-                          "protocol.eval_cap=100"],
-    "seller_10cent": ["seed=0", "agent.experiences=600", "approx.capacity=100"],
-    "seller_10cent_table": ["seed=0", "agent.experiences=600"],
-}
-"""Overrides that make each experiment small (``--quick``)."""
+
+class ExperimentFileError(ValueError):
+    """An experiment file whose ``reproduce:`` section cannot be read; one line naming it."""
+
+
+def experiments(folder: Path | None = None) -> dict[str, Experiment]:
+    """Every experiment file in ``folder`` (the package's ``experiment`` group by default),
+    by name, with what its ``reproduce:`` section says (a file without one is not part of
+    ``mpq reproduce``)."""
+    folder = folder if folder is not None else CONF_DIR / "experiment"
+    out: dict[str, Experiment] = {}
+    for path in sorted(folder.glob("*.yaml")):
+        try:
+            section = (yaml.safe_load(path.read_text()) or {}).get("reproduce") or {}
+            merged = OmegaConf.merge(OmegaConf.structured(ReproduceConfig), section)
+            cfg: ReproduceConfig = OmegaConf.to_object(merged)  # type: ignore[assignment]
+        except (OSError, yaml.YAMLError, OmegaConfBaseException, AttributeError) as exc:
+            raise ExperimentFileError(f"{path.name}: reproduce: {one_line(exc)}") from None
+        out[path.stem] = Experiment(path.stem, bool(cfg.include), float(cfg.cost),
+                                    tuple(str(q) for q in cfg.quick))
+    return out
 
 
 def _fail(msg: str) -> int:
@@ -89,8 +98,14 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
                              "results/reproduce-<time>, or results/reproduce-quick-<time>)")
     parser.add_argument("--jobs", type=int, default=-1,
                         help="jobs at once, over all sweeps (default: all cores)")
-    parser.add_argument("--only", nargs="+", choices=EXPERIMENTS, metavar="NAME",
-                        help=f"run only these experiments ({', '.join(EXPERIMENTS)})")
+    try:
+        found = experiments()
+    except ExperimentFileError as exc:
+        return _fail(str(exc))
+    included = [name for name, e in found.items() if e.include]
+    parser.add_argument("--only", nargs="+", choices=list(found), metavar="NAME",
+                        help=f"run only these experiments (default: {', '.join(included)}; "
+                             f"also: {', '.join(n for n in found if n not in included)})")
     args = parser.parse_args(list(sys.argv[2:] if argv is None else argv))
     if args.jobs == 0 or args.jobs < -1:
         return _fail(f"--jobs must be -1 (all cores) or >= 1, got {args.jobs}")
@@ -110,10 +125,11 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # the check passed, the folder still refused (a race, a full disk)
         return _fail(f"--out: cannot make {out}: {exc.strerror or exc}")
     with claim:  # one writer per directory: until the report is written
-        return _reproduce(args, out)
+        return _reproduce(args, out, found, list(dict.fromkeys(args.only or included)))
 
 
-def _reproduce(args: argparse.Namespace, out: Path) -> int:
+def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment],
+               chosen: list[str]) -> int:
     """Every experiment's sweep into ``out`` (claimed), then the report."""
     if any(p.name != CLAIM for p in out.iterdir()):
         return _fail(f"--out: {out} already exists and is not empty; results are never "
@@ -121,13 +137,12 @@ def _reproduce(args: argparse.Namespace, out: Path) -> int:
     from mpq_cli.report.quick import write_marker
 
     try:  # so that the report of these runs says whether they are quick ones
-        write_marker(out, args.quick, args.only or EXPERIMENTS)
+        write_marker(out, args.quick, chosen)
     except OSError as exc:
         return _fail(f"--out: cannot write into {out}: {exc.strerror or exc}")
 
-    # longest first; an experiment LONGEST_FIRST does not rank goes last
-    names = sorted(dict.fromkeys(args.only or EXPERIMENTS),
-                   key=lambda n: LONGEST_FIRST.index(n) if n in LONGEST_FIRST else len(EXPERIMENTS))
+    # the costliest first (each file's reproduce.cost), so that the lanes end close together
+    names = sorted(chosen, key=lambda n: (-found[n].cost, n))
     cores = args.jobs if args.jobs > 0 else _cores()
     lanes = max(1, min(cores, len(names)))
     per_sweep = max(1, cores // lanes)
@@ -147,7 +162,7 @@ def _reproduce(args: argparse.Namespace, out: Path) -> int:
                 cmd = [sys.executable, "-m", "mpq_cli.cli", "run", "-m", f"experiment={name}",
                        f"hydra.sweep.dir={(out / name).resolve()}",
                        f"hydra.launcher.n_jobs={per_sweep}", "logger.progress=off",
-                       *(QUICK[name] if args.quick else [])]
+                       *(found[name].quick if args.quick else [])]
                 print(f"mpq reproduce: {name} ...", flush=True)
                 # stderr to a file: a pipe nobody reads while other sweeps run would fill up
                 err: IO[str] = tempfile.TemporaryFile("w+")
@@ -189,13 +204,13 @@ def _reproduce(args: argparse.Namespace, out: Path) -> int:
     if result is not None:
         print(f"mpq reproduce: report done in {time.perf_counter() - started:.0f} s",
               flush=True)
-        print(f"mpq reproduce: {len(args.only or EXPERIMENTS) - len(failed)} experiments in "
+        print(f"mpq reproduce: {len(chosen) - len(failed)} experiments in "
               f"{time.perf_counter() - t0:.0f} s; report: {result.path}", flush=True)
         if result.figure_error is not None:  # as mpq report says it, and exits 1
             print(f"mpq reproduce: the figures failed ({result.figure_error}); the tables "
                   f"are written", file=sys.stderr)
     if failed:
-        print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=EXPERIMENTS.index))}",
+        print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=chosen.index))}",
               file=sys.stderr)
     return 1 if failed or result is None or result.figure_error is not None else 0
 

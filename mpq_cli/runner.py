@@ -94,7 +94,7 @@ def build(s: Settings) -> Built:
     components the registry holds under ``s``'s names; a value that only fails here (a
     capacity below 2**d, an unknown gymnasium id, ...) is a ConfigError."""
     env_spec, approx_spec = R.env_spec(s.env_name), R.approx_spec(s.approx_name)
-    given = _given_budget(s, env_spec.protocol)
+    given = _given_budget(s)
     if s.agent.gamma >= 1 and env_spec.terminates is False:
         # no episode ends, so the undiscounted return of every policy is unbounded: Q has
         # no fixed point and grows with every update (docs/decisions.md)
@@ -110,7 +110,8 @@ def build(s: Settings) -> Built:
         approx = approx_spec.make(domain, s.approx, s.agent.alpha, s.agent.gamma)
     except (ValueError, TypeError) as exc:
         raise keyed("approx", exc, type(s.approx)) from None
-    proto = s.protocol
+    proto = _plain(s.protocol, env_spec.protocol)
+    own = proto.experiences  # the protocol's default budget (not a key of the config)
     if env_spec.prepare is not None:
         try:
             proto = env_spec.prepare(proto, env_config, env, approx)
@@ -118,7 +119,7 @@ def build(s: Settings) -> Built:
             raise keyed("protocol", exc, type(proto)) from None
     if given is not None:
         key, budget = given
-        if proto.experiences != s.protocol.experiences and proto.experiences != budget:
+        if proto.experiences != own and proto.experiences != budget:
             # the protocol's own settings chose a budget (the pendulum's thesis counts)
             log.info("budget: %s experiences (%s), not the %s that protocol=%s's settings "
                      "give", f"{budget:,}", key, f"{proto.experiences:,}", s.env_name)
@@ -131,23 +132,12 @@ def build(s: Settings) -> Built:
     return Built(env, domain, approx, proto, int(proto.experiences))
 
 
-def _given_budget(s: Settings, protocol: type) -> tuple[str, int] | None:
-    """The budget the config gives, as ``(key, experiences)``, or None when it leaves the
-    protocol's own. ``agent.experiences`` is the budget key; ``protocol.experiences`` counts
-    as given where it differs from the protocol's default (a value equal to the default
-    cannot be told from it). Both given and different is a ConfigError, as is a budget
-    below 1 (a run of no experiences judges the initial Q, not a learner)."""
-    own = s.protocol.experiences
-    if own < 1:  # the pendulum's config refuses it already; the other protocols allow 0
-        raise ConfigError(f"protocol.experiences: must be >= 1, got {own}")
-    default = next(f.default for f in fields(protocol) if f.name == "experiences")
-    agent = s.agent.experiences
-    if agent is None:
-        return None if own == default else ("protocol.experiences", int(own))
-    if own != default and own != agent:
-        raise ConfigError(f"agent.experiences: {agent} conflicts with protocol.experiences="
-                          f"{own}; give the budget once, as agent.experiences")
-    return "agent.experiences", int(agent)
+def _given_budget(s: Settings) -> tuple[str, int] | None:
+    """The budget the config gives, as ``("agent.experiences", experiences)``, or None when
+    it leaves the protocol's own (the protocol config's ``experiences`` default)."""
+    if s.agent.experiences is None:
+        return None
+    return "agent.experiences", int(s.agent.experiences)
 
 
 # ------------------------------------------------------------------------------ recording

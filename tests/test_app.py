@@ -71,12 +71,18 @@ BAD = [
      "agent.experiences: must be an integer >= 1 or null, got 0"),
     (["env=seller", "agent.experiences=0"],
      "agent.experiences: must be an integer >= 1 or null, got 0"),
-    (["env=seller", "protocol.experiences=0"], "protocol.experiences: must be >= 1, got 0"),
-    (["env=seller", "agent.experiences=5000", "protocol.experiences=6000"],
-     "agent.experiences: 5000 conflicts with protocol.experiences=6000"),
+    # the budget has one key: the old one is named with the new (issue 36)
+    (["env=seller", "protocol.experiences=5000"],
+     "protocol.experiences: no longer a key; the budget is agent.experiences: give "
+     "agent.experiences=5000"),
+    (["env=worm", "+protocol.experiences=5000"],
+     "protocol.experiences: no longer a key; the budget is agent.experiences: give "
+     "agent.experiences=5000"),
+    (["-m", "env=seller", "protocol.experiences=5000,6000"],
+     "protocol.experiences: no longer a key; the budget is agent.experiences: give "
+     "agent.experiences=5000,6000"),
     (["env=seller", "agent.gamma=1"], "agent.gamma: must be < 1 for env=seller, a continuing"),
     (["env=pendulum", "protocol.eval_cap=0"], "protocol.eval_cap: must be an integer >= 1"),
-    (["env=pendulum", "protocol.experiences=0"], "protocol.experiences: must be an integer >= 1"),
     (["env=seller", "protocol.eval_steps=0"], "protocol.eval_steps: must be an integer >= 1"),
     (["env=worm", "protocol.eval_steps=0"], "protocol.eval_steps: must be an integer >= 1"),
     # run directories that cannot be made

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import asdict
 
 import pytest
+from omegaconf import OmegaConf
 
 from mpq_cli.agent import AgentConfig
 from mpq_cli.approx.moving import MovingConfig
@@ -28,8 +29,8 @@ def test_defaults_are_the_documented_ones(compose_run):
     assert (s.env_name, s.approx_name, s.seed) == ("pendulum", "moving", 0)
     seller = validate(compose_run("env=seller"))
     assert (seller.agent.alpha, seller.agent.gamma) == (1.0, 0.7)  # docs/decisions.md D27
-    assert seller.protocol.experiences == 10_800
-    assert validate(compose_run("env=worm")).protocol.experiences == 25_000
+    assert build(validate(compose_run("env=seller"))).budget == 10_800
+    assert build(validate(compose_run("env=worm"))).budget == 25_000
 
 
 def test_stable_overrides_reach_the_settings(compose_run):
@@ -117,29 +118,26 @@ def test_a_tuning_file_is_named_only_where_it_exists():
 
 
 # ------------------------------------------------------------------------- the budget (issue 26)
-@pytest.mark.parametrize("key", ["agent.experiences", "protocol.experiences"])
 @pytest.mark.parametrize("env", ENVS)
-def test_a_budget_of_no_experiences_is_refused_on_every_problem(compose_run, env, key):
-    with pytest.raises(ConfigError, match=rf"^{key}: must be (an integer )?>= 1"):
-        build(validate(compose_run(f"env={env}", f"{key}=0")))
+def test_a_budget_of_no_experiences_is_refused_on_every_problem(compose_run, env):
+    with pytest.raises(ConfigError, match=r"^agent.experiences: must be an integer >= 1"):
+        build(validate(compose_run(f"env={env}", "agent.experiences=0")))
 
 
-def test_the_budget_is_given_once(compose_run):
-    with pytest.raises(ConfigError, match=r"^agent.experiences: 200 conflicts with "
-                       r"protocol.experiences=300; give the budget once"):
-        build(validate(compose_run("env=seller", "agent.experiences=200",
-                                   "protocol.experiences=300")))
-    # the same number twice is one budget, and protocol.experiences alone is one too
-    assert build(validate(compose_run("env=seller", "agent.experiences=300",
-                                      "protocol.experiences=300"))).budget == 300
-    assert build(validate(compose_run("env=worm", "protocol.experiences=300"))).budget == 300
+@pytest.mark.parametrize("env", ENVS)
+def test_the_budget_has_one_key(compose_run, env):
+    s = validate(compose_run(f"env={env}"))
+    assert "experiences" not in OmegaConf.structured(type(s.protocol))  # not a protocol key
+    assert build(validate(compose_run(f"env={env}", "agent.experiences=300"))).budget == 300
+    with pytest.raises(ConfigError, match=r"^protocol.experiences: no longer a key; the "
+                       r"budget is agent.experiences: give agent.experiences=300$"):
+        validate(compose_run(f"env={env}", "+protocol.experiences=300"))
 
 
-def test_a_batch_learner_keeps_a_budget_given_by_either_key(compose_run):
-    for key in ("agent.experiences", "protocol.experiences"):
-        b = build(validate(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
-                                       f"{key}=300")))
-        assert b.budget == 300, key
+def test_a_batch_learner_keeps_a_given_budget(compose_run):
+    b = build(validate(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
+                                   "agent.experiences=300")))
+    assert b.budget == 300
     # no budget given: whole batches, batch_size x (1 + extra_iterations)
     b = build(validate(compose_run("env=seller", "approx=batch", "approx.batch_size=120",
                                    "approx.extra_iterations=2")))
@@ -161,8 +159,8 @@ def test_a_given_budget_wins_over_the_pendulums_thesis_count(compose_run, caplog
     ov = ("env=pendulum", "approx=lspi", "env.preset=small")  # conf/tuning: the thesis's 648
     assert build(validate(compose_run(*ov))).budget == 648
     with caplog.at_level("INFO", logger="mpq_cli"):
-        assert build(validate(compose_run(*ov, "protocol.experiences=216"))).budget == 216
-    assert "budget: 216 experiences (protocol.experiences), not the 648" in caplog.text
+        assert build(validate(compose_run(*ov, "agent.experiences=216"))).budget == 216
+    assert "budget: 216 experiences (agent.experiences), not the 648" in caplog.text
 
 
 # ---------------------------------------------------------- discounting a continuing task

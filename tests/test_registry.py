@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import fields, replace
 
 import pytest
+from omegaconf import OmegaConf
 
 from mpq_cli import registry as R
 from mpq_cli.app import CONF_DIR
@@ -38,22 +39,40 @@ def test_an_unknown_option_in_a_config_is_a_config_error(compose_run, group, nam
 
 
 @pytest.mark.parametrize("name", list(R.ENVS))
-def test_every_env_has_its_schema_files_and_report_entries(name):
+def test_every_env_is_an_option_from_its_registration_alone(compose_run, name):
     spec = R.ENVS[name]
     assert issubclass(ENVS[name], spec.config) and issubclass(PROTOCOLS[name], spec.protocol)
     assert ENVS[name]().name == name == PROTOCOLS[name]().name
-    assert "experiences" in {f.name for f in fields(spec.protocol)}  # the one budget name
-    for group in ("env", "protocol", "agent"):
-        assert (CONF_DIR / group / f"{name}.yaml").is_file(), (group, name)
+    assert "experiences" in {f.name for f in fields(spec.protocol)}  # the budget's default
+    # env=, protocol= and agent= come from the registration: no YAML file is needed
+    cfg = compose_run(f"env={name}")
+    assert cfg.env.name == cfg.protocol.name == name
+    for key, value in _leaves(dict(spec.agent)):
+        assert OmegaConf.select(cfg.agent, key) == value, (name, key)
     assert HEADLINE[name] == spec.headline
 
 
+def _leaves(tree, prefix=""):
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
 @pytest.mark.parametrize("name", list(R.APPROXES))
-def test_every_approximator_has_its_schema_file_and_a_report_label(name):
+def test_every_approximator_is_an_option_with_a_report_label(compose_run, name):
     spec = R.APPROXES[name]
     assert issubclass(APPROXES[name], spec.config) and APPROXES[name]().name == name
-    assert (CONF_DIR / "approx" / f"{name}.yaml").is_file()
+    assert compose_run(f"approx={name}").approx.name == name
     assert METHOD[name] == spec.label
+
+
+def test_the_package_needs_no_yaml_for_its_components():
+    """conf/ holds presets only: no component of the package has a YAML of its own, so the
+    registration is the one place that makes it an option."""
+    for group in ("env", "protocol", "agent", "approx"):
+        assert not (CONF_DIR / group).exists(), group
 
 
 @pytest.mark.parametrize("schema", [*ENVS.values(), *APPROXES.values(), *PROTOCOLS.values()],
@@ -66,7 +85,7 @@ def test_every_setting_is_documented(schema):
 
 def test_the_help_lists_every_setting_of_the_chosen_options():
     text = settings_help("seller", "table")
-    for line in ("env.price_step:", "approx.initial_value:", "protocol.experiences:",
+    for line in ("env.price_step:", "approx.initial_value:", "protocol.eval_steps:",
                  "agent.exploration.epsilon:", "logger.every:"):
         assert line in text
     assert "(undocumented)" not in text
@@ -130,3 +149,62 @@ def test_the_figures_split_and_mark_problems_as_the_registry_says():
     assert all(spec.figures.headline_label for spec in R.ENVS.values())  # axes in words
     q = seller.oracle_q({"max_price": 10.0, "name": "seller"}, 0.7)
     assert q.values.shape == (11, 11) and (q.low, q.step) == (0.0, 1.0)
+
+
+# ------------------------------------------------------------ lazy tables, entry points
+def test_reading_the_registry_module_loads_no_component():
+    import subprocess
+    import sys
+
+    probe = ("import sys, mpq_cli.registry, mpq_cli.logfields; print(sorted(m for m in "
+             "('numba', 'pymunk', 'mpq_cli.approx.moving', 'mpq_cli.protocols.seller') "
+             "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"
+
+
+class _EntryPoint:
+    """What importlib.metadata gives for one entry point, with a load() of our choosing."""
+
+    def __init__(self, name, value, load):
+        self.name, self.value, self._load, self.dist = name, value, load, None
+
+    def load(self):
+        return self._load()
+
+
+def _with_entry_points(monkeypatch, *eps):
+    monkeypatch.setattr(R, "entry_points", lambda group: list(eps) if group ==
+                        R.ENTRY_POINTS else [])
+    R._tables.cache_clear()
+
+
+@pytest.fixture
+def fresh_tables():
+    yield
+    R._tables.cache_clear()  # the next test reads the package's own tables again
+
+
+def test_an_entry_point_adds_its_components(monkeypatch, fresh_tables):
+    extra = replace(R.APPROXES["table"], name="table2", label="another table")
+    _with_entry_points(monkeypatch, _EntryPoint("table2", "pkg.mod:SPEC", lambda: [extra]))
+    assert list(R.APPROXES)[-1] == "table2" and R.approx_spec("table2") is extra
+    assert "table2" in R.APPROXES and len(R.APPROXES) == len(R.BUILTIN) - len(R.ENVS) + 1
+
+
+@pytest.mark.parametrize("load, message", [
+    (lambda: 1 / 0, r"^entry point bad = 'pkg.mod:SPEC' \(mpq.components, package \?\): "
+                    r"cannot be loaded: ZeroDivisionError: division by zero$"),
+    (lambda: "spec", r"^entry point bad = 'pkg.mod:SPEC' \(.*\): names str, not an EnvSpec "
+                     r"or ApproxSpec"),
+    (lambda: R.APPROXES["table"], r"^entry point bad = .*: approx=table is registered "
+                                  r"already, by mpq_cli.approx.table:COMPONENT$"),
+])
+def test_a_broken_entry_point_is_one_line_naming_it(monkeypatch, fresh_tables, load, message):
+    R._tables.cache_clear()
+    spec = R.APPROXES["table"] if "registered already" in message else None
+    _with_entry_points(monkeypatch, _EntryPoint("bad", "pkg.mod:SPEC",
+                                                (lambda: spec) if spec else load))
+    with pytest.raises(R.ComponentError, match=message):
+        list(R.ENVS)

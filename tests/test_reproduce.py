@@ -12,7 +12,11 @@ import pandas as pd
 import pytest
 
 from mpq_cli.report.main import NoRunsError, ReportError, ReportResult
-from mpq_cli.reproduce import EXPERIMENTS, LONGEST_FIRST
+from mpq_cli.reproduce import ExperimentFileError, experiments
+
+FOUND = experiments()
+EXPERIMENTS = [name for name, e in FOUND.items() if e.include]
+LONGEST_FIRST = sorted(EXPERIMENTS, key=lambda n: (-FOUND[n].cost, n))
 
 MPQ = [sys.executable, "-m", "mpq_cli.cli"]
 
@@ -162,8 +166,28 @@ def test_a_report_that_fails_after_the_sweeps_is_one_line_and_exit_1(tmp_path, m
         "mpq reproduce: the figures failed (RuntimeError: no backend); the tables are written"]
 
 
-def test_every_experiment_has_its_place_in_the_lanes_order():
-    assert sorted(LONGEST_FIRST) == sorted(EXPERIMENTS)
+def test_each_experiment_file_says_what_reproduce_does_with_it(tmp_path):
+    from mpq_cli.app import CONF_DIR
+
+    files = sorted(p.stem for p in (CONF_DIR / "experiment").glob("*.yaml"))
+    assert sorted(FOUND) == files  # every file, each read from its reproduce: section
+    assert "mountain_car" in FOUND and not FOUND["mountain_car"].include  # not the thesis's
+    assert {"table4_1", "table4_2", "pendulum", "worm", "seller_10cent"} <= set(EXPERIMENTS)
+    for name in FOUND:
+        assert FOUND[name].cost > 0 and FOUND[name].quick, name
+    # a bad section is one line naming its file
+    (tmp_path / "bad.yaml").write_text("reproduce:\n  cost: soon\n")
+    with pytest.raises(ExperimentFileError, match=r"^bad.yaml: reproduce: cost: must be a "
+                                                  r"number, got 'soon'"):
+        experiments(tmp_path)
+
+
+def test_an_experiment_file_section_is_not_a_setting_of_mpq_run():
+    proc = subprocess.run([*MPQ, "run", "reproduce.include=false"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("mpq run: error: reproduce.include: read by mpq reproduce "
+                                  "from the experiment file, not a setting of mpq run")
 
 
 def test_lanes_split_the_jobs(monkeypatch, tmp_path):
@@ -195,7 +219,7 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path):
         assert R.reproduce_main(["--out", str(tmp_path / jobs), "--jobs", jobs,
                                  "--only", *only]) == 0
         assert [c[c.index("run") + 2] for c in started] == [
-            f"experiment={n}" for n in R.LONGEST_FIRST if n in only]
+            f"experiment={n}" for n in LONGEST_FIRST if n in only]
         assert {c[c.index("run") + 4] for c in started} == {f"hydra.launcher.n_jobs={workers}"}
         # one BLAS thread a job, as joblib's workers have
         assert {(e["OMP_NUM_THREADS"], e["OPENBLAS_NUM_THREADS"], e["MKL_NUM_THREADS"])

@@ -261,14 +261,14 @@ def test_a_batch_learners_budget_is_said_at_the_start_of_its_run(compose_run, tm
           "logger=off", "logger.progress=off")
     run(compose_run(*ov, "approx.extra_iterations=2"), tmp_path / "whole")
     first = (tmp_path / "whole" / "run.log").read_text().splitlines()[0]
-    assert ("INFO mpq_cli.registry: approx=batch: budget 360 experiences, 3 whole batches of "
-            "120 (approx.batch_size x (1 + approx.extra_iterations)), instead of "
-            "protocol.experiences=10,800") in first
-    s = run(compose_run(*ov, "protocol.experiences=300"), tmp_path / "part")
+    assert ("INFO mpq_cli.approx.batch_tree: approx=batch: budget 360 experiences, 3 whole "
+            "batches of 120 (approx.batch_size x (1 + approx.extra_iterations)), instead of "
+            "the protocol's own 10,800") in first
+    s = run(compose_run(*ov, "agent.experiences=300"), tmp_path / "part")
     assert s["experiences"] == 300
     first = (tmp_path / "part" / "run.log").read_text().splitlines()[0]
-    assert ("WARNING mpq_cli.registry: approx=batch: the budget of 300 experiences "
-            "(protocol.experiences) is 2 whole batches of 120 and a partial one of 60") in first
+    assert ("WARNING mpq_cli.approx.batch_tree: approx=batch: the budget of 300 experiences "
+            "(agent.experiences) is 2 whole batches of 120 and a partial one of 60") in first
 
 
 def test_a_prototype_budget_reads_as_kept(compose_run, tmp_path, capsys):

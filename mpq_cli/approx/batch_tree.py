@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import asdict, dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numba import njit
@@ -41,6 +41,11 @@ from mpq_cli.constraints import (
     check_value,
 )
 from mpq_cli.domain import Domain, Point, finite_reward, finite_rewards
+from mpq_cli.logfields import BOOL, COUNT, NUM, PROTOTYPE_TREE, TREE_PARTS, LogFields, obj
+from mpq_cli.registry import ApproxSpec
+
+if TYPE_CHECKING:
+    from mpq_cli.protocols.base import ProtocolConfig
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
@@ -645,3 +650,77 @@ class BatchTreeLearner(Approximator):
         else:
             snap["tree"] = t1.snapshot()
         return snap
+
+
+# ------------------------------------------------------------------ the budget, registration
+def whole_batches(proto: ProtocolConfig, approx: Approximator,
+                  given: str | None) -> ProtocolConfig:
+    """A batch learner's budget is whole batches (thesis A.4): a partial last batch would
+    replace the model with a tree fitted on the remainder alone. So where the config gives
+    no budget, the protocol feeds ``batch_size * (1 + extra_iterations)`` experiences; a
+    budget given (by the key ``given``) is fed as it is, and ``extra_iterations`` set
+    beside it must agree with it. Evaluations fall on batch boundaries: one mid-batch would
+    fit the partial batch (D28) and so change what the learner does. A protocol that fits
+    after every round of its own (``own_rounds``) is left alone. A budget in whole batches
+    that differs from the protocol's, and a partial last batch, are each one line of the
+    run's log."""
+    if not isinstance(approx, BatchTreeLearner):
+        raise TypeError(f"approx=batch's budget rule got a {type(approx).__name__}")
+    if proto.own_rounds:
+        return proto
+    size, extra = int(approx.config.batch_size), int(approx.config.extra_iterations)
+    whole = int(approx.total_experiences)
+    if given is None:
+        if proto.experiences != whole:
+            log.info("approx=batch: budget %s experiences, %s (approx.batch_size x (1 + "
+                     "approx.extra_iterations)), instead of the protocol's own %s; "
+                     "agent.experiences sets it exactly", f"{whole:,}",
+                     _batches(1 + extra, size), f"{proto.experiences:,}")
+        proto = proto.with_experiences(whole)
+    elif extra > 0 and proto.experiences != whole:
+        raise FieldError("extra_iterations", f"{extra} makes the budget {whole:,} experiences "
+                         f"({_batches(1 + extra, size)}), which conflicts with "
+                         f"{given}={proto.experiences}; give one of them")
+    elif proto.experiences % size:
+        full, part = divmod(int(proto.experiences), size)
+        split = (f"{_batches(full, size)} and a partial one of {part:,}, whose tree, "
+                 f"fitted on those alone at the end, replaces the model" if full else
+                 f"less than one batch of {size:,} (approx.batch_size): its one tree is "
+                 f"fitted at the end")
+        log.warning("approx=batch: the budget of %s experiences (%s) is %s",
+                    f"{proto.experiences:,}", given, split)
+    rows = min(size, int(proto.experiences))  # the most experiences stored at once
+    check_memory("batch_size", f"{size:,} stores {rows:,} experiences at once, which",
+                 approx.held_bytes(rows), "choose a smaller approx.batch_size", group="approx")
+    return proto.at_batch_ends(size)
+
+
+def _batches(n: int, size: int) -> str:
+    return f"{n:,} whole batch{'' if n == 1 else 'es'} of {size:,}"
+
+
+COMPONENT = ApproxSpec(
+    name="batch", config=BatchTreeConfig, make=BatchTreeLearner,
+    label="batch (regression tree)", colour="tab:green",
+    smoke=("approx.batch_size=50", "approx.sweeps=2"), prepare=whole_batches,
+    snapshot=LogFields(properties={
+        "alpha": {**NUM, "description": "the step size"},
+        "gamma": {**NUM, "description": "the discount"},
+        "batches": {**COUNT, "description": "batches fitted"},
+        "stored": {**COUNT, "description": "experiences stored for the next batch"},
+        "tuples_max": {**COUNT, "description": "most tuples held"},
+        "clips": {**COUNT, "description": "points clipped to the grid"},
+        "dims": {**TREE_PARTS["dims"],
+                 "description": "the grid's dimensions, states first, then actions"},
+        "counts": {**TREE_PARTS["counts"], "description": "leaves, nodes, depth"},
+        "leaves": {**TREE_PARTS["leaves"], "description": "the leaves' boxes and values"},
+        "leaves_truncated": {**BOOL, "description": "whether leaves lists only the first "
+                                                    "leaves"},
+        "values": obj({"min": NUM, "max": NUM}, ["min", "max"],
+                      "the leaves' least and greatest value"),
+        "tree": {**PROTOTYPE_TREE, "description": "with approx.leaf=interpolated: its "
+                                                  "prototype tree"},
+    }, required=("alpha", "gamma", "batches", "stored", "tuples_max", "clips", "dims"),
+       alternatives=(("counts", "leaves", "leaves_truncated", "values"), ("tree",))))
+"""``approx=batch``: its registration (mpq_cli.registry); its budget rule is
+:func:`whole_batches`."""

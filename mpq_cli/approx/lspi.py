@@ -43,6 +43,8 @@ from mpq_cli.constraints import (
     check_value,
 )
 from mpq_cli.domain import Domain, Point, check_experiences, coordinate_error
+from mpq_cli.logfields import BOOL, COUNT, NUM, VEC, LogFields, obj
+from mpq_cli.registry import ApproxSpec
 
 log = logging.getLogger(__name__)
 
@@ -611,3 +613,21 @@ def make_lspi(domain: Domain, config: LSPIConfig, alpha: float,
     """The registry's factory: LSPI solves for its weights, so it takes no step size
     (``alpha`` is unused)."""
     return LSPIApproximator(domain, config, gamma=gamma)
+
+
+_BASIS = obj({"kind": {"type": "string", "enum": ["rbf", "polynomial", "tabular"]},
+              "k": COUNT, "sigma": NUM, "centres": {"type": "array", "items": VEC},
+              "degree": COUNT, "n_dims": COUNT, "low": NUM, "resolution": NUM},
+             ["kind", "k"], "LSPI's basis: sigma and centres (rbf), degree and n_dims "
+             "(polynomial), low and resolution (tabular on a grid)")
+
+COMPONENT = ApproxSpec(
+    name="lspi", config=LSPIConfig, make=make_lspi, label="LSPI", colour="tab:red",
+    snapshot=LogFields(properties={
+        "basis": _BASIS,
+        "weights": {**VEC, "description": "the weights"},
+        "iterations": {**COUNT, "description": "policy iterations of the last fit"},
+        "converged": {**BOOL, "description": "whether the last fit converged"},
+        "n_samples": {**COUNT, "description": "samples stored"},
+    }, required=("basis", "weights", "iterations", "converged", "n_samples")))
+"""``approx=lspi``: its registration (mpq_cli.registry)."""

@@ -19,6 +19,8 @@ from mpq_cli.approx.prototype_tree import InvariantError, PrototypeTree
 from mpq_cli.approx.tree_config import MovingConfig
 from mpq_cli.constraints import STEP_SIZE, UNIT, check_value
 from mpq_cli.domain import Domain, Point
+from mpq_cli.logfields import COUNT, TREE_PARTS, TREE_STATS, LogFields
+from mpq_cli.registry import ApproxSpec
 
 if TYPE_CHECKING:
     from mpq_cli.approx._tree import GreedySearch
@@ -109,3 +111,22 @@ class MovingPrototypes(Approximator):
         snap["config"] = asdict(self.config)
         snap["tuples"] = self.tuples
         return snap
+
+
+COMPONENT = ApproxSpec(
+    name="moving", config=MovingConfig, make=MovingPrototypes, label="Moving Prototypes",
+    colour="tab:blue", tree_snapshot=True,
+    snapshot=LogFields(properties={
+        "dims": {**TREE_PARTS["dims"],
+                 "description": "the grid's dimensions, states first, then actions"},
+        "leaves": {**TREE_PARTS["leaves"], "description": "the leaves' boxes"},
+        "prototypes": {**TREE_PARTS["prototypes"], "description": "the prototypes"},
+        "counts": {**TREE_PARTS["counts"],
+                   "description": "prototypes, leaves, nodes, capacity"},
+        "thresholds": {**TREE_PARTS["thresholds"],
+                       "description": "b_th and m_th as they are now"},
+        "stats": {**TREE_PARTS["stats"], "description": "the tree's counters"},
+    }, required=tuple(TREE_PARTS)),
+    stats=LogFields(properties={name: COUNT for name in ("prototypes", "leaves", *TREE_STATS)},
+                    required=("prototypes", "leaves", *TREE_STATS)))
+"""``approx=moving``: its registration (mpq_cli.registry)."""

@@ -19,6 +19,8 @@ from mpq_cli._compile_notice import announce_compiles
 from mpq_cli.approx.base import Approximator, Block, Update, check_memory
 from mpq_cli.constraints import STEP_SIZE, UNIT, Constraint, Interval, check, check_value
 from mpq_cli.domain import Domain, Point, finite_reward, finite_rewards
+from mpq_cli.logfields import COUNT, TREE_PARTS, LogFields
+from mpq_cli.registry import ApproxSpec
 
 announce_compiles()  # one line on stderr if numba compiles this module's kernels
 
@@ -158,3 +160,16 @@ class QTable(Approximator):
             "tuples": self.tuples,
             "clipped_points": self.clipped,
         }
+
+
+COMPONENT = ApproxSpec(
+    name="table", config=TableConfig, make=QTable, label="explicit table", colour="tab:orange",
+    snapshot=LogFields(properties={
+        "shape": {"type": "array", "items": COUNT,
+                  "description": "the Q array's shape (the grid's sizes)"},
+        "dims": {**TREE_PARTS["dims"], "description": "the dimensions' names"},
+        "values": {"type": "array", "items": {"$ref": "#/definitions/grid"},
+                   "description": "Q over the grid, nested by dimension"},
+        "clipped_points": {**COUNT, "description": "points outside the grid, clipped to it"},
+    }, required=("shape", "dims", "values", "clipped_points")))
+"""``approx=table``: its registration (mpq_cli.registry)."""

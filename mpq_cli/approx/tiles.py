@@ -39,6 +39,8 @@ from mpq_cli.constraints import (
     check_value,
 )
 from mpq_cli.domain import Domain, Point, check_finite, coordinate_error, finite_reward
+from mpq_cli.logfields import COUNT, VEC, LogFields
+from mpq_cli.registry import ApproxSpec
 
 __all__ = ["TileCoding", "TilesConfig"]
 
@@ -296,3 +298,15 @@ class TileCoding(Approximator):
             "collisions": self.collisions,
             "weights": [float(v) for v in self._weights],
         }
+
+
+COMPONENT = ApproxSpec(
+    name="tiles", config=TilesConfig, make=TileCoding, label="tile coding (CMAC)",
+    colour="tab:purple",
+    snapshot=LogFields(properties={
+        "tiles_in_use": {**COUNT, "description": "tiles with a weight"},
+        "clipped_points": {**COUNT, "description": "points outside the grid, clipped to it"},
+        "collisions": {**COUNT, "description": "hash collisions"},
+        "weights": {**VEC, "description": "the weights"},
+    }, required=("tiles_in_use", "clipped_points", "collisions", "weights")))
+"""``approx=tiles``: its registration (mpq_cli.registry)."""

@@ -6,7 +6,9 @@ encoding ``"jsonschema"``), so Foxglove and any MCAP reader decode it. Each sche
 (:data:`SCHEMAS`) declares every field its topic's messages have, with its type, and allows
 no other (Foxglove lists a topic's fields from it); a field that only some approximators or
 environments write is optional, its description names them, and an ``anyOf`` says which
-fields go together. Topics:
+fields go together. The schemas are built, on first use, from what each registered
+component declares it writes (``EnvSpec.eval``, ``ApproxSpec.snapshot`` and ``stats``,
+:class:`mpq_cli.logfields.LogFields`) and from its config class. Topics:
 
 ``/experience``       one learning experience: index, episode, s, a, r, s_next, terminal,
                       delta, applied (thinned by ``every``; ``every=0`` turns it off)
@@ -26,18 +28,21 @@ names; non-string values JSON-dumped).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
-from collections.abc import Sequence
+import types
+import typing
+from collections.abc import Iterator, Mapping
 from importlib import resources
 from typing import Any
 
-from mpq_cli.approx.tree_config import MovingConfig
 from mpq_cli.constraints import Options, declared
+from mpq_cli.logfields import BOOL, COUNT, GRID, INT, NUM, STR, TREE_STATS, VEC, LogFields, obj
 
 __all__ = ["FIRST_MESSAGE_CHANNELS", "LOG_METADATA", "PROFILE", "SCHEMAS", "TOPIC_EVAL",
            "TOPIC_EXPERIENCE", "TOPIC_PARTITION", "TOPIC_SNAPSHOT", "TOPIC_STATS", "TREE_STATS",
-           "foxglove_schema"]
+           "config_schema", "foxglove_schema", "merge_fields"]
 
 PROFILE = ""  # no ROS profile: plain JSON messages
 LOG_METADATA = "mpq_log"
@@ -61,255 +66,208 @@ def foxglove_schema(name: str) -> dict[str, Any]:
     text = (resources.files("mpq_cli.log") / "foxglove_schemas" / f"{name}.json").read_text()
     return json.loads(text)  # type: ignore[no-any-return]
 
-_NUM = {"type": ["number", "null"]}  # non-finite floats are logged as null
-_VEC = {"type": "array", "items": _NUM}
 _INDEX = {"type": "integer", "minimum": 0, "description": "learning experiences so far"}
-
-
-_INT = {"type": "integer"}
-_COUNT = {"type": "integer", "minimum": 0}
-_STR = {"type": "string"}
-_BOOL = {"type": "boolean"}
 _DRAFT = "http://json-schema.org/draft-07/schema#"
+_ANY = {"type": ["number", "string", "boolean", "array", "null"]}  # a config value
 
 
-def _object(properties: dict[str, Any], required: Sequence[str] = (),
-            description: str | None = None) -> dict[str, Any]:
-    """A JSON object with exactly these properties (Foxglove lists its fields from them)."""
-    out: dict[str, Any] = {"type": "object", "properties": properties,
-                           "required": list(required), "additionalProperties": False}
-    if description:
-        out["description"] = description
+def _branch(field: str, value: str, required: tuple[str, ...],
+            alternatives: tuple[tuple[str, ...], ...]) -> dict[str, Any]:
+    """One case of an ``anyOf``: messages whose ``field`` is ``value`` have ``required``
+    (and at least one of the ``alternatives``)."""
+    out: dict[str, Any] = {"properties": {field: {"const": value}},
+                           "required": [field, *required]}
+    if alternatives:
+        out["anyOf"] = [{"required": list(alt)} for alt in alternatives]
     return out
 
 
-def _only(description: str, schema: dict[str, Any]) -> dict[str, Any]:
-    """``schema`` with a description of the messages that have the field."""
-    return {**schema, "description": description}
+# keywords that constrain only values of one JSON type: two components' schemas of one field
+# can differ in them where the other schema does not allow that type
+_TYPED = {"items": {"array"}, "properties": {"object"}, "required": {"object"},
+          "additionalProperties": {"object"}, "minimum": {"integer", "number"}}
 
 
-def _branch(field: str, value: str, required: Sequence[str], **more: Any) -> dict[str, Any]:
-    """One case of an ``anyOf``: messages whose ``field`` is ``value`` have ``required``."""
-    return {"properties": {field: {"const": value}}, "required": [field, *required], **more}
+def _types(schema: Mapping[str, Any]) -> set[str]:
+    t = schema.get("type", [])
+    return {t} if isinstance(t, str) else set(t)
 
 
-# /approx/stats: the prototype tree's counters (PrototypeTree.stats, from the kernels'
-# STAT_NAMES; tests/test_mcaplog.py checks the two lists agree)
-TREE_STATS = ("ruptures", "merges", "sibling_merges", "nonsibling_merges", "rebuild_failures",
-              "fallback_spreads", "clipped_points", "updates_applied",
-              "updates_below_threshold", "merge_attempts", "max_prototypes", "corner_updates",
-              "room_merges", "small_adjusts", "evidence_waits", "placed_cuts",
-              "statistics_evictions", "statistics_max", "guard_cuts")
-_TREE_COUNTERS = {name: _COUNT for name in TREE_STATS}
+def merge_fields(declared: Mapping[str, Mapping[str, Mapping[str, Any]]]) -> dict[str, Any]:
+    """One JSON Schema per field from the components that write it (``{component: {field:
+    schema}}``). A field written by one component gets its schema, its description prefixed
+    by the component's name; one written by several gets the union of their types, and each
+    keyword they agree on, or that only one type uses (an array's ``items``, an object's
+    ``properties``, a number's ``minimum``) where the others do not allow that type. A
+    keyword they disagree on otherwise is left out, so the schema allows what each of them
+    writes (components from different packages may well share a field name)."""
+    out: dict[str, dict[str, Any]] = {}
+    said: dict[str, list[tuple[str, str]]] = {}
+    for component, props in declared.items():
+        for name, schema in props.items():
+            plain = {k: v for k, v in schema.items() if k != "description"}
+            said.setdefault(name, []).append((component, str(schema.get("description", ""))))
+            if name not in out:
+                out[name] = plain
+                continue
+            out[name] = _union(out[name], plain)
+    for name, schema in out.items():
+        texts = said[name]
+        if len({t for _, t in texts}) == 1:
+            text = f"{', '.join(c for c, _ in texts)}: {texts[0][1]}" if texts[0][1] else \
+                ", ".join(c for c, _ in texts)
+        else:
+            text = "; ".join(f"{c}: {t}" if t else c for c, t in texts)
+        schema["description"] = text
+    return out
 
-# /approx/snapshot: the parts of a snapshot (each approximator's snapshot())
-_DIM = _object({"name": _STR, "low": _NUM, "high": _NUM, "resolution": _NUM,
-                "kind": {"type": "string", "enum": ["state", "action"]}},
-               ["name", "low", "high", "resolution", "kind"])
-_DIMS = {"type": "array", "items": {**_DIM, "type": ["object", "string"]}}
-_LEAVES = {"type": "array",
-           "items": _object({"low": _VEC, "high": _VEC, "value": _NUM}, ["low", "high"])}
-_PROTOTYPES = {"type": "array", "items": _object({"point": _VEC, "value": _NUM},
-                                                 ["point", "value"])}
-_TREE_COUNTS = _object({"prototypes": _COUNT, "leaves": _COUNT, "nodes": _COUNT,
-                        "capacity": _COUNT, "depth": _COUNT}, ["leaves", "nodes"])
-_THRESHOLDS = _object({"breaking": _NUM, "merging": _NUM, "schedule": _STR},
-                      ["breaking", "merging", "schedule"])
-_TREE_PARTS = {"dims": _DIMS, "leaves": _LEAVES, "prototypes": _PROTOTYPES,
-               "counts": _TREE_COUNTS, "thresholds": _THRESHOLDS,
-               "stats": _object(_TREE_COUNTERS, TREE_STATS, "the tree's counters")}
-_PROTOTYPE_TREE = _object(_TREE_PARTS, list(_TREE_PARTS),
-                          "PrototypeTree.snapshot(): the batch learner's interpolated leaves")
-# every approximator's config (asdict of its config dataclass, with the option's name; the
-# tests check these against the registry's config classes)
-def _declared(config: type) -> dict[str, Any]:
-    """The JSON Schema of each field of ``config`` that declares what it allows
-    (:func:`mpq_cli.constraints.setting`): an option's values as an enum, an integer with
-    its lower bound, any other number as a number or null."""
-    out: dict[str, Any] = {}
+
+def _union(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    if a == b:
+        return a
+    ta, tb = _types(a), _types(b)
+    out: dict[str, Any] = {"type": sorted(ta | tb)}
+    for key in (set(a) | set(b)) - {"type"}:
+        if a.get(key) == b.get(key):
+            out[key] = a[key]
+            continue
+        only_a, only_b = key in a and key not in b, key in b and key not in a
+        uses = _TYPED.get(key, set())
+        if (only_a and not uses & tb) or (only_b and not uses & ta):
+            out[key] = a[key] if only_a else b[key]
+    return out
+
+
+def _hint_schema(hint: Any) -> dict[str, Any]:
+    """The JSON Schema of a config field's type (what asdict() of the config logs)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        parts = [_hint_schema(a) for a in args if a is not type(None)]
+        kinds = sorted({t for p in parts for t in _types(p)} | {"null"})
+        merged: dict[str, Any] = {"type": kinds}
+        for p in parts:
+            merged.update({k: v for k, v in p.items() if k != "type"})
+        return merged
+    if hint is bool:
+        return dict(BOOL)
+    if hint is int:
+        return dict(INT)
+    if hint is float:
+        return dict(NUM)
+    if hint is str:
+        return dict(STR)
+    if origin in (list, tuple) or hint in (list, tuple):
+        item = _hint_schema(args[0]) if args and args[0] is not Ellipsis else _ANY
+        return {"type": "array", "items": item}
+    return dict(_ANY)
+
+
+def config_schema(config: type) -> dict[str, Any]:
+    """The JSON Schema of each field of the dataclass ``config``, as ``asdict`` logs it: a
+    field that declares what it allows (:func:`mpq_cli.constraints.setting`) as that (an
+    option's values as an enum, an integer with its lower bound, any other number as a
+    number or null), any other field from its type."""
+    hints = typing.get_type_hints(config)
+    out = {f.name: _hint_schema(hints.get(f.name, Any)) for f in dataclasses.fields(config)}
     for name, allows in declared(config).items():
         if isinstance(allows, Options):
             kinds = {type(v) for v in allows.values}
             kind = "string" if kinds == {str} else "boolean" if kinds == {bool} else None
-            out[name] = {"type": kind, "enum": list(allows.values)} if kind else {}
+            out[name] = {"type": kind, "enum": list(allows.values)} if kind else out[name]
         elif allows.kind is int:
-            out[name] = _INT if allows.low is None else {"type": "integer",
-                                                          "minimum": allows.low}
+            out[name] = dict(INT) if allows.low is None else {"type": "integer",
+                                                               "minimum": allows.low}
         else:
-            out[name] = _NUM
+            out[name] = dict(NUM)
     return out
 
 
-_CONFIG = _object({
-    "name": _STR,
-    # moving: from MovingConfig's declarations
-    **_declared(MovingConfig),
-    # table, tiles (and moving)
-    "initial_value": _NUM,
-    # batch (BatchTreeConfig)
-    "batch_size": _COUNT, "sweeps": _COUNT, "extra_iterations": _COUNT, "min_samples": _COUNT,
-    "variance_fraction": _NUM, "leaf": _STR, "hybrid_capacity": _COUNT,
-    "hybrid_merging_threshold": _NUM,
-    # lspi (LSPIConfig)
-    "basis": _STR, "rbf_centres": {"type": ["array", "null"], "items": _VEC},
-    "rbf_per_dim": _COUNT, "rbf_sigma": _NUM, "degree": _COUNT, "epsilon": _NUM,
-    "max_iterations": _COUNT, "max_samples": _COUNT,
-    # tiles (TilesConfig)
-    "tilings": _COUNT, "tiles": _COUNT, "memory": _COUNT,
-}, ["name"], "the approximator's settings (approx.*)")
-_BASIS = _object({"kind": {"type": "string", "enum": ["rbf", "polynomial", "tabular"]},
-                  "k": _COUNT, "sigma": _NUM, "centres": {"type": "array", "items": _VEC},
-                  "degree": _COUNT, "n_dims": _COUNT, "low": _NUM, "resolution": _NUM},
-                 ["kind", "k"], "LSPI's basis: sigma and centres (rbf), degree and n_dims "
-                 "(polynomial), low and resolution (tabular on a grid)")
-_GRID = {"type": ["number", "null", "array"], "items": {"$ref": "#/definitions/grid"}}
-_APPROXES = ["moving", "table", "batch", "lspi", "tiles"]
+def _gather(fields: Mapping[str, LogFields | None]) -> dict[str, Any]:
+    return merge_fields({name: f.properties for name, f in fields.items() if f is not None})
 
-_SNAPSHOT_PROPERTIES: dict[str, Any] = {
-    "index": _INDEX,
-    "approx": {"type": "string", "enum": _APPROXES, "description": "the approximator (approx=)"},
-    "config": _CONFIG,
-    "tuples": _only("tuples held", _COUNT),
-    # moving (PrototypeTree.snapshot()); batch's regression tree; the table's dimensions
-    "dims": _only("moving, batch: the grid's dimensions, states first, then actions; "
-                  "table: their names", _DIMS),
-    "leaves": _only("moving, batch: the leaves' boxes (batch: with the leaf's value)",
-                    _LEAVES),
-    "prototypes": _only("moving: the prototypes", _PROTOTYPES),
-    "counts": _only("moving: prototypes, leaves, nodes, capacity; batch: leaves, nodes, depth",
-                    _TREE_COUNTS),
-    "thresholds": _only("moving: b_th and m_th as they are now", _THRESHOLDS),
-    "stats": _only("moving: the tree's counters", _TREE_PARTS["stats"]),
-    # table
-    "shape": _only("table: the Q array's shape (the grid's sizes)",
-                   {"type": "array", "items": _COUNT}),
-    "values": _only("table: Q over the grid, nested by dimension; batch: the leaves' least "
-                    "and greatest value", {
-                        "type": ["array", "object"], "items": {"$ref": "#/definitions/grid"},
-                        "properties": {"min": _NUM, "max": _NUM},
-                        "required": ["min", "max"], "additionalProperties": False}),
-    "clipped_points": _only("table, tiles: points outside the grid, clipped to it", _COUNT),
-    # batch
-    "alpha": _only("batch: the step size", _NUM),
-    "gamma": _only("batch: the discount", _NUM),
-    "batches": _only("batch: batches fitted", _COUNT),
-    "stored": _only("batch: experiences stored for the next batch", _COUNT),
-    "tuples_max": _only("batch: most tuples held", _COUNT),
-    "clips": _only("batch: points clipped to the grid", _COUNT),
-    "leaves_truncated": _only("batch: whether leaves lists only the first leaves", _BOOL),
-    "tree": _only("batch with approx.leaf=interpolated: its prototype tree", _PROTOTYPE_TREE),
-    # lspi
-    "basis": _only("lspi", _BASIS),
-    "weights": _only("lspi, tiles: the weights", _VEC),
-    "iterations": _only("lspi: policy iterations of the last fit", _COUNT),
-    "converged": _only("lspi: whether the last fit converged", _BOOL),
-    "n_samples": _only("lspi: samples stored", _COUNT),
-    # tiles
-    "tiles_in_use": _only("tiles: tiles with a weight", _COUNT),
-    "collisions": _only("tiles: hash collisions", _COUNT),
-}
 
-# /eval: each environment's evaluation results (the protocols' evaluate_*)
-_PATH = {"type": "array", "items": {"type": "array", "items": _NUM}, "description": "[x, y] "
-         "of the worm's centre of mass at the start and after each step"}
-_EVAL_PROPERTIES: dict[str, Any] = {
-    "index": _INDEX,
-    # seller
-    "profit": _only("seller: the greedy policy's profit", _NUM),
-    "fraction_of_best": _only("seller: profit / best_profit (null if the best is 0)", _NUM),
-    "best_profit": _only("seller: the dynamic-programming best", _NUM),
-    # pendulum
-    "balance_steps": _only("pendulum: mean steps balanced", _NUM),
-    "episodes_balanced": _only("pendulum: episodes balanced to the cap", _COUNT),
-    "steps": _only("pendulum: steps of each episode; gridworld: moves made; gym: mean "
-                   "episode length", {"type": ["number", "array"], "items": _COUNT}),
-    # worm
-    "speed": _only("worm: mean reward per step on +x", _NUM),
-    "speeds": _only("worm: each start heading's", _VEC),
-    "speed_minus_x": _only("worm, final: on -x", _NUM),
-    "speeds_minus_x": _only("worm, final", _VEC),
-    "speed_circle": _only("worm, final: on the circle", _NUM),
-    "speeds_circle": _only("worm, final", _VEC),
-    "reference_speed": _only("worm, final: the best fixed gait per heading bin's", _NUM),
-    "reference_gaits": _only("worm, final: that gait per heading bin",
-                             {"type": "array", "items": _COUNT}),
-    "final": _only("worm: the message with the final policy's trajectories",
-                   {"type": "boolean", "const": True}),
-    "trajectories": _only("worm: the final greedy policy's path on each task", _object(
-        {"x": _PATH, "minus_x": _PATH, "circle": _PATH}, ["x"])),
-    # gridworld, gym
-    "return": _only("gridworld, gym: the greedy return (gym: mean over episodes)", _NUM),
-    "reached_bridge": _only("gridworld", _BOOL),
-    "returns": _only("gym: each episode's return", _VEC),
-}
+def _build() -> dict[str, tuple[str, dict[str, Any]]]:
+    from mpq_cli import registry as R  # the registry loads the components: on first use
 
-SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
-    TOPIC_EXPERIENCE: ("mpq.Experience", {
-        "$schema": "http://json-schema.org/draft-07/schema#",
-        "title": "mpq.Experience",
-        "description": "One learning experience (s, a, r, s', terminal) and what it did.",
-        "type": "object",
-        "properties": {
-            "index": _INDEX,
-            "episode": {"type": "integer", "minimum": 0},
-            "s": _VEC,
-            "a": _VEC,
-            "r": _NUM,
-            "s_next": _VEC,
-            "terminal": {"type": "boolean"},
-            "delta": _NUM,
-            "applied": {"type": "boolean"},
-        },
-        "required": ["index", "episode", "s", "a", "r", "s_next", "terminal", "delta",
-                     "applied"],
-        "additionalProperties": False,
-    }),
-    TOPIC_SNAPSHOT: ("mpq.ApproxSnapshot", {
-        "$schema": _DRAFT,
-        "title": "mpq.ApproxSnapshot",
-        "description": "The approximator's snapshot(); which fields it has depends on "
-                       "`approx` (each field's description names the approximators).",
-        "definitions": {"grid": _GRID},
-        **_object(_SNAPSHOT_PROPERTIES, ["index", "approx", "config", "tuples"]),
-        "anyOf": [
-            _branch("approx", "moving", list(_TREE_PARTS)),
-            _branch("approx", "table", ["shape", "dims", "values", "clipped_points"]),
-            _branch("approx", "batch", ["alpha", "gamma", "batches", "stored", "tuples_max",
-                                        "clips", "dims"],
-                    anyOf=[{"required": ["counts", "leaves", "leaves_truncated", "values"]},
-                           {"required": ["tree"]}]),
-            _branch("approx", "lspi", ["basis", "weights", "iterations", "converged",
-                                       "n_samples"]),
-            _branch("approx", "tiles", ["tiles_in_use", "clipped_points", "collisions",
-                                        "weights"]),
-        ],
-    }),
-    TOPIC_STATS: ("mpq.ApproxStats", {
-        "$schema": _DRAFT,
-        "title": "mpq.ApproxStats",
-        "description": "Approximator counters: tuples held, and for Moving Prototypes the "
-                       "tree's size and counters.",
-        **_object({"index": _INDEX, "tuples": _COUNT,
-                   **{k: _only("Moving Prototypes", v) for k, v in {
-                       "prototypes": _COUNT, "leaves": _COUNT, **_TREE_COUNTERS}.items()}},
-                  ["index", "tuples"]),
-        "dependencies": {"prototypes": ["leaves", *TREE_STATS]},
-    }),
-    TOPIC_EVAL: ("mpq.Eval", {
-        "$schema": _DRAFT,
-        "title": "mpq.Eval",
-        "description": "Evaluation results after `index` learning experiences; which fields "
-                       "depends on the environment (each field's description names them).",
-        **_object(_EVAL_PROPERTIES, ["index"]),
-        "anyOf": [
-            {"required": ["profit", "fraction_of_best", "best_profit"]},  # seller
-            {"required": ["balance_steps", "episodes_balanced", "steps"]},  # pendulum
-            {"required": ["speed", "speeds"]},  # worm
-            {"required": ["return", "steps", "reached_bridge"]},  # gridworld
-            {"required": ["return", "returns", "steps"]},  # gym
-            {"required": ["final", "trajectories"]},  # worm, at the end
-        ],
-    }),
-    # Foxglove's own schema, unchanged: its 3D panel knows the topic by this name
-    TOPIC_PARTITION: ("foxglove.SceneUpdate", foxglove_schema("SceneUpdate")),
-}
+    approxes, envs = dict(R.APPROXES), dict(R.ENVS)
+    configs = merge_fields({name: config_schema(spec.config) for name, spec in approxes.items()})
+    configs["name"] = dict(STR)
+    config = obj({k: {kk: vv for kk, vv in v.items() if kk != "description"}
+                  for k, v in configs.items()}, ["name"], "the approximator's settings "
+                 "(approx.*)")
+    snapshot = {
+        "index": _INDEX,
+        "approx": {"type": "string", "enum": list(approxes),
+                   "description": "the approximator (approx=)"},
+        "config": config,
+        "tuples": {**COUNT, "description": "tuples held"},
+        **_gather({name: spec.snapshot for name, spec in approxes.items()}),
+    }
+    stats_of = {name: spec.stats for name, spec in approxes.items() if spec.stats is not None}
+    stats = {"index": _INDEX, "tuples": COUNT, **_gather(stats_of)}
+    evals = {"index": _INDEX, **_gather({name: spec.eval for name, spec in envs.items()})}
+    eval_cases = [{"required": [*spec.eval.required, *alt]}
+                  for spec in envs.values()
+                  for alt in (spec.eval.alternatives or ((),))]
+    return {
+        TOPIC_EXPERIENCE: ("mpq.Experience", {
+            "$schema": _DRAFT,
+            "title": "mpq.Experience",
+            "description": "One learning experience (s, a, r, s', terminal) and what it did.",
+            **obj({"index": _INDEX, "episode": COUNT, "s": VEC, "a": VEC, "r": NUM,
+                   "s_next": VEC, "terminal": BOOL, "delta": NUM, "applied": BOOL},
+                  ["index", "episode", "s", "a", "r", "s_next", "terminal", "delta",
+                   "applied"]),
+        }),
+        TOPIC_SNAPSHOT: ("mpq.ApproxSnapshot", {
+            "$schema": _DRAFT,
+            "title": "mpq.ApproxSnapshot",
+            "description": "The approximator's snapshot(); which fields it has depends on "
+                           "`approx` (each field's description names the approximators).",
+            "definitions": {"grid": GRID},
+            **obj(snapshot, ["index", "approx", "config", "tuples"]),
+            "anyOf": [_branch("approx", name, spec.snapshot.required,
+                              spec.snapshot.alternatives) for name, spec in approxes.items()],
+        }),
+        TOPIC_STATS: ("mpq.ApproxStats", {
+            "$schema": _DRAFT,
+            "title": "mpq.ApproxStats",
+            "description": "Approximator counters: tuples held, and each approximator's own "
+                           "(Moving Prototypes: the tree's size and counters).",
+            **obj(stats, ["index", "tuples"]),
+            "dependencies": {f.required[0]: list(f.required[1:])
+                             for f in stats_of.values() if f.required},
+        }),
+        TOPIC_EVAL: ("mpq.Eval", {
+            "$schema": _DRAFT,
+            "title": "mpq.Eval",
+            "description": "Evaluation results after `index` learning experiences; which "
+                           "fields depends on the environment (each field's description "
+                           "names them).",
+            **obj(evals, ["index"]),
+            "anyOf": eval_cases,
+        }),
+        # Foxglove's own schema, unchanged: its 3D panel knows the topic by this name
+        TOPIC_PARTITION: ("foxglove.SceneUpdate", foxglove_schema("SceneUpdate")),
+    }
+
+
+class _Schemas(Mapping[str, tuple[str, dict[str, Any]]]):
+    """Each topic's ``(schema name, JSON Schema)``, built on first use."""
+
+    @functools.cached_property
+    def _built(self) -> dict[str, tuple[str, dict[str, Any]]]:
+        return _build()
+
+    def __getitem__(self, topic: str) -> tuple[str, dict[str, Any]]:
+        return self._built[topic]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._built)
+
+    def __len__(self) -> int:
+        return len(self._built)
+
+
+SCHEMAS: Mapping[str, tuple[str, dict[str, Any]]] = _Schemas()
+"""Each topic's schema name and JSON Schema (built from the registry on first use)."""

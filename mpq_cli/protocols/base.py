@@ -23,7 +23,12 @@ class ProtocolConfig:
     derives from this (or from :class:`EvaluatesEvery`) and so declares it."""
 
     experiences: int
-    """The most learning experiences the protocol feeds (a field of every subclass)."""
+    """The most learning experiences the protocol feeds (a field of every subclass, whose
+    default is the protocol's own budget). It is not a setting of ``mpq run``: the budget
+    there is ``agent.experiences``, which the runner puts here (:attr:`runtime_fields`)."""
+    runtime_fields: ClassVar[tuple[str, ...]] = ("experiences",)
+    """Fields the runner fills in, which the Hydra schema (``protocol.*``) leaves out: one
+    key per setting, so the budget is ``agent.experiences`` alone."""
     own_rounds: ClassVar[bool] = False
     """True where the protocol itself fits the learner (``finish``) after rounds of its own
     and stops by its own rule (the pendulum's rounds): a batch learner's batches then set

@@ -14,9 +14,17 @@ import numpy as np
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.constraints import Constraint, Interval, check
-from mpq_cli.envs.gridworld import BRIDGE, GridWorldEnv, gridworld_domain
+from mpq_cli.envs.gridworld import (
+    BRIDGE,
+    GridWorldConfig,
+    GridWorldEnv,
+    gridworld_domain,
+    make_gridworld,
+)
+from mpq_cli.logfields import BOOL, COUNT, NUM, LogFields
 from mpq_cli.protocols.base import EvaluatesEvery, Outcome, Recorder
 from mpq_cli.protocols.online import run_online
+from mpq_cli.registry import EnvSpec, FigureSpec
 
 __all__ = ["GridWorldProtocolConfig", "evaluate_gridworld", "gridworld_domain",
            "run_gridworld"]
@@ -72,3 +80,19 @@ def run_gridworld(approx: Approximator, env: gym.Env, cfg: GridWorldProtocolConf
     return run_online(approx, env, cfg.experiences, cfg.eval_every, cfg.max_episode_steps,
                       rng, explorer, recorder,
                       lambda: evaluate_gridworld(approx, cfg.max_episode_steps))
+
+
+COMPONENT = EnvSpec(
+    name="gridworld", config=GridWorldConfig, make=make_gridworld,
+    protocol=GridWorldProtocolConfig, run=run_gridworld, headline="return",
+    smoke=("agent.experiences=200",), terminates=True,
+    # the thesis's worked example (2.2): alpha = 1, gamma = 0.5
+    agent={"alpha": 1.0, "gamma": 0.5,
+           "exploration": {"kind": "epsilon_greedy", "epsilon": 0.2}},
+    eval=LogFields(properties={
+        "return": {**NUM, "description": "the greedy return"},
+        "steps": {**COUNT, "description": "moves made"},
+        "reached_bridge": {**BOOL, "description": "whether the greedy path reached it"},
+    }, required=("return", "steps", "reached_bridge")),
+    figures=FigureSpec("return per evaluation episode"))
+"""``env=gridworld``: its registration (mpq_cli.registry)."""

@@ -15,8 +15,11 @@ import numpy as np
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.constraints import Constraint, Interval, check
+from mpq_cli.envs.gym_adapter import GymConfig, make_gym
+from mpq_cli.logfields import NUM, VEC, LogFields
 from mpq_cli.protocols.base import EvaluatesEvery, Outcome, Recorder
 from mpq_cli.protocols.online import run_online, state_of
+from mpq_cli.registry import EnvSpec, FigureSpec
 
 __all__ = ["GymProtocolConfig", "evaluate_gym", "make_eval_env", "run_gym"]
 
@@ -104,3 +107,20 @@ def run_gym(approx: Approximator, env: gymnasium.Env, cfg: GymProtocolConfig,
     return run_online(approx, env, cfg.experiences, cfg.eval_every, cfg.max_episode_steps, rng,
                       explorer, recorder,
                       lambda: evaluate_gym(approx, judge, seeds, cfg.max_episode_steps))
+
+
+COMPONENT = EnvSpec(
+    name="gym", config=GymConfig, make=make_gym, protocol=GymProtocolConfig, run=run_gym,
+    headline="return",
+    smoke=("agent.experiences=300", "protocol.eval_every=150", "protocol.eval_episodes=1",
+           "protocol.max_episode_steps=50"),
+    agent={"alpha": 0.5, "gamma": 0.99,
+           "exploration": {"kind": "epsilon_greedy", "epsilon": 1.0, "epsilon_end": 0.05,
+                           "decay_experiences": 10000}},
+    eval=LogFields(properties={
+        "return": {**NUM, "description": "the greedy return, mean over episodes"},
+        "returns": {**VEC, "description": "each episode's return"},
+        "steps": {"type": "number", "minimum": 0, "description": "mean episode length"},
+    }, required=("return", "returns", "steps")),
+    figures=FigureSpec("return per evaluation episode", split_by=("env.id",)))
+"""``env=gym``: its registration (mpq_cli.registry)."""

@@ -11,7 +11,7 @@ once. Every evaluation replays the same starts with the same noise seeds, so rou
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -21,7 +21,14 @@ from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.approx.search import GreedySearch
 from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
-from mpq_cli.envs.pendulum import ACTIONS_N, PendulumEnv, pendulum_domain
+from mpq_cli.envs.pendulum import (
+    ACTIONS_N,
+    PendulumConfig,
+    PendulumEnv,
+    make_pendulum,
+    pendulum_domain,
+)
+from mpq_cli.logfields import COUNT, NUM, LogFields
 from mpq_cli.protocols._pendulum_episode import tree_episode
 from mpq_cli.protocols.base import (
     NullRecorder,
@@ -30,6 +37,7 @@ from mpq_cli.protocols.base import (
     Recorder,
     evaluate_and_record,
 )
+from mpq_cli.registry import EnvSpec, FigureSpec, Reference
 
 THESIS_LSPI_SAMPLES = {"big": 1_902_621, "medium": 183_618, "small": 648}
 """The samples the thesis gave LSPI in each pendulum experiment (4.2.3)."""
@@ -246,3 +254,31 @@ def run_pendulum(approx: Approximator, env: PendulumEnv, cfg: PendulumProtocolCo
               "episodes_balanced": last["episodes_balanced"]},
         history=history,
     )
+
+
+# ------------------------------------------------------------------------- registration
+def _prepare(proto: PendulumProtocolConfig, env_config: PendulumConfig, env: Any,
+             approx: Approximator) -> PendulumProtocolConfig:
+    if not proto.thesis_experiences:
+        return proto
+    return replace(proto, experiences=THESIS_LSPI_SAMPLES[env_config.preset])
+
+
+COMPONENT = EnvSpec(
+    name="pendulum", config=PendulumConfig, make=make_pendulum,
+    protocol=PendulumProtocolConfig, run=run_pendulum, headline="balance_steps",
+    smoke=("agent.experiences=216", "protocol.eval_episodes=2", "protocol.eval_cap=50"),
+    prepare=_prepare, terminates=True,
+    agent={"alpha": 1.0, "gamma": 0.95},  # the thesis gives none (docs/decisions.md, runner)
+    eval=LogFields(properties={
+        "balance_steps": {**NUM, "description": "mean steps balanced"},
+        "episodes_balanced": {**COUNT, "description": "episodes balanced to the cap"},
+        "steps": {"type": "array", "items": COUNT, "description": "steps of each episode"},
+    }, required=("balance_steps", "episodes_balanced", "steps")),
+    figures=FigureSpec(
+        "balance steps per evaluation episode (mean)", split_by=("env.preset",),
+        reference=Reference("the evaluation's step cap", setting="protocol.eval_cap"),
+        dims={"angle": "pole angle (rad)", "velocity": "angular velocity (rad/s)",
+              "action": "force (push left, none, push right)"},
+        value_label="Q: discounted reward (-1 at a fall)"))
+"""``env=pendulum``: its registration (mpq_cli.registry)."""

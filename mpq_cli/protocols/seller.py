@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -14,7 +14,16 @@ import numpy as np
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.constraints import Constraint, FieldError, Interval, Options, check
-from mpq_cli.envs.seller import SellerEnv, best_profit, expected_rewards
+from mpq_cli.envs.seller import (
+    SellerConfig,
+    SellerEnv,
+    best_profit,
+    check_price,
+    expected_rewards,
+    make_seller,
+    oracle_q,
+)
+from mpq_cli.logfields import NUM, LogFields
 from mpq_cli.protocols.base import (
     EvaluatesEvery,
     NullRecorder,
@@ -22,6 +31,7 @@ from mpq_cli.protocols.base import (
     Recorder,
     evaluate_and_record,
 )
+from mpq_cli.registry import EnvSpec, FigureSpec, Reference
 
 SAMPLINGS = ("uniform", "sweep", "price_sweep", "grid", "grid_shifted", "online")
 """The seller protocol's ways of choosing experiences (``protocol.sampling``)."""
@@ -259,3 +269,42 @@ def run_seller(approx: Approximator, env: SellerEnv, cfg: SellerProtocolConfig,
 
     final = evaluate(cfg.experiences)
     return Outcome(experiences=cfg.experiences, eval=final, history=history)
+
+
+# ------------------------------------------------------------------------- registration
+def _prepare(proto: SellerProtocolConfig, env_config: SellerConfig, env: Any,
+             approx: Approximator) -> SellerProtocolConfig:
+    """The evaluation's start checked against the price grid, and the "grid" samplings'
+    step: given, or one whole batch of a batch learner."""
+    check_price("eval_start", proto.eval_start, env_config)
+    if proto.sampling not in GRID_SAMPLINGS:
+        return proto
+    step = proto.grid_step
+    if step is None:  # a batch learner's batch is one whole grid
+        step = grid_step_for(len(env.prices), approx.batch_size)
+    check_grid(len(env.prices), step)  # "grid_step must divide ...": the runner adds the group
+    return replace(proto, grid_step=step)
+
+
+COMPONENT = EnvSpec(
+    name="seller", config=SellerConfig, make=make_seller, protocol=SellerProtocolConfig,
+    run=run_seller, headline="fraction_of_best", smoke=("agent.experiences=300",),
+    prepare=_prepare, terminates=False,
+    # the rewards are deterministic (expected buyers), so alpha = 1 takes each target whole;
+    # gamma = 0.7 is where DP on the model matches the thesis's table policy (D18)
+    agent={"alpha": 1.0, "gamma": 0.7},
+    eval=LogFields(properties={
+        "profit": {**NUM, "description": "the greedy policy's profit"},
+        "fraction_of_best": {**NUM, "description": "profit / best_profit (null if the best "
+                                                   "is 0)"},
+        "best_profit": {**NUM, "description": "the dynamic-programming best"},
+    }, required=("profit", "fraction_of_best", "best_profit")),
+    figures=FigureSpec(
+        headline_label="fraction of the best response's profit (300 greedy steps)",
+        panel_by=("protocol.sampling",),
+        apart=(("table4_2", "seller_table4_2", "seller, Table 4.2 batches"),
+               ("table4_2_grid", "seller_table4_2", "seller, Table 4.2 batches")),
+        reference=Reference("the best response (1)", value=1.0), oracle_q=oracle_q,
+        dims={"competitor_price": "competitor's price ($)", "price": "own price ($)"},
+        value_label="Q: discounted profit ($)"))
+"""``env=seller``: its registration (mpq_cli.registry)."""

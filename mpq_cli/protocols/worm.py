@@ -16,7 +16,8 @@ import numpy as np
 from mpq_cli.agent import Explorer
 from mpq_cli.approx.base import Approximator
 from mpq_cli.constraints import Constraint, FieldError, Interval, check
-from mpq_cli.envs.worm import WormConfig, WormEnv, best_fixed_gaits
+from mpq_cli.envs.worm import WormConfig, WormEnv, best_fixed_gaits, make_worm
+from mpq_cli.logfields import BOOL, COUNT, NUM, VEC, LogFields, obj
 from mpq_cli.protocols.base import (
     EvaluatesEvery,
     NullRecorder,
@@ -24,6 +25,7 @@ from mpq_cli.protocols.base import (
     Recorder,
     evaluate_and_record,
 )
+from mpq_cli.registry import EnvSpec, FigureSpec
 
 __all__ = ["VARIANTS", "WormProtocolConfig", "evaluate_worm", "run_worm", "task_config",
            "trajectory"]
@@ -214,3 +216,39 @@ def run_worm(approx: Approximator, env: WormEnv, cfg: WormProtocolConfig,
     keys += ["reference_speed", "reference_gaits"] if cfg.reference else []
     return Outcome(experiences=cfg.experiences, eval={k: final[k] for k in keys}, history=history,
                    trajectories=trajectories)
+
+
+# ------------------------------------------------------------------------- registration
+_PATH = {"type": "array", "items": {"type": "array", "items": NUM}, "description": "[x, y] "
+         "of the worm's centre of mass at the start and after each step"}
+
+COMPONENT = EnvSpec(
+    name="worm", config=WormConfig, make=make_worm, protocol=WormProtocolConfig,
+    run=run_worm, headline="speed", terminates=False,
+    smoke=("agent.experiences=30", "protocol.eval_every=15", "protocol.eval_steps=5",
+           "protocol.eval_headings=1", "env.substeps_per_cycle=10",
+           "protocol.reference_cycles=1"),
+    # on-line epsilon-greedy with epsilon = 0.1 throughout (thesis 4.3)
+    agent={"alpha": 0.5, "gamma": 0.7,
+           "exploration": {"kind": "epsilon_greedy", "epsilon": 0.1}},
+    eval=LogFields(properties={
+        "speed": {**NUM, "description": "mean reward per step on +x"},
+        "speeds": {**VEC, "description": "each start heading's"},
+        "speed_minus_x": {**NUM, "description": "final: on -x"},
+        "speeds_minus_x": {**VEC, "description": "final"},
+        "speed_circle": {**NUM, "description": "final: on the circle"},
+        "speeds_circle": {**VEC, "description": "final"},
+        "reference_speed": {**NUM, "description": "final: the best fixed gait per heading "
+                                                  "bin's"},
+        "reference_gaits": {"type": "array", "items": COUNT,
+                            "description": "final: that gait per heading bin"},
+        "final": {**BOOL, "const": True,
+                  "description": "the message with the final policy's trajectories"},
+        "trajectories": obj({"x": _PATH, "minus_x": _PATH, "circle": _PATH}, ["x"],
+                            "the final greedy policy's path on each task"),
+    }, alternatives=(("speed", "speeds"), ("final", "trajectories"))),
+    figures=FigureSpec(
+        "speed: mean reward per step (m)", trajectories=True,
+        dims={"heading_bin": "heading (bin of 10)", "gait": "gait (index of 75)"},
+        value_label="Q: discounted progress (m)"))
+"""``env=worm``: its registration (mpq_cli.registry)."""

@@ -88,7 +88,9 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         rows.append(row)
         if g:
             notes_groups += group_notes(f"{preset} / {METHOD.get(approx, approx)}", g,
-                                        skip=("agent.experiences", "protocol.experiences"))
+                                        skip=("agent.experiences",
+                                              # a key of runs made before it was dropped
+                                              "protocol.experiences"))
     frame, data = frames(rows)
     notes = [
         f"Runs: every pendulum run — {counts_by(chosen, lambda r: METHOD.get(r.approx, r.approx))}"
@@ -100,8 +102,8 @@ def pendulum_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         "only. Balance steps: mean steps of the last evaluation over all runs (at most the "
         "cap). The thesis's \"indefinitely\" is our cap; its \"time units\" are read as steps.",
         "Moving Prototypes learn in rounds of 108 experiences and stop once balanced; LSPI is "
-        "given a fixed number of samples (protocol.experiences, protocol.mode=once), fitted "
-        "once and evaluated once.",
+        "given a fixed number of samples (the thesis's count, or agent.experiences; "
+        "protocol.mode=once), fitted once and evaluated once.",
         "Thesis tuples < 200: one sample plus about 170 prototypes (4.2.4.2).",
         "Rows with 0 seeds are thesis experiments no run here reproduces.",
     ]

@@ -34,7 +34,7 @@ RUNS: list[tuple[str, list[str], str | None]] = [
     *[(f"pendulum/moving/seed{s}", [*PENDULUM, "approx=moving", "agent.experiences=216",
                                     f"seed={s}"], None) for s in range(3)],
     ("pendulum/lspi/seed0", [*PENDULUM, "approx=lspi", "protocol.thesis_experiences=false",
-                            "protocol.experiences=300", "seed=0"],
+                            "agent.experiences=300", "seed=0"],
      None),
     ("worm/moving/seed0", [*WORM, "seed=0"], None),
 ]

@@ -1,3 +1,0 @@
-defaults:
-  - /schema/approx/batch@_here_
-  - _self_

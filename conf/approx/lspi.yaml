@@ -1,3 +1,0 @@
-defaults:
-  - /schema/approx/lspi@_here_
-  - _self_

@@ -1,3 +1,0 @@
-defaults:
-  - /schema/approx/moving@_here_
-  - _self_

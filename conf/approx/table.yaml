@@ -1,3 +1,0 @@
-defaults:
-  - /schema/approx/table@_here_
-  - _self_

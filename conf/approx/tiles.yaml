@@ -1,3 +1,0 @@
-defaults:
-  - /schema/approx/tiles@_here_
-  - _self_

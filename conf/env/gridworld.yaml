@@ -1,3 +1,0 @@
-defaults:
-  - /schema/env/gridworld@_here_
-  - _self_

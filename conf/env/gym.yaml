@@ -1,4 +1,0 @@
-defaults:
-  - /schema/env/gym@_here_
-  - _self_
-id: MountainCar-v0

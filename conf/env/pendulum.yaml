@@ -1,3 +1,0 @@
-defaults:
-  - /schema/env/pendulum@_here_
-  - _self_

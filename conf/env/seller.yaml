@@ -1,3 +1,0 @@
-defaults:
-  - /schema/env/seller@_here_
-  - _self_

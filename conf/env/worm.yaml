@@ -1,3 +1,0 @@
-defaults:
-  - /schema/env/worm@_here_
-  - _self_

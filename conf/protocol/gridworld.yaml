@@ -1,3 +1,0 @@
-defaults:
-  - /schema/protocol/gridworld@_here_
-  - _self_

@@ -1,3 +1,0 @@
-defaults:
-  - /schema/protocol/gym@_here_
-  - _self_

@@ -1,3 +1,0 @@
-defaults:
-  - /schema/protocol/pendulum@_here_
-  - _self_

@@ -1,3 +1,0 @@
-defaults:
-  - /schema/protocol/seller@_here_
-  - _self_

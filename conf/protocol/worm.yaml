@@ -1,3 +1,0 @@
-defaults:
-  - /schema/protocol/worm@_here_
-  - _self_
