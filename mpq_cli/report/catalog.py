@@ -5,10 +5,11 @@ in :data:`FIGURES`.
 
 The families: :mod:`~mpq_cli.report.seller` (Tables 4.1 and 4.2, Table 4.2's claims, the
 sampling protocols' sensitivity, the 10-cent seller), :mod:`~mpq_cli.report.pendulum`,
-:mod:`~mpq_cli.report.worm`, :mod:`~mpq_cli.report.capacity` (the capacity study's two tables
-and its figure) and :mod:`~mpq_cli.report.figures` (the learning curves, tuples, Q maps and
-trajectories of every group of runs), all made with :mod:`~mpq_cli.report.kit`. The
-capacity study's runs (``Run.capacity_study``) count in its own tables and figure only.
+:mod:`~mpq_cli.report.worm`, :mod:`~mpq_cli.report.capacity` (the capacity study's two
+tables and its figure), :mod:`~mpq_cli.report.problems` (every other registered problem's
+headline) and :mod:`~mpq_cli.report.figures` (the learning curves, tuples, Q maps and
+trajectories of every group of runs), all made with :mod:`~mpq_cli.report.kit`. The capacity
+study's runs (``Run.capacity_study``) count in its own tables and figure only.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from mpq_cli.report import capacity, figures, pendulum, seller, worm
+from mpq_cli.report import capacity, figures, pendulum, problems, seller, worm
 from mpq_cli.report.kit import Figure, Table
 from mpq_cli.report.progress import Progress
 from mpq_cli.report.runs import Problem, Run
@@ -48,6 +49,7 @@ TABLES = (
     TableSpec("capacity_pendulum", capacity.TITLE["capacity_pendulum"],
               capacity.capacity_pendulum_table),
     TableSpec("seller_10cent", seller.TITLE["seller_10cent"], seller.seller_10cent_table),
+    TableSpec("problems", problems.TITLE["problems"], problems.problems_table),
 )
 """The tables, in the report's order."""
 

@@ -161,7 +161,7 @@ def test_a_dir_whose_runs_are_all_left_out_still_writes_report_md_and_exits_1(
     assert "no usable runs" in capsys.readouterr().err
     text = (d / "report" / "REPORT.md").read_text()
     assert "No usable runs were found" in text and "`run0`" in text
-    assert text.count(": no runs") == len(catalog.TABLES) == 9  # one line per table of the registry
+    assert text.count(": no runs") == len(catalog.TABLES) == 10  # one line per table
 
 
 def test_the_report_is_deterministic_and_drops_stale_tables(root, tmp_path, no_figures):

@@ -313,7 +313,24 @@ def test_tables_without_runs_are_skipped():
     assert [t.name for t in tables] == ["worm"]
     assert [s.name for s in skipped] == ["table4_1", "table4_2", "table4_2_claims",
                                          "sensitivity", "pendulum", "capacity_seller",
-                                         "capacity_pendulum", "seller_10cent"]
+                                         "capacity_pendulum", "seller_10cent", "problems"]
+
+
+def test_every_other_problem_is_in_one_table_from_its_registration():
+    from mpq_cli.report.problems import problems_table
+
+    runs = [fake(f"g{s}", {"env": "gridworld", "approx": a, "experiences": 200,
+                           "eval": {"return": float(s)}}) for s in range(3)
+            for a in ("moving", "table")]
+    runs += [fake("w", {"env": "worm", "approx": "moving", "eval": {"speed": 0.1}}),
+             fake("bad", {"env": "gridworld", "approx": "table", "eval": {"steps": 3}})]
+    t = problems_table(runs)
+    assert t is not None and len(t.runs) == 6  # the worm has a table of its own
+    assert list(t.data["approx"]) == ["moving", "table"]
+    assert list(t.data["result"]) == ["return", "return"]  # EnvSpec.headline
+    assert list(t.data["value_mean"]) == [1.0, 1.0]
+    assert [p.reason for p in t.problems] == ["Other problems — each one's headline result, "
+                                           "steps, tuples, wall time: eval has no return"]
 
 
 def test_table_4_1_says_which_tuning_file_each_method_used():
@@ -365,7 +382,7 @@ def test_every_table_writes_markdown_latex_and_csv(root, runs, tmp_path):
     # the capacity study's tables have runs of their own (tests/report/test_capacity.py), and
     # one protocol needs no sensitivity table (tests/report/test_protocol_tables.py)
     assert [s.name for s in skipped] == ["sensitivity", "capacity_seller", "capacity_pendulum",
-                                         "seller_10cent"]
+                                         "seller_10cent", "problems"]
     for t in tables:
         paths = write_table(t, tmp_path)
         assert set(paths) == {"md", "tex", "csv"}
