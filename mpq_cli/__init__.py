@@ -47,6 +47,15 @@ _PUBLIC: dict[str, str] = {
     "GridWorldEnv": "mpq_cli.envs.gridworld", "GridWorldConfig": "mpq_cli.envs.gridworld",
     "GymConfig": "mpq_cli.envs.gym_adapter", "gym_domain": "mpq_cli.envs.gym_adapter",
     "learn_gym": "mpq_cli.loop",
+    # writing a component of your own (docs/design.md, "Adding a component")
+    "EnvSpec": "mpq_cli.registry", "ApproxSpec": "mpq_cli.registry",
+    "FigureSpec": "mpq_cli.registry", "Reference": "mpq_cli.registry",
+    "LogFields": "mpq_cli.logfields",
+    "ProtocolConfig": "mpq_cli.protocols.base", "EvaluatesEvery": "mpq_cli.protocols.base",
+    "Outcome": "mpq_cli.protocols.base", "Recorder": "mpq_cli.protocols.base",
+    "run_online": "mpq_cli.protocols.online",
+    "Interval": "mpq_cli.constraints", "Options": "mpq_cli.constraints",
+    "FieldError": "mpq_cli.constraints", "check": "mpq_cli.constraints",
 }
 
 __all__ = [
@@ -57,6 +66,9 @@ __all__ = [
     "AgentConfig", "ExplorationConfig", "Explorer", "SellerEnv", "SellerConfig", "PendulumEnv",
     "PendulumConfig", "WormEnv", "WormConfig", "GridWorldEnv", "GridWorldConfig", "GymConfig",
     "gym_domain", "learn_gym",
+    "EnvSpec", "ApproxSpec", "FigureSpec", "Reference", "LogFields", "ProtocolConfig",
+    "EvaluatesEvery", "Outcome", "Recorder", "run_online", "Interval", "Options", "FieldError",
+    "check",
 ]
 # (a literal list, for linters and type checkers; tests/test_package.py checks it is _PUBLIC)
 
@@ -84,10 +96,15 @@ if TYPE_CHECKING:  # what type checkers and editors see; never run
     from mpq_cli.approx.table import QTable, TableConfig
     from mpq_cli.approx.tiles import TileCoding, TilesConfig
     from mpq_cli.approx.tree_config import MovingConfig
+    from mpq_cli.constraints import FieldError, Interval, Options, check
     from mpq_cli.domain import Dim, Domain
     from mpq_cli.envs.gridworld import GridWorldConfig, GridWorldEnv
     from mpq_cli.envs.gym_adapter import GymConfig, gym_domain
     from mpq_cli.envs.pendulum import PendulumConfig, PendulumEnv
     from mpq_cli.envs.seller import SellerConfig, SellerEnv
     from mpq_cli.envs.worm import WormConfig, WormEnv
+    from mpq_cli.logfields import LogFields
     from mpq_cli.loop import learn_gym
+    from mpq_cli.protocols.base import EvaluatesEvery, Outcome, ProtocolConfig, Recorder
+    from mpq_cli.protocols.online import run_online
+    from mpq_cli.registry import ApproxSpec, EnvSpec, FigureSpec, Reference

@@ -175,7 +175,7 @@ ENTRY_POINTS = "mpq.components"
 :class:`EnvSpec`, an :class:`ApproxSpec` or a sequence of them, e.g. in pyproject.toml::
 
     [project.entry-points."mpq.components"]
-    chain = "mpq_chain.chain:COMPONENT"
+    mywalk = "my_package.walk:COMPONENT"
 """
 
 
