@@ -18,7 +18,7 @@ logger:
 # what mpq reproduce does with this file (mpq run reads none of it)
 reproduce:
   include: true
-  cost: 30  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  cost: 72  # its sweep's wall time in a full reproduce, 2 cores (s, D71)
   quick:
     - "approx.capacity=20,60"
     - "seed=0,1"

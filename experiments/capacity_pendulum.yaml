@@ -14,7 +14,7 @@ logger:
 # what mpq reproduce does with this file (mpq run reads none of it)
 reproduce:
   include: true
-  cost: 60  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  cost: 48  # its sweep's wall time in a full reproduce, 2 cores (s, D71)
   quick:
     - env.preset=small
     - "approx.capacity=20,100"

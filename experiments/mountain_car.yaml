@@ -32,7 +32,7 @@ agent:
 # mpq reproduce --only mountain_car runs it, and --quick with it its quick version
 reproduce:
   include: false
-  cost: 600  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  cost: 120  # its sweep's wall time on 2 cores, from one seed's 16 s x 10 seeds (s, D71)
   quick:
     - seed=0
     - agent.experiences=2000

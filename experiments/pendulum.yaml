@@ -13,7 +13,7 @@ defaults:
 # what mpq reproduce does with this file (mpq run reads none of it)
 reproduce:
   include: true
-  cost: 20  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  cost: 23  # its sweep's wall time in a full reproduce, 2 cores (s, D71)
   quick:
     - env.preset=small
     - "seed=0,1"

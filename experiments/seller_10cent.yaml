@@ -23,7 +23,7 @@ approx:
 # what mpq reproduce does with this file (mpq run reads none of it)
 reproduce:
   include: true
-  cost: 15  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  cost: 22  # its sweep's wall time in a full reproduce, 2 cores (s, D71)
   quick:
     - seed=0
     - agent.experiences=600

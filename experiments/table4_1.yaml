@@ -26,7 +26,7 @@ protocol:
 # what mpq reproduce does with this file (mpq run reads none of it)
 reproduce:
   include: true
-  cost: 50  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  cost: 85  # its sweep's wall time in a full reproduce, 2 cores (s, D71)
   quick:
     - "seed=0,1"
     - agent.experiences=600

@@ -18,7 +18,7 @@ protocol:
 # what mpq reproduce does with this file (mpq run reads none of it)
 reproduce:
   include: true
-  cost: 25  # rough wall time of its sweep in a full reproduce, 2 cores (s)
+  cost: 36  # its sweep's wall time in a full reproduce, 2 cores (s, D71)
   quick:
     - "+batch_setting=b441_x46"
     - approx.extra_iterations=1

@@ -20,6 +20,7 @@ import re
 import sys
 import textwrap
 import typing
+import warnings
 from dataclasses import MISSING, dataclass, field, fields, is_dataclass
 from typing import Any, ClassVar
 
@@ -247,6 +248,11 @@ def register() -> None:
     for group, options in GROUPS.items():
         for option, node in options.items():
             cs.store(group=group, name=option, node=node)
+    # such a preset starts from its schema (defaults: /schema/<group>/<name>), so Hydra's
+    # deprecated "automatic schema matching" of a file and a stored node of the same name
+    # merges what the file merges already: its warning would only alarm
+    warnings.filterwarnings("ignore", message=r"\s*'(env|approx|protocol|agent)/[^']+' is "
+                            r"validated against ConfigStore schema with the same name")
     for name, spec in R.ENVS.items():
         cs.store(group="agent", name=name,
                  node=OmegaConf.merge(OmegaConf.structured(AgentConfig), dict(spec.agent)))

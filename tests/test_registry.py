@@ -208,3 +208,30 @@ def test_a_broken_entry_point_is_one_line_naming_it(monkeypatch, fresh_tables, l
                                                 (lambda: spec) if spec else load))
     with pytest.raises(R.ComponentError, match=message):
         list(R.ENVS)
+
+
+@pytest.mark.filterwarnings("error")  # and Hydra's schema-matching warning is not shown
+def test_a_yaml_in_conf_is_a_preset_over_the_registered_option(tmp_path):
+    """conf/<group>/<name>.yaml, where there is one, is found before the option the
+    registration gives, and starts from its schema: a preset, not a requirement."""
+    import shutil
+
+    from hydra import compose, initialize_config_dir
+
+    from mpq_cli.config import register
+
+    conf = tmp_path / "conf"
+    shutil.copytree(CONF_DIR, conf, symlinks=False)
+    (conf / "env").mkdir()
+    (conf / "env" / "seller.yaml").write_text(
+        "defaults:\n  - /schema/env/seller@_here_\n  - _self_\nprice_step: 0.5\n")
+    (conf / "agent").mkdir()
+    (conf / "agent" / "worm.yaml").write_text(
+        "defaults:\n  - /schema/agent/agent@_here_\n  - _self_\ngamma: 0.6\n")
+    register()
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3", job_name="test"):
+        seller = compose("config", overrides=["env=seller"])
+        worm = compose("config", overrides=["env=worm"])
+    assert seller.env.price_step == 0.5 and seller.env.max_price == 100.0  # over the schema
+    # the preset replaces the registered agent defaults: alpha is the schema's own 0.5
+    assert worm.agent.gamma == 0.6 and worm.agent.alpha == 0.5

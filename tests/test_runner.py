@@ -104,7 +104,7 @@ def test_pendulum_and_worm_reproduce_too(compose_run, tmp_path):
                 == messages(tmp_path / f"{env}b" / "run.mcap", "/experience"))
 
 
-@pytest.mark.parametrize("env", list(SMALL))
+@pytest.mark.parametrize("env", list(LSPI_BASIS))  # the package's problems and their files
 def test_lspi_gets_a_basis_that_fits_each_problem(compose_run, env):
     from mpq_cli.config import validate
 
