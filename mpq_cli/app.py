@@ -108,13 +108,13 @@ def _hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
         msg = one_line(cause)
         obj = getattr(cause, "object_type", None)
         if "not in" in msg and dataclasses.is_dataclass(obj):
-            key = msg.split(':', 1)[0]
+            key = msg.split(":", 1)[0]
             given = [o.partition("=")[2] for o in overrides if _key(o) == key]
-            gone = moved(key, given[-1] if given else None)
+            gone = moved(key, given[-1] if given else None)  # a key that is gone: its heir
             if gone is not None:
                 return gone
             allowed = ", ".join(f.name for f in dataclasses.fields(obj))
-            return f"{msg.split(':', 1)[0]}: unknown key; allowed here: {allowed}"
+            return f"{key}: unknown key; allowed here: {allowed}"
         return msg
     return one_line(exc)
 
