@@ -103,6 +103,13 @@ def _hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
                      else f"no {group} options are installed")
             what = f"unknown option {name!r}" if name else "no option given"
             return f"{group}: {what}; {where}"
+    # a key a config file sets that is gone (an old experiment file's protocol.experiences):
+    # Hydra's own text names the file and the key
+    text = str(exc)
+    key_in_file = re.search(r"not in '\w+'\s+full_key: (\S+)", text)
+    if key_in_file and (gone := moved(key_in_file.group(1))) is not None:
+        where = re.match(r"In '([^']+)'", text)
+        return gone + (f" (set in {where.group(1)})" if where else "")
     cause = exc.__cause__
     if cause is not None and "full_key:" in str(cause):
         msg = one_line(cause)

@@ -138,6 +138,21 @@ def test_bad_overrides_are_one_line_and_exit_2(tmp_path, args, expected):
     assert not (tmp_path / "results").exists()  # nothing half-made
 
 
+def test_an_old_config_file_that_sets_the_old_budget_key_names_the_new_one(tmp_path):
+    from mpq_cli.app import CONF_DIR
+
+    conf = tmp_path / "conf"
+    shutil.copytree(CONF_DIR, conf)
+    (conf / "experiment" / "old.yaml").write_text(
+        "# @package _global_\ndefaults:\n  - override /env: seller\nprotocol:\n"
+        "  experiences: 5000\n")
+    proc = mpq("--config-dir", str(conf), "experiment=old", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr == ("mpq run: error: protocol.experiences: no longer a key; the budget "
+                           "is agent.experiences: give agent.experiences instead (set in "
+                           "experiment/old)\n")
+
+
 def test_a_run_directory_under_a_file_is_one_line(tmp_path):
     (tmp_path / "a_file").write_text("not a folder")
     proc = mpq("env=gridworld", f"hydra.run.dir={tmp_path / 'a_file' / 'run'}", cwd=tmp_path)
