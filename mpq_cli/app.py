@@ -108,8 +108,8 @@ def _hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
     text = str(exc)
     key_in_file = re.search(r"not in '\w+'\s+full_key: (\S+)", text)
     if key_in_file and (gone := moved(key_in_file.group(1))) is not None:
-        where = re.match(r"In '([^']+)'", text)
-        return gone + (f" (set in {where.group(1)})" if where else "")
+        file = re.match(r"In '([^']+)'", text)
+        return gone + (f" (set in {file.group(1)})" if file else "")
     cause = exc.__cause__
     if cause is not None and "full_key:" in str(cause):
         msg = one_line(cause)
