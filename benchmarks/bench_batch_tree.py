@@ -73,7 +73,9 @@ def main() -> None:
           f"{ours_thesis.n_leaves:>8}{ours_thesis.depth:>7}")
     ratio = t_ours / t_sk
     verdict = "OK" if ratio <= TARGET else "OVER TARGET"
-    print(f"  ratio ours / sklearn (full trees): {ratio:.2f}x (target <= {TARGET:g}x) {verdict}")
+    print(f"  ratio ours / sklearn (full trees): {ratio:.2f}x (target <= {TARGET:g}x) {verdict}; "
+          f"ours is {t_sk / t_ours:.1f}x as fast (split-finding by histograms over the grid's "
+          f"values)")
     print(f"  predict 10,201 rows: ours {t_pred * 1e3:.2f} ms, sklearn {t_skpred * 1e3:.2f} ms; "
           f"same predictions: {same}")
 
@@ -89,7 +91,7 @@ def main() -> None:
     learner = one_batch()
     t_batch = best_of(min(args.repeats, 3), one_batch)
     print(f"\none batch of {len(r):,} experiences, 10 sweeps (constant leaves): "
-          f"{t_batch:.2f} s; T1 {learner.t1.n_leaves} leaves, tuples max {learner.tuples_max:,}")
+          f"{t_batch:.2f} s; T1 {learner.t1.n_leaves} leaves, tuples max {learner.tuples_peak:,}")
 
 
 if __name__ == "__main__":

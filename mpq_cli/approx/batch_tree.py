@@ -103,8 +103,50 @@ def _midpoint(a: float, b: float) -> float:
     return t if a <= t < b else a
 
 
+NEAR_TIE = 1e-9
+"""Two split candidates whose gains (histogram sums) are within ``NEAR_TIE`` of the node's
+squared deviation of each other are a near tie, which the sorted scan decides (its rounding
+is the tie-break the trees have always had). Rounding moves a gain by about ``1e-16 * m``
+of it, so every other choice is the sorted scan's as well."""
+_MAX_SPAN = 4
+"""A feature whose values in a node span more than ``_MAX_SPAN`` times its cases (plus 64)
+of the column's distinct values has the node's split found by the sorted scan: scanning
+that many empty bins would cost more than sorting (continuous columns, small nodes)."""
+
+
 @njit(cache=True)
-def _fit_kernel(X, y, min_samples, threshold):  # pragma: no cover - compiled
+def _sorted_split(X, y, idx, start, m, mean, xs):  # pragma: no cover - compiled
+    """The sorted scan (one sort per feature): the best ``(feature, threshold)`` of the
+    node's cases ``idx[start:start + m]``, the first maximum of the gain in feature and
+    sorted order."""
+    best_gain = -1.0
+    best_f = -1
+    best_t = 0.0
+    for j in range(X.shape[1]):
+        for i in range(m):
+            xs[i] = X[idx[start + i], j]
+        order = np.argsort(xs[:m])
+        c = 0.0
+        for i in range(m - 1):
+            c += y[idx[start + order[i]]] - mean
+            a = xs[order[i]]
+            b = xs[order[i + 1]]
+            if a < b:
+                k = i + 1
+                g = c * c * m / (k * (m - k))
+                if g > best_gain:
+                    best_gain = g
+                    best_f = j
+                    t = a + 0.5 * (b - a)
+                    if not (a <= t < b):
+                        t = a
+                    best_t = t
+    return best_f, best_t
+
+
+@njit(cache=True)
+def _fit_kernel(X, codes, uniq, offsets, n_bins, y, min_samples, threshold,
+                histograms):  # pragma: no cover - compiled
     n, d = X.shape
     size = max(2 * n - 1, 1)
     left = np.full(size, -1, dtype=np.int64)
@@ -117,6 +159,11 @@ def _fit_kernel(X, y, min_samples, threshold):  # pragma: no cover - compiled
     idx = np.arange(n)
     buf = np.empty(n, dtype=np.int64)
     xs = np.empty(n, dtype=np.float64)
+    widest = 1
+    for j in range(d):
+        widest = max(widest, n_bins[j])
+    hist_n = np.zeros(widest, dtype=np.int64)  # cases per distinct value (bin) of a feature
+    hist_s = np.zeros(widest, dtype=np.float64)  # their sum of y - mean
     stack = np.empty((size, 3), dtype=np.int64)  # node, start, end
     stack[0, 0] = 0
     stack[0, 1] = 0
@@ -146,28 +193,58 @@ def _fit_kernel(X, y, min_samples, threshold):  # pragma: no cover - compiled
             sse += v * v
         if m < min_samples or hi == lo or sse / m <= threshold:
             continue
+        # the split by histograms: per feature, the cases and sums of each distinct value
+        # in the node, then one pass over the values in order (no sort)
         best_gain = -1.0
+        second = -1.0
         best_f = -1
         best_t = 0.0
-        for j in range(d):
-            for i in range(m):
-                xs[i] = X[idx[start + i], j]
-            order = np.argsort(xs[:m])
+        sorted_scan = not histograms  # False: the sorted scan alone (the tests' reference)
+        for j in range(d if histograms else 0):
+            cmin = n_bins[j]
+            cmax = -1
+            for i in range(start, end):
+                b = codes[idx[i], j]
+                cmin = min(cmin, b)
+                cmax = max(cmax, b)
+            if cmax - cmin + 1 > _MAX_SPAN * m + 64:
+                sorted_scan = True
+                break
+            if cmin == cmax:
+                continue
+            for b in range(cmin, cmax + 1):
+                hist_n[b] = 0
+                hist_s[b] = 0.0
+            for i in range(start, end):
+                r = idx[i]
+                b = codes[r, j]
+                hist_n[b] += 1
+                hist_s[b] += y[r] - mean
             c = 0.0
-            for i in range(m - 1):
-                c += y[idx[start + order[i]]] - mean
-                a = xs[order[i]]
-                b = xs[order[i + 1]]
-                if a < b:
-                    k = i + 1
+            k = 0
+            prev = -1
+            for b in range(cmin, cmax + 1):
+                if hist_n[b] == 0:
+                    continue
+                if prev >= 0:  # a split between the values of bins prev and b
                     g = c * c * m / (k * (m - k))
                     if g > best_gain:
+                        second = best_gain
                         best_gain = g
                         best_f = j
-                        t = a + 0.5 * (b - a)
-                        if not (a <= t < b):
-                            t = a
+                        lo_x = uniq[offsets[j] + prev]
+                        hi_x = uniq[offsets[j] + b]
+                        t = lo_x + 0.5 * (hi_x - lo_x)
+                        if not (lo_x <= t < hi_x):
+                            t = lo_x
                         best_t = t
+                    elif g > second:
+                        second = g
+                c += hist_s[b]
+                k += hist_n[b]
+                prev = b
+        if sorted_scan or (best_f >= 0 and second >= best_gain - NEAR_TIE * sse):
+            best_f, best_t = _sorted_split(X, y, idx, start, m, mean, xs)
         if best_f < 0:
             continue
         # Partition idx[start:end]: x <= threshold first, order kept.
@@ -203,6 +280,22 @@ def _fit_kernel(X, y, min_samples, threshold):  # pragma: no cover - compiled
     return (left[:n_nodes].copy(), right[:n_nodes].copy(), feature[:n_nodes].copy(),
             thresh[:n_nodes].copy(), value[:n_nodes].copy(), count[:n_nodes].copy(),
             depth[:n_nodes].copy())
+
+
+def _bins(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each column's distinct values as bins: ``codes`` ``(n, d)`` (each case's bin, in
+    value order), ``uniq`` (every column's sorted distinct values, one after another),
+    their ``offsets`` and ``n_bins`` per column. One sort per column for the whole fit."""
+    n, d = X.shape
+    codes = np.empty((n, d), dtype=np.int64)
+    values, n_bins = [], np.empty(d, dtype=np.int64)
+    for j in range(d):
+        u, inverse = np.unique(X[:, j], return_inverse=True)
+        codes[:, j] = inverse.reshape(-1)
+        values.append(u)
+        n_bins[j] = len(u)
+    offsets = np.concatenate([[0], np.cumsum(n_bins)[:-1]]).astype(np.int64)
+    return codes, np.concatenate(values), offsets, n_bins
 
 
 @njit(cache=True)
@@ -262,7 +355,7 @@ class RegressionTree:
         check_value("variance_fraction", variance_fraction, _VARIANCE_FRACTION)
         threshold = float(variance_fraction) * float(y.max() - y.min())
         left, right, feature, thresholds, value, count, depth = _fit_kernel(
-            X, y, int(min_samples), threshold)
+            X, *_bins(X), y, int(min_samples), threshold, True)
         return cls(left, right, feature, thresholds, value, count, depth, X.shape[1])
 
     @classmethod

@@ -6,7 +6,10 @@ import json
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from mpq_cli.approx import batch_tree
 from mpq_cli.approx.batch_tree import (
     BatchTreeConfig,
     BatchTreeLearner,
@@ -135,6 +138,30 @@ def test_vectorised_split_equals_brute_force(seed):
         mr = X[:, rt.feature[0]] <= rt.threshold[0]
         root = ((y[mr] - y[mr].mean()) ** 2).sum() + ((y[~mr] - y[~mr].mean()) ** 2).sum()
         assert root == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(2, 400), st.integers(1, 3),
+       st.sampled_from([3, 11, 101]), st.booleans(), st.sampled_from([0.0, 0.1]))
+@settings(max_examples=60, deadline=None)
+def test_the_histogram_split_grows_the_sorted_scans_tree(seed, n, d, grid, continuous, frac):
+    """Split-finding by histograms over each column's distinct values gives the tree the
+    sorted scan gives, node for node, bit for bit: on grid data with many repeated points
+    and values (exact ties between features and positions, which the sorted scan decides),
+    and on continuous columns (where the sorted scan takes over)."""
+    rng = np.random.default_rng(seed)
+    # a few grid points, each drawn many times with its own y: nodes where two features
+    # (or two positions) cut the same cases apart, whose gains differ only by rounding
+    points = rng.integers(0, grid, (max(2, n // 8), d)).astype(np.float64)
+    X = points[rng.integers(0, len(points), n)]
+    if continuous:
+        X[:, 0] += rng.normal(0.0, 0.3, n)
+    y = rng.normal(0.0, 1e3, n)
+    threshold = frac * float(np.ptp(y))
+    bins = batch_tree._bins(X)
+    fast = batch_tree._fit_kernel(X, *bins, y, 2, threshold, True)
+    slow = batch_tree._fit_kernel(X, *bins, y, 2, threshold, False)
+    for a, b in zip(fast, slow, strict=True):
+        assert np.array_equal(a, b)
 
 
 def test_constant_columns_give_a_leaf():
