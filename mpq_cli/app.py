@@ -23,6 +23,7 @@ from typing import Any, NamedTuple
 
 from omegaconf import DictConfig, OmegaConf
 
+from mpq_cli import config as config_module
 from mpq_cli.config import ConfigError, moved, one_line, register
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
 from mpq_cli.sweep import JOBS
@@ -103,26 +104,29 @@ def _hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
                      else f"no {group} options are installed")
             what = f"unknown option {name!r}" if name else "no option given"
             return f"{group}: {what}; {where}"
-    # a key a config file sets that is gone (an old experiment file's protocol.experiences):
-    # Hydra's own text names the file and the key
-    text = str(exc)
-    key_in_file = re.search(r"not in '\w+'\s+full_key: (\S+)", text)
-    if key_in_file and (gone := moved(key_in_file.group(1))) is not None:
-        file = re.match(r"In '([^']+)'", text)
-        return gone + (f" (set in {file.group(1)})" if file else "")
+    # an unknown key: set by an override (the cause is OmegaConf's error, with the schema
+    # as its object_type) or by a config file (Hydra's text names the file, the key and the
+    # schema's class, which mpq_cli.config holds by name)
     cause = exc.__cause__
-    if cause is not None and "full_key:" in str(cause):
-        msg = one_line(cause)
-        obj = getattr(cause, "object_type", None)
-        if "not in" in msg and dataclasses.is_dataclass(obj):
-            key = msg.split(":", 1)[0]
-            given = [o.partition("=")[2] for o in overrides if _key(o) == key]
-            gone = moved(key, given[-1] if given else None)  # a key that is gone: its heir
-            if gone is not None:
-                return gone
+    source: BaseException = cause if cause is not None and "full_key:" in str(cause) else exc
+    text = str(source)
+    found = re.search(r"not in .*?full_key: (\S+)", text, re.S)
+    if found:
+        key = found.group(1)
+        file = re.match(r"In '([^']+)'", str(exc)) if source is exc else None
+        where = f" (set in {file.group(1)})" if file else ""
+        given = [o.partition("=")[2] for o in overrides if _key(o) == key]
+        gone = moved(key, given[-1] if given else None)  # a key that is gone: its heir
+        if gone is not None:
+            return gone + where
+        named = re.search(r"object_type=(\w+)", text)
+        obj = getattr(source, "object_type", None) or (
+            getattr(config_module, named.group(1), None) if named else None)
+        if dataclasses.is_dataclass(obj):
             allowed = ", ".join(f.name for f in dataclasses.fields(obj))
-            return f"{key}: unknown key; allowed here: {allowed}"
-        return msg
+            return f"{key}: unknown key; allowed here: {allowed}{where}"
+    if source is cause:
+        return one_line(cause)
     return one_line(exc)
 
 

@@ -138,7 +138,7 @@ def test_bad_overrides_are_one_line_and_exit_2(tmp_path, args, expected):
     assert not (tmp_path / "results").exists()  # nothing half-made
 
 
-def test_an_old_config_file_that_sets_the_old_budget_key_names_the_new_one(tmp_path):
+def test_a_config_file_with_an_unknown_or_old_key_is_one_line_naming_it(tmp_path):
     from mpq_cli.app import CONF_DIR
 
     conf = tmp_path / "conf"
@@ -151,6 +151,15 @@ def test_an_old_config_file_that_sets_the_old_budget_key_names_the_new_one(tmp_p
     assert proc.stderr == ("mpq run: error: protocol.experiences: no longer a key; the budget "
                            "is agent.experiences: give agent.experiences instead (set in "
                            "experiment/old)\n")
+    # any unknown key a file sets is named with its file and what is allowed there
+    (conf / "experiment" / "typo.yaml").write_text(
+        "# @package _global_\ndefaults:\n  - override /env: seller\nprotocol:\n"
+        "  eval_stpes: 5\n")
+    proc = mpq("--config-dir", str(conf), "experiment=typo", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr == ("mpq run: error: protocol.eval_stpes: unknown key; allowed here: "
+                           "sampling, grid_step, eval_every, eval_steps, eval_start, name "
+                           "(set in experiment/typo)\n")
 
 
 def test_a_run_directory_under_a_file_is_one_line(tmp_path):

@@ -95,7 +95,7 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure as MplFigure
 
 __all__ = ["FAR_BUDGET", "HEADLINE", "LARGER_BUDGET", "MAX_MCAP_RUNS", "far_series",
-           "group_figures", "group_steps", "mean_curve"]
+           "group_figures", "group_of", "group_steps", "mean_curve"]
 
 HEADLINE = {name: spec.headline for name, spec in R.ENVS.items()}
 """The evaluation each env's learning curve shows (its registered headline)."""
@@ -169,8 +169,9 @@ def _figure_spec(env: str) -> R.FigureSpec:
     return spec.figures if spec is not None else R.FigureSpec()
 
 
-def _group(run: Run) -> tuple[str, str]:
-    """(slug, title) of the problem a run belongs to: its env, split by the settings its
+def group_of(run: Run) -> tuple[str, str]:
+    """(slug, title) of the problem a run belongs to (its figures' group, and the "Other
+    problems" table's row): its env, split by the settings its
     registry entry names (``FigureSpec.split_by``); experiments it draws apart (Table 4.2's
     batch variants) get their own figures."""
     env = run.env
@@ -960,7 +961,7 @@ def _groups(runs: list[Run]) -> dict[str, tuple[str, str, list[Run]]]:
     for r in runs:
         if r.own_table:  # the capacity study has a figure of its own (capacity.py), and the
             continue  # 10-cent seller's runs log nothing to draw (experiments/seller_10cent.yaml)
-        slug, title = _group(r)
+        slug, title = group_of(r)
         groups.setdefault(slug, (title, r.env, []))[2].append(r)
     return groups
 

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mpq_cli import registry as R
+from mpq_cli.report.figures import group_of
 from mpq_cli.report.kit import (
     CI_NOTE,
     METHOD,
@@ -35,15 +36,6 @@ OWN_TABLES = ("seller", "pendulum", "worm")
 """The environments whose runs the thesis's tables hold (seller.py, pendulum.py, worm.py)."""
 
 
-def _problem(r: Run) -> str:
-    """The run's problem: its env, and the values of the settings that split it
-    (``FigureSpec.split_by``: a gymnasium ``env.id``)."""
-    spec = R.ENVS.get(r.env)
-    split = spec.figures.split_by if spec is not None else ()
-    parts = [str(r.setting(key)) for key in split if r.setting(key) is not None]
-    return " ".join([r.env, *parts])
-
-
 def problems_table(runs: Sequence[Run], root: Path | None = None) -> Table | None:
     """Every run of an environment outside :data:`OWN_TABLES` (and the capacity study)."""
     title = TITLE["problems"]
@@ -56,7 +48,7 @@ def problems_table(runs: Sequence[Run], root: Path | None = None) -> Table | Non
         headline = R.ENVS[r.env].headline
         if usable([r], [headline], title, problems):
             chosen.append(r)
-            groups.setdefault((_problem(r), r.approx), []).append(r)
+            groups.setdefault((group_of(r)[1], r.approx), []).append(r)
     if not chosen and not problems:
         return None
     rows = []

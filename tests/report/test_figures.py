@@ -250,8 +250,8 @@ def test_table_4_2_batch_runs_get_figures_of_their_own() -> None:
     def seller(label: str | None) -> Run:
         return Run(Path("/runs") / str(label), {"env": "seller", "approx": "batch", "seed": 0,
                                                  "experiment": label}, {})
-    assert F._group(seller("table4_1")) == F._group(seller(None)) == ("seller", "seller")
-    assert F._group(seller("table4_2"))[0] == F._group(seller("table4_2_grid"))[0] == \
+    assert F.group_of(seller("table4_1")) == F.group_of(seller(None)) == ("seller", "seller")
+    assert F.group_of(seller("table4_2"))[0] == F.group_of(seller("table4_2_grid"))[0] == \
         "seller_table4_2"
 
 
