@@ -181,6 +181,7 @@ def preflight(argv: Sequence[str]) -> Preflight:
 
     from mpq_cli.config import check_unread, validate
     from mpq_cli.hydra_hooks import args_parser, plain_seed
+    from mpq_cli.resume import may_resume
     from mpq_cli.runner import build
 
     args = args_parser().parse_args(list(argv))
@@ -223,7 +224,7 @@ def preflight(argv: Sequence[str]) -> Preflight:
             assert isinstance(raw, dict)
             check_output_dir(dir_key, str(raw["dir"]))
             target = _resolved(first, dir_key)
-            if target is not None:
+            if target is not None and not (args.multirun and may_resume(target)):
                 check_unused(dir_key, target, bool(args.multirun))
             live: dict[tuple[str, ...], int | None] = {}  # each job's fixed live port
             for job in jobs:
@@ -391,8 +392,11 @@ def claim_dir(key: str, target: Path, what: str, multirun: bool = False) -> DirC
                           f"another {key}") from None
     except OSError as exc:
         raise ConfigError(f"{key}: cannot make {target}: {_os_reason(exc)}") from None
+    from mpq_cli.resume import may_resume
+
     try:
-        check_unused(key, target, multirun)
+        if not (multirun and may_resume(target)):  # mpq reproduce resuming its own sweep
+            check_unused(key, target, multirun)
     except ConfigError:
         claim.release()
         if created:
@@ -498,7 +502,7 @@ def task(cfg: DictConfig) -> dict[str, Any]:
         if summary["status"] == "interrupted":
             raise SystemExit(EXIT_INTERRUPTED)
         return summary
-    from mpq_cli import sweep
+    from mpq_cli import resume, sweep
 
     sweep_dir = Path(str(hc.sweep.dir))
     if sweep.interrupted(sweep_dir):  # the sweep was interrupted before this job began
@@ -509,19 +513,48 @@ def task(cfg: DictConfig) -> dict[str, Any]:
         # jobs side by side would interleave their bars: each job says one line instead
         OmegaConf.update(cfg, "logger.progress", "off")
     failure: list[str] = []
-    try:
-        summary = _run_job(cfg, hc, out, failure.append)
-    except Exception as exc:  # noqa: BLE001 - the run's summary says "failed: ..." already
-        failure.append(_unexpected(exc, out, where=False))  # its line names the run dir
+    record = resume.read_sweep_record(sweep_dir)  # None unless mpq reproduce made the sweep
+    if record is not None:
+        try:
+            kept = _reusable(cfg, out, record)
+        except resume.StillRunning as exc:
+            failure.append(str(exc))
+        else:
+            if kept is not None:  # the earlier invocation's run stands: nothing to do
+                line = _job_result({**kept, "status": sweep.REUSED}, cfg, out)
+                k = sweep.end(sweep_dir, hc.job.num, sweep.REUSED, out, line)
+                sys.stderr.write(f"mpq run: {k} {line}\n")
+                return kept
+    if not failure:
+        try:
+            summary = _run_job(cfg, hc, out, failure.append)
+        except Exception as exc:  # noqa: BLE001 - the run's summary says "failed: ..." already
+            failure.append(_unexpected(exc, out, where=False))  # its line names the run dir
     if failure:
         summary = {"status": f"failed: {failure[0]}"}
     status = str(summary["status"])
     if status == "interrupted":
         sweep.interrupt(sweep_dir)
+    elif status == sweep.COMPLETE and record is not None:
+        resume.write_job_record(out, record)
     line = _job_result(summary, cfg, out)
     k = sweep.end(sweep_dir, hc.job.num, status, out, line)
     sys.stderr.write(f"mpq run: {k} {line}\n")
     return summary
+
+
+def _reusable(cfg: DictConfig, out: Path, record: Any) -> dict[str, Any] | None:
+    """In a sweep of ``mpq reproduce``: the summary of ``out``'s run if it may stand
+    (:func:`mpq_cli.resume.finished`), else None, with the earlier run's files removed so
+    that the job runs again."""
+    from mpq_cli import resume
+    from mpq_cli.runner import config_text, resolved_config
+
+    kept = (resume.finished(out, config_text(resolved_config(cfg)), record.fingerprint)
+            if record.reuse else None)
+    if kept is None:
+        resume.clear_run(out)
+    return kept
 
 
 def _unexpected(exc: BaseException, out: Path, where: bool = True) -> str:
@@ -604,6 +637,7 @@ def main(argv: Sequence[str]) -> int:
     from mpq_cli import sweep
     from mpq_cli.hydra_hooks import checked_once, seeds_copied
     from mpq_cli.interrupts import interrupts
+    from mpq_cli.resume import may_resume
 
     register()
     try:
@@ -620,6 +654,8 @@ def main(argv: Sequence[str]) -> int:
             return EXIT_CONFIG
         # Hydra writes exactly the directory claimed (its ${now:...} would give another)
         argv = [*argv, f"{dir_key}={_quoted(str(target))}"]
+        if multirun and may_resume(target):
+            sweep.set_aside(target)  # mpq reproduce again into its sweep: a new record
     sweep.expect(n_jobs if multirun else None)
     app = hydra.main(config_path=str(CONF_DIR), config_name="config",
                      version_base="1.3")(task)

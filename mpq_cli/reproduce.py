@@ -20,6 +20,8 @@ when stderr is a terminal.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -28,17 +30,21 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 import yaml
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from mpq_cli.app import CONF_DIR, check_output_dir
+from mpq_cli.app import CONF_DIR, EXIT_INTERRUPTED, check_output_dir
 from mpq_cli.config import ConfigError, ReproduceConfig, one_line
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
 
-__all__ = ["Experiment", "ExperimentFileError", "experiments", "reproduce_main"]
+if TYPE_CHECKING:
+    from mpq_cli.report.main import ReportResult
+
+__all__ = ["LAUNCHERS", "Experiment", "ExperimentFileError", "check_launcher", "experiments",
+           "launcher_overrides", "reproduce_main"]
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS",
@@ -87,17 +93,32 @@ def _fail(msg: str) -> int:
     return 2
 
 
+LAUNCHERS = ("joblib", "submitit_local", "mpq_slurm", "mpq_ray")
+"""The Hydra launchers ``--launcher`` names in its help (any installed one is taken)."""
+
+
 def reproduce_main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="mpq reproduce",
-        description="Run every thesis experiment (experiments/*.yaml), then mpq report.")
+        description="Run every thesis experiment (experiments/*.yaml), then mpq report. "
+                    "Into an --out that holds a reproduce, only the jobs that are missing, "
+                    "failed, killed or stale run.")
     parser.add_argument("--quick", action="store_true",
                         help="small versions of every experiment (about a minute)")
     parser.add_argument("--out", default=None,
                         help="where the sweeps and the report go (default: "
                              "results/reproduce-<time>, or results/reproduce-quick-<time>)")
     parser.add_argument("--jobs", type=int, default=-1,
-                        help="jobs at once, over all sweeps (default: all cores)")
+                        help="joblib: jobs at once, over all sweeps (default: all cores); "
+                             "another launcher: sweeps submitted at once (default: 1)")
+    parser.add_argument("--fresh", action="store_true",
+                        help="run every job again, even where --out holds its finished run")
+    parser.add_argument("--launcher", default="joblib", metavar="NAME",
+                        help=f"the Hydra launcher every sweep goes through (default: joblib; "
+                             f"also {', '.join(LAUNCHERS[1:])})")
+    parser.add_argument("--launcher-arg", action="append", default=[], metavar="KEY=VALUE",
+                        help="a setting of the launcher (hydra.launcher.KEY), repeatable: "
+                             "e.g. partition=gpu, ray.init.address=auto")
     try:
         found = experiments()
     except ExperimentFileError as exc:
@@ -109,6 +130,12 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(list(sys.argv[2:] if argv is None else argv))
     if args.jobs == 0 or args.jobs < -1:
         return _fail(f"--jobs must be -1 (all cores) or >= 1, got {args.jobs}")
+    chosen = list(dict.fromkeys(args.only or included))
+    try:  # before any folder is made: a launcher that is not installed runs nothing
+        launcher_args = launcher_overrides(args.launcher, args.launcher_arg)
+        check_launcher(args.launcher, launcher_args, chosen[0])
+    except ConfigError as exc:
+        return _fail(str(exc))
     stamp = time.strftime("%Y-%m-%d_%H-%M-%S")
     out = Path(args.out) if args.out else Path("results") / (
         f"reproduce-quick-{stamp}" if args.quick else f"reproduce-{stamp}")
@@ -125,49 +152,150 @@ def reproduce_main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # the check passed, the folder still refused (a race, a full disk)
         return _fail(f"--out: cannot make {out}: {exc.strerror or exc}")
     with claim:  # one writer per directory: until the report is written
-        return _reproduce(args, out, found, list(dict.fromkeys(args.only or included)))
+        return _reproduce(args, out, found, chosen, launcher_args)
+
+
+def launcher_overrides(name: str, given: Sequence[str]) -> list[str]:
+    """The overrides that put a sweep on launcher ``name`` with the ``--launcher-arg``
+    settings ``given`` (``key=value`` each); ConfigError for a malformed one."""
+    out = [] if name == "joblib" else [f"hydra/launcher={name}"]
+    for arg in given:
+        key, eq, value = arg.partition("=")
+        key = key.strip().removeprefix("hydra.launcher.")
+        if not eq or not key:
+            raise ConfigError(f"--launcher-arg {arg!r}: give it as KEY=VALUE, a setting of "
+                              f"the launcher (hydra.launcher.KEY)")
+        if name == "joblib" and key == "n_jobs":
+            raise ConfigError("--launcher-arg n_jobs: mpq reproduce sets joblib's workers "
+                              "from --jobs (its lanes); give --jobs instead")
+        out.append(f"hydra.launcher.{key}={value}")
+    return out
+
+
+def check_launcher(name: str, overrides: list[str], experiment: str) -> None:
+    """ConfigError (one line) unless a sweep of ``experiment`` composes with launcher
+    ``name`` and ``overrides`` and the launcher's class can be imported: a missing plugin or
+    an unknown setting stops ``mpq reproduce`` before anything runs."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.utils import get_class
+
+    from mpq_cli.app import _hydra_message
+    from mpq_cli.config import register
+
+    register()
+    extra = "pip install 'mpq[cluster]' adds submitit_local, mpq_slurm and mpq_ray"
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="mpq"):
+        options = GlobalHydra.instance().config_loader().get_group_options("hydra/launcher")
+        if name not in options:
+            raise ConfigError(f"--launcher {name}: no such Hydra launcher here (installed: "
+                              f"{', '.join(sorted(options))}); {extra}")
+        try:
+            cfg = compose("config", overrides=[f"experiment={experiment}", *overrides],
+                          return_hydra_config=True)
+        except Exception as exc:  # noqa: BLE001 - a bad setting, a base config not installed
+            msg = _hydra_message(exc, overrides)
+            hint = f"; {extra}" if "hydra/launcher/" in msg else ""  # the plugin's configs
+            raise ConfigError(f"--launcher {name}: {msg}{hint}") from None
+    target = str(cfg.hydra.launcher.get("_target_", ""))
+    try:
+        get_class(target)
+    except Exception as exc:  # noqa: BLE001 - the plugin's package is not importable
+        raise ConfigError(f"--launcher {name}: its plugin cannot be loaded ({target}: "
+                          f"{one_line(exc)}); {extra}") from None
+
+
+@dataclass
+class _Sweep:
+    """What one experiment's sweep did in this invocation."""
+
+    ran: int = 0
+    reused: int = 0
+    removed: int = 0
+    skipped: bool = False
+    """Every job was done already: the sweep was not started."""
 
 
 def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment],
-               chosen: list[str]) -> int:
+               chosen: list[str], launcher_args: list[str]) -> int:
     """Every experiment's sweep into ``out`` (claimed), then the report."""
-    if any(p.name != CLAIM for p in out.iterdir()):
-        return _fail(f"--out: {out} already exists and is not empty; results are never "
-                     f"overwritten")
-    from mpq_cli.report.quick import write_marker
+    from mpq_cli import resume
+    from mpq_cli.report.quick import MARKER, read_marker, write_marker
 
+    earlier: list[str] = []
+    if any(p.name != CLAIM for p in out.iterdir()):
+        marker = read_marker(out)
+        if marker is None:
+            return _fail(f"--out: {out} already exists and is not empty, and holds no "
+                         f"mpq reproduce ({MARKER}); results are never overwritten")
+        if marker.quick != args.quick:
+            kind = "quick" if marker.quick else "full"
+            return _fail(f"--out: {out} holds a {kind} reproduce; run {kind} into it "
+                         f"({'with' if marker.quick else 'without'} --quick), or choose "
+                         f"another --out")
+        earlier = list(marker.experiments)
     try:  # so that the report of these runs says whether they are quick ones
-        write_marker(out, args.quick, chosen)
+        write_marker(out, args.quick, list(dict.fromkeys([*earlier, *chosen])))
     except OSError as exc:
         return _fail(f"--out: cannot write into {out}: {exc.strerror or exc}")
 
+    fingerprint = resume.fingerprint()
+    invocation = time.strftime("%Y-%m-%dT%H:%M:%S")
+    done: dict[str, _Sweep] = {}
+    names = []
+    for name in chosen:
+        overrides = (f"experiment={name}", "logger.progress=off",
+                     *(found[name].quick if args.quick else ()))
+        reused = 0 if args.fresh else _done_jobs(out / name, fingerprint, overrides)
+        if reused:
+            done[name] = _Sweep(reused=reused, skipped=True)
+            print(f"mpq reproduce: {name}: all {reused} jobs done already, reused", flush=True)
+            continue
+        try:
+            (out / name).mkdir(exist_ok=True)
+            resume.write_sweep_record(out / name, resume.SweepRecord(
+                fingerprint, not args.fresh, overrides, invocation))
+        except OSError as exc:
+            return _fail(f"--out: cannot write into {out / name}: {exc.strerror or exc}")
+        names.append(name)
+
     # the costliest first (each file's reproduce.cost), so that the lanes end close together
-    names = sorted(chosen, key=lambda n: (-found[n].cost, n))
+    names.sort(key=lambda n: (-found[n].cost, n))
+    joblib = args.launcher == "joblib"
     cores = args.jobs if args.jobs > 0 else _cores()
-    lanes = max(1, min(cores, len(names)))
-    per_sweep = max(1, cores // lanes)
-    # the threads each job's BLAS and OpenMP may start: the cores over the jobs running at
-    # once, as joblib's workers would set them (a variable the user set is kept). Without
-    # it, a sweep running its jobs in its own process lets OpenBLAS use every core: too
-    # many threads beside the other lanes, and LSPI's weights change in their last bits
-    threads = str(max(1, cores // (lanes * per_sweep)))
-    env = {**{var: threads for var in THREAD_VARS}, **os.environ}
+    if joblib:
+        lanes = max(1, min(cores, len(names)))
+        per_sweep = max(1, cores // lanes)
+        # the threads each job's BLAS and OpenMP may start: the cores over the jobs running
+        # at once, as joblib's workers would set them (a variable the user set is kept).
+        # Without it, a sweep running its jobs in its own process lets OpenBLAS use every
+        # core: too many threads beside the other lanes, and LSPI's weights change in their
+        # last bits
+        threads = str(max(1, cores // (lanes * per_sweep)))
+    else:
+        # another launcher schedules each sweep's jobs itself (one CPU each: SLURM's
+        # cpus_per_task, Ray's num_cpus), so the sweeps go one at a time unless --jobs says
+        lanes = max(1, min(args.jobs if args.jobs > 0 else 1, len(names)))
+        per_sweep, threads = 0, "1"
+    base_env = {**{var: threads for var in THREAD_VARS}, **os.environ}
     failed: list[str] = []
     t0 = time.perf_counter()
     running: dict[str, tuple[subprocess.Popen[str], IO[str], float]] = {}
+    interrupted = False
     try:
         while names or running:
             while names and len(running) < lanes:
                 name = names.pop(0)
+                sweep_dir = (out / name).resolve()
+                workers = [f"hydra.launcher.n_jobs={per_sweep}"] if joblib else []
                 cmd = [sys.executable, "-m", "mpq_cli.cli", "run", "-m", f"experiment={name}",
-                       f"hydra.sweep.dir={(out / name).resolve()}",
-                       f"hydra.launcher.n_jobs={per_sweep}", "logger.progress=off",
-                       *(found[name].quick if args.quick else [])]
+                       f"hydra.sweep.dir={sweep_dir}", *workers, *launcher_args,
+                       "logger.progress=off", *(found[name].quick if args.quick else [])]
                 print(f"mpq reproduce: {name} ...", flush=True)
                 # stderr to a file: a pipe nobody reads while other sweeps run would fill up
                 err: IO[str] = tempfile.TemporaryFile("w+")
                 proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True,
-                                        env=env)
+                                        env={**base_env, resume.RESUME_ENV: str(sweep_dir)})
                 running[name] = (proc, err, time.perf_counter())
             time.sleep(0.05)
             for name, (proc, err, started) in list(running.items()):
@@ -175,6 +303,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                     continue
                 del running[name]
                 took = time.perf_counter() - started
+                done[name] = _settle(out / name)
                 err.seek(0)
                 if proc.returncode != 0:
                     failed.append(name)
@@ -182,15 +311,142 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                     print(f"mpq reproduce: {name} failed after {took:.0f} s: {last}",
                           flush=True)
                 else:
-                    print(f"mpq reproduce: {name} done in {took:.0f} s", flush=True)
+                    d = done[name]
+                    print(f"mpq reproduce: {name} done in {took:.0f} s"
+                          + (f" ({d.reused} of {d.ran + d.reused} jobs reused)" if d.reused
+                             else ""), flush=True)
                 err.close()
+    except KeyboardInterrupt:
+        interrupted = True
     finally:  # interrupted: the sweeps got the same signal; let them write what they have
-        for proc, err, _ in running.values():
-            proc.wait()
+        for name, (proc, err, _) in running.items():
+            while proc.poll() is None:
+                try:
+                    proc.wait()
+                except KeyboardInterrupt:  # again: the sweeps stop at once on their own
+                    interrupted = True
             err.close()
+            done[name] = _settle(out / name)
+    if interrupted:
+        ran = sum(d.ran for d in done.values())
+        print(f"mpq reproduce: interrupted after {ran} jobs ran; the same command finishes "
+              f"what is left, reusing every finished run", file=sys.stderr, flush=True)
+        return EXIT_INTERRUPTED
 
-    from mpq_cli.report.main import NoRunsError, ReportError, ReportResult, build_report
+    ran = sum(d.ran for d in done.values())
+    reused = sum(d.reused for d in done.values())
+    removed = sum(d.removed for d in done.values())
+    print(f"mpq reproduce: {ran + reused} jobs: {ran} ran, {reused} reused from an earlier "
+          f"invocation" + (f"; {removed} runs no sweep has any more removed" if removed else ""),
+          flush=True)
+    result = _report(out, fingerprint, keep=not ran and not removed and not args.fresh)
+    if result is not None:
+        print(f"mpq reproduce: {len(chosen) - len(failed)} experiments in "
+              f"{time.perf_counter() - t0:.0f} s; report: {result.path}", flush=True)
+        if result.figure_error is not None:  # as mpq report says it, and exits 1
+            print(f"mpq reproduce: the figures failed ({result.figure_error}); the tables "
+                  f"are written", file=sys.stderr)
+    if failed:
+        print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=chosen.index))}",
+              file=sys.stderr)
+    return 1 if failed or result is None or result.figure_error is not None else 0
 
+
+def _done_jobs(sweep_dir: Path, fingerprint: str, overrides: Sequence[str]) -> int:
+    """How many jobs the sweep in ``sweep_dir`` has if every one of them is done with this
+    code and these overrides (so its sweep need not start: its configs are the same, since
+    the fingerprint covers every setting file); 0 otherwise."""
+    from mpq_cli import resume, sweep
+    from mpq_cli.runner import SUMMARY
+
+    record = resume.read_sweep_record(sweep_dir)
+    if record is None or record.fingerprint != fingerprint or record.overrides != tuple(
+            overrides):
+        return 0
+    jobs, ends = sweep.ended(sweep_dir)
+    dirs = {e.get("dir") for e in ends if e.get("status") in (sweep.COMPLETE, sweep.REUSED)}
+    if not jobs or len(ends) != jobs or len(dirs) != jobs:
+        return 0
+    for d in dirs:
+        run = sweep_dir / str(d)
+        kept = resume.job_record(run)
+        try:
+            status = json.loads((run / SUMMARY).read_text()).get("status")
+        except (OSError, ValueError, AttributeError):
+            return 0
+        if kept is None or kept.get("fingerprint") != fingerprint or status != "complete":
+            return 0
+    return jobs
+
+
+def _settle(sweep_dir: Path) -> _Sweep:
+    """What the sweep in ``sweep_dir`` just did: jobs run and reused, from its
+    ``jobs.jsonl``; when every job ended, the run folders of an earlier invocation that no
+    job of this sweep has (its grid was larger) are removed, so the report never counts
+    them."""
+    import shutil
+
+    from mpq_cli import sweep
+    from mpq_cli.runner import CONFIG, MCAP, SUMMARY
+
+    jobs, ends = sweep.ended(sweep_dir)
+    reused = sum(e.get("status") == sweep.REUSED for e in ends)
+    result = _Sweep(ran=len(ends) - reused, reused=reused)
+    if not jobs or len(ends) != jobs or sweep.interrupted(sweep_dir):
+        return result
+    named = {str(e.get("dir")) for e in ends}
+    for child in sorted(sweep_dir.iterdir()):
+        if (child.is_dir() and not child.name.startswith(".") and child.name not in named
+                and any((child / n).exists() for n in (SUMMARY, MCAP, CONFIG))):
+            shutil.rmtree(child, ignore_errors=True)
+            result.removed += 1
+    return result
+
+
+REPORT_RECORD = ".report.json"
+"""In ``--out`` (the report replaces its own folder whole): the fingerprint and the runs
+the report was built from, so that an invocation that ran nothing keeps it."""
+
+
+def _runs_digest(out: Path) -> str:
+    """A digest of the runs under ``out`` as they stand: each run folder, its summary and
+    its job record."""
+    import hashlib
+
+    from mpq_cli import resume
+    from mpq_cli.runner import SUMMARY
+
+    digest = hashlib.sha256()
+    for path in sorted(out.glob(f"*/*/{SUMMARY}")):
+        digest.update(str(path.relative_to(out)).encode() + b"\0" + path.read_bytes())
+        record = path.parent / resume.JOB_RECORD
+        digest.update(record.read_bytes() if record.exists() else b"-")
+    return digest.hexdigest()
+
+
+def _report(out: Path, fingerprint: str, keep: bool) -> ReportResult | None:
+    """``mpq report OUT``, or (``keep``: nothing ran) the report already there if this code
+    built it from these same runs."""
+    from mpq_cli.report.main import (
+        REPORT,
+        NoRunsError,
+        ReportError,
+        ReportResult,
+        build_report,
+    )
+
+    record_path = out / REPORT_RECORD
+    digest = _runs_digest(out)
+    if keep:
+        try:
+            record = json.loads(record_path.read_text())
+        except (OSError, ValueError):
+            record = None
+        if record == {"fingerprint": fingerprint, "runs": digest} and (
+                out / "report" / REPORT).is_file():
+            print("mpq reproduce: report kept: this code built it from these same runs",
+                  flush=True)
+            return ReportResult(out / "report" / REPORT, [], [], [], [], [])
     # the report takes 20 s of its own: a line for it, and its bar on a terminal
     print("mpq reproduce: report ...", flush=True)
     started = time.perf_counter()
@@ -204,15 +460,9 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     if result is not None:
         print(f"mpq reproduce: report done in {time.perf_counter() - started:.0f} s",
               flush=True)
-        print(f"mpq reproduce: {len(chosen) - len(failed)} experiments in "
-              f"{time.perf_counter() - t0:.0f} s; report: {result.path}", flush=True)
-        if result.figure_error is not None:  # as mpq report says it, and exits 1
-            print(f"mpq reproduce: the figures failed ({result.figure_error}); the tables "
-                  f"are written", file=sys.stderr)
-    if failed:
-        print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=chosen.index))}",
-              file=sys.stderr)
-    return 1 if failed or result is None or result.figure_error is not None else 0
+        with contextlib.suppress(OSError):  # without it, the next invocation rebuilds it
+            record_path.write_text(json.dumps({"fingerprint": fingerprint, "runs": digest}))
+    return result
 
 
 def _cores() -> int:

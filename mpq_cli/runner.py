@@ -41,7 +41,7 @@ from mpq_cli.runlock import LockHeld, RunLock
 if TYPE_CHECKING:
     from mpq_cli.log import RunLogWriter
 
-__all__ = ["Interrupted", "RunDirError", "build", "run"]
+__all__ = ["Interrupted", "RunDirError", "build", "config_text", "resolved_config", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -342,6 +342,19 @@ def _run_protocol(s: Settings, b: Built, rng: np.random.Generator, explorer: Exp
     return R.env_spec(s.env_name).run(b.approx, b.env, b.protocol, rng, explorer, rec)
 
 
+def resolved_config(cfg: DictConfig) -> dict[str, Any]:
+    """The run's config as plain data, interpolations resolved, Hydra's own node left out:
+    what ``config.yaml`` holds."""
+    container = OmegaConf.to_container(cfg, resolve=True)
+    assert isinstance(container, dict)
+    return {str(k): v for k, v in container.items() if k != "hydra"}
+
+
+def config_text(resolved: dict[str, Any]) -> str:
+    """``config.yaml``'s text for a :func:`resolved_config`."""
+    return OmegaConf.to_yaml(OmegaConf.create(resolved))
+
+
 def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
         labels: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run the experiment ``cfg`` describes into ``out_dir`` and return its summary.
@@ -376,10 +389,8 @@ def run(cfg: DictConfig, out_dir: str | os.PathLike[str],
         except LockHeld as exc:
             raise RunDirError(f"{exc}; runs are never overwritten") from None
         try:
-            container = OmegaConf.to_container(cfg, resolve=True)
-            assert isinstance(container, dict)
-            resolved = {str(k): v for k, v in container.items() if k != "hydra"}
-            _atomic_text(out / CONFIG, OmegaConf.to_yaml(OmegaConf.create(resolved)))
+            resolved = resolved_config(cfg)
+            _atomic_text(out / CONFIG, config_text(resolved))
 
             handler = _RunLogHandler(out / LOG)
             handler.setFormatter(logging.Formatter(

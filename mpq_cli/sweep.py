@@ -28,8 +28,8 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
-__all__ = ["JOBS", "SweepLog", "Tally", "current", "end", "expect", "interrupt",
-           "interrupted", "on_interrupt", "tally"]
+__all__ = ["JOBS", "REUSED", "SweepLog", "Tally", "current", "end", "ended", "expect", "interrupt",
+           "interrupted", "on_interrupt", "set_aside", "tally"]
 
 JOBS = "jobs.jsonl"
 
@@ -38,6 +38,8 @@ EXIT_INTERRUPTED = 130
 
 # statuses a job can end with in jobs.jsonl (a run's summary.json status, shortened)
 COMPLETE, INTERRUPTED, FAILED, NOT_STARTED = "complete", "interrupted", "failed", "not started"
+REUSED = "reused"
+"""A job of ``mpq reproduce`` whose run an earlier invocation completed (:mod:`mpq_cli.resume`)."""
 
 _expected: int | None = None  # the number of jobs pre-flight counted (main process only)
 _current: Path | None = None  # the sweep directory Hydra resolved (main process only)
@@ -79,6 +81,19 @@ def _records(path: Path, upto: int | None = None) -> list[dict[str, Any]]:
         except ValueError:  # a line cut short by a kill: the others still count
             continue
     return out
+
+
+def set_aside(sweep_dir: Path) -> None:
+    """Rename an earlier sweep's ``jobs.jsonl`` (``jobs.1.jsonl``, ``jobs.2.jsonl``, ...), so
+    that the sweep starting in ``sweep_dir`` keeps a record of its own (only ``mpq
+    reproduce`` starts a sweep where one was)."""
+    path = sweep_dir / JOBS
+    if not path.exists():
+        return
+    k = 1
+    while (sweep_dir / f"jobs.{k}.jsonl").exists():
+        k += 1
+    path.rename(sweep_dir / f"jobs.{k}.jsonl")
 
 
 def interrupt(sweep_dir: Path) -> None:
@@ -168,11 +183,20 @@ class Tally:
         c = self.counts
         parts = [f"{c.get(COMPLETE, 0)} completed", f"{c.get(INTERRUPTED, 0)} interrupted",
                  f"{c.get(FAILED, 0)} failed"]
+        if c.get(REUSED):
+            parts.insert(1, f"{c[REUSED]} reused")
         not_run = c.get(NOT_STARTED, 0) + self.missing
         if not_run:
             parts.append(f"{not_run} not run")
         return (f"mpq run: {self.jobs} jobs: {', '.join(parts)}; sweep: {sweep_dir}; "
                 f"next: mpq report {sweep_dir}")
+
+
+def ended(sweep_dir: Path) -> tuple[int | None, list[dict[str, Any]]]:
+    """The sweep's job count (its ``start`` line's) and its ``end`` records."""
+    records = _records(sweep_dir / JOBS)
+    jobs = next((r.get("jobs") for r in records if r.get("event") == "start"), None)
+    return jobs, [r for r in records if r.get("event") == "end"]
 
 
 def tally(sweep_dir: Path, jobs: int) -> Tally:

@@ -233,3 +233,181 @@ def test_the_thread_caps_are_the_ones_joblibs_workers_set():
     from mpq_cli.reproduce import THREAD_VARS
 
     assert list(THREAD_VARS) == list(ParallelBackendBase.MAX_NUM_THREADS_VARS)
+
+
+# ---------------------------------------------------------------- running again into --out
+def _reproduce(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*MPQ, "reproduce", "--quick", "--jobs", "2", *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _tables(out) -> dict[str, pd.DataFrame]:
+    """The report's table CSVs, wall-time columns aside (they differ from run to run)."""
+    tables = {}
+    for p in sorted((out / "report" / "tables").glob("*.csv")):
+        df = pd.read_csv(p)
+        tables[p.name] = df[[c for c in df.columns if "wall" not in c]]
+    return tables
+
+
+def _same_tables(a, b) -> None:
+    ta, tb = _tables(a), _tables(b)
+    assert sorted(ta) == sorted(tb)
+    for name in ta:
+        pd.testing.assert_frame_equal(ta[name], tb[name], obj=name)
+
+
+def _job_dirs(sweep) -> list:
+    return sorted(p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+
+def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_path):
+    from mpq_cli import resume
+
+    out = tmp_path / "repro"
+    first = _reproduce("--out", str(out), "--only", "capacity_table")
+    assert first.returncode == 0, first.stderr
+    assert "mpq reproduce: 2 jobs: 2 ran, 0 reused from an earlier invocation" in first.stdout
+    csv = (out / "report" / "tables" / "capacity_seller.csv").read_bytes()
+
+    # unchanged: no sweep starts and the report stands, byte for byte
+    again = _reproduce("--out", str(out), "--only", "capacity_table")
+    assert again.returncode == 0, again.stderr
+    assert "mpq reproduce: capacity_table: all 2 jobs done already, reused" in again.stdout
+    assert "mpq reproduce: report kept" in again.stdout
+    assert "capacity_table ..." not in again.stdout
+    assert (out / "report" / "tables" / "capacity_seller.csv").read_bytes() == csv
+
+    # one run gone (a job killed before it ended): only that job runs
+    first_run, second_run = _job_dirs(out / "capacity_table")
+    (second_run / "summary.json").unlink()
+    partial = _reproduce("--out", str(out), "--only", "capacity_table")
+    assert partial.returncode == 0, partial.stderr
+    assert "mpq reproduce: 2 jobs: 1 ran, 1 reused from an earlier invocation" in partial.stdout
+    assert "(1 of 2 jobs reused)" in partial.stdout
+    assert json.loads((second_run / "summary.json").read_text())["status"] == "complete"
+    text = (out / "report" / "REPORT.md").read_text()
+    assert "1 were made by the latest invocation" in text and "1 came from an earlier" in text
+    made = pd.read_csv(out / "report" / "provenance.csv")
+    assert sorted(made["earlier"]) == [False, True]
+
+    # other code (as a one-line change to a learner would give): every job runs again
+    for d in (out / "capacity_table", first_run, second_run):
+        for name in (resume.SWEEP_RECORD, resume.JOB_RECORD):
+            path = d / name
+            if path.exists():
+                path.write_text(path.read_text().replace(resume.fingerprint(), "0.0.0+old"))
+    stale = _reproduce("--out", str(out), "--only", "capacity_table")
+    assert "mpq reproduce: 2 jobs: 2 ran, 0 reused" in stale.stdout, stale.stdout
+    # each sweep its own record (the unchanged invocation started none)
+    assert sorted(p.name for p in (out / "capacity_table").glob("jobs*.jsonl")) == [
+        "jobs.1.jsonl", "jobs.2.jsonl", "jobs.jsonl"]
+
+    fresh = _reproduce("--out", str(out), "--only", "capacity_table", "--fresh")
+    assert "mpq reproduce: 2 jobs: 2 ran, 0 reused" in fresh.stdout, fresh.stdout
+    assert (out / "report" / "tables" / "capacity_seller.csv").read_bytes() != b""
+
+    # mpq run -m itself never writes into a sweep that holds runs
+    proc = subprocess.run([*MPQ, "run", "-m", "experiment=capacity_table",
+                           f"hydra.sweep.dir={out / 'capacity_table'}"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "never overwritten" in proc.stderr, proc.stderr
+    # a quick reproduce's folder takes no full one (nor the other way round)
+    full = subprocess.run([*MPQ, "reproduce", "--out", str(out), "--only", "capacity_table"],
+                          capture_output=True, text=True, timeout=60)
+    assert full.returncode == 2
+    assert full.stderr.strip().splitlines() == [
+        f"mpq reproduce: error: --out: {out} holds a quick reproduce; run quick into it "
+        f"(with --quick), or choose another --out"]
+
+
+def test_an_interrupted_reproduce_finishes_only_what_was_left(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "cut"
+    proc = subprocess.Popen([*MPQ, "reproduce", "--quick", "--jobs", "2", "--out", str(out),
+                             "--only", "capacity"], start_new_session=True, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    jobs = out / "capacity" / "jobs.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if jobs.exists() and jobs.read_text().count('"end"') >= 2:
+            break
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C reaches the whole group
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "mpq reproduce: interrupted after" in err and "Traceback" not in err, err
+    done = jobs.read_text().count('"status": "complete"')
+    assert 2 <= done < 8  # halfway
+
+    rest = _reproduce("--out", str(out), "--only", "capacity")
+    assert rest.returncode == 0, rest.stderr
+    assert f"mpq reproduce: 8 jobs: {8 - done} ran, {done} reused" in rest.stdout, rest.stdout
+    whole = tmp_path / "whole"
+    assert _reproduce("--out", str(whole), "--only", "capacity").returncode == 0
+    _same_tables(out, whole)
+
+
+def test_a_launcher_that_is_not_there_is_one_line_before_anything_runs(tmp_path, monkeypatch,
+                                                                     capsys):
+    from mpq_cli import reproduce as R
+
+    out = tmp_path / "none"
+    started: list = []
+    monkeypatch.setattr(R.subprocess, "Popen", lambda *a, **k: started.append(a))
+    assert R.reproduce_main(["--quick", "--out", str(out), "--launcher", "nosuch"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(
+        "mpq reproduce: error: --launcher nosuch: no such Hydra launcher here (installed: "), err
+    assert "pip install 'mpq[cluster]'" in err[0]
+
+    def missing(target: str) -> type:
+        raise ModuleNotFoundError(f"No module named '{target.rsplit('.', 2)[0]}'")
+
+    monkeypatch.setattr("hydra.utils.get_class", missing)
+    assert R.reproduce_main(["--quick", "--out", str(out), "--launcher", "joblib"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--launcher joblib: its plugin cannot be loaded" in err[0], err
+    for arg, says in (("partition", "give it as KEY=VALUE"),
+                      ("n_jobs=4", "give --jobs instead"),
+                      ("nosuchkey=1", "hydra.launcher.nosuchkey: unknown key")):
+        assert R.reproduce_main(["--quick", "--out", str(out), "--launcher-arg", arg]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and says in err[0], err
+    assert not out.exists() and not started
+
+
+def test_another_launcher_takes_each_sweep_with_its_settings(monkeypatch, tmp_path):
+    from mpq_cli import reproduce as R
+
+    started: list[list[str]] = []
+    envs: list[dict[str, str]] = []
+
+    class Done:
+        returncode = 0
+
+        def __init__(self, cmd, **kwargs):
+            started.append(cmd)
+            envs.append(kwargs["env"])
+
+        def poll(self):
+            return 0
+
+    monkeypatch.setattr(R.subprocess, "Popen", Done)
+    monkeypatch.setattr(R, "check_launcher", lambda *a: None)  # the plugin need not be here
+    monkeypatch.setattr("mpq_cli.report.main.build_report",
+                        lambda runs, out: ReportResult(out / "REPORT.md", [], [], [], [], []))
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert R.reproduce_main(["--out", str(tmp_path / "s"), "--launcher", "mpq_slurm",
+                             "--launcher-arg", "partition=long", "--launcher-arg",
+                             "hydra.launcher.timeout_min=5", "--only", "worm",
+                             "pendulum"]) == 0
+    for cmd in started:
+        tail = cmd[cmd.index("run") + 4:]
+        assert tail[:3] == ["hydra/launcher=mpq_slurm", "hydra.launcher.partition=long",
+                            "hydra.launcher.timeout_min=5"], cmd
+        assert not any("n_jobs" in c for c in cmd)
+    # one CPU a job, as the launcher gives it
+    assert {e["OMP_NUM_THREADS"] for e in envs} == {"1"}

@@ -55,7 +55,11 @@ EXIT_USAGE = 2
 
 REPORT = "REPORT.md"
 
-OWN = (REPORT, "tables", "figures")
+PROVENANCE = "provenance.csv"
+"""Beside REPORT.md when ``mpq reproduce`` made the runs: each run and the invocation that
+made it."""
+
+OWN = (REPORT, "tables", "figures", PROVENANCE)
 """What a report folder holds: an OUT that holds anything else is not replaced."""
 
 
@@ -272,6 +276,7 @@ def _write(base: Path, dest: Path, runs: list[Run], problems: list[Problem],
     except OSError:
         pass
     try:
+        write_provenance(runs, base, dest)
         result.path.write_text(render(result, base))
     except OSError as exc:
         raise ReportError(f"{result.path}: cannot write ({_one_line(exc)})") from None
@@ -306,6 +311,53 @@ def _problem_rows(problems: Sequence[Problem], root: Path, what: str = "run") ->
     return rows
 
 
+def _made_by(runs: Sequence[Run]) -> dict[Path, str]:
+    """Each run that ``mpq reproduce`` made: when the invocation that made it started."""
+    from mpq_cli.resume import job_record
+
+    out = {}
+    for r in runs:
+        record = job_record(r.path)
+        if record is not None and record.get("invocation"):
+            out[r.path] = str(record["invocation"])
+    return out
+
+
+def write_provenance(runs: Sequence[Run], root: Path, dest: Path) -> None:
+    """:data:`PROVENANCE` into ``dest``, if any run has a record of its invocation."""
+    import pandas as pd
+
+    made = _made_by(runs)
+    if not made:
+        return
+    latest = max(made.values())
+    pd.DataFrame([{"run": _rel(r.path, root), "experiment": r.experiment or "",
+                   "invocation": made[r.path], "earlier": made[r.path] != latest}
+                  for r in runs if r.path in made]).to_csv(dest / PROVENANCE, index=False)
+
+
+def _provenance(runs: Sequence[Run], out: Path) -> list[str]:
+    """REPORT.md's lines on which ``mpq reproduce`` invocation made the runs (none if no
+    run says)."""
+    made = _made_by(runs)
+    if not made:
+        return []
+    latest = max(made.values())
+    counts = Counter((r.experiment or "(unlabelled)", made[r.path]) for r in runs
+                     if r.path in made)
+    earlier = sum(v != latest for v in made.values())
+    lines = ["## Which invocation made the runs", "",
+             f"`mpq reproduce` runs again only the jobs that are missing, failed, killed or "
+             f"stale (another config, or another version of the code); a finished run stays. "
+             f"Of these runs, {len(made) - earlier} were made by the latest invocation "
+             f"({latest}) and {earlier} came from an earlier one. Each run's: "
+             f"[{PROVENANCE}]({_link(out / PROVENANCE, out)}).", "",
+             "| experiment | invocation | runs |", "|:--|:--|--:|"]
+    for (experiment, when), n in sorted(counts.items()):
+        lines.append(f"| {experiment} | {when}{'' if when == latest else ' (earlier)'} | {n} |")
+    return [*lines, ""]
+
+
 def render(result: ReportResult, root: Path) -> str:
     """The text of ``REPORT.md``."""
     out = result.path.parent
@@ -335,6 +387,7 @@ def render(result: ReportResult, root: Path) -> str:
             lines.append(f"| {env} | {approx} | {len(g)} | "
                          f"{', '.join(f'{k} ({v})' for k, v in sorted(exp.items()))} |")
         lines.append("")
+        lines += _provenance(runs, out)
         in_table = {r.path for t in result.tables for r in t.runs}
         spare = [r for r in runs if r.path not in in_table]
         if spare:

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["BANNER", "MARKER", "is_quick", "write_marker"]
+__all__ = ["BANNER", "MARKER", "Marker", "is_quick", "read_marker", "write_marker"]
 
 MARKER = "reproduce.json"
 """What ``mpq reproduce`` writes into its ``--out`` directory before its sweeps start."""
@@ -25,6 +26,23 @@ def write_marker(out: Path, quick: bool, experiments: Sequence[str]) -> None:
     """Say in ``out`` how its runs were made (``mpq reproduce``)."""
     (out / MARKER).write_text(json.dumps({"quick": bool(quick),
                                           "experiments": list(experiments)}, indent=2) + "\n")
+
+
+@dataclass(frozen=True)
+class Marker:
+    """What :data:`MARKER` says."""
+
+    quick: bool
+    experiments: tuple[str, ...]
+
+
+def read_marker(out: Path) -> Marker | None:
+    """``out``'s marker, or None if it has none (or it cannot be read)."""
+    try:
+        data = json.loads((out / MARKER).read_text())
+        return Marker(data["quick"] is True, tuple(str(e) for e in data["experiments"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _says_quick(path: Path) -> bool:

@@ -7,5 +7,9 @@ defaults:
 ray:
   init:
     address: null
+    # Ray's own default. Without the key, the launcher sets 75 MB, which Ray refuses when
+    # it joins a running cluster ("When connecting to an existing cluster,
+    # object_store_memory must not be provided"): address=auto would never start a job
+    object_store_memory: null
   remote:
     num_cpus: 1
