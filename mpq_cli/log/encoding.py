@@ -14,12 +14,13 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["BATCH", "experience_block_data", "experience_data", "experience_rows", "flatten",
-           "floats", "indexed", "jsonable", "message_bytes", "to_container"]
+__all__ = ["BATCH", "ExperienceBlock", "block_data", "experience_block",
+           "experience_block_data", "experience_data", "experience_rows", "flatten", "floats",
+           "indexed", "jsonable", "message_bytes", "to_container"]
 
 
 def jsonable(obj: Any) -> Any:
@@ -120,27 +121,94 @@ def experience_block_data(start: int, every: int, episode: Any, s: Any, a: Any, 
                           templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
     """``experience_data(experience_rows(...))`` in one pass over columns: the same
     messages, formatted without making each row's entry first."""
+    block = experience_block(start, every, episode, s, a, r, s_next, terminal, delta, applied,
+                             log_time)
+    return [] if block is None else block_data(block, templates)
+
+
+def experience_block(start: int, every: int, episode: Any, s: Any, a: Any, r: Any,
+                     s_next: Any, terminal: Any, delta: Any, applied: Any,
+                     log_time: Callable[[int], int]) -> ExperienceBlock | None:
+    """The rows ``start, start + 1, ...`` that ``every`` selects, as an
+    :class:`ExperienceBlock` of copies (None if there are none)."""
     n = len(r)
     if n == 0:
-        return []
+        return None
     sel, indices, episodes = _selection(start, every, n, episode)
-    cols = [np.asarray(v, dtype=np.float64).reshape(n, -1)[sel] for v in (s, a, s_next)]
-    r_, d_ = (np.asarray(v, dtype=np.float64).reshape(n)[sel] for v in (r, delta))
-    if not all(np.isfinite(v).all() for v in (*cols, r_, d_)):
-        return experience_data(experience_rows(start, every, episode, s, a, r, s_next,
-                                               terminal, delta, applied, log_time), templates)
-    shape = (cols[0].shape[1], cols[1].shape[1], cols[2].shape[1])
+    if not indices:
+        return None
+
+    def col(v: Any, dtype: Any, width: bool = True) -> np.ndarray:
+        shaped = np.asarray(v, dtype=dtype).reshape((n, -1) if width else n)
+        return np.array(shaped[sel], dtype=dtype)  # a copy: the caller's arrays move on
+
+    return ExperienceBlock(
+        np.fromiter(indices, np.int64, len(indices)), np.asarray(episodes, dtype=np.int64),
+        col(s, np.float64), col(a, np.float64), col(r, np.float64, False),
+        col(s_next, np.float64), col(terminal, np.bool_, False), col(delta, np.float64, False),
+        col(applied, np.bool_, False),
+        np.fromiter((log_time(i) for i in indices), np.int64, len(indices)))
+
+
+class ExperienceBlock(NamedTuple):
+    """Experience rows as columns (the vectors as ``(n, k)`` float arrays, the times in
+    nanoseconds): what :class:`~mpq_cli.log.process_writer.ProcessRunLog` sends its helper,
+    which a pipe carries for a fraction of what as many row tuples cost."""
+
+    indices: np.ndarray
+    episode: np.ndarray
+    s: np.ndarray
+    a: np.ndarray
+    r: np.ndarray
+    s_next: np.ndarray
+    terminal: np.ndarray
+    delta: np.ndarray
+    applied: np.ndarray
+    log_time: np.ndarray
+
+    @staticmethod
+    def of_rows(rows: list[tuple[Any, ...]]) -> ExperienceBlock | None:
+        """The rows :func:`floats`-copied as ``experience`` makes them, as columns; None if
+        their vectors differ in length (they then go as rows)."""
+        cols = list(zip(*rows, strict=True))
+        try:
+            vectors = [np.array(cols[k], dtype=np.float64) for k in (2, 3, 5)]
+        except ValueError:  # ragged: vectors of different lengths
+            return None
+        if any(v.ndim != 2 for v in vectors):
+            return None
+        return ExperienceBlock(
+            np.array(cols[0], dtype=np.int64), np.array(cols[1], dtype=np.int64), vectors[0],
+            vectors[1], np.array(cols[4], dtype=np.float64), vectors[2],
+            np.array(cols[6], dtype=np.bool_), np.array(cols[7], dtype=np.float64),
+            np.array(cols[8], dtype=np.bool_), np.array(cols[9], dtype=np.int64))
+
+    def rows(self) -> list[tuple[Any, ...]]:
+        """The block as :func:`experience_rows` entries."""
+        return list(zip(self.indices.tolist(), self.episode.tolist(), self.s.tolist(),
+                        self.a.tolist(), self.r.tolist(), self.s_next.tolist(),
+                        self.terminal.tolist(), self.delta.tolist(), self.applied.tolist(),
+                        self.log_time.tolist(), strict=True))
+
+
+def block_data(block: ExperienceBlock,
+               templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
+    """``experience_data(block.rows())``: the same messages, formatted column by column."""
+    b = block
+    if not all(np.isfinite(v).all() for v in (b.s, b.a, b.s_next, b.r, b.delta)):
+        return experience_data(b.rows(), templates)  # nan and inf: JSON null, the slow way
+    shape = (b.s.shape[1], b.a.shape[1], b.s_next.shape[1])
     template = templates.get(shape)
     if template is None:
         template = templates[shape] = _experience_template(*shape)
     words = ("false", "true")
-    terms = [words[t] for t in np.asarray(terminal, dtype=np.bool_).reshape(n)[sel].tolist()]
-    done = [words[t] for t in np.asarray(applied, dtype=np.bool_).reshape(n)[sel].tolist()]
-    sv, av, s2v = (c.T.tolist() for c in cols)
-    rows = zip(indices, episodes, *sv, *av, r_.tolist(), *s2v, terms, d_.tolist(), done,
-               strict=True)
-    return [(log_time(i), (template % row).encode())
-            for i, row in zip(indices, rows, strict=True)]
+    terms = [words[t] for t in b.terminal.tolist()]
+    done = [words[t] for t in b.applied.tolist()]
+    sv, av, s2v = (c.T.tolist() for c in (b.s, b.a, b.s_next))
+    rows = zip(b.indices.tolist(), b.episode.tolist(), *sv, *av, b.r.tolist(), *s2v, terms,
+               b.delta.tolist(), done, strict=True)
+    return [(t, (template % row).encode())
+            for t, row in zip(b.log_time.tolist(), rows, strict=True)]
 
 
 def _experience_template(ns: int, na: int, ns2: int) -> str:

@@ -24,7 +24,14 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from mpq_cli.log.encoding import BATCH, experience_rows, floats, indexed, to_container
+from mpq_cli.log.encoding import (
+    BATCH,
+    ExperienceBlock,
+    experience_block,
+    floats,
+    indexed,
+    to_container,
+)
 from mpq_cli.log.schemas import TOPIC_EVAL, TOPIC_SNAPSHOT, TOPIC_STATS
 from mpq_cli.log.writer import RunLog
 
@@ -58,8 +65,12 @@ def _serve(conn: Connection, run_end: Connection, path: str, kwargs: dict[str, A
             except (EOFError, OSError):
                 break  # the run is gone: finish the file with what arrived
             kind = item[0]
-            if kind == "exp":
-                log.write_rows(item[1])
+            if kind == "blocks":
+                for block in item[1]:
+                    if isinstance(block, list):
+                        log.write_rows(block)  # rows whose vectors differ in length
+                    else:
+                        log.write_block(block)
             elif kind == "msg":
                 _, topic, index, message, t = item
                 if topic == TOPIC_SNAPSHOT:  # the partition is drawn here, not in the run
@@ -110,7 +121,9 @@ class ProcessRunLog:
         self._send_every = (flush_interval_s or 2.0) / 2
         self._wall0 = time.time_ns()
         self._mono0 = time.monotonic_ns()
-        self._pending: list[tuple[Any, ...]] = []
+        self._pending: list[tuple[Any, ...]] = []  # rows of experience(), not yet a block
+        self._blocks: list[ExperienceBlock | list[tuple[Any, ...]]] = []
+        self._buffered = 0  # rows in _blocks
         self._last_send = time.monotonic()
         kwargs = dict(every=every, compression=compression, chunk_size=chunk_size,
                       time_source=time_source, flush_interval_s=flush_interval_s,
@@ -164,10 +177,20 @@ class ProcessRunLog:
             pass
         return f"the log writer stopped ({exc})"
 
-    def _send_pending(self) -> None:
+    def _block_pending(self) -> None:
+        """The rows of ``experience`` so far, as one block (columns: the pipe carries arrays
+        for a fraction of what as many tuples cost, on both sides)."""
         if self._pending:
-            batch, self._pending = self._pending, []
-            self._send(("exp", batch))
+            rows, self._pending = self._pending, []
+            block = ExperienceBlock.of_rows(rows)
+            self._blocks.append(rows if block is None else block)
+            self._buffered += len(rows)
+
+    def _send_pending(self) -> None:
+        self._block_pending()
+        if self._blocks:
+            blocks, self._blocks, self._buffered = self._blocks, [], 0
+            self._send(("blocks", blocks))
         self._last_send = time.monotonic()
 
     # -- messages
@@ -181,7 +204,7 @@ class ProcessRunLog:
         self._pending.append((int(index), int(episode), floats(s), floats(a), float(r),
                               floats(s_next), bool(terminal), float(delta), bool(applied),
                               self._log_time(index)))
-        if (len(self._pending) >= BATCH
+        if (len(self._pending) + self._buffered >= BATCH
                 or time.monotonic() - self._last_send >= self._send_every):
             self._send_pending()
         return True
@@ -193,13 +216,17 @@ class ProcessRunLog:
             return 0
         if not self._open:
             raise ValueError(f"{self.path}: the log is closed")
-        new = experience_rows(start, self.every, episode, s, a, r, s_next, terminal, delta,
-                              applied, self._log_time)
-        self._pending.extend(new)
-        if (len(self._pending) >= BATCH
+        block = experience_block(start, self.every, episode, s, a, r, s_next, terminal,
+                                 delta, applied, self._log_time)
+        if block is None:
+            return 0
+        self._block_pending()  # what came one by one before it goes first
+        self._blocks.append(block)
+        self._buffered += len(block.indices)
+        if (self._buffered >= BATCH
                 or time.monotonic() - self._last_send >= self._send_every):
             self._send_pending()
-        return len(new)
+        return len(block.indices)
 
     def _message(self, topic: str, index: int, data: Mapping[str, Any]) -> None:
         message = indexed(topic, index, data)  # checked and made plain here

@@ -29,8 +29,11 @@ from typing import Any, Protocol
 
 from mcap.writer import CompressionType, Writer
 
+from mpq_cli.log.bulk import add_messages
 from mpq_cli.log.encoding import (
     BATCH,
+    ExperienceBlock,
+    block_data,
     experience_block_data,
     experience_data,
     flatten,
@@ -263,6 +266,12 @@ class RunLog:
             self._write_experiences(new)
         return len(new)
 
+    def write_block(self, block: ExperienceBlock) -> None:
+        """Write an :class:`~mpq_cli.log.encoding.ExperienceBlock` (log times included),
+        after what is buffered."""
+        self._drain()
+        self._write_experiences(block_data(block, self._templates))
+
     def write_rows(self, rows: list[tuple[Any, ...]]) -> None:
         """Write experience rows (:mod:`~mpq_cli.log.encoding`: as :meth:`experience` copies
         them, log time included), after what is buffered."""
@@ -278,12 +287,9 @@ class RunLog:
 
     def _write_experiences(self, messages: list[tuple[int, bytes]]) -> None:
         """Write formatted /experience messages ``(log time, data)``, in order."""
-        writer, channel = self._writer, self._channels[TOPIC_EXPERIENCE]
-        seq = self._sequence[TOPIC_EXPERIENCE]
-        for t, data in messages:
-            writer.add_message(channel, t, data, t, seq)
-            seq += 1
-        self._sequence[TOPIC_EXPERIENCE] = seq
+        self._sequence[TOPIC_EXPERIENCE] = add_messages(
+            self._writer, self._channels[TOPIC_EXPERIENCE], self._sequence[TOPIC_EXPERIENCE],
+            messages)
         if (self.flush_interval_s is not None
                 and time.monotonic() - self._last_flush >= self.flush_interval_s):
             self.flush()
