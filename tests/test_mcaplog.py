@@ -184,6 +184,42 @@ def test_summarise_a_run_killed_before_close(tmp_path):
     assert summarise(path)["topics"][TOPIC_EXPERIENCE]["count"] == 210
 
 
+def test_summarise_reads_a_live_file_as_far_as_it_was_when_it_began(tmp_path, monkeypatch):
+    # a live run's writer may add records faster than a scan reads them: the scan stops at
+    # the size the file had, or it could follow the file for ever
+    import mpq_cli.log.reader as reader
+
+    path, early = tmp_path / "run.mcap", tmp_path / "early.mcap"
+    log = RunLog(path, config=CONFIG, time_source="index", chunk_size=2048,
+                 flush_interval_s=None)
+    for i in range(200):
+        log.experience(i, 0, [i], [0], 1.0, [i + 1], False)
+    log.flush()
+    shutil.copyfile(path, early)
+    for i in range(200, 400):
+        log.experience(i, 0, [i], [0], 1.0, [i + 1], False)
+    log.flush()
+    rest = path.read_bytes()[early.stat().st_size:]
+    log.close()
+    grown = []
+
+    class Growing(reader.StreamReader):  # type: ignore[misc,name-defined]
+        @property
+        def records(self):
+            for k, record in enumerate(super().records):
+                if k == 1:  # the writer goes on once the scan has begun
+                    with open(early, "ab") as f:
+                        f.write(rest)
+                    grown.append(True)
+                yield record
+
+    monkeypatch.setattr(reader, "StreamReader", Growing)
+    s = summarise(early)
+    assert grown and s["finished"] is False
+    assert s["topics"][TOPIC_EXPERIENCE]["count"] == 200  # not the 400 there now
+    assert summarise(early)["topics"][TOPIC_EXPERIENCE]["count"] == 400
+
+
 def test_summarise_a_truncated_file(tmp_path):
     path = _write(tmp_path / "run.mcap", n=400, chunk_size=4096, time_source="index")
     data = path.read_bytes()

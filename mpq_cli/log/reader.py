@@ -15,7 +15,7 @@ import json
 import os
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, cast
 
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
@@ -119,6 +119,21 @@ def _from_summary(fh: io.BufferedReader) -> dict[str, Any] | None:
             "time_source": time_source, "metadata": names, "library": header.library}
 
 
+class _Upto:
+    """``fh`` read as far as offset ``limit``, as if the file ended there (``read`` and
+    ``tell``: what mcap's stream reader and :class:`RecordScan` use)."""
+
+    def __init__(self, fh: BinaryIO, limit: int) -> None:
+        self._fh, self._limit = fh, limit
+
+    def read(self, size: int = -1) -> bytes:
+        left = max(self._limit - self._fh.tell(), 0)
+        return self._fh.read(left if size < 0 else min(size, left))
+
+    def tell(self) -> int:
+        return self._fh.tell()
+
+
 class RecordScan:
     """An MCAP file's records front to back, as far as they can be read, with ``mcap``'s
     stream reader. Iterating yields each record outside chunks as ``(record, [record])``
@@ -129,7 +144,9 @@ class RecordScan:
     ``ValueError("PATH: not an MCAP file (...)")``."""
 
     def __init__(self, fh: BinaryIO, path: Path) -> None:
-        self._fh = fh
+        # only the bytes there now: a live run's writer may add them faster than a scan
+        # reads, and a scan that followed it would never end
+        self._fh = cast(BinaryIO, _Upto(fh, os.fstat(fh.fileno()).st_size))
         self._path = path
         self.library: str | None = None
         self.end = 0
