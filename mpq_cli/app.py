@@ -82,7 +82,7 @@ def _override_message(exc: BaseException, overrides: Sequence[str]) -> str:
     return f"{key.lstrip('+~')}: cannot parse {bad!r}: {one_line(why)}"
 
 
-def _hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
+def hydra_message(exc: BaseException, overrides: Sequence[str] = ()) -> str:
     """One line for a Hydra composition error: the key (or group) first, then what is wrong
     and, for an unknown key or option, what is allowed."""
     from hydra.errors import MissingConfigException, OverrideParseException
@@ -255,7 +255,7 @@ def preflight(argv: Sequence[str]) -> Preflight:
     except ConfigError as exc:
         _fail(str(exc))
     except Exception as exc:  # noqa: BLE001 - Hydra's composition errors, one line each
-        _fail(_hydra_message(exc, list(args.overrides)))
+        _fail(hydra_message(exc, list(args.overrides)))
     finally:
         quiet.setLevel(level)
     launcher = str((hydra_cfg.get("launcher") or {}).get("_target_", ""))
@@ -681,7 +681,7 @@ def main(argv: Sequence[str]) -> int:
         sys.stderr.write(f"mpq run: error: {where}{_os_reason(exc)}\n")
         code = EXIT_CONFIG
     except Exception as exc:  # noqa: BLE001 - what Hydra would print as its short error
-        sys.stderr.write(f"mpq run: error: {_hydra_message(exc)}\n")
+        sys.stderr.write(f"mpq run: error: {hydra_message(exc)}\n")
         code = 1
     except KeyboardInterrupt:  # a second interrupt stopped the sweep at once
         code = EXIT_INTERRUPTED

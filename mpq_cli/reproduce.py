@@ -180,7 +180,7 @@ def check_launcher(name: str, overrides: list[str], experiment: str) -> None:
     from hydra.core.global_hydra import GlobalHydra
     from hydra.utils import get_class
 
-    from mpq_cli.app import _hydra_message
+    from mpq_cli.app import hydra_message
     from mpq_cli.config import register
 
     register()
@@ -194,7 +194,7 @@ def check_launcher(name: str, overrides: list[str], experiment: str) -> None:
             cfg = compose("config", overrides=[f"experiment={experiment}", *overrides],
                           return_hydra_config=True)
         except Exception as exc:  # noqa: BLE001 - a bad setting, a base config not installed
-            msg = _hydra_message(exc, overrides)
+            msg = hydra_message(exc, overrides)
             hint = f"; {extra}" if "hydra/launcher/" in msg else ""  # the plugin's configs
             raise ConfigError(f"--launcher {name}: {msg}{hint}") from None
     target = str(cfg.hydra.launcher.get("_target_", ""))
@@ -239,7 +239,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     except OSError as exc:
         return _fail(f"--out: cannot write into {out}: {exc.strerror or exc}")
 
-    fingerprint = resume.fingerprint()
+    fingerprint = resume.fingerprint(CONF_DIR)
     invocation = time.strftime("%Y-%m-%dT%H:%M:%S")
     done: dict[str, _Sweep] = {}
     names = []

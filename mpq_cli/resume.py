@@ -85,12 +85,12 @@ def digest(package: Path, conf: Path) -> str:
 
 
 @cache
-def fingerprint() -> str:
-    """The code's fingerprint (module docstring): ``<version>+<16 hex digits>``."""
+def fingerprint(conf: Path) -> str:
+    """The code's fingerprint (module docstring) with the config tree ``conf`` (the app's
+    ``CONF_DIR``): ``<version>+<16 hex digits>``."""
     from mpq_cli import __version__
-    from mpq_cli.app import CONF_DIR
 
-    return f"{__version__}+{digest(Path(__file__).parent, CONF_DIR)[:16]}"
+    return f"{__version__}+{digest(Path(__file__).parent, conf)[:16]}"
 
 
 def write_sweep_record(sweep_dir: Path, record: SweepRecord) -> None:

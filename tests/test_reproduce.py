@@ -263,6 +263,7 @@ def _job_dirs(sweep) -> list:
 
 def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_path):
     from mpq_cli import resume
+    from mpq_cli.app import CONF_DIR
 
     out = tmp_path / "repro"
     first = _reproduce("--out", str(out), "--only", "capacity_table")
@@ -292,11 +293,12 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
     assert sorted(made["earlier"]) == [False, True]
 
     # other code (as a one-line change to a learner would give): every job runs again
+    fp = resume.fingerprint(CONF_DIR)
     for d in (out / "capacity_table", first_run, second_run):
         for name in (resume.SWEEP_RECORD, resume.JOB_RECORD):
             path = d / name
             if path.exists():
-                path.write_text(path.read_text().replace(resume.fingerprint(), "0.0.0+old"))
+                path.write_text(path.read_text().replace(fp, "0.0.0+old"))
     stale = _reproduce("--out", str(out), "--only", "capacity_table")
     assert "mpq reproduce: 2 jobs: 2 ran, 0 reused" in stale.stdout, stale.stdout
     # each sweep its own record (the unchanged invocation started none)

@@ -44,7 +44,7 @@ def test_any_change_to_a_source_or_a_setting_file_changes_the_digest(tmp_path):
 def test_the_fingerprint_names_the_version():
     from mpq_cli import __version__
 
-    version, _, digits = resume.fingerprint().rpartition("+")
+    version, _, digits = resume.fingerprint(CONF_DIR).rpartition("+")
     assert version == __version__ and len(digits) == 16
 
 
