@@ -536,7 +536,8 @@ def task(cfg: DictConfig) -> dict[str, Any]:
     if status == "interrupted":
         sweep.interrupt(sweep_dir)
     elif status == sweep.COMPLETE and record is not None:
-        resume.write_job_record(out, record)
+        with contextlib.suppress(OSError):  # without it, the next invocation runs it again
+            resume.write_job_record(out, record)
     line = _job_result(summary, cfg, out)
     k = sweep.end(sweep_dir, hc.job.num, status, out, line)
     sys.stderr.write(f"mpq run: {k} {line}\n")
