@@ -38,6 +38,7 @@ from omegaconf.errors import OmegaConfBaseException
 
 from mpq_cli.app import CONF_DIR, EXIT_INTERRUPTED, check_output_dir
 from mpq_cli.config import ConfigError, ReproduceConfig, one_line
+from mpq_cli.interrupts import interrupts
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
 
 if TYPE_CHECKING:
@@ -282,51 +283,54 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     t0 = time.perf_counter()
     running: dict[str, tuple[subprocess.Popen[str], IO[str], float]] = {}
     interrupted = False
-    try:
-        while names or running:
-            while names and len(running) < lanes:
-                name = names.pop(0)
-                sweep_dir = (out / name).resolve()
-                workers = [f"hydra.launcher.n_jobs={per_sweep}"] if joblib else []
-                cmd = [sys.executable, "-m", "mpq_cli.cli", "run", "-m", f"experiment={name}",
-                       f"hydra.sweep.dir={sweep_dir}", *workers, *launcher_args,
-                       "logger.progress=off", *(found[name].quick if args.quick else [])]
-                print(f"mpq reproduce: {name} ...", flush=True)
-                # stderr to a file: a pipe nobody reads while other sweeps run would fill up
-                err: IO[str] = tempfile.TemporaryFile("w+")
-                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True,
-                                        env={**base_env, resume.RESUME_ENV: str(sweep_dir)})
-                running[name] = (proc, err, time.perf_counter())
-            time.sleep(0.05)
-            for name, (proc, err, started) in list(running.items()):
-                if proc.poll() is None:
-                    continue
-                del running[name]
-                took = time.perf_counter() - started
-                done[name] = _settle(out / name)
-                err.seek(0)
-                if proc.returncode != 0:
-                    failed.append(name)
-                    last = (err.read().strip().splitlines() or ["(no message)"])[-1]
-                    print(f"mpq reproduce: {name} failed after {took:.0f} s: {last}",
-                          flush=True)
-                else:
-                    d = done[name]
-                    print(f"mpq reproduce: {name} done in {took:.0f} s"
-                          + (f" ({d.reused} of {d.ran + d.reused} jobs reused)" if d.reused
-                             else ""), flush=True)
+    # SIGINT and SIGTERM as an interrupt even where the parent ignored them (a shell's
+    # background job ignores SIGINT, and Python then installs no handler), as mpq run does
+    with interrupts(_interrupt):
+        try:
+            while names or running:
+                while names and len(running) < lanes:
+                    name = names.pop(0)
+                    sweep_dir = (out / name).resolve()
+                    workers = [f"hydra.launcher.n_jobs={per_sweep}"] if joblib else []
+                    cmd = [sys.executable, "-m", "mpq_cli.cli", "run", "-m", f"experiment={name}",
+                           f"hydra.sweep.dir={sweep_dir}", *workers, *launcher_args,
+                           "logger.progress=off", *(found[name].quick if args.quick else [])]
+                    print(f"mpq reproduce: {name} ...", flush=True)
+                    # stderr to a file: a pipe nobody reads while other sweeps run would fill up
+                    err: IO[str] = tempfile.TemporaryFile("w+")
+                    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True,
+                                            env={**base_env, resume.RESUME_ENV: str(sweep_dir)})
+                    running[name] = (proc, err, time.perf_counter())
+                time.sleep(0.05)
+                for name, (proc, err, started) in list(running.items()):
+                    if proc.poll() is None:
+                        continue
+                    del running[name]
+                    took = time.perf_counter() - started
+                    done[name] = _settle(out / name)
+                    err.seek(0)
+                    if proc.returncode != 0:
+                        failed.append(name)
+                        last = (err.read().strip().splitlines() or ["(no message)"])[-1]
+                        print(f"mpq reproduce: {name} failed after {took:.0f} s: {last}",
+                              flush=True)
+                    else:
+                        d = done[name]
+                        print(f"mpq reproduce: {name} done in {took:.0f} s"
+                              + (f" ({d.reused} of {d.ran + d.reused} jobs reused)" if d.reused
+                                 else ""), flush=True)
+                    err.close()
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:  # interrupted: the sweeps got the same signal; let them write what they have
+            for name, (proc, err, _) in running.items():
+                while proc.poll() is None:
+                    try:
+                        proc.wait()
+                    except KeyboardInterrupt:  # again: the sweeps stop at once on their own
+                        interrupted = True
                 err.close()
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:  # interrupted: the sweeps got the same signal; let them write what they have
-        for name, (proc, err, _) in running.items():
-            while proc.poll() is None:
-                try:
-                    proc.wait()
-                except KeyboardInterrupt:  # again: the sweeps stop at once on their own
-                    interrupted = True
-            err.close()
-            done[name] = _settle(out / name)
+                done[name] = _settle(out / name)
     if interrupted:
         ran = sum(d.ran for d in done.values())
         print(f"mpq reproduce: interrupted after {ran} jobs ran; the same command finishes "
@@ -350,6 +354,10 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
         print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=chosen.index))}",
               file=sys.stderr)
     return 1 if failed or result is None or result.figure_error is not None else 0
+
+
+def _interrupt() -> None:
+    raise KeyboardInterrupt
 
 
 def _done_jobs(sweep_dir: Path, fingerprint: str, overrides: Sequence[str]) -> int:
