@@ -2,14 +2,14 @@
 file byte for byte what one ``add_message`` call per message writes.
 
 ``Writer.add_message`` builds a ``Message`` record, updates the statistics and the chunk's
-message index, and checks the chunk's size, through a dozen small Python calls: about 4 µs
-a message, half of what the log of an experience costs (``benchmarks/bench_log.py``).
+message index, and checks the chunk's size, through a dozen small Python calls: about 3.7 µs
+a message, more than formatting the message takes (``benchmarks/bench_log.py``).
 :func:`add_messages` does the same per message with one ``struct.pack`` and list appends,
 and hands the chunk its records in one write, closing the chunk exactly where
 ``add_message`` would (after the message that takes it past ``chunk_size``). It reaches
 into the writer's private state (``mcap`` 1.6's ``Writer`` and ``ChunkBuilder``); when that
 is not there (another ``mcap``), it falls back to ``add_message``, which
-``tests/test_mcaplog.py`` notices, and holds the files equal either way.
+``tests/test_mcaplog_bulk.py`` notices, and holds the files equal either way.
 """
 
 from __future__ import annotations
