@@ -213,8 +213,6 @@ class _Sweep:
     ran: int = 0
     reused: int = 0
     removed: int = 0
-    skipped: bool = False
-    """Every job was done already: the sweep was not started."""
 
 
 def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment],
@@ -249,7 +247,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                      *(found[name].quick if args.quick else ()))
         reused = 0 if args.fresh else _done_jobs(out / name, fingerprint, overrides)
         if reused:
-            done[name] = _Sweep(reused=reused, skipped=True)
+            done[name] = _Sweep(reused=reused)  # every job done: the sweep is not started
             print(f"mpq reproduce: {name}: all {reused} jobs done already, reused", flush=True)
             continue
         try:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 
@@ -282,9 +283,14 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
     # one run gone (a job killed before it ended): only that job runs
     first_run, second_run = _job_dirs(out / "capacity_table")
     (second_run / "summary.json").unlink()
+    # and a run of a grid larger once: no job has it, so it goes once the sweep has ended
+    old = out / "capacity_table" / "7_seed=7"
+    shutil.copytree(first_run, old)
     partial = _reproduce("--out", str(out), "--only", "capacity_table")
     assert partial.returncode == 0, partial.stderr
-    assert "mpq reproduce: 2 jobs: 1 ran, 1 reused from an earlier invocation" in partial.stdout
+    assert ("mpq reproduce: 2 jobs: 1 ran, 1 reused from an earlier invocation; 1 runs no "
+            "sweep has any more removed") in partial.stdout, partial.stdout
+    assert not old.exists()
     assert "(1 of 2 jobs reused)" in partial.stdout
     assert json.loads((second_run / "summary.json").read_text())["status"] == "complete"
     text = (out / "report" / "REPORT.md").read_text()
