@@ -13,8 +13,14 @@ cost (the lanes take the costliest first) and its quick version: ``--quick`` shr
 experiment (fewer seeds, the small pendulum, short budgets) so that the whole loop runs in
 about a minute; the test suite exercises it. A failed sweep is reported and the others still
 run; the report then lists what is missing. ``--out`` is checked before the first sweep (one
-line and exit 2 if it cannot be made, or is not empty); the report's progress bar is drawn
-when stderr is a terminal.
+line and exit 2 if it cannot be made, or holds something that is not a reproduce); the
+report's progress bar is drawn when stderr is a terminal.
+
+Into an ``--out`` that holds a reproduce, only the jobs that are missing, failed, killed or
+stale run (:mod:`mpq_cli.resume`; ``--fresh`` runs them all), a sweep whose jobs are all
+done is not started, and an invocation that ran nothing keeps the report. ``--launcher``
+sends every sweep through another Hydra launcher, with ``--launcher-arg`` settings
+(``docs/decisions.md`` D72).
 """
 
 from __future__ import annotations
