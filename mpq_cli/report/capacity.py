@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from concurrent.futures import Future
 from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -58,7 +59,7 @@ if TYPE_CHECKING:
     from mpq_cli.envs.seller_market import SellerMarket
 
 __all__ = ["ORACLE_THRESHOLDS", "TITLE", "capacity_figure", "capacity_pendulum_table",
-           "capacity_seller_table", "capacity_steps", "seller_oracle_curve"]
+           "capacity_seller_table", "capacity_steps", "oracle_beside", "seller_oracle_curve"]
 
 ORACLE_THRESHOLDS = (1000.0, 1500.0, 2000.0, 2500.0, 3000.0)
 """Merging thresholds (dollars) of the oracle's curve."""
@@ -201,6 +202,37 @@ def _oracle_point(gamma: float, m_th: float) -> tuple[float, int, float]:
     return m_th, tree.n_prototypes, policy_profit(market, policy) / best
 
 
+_BESIDE: dict[tuple[float, tuple[float, ...]], Future[tuple[tuple[float, int, float], ...]]] = {}
+"""Oracle curves being computed in a process of their own (:func:`oracle_beside`)."""
+_CURVES: dict[tuple[float, tuple[float, ...]], tuple[tuple[float, int, float], ...]] = {}
+"""The oracle curves this process has (each is computed once a process)."""
+
+
+def _curve(gamma: float, thresholds: tuple[float, ...]) -> tuple[tuple[float, int, float], ...]:
+    return tuple(_oracle_point(gamma, m_th) for m_th in thresholds)
+
+
+def oracle_beside(runs: Sequence[Run]) -> None:
+    """If the runs make the capacity figure, start its oracle curve (about 8 s on one core)
+    in a forked process now, so that the report's tables and other figures are made beside
+    it instead of before or after it; :func:`seller_oracle_curve` takes the result. Where
+    fork is not the default (macOS, Windows) nothing starts and the curve is computed when
+    needed, as before."""
+    import multiprocessing as mp
+    import sys
+    from concurrent.futures import ProcessPoolExecutor
+
+    moving = _figure_runs(runs)[1]
+    if not moving or not sys.platform.startswith("linux"):
+        return
+    key = (float(moving[0].setting("agent.gamma", 0.7)), ORACLE_THRESHOLDS)
+    if key in _BESIDE or key in _CURVES:  # coming, or made by an earlier report here
+        return
+    pool = ProcessPoolExecutor(1, mp_context=mp.get_context("fork"))
+    _BESIDE[key] = pool.submit(_curve, *key)
+    pool.shutdown(wait=False)
+
+
 def seller_oracle_curve(gamma: float = 0.7,
                         thresholds: tuple[float, ...] = ORACLE_THRESHOLDS,
                         progress: Progress | None = None
@@ -210,12 +242,25 @@ def seller_oracle_curve(gamma: float = 0.7,
     merges: the fewest prototypes at which a policy that good is representable. Each point
     is computed once a process; ``progress`` (the report's bar) is told of each, since
     the curve is most of the report's time (about 10 s)."""
+    key = (float(gamma), tuple(thresholds))
+    beside = _BESIDE.pop(key, None)
+    if beside is not None and key not in _CURVES:
+        try:
+            _CURVES[key] = beside.result()
+        except Exception:  # noqa: BLE001 - the process failed (memory, a signal): here then
+            pass
+    if key in _CURVES:
+        if progress is not None:
+            for m_th in thresholds:
+                progress.step(f"capacity_seller: the oracle at m_th = {m_th:,.0f}")
+        return _CURVES[key]
     out = []
     for m_th in thresholds:
         if progress is not None:
             progress.step(f"capacity_seller: the oracle at m_th = {m_th:,.0f}")
         out.append(_oracle_point(gamma, m_th))
-    return tuple(out)
+    _CURVES[key] = tuple(out)
+    return _CURVES[key]
 
 
 def _figure_runs(runs: Sequence[Run]) -> tuple[list[Run], list[Run]]:

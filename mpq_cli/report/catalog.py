@@ -24,7 +24,7 @@ from mpq_cli.report.progress import Progress
 from mpq_cli.report.runs import Problem, Run
 
 __all__ = ["FIGURES", "TABLES", "FigureSpec", "TableSpec", "build_tables", "figure_steps",
-           "make_figures"]
+           "make_figures", "start_beside"]
 
 
 @dataclass(frozen=True)
@@ -96,6 +96,12 @@ def build_tables(runs: Sequence[Run], root: Path | None = None,
         else:
             built.append(t)
     return built, skipped
+
+
+def start_beside(runs: list[Run]) -> None:
+    """Start what a figure needs that depends on no table, in a process of its own, before
+    the tables are made: the capacity oracle (:func:`capacity.oracle_beside`)."""
+    capacity.oracle_beside(runs)
 
 
 def figure_steps(runs: list[Run]) -> int:

@@ -253,6 +253,7 @@ def _write(base: Path, dest: Path, runs: list[Run], problems: list[Problem],
            bar: Progress) -> ReportResult:
     """The tables, figures and REPORT.md of ``runs`` into ``dest``, a new folder (see
     build_report)."""
+    catalog.start_beside(runs)  # the capacity oracle's 8 s, on another core beside the tables
     tables, skipped = build_tables(runs, base, bar)
     result = ReportResult(dest / REPORT, runs, problems, tables, skipped, [],
                           quick=is_quick(base))

@@ -138,3 +138,31 @@ def test_the_progress_bar_is_told_of_every_figure_and_each_point_of_the_oracle(s
     assert capacity_steps(runs) == 1 + len(ORACLE_THRESHOLDS)
     assert steps.names[-1 - len(ORACLE_THRESHOLDS):] == ["capacity_seller"] + [
         f"capacity_seller: the oracle at m_th = {t:,.0f}" for t in ORACLE_THRESHOLDS]
+
+
+def test_the_oracle_made_beside_the_tables_is_the_oracle(monkeypatch):
+    # the report starts the capacity oracle in a forked process before its tables; the curve
+    # the figure then takes from it is the one computed here
+    import sys
+
+    from mpq_cli.report import capacity
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the oracle is made beside the tables where fork is the default")
+
+    class Moving:
+        @staticmethod
+        def setting(key, default):
+            return 0.7
+
+    monkeypatch.setattr(capacity, "ORACLE_THRESHOLDS", (3000.0,))
+    monkeypatch.setattr(capacity, "_figure_runs", lambda runs: ([], [Moving()]))
+    monkeypatch.setattr(capacity, "_CURVES", {})
+    monkeypatch.setattr(capacity, "_BESIDE", {})
+    capacity.oracle_beside([])
+    future = capacity._BESIDE[(0.7, (3000.0,))]
+    curve = capacity.seller_oracle_curve(0.7, (3000.0,))
+    assert future.done() and not capacity._BESIDE
+    assert curve == future.result() == (capacity._oracle_point(0.7, 3000.0),)
+    capacity.oracle_beside([])  # made already: nothing starts again
+    assert not capacity._BESIDE
