@@ -369,7 +369,6 @@ def _done_jobs(sweep_dir: Path, fingerprint: str, overrides: Sequence[str]) -> i
     code and these overrides (so its sweep need not start: its configs are the same, since
     the fingerprint covers every setting file); 0 otherwise."""
     from mpq_cli import resume, sweep
-    from mpq_cli.runner import SUMMARY
 
     record = resume.read_sweep_record(sweep_dir)
     if record is None or record.fingerprint != fingerprint or record.overrides != tuple(
@@ -379,15 +378,8 @@ def _done_jobs(sweep_dir: Path, fingerprint: str, overrides: Sequence[str]) -> i
     dirs = {e.get("dir") for e in ends if e.get("status") in (sweep.COMPLETE, sweep.REUSED)}
     if not jobs or len(ends) != jobs or len(dirs) != jobs:
         return 0
-    for d in dirs:
-        run = sweep_dir / str(d)
-        kept = resume.job_record(run)
-        try:
-            status = json.loads((run / SUMMARY).read_text()).get("status")
-        except (OSError, ValueError, AttributeError):
-            return 0
-        if kept is None or kept.get("fingerprint") != fingerprint or status != "complete":
-            return 0
+    if any(resume.completed_by(sweep_dir / str(d), fingerprint) is None for d in dirs):
+        return 0
     return jobs
 
 

@@ -35,8 +35,8 @@ from pathlib import Path
 from typing import Any
 
 __all__ = ["JOB_RECORD", "RESUME_ENV", "SWEEP_RECORD", "StillRunning", "SweepRecord",
-           "clear_run", "digest", "finished", "fingerprint", "job_record", "may_resume",
-           "read_sweep_record", "write_job_record", "write_sweep_record"]
+           "clear_run", "completed_by", "digest", "finished", "fingerprint", "job_record",
+           "may_resume", "read_sweep_record", "write_job_record", "write_sweep_record"]
 
 SWEEP_RECORD = "reuse.json"
 JOB_RECORD = ".reproduce.json"
@@ -129,22 +129,36 @@ def write_job_record(out: Path, record: SweepRecord) -> None:
         {"fingerprint": record.fingerprint, "invocation": record.invocation}) + "\n")
 
 
-def finished(out: Path, config_text: str, fingerprint: str) -> dict[str, Any] | None:
-    """The summary of the run in ``out`` if it may be reused: it completed, this code made
-    it and its ``config.yaml`` is ``config_text``; else None."""
-    from mpq_cli.runner import CONFIG, SUMMARY
+def completed_by(out: Path, fingerprint: str) -> dict[str, Any] | None:
+    """The summary of the run in ``out`` if it completed and code with ``fingerprint`` made
+    it (its job record says so); else None."""
+    from mpq_cli.runner import SUMMARY
 
     record = job_record(out)
     if record is None or record.get("fingerprint") != fingerprint:
         return None
     try:
         summary = json.loads((out / SUMMARY).read_text())
-        same = (out / CONFIG).read_text() == config_text
     except (OSError, ValueError):
         return None
-    if not same or not isinstance(summary, dict) or summary.get("status") != "complete":
+    if not isinstance(summary, dict) or summary.get("status") != "complete":
         return None
     return summary
+
+
+def finished(out: Path, config_text: str, fingerprint: str) -> dict[str, Any] | None:
+    """The summary of the run in ``out`` if it may be reused: it completed, this code made
+    it (:func:`completed_by`) and its ``config.yaml`` is ``config_text``; else None."""
+    from mpq_cli.runner import CONFIG
+
+    summary = completed_by(out, fingerprint)
+    if summary is None:
+        return None
+    try:
+        same = (out / CONFIG).read_text() == config_text
+    except OSError:
+        return None
+    return summary if same else None
 
 
 class StillRunning(RuntimeError):

@@ -143,23 +143,21 @@ def test_a_config_file_with_an_unknown_or_old_key_is_one_line_naming_it(tmp_path
 
     conf = tmp_path / "conf"
     shutil.copytree(CONF_DIR, conf)
-    (conf / "experiment" / "old.yaml").write_text(
-        "# @package _global_\ndefaults:\n  - override /env: seller\nprotocol:\n"
-        "  experiences: 5000\n")
-    proc = mpq("--config-dir", str(conf), "experiment=old", cwd=tmp_path)
-    assert proc.returncode == 2
-    assert proc.stderr == ("mpq run: error: protocol.experiences: no longer a key; the budget "
-                           "is agent.experiences: give agent.experiences instead (set in "
-                           "experiment/old)\n")
-    # any unknown key a file sets is named with its file and what is allowed there
-    (conf / "experiment" / "typo.yaml").write_text(
-        "# @package _global_\ndefaults:\n  - override /env: seller\nprotocol:\n"
-        "  eval_stpes: 5\n")
-    proc = mpq("--config-dir", str(conf), "experiment=typo", cwd=tmp_path)
-    assert proc.returncode == 2
-    assert proc.stderr == ("mpq run: error: protocol.eval_stpes: unknown key; allowed here: "
-                           "sampling, grid_step, eval_every, eval_steps, eval_start, name "
-                           "(set in experiment/typo)\n")
+    # the old budget key, and any unknown key a file sets, named with its file (and, for
+    # an unknown one, what is allowed there)
+    for name, setting, expected in (
+            ("old", "experiences: 5000",
+             "protocol.experiences: no longer a key; the budget is agent.experiences: give "
+             "agent.experiences instead (set in experiment/old)"),
+            ("typo", "eval_stpes: 5",
+             "protocol.eval_stpes: unknown key; allowed here: sampling, grid_step, "
+             "eval_every, eval_steps, eval_start, name (set in experiment/typo)")):
+        (conf / "experiment" / f"{name}.yaml").write_text(
+            "# @package _global_\ndefaults:\n  - override /env: seller\nprotocol:\n"
+            f"  {setting}\n")
+        proc = mpq("--config-dir", str(conf), f"experiment={name}", cwd=tmp_path)
+        assert proc.returncode == 2
+        assert proc.stderr == f"mpq run: error: {expected}\n"
 
 
 def test_a_run_directory_under_a_file_is_one_line(tmp_path):

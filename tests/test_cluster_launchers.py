@@ -169,10 +169,9 @@ exec "$@" >>"$(sub "$out")" 2>>"$(sub "$err")"
 """
 
 
-def test_mpq_slurm_sweep_through_stand_in_slurm_commands(tmp_path):
-    _needs_submitit()
-    if shutil.which("bash") is None:
-        pytest.skip("the stand-in SLURM commands are bash scripts")
+def stand_in_slurm(tmp_path: Path) -> tuple[dict[str, str], Path]:
+    """An environment whose PATH finds the stand-in sbatch, sacct and srun first, and the
+    folder where they keep their state (each sbatch file, each task's state)."""
     bin_dir, state = tmp_path / "fake-slurm-bin", tmp_path / "fake-slurm-state"
     bin_dir.mkdir()
     state.mkdir()
@@ -181,6 +180,14 @@ def test_mpq_slurm_sweep_through_stand_in_slurm_commands(tmp_path):
         (bin_dir / name).chmod(0o755)
     env = _clean_env(FAKE_SLURM_DIR=str(state))
     env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
+    return env, state
+
+
+def test_mpq_slurm_sweep_through_stand_in_slurm_commands(tmp_path):
+    _needs_submitit()
+    if shutil.which("bash") is None:
+        pytest.skip("the stand-in SLURM commands are bash scripts")
+    env, state = stand_in_slurm(tmp_path)
     proc = mpq("-m", "hydra/launcher=mpq_slurm", *SWEEP, cwd=tmp_path, env=env)
     assert_two_complete_runs(tmp_path, proc)
     assert "Submitit 'slurm' sweep output dir" in proc.stdout + proc.stderr

@@ -162,15 +162,19 @@ def test_summarise_a_complete_file(tmp_path):
     assert s["metadata"] == ["mpq_log", "config"] and s["time_source"] == "index"
 
 
+def _experiences(log: RunLog, start: int, stop: int) -> None:
+    """Experiences ``start .. stop - 1`` into ``log``, each index its own state."""
+    for i in range(start, stop):
+        log.experience(i, 0, [i], [0], 1.0, [i + 1], False)
+
+
 def test_summarise_a_run_killed_before_close(tmp_path):
     path, copy = tmp_path / "run.mcap", tmp_path / "killed.mcap"
     log = RunLog(path, config=CONFIG, time_source="index", chunk_size=2048,
                  flush_interval_s=None)
-    for i in range(200):
-        log.experience(i, 0, [i], [0], 1.0, [i + 1], False)
+    _experiences(log, 0, 200)
     log.flush()
-    for i in range(200, 210):  # still in the open chunk when the run "dies"
-        log.experience(i, 0, [i], [0], 1.0, [i + 1], False)
+    _experiences(log, 200, 210)  # still in the open chunk when the run "dies"
     shutil.copyfile(path, copy)
     log.close()
     with pytest.raises(Exception):  # noqa: B017 - the plain reader needs the summary
@@ -192,12 +196,10 @@ def test_summarise_reads_a_live_file_as_far_as_it_was_when_it_began(tmp_path, mo
     path, early = tmp_path / "run.mcap", tmp_path / "early.mcap"
     log = RunLog(path, config=CONFIG, time_source="index", chunk_size=2048,
                  flush_interval_s=None)
-    for i in range(200):
-        log.experience(i, 0, [i], [0], 1.0, [i + 1], False)
+    _experiences(log, 0, 200)
     log.flush()
     shutil.copyfile(path, early)
-    for i in range(200, 400):
-        log.experience(i, 0, [i], [0], 1.0, [i + 1], False)
+    _experiences(log, 200, 400)
     log.flush()
     rest = path.read_bytes()[early.stat().st_size:]
     log.close()

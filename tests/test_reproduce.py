@@ -191,15 +191,14 @@ def test_an_experiment_file_section_is_not_a_setting_of_mpq_run():
                                   "from the experiment file, not a setting of mpq run")
 
 
-def test_lanes_split_the_jobs(monkeypatch, tmp_path):
-    # the sweeps' commands: with more cores than experiments, each lane gets a share of the
-    # cores as joblib workers; with fewer, one each, and no more lanes than --jobs
+@pytest.fixture
+def sweeps_started(monkeypatch):
+    """``mpq reproduce`` with each sweep's process a stand-in that ends at once and the
+    report a stub: the commands and the environments it starts the sweeps with."""
     from mpq_cli import reproduce as R
 
     started: list[list[str]] = []
     envs: list[dict[str, str]] = []
-    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's choice stays
-    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
 
     class Done:
         returncode = 0
@@ -214,6 +213,17 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path):
     monkeypatch.setattr(R.subprocess, "Popen", Done)
     monkeypatch.setattr("mpq_cli.report.main.build_report",
                         lambda runs, out: ReportResult(out / "REPORT.md", [], [], [], [], []))
+    return started, envs
+
+
+def test_lanes_split_the_jobs(monkeypatch, tmp_path, sweeps_started):
+    # the sweeps' commands: with more cores than experiments, each lane gets a share of the
+    # cores as joblib workers; with fewer, one each, and no more lanes than --jobs
+    from mpq_cli import reproduce as R
+
+    started, envs = sweeps_started
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # the user's choice stays
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     for jobs, only, workers in (("8", ["worm", "pendulum"], "4"), ("1", ["worm"], "1"),
                                 ("3", ["worm", "pendulum", "capacity", "table4_1"], "1")):
         started.clear()
@@ -387,26 +397,12 @@ def test_a_launcher_that_is_not_there_is_one_line_before_anything_runs(tmp_path,
     assert not out.exists() and not started
 
 
-def test_another_launcher_takes_each_sweep_with_its_settings(monkeypatch, tmp_path):
+def test_another_launcher_takes_each_sweep_with_its_settings(monkeypatch, tmp_path,
+                                                             sweeps_started):
     from mpq_cli import reproduce as R
 
-    started: list[list[str]] = []
-    envs: list[dict[str, str]] = []
-
-    class Done:
-        returncode = 0
-
-        def __init__(self, cmd, **kwargs):
-            started.append(cmd)
-            envs.append(kwargs["env"])
-
-        def poll(self):
-            return 0
-
-    monkeypatch.setattr(R.subprocess, "Popen", Done)
+    started, envs = sweeps_started
     monkeypatch.setattr(R, "check_launcher", lambda *a: None)  # the plugin need not be here
-    monkeypatch.setattr("mpq_cli.report.main.build_report",
-                        lambda runs, out: ReportResult(out / "REPORT.md", [], [], [], [], []))
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     assert R.reproduce_main(["--out", str(tmp_path / "s"), "--launcher", "mpq_slurm",
                              "--launcher-arg", "partition=long", "--launcher-arg",

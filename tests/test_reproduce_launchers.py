@@ -26,14 +26,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from test_cluster_launchers import (
-    FAKE_SACCT,
-    FAKE_SBATCH,
-    FAKE_SRUN,
-    _clean_env,
-    _needs_ray,
-    _needs_submitit,
-)
+from test_cluster_launchers import _clean_env, _needs_ray, _needs_submitit, stand_in_slurm
 
 pytestmark = pytest.mark.launchers
 
@@ -138,14 +131,7 @@ def test_mpq_slurm_submits_each_sweep_as_a_job_array(tmp_path, with_joblib):
     _needs_submitit()
     if shutil.which("bash") is None:
         pytest.skip("the stand-in SLURM commands are bash scripts")
-    bin_dir, state = tmp_path / "fake-slurm-bin", tmp_path / "fake-slurm-state"
-    bin_dir.mkdir()
-    state.mkdir()
-    for name, text in (("sbatch", FAKE_SBATCH), ("sacct", FAKE_SACCT), ("srun", FAKE_SRUN)):
-        (bin_dir / name).write_text(text)
-        (bin_dir / name).chmod(0o755)
-    env = _clean_env(FAKE_SLURM_DIR=str(state))
-    env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
+    env, state = stand_in_slurm(tmp_path)
     out = tmp_path / "repro"
     reproduce(out, "--launcher", "mpq_slurm", "--launcher-arg", "partition=long",
               "--launcher-arg", "timeout_min=7", "--only", "capacity_table", env=env)
