@@ -63,21 +63,9 @@ def experience_rows(start: int, every: int, episode: Any, s: Any, a: Any, r: Any
     """The pending entries ``experience`` would make for rows ``start, start + 1, ...``:
     those whose index ``every`` selects, with the same Python values. ``episode`` is every
     row's episode, or an array of each row's."""
-    n = len(r)
-    if n == 0:
-        return []
-    sel, indices, episodes = _selection(start, every, n, episode)
-
-    def rows(v: Any) -> list[Any]:
-        return np.asarray(v, dtype=np.float64).reshape(n, -1)[sel].tolist()  # type: ignore[no-any-return]
-
-    def flat(v: Any, dtype: Any) -> list[Any]:
-        return np.asarray(v, dtype=dtype).reshape(n)[sel].tolist()  # type: ignore[no-any-return]
-
-    return list(zip(indices, episodes, rows(s), rows(a),
-                    flat(r, np.float64), rows(s_next), flat(terminal, np.bool_),
-                    flat(delta, np.float64), flat(applied, np.bool_),
-                    [log_time(i) for i in indices], strict=True))
+    block = experience_block(start, every, episode, s, a, r, s_next, terminal, delta, applied,
+                             log_time)
+    return [] if block is None else block.rows()
 
 
 def _selection(start: int, every: int, n: int,

@@ -91,6 +91,8 @@ class ReportResult:
     table_files: dict[str, dict[str, Path]] = field(default_factory=dict)
     quick: bool = False
     """Whether the runs came from ``mpq reproduce --quick`` (:mod:`mpq_cli.report.quick`)."""
+    made_by: dict[Path, str] = field(default_factory=dict)
+    """Each run ``mpq reproduce`` made: when the invocation that made it started."""
 
     @property
     def complete(self) -> bool:
@@ -256,7 +258,7 @@ def _write(base: Path, dest: Path, runs: list[Run], problems: list[Problem],
     catalog.start_beside(runs)  # the capacity oracle's 8 s, on another core beside the tables
     tables, skipped = build_tables(runs, base, bar)
     result = ReportResult(dest / REPORT, runs, problems, tables, skipped, [],
-                          quick=is_quick(base))
+                          quick=is_quick(base), made_by=_made_by(runs))
     for t in tables:
         t.banner = BANNER if result.quick else ""
     try:
@@ -277,7 +279,7 @@ def _write(base: Path, dest: Path, runs: list[Run], problems: list[Problem],
     except OSError:
         pass
     try:
-        write_provenance(runs, base, dest)
+        write_provenance(runs, result.made_by, base, dest)
         result.path.write_text(render(result, base))
     except OSError as exc:
         raise ReportError(f"{result.path}: cannot write ({_one_line(exc)})") from None
@@ -324,11 +326,12 @@ def _made_by(runs: Sequence[Run]) -> dict[Path, str]:
     return out
 
 
-def write_provenance(runs: Sequence[Run], root: Path, dest: Path) -> None:
-    """:data:`PROVENANCE` into ``dest``, if any run has a record of its invocation."""
+def write_provenance(runs: Sequence[Run], made: dict[Path, str], root: Path,
+                     dest: Path) -> None:
+    """:data:`PROVENANCE` into ``dest``, if any run has a record of its invocation
+    (``made``: :func:`_made_by`)."""
     import pandas as pd
 
-    made = _made_by(runs)
     if not made:
         return
     latest = max(made.values())
@@ -337,10 +340,9 @@ def write_provenance(runs: Sequence[Run], root: Path, dest: Path) -> None:
                   for r in runs if r.path in made]).to_csv(dest / PROVENANCE, index=False)
 
 
-def _provenance(runs: Sequence[Run], out: Path) -> list[str]:
-    """REPORT.md's lines on which ``mpq reproduce`` invocation made the runs (none if no
-    run says)."""
-    made = _made_by(runs)
+def _provenance(runs: Sequence[Run], made: dict[Path, str], out: Path) -> list[str]:
+    """REPORT.md's lines on which ``mpq reproduce`` invocation made the runs (``made``:
+    :func:`_made_by`; none if no run says)."""
     if not made:
         return []
     latest = max(made.values())
@@ -388,7 +390,7 @@ def render(result: ReportResult, root: Path) -> str:
             lines.append(f"| {env} | {approx} | {len(g)} | "
                          f"{', '.join(f'{k} ({v})' for k, v in sorted(exp.items()))} |")
         lines.append("")
-        lines += _provenance(runs, out)
+        lines += _provenance(runs, result.made_by, out)
         in_table = {r.path for t in result.tables for r in t.runs}
         spare = [r for r in runs if r.path not in in_table]
         if spare:
