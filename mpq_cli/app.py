@@ -172,6 +172,9 @@ class Preflight(NamedTuple):
     echo: bool = False
     """The launcher runs the jobs where their stderr is not ours (submitit's): the
     launching process says their ``[k/N]`` lines (:class:`~mpq_cli.sweep.Echo`)."""
+    workers: int | None = None
+    """The loky worker processes the sweep's launcher starts (None: none), which
+    :func:`~mpq_cli.workers.forked_workers` starts ready."""
 
 
 def preflight(argv: Sequence[str]) -> Preflight:
@@ -183,6 +186,7 @@ def preflight(argv: Sequence[str]) -> Preflight:
     from mpq_cli.hydra_hooks import args_parser, plain_seed
     from mpq_cli.resume import may_resume
     from mpq_cli.runner import build
+    from mpq_cli.workers import loky_processes
 
     args = args_parser().parse_args(list(argv))
     if any(getattr(args, f, False) for f in _INFO_FLAGS):
@@ -258,9 +262,11 @@ def preflight(argv: Sequence[str]) -> Preflight:
         _fail(hydra_message(exc, list(args.overrides)))
     finally:
         quiet.setLevel(level)
-    launcher = str((hydra_cfg.get("launcher") or {}).get("_target_", ""))
+    launcher = hydra_cfg.get("launcher") or {}
+    target_class = str(launcher.get("_target_", ""))
     return Preflight(len(jobs), bool(args.multirun), dir_key, None if args.cfg else target,
-                     bool(args.multirun) and "submitit" in launcher)
+                     bool(args.multirun) and "submitit" in target_class,
+                     loky_processes(launcher) if args.multirun and len(jobs) > 1 else None)
 
 
 def _count_port(port: int | None, ports: dict[int, int]) -> None:
@@ -639,10 +645,11 @@ def main(argv: Sequence[str]) -> int:
     from mpq_cli.hydra_hooks import checked_once, seeds_copied
     from mpq_cli.interrupts import interrupts
     from mpq_cli.resume import may_resume
+    from mpq_cli.workers import forked_workers
 
     register()
     try:
-        n_jobs, multirun, dir_key, target, echo = preflight(argv)
+        n_jobs, multirun, dir_key, target, echo, workers = preflight(argv)
     except SystemExit as exc:  # one line on stderr already
         return exc.code if isinstance(exc.code, int) else EXIT_CONFIG
     claim: DirClaim | None = None
@@ -670,7 +677,8 @@ def main(argv: Sequence[str]) -> int:
         try:
             # Hydra's own writes (.hydra/, multirun.yaml) reach us as exceptions, not as
             # its printed traceback: a full disk there is one line too
-            with checked_once(), seeds_copied(), stopping, _hydra_raises():
+            with checked_once(), seeds_copied(), stopping, _hydra_raises(), \
+                    forked_workers(workers):
                 app()
         finally:
             if echoing is not None:

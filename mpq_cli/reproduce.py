@@ -46,19 +46,13 @@ from mpq_cli.app import CONF_DIR, EXIT_INTERRUPTED, check_output_dir
 from mpq_cli.config import ConfigError, ReproduceConfig, one_line
 from mpq_cli.interrupts import interrupts
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
+from mpq_cli.workers import THREAD_VARS
 
 if TYPE_CHECKING:
     from mpq_cli.report.main import ReportResult
 
 __all__ = ["LAUNCHERS", "Experiment", "ExperimentFileError", "check_launcher", "experiments",
            "launcher_overrides", "reproduce_main"]
-
-THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-               "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS",
-               "NUMEXPR_NUM_THREADS")
-"""The variables that cap a process's BLAS, OpenMP and numba threads: the ones joblib's
-workers set (its private ``MAX_NUM_THREADS_VARS``, which tests/test_reproduce.py holds this
-list to), so a sweep run in its own process is capped as a joblib worker would be."""
 
 @dataclass(frozen=True)
 class Experiment:

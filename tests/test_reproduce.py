@@ -237,15 +237,6 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path, sweeps_started):
                 for e in envs} == {("1", "1", "3")}
 
 
-def test_the_thread_caps_are_the_ones_joblibs_workers_set():
-    # reproduce keeps its own list (no private import); joblib's is the reference it follows
-    from joblib._parallel_backends import ParallelBackendBase
-
-    from mpq_cli.reproduce import THREAD_VARS
-
-    assert list(THREAD_VARS) == list(ParallelBackendBase.MAX_NUM_THREADS_VARS)
-
-
 # ---------------------------------------------------------------- running again into --out
 def _reproduce(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*MPQ, "reproduce", "--quick", "--jobs", "2", *args],

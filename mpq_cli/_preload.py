@@ -1,0 +1,18 @@
+"""What the fork server of a sweep's workers (:mod:`mpq_cli.workers`) imports once, so that
+every worker, a fork of it, starts with it: Hydra's joblib job runner, the run's own modules
+and every compiled kernel loaded (:func:`mpq_cli._warmup.warm_up`).
+
+A failure here costs only the head start: each worker then imports and loads as a job does,
+and meets any real problem there, where the job reports it."""
+
+from __future__ import annotations
+
+import contextlib
+
+with contextlib.suppress(Exception):
+    import hydra_plugins.hydra_joblib_launcher._core  # noqa: F401 - the job's own function
+
+    from mpq_cli import app  # noqa: F401 - the task each job runs
+    from mpq_cli._warmup import warm_up
+
+    warm_up()

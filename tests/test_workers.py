@@ -1,0 +1,91 @@
+"""``mpq_cli.workers``: a sweep's joblib workers forked from a server that has imported and
+loaded what jobs use, with the thread caps loky gives its own workers."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import joblib
+import pytest
+
+from mpq_cli.workers import THREAD_VARS, loky_processes, thread_caps
+
+JOBLIB = "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
+
+
+def test_the_thread_caps_are_the_ones_joblibs_workers_set():
+    # our own list (no private import); joblib's is the reference it follows
+    from joblib._parallel_backends import ParallelBackendBase
+
+    assert list(THREAD_VARS) == list(ParallelBackendBase.MAX_NUM_THREADS_VARS)
+
+
+@pytest.mark.parametrize(("launcher", "expected"), [
+    ({"_target_": JOBLIB, "n_jobs": 2, "backend": None}, 2),
+    ({"_target_": JOBLIB, "n_jobs": 3, "backend": "loky", "prefer": "processes"}, 3),
+    ({"_target_": JOBLIB, "n_jobs": -1, "backend": None}, joblib.cpu_count()),
+    ({"_target_": JOBLIB, "n_jobs": 1, "backend": None}, None),  # joblib runs them in-process
+    ({"_target_": JOBLIB, "n_jobs": 2, "backend": "multiprocessing"}, None),
+    ({"_target_": JOBLIB, "n_jobs": 2, "backend": None, "prefer": "threads"}, None),
+    ({"_target_": JOBLIB, "n_jobs": 2, "backend": None, "require": "sharedmem"}, None),
+    ({"_target_": "hydra_plugins.hydra_submitit_launcher.submitit_launcher.LocalLauncher"},
+     None),
+    ({}, None),
+])
+def test_only_loky_worker_processes_are_counted(launcher, expected):
+    if expected is not None and expected < 2:
+        pytest.skip("one core: joblib runs -1 jobs in-process")
+    assert loky_processes(launcher) == expected
+
+
+def test_thread_caps_are_the_cores_shared_unless_set():
+    share = str(max(joblib.cpu_count() // 2, 1))
+    assert thread_caps(2, {}) == dict.fromkeys(THREAD_VARS, share)
+    caps = thread_caps(2, {"OMP_NUM_THREADS": "7"})
+    assert caps["OMP_NUM_THREADS"] == "7" and caps["MKL_NUM_THREADS"] == share
+    assert thread_caps(10**6, {})["OPENBLAS_NUM_THREADS"] == "1"
+
+
+PROBE = r"""
+import json, os, sys
+from joblib import Parallel, delayed
+from joblib.externals.loky.backend import context
+from mpq_cli.workers import forked_workers
+
+def probe():
+    batch = sys.modules.get("mpq_cli.approx.batch_tree")
+    return {"preloaded": "mpq_cli._preload" in sys.modules,
+            "kernels": batch is not None and bool(batch._fit_kernel.overloads),
+            "caps": [os.environ.get(v) for v in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")]}
+
+with forked_workers(2):
+    inside = Parallel(n_jobs=2)(delayed(probe)() for _ in range(4))
+after = context.get_start_method()
+print(json.dumps({"inside": inside, "after": after,
+                  "caps_here": os.environ.get("OMP_NUM_THREADS")}))
+"""
+
+
+def test_workers_start_from_the_preloaded_server_with_the_caps():
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
+    proc = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
+                          timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    share = str(max(joblib.cpu_count() // 2, 1))
+    assert got["inside"] == [{"preloaded": True, "kernels": True, "caps": [share, share]}] * 4
+    assert got["after"] is None  # loky's own start method again
+    assert got["caps_here"] is None  # the caps went to the server, not to this process
+
+
+def test_none_leaves_the_workers_as_loky_starts_them():
+    proc = subprocess.run([sys.executable, "-c", PROBE.replace(
+        "forked_workers(2)", "forked_workers(None)")], capture_output=True, text=True,
+        timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert not any(w["preloaded"] or w["kernels"] for w in got["inside"])
+
