@@ -20,6 +20,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -199,7 +200,15 @@ def test_mpq_slurm_sweep_through_stand_in_slurm_commands(tmp_path):
         assert f"#SBATCH {flag}" in flags, sbatch
     assert not any(f.startswith("#SBATCH --partition") for f in flags)  # partition: null
     assert "srun " in sbatch and "submitit.core._submit" in sbatch
-    assert sorted(p.read_text().strip() for p in state.glob("state_*")) == ["COMPLETED"] * 2
+    # submitit returns once a task's result is written; the stand-in sbatch marks the task
+    # COMPLETED only after its script has exited, a moment later
+    deadline = time.monotonic() + 30
+    while True:
+        states = sorted(p.read_text().strip() for p in state.glob("state_*"))
+        if "RUNNING" not in states or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    assert states == ["COMPLETED"] * 2
 
 
 # ------------------------------------------------------------------------------------------ Ray
