@@ -1,6 +1,7 @@
-"""What the fork server of a sweep's workers (:mod:`mpq_cli.workers`) imports once, so that
-every worker, a fork of it, starts with it: Hydra's joblib job runner, the run's own modules
-and every compiled kernel loaded (:func:`mpq_cli._warmup.warm_up`).
+"""What the fork server of :mod:`mpq_cli.workers` imports once, so that every process forked
+from it (a sweep's worker, a sweep of ``mpq reproduce``) starts with it: Hydra's joblib job
+runner, the run's own modules and every compiled kernel loaded
+(:func:`mpq_cli._warmup.warm_up`).
 
 A failure here costs only the head start: each worker then imports and loads as a job does,
 and meets any real problem there, where the job reports it."""
@@ -12,6 +13,8 @@ import contextlib
 with contextlib.suppress(Exception):
     import hydra_plugins.hydra_joblib_launcher._core  # noqa: F401 - the job's own function
 
+    # not mpq_cli.cli: a fork runs its parent's main module again (as multiprocessing does),
+    # and runpy warns on stderr when that module (python -m mpq_cli.cli) is imported already
     from mpq_cli import app  # noqa: F401 - the task each job runs
     from mpq_cli._warmup import warm_up
 

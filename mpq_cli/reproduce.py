@@ -29,7 +29,6 @@ import argparse
 import contextlib
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -46,7 +45,7 @@ from mpq_cli.app import CONF_DIR, EXIT_INTERRUPTED, check_output_dir
 from mpq_cli.config import ConfigError, ReproduceConfig, one_line
 from mpq_cli.interrupts import interrupts
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
-from mpq_cli.workers import THREAD_VARS
+from mpq_cli.workers import THREAD_VARS, Command, start_command
 
 if TYPE_CHECKING:
     from mpq_cli.report.main import ReportResult
@@ -279,7 +278,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     base_env = {**{var: threads for var in THREAD_VARS}, **os.environ}
     failed: list[str] = []
     t0 = time.perf_counter()
-    running: dict[str, tuple[subprocess.Popen[str], IO[str], float]] = {}
+    running: dict[str, tuple[Command, IO[str], float]] = {}
     interrupted = False
     # SIGINT and SIGTERM as an interrupt even where the parent ignored them (a shell's
     # background job ignores SIGINT, and Python then installs no handler), as mpq run does
@@ -290,14 +289,17 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                     name = names.pop(0)
                     sweep_dir = (out / name).resolve()
                     workers = [f"hydra.launcher.n_jobs={per_sweep}"] if joblib else []
-                    cmd = [sys.executable, "-m", "mpq_cli.cli", "run", "-m", f"experiment={name}",
-                           f"hydra.sweep.dir={sweep_dir}", *workers, *launcher_args,
-                           "logger.progress=off", *(found[name].quick if args.quick else [])]
+                    cmd = ["run", "-m", f"experiment={name}", f"hydra.sweep.dir={sweep_dir}",
+                           *workers, *launcher_args, "logger.progress=off",
+                           *(found[name].quick if args.quick else [])]
                     print(f"mpq reproduce: {name} ...", flush=True)
                     # stderr to a file: a pipe nobody reads while other sweeps run would fill up
-                    err: IO[str] = tempfile.TemporaryFile("w+")
-                    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True,
-                                            env={**base_env, resume.RESUME_ENV: str(sweep_dir)})
+                    err: IO[str] = tempfile.NamedTemporaryFile("w+", prefix="mpq-sweep-",
+                                                               suffix=".err")
+                    # `mpq run -m ...` forked from a server that has imported and loaded what
+                    # a sweep needs, rather than a new interpreter (mpq_cli.workers)
+                    proc = start_command(cmd, {**base_env, resume.RESUME_ENV: str(sweep_dir)},
+                                         err.name)
                     running[name] = (proc, err, time.perf_counter())
                 time.sleep(0.05)
                 for name, (proc, err, started) in list(running.items()):

@@ -1,4 +1,5 @@
-"""A sweep's joblib workers, forked from one process that has made the start-up every job needs.
+"""Processes forked from one server that has made the start-up every job and sweep needs: a
+sweep's joblib workers, and the sweeps ``mpq reproduce`` starts.
 
 Hydra's joblib launcher runs each job in a loky worker: a new Python that imports Hydra and
 ``mpq_cli`` and loads the compiled kernels before its first job, about 2.5 s of one core per
@@ -12,18 +13,28 @@ is safe where forking the sweep's own, threaded process would not be), its worke
 thread caps loky gives its own (:func:`thread_caps`), and each job still runs in a process of
 its own lifetime, as before. A launcher other than joblib's loky processes (``backend``,
 ``prefer`` or ``require`` set otherwise, or one job at a time) is left as it is.
+
+:func:`start_command` does the same for a whole ``mpq`` command: ``mpq reproduce`` starts each
+experiment's ``mpq run -m`` sweep as a fork of the server rather than as a new interpreter
+(about 2.5 s of one core a sweep: imports, Hydra, the kernels), with the environment,
+standard output and standard error the command would have had.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import multiprocessing
 import multiprocessing.forkserver
 import os
-from collections.abc import Iterator, Mapping
+import sys
+import threading
+import traceback
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
-__all__ = ["PRELOAD", "THREAD_VARS", "forked_workers", "loky_processes", "thread_caps"]
+__all__ = ["PRELOAD", "THREAD_VARS", "Command", "forked_workers", "loky_processes",
+           "start_command", "thread_caps"]
 
 PRELOAD = "mpq_cli._preload"
 """The module the fork server imports before it forks the first worker."""
@@ -64,20 +75,13 @@ def thread_caps(workers: int, environ: Mapping[str, str] | None = None) -> dict[
     return {var: env.get(var, default) for var in THREAD_VARS}
 
 
-@contextlib.contextmanager
-def forked_workers(workers: int | None) -> Iterator[None]:
-    """Within the block, loky starts its workers as forks of a server that has imported and
-    loaded what jobs use (started here, so that it does so while the sweep is composed).
-    ``workers`` (:func:`loky_processes`) None changes nothing. The start method is restored
-    afterwards; the server stays for a later sweep of the same process."""
-    if workers is None:
-        yield
-        return
-    from joblib.externals.loky.backend import context
-
-    caps = thread_caps(workers)
-    saved = {var: os.environ.get(var) for var in caps}
-    os.environ.update(caps)  # the server, and so each worker, starts with them
+def _serve(environ: Mapping[str, str]) -> None:
+    """Start the fork server (once a process), with the thread caps of ``environ`` in its
+    environment: numpy's BLAS, loaded there, reads them once."""
+    saved = {var: os.environ.get(var) for var in THREAD_VARS}
+    for var in THREAD_VARS:
+        if var in environ:
+            os.environ[var] = environ[var]
     try:
         multiprocessing.set_forkserver_preload([PRELOAD])
         multiprocessing.forkserver.ensure_running()
@@ -87,9 +91,90 @@ def forked_workers(workers: int | None) -> Iterator[None]:
                 os.environ.pop(var, None)
             else:
                 os.environ[var] = value
+
+
+@contextlib.contextmanager
+def forked_workers(workers: int | None) -> Iterator[None]:
+    """Within the block, loky starts its workers as forks of a server that has imported and
+    loaded what jobs use (started here, so that it does so while the sweep is composed).
+    ``workers`` (:func:`loky_processes`) None changes nothing. The start method is restored
+    afterwards; the server stays for a later sweep of the same process (with the thread caps
+    of the first)."""
+    if workers is None:
+        yield
+        return
+    from joblib.externals.loky.backend import context
+
+    _serve(thread_caps(workers))
     before = context.get_start_method()
     context.set_start_method("forkserver", force=True)
     try:
         yield
     finally:
         context.set_start_method(before, force=True)
+
+
+def _command_main(args: list[str], environ: dict[str, str], stderr: str) -> None:
+    """In the fork: ``mpq ARGS`` as ``python -m mpq_cli.cli ARGS`` would run it, with
+    ``environ`` as its environment, standard output to the null device and standard error
+    appended to the file ``stderr``."""
+    os.environ.clear()
+    os.environ.update(environ)
+    for fd, path, flags in ((1, os.devnull, os.O_WRONLY),
+                            (2, stderr, os.O_WRONLY | os.O_APPEND | os.O_CREAT)):
+        opened = os.open(path, flags, 0o600)
+        os.dup2(opened, fd)
+        os.close(opened)
+    code = 1
+    try:
+        from mpq_cli.cli import main
+
+        code = main(args)
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else 1
+    except BaseException:  # noqa: BLE001 - printed as the interpreter would, then the end
+        traceback.print_exc()
+    # End as the interpreter ends a process: threads' exit hooks first (loky shuts its idle
+    # workers down there), then atexit, then the streams. multiprocessing's own end of a
+    # child would first wait for every child process, loky's idle workers too (5 minutes)
+    threading._shutdown()  # type: ignore[attr-defined]
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
+class Command:
+    """An ``mpq`` command running in a fork of the server (:func:`start_command`): what
+    :class:`subprocess.Popen` offers of a process, for one that has no new interpreter."""
+
+    def __init__(self, process: multiprocessing.process.BaseProcess) -> None:
+        self._process = process
+
+    @property
+    def returncode(self) -> int | None:
+        """The exit status; minus the signal's number for a command a signal ended; None
+        while it runs."""
+        return self._process.exitcode
+
+    def poll(self) -> int | None:
+        """:attr:`returncode`, without waiting."""
+        return self._process.exitcode
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        """Wait for the command to end (at most ``timeout`` seconds): its
+        :attr:`returncode`, None if it still runs."""
+        self._process.join(timeout)
+        return self._process.exitcode
+
+
+def start_command(args: Sequence[str], env: Mapping[str, str], stderr: str) -> Command:
+    """Start ``mpq ARGS`` (``["run", "-m", ...]``) in a fork of the server: environment
+    ``env`` (whose thread caps the server is started with, if it is not running yet),
+    standard output to the null device, standard error appended to the file ``stderr``."""
+    _serve(env)
+    process = multiprocessing.get_context("forkserver").Process(
+        target=_command_main, args=(list(args), dict(env), stderr), daemon=False)
+    process.start()
+    return Command(process)

@@ -94,7 +94,7 @@ def test_an_out_that_cannot_be_made_is_one_line_before_any_sweep(tmp_path, monke
     def no_sweep(*args, **kwargs):
         raise AssertionError("a sweep started")
 
-    monkeypatch.setattr(R.subprocess, "Popen", no_sweep)
+    monkeypatch.setattr(R, "start_command", no_sweep)
     (tmp_path / "a_file").write_text("keep me")
     for out, expected in ((tmp_path / "a_file", "is not a folder"),
                           (tmp_path / "a_file" / "sub", "is not a folder")):
@@ -138,13 +138,10 @@ def test_a_report_that_fails_after_the_sweeps_is_one_line_and_exit_1(tmp_path, m
     class Done:
         returncode = 0
 
-        def __init__(self, cmd, **kwargs):
-            pass
-
         def poll(self):
             return 0
 
-    monkeypatch.setattr(R.subprocess, "Popen", Done)
+    monkeypatch.setattr(R, "start_command", lambda cmd, env, stderr: Done())
     for k, (exc, expected) in enumerate((
             (ReportError("x: cannot write the tables (OSError: disk full)"),
              "mpq reproduce: error: report: x: cannot write the tables (OSError: disk full)"),
@@ -203,14 +200,15 @@ def sweeps_started(monkeypatch):
     class Done:
         returncode = 0
 
-        def __init__(self, cmd, **kwargs):
-            started.append(cmd)
-            envs.append(kwargs["env"])
-
         def poll(self):
             return 0
 
-    monkeypatch.setattr(R.subprocess, "Popen", Done)
+    def start(cmd, env, stderr):
+        started.append(cmd)
+        envs.append(env)
+        return Done()
+
+    monkeypatch.setattr(R, "start_command", start)
     monkeypatch.setattr("mpq_cli.report.main.build_report",
                         lambda runs, out: ReportResult(out / "REPORT.md", [], [], [], [], []))
     return started, envs
@@ -365,7 +363,7 @@ def test_a_launcher_that_is_not_there_is_one_line_before_anything_runs(tmp_path,
 
     out = tmp_path / "none"
     started: list = []
-    monkeypatch.setattr(R.subprocess, "Popen", lambda *a, **k: started.append(a))
+    monkeypatch.setattr(R, "start_command", lambda *a, **k: started.append(a))
     assert R.reproduce_main(["--quick", "--out", str(out), "--launcher", "nosuch"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith(
