@@ -51,7 +51,7 @@ announce_compiles()  # one line on stderr if numba compiles this module's kernel
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BatchTreeConfig", "BatchTreeLearner", "RegressionTree", "best_split"]
+__all__ = ["BatchTreeConfig", "BatchTreeLearner", "Bins", "RegressionTree", "best_split"]
 
 LEAVES = ("constant", "interpolated")
 _MIN_SAMPLES = Interval(int, 1)
@@ -282,7 +282,11 @@ def _fit_kernel(X, codes, uniq, offsets, n_bins, y, min_samples, threshold,
             depth[:n_nodes].copy())
 
 
-def _bins(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+Bins = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""A column-binned ``X``: ``(codes, uniq, offsets, n_bins)`` (:func:`_bins`)."""
+
+
+def _bins(X: np.ndarray) -> Bins:
     """Each column's distinct values as bins: ``codes`` ``(n, d)`` (each case's bin, in
     value order), ``uniq`` (every column's sorted distinct values, one after another),
     their ``offsets`` and ``n_bins`` per column. One sort per column for the whole fit."""
@@ -334,14 +338,22 @@ class RegressionTree:
         self.node_depth = node_depth
         self.n_features = int(n_features)
 
+    @staticmethod
+    def bins(X: np.ndarray) -> Bins:
+        """``X``'s columns as the split search's bins (one sort per column), for
+        :meth:`fit` ``bins=`` when many trees are grown on the same ``X``."""
+        return _bins(np.ascontiguousarray(X, dtype=np.float64))
+
     @classmethod
     def fit(cls, X: np.ndarray, y: np.ndarray, min_samples: int = 2,
-            variance_fraction: float = 0.1) -> RegressionTree:
+            variance_fraction: float = 0.1, *, bins: Bins | None = None) -> RegressionTree:
         """Grow a tree on ``X`` ``(n, d)`` and ``y`` ``(n,)``.
 
         A node is a leaf when it has fewer than ``min_samples`` cases, its variance is at most
         ``variance_fraction * (max(y) - min(y))`` of the whole batch (the thesis's "0.1, the
         value range"), or no split exists (all its ``X`` equal, or all its ``y`` equal).
+        ``bins``: :meth:`bins` of this ``X``, made once for trees grown on the same cases
+        (the batch learner's sweeps change only ``y``); the tree is the same either way.
         """
         X = np.ascontiguousarray(X, dtype=np.float64)
         y = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
@@ -354,8 +366,12 @@ class RegressionTree:
         check_value("min_samples", min_samples, _MIN_SAMPLES)
         check_value("variance_fraction", variance_fraction, _VARIANCE_FRACTION)
         threshold = float(variance_fraction) * float(y.max() - y.min())
+        if bins is None:
+            bins = _bins(X)
+        elif bins[0].shape != X.shape:
+            raise ValueError(f"bins are of {bins[0].shape} cases, X is {X.shape}")
         left, right, feature, thresholds, value, count, depth = _fit_kernel(
-            X, *_bins(X), y, int(min_samples), threshold, True)
+            X, *bins, y, int(min_samples), threshold, True)
         return cls(left, right, feature, thresholds, value, count, depth, X.shape[1])
 
     @classmethod
@@ -575,10 +591,12 @@ class BatchTreeLearner(Approximator):
             return model.predict(points)
         return model.values(points)
 
-    def _fit(self, points: np.ndarray, v: np.ndarray) -> RegressionTree | PrototypeTree:
+    def _fit(self, points: np.ndarray, v: np.ndarray,
+             bins: Bins | None = None) -> RegressionTree | PrototypeTree:
         cfg = self.config
         if cfg.leaf == "constant":
-            return RegressionTree.fit(points, v, cfg.min_samples, cfg.variance_fraction)
+            return RegressionTree.fit(points, v, cfg.min_samples, cfg.variance_fraction,
+                                      bins=bins)
         tree = self._prototype_tree()
         for p, val in zip(points, v, strict=True):
             tree.write(p, float(val))
@@ -624,7 +642,10 @@ class BatchTreeLearner(Approximator):
         n = len(rows)
         v = r.copy()
         t1 = self.t1
-        t2 = self._fit(points, v)
+        # the cases are the batch's in every sweep, only v changes: bin them once (a tenth of
+        # a 10,201-experience batch's fits when binned every sweep)
+        bins = RegressionTree.bins(points) if self.config.leaf == "constant" else None
+        t2 = self._fit(points, v, bins)
         self._note_tuples(n + self._model_size(t1) + self._model_size(t2))
         # the next states are the batch's in every sweep: sort them out once (np.unique on
         # rows was a fifth of a 10,201-experience batch's time when done every sweep)
@@ -635,7 +656,7 @@ class BatchTreeLearner(Approximator):
             if distinct is not None:
                 target[live] += self.gamma * self._max_q(t1, distinct)
             v += self.alpha * (target - v)
-            t2 = self._fit(points, v)
+            t2 = self._fit(points, v, bins)
             self._note_tuples(n + self._model_size(t1) + self._model_size(t2))
             t1 = t2
         self.t1, self.t2 = t1, t2

@@ -164,6 +164,20 @@ def test_the_histogram_split_grows_the_sorted_scans_tree(seed, n, d, grid, conti
         assert np.array_equal(a, b)
 
 
+def test_a_tree_grown_on_bins_made_once_is_the_tree_grown_without():
+    # the batch learner bins its cases once a batch and grows every sweep's tree on them
+    rng = np.random.default_rng(3)
+    X = rng.integers(0, 11, (300, 2)).astype(np.float64)
+    bins = RegressionTree.bins(X)
+    for _ in range(3):
+        y = rng.normal(size=300)
+        a, b = RegressionTree.fit(X, y, 2, 0.1), RegressionTree.fit(X, y, 2, 0.1, bins=bins)
+        for name in ("left", "right", "feature", "threshold", "value", "count", "node_depth"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    with pytest.raises(ValueError, match="bins are of"):
+        RegressionTree.fit(X[:10], y[:10], bins=bins)
+
+
 def test_constant_columns_give_a_leaf():
     X = np.ones((5, 2))
     rt = RegressionTree.fit(X, np.arange(5.0), 2, 0.0)
