@@ -451,6 +451,18 @@ def _value(value: Any) -> str | None:
     return None if value is None or isinstance(value, DictConfig) else str(value)
 
 
+_SCHEMAS: dict[type, DictConfig] = {}
+"""Each schema's ``OmegaConf.structured`` config, made once a process: ``OmegaConf.merge``
+copies the config it merges into, so the one made here is never changed."""
+
+
+def _structured(schema: type) -> DictConfig:
+    made = _SCHEMAS.get(schema)
+    if made is None:
+        made = _SCHEMAS[schema] = OmegaConf.structured(schema)
+    return made
+
+
 def _section(name: str, node: Any, schema: type) -> Any:
     bad = _unknown_key(name, node, schema)
     if bad is not None:
@@ -461,7 +473,7 @@ def _section(name: str, node: Any, schema: type) -> Any:
         allowed = ", ".join(f.name for f in fields(owner))
         raise ConfigError(f"{key}: unknown key; allowed here: {allowed}")
     try:
-        merged = OmegaConf.merge(OmegaConf.structured(schema), node or {})
+        merged = OmegaConf.merge(_structured(schema), node or {})
         return OmegaConf.to_object(merged)
     except (OmegaConfBaseException, ValueError, TypeError) as exc:
         raise keyed(name, exc, schema) from None
