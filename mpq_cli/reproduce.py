@@ -29,6 +29,7 @@ import argparse
 import contextlib
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -278,7 +279,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     base_env = {**{var: threads for var in THREAD_VARS}, **os.environ}
     failed: list[str] = []
     t0 = time.perf_counter()
-    running: dict[str, tuple[Command, IO[str], float]] = {}
+    running: dict[str, tuple[Command | subprocess.Popen[bytes], IO[str], float]] = {}
     interrupted = False
     # SIGINT and SIGTERM as an interrupt even where the parent ignored them (a shell's
     # background job ignores SIGINT, and Python then installs no handler), as mpq run does

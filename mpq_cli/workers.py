@@ -27,6 +27,7 @@ import contextlib
 import multiprocessing
 import multiprocessing.forkserver
 import os
+import subprocess
 import sys
 import threading
 import traceback
@@ -37,7 +38,11 @@ __all__ = ["PRELOAD", "THREAD_VARS", "Command", "forked_workers", "loky_processe
            "start_command", "thread_caps"]
 
 PRELOAD = "mpq_cli._preload"
-"""The module the fork server imports before it forks the first worker."""
+"""The module the fork server imports before it forks the first process."""
+
+FORKSERVER = "forkserver" in multiprocessing.get_all_start_methods()
+"""Whether this platform has Python's fork server (not Windows): without it, workers and
+commands start as new interpreters, as before."""
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS",
@@ -51,7 +56,7 @@ def loky_processes(launcher: Mapping[str, Any]) -> int | None:
     """The number of loky worker processes the Hydra ``launcher`` config starts (joblib's
     effective ``n_jobs``), or None where it starts none: another launcher, another joblib
     backend, threads, or a single job at a time (joblib then runs the jobs in-process)."""
-    if not str(launcher.get("_target_", "")).endswith("JoblibLauncher"):
+    if not FORKSERVER or not str(launcher.get("_target_", "")).endswith("JoblibLauncher"):
         return None
     if launcher.get("backend") not in (None, "loky") or launcher.get("prefer") == "threads":
         return None
@@ -169,10 +174,16 @@ class Command:
         return self._process.exitcode
 
 
-def start_command(args: Sequence[str], env: Mapping[str, str], stderr: str) -> Command:
+def start_command(args: Sequence[str], env: Mapping[str, str],
+                  stderr: str) -> Command | subprocess.Popen[bytes]:
     """Start ``mpq ARGS`` (``["run", "-m", ...]``) in a fork of the server: environment
     ``env`` (whose thread caps the server is started with, if it is not running yet),
-    standard output to the null device, standard error appended to the file ``stderr``."""
+    standard output to the null device, standard error appended to the file ``stderr``.
+    Without a fork server, ``python -m mpq_cli.cli ARGS`` in a process of its own."""
+    if not FORKSERVER:
+        with open(stderr, "ab") as err:
+            return subprocess.Popen([sys.executable, "-m", "mpq_cli.cli", *args],
+                                    stdout=subprocess.DEVNULL, stderr=err, env=dict(env))
     _serve(env)
     process = multiprocessing.get_context("forkserver").Process(
         target=_command_main, args=(list(args), dict(env), stderr), daemon=False)

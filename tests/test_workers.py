@@ -108,3 +108,14 @@ def test_a_command_forked_from_the_server_runs_as_mpq_would(tmp_path):
     bad = start_command(["run", "nosuch=1"], dict(os.environ), str(err))
     assert bad.wait(timeout=120) == 2
     assert err.read_text().strip().splitlines()[-1].startswith("mpq run: error: ")
+
+
+def test_without_a_fork_server_a_command_is_a_process_of_its_own(tmp_path, monkeypatch):
+    from mpq_cli import workers
+
+    monkeypatch.setattr(workers, "FORKSERVER", False)
+    assert workers.loky_processes({"_target_": JOBLIB, "n_jobs": 2}) is None
+    err = tmp_path / "err.txt"
+    bad = workers.start_command(["run", "nosuch=1"], dict(os.environ), str(err))
+    assert bad.wait(timeout=120) == 2
+    assert err.read_text().strip().splitlines()[-1].startswith("mpq run: error: ")
