@@ -299,7 +299,8 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                                                                suffix=".err")
                     # `mpq run -m ...` forked from a server that has imported and loaded what
                     # a sweep needs, rather than a new interpreter (mpq_cli.workers)
-                    proc = start_command(cmd, {**base_env, resume.RESUME_ENV: str(sweep_dir)},
+                    proc = start_command("mpq_cli.cli", cmd,
+                                         {**base_env, resume.RESUME_ENV: str(sweep_dir)},
                                          err.name)
                     running[name] = (proc, err, time.perf_counter())
                 time.sleep(0.05)

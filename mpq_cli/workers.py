@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import importlib
 import multiprocessing
 import multiprocessing.forkserver
 import os
@@ -119,10 +120,10 @@ def forked_workers(workers: int | None) -> Iterator[None]:
         context.set_start_method(before, force=True)
 
 
-def _command_main(args: list[str], environ: dict[str, str], stderr: str) -> None:
-    """In the fork: ``mpq ARGS`` as ``python -m mpq_cli.cli ARGS`` would run it, with
-    ``environ`` as its environment, standard output to the null device and standard error
-    appended to the file ``stderr``."""
+def _command_main(module: str, args: list[str], environ: dict[str, str], stderr: str) -> None:
+    """In the fork: ``python -m MODULE ARGS`` (its ``main(ARGS)``, the exit status it
+    returns), with ``environ`` as its environment, standard output to the null device and
+    standard error appended to the file ``stderr``."""
     os.environ.clear()
     os.environ.update(environ)
     for fd, path, flags in ((1, os.devnull, os.O_WRONLY),
@@ -132,9 +133,7 @@ def _command_main(args: list[str], environ: dict[str, str], stderr: str) -> None
         os.close(opened)
     code = 1
     try:
-        from mpq_cli.cli import main
-
-        code = main(args)
+        code = importlib.import_module(module).main(args)
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
     except BaseException:  # noqa: BLE001 - printed as the interpreter would, then the end
@@ -174,18 +173,19 @@ class Command:
         return self._process.exitcode
 
 
-def start_command(args: Sequence[str], env: Mapping[str, str],
+def start_command(module: str, args: Sequence[str], env: Mapping[str, str],
                   stderr: str) -> Command | subprocess.Popen[bytes]:
-    """Start ``mpq ARGS`` (``["run", "-m", ...]``) in a fork of the server: environment
+    """Start ``python -m MODULE ARGS`` (``mpq_cli.cli``, ``["run", "-m", ...]``: a module
+    whose ``main(args)`` returns the exit status) in a fork of the server: environment
     ``env`` (whose thread caps the server is started with, if it is not running yet),
     standard output to the null device, standard error appended to the file ``stderr``.
-    Without a fork server, ``python -m mpq_cli.cli ARGS`` in a process of its own."""
+    Without a fork server, that command in a process of its own."""
     if not FORKSERVER:
         with open(stderr, "ab") as err:
-            return subprocess.Popen([sys.executable, "-m", "mpq_cli.cli", *args],
+            return subprocess.Popen([sys.executable, "-m", module, *args],
                                     stdout=subprocess.DEVNULL, stderr=err, env=dict(env))
     _serve(env)
     process = multiprocessing.get_context("forkserver").Process(
-        target=_command_main, args=(list(args), dict(env), stderr), daemon=False)
+        target=_command_main, args=(module, list(args), dict(env), stderr), daemon=False)
     process.start()
     return Command(process)

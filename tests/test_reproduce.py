@@ -141,7 +141,7 @@ def test_a_report_that_fails_after_the_sweeps_is_one_line_and_exit_1(tmp_path, m
         def poll(self):
             return 0
 
-    monkeypatch.setattr(R, "start_command", lambda cmd, env, stderr: Done())
+    monkeypatch.setattr(R, "start_command", lambda module, cmd, env, stderr: Done())
     for k, (exc, expected) in enumerate((
             (ReportError("x: cannot write the tables (OSError: disk full)"),
              "mpq reproduce: error: report: x: cannot write the tables (OSError: disk full)"),
@@ -203,7 +203,7 @@ def sweeps_started(monkeypatch):
         def poll(self):
             return 0
 
-    def start(cmd, env, stderr):
+    def start(module, cmd, env, stderr):
         started.append(cmd)
         envs.append(env)
         return Done()

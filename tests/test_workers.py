@@ -97,15 +97,15 @@ def test_a_command_forked_from_the_server_runs_as_mpq_would(tmp_path):
     err = tmp_path / "err.txt"
     sweep = tmp_path / "sweep"
     # two loky workers that stay idle after the last job: the command still ends at once
-    cmd = start_command(["run", "-m", "env=gridworld", "agent.experiences=100", "seed=0,1",
-                         "logger=off", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"],
-                        dict(os.environ), str(err))
+    cmd = start_command("mpq_cli.cli", [
+        "run", "-m", "env=gridworld", "agent.experiences=100", "seed=0,1", "logger=off",
+        "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"], dict(os.environ), str(err))
     assert cmd.wait(timeout=120) == 0, err.read_text()
     assert cmd.poll() == cmd.returncode == 0
     assert "mpq run: 2 jobs: 2 completed, 0 interrupted, 0 failed" in err.read_text()
     assert len(list(sweep.glob("*/summary.json"))) == 2
 
-    bad = start_command(["run", "nosuch=1"], dict(os.environ), str(err))
+    bad = start_command("mpq_cli.cli", ["run", "nosuch=1"], dict(os.environ), str(err))
     assert bad.wait(timeout=120) == 2
     assert err.read_text().strip().splitlines()[-1].startswith("mpq run: error: ")
 
@@ -116,6 +116,6 @@ def test_without_a_fork_server_a_command_is_a_process_of_its_own(tmp_path, monke
     monkeypatch.setattr(workers, "FORKSERVER", False)
     assert workers.loky_processes({"_target_": JOBLIB, "n_jobs": 2}) is None
     err = tmp_path / "err.txt"
-    bad = workers.start_command(["run", "nosuch=1"], dict(os.environ), str(err))
+    bad = workers.start_command("mpq_cli.cli", ["run", "nosuch=1"], dict(os.environ), str(err))
     assert bad.wait(timeout=120) == 2
     assert err.read_text().strip().splitlines()[-1].startswith("mpq run: error: ")
