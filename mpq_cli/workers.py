@@ -28,6 +28,7 @@ import importlib
 import multiprocessing
 import multiprocessing.forkserver
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -81,17 +82,24 @@ def thread_caps(workers: int, environ: Mapping[str, str] | None = None) -> dict[
     return {var: env.get(var, default) for var in THREAD_VARS}
 
 
-def _serve(environ: Mapping[str, str]) -> None:
+def _serve(environ: Mapping[str, str], survive_term: bool = False) -> None:
     """Start the fork server (once a process), with the thread caps of ``environ`` in its
-    environment: numpy's BLAS, loaded there, reads them once."""
+    environment: numpy's BLAS, loaded there, reads them once. ``survive_term``: the server
+    ignores SIGTERM (as it ignores SIGINT), so that a signal to the whole process group
+    stops the commands it forked but leaves it to tell their ends to the parent."""
     saved = {var: os.environ.get(var) for var in THREAD_VARS}
     for var in THREAD_VARS:
         if var in environ:
             os.environ[var] = environ[var]
+    term = None
+    if survive_term and threading.current_thread() is threading.main_thread():
+        term = signal.signal(signal.SIGTERM, signal.SIG_IGN)  # an ignored signal stays so
     try:
         multiprocessing.set_forkserver_preload([PRELOAD])
         multiprocessing.forkserver.ensure_running()
     finally:
+        if term is not None:
+            signal.signal(signal.SIGTERM, term)
         for var, value in saved.items():
             if value is None:
                 os.environ.pop(var, None)
@@ -124,6 +132,7 @@ def _command_main(module: str, args: list[str], environ: dict[str, str], stderr:
     """In the fork: ``python -m MODULE ARGS`` (its ``main(ARGS)``, the exit status it
     returns), with ``environ`` as its environment, standard output to the null device and
     standard error appended to the file ``stderr``."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the server's SIG_IGN is not the command's
     os.environ.clear()
     os.environ.update(environ)
     for fd, path, flags in ((1, os.devnull, os.O_WRONLY),
@@ -184,7 +193,7 @@ def start_command(module: str, args: Sequence[str], env: Mapping[str, str],
         with open(stderr, "ab") as err:
             return subprocess.Popen([sys.executable, "-m", module, *args],
                                     stdout=subprocess.DEVNULL, stderr=err, env=dict(env))
-    _serve(env)
+    _serve(env, survive_term=True)
     process = multiprocessing.get_context("forkserver").Process(
         target=_command_main, args=(module, list(args), dict(env), stderr), daemon=False)
     process.start()

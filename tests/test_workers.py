@@ -119,3 +119,38 @@ def test_without_a_fork_server_a_command_is_a_process_of_its_own(tmp_path, monke
     bad = workers.start_command("mpq_cli.cli", ["run", "nosuch=1"], dict(os.environ), str(err))
     assert bad.wait(timeout=120) == 2
     assert err.read_text().strip().splitlines()[-1].startswith("mpq run: error: ")
+
+
+TERM_SCRIPT = r"""
+import json, os, signal, sys
+from mpq_cli.workers import start_command
+
+signal.signal(signal.SIGTERM, lambda *a: None)  # as mpq reproduce, this process goes on
+sweep, err = sys.argv[1], sys.argv[2]
+cmd = start_command("mpq_cli.cli", ["run", "-m", "env=seller", "approx=table", "seed=0,1",
+                                    "agent.experiences=50000000", "logger=off",
+                                    "hydra.launcher.n_jobs=1", f"hydra.sweep.dir={sweep}"],
+                    dict(os.environ), err)
+print("started", flush=True)
+print(json.dumps({"code": cmd.wait(timeout=120)}), flush=True)
+"""
+
+
+def test_sigterm_to_the_group_stops_a_forked_command_which_tells_its_end(tmp_path):
+    import signal
+    import time
+
+    sweep, err = tmp_path / "sweep", tmp_path / "err.txt"
+    proc = subprocess.Popen([sys.executable, "-c", TERM_SCRIPT, str(sweep), str(err)],
+                            stdout=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(sweep.glob("*/summary.json")):
+        time.sleep(0.05)
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGTERM)  # the command, and the server it was forked from
+    out, _ = proc.communicate(timeout=120)
+    got = json.loads(out.strip().splitlines()[-1])
+    # the command's own end (an interrupted sweep), not the fork server's death (255)
+    assert got["code"] == 130, err.read_text()
+    summaries = [json.loads(p.read_text()) for p in sweep.glob("*/summary.json")]
+    assert [s["status"] for s in summaries] == ["interrupted"], summaries
