@@ -54,7 +54,9 @@ def warm_up() -> None:
     tree.check()
 
     QTable(domain).learn_block(s, a, r, s2, done)
-    RegressionTree.fit(np.hstack([s, a]), r).predict(np.hstack([s, a]))
+    fitted = RegressionTree.fit(np.hstack([s, a]), r)
+    fitted.predict(np.hstack([s, a]))
+    fitted.max_over(s, a)
 
     try:
         from mpq_cli.envs.pendulum import PendulumConfig, PendulumEnv, dynamics, rk4_step

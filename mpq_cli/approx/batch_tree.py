@@ -317,6 +317,66 @@ def _apply_kernel(X, left, right, feature, thresh):  # pragma: no cover - compil
     return out
 
 
+@njit(cache=True)
+def _max_kernel(S, A, left, right, feature, thresh, value):  # pragma: no cover - compiled
+    """For each state ``S[i]``, the largest leaf value over the points ``(S[i], A[k])`` of
+    every action ``A[k]``: one descent a state, which follows a state split one way and
+    an action split both ways with the actions that go each way (the leaves those points
+    reach, each once)."""
+    m, ns = S.shape
+    na = A.shape[0]
+    out = np.empty(m, dtype=np.float64)
+    acts = np.empty(na, dtype=np.int64)
+    buf = np.empty(na, dtype=np.int64)
+    stack = np.empty((left.shape[0] + 1, 3), dtype=np.int64)  # node, start, end in acts
+    for i in range(m):
+        for k in range(na):
+            acts[k] = k
+        best = -np.inf
+        stack[0, 0] = 0
+        stack[0, 1] = 0
+        stack[0, 2] = na
+        top = 1
+        while top > 0:
+            top -= 1
+            node = stack[top, 0]
+            start = stack[top, 1]
+            end = stack[top, 2]
+            while left[node] >= 0:
+                f = feature[node]
+                t = thresh[node]
+                if f < ns:  # a state split: the state goes one way, all its actions with it
+                    node = left[node] if S[i, f] <= t else right[node]
+                    continue
+                nl = 0
+                nr = 0
+                for j in range(start, end):  # an action split: x <= t left, order kept
+                    k = acts[j]
+                    if A[k, f - ns] <= t:
+                        acts[start + nl] = k
+                        nl += 1
+                    else:
+                        buf[nr] = k
+                        nr += 1
+                for j in range(nr):
+                    acts[start + nl + j] = buf[j]
+                if nl == 0:
+                    node = right[node]
+                elif nr == 0:
+                    node = left[node]
+                else:
+                    stack[top, 0] = right[node]
+                    stack[top, 1] = start + nl
+                    stack[top, 2] = end
+                    top += 1
+                    node = left[node]
+                    end = start + nl
+            if value[node] > best:
+                best = value[node]
+        out[i] = best
+    return out
+
+
 # ----------------------------------------------------------------------------- the tree
 class RegressionTree:
     """A piecewise-constant regression tree in parallel arrays (thesis A.4).
@@ -391,6 +451,19 @@ class RegressionTree:
     def predict(self, X: np.ndarray) -> np.ndarray:
         """The leaf mean for each row of ``X`` ``(n, d)``: an ``(n,)`` array."""
         return self.value[self.apply(X)]
+
+    def max_over(self, states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``max_k predict([states[i], actions[k]])`` for each row of ``states`` (the first
+        columns of the tree's points; ``actions`` the rest), without making the
+        ``len(states) * len(actions)`` points: an ``(n,)`` array."""
+        S = np.ascontiguousarray(states, dtype=np.float64)
+        A = np.ascontiguousarray(actions, dtype=np.float64)
+        if S.ndim != 2 or A.ndim != 2 or S.shape[1] + A.shape[1] != self.n_features \
+                or A.shape[0] == 0:
+            raise ValueError(f"states (n, ns) and actions (k >= 1, na) with ns + na = "
+                             f"{self.n_features}, got {S.shape} and {A.shape}")
+        return _max_kernel(S, A, self.left, self.right, self.feature, self.threshold,
+                           self.value)
 
     @property
     def n_nodes(self) -> int:
@@ -624,6 +697,8 @@ class BatchTreeLearner(Approximator):
                distinct: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """max_a Q(s, a) under ``model`` for each row of the states ``distinct`` describes."""
         uniq, inverse = distinct
+        if isinstance(model, RegressionTree):  # one descent a state, not one a point
+            return model.max_over(uniq, self._actions)[inverse]
         return self.q_matrix(uniq, model).max(axis=1)[inverse]
 
     def _note_tuples(self, extra: int) -> None:

@@ -164,6 +164,32 @@ def test_the_histogram_split_grows_the_sorted_scans_tree(seed, n, d, grid, conti
         assert np.array_equal(a, b)
 
 
+@given(st.integers(0, 2**32 - 1), st.integers(1, 300), st.integers(1, 2), st.integers(1, 2),
+       st.sampled_from([3, 11]), st.sampled_from([0.0, 0.1]))
+@settings(max_examples=60, deadline=None)
+def test_the_max_over_actions_is_the_max_of_the_predictions(seed, n, ns, na, grid, frac):
+    """One descent a state gives the largest of the predictions at every action, bit for
+    bit: trees split on state and action columns alike, states seen and unseen."""
+    rng = np.random.default_rng(seed)
+    X = rng.integers(0, grid, (n, ns + na)).astype(np.float64)
+    tree = RegressionTree.fit(X, rng.normal(0.0, 10.0, n), 2, frac)
+    axes = [np.arange(grid, dtype=np.float64)] * na
+    actions = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    states = rng.integers(-1, grid + 1, (20, ns)).astype(np.float64)
+    points = np.concatenate([np.repeat(states, len(actions), axis=0),
+                             np.tile(actions, (len(states), 1))], axis=1)
+    want = tree.predict(points).reshape(len(states), len(actions)).max(axis=1)
+    assert np.array_equal(tree.max_over(states, actions), want)
+
+
+def test_max_over_rejects_points_of_another_size():
+    tree = RegressionTree.fit(np.zeros((3, 2)), np.arange(3.0))
+    with pytest.raises(ValueError, match="ns \\+ na = 2"):
+        tree.max_over(np.zeros((2, 2)), np.zeros((3, 1)))
+    with pytest.raises(ValueError, match="k >= 1"):
+        tree.max_over(np.zeros((2, 1)), np.zeros((0, 1)))
+
+
 def test_a_tree_grown_on_bins_made_once_is_the_tree_grown_without():
     # the batch learner bins its cases once a batch and grows every sweep's tree on them
     rng = np.random.default_rng(3)
