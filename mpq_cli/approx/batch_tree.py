@@ -145,6 +145,25 @@ def _sorted_split(X, y, idx, start, m, mean, xs):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _partition(idx, start, end, X, col, t, buf):  # pragma: no cover - compiled
+    """Reorder ``idx[start:end]`` so the rows with ``X[row, col] <= t`` come first, each
+    side in its order (``buf``: scratch for the others); how many went first."""
+    nl = 0
+    nr = 0
+    for i in range(start, end):
+        r = idx[i]
+        if X[r, col] <= t:
+            idx[start + nl] = r
+            nl += 1
+        else:
+            buf[nr] = r
+            nr += 1
+    for i in range(nr):
+        idx[start + nl + i] = buf[i]
+    return nl
+
+
+@njit(cache=True)
 def _fit_kernel(X, codes, uniq, offsets, n_bins, y, min_samples, threshold,
                 histograms):  # pragma: no cover - compiled
     n, d = X.shape
@@ -247,19 +266,7 @@ def _fit_kernel(X, codes, uniq, offsets, n_bins, y, min_samples, threshold,
             best_f, best_t = _sorted_split(X, y, idx, start, m, mean, xs)
         if best_f < 0:
             continue
-        # Partition idx[start:end]: x <= threshold first, order kept.
-        nl = 0
-        nr = 0
-        for i in range(start, end):
-            r = idx[i]
-            if X[r, best_f] <= best_t:
-                idx[start + nl] = r
-                nl += 1
-            else:
-                buf[nr] = r
-                nr += 1
-        for i in range(nr):
-            idx[start + nl + i] = buf[i]
+        nl = _partition(idx, start, end, X, best_f, best_t, buf)
         feature[node] = best_f
         thresh[node] = best_t
         lc = n_nodes
@@ -348,21 +355,10 @@ def _max_kernel(S, A, left, right, feature, thresh, value):  # pragma: no cover 
                 if f < ns:  # a state split: the state goes one way, all its actions with it
                     node = left[node] if S[i, f] <= t else right[node]
                     continue
-                nl = 0
-                nr = 0
-                for j in range(start, end):  # an action split: x <= t left, order kept
-                    k = acts[j]
-                    if A[k, f - ns] <= t:
-                        acts[start + nl] = k
-                        nl += 1
-                    else:
-                        buf[nr] = k
-                        nr += 1
-                for j in range(nr):
-                    acts[start + nl + j] = buf[j]
+                nl = _partition(acts, start, end, A, f - ns, t, buf)  # an action split
                 if nl == 0:
                     node = right[node]
-                elif nr == 0:
+                elif nl == end - start:
                     node = left[node]
                 else:
                     stack[top, 0] = right[node]
