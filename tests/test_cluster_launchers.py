@@ -172,7 +172,11 @@ exec "$@" >>"$(sub "$out")" 2>>"$(sub "$err")"
 
 def stand_in_slurm(tmp_path: Path) -> tuple[dict[str, str], Path]:
     """An environment whose PATH finds the stand-in sbatch, sacct and srun first, and the
-    folder where they keep their state (each sbatch file, each task's state)."""
+    folder where they keep their state (each sbatch file, each task's state); the test is
+    skipped without submitit or bash."""
+    _needs_submitit()
+    if shutil.which("bash") is None:
+        pytest.skip("the stand-in SLURM commands are bash scripts")
     bin_dir, state = tmp_path / "fake-slurm-bin", tmp_path / "fake-slurm-state"
     bin_dir.mkdir()
     state.mkdir()
@@ -185,9 +189,6 @@ def stand_in_slurm(tmp_path: Path) -> tuple[dict[str, str], Path]:
 
 
 def test_mpq_slurm_sweep_through_stand_in_slurm_commands(tmp_path):
-    _needs_submitit()
-    if shutil.which("bash") is None:
-        pytest.skip("the stand-in SLURM commands are bash scripts")
     env, state = stand_in_slurm(tmp_path)
     proc = mpq("-m", "hydra/launcher=mpq_slurm", *SWEEP, cwd=tmp_path, env=env)
     assert_two_complete_runs(tmp_path, proc)

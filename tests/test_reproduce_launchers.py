@@ -128,9 +128,6 @@ def test_mpq_ray_on_a_local_cluster_reproduces_joblibs_tables(tmp_path, with_job
 
 
 def test_mpq_slurm_submits_each_sweep_as_a_job_array(tmp_path, with_joblib):
-    _needs_submitit()
-    if shutil.which("bash") is None:
-        pytest.skip("the stand-in SLURM commands are bash scripts")
     env, state = stand_in_slurm(tmp_path)
     out = tmp_path / "repro"
     reproduce(out, "--launcher", "mpq_slurm", "--launcher-arg", "partition=long",
