@@ -33,9 +33,10 @@ def _start(args: list[str], cwd: Path) -> subprocess.Popen[str]:
 
 
 def _claimed(first: subprocess.Popen[str], claim: Path) -> None:
-    """Wait until ``first`` holds ``claim``, then stop it there."""
+    """Wait until ``first`` holds ``claim`` and has written who it is (the file exists a
+    moment before its text: CI once stopped the first command in between), then stop it."""
     deadline = time.monotonic() + 120
-    while not claim.exists():
+    while not (claim.exists() and claim.stat().st_size > 0):
         assert first.poll() is None, first.communicate()
         assert time.monotonic() < deadline, "the first command never claimed its folder"
         time.sleep(0.01)
