@@ -239,7 +239,9 @@ def preflight(argv: Sequence[str]) -> Preflight:
                     # only a valid seed differs from a job already composed and built: a
                     # composition costs about 80 ms, and most sweeps are over seeds
                     continue
-                cfg = compose(name, overrides=job, return_hydra_config=True)
+                # the first job is composed already (about 0.45 s a composition)
+                cfg = first if job is jobs[0] else compose(name, overrides=job,
+                                                          return_hydra_config=True)
                 if key in seen:
                     validate(cfg)
                     continue
