@@ -249,6 +249,27 @@ class PrototypeTree:
             raise ValueError(f"value must be finite, got {float(value)!r}")
         return self.adjust(point, value - self.value(point))
 
+    def write_grid(self, values: np.ndarray) -> int:
+        """:meth:`write` of every grid point's value (``values`` shaped like
+        ``domain.shape``), point by point in C order, as that many calls of :meth:`write`
+        would, without snapping each point's coordinates again (most of such a call's
+        cost). Returns the number of writes that changed the tree."""
+        v = np.asarray(values, dtype=np.float64)
+        if v.shape != tuple(self.domain.shape):
+            raise ValueError(f"values: shaped like the grid {tuple(self.domain.shape)}, got "
+                             f"{v.shape}")
+        if not np.isfinite(v).all():
+            raise ValueError(f"values must be finite, got {float(v[~np.isfinite(v)][0])!r}")
+        if self._adjust is None:
+            self._adjust = K.bind(K.adjust, self._arrays, self._xbuf, 0.0)
+        t = self._arrays
+        changed = 0
+        for idx in np.ndindex(*v.shape):
+            x = np.array(idx, dtype=np.int64)
+            delta = float(v[idx]) - float(K.value_at(t.ni, t.pv, t.state, x))
+            changed += bool(self._adjust(t, x, delta))
+        return changed
+
     def merge_pass(self, budget: int | None = None) -> int:
         """Spend ``budget`` merge attempts (default ``merge_budget``) on the round-robin cursor,
         outside any update. Returns the number of merges."""

@@ -193,9 +193,7 @@ def _oracle_point(gamma: float, m_th: float) -> tuple[float, int, float]:
     dom = Domain([Dim("competitor_price", 0, n - 1, 1)], [Dim("price", 0, n - 1, 1)])
     tree = PrototypeTree(dom, THESIS_RULES, capacity=2 * n * n, merging_threshold=m_th,
                          merge_budget=0)
-    for s in range(n):
-        for a in range(n):
-            tree.write((s, a), float(q[s, a]))
+    tree.write_grid(q)  # every grid point a corner: the tree holds Q* exactly
     while tree.merge_pass(4 * tree.n_leaves + 8) > 0:
         pass
     policy = tree.grid_values().argmax(axis=1)

@@ -300,6 +300,25 @@ VARIANTS = {name: list(values) for name, values in KERNEL.options.items()} | {
     "split_confidence": [0.05, 0.5], "tie_threshold": [0.0, 0.05]}
 
 
+@given(scenarios(variants=VARIANTS, max_ops=1), st.data())
+def test_writing_the_whole_grid_is_writing_each_point_in_order(sc: Scenario, data):
+    """``write_grid`` (the report's oracle writes Q* so) leaves every array exactly as the
+    same values written point by point in C order do, whatever the tree's settings."""
+    values = np.array(data.draw(st.lists(NUMBERS, min_size=math.prod(sc.domain.shape),
+                                         max_size=math.prod(sc.domain.shape)))
+                      ).reshape(sc.domain.shape)
+    whole, each = sc.tree(), sc.tree()
+    changed = whole.write_grid(values)
+    expected = sum(each.write(tuple(d.coord(k) for d, k in zip(sc.domain.dims, idx,
+                                                                strict=True)), values[idx])
+                   for idx in np.ndindex(*values.shape))
+    assert changed == expected
+    for name, a, b in zip(whole._arrays._fields, whole._arrays, each._arrays, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    with pytest.raises(ValueError, match="shaped like the grid"):
+        whole.write_grid(values.ravel())
+
+
 @given(scenarios(variants=VARIANTS, max_ops=25))
 def test_every_full_tree_mechanism_keeps_every_invariant(sc: Scenario):
     tree = sc.tree()
