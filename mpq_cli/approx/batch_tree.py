@@ -15,6 +15,7 @@ with T1 the tree of the previous sweep, T2 is rebuilt from the new ``v`` and T1 
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -479,22 +480,26 @@ class RegressionTree:
         """``(low corner, high corner, value)`` per leaf, inside the box ``[low, high]``
         (default unbounded). A leaf's box is ``low < x <= high`` along split dimensions."""
         d = self.n_features
-        lo0 = np.full(d, -np.inf) if low is None else np.asarray(low, dtype=np.float64)
-        hi0 = np.full(d, np.inf) if high is None else np.asarray(high, dtype=np.float64)
+        lo0 = [-math.inf] * d if low is None else np.asarray(low, dtype=np.float64).tolist()
+        hi0 = [math.inf] * d if high is None else np.asarray(high, dtype=np.float64).tolist()
+        # plain lists: a walk over numpy rows costs a copy and a conversion a node
+        left, right = self.left.tolist(), self.right.tolist()
+        feature, threshold = self.feature.tolist(), self.threshold.tolist()
+        value = self.value.tolist()
         out = []
-        stack = [(0, lo0.copy(), hi0.copy())]
+        stack = [(0, lo0, hi0)]
         while stack:
             node, lo, hi = stack.pop()
-            if self.left[node] < 0:
-                out.append((lo.tolist(), hi.tolist(), float(self.value[node])))
+            if left[node] < 0:
+                out.append((lo, hi, value[node]))
                 continue
-            f, t = int(self.feature[node]), float(self.threshold[node])
+            f, t = feature[node], threshold[node]
             lhi = hi.copy()
             lhi[f] = min(hi[f], t)
             rlo = lo.copy()
             rlo[f] = max(lo[f], t)
-            stack.append((int(self.right[node]), rlo, hi))
-            stack.append((int(self.left[node]), lo, lhi))
+            stack.append((right[node], rlo, hi))
+            stack.append((left[node], lo, lhi))
         return out
 
 
