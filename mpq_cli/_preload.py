@@ -17,5 +17,7 @@ with contextlib.suppress(Exception):
     # and runpy warns on stderr when that module (python -m mpq_cli.cli) is imported already
     from mpq_cli import app  # noqa: F401 - the task each job runs
     from mpq_cli._warmup import warm_up
+    from mpq_cli.workers import freeze_start_up
 
     warm_up()
+    freeze_start_up()  # every fork starts with it frozen

@@ -647,7 +647,7 @@ def main(argv: Sequence[str]) -> int:
     from mpq_cli.hydra_hooks import checked_once, seeds_copied
     from mpq_cli.interrupts import interrupts
     from mpq_cli.resume import may_resume
-    from mpq_cli.workers import forked_workers
+    from mpq_cli.workers import forked_workers, freeze_start_up
 
     register()
     try:
@@ -667,6 +667,7 @@ def main(argv: Sequence[str]) -> int:
         if multirun and may_resume(target):
             sweep.set_aside(target)  # mpq reproduce again into its sweep: a new record
     sweep.expect(n_jobs if multirun else None)
+    freeze_start_up()  # pre-flight's garbage collected, the rest kept out of collections
     app = hydra.main(config_path=str(CONF_DIR), config_name="config",
                      version_base="1.3")(task)
     saved = sys.argv

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import gc
 import importlib
 import multiprocessing
 import multiprocessing.forkserver
@@ -36,8 +37,8 @@ import traceback
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
-__all__ = ["PRELOAD", "THREAD_VARS", "Command", "forked_workers", "loky_processes",
-           "start_command", "thread_caps"]
+__all__ = ["PRELOAD", "THREAD_VARS", "Command", "forked_workers", "freeze_start_up",
+           "loky_processes", "start_command", "thread_caps"]
 
 PRELOAD = "mpq_cli._preload"
 """The module the fork server imports before it forks the first process."""
@@ -52,6 +53,19 @@ THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 """The variables that cap a process's BLAS, OpenMP and numba threads: the ones joblib's
 workers set (its private ``MAX_NUM_THREADS_VARS``, which tests/test_workers.py holds this
 list to)."""
+
+
+def freeze_start_up() -> None:
+    """Leave what this process has made so far out of every later garbage collection, once a
+    process (forks keep it): the modules, Hydra's and numba's state, about 145,000 objects
+    that live as long as the process. A full collection walks every object it tracks, about
+    80 ms here, and a run that allocates much (formatting its log's messages) sets off
+    several; frozen, they walk only what the run itself makes. What is garbage already is
+    collected first, so none of it is kept. Nothing a run computes depends on when the
+    collector runs."""
+    if gc.get_freeze_count() == 0:
+        gc.collect()
+        gc.freeze()
 
 
 def loky_processes(launcher: Mapping[str, Any]) -> int | None:

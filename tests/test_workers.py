@@ -50,7 +50,7 @@ def test_thread_caps_are_the_cores_shared_unless_set():
 
 
 PROBE = r"""
-import json, os, sys
+import gc, json, os, sys
 from joblib import Parallel, delayed
 from joblib.externals.loky.backend import context
 from mpq_cli.workers import forked_workers
@@ -59,6 +59,7 @@ def probe():
     batch = sys.modules.get("mpq_cli.approx.batch_tree")
     return {"preloaded": "mpq_cli._preload" in sys.modules,
             "kernels": batch is not None and bool(batch._fit_kernel.overloads),
+            "frozen": gc.get_freeze_count() > 10_000,
             "caps": [os.environ.get(v) for v in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")]}
 
 with forked_workers(2):
@@ -76,7 +77,8 @@ def test_workers_start_from_the_preloaded_server_with_the_caps():
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     share = str(max(joblib.cpu_count() // 2, 1))
-    assert got["inside"] == [{"preloaded": True, "kernels": True, "caps": [share, share]}] * 4
+    assert got["inside"] == [{"preloaded": True, "kernels": True, "frozen": True,
+                              "caps": [share, share]}] * 4
     assert got["after"] is None  # loky's own start method again
     assert got["caps_here"] is None  # the caps went to the server, not to this process
 
@@ -87,7 +89,7 @@ def test_none_leaves_the_workers_as_loky_starts_them():
         timeout=300)
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert not any(w["preloaded"] or w["kernels"] for w in got["inside"])
+    assert not any(w["preloaded"] or w["kernels"] or w["frozen"] for w in got["inside"])
 
 
 
@@ -154,3 +156,24 @@ def test_sigterm_to_the_group_stops_a_forked_command_which_tells_its_end(tmp_pat
     assert got["code"] == 130, err.read_text()
     summaries = [json.loads(p.read_text()) for p in sweep.glob("*/summary.json")]
     assert [s["status"] for s in summaries] == ["interrupted"], summaries
+
+
+def test_the_start_up_is_frozen_once_and_its_garbage_collected_first():
+    probe = r"""
+import gc, weakref
+from mpq_cli.workers import freeze_start_up
+class Node: pass
+a, b = Node(), Node()
+a.other, b.other = b, a  # a cycle: garbage only a collection finds
+gone = weakref.ref(a)
+del a, b
+freeze_start_up()
+count = gc.get_freeze_count()
+kept = Node()
+freeze_start_up()  # once a process: a second call freezes nothing more
+print(gone() is None, count > 0, gc.get_freeze_count() == count)
+"""
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["True", "True", "True"]
