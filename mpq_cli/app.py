@@ -175,6 +175,9 @@ class Preflight(NamedTuple):
     workers: int | None = None
     """The loky worker processes the sweep's launcher starts (None: none), which
     :func:`~mpq_cli.workers.forked_workers` starts ready."""
+    mode: Any = None
+    """The config's ``hydra.mode`` (None unless it sets one), which ``@hydra.main`` would
+    compose the config once more to read (:func:`~mpq_cli.hydra_hooks.mode_known`)."""
 
 
 def preflight(argv: Sequence[str]) -> Preflight:
@@ -268,7 +271,8 @@ def preflight(argv: Sequence[str]) -> Preflight:
     target_class = str(launcher.get("_target_", ""))
     return Preflight(len(jobs), bool(args.multirun), dir_key, None if args.cfg else target,
                      bool(args.multirun) and "submitit" in target_class,
-                     loky_processes(launcher) if args.multirun and len(jobs) > 1 else None)
+                     loky_processes(launcher) if args.multirun and len(jobs) > 1 else None,
+                     hydra_cfg.get("mode"))
 
 
 def _count_port(port: int | None, ports: dict[int, int]) -> None:
@@ -644,14 +648,14 @@ def main(argv: Sequence[str]) -> int:
     import hydra
 
     from mpq_cli import sweep
-    from mpq_cli.hydra_hooks import checked_once, seeds_copied
+    from mpq_cli.hydra_hooks import checked_once, mode_known, seeds_copied
     from mpq_cli.interrupts import interrupts
     from mpq_cli.resume import may_resume
     from mpq_cli.workers import forked_workers, freeze_start_up
 
     register()
     try:
-        n_jobs, multirun, dir_key, target, echo, workers = preflight(argv)
+        n_jobs, multirun, dir_key, target, echo, workers, mode = preflight(argv)
     except SystemExit as exc:  # one line on stderr already
         return exc.code if isinstance(exc.code, int) else EXIT_CONFIG
     claim: DirClaim | None = None
@@ -680,8 +684,8 @@ def main(argv: Sequence[str]) -> int:
         try:
             # Hydra's own writes (.hydra/, multirun.yaml) reach us as exceptions, not as
             # its printed traceback: a full disk there is one line too
-            with checked_once(), seeds_copied(), stopping, _hydra_raises(), \
-                    forked_workers(workers):
+            with checked_once(), seeds_copied(), mode_known(mode), stopping, \
+                    _hydra_raises(), forked_workers(workers):
                 app()
         finally:
             if echoing is not None:

@@ -1,6 +1,6 @@
 """Every use mpq makes of Hydra's private parts, in one module, each with why.
 
-Hydra 1.3 has no public API for these four things, and ``mpq run`` needs them:
+Hydra 1.3 has no public API for these five things, and ``mpq run`` needs them:
 
 - :func:`args_parser`: Hydra's own command-line parser (``hydra._internal.utils``), so
   pre-flight reads ``-m``, ``--cfg`` and the overrides exactly as ``@hydra.main`` will.
@@ -11,6 +11,9 @@ Hydra 1.3 has no public API for these four things, and ``mpq run`` needs them:
 - :func:`seeds_copied` with :class:`SeedCopyingLoader`: Hydra's config loader
   (``hydra._internal.config_loader_impl.ConfigLoaderImpl``) copying jobs that differ only by
   their seed instead of composing them again.
+- :func:`mode_known`: ``@hydra.main`` told the run mode (``hydra.mode``) that pre-flight
+  read, instead of composing the whole config once more to read it
+  (``Hydra.get_mode``).
 
 Each hook checks that the Hydra it meets has what it patches, and otherwise leaves Hydra as
 it is. ``tests/test_hydra_hooks.py`` runs against the lowest and the highest Hydra that
@@ -34,8 +37,8 @@ from hydra.core.override_parser.types import Override
 from hydra.plugins.sweeper import Sweeper
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["SeedCopyingLoader", "args_parser", "checked_once", "plain_seed", "seeds_copied",
-           "split_sweep"]
+__all__ = ["SeedCopyingLoader", "args_parser", "checked_once", "mode_known", "plain_seed",
+           "seeds_copied", "split_sweep"]
 
 
 def args_parser() -> argparse.ArgumentParser:
@@ -128,3 +131,20 @@ def seeds_copied() -> Iterator[None]:
         yield
     finally:
         _hydra_app.ConfigLoaderImpl = loader  # type: ignore[misc]
+
+
+@contextlib.contextmanager
+def mode_known(mode: Any) -> Iterator[None]:
+    """``@hydra.main`` with ``mode`` (the config's ``hydra.mode``: None unless it sets one)
+    as what it reads before it runs. Hydra composes the whole config for that one value
+    (``Hydra.get_mode``, about 0.45 s of every ``mpq run``); pre-flight composed it
+    already, and ``hydra.mode`` comes from the config files and the overrides alone."""
+    get_mode = _hydra_app.Hydra.__dict__.get("get_mode")
+    if get_mode is None:  # another Hydra: leave it as it is
+        yield
+        return
+    _hydra_app.Hydra.get_mode = lambda self, config_name, overrides: mode  # type: ignore
+    try:
+        yield
+    finally:
+        _hydra_app.Hydra.get_mode = get_mode  # type: ignore[method-assign]

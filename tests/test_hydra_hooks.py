@@ -111,3 +111,36 @@ def test_the_seed_copying_loader_is_hydras_only_inside_mpq_run():
 
 if __name__ == "__main__":  # .ci/run installs this pin to run the file again
     print(lowest_hydra())
+
+
+@pytest.mark.parametrize("argv", [
+    ["env=seller", "agent.experiences=300"],
+    ["-m", "experiment=capacity_table"],
+    ["hydra.mode=MULTIRUN", "env=gridworld"],
+    ["-m", "hydra.mode=RUN", "env=gridworld"],
+])
+def test_the_mode_pre_flight_reads_is_the_one_hydra_composes_for(argv, tmp_path):
+    # mpq run tells @hydra.main the config's hydra.mode instead of its composing the whole
+    # config once more to read it (Hydra.get_mode): the two must be the same
+    from hydra import initialize_config_dir
+    from hydra._internal.hydra import Hydra
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.types import RunMode
+
+    from mpq_cli import hydra_hooks
+    from mpq_cli.app import CONF_DIR, preflight
+    from mpq_cli.config import register
+
+    register()
+    overrides = [a for a in argv if a != "-m"]
+    found = preflight([*argv, f"hydra.run.dir={tmp_path / 'r'}",
+                       f"hydra.sweep.dir={tmp_path / 's'}"])
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="mpq"):
+        loader = GlobalHydra.instance().config_loader()
+        want = loader.load_configuration("config", overrides, run_mode=RunMode.MULTIRUN,
+                                         validate_sweep_overrides=False).hydra.mode
+    assert found.mode == want
+    original = Hydra.__dict__["get_mode"]
+    with hydra_hooks.mode_known(found.mode):
+        assert Hydra.get_mode(object(), "config", ["no_such_key=1"]) == want
+    assert Hydra.__dict__["get_mode"] is original
