@@ -184,12 +184,20 @@ def preflight(argv: Sequence[str]) -> Preflight:
     """Compose, validate and build every job ``argv`` describes (:class:`Preflight`). A
     problem exits with code 2 and one line on stderr."""
     from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
 
     from mpq_cli.config import check_unread, validate
-    from mpq_cli.hydra_hooks import args_parser, plain_seed
+    from mpq_cli.hydra_hooks import (
+        args_parser,
+        compose_ahead,
+        plain_seed,
+        sweep_hydra_overrides,
+        task_name,
+        task_overrides,
+    )
     from mpq_cli.resume import may_resume
     from mpq_cli.runner import build
-    from mpq_cli.workers import loky_processes
+    from mpq_cli.workers import in_process, loky_processes
 
     args = args_parser().parse_args(list(argv))
     if any(getattr(args, f, False) for f in _INFO_FLAGS):
@@ -234,6 +242,13 @@ def preflight(argv: Sequence[str]) -> Preflight:
             if target is not None and not (args.multirun and may_resume(target)):
                 check_unused(dir_key, target, bool(args.multirun))
             live: dict[tuple[str, ...], int | None] = {}  # each job's fixed live port
+            # a sweep whose jobs run in this process (mpq reproduce's lanes) copies the jobs
+            # composed here instead of composing each once more (about 0.45 s each)
+            ahead = None
+            if args.multirun and in_process(hydra_cfg.get("launcher") or {}):
+                given = [f"{dir_key}={_quoted(str(target))}"] if target is not None else []
+                ahead = sweep_hydra_overrides([*args.overrides, *given], hydra_cfg.get("mode"))
+            loader = GlobalHydra.instance().config_loader()
             for job in jobs:
                 key = tuple(sorted(o for o in job if not o.startswith("seed=")))
                 if key in live:
@@ -242,9 +257,13 @@ def preflight(argv: Sequence[str]) -> Preflight:
                     # only a valid seed differs from a job already composed and built: a
                     # composition costs about 80 ms, and most sweeps are over seeds
                     continue
-                # the first job is composed already (about 0.45 s a composition)
-                cfg = first if job is jobs[0] else compose(name, overrides=job,
-                                                          return_hydra_config=True)
+                if job is jobs[0]:  # composed already (about 0.45 s a composition)
+                    cfg = first
+                elif ahead is not None:
+                    cfg = compose_ahead(loader, name, ahead, task_overrides(job),
+                                        task_name(task))
+                else:
+                    cfg = compose(name, overrides=job, return_hydra_config=True)
                 if key in seen:
                     validate(cfg)
                     continue

@@ -10,7 +10,9 @@ Hydra 1.3 has no public API for these five things, and ``mpq run`` needs them:
   (``Sweeper.validate_batch_is_legal``), which pre-flight has done already.
 - :func:`seeds_copied` with :class:`SeedCopyingLoader`: Hydra's config loader
   (``hydra._internal.config_loader_impl.ConfigLoaderImpl``) copying jobs that differ only by
-  their seed instead of composing them again.
+  their seed instead of composing them again, and :func:`compose_ahead`: pre-flight's
+  composition of a job of a sweep that runs in its own process, which the sweep then
+  copies instead of composing it once more.
 - :func:`mode_known`: ``@hydra.main`` told the run mode (``hydra.mode``) that pre-flight
   read, instead of composing the whole config once more to read it
   (``Hydra.get_mode``).
@@ -25,20 +27,29 @@ from __future__ import annotations
 import argparse
 import contextlib
 import copy
+import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
 from hydra._internal import hydra as _hydra_app
 from hydra._internal.config_loader_impl import ConfigLoaderImpl, get_overrides_dirname
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
-from hydra._internal.utils import get_args_parser
+from hydra._internal.utils import (
+    detect_calling_file_or_module_from_task_function,
+    detect_task_name,
+    get_args_parser,
+)
+from hydra.core.config_loader import ConfigLoader
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override
+from hydra.core.utils import JobRuntime
 from hydra.plugins.sweeper import Sweeper
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-__all__ = ["SeedCopyingLoader", "args_parser", "checked_once", "mode_known", "plain_seed",
-           "seeds_copied", "split_sweep"]
+__all__ = ["SeedCopyingLoader", "args_parser", "checked_once", "compose_ahead", "mode_known",
+           "plain_seed", "seeds_copied", "split_sweep", "sweep_hydra_overrides", "task_name",
+           "task_overrides"]
 
 
 def args_parser() -> argparse.ArgumentParser:
@@ -64,20 +75,83 @@ def plain_seed(override: str) -> bool:
     return override.startswith("seed=") and value.isascii() and value.isdigit()
 
 
+def task_name(task_function: Any) -> str:
+    """The job name ``@hydra.main`` gives ``task_function``'s runs (what a config without
+    ``hydra.job.name`` composes to)."""
+    return str(detect_task_name(*detect_calling_file_or_module_from_task_function(
+        task_function)))
+
+
+def sweep_hydra_overrides(overrides: Sequence[str], mode: Any) -> list[str]:
+    """The Hydra overrides (``hydra.overrides.hydra``) of the sweep ``@hydra.main`` runs for
+    ``mpq run -m OVERRIDES`` when the config's ``hydra.mode`` is ``mode``: Hydra adds
+    ``hydra.mode=MULTIRUN`` unless the mode is that already (``_run_app``)."""
+    tail = [] if mode == RunMode.MULTIRUN else ["hydra.mode=MULTIRUN"]
+    parsed = OverridesParser.create().parse_overrides([*overrides, *tail])
+    return [str(o.input_line) for o in parsed if o.is_hydra_override()]
+
+
+def task_overrides(overrides: Sequence[str]) -> list[str]:
+    """``overrides`` without the Hydra ones: a job's as Hydra's sweeper hands it over."""
+    parsed = OverridesParser.create().parse_overrides(list(overrides))
+    return [str(o.input_line) for o in parsed if not o.is_hydra_override()]
+
+
+def _composed_key(loader: ConfigLoader, config: DictConfig, hydra_overrides: Sequence[str],
+                  sweep_overrides: Sequence[str], k: int) -> tuple[Any, ...]:
+    """Everything a job's composition (``load_sweep_config``) reads but its seed (override
+    ``k``): the config name and search path, the sweep's Hydra overrides and the job's
+    others, and what Hydra reads from the process (its job name, working directory and the
+    variables of ``hydra.job.env_copy``). ``config``: the sweep's, or one of its jobs'."""
+    job = config.hydra.job
+    return (job.config_name, tuple(repr(e) for e in loader.get_search_path().get_path()),
+            tuple(hydra_overrides), tuple(sweep_overrides[:k]), tuple(sweep_overrides[k + 1:]),
+            JobRuntime.instance().get("name"), os.getcwd(),
+            tuple((var, os.environ.get(var)) for var in job.env_copy))
+
+
+def _seed_at(sweep_overrides: Sequence[str]) -> int | None:
+    """Where the job's one plain seed override is (None: no such override, or several)."""
+    seeds = [k for k, o in enumerate(sweep_overrides) if o.startswith("seed=")]
+    return seeds[0] if len(seeds) == 1 and plain_seed(sweep_overrides[seeds[0]]) else None
+
+
+def compose_ahead(loader: ConfigLoader, config_name: str, hydra_overrides: list[str],
+                  sweep_overrides: list[str], job_name: str) -> DictConfig:
+    """A sweep's job composed as Hydra's sweep will compose it (``load_sweep_config`` with
+    the sweep's Hydra overrides ``hydra_overrides``, under Hydra's job name ``job_name``),
+    and kept for :class:`SeedCopyingLoader`, which then copies it for every job of these
+    overrides but the seed instead of composing it again. For pre-flight, when the sweep's
+    jobs run in its own process. What it keeps is found only by a composition with all
+    the same inputs (:func:`_composed_key`); another one composes as before."""
+    runtime = JobRuntime.instance()
+    before = runtime.get("name") if "name" in runtime.conf else None
+    runtime.set("name", job_name)
+    try:
+        cfg = loader.load_configuration(config_name=config_name,
+                                        overrides=[*hydra_overrides, *sweep_overrides],
+                                        run_mode=RunMode.RUN)
+        k = _seed_at(sweep_overrides)
+        if k is not None:
+            key = _composed_key(loader, cfg, hydra_overrides, sweep_overrides, k)
+            _COMPOSED.setdefault(key, copy.deepcopy(cfg))
+    finally:
+        if before is not None:
+            runtime.set("name", before)
+    return cfg
+
+
 class SeedCopyingLoader(ConfigLoaderImpl):  # type: ignore[misc]
     """``ConfigLoaderImpl`` whose ``load_sweep_config`` copies a job that differs from an
     earlier one only by a plain seed (module docstring)."""
 
     def load_sweep_config(self, master_config: DictConfig,
                           sweep_overrides: list[str]) -> DictConfig:
-        seeds = [k for k, o in enumerate(sweep_overrides) if o.startswith("seed=")]
-        if len(seeds) != 1 or not plain_seed(sweep_overrides[seeds[0]]):
+        k = _seed_at(sweep_overrides)
+        if k is None:
             return super().load_sweep_config(master_config, sweep_overrides)
-        k = seeds[0]
-        key = (master_config.hydra.job.config_name,
-               tuple(repr(e) for e in self.get_search_path().get_path()),
-               tuple(master_config.hydra.overrides.hydra),
-               tuple(sweep_overrides[:k]), tuple(sweep_overrides[k + 1:]))
+        key = _composed_key(self, master_config, list(master_config.hydra.overrides.hydra),
+                            sweep_overrides, k)
         first = _COMPOSED.get(key)
         if first is None:
             cfg = super().load_sweep_config(master_config, sweep_overrides)

@@ -38,7 +38,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 __all__ = ["PRELOAD", "THREAD_VARS", "Command", "forked_workers", "freeze_start_up",
-           "loky_processes", "start_command", "thread_caps"]
+           "in_process", "loky_processes", "start_command", "thread_caps"]
 
 PRELOAD = "mpq_cli._preload"
 """The module the fork server imports before it forks the first process."""
@@ -83,6 +83,17 @@ def loky_processes(launcher: Mapping[str, Any]) -> int | None:
     n = launcher.get("n_jobs")
     workers = int(joblib.effective_n_jobs(-1 if n is None else n))
     return workers if workers > 1 else None
+
+
+def in_process(launcher: Mapping[str, Any]) -> bool:
+    """Whether the Hydra ``launcher`` config runs a sweep's jobs in the launching process:
+    joblib's launcher with one job at a time (joblib then runs them there, in order)."""
+    if not str(launcher.get("_target_", "")).endswith("JoblibLauncher"):
+        return False
+    import joblib
+
+    n = launcher.get("n_jobs")
+    return int(joblib.effective_n_jobs(-1 if n is None else n)) == 1
 
 
 def thread_caps(workers: int, environ: Mapping[str, str] | None = None) -> dict[str, str]:

@@ -144,3 +144,41 @@ def test_the_mode_pre_flight_reads_is_the_one_hydra_composes_for(argv, tmp_path)
     with hydra_hooks.mode_known(found.mode):
         assert Hydra.get_mode(object(), "config", ["no_such_key=1"]) == want
     assert Hydra.__dict__["get_mode"] is original
+
+
+def test_a_sweep_in_its_own_process_copies_the_jobs_pre_flight_composed(tmp_path, monkeypatch,
+                                                                        capsys):
+    # joblib with one job at a time runs a sweep's jobs in its own process: pre-flight's
+    # composition of each set of overrides is kept, and the sweep copies it instead of
+    # composing it again; every file Hydra writes is what composing would have written
+    from hydra._internal.config_loader_impl import ConfigLoaderImpl
+
+    from mpq_cli import hydra_hooks, workers
+    from mpq_cli.app import main
+
+    composed = []
+    plain = ConfigLoaderImpl.load_sweep_config
+
+    def counted(self, master, overrides):
+        composed.append(overrides)
+        return plain(self, master, overrides)
+
+    monkeypatch.setattr(ConfigLoaderImpl, "load_sweep_config", counted)
+    argv = ["-m", "env=gridworld", "agent.experiences=50", "approx=table,moving", "seed=0,1",
+            "logger=off", "hydra.launcher.n_jobs=1"]
+    hydra_hooks._COMPOSED.clear()
+    assert main([*argv, f"hydra.sweep.dir={tmp_path / 'ahead'}"]) == 0
+    ahead = list(composed)
+    monkeypatch.setattr(workers, "in_process", lambda launcher: False)
+    hydra_hooks._COMPOSED.clear()
+    composed.clear()
+    assert main([*argv, f"hydra.sweep.dir={tmp_path / 'plain'}"]) == 0
+    assert len(ahead) == 1 and len(composed) == 2  # the first job's overrides, then each
+    files = sorted(p.relative_to(tmp_path / "plain")
+                   for p in (tmp_path / "plain").rglob("*.yaml"))
+    assert len(files) >= 4 * 4
+    for rel in files:
+        texts = [(tmp_path / d / rel).read_text().replace(str(tmp_path / d), "DIR")
+                 for d in ("ahead", "plain")]
+        assert texts[0] == texts[1], rel
+    capsys.readouterr()
