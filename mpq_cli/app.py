@@ -243,7 +243,7 @@ def preflight(argv: Sequence[str]) -> Preflight:
                 check_unused(dir_key, target, bool(args.multirun))
             live: dict[tuple[str, ...], int | None] = {}  # each job's fixed live port
             # a sweep whose jobs run in this process (mpq reproduce's lanes) copies the jobs
-            # composed here instead of composing each once more (about 0.45 s each)
+            # composed here instead of composing each once more (0.1-0.2 s each)
             ahead = None
             if args.multirun and in_process(hydra_cfg.get("launcher") or {}):
                 given = [f"{dir_key}={_quoted(str(target))}"] if target is not None else []
@@ -257,7 +257,7 @@ def preflight(argv: Sequence[str]) -> Preflight:
                     # only a valid seed differs from a job already composed and built: a
                     # composition costs about 80 ms, and most sweeps are over seeds
                     continue
-                if job is jobs[0]:  # composed already (about 0.45 s a composition)
+                if job is jobs[0]:  # composed already (0.1-0.2 s a composition)
                     cfg = first
                 elif ahead is not None:
                     cfg = compose_ahead(loader, name, ahead, task_overrides(job),

@@ -211,7 +211,7 @@ def seeds_copied() -> Iterator[None]:
 def mode_known(mode: Any) -> Iterator[None]:
     """``@hydra.main`` with ``mode`` (the config's ``hydra.mode``: None unless it sets one)
     as what it reads before it runs. Hydra composes the whole config for that one value
-    (``Hydra.get_mode``, about 0.45 s of every ``mpq run``); pre-flight composed it
+    (``Hydra.get_mode``, 0.1-0.2 s of every ``mpq run``); pre-flight composed it
     already, and ``hydra.mode`` comes from the config files and the overrides alone."""
     get_mode = _hydra_app.Hydra.__dict__.get("get_mode")
     if get_mode is None:  # another Hydra: leave it as it is
