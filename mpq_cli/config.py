@@ -451,16 +451,11 @@ def _value(value: Any) -> str | None:
     return None if value is None or isinstance(value, DictConfig) else str(value)
 
 
-_SCHEMAS: dict[type, DictConfig] = {}
-"""Each schema's ``OmegaConf.structured`` config, made once a process: ``OmegaConf.merge``
-copies the config it merges into, so the one made here is never changed."""
-
-
+@functools.cache
 def _structured(schema: type) -> DictConfig:
-    made = _SCHEMAS.get(schema)
-    if made is None:
-        made = _SCHEMAS[schema] = OmegaConf.structured(schema)
-    return made
+    """``schema``'s ``OmegaConf.structured`` config, made once a process: ``OmegaConf.merge``
+    copies the config it merges into, so the one made here is never changed."""
+    return OmegaConf.structured(schema)
 
 
 def _section(name: str, node: Any, schema: type) -> Any:
