@@ -68,32 +68,33 @@ def freeze_start_up() -> None:
         gc.freeze()
 
 
-def loky_processes(launcher: Mapping[str, Any]) -> int | None:
-    """The number of loky worker processes the Hydra ``launcher`` config starts (joblib's
-    effective ``n_jobs``), or None where it starts none: another launcher, another joblib
-    backend, threads, or a single job at a time (joblib then runs the jobs in-process)."""
-    if not FORKSERVER or not str(launcher.get("_target_", "")).endswith("JoblibLauncher"):
-        return None
-    if launcher.get("backend") not in (None, "loky") or launcher.get("prefer") == "threads":
-        return None
-    if launcher.get("require") == "sharedmem":
+def _joblib_jobs(launcher: Mapping[str, Any]) -> int | None:
+    """The jobs the Hydra ``launcher`` config runs at once if it is joblib's (its effective
+    ``n_jobs``), else None."""
+    if not str(launcher.get("_target_", "")).endswith("JoblibLauncher"):
         return None
     import joblib
 
     n = launcher.get("n_jobs")
-    workers = int(joblib.effective_n_jobs(-1 if n is None else n))
-    return workers if workers > 1 else None
+    return int(joblib.effective_n_jobs(-1 if n is None else n))
+
+
+def loky_processes(launcher: Mapping[str, Any]) -> int | None:
+    """The number of loky worker processes the Hydra ``launcher`` config starts (joblib's
+    effective ``n_jobs``), or None where it starts none: another launcher, another joblib
+    backend, threads, or a single job at a time (joblib then runs the jobs in-process)."""
+    if not FORKSERVER or launcher.get("require") == "sharedmem":
+        return None
+    if launcher.get("backend") not in (None, "loky") or launcher.get("prefer") == "threads":
+        return None
+    workers = _joblib_jobs(launcher)
+    return workers if workers is not None and workers > 1 else None
 
 
 def in_process(launcher: Mapping[str, Any]) -> bool:
     """Whether the Hydra ``launcher`` config runs a sweep's jobs in the launching process:
     joblib's launcher with one job at a time (joblib then runs them there, in order)."""
-    if not str(launcher.get("_target_", "")).endswith("JoblibLauncher"):
-        return False
-    import joblib
-
-    n = launcher.get("n_jobs")
-    return int(joblib.effective_n_jobs(-1 if n is None else n)) == 1
+    return _joblib_jobs(launcher) == 1
 
 
 def thread_caps(workers: int, environ: Mapping[str, str] | None = None) -> dict[str, str]:
