@@ -242,12 +242,14 @@ def preflight(argv: Sequence[str]) -> Preflight:
             if target is not None and not (args.multirun and may_resume(target)):
                 check_unused(dir_key, target, bool(args.multirun))
             live: dict[tuple[str, ...], int | None] = {}  # each job's fixed live port
+            launcher, mode = hydra_cfg.get("launcher") or {}, hydra_cfg.get("mode")
             # a sweep whose jobs run in this process (mpq reproduce's lanes) copies the jobs
             # composed here instead of composing each once more (0.1-0.2 s each)
             ahead = None
-            if args.multirun and in_process(hydra_cfg.get("launcher") or {}):
+            if args.multirun and in_process(launcher):
                 given = [f"{dir_key}={_quoted(str(target))}"] if target is not None else []
-                ahead = sweep_hydra_overrides([*args.overrides, *given], hydra_cfg.get("mode"))
+                ahead = sweep_hydra_overrides([*args.overrides, *given], mode)
+                job_name = task_name(task)
             loader = GlobalHydra.instance().config_loader()
             for job in jobs:
                 key = tuple(sorted(o for o in job if not o.startswith("seed=")))
@@ -255,13 +257,12 @@ def preflight(argv: Sequence[str]) -> Preflight:
                     _count_port(live[key], ports)
                 if key in seen and all(plain_seed(o) for o in job if o.startswith("seed=")):
                     # only a valid seed differs from a job already composed and built: a
-                    # composition costs about 80 ms, and most sweeps are over seeds
+                    # composition costs 0.1-0.2 s, and most sweeps are over seeds
                     continue
                 if job is jobs[0]:  # composed already (0.1-0.2 s a composition)
                     cfg = first
                 elif ahead is not None:
-                    cfg = compose_ahead(loader, name, ahead, task_overrides(job),
-                                        task_name(task))
+                    cfg = compose_ahead(loader, name, ahead, task_overrides(job), job_name)
                 else:
                     cfg = compose(name, overrides=job, return_hydra_config=True)
                 if key in seen:
@@ -286,12 +287,11 @@ def preflight(argv: Sequence[str]) -> Preflight:
         _fail(hydra_message(exc, list(args.overrides)))
     finally:
         quiet.setLevel(level)
-    launcher = hydra_cfg.get("launcher") or {}
     target_class = str(launcher.get("_target_", ""))
     return Preflight(len(jobs), bool(args.multirun), dir_key, None if args.cfg else target,
                      bool(args.multirun) and "submitit" in target_class,
                      loky_processes(launcher) if args.multirun and len(jobs) > 1 else None,
-                     hydra_cfg.get("mode"))
+                     mode)
 
 
 def _count_port(port: int | None, ports: dict[int, int]) -> None:
