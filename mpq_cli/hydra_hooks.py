@@ -87,14 +87,18 @@ def sweep_hydra_overrides(overrides: Sequence[str], mode: Any) -> list[str]:
     ``mpq run -m OVERRIDES`` when the config's ``hydra.mode`` is ``mode``: Hydra adds
     ``hydra.mode=MULTIRUN`` unless the mode is that already (``_run_app``)."""
     tail = [] if mode == RunMode.MULTIRUN else ["hydra.mode=MULTIRUN"]
-    parsed = OverridesParser.create().parse_overrides([*overrides, *tail])
-    return [str(o.input_line) for o in parsed if o.is_hydra_override()]
+    return _those(True, [*overrides, *tail])
 
 
 def task_overrides(overrides: Sequence[str]) -> list[str]:
     """``overrides`` without the Hydra ones: a job's as Hydra's sweeper hands it over."""
+    return _those(False, overrides)
+
+
+def _those(hydra: bool, overrides: Sequence[str]) -> list[str]:
+    """The ``overrides`` that are Hydra's own (``hydra=True``) or the others, in order."""
     parsed = OverridesParser.create().parse_overrides(list(overrides))
-    return [str(o.input_line) for o in parsed if not o.is_hydra_override()]
+    return [str(o.input_line) for o in parsed if o.is_hydra_override() == hydra]
 
 
 def _composed_key(loader: ConfigLoader, config: DictConfig, hydra_overrides: Sequence[str],
