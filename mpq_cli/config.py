@@ -92,9 +92,11 @@ class LoggerConfig:
     index: byte-identical files for the same seed)."""
     progress: str = "auto"
     """The progress bar: "auto" (only on a terminal), "on" or "off"."""
-    writer: str = "process"
+    writer: str = "auto"
     """Who writes run.mcap: "process" (a helper process, so formatting and the mcap writer
-    run beside the learning loop) or "inline" (the run's own process)."""
+    run beside the learning loop), "inline" (the run's own process), or "auto": a helper
+    where the run has a core to spare for it (a run alone on a machine of 2 cores or more),
+    else inline (a sweep's jobs filling the cores; the file is the same either way)."""
     live: bool = False
     """Serve the run's topics to Foxglove over its WebSocket protocol while it learns, at
     ws://live_host:live_port (needs pip install 'mpq[live]'; works with enabled=false too)."""
@@ -109,7 +111,7 @@ class LoggerConfig:
         "snapshot_every": Interval(int, 0), "compression": Options(("zstd", "lz4", "none")),
         "chunk_size": Interval(int, 1), "flush_interval_s": Interval(float, 0, closed="neither"),
         "time_source": Options(("monotonic", "index")), "progress": Options(PROGRESS_MODES),
-        "writer": Options(("process", "inline")), "live": Options((False, True)),
+        "writer": Options(("auto", "process", "inline")), "live": Options((False, True)),
         "live_port": Interval(int, 0, 65535)}
 
     def __post_init__(self) -> None:

@@ -46,7 +46,7 @@ from mpq_cli.app import CONF_DIR, EXIT_INTERRUPTED, check_output_dir
 from mpq_cli.config import ConfigError, ReproduceConfig, one_line
 from mpq_cli.interrupts import interrupts
 from mpq_cli.runlock import CLAIM, ClaimHeld, DirClaim
-from mpq_cli.workers import THREAD_VARS, Command, start_command
+from mpq_cli.workers import THREAD_VARS, Command, start_command, usable_cores
 
 if TYPE_CHECKING:
     from mpq_cli.report.main import ReportResult
@@ -261,7 +261,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     # the costliest first (each file's reproduce.cost), so that the lanes end close together
     names.sort(key=lambda n: (-found[n].cost, n))
     joblib = args.launcher == "joblib"
-    cores = args.jobs if args.jobs > 0 else _cores()
+    cores = args.jobs if args.jobs > 0 else usable_cores()
     if joblib:
         lanes = max(1, min(cores, len(names)))
         per_sweep = max(1, cores // lanes)
@@ -465,11 +465,3 @@ def _report(out: Path, fingerprint: str, keep: bool) -> ReportResult | None:
         with contextlib.suppress(OSError):  # without it, the next invocation rebuilds it
             record_path.write_text(json.dumps({"fingerprint": fingerprint, "runs": digest}))
     return result
-
-
-def _cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1

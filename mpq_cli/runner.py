@@ -294,14 +294,16 @@ def _finite(obj: Any) -> Any:
 
 
 def _open_log(path: Path, lg: LoggerConfig, resolved: dict[str, Any]) -> RunLogWriter:
-    """The run's MCAP log, written by a helper process unless ``logger.writer=inline`` (or a
-    helper cannot be started here: a daemonic worker may not have children)."""
+    """The run's MCAP log, written by a helper process where ``logger.writer`` says so
+    (``auto``: where the run has a core to spare, :func:`~mpq_cli.workers.spare_core`) and
+    one can be started here (a daemonic worker may not have children), else inline."""
     from mpq_cli.log import RunLog
+    from mpq_cli.workers import spare_core
 
     kw: dict[str, Any] = dict(every=lg.every, compression=lg.compression,
                               chunk_size=lg.chunk_size, time_source=lg.time_source,
                               flush_interval_s=lg.flush_interval_s, config=resolved)
-    if lg.writer == "process":
+    if lg.writer == "process" or (lg.writer == "auto" and spare_core()):
         from mpq_cli.log import ProcessRunLog
 
         try:

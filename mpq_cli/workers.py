@@ -97,6 +97,29 @@ def in_process(launcher: Mapping[str, Any]) -> bool:
     return _joblib_jobs(launcher) == 1
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (SLURM's ``cpus_per_task`` where it binds them)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def spare_core(environ: Mapping[str, str] | None = None) -> bool:
+    """Whether a run in this process has a core to spare beside its own, for a helper
+    process: the cores it may count on are 2 or more. Those are its thread cap where its
+    launcher set one (``OMP_NUM_THREADS`` in ``environ``, default ``os.environ``: joblib's
+    workers and ``mpq reproduce``'s sweeps get the cores over the jobs running at once, Ray's
+    tasks their ``num_cpus``), else :func:`usable_cores`."""
+    env = os.environ if environ is None else environ
+    share = usable_cores()
+    try:
+        share = min(share, int(env.get("OMP_NUM_THREADS") or share))
+    except ValueError:  # not a number: no cap anyone can read
+        pass
+    return share >= 2
+
+
 def thread_caps(workers: int, environ: Mapping[str, str] | None = None) -> dict[str, str]:
     """The thread caps a loky worker gets when there are ``workers`` of them: each variable
     as ``environ`` (default ``os.environ``) sets it, else ``cpu_count() // workers`` (at

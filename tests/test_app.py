@@ -437,7 +437,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path, writer):
 
 
 def test_sigkill_of_the_run_alone_lets_the_writer_finish_the_file(tmp_path):
-    proc, d = _start_long_run(tmp_path)
+    proc, d = _start_long_run(tmp_path, "logger.writer=process")
     killed_ns = time.time_ns()
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)

@@ -217,6 +217,30 @@ def test_thinning_and_logging_off(compose_run, tmp_path):
     assert json.loads((tmp_path / "off" / "summary.json").read_text())["status"] == "complete"
 
 
+@pytest.mark.parametrize(("writer", "cap", "helper"), [
+    ("auto", "2", True), ("auto", "1", False),  # a core to spare, and none
+    ("process", "1", True), ("inline", "2", False)])  # what is asked for, either way
+def test_the_log_has_a_helper_process_where_a_core_is_spare(compose_run, tmp_path,
+                                                              monkeypatch, writer, cap, helper):
+    import mpq_cli.workers as W
+    from mpq_cli.log import process_writer
+
+    monkeypatch.setattr(W, "usable_cores", lambda: 2)
+    monkeypatch.setenv("OMP_NUM_THREADS", cap)
+    started = []
+    original = process_writer.ProcessRunLog.__init__
+
+    def spy(self, *args, **kwargs):
+        started.append(True)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(process_writer.ProcessRunLog, "__init__", spy)
+    run(compose_run(*overrides("seller", "table", f"logger.writer={writer}")), tmp_path / "r")
+    assert bool(started) is helper
+    assert [m["index"] for m in messages(tmp_path / "r" / "run.mcap", "/experience")] == \
+        list(range(300))
+
+
 def test_a_bad_config_writes_nothing(compose_run, tmp_path):
     with pytest.raises(ConfigError):
         run(compose_run(*overrides("pendulum", "moving", "approx.capacity=4")), tmp_path / "r")

@@ -11,7 +11,8 @@ import sys
 import joblib
 import pytest
 
-from mpq_cli.workers import THREAD_VARS, loky_processes, thread_caps
+import mpq_cli.workers as W
+from mpq_cli.workers import THREAD_VARS, loky_processes, spare_core, thread_caps
 
 JOBLIB = "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
 
@@ -47,6 +48,27 @@ def test_thread_caps_are_the_cores_shared_unless_set():
     caps = thread_caps(2, {"OMP_NUM_THREADS": "7"})
     assert caps["OMP_NUM_THREADS"] == "7" and caps["MKL_NUM_THREADS"] == share
     assert thread_caps(10**6, {})["OPENBLAS_NUM_THREADS"] == "1"
+
+
+@pytest.mark.parametrize(("cores", "environ", "expected"), [
+    (2, {}, True),  # a run alone: the other core is the helper's
+    (1, {}, False),
+    (8, {"OMP_NUM_THREADS": "1"}, False),  # one job of as many as there are cores
+    (8, {"OMP_NUM_THREADS": "2"}, True),  # 4 jobs on 8 cores
+    (1, {"OMP_NUM_THREADS": "4"}, False),  # a cap above the cores it may run on
+    (4, {"OMP_NUM_THREADS": ""}, True),  # set but empty: no cap
+    (4, {"OMP_NUM_THREADS": "many"}, True),  # no number: no cap anyone reads
+])
+def test_a_core_is_spare_where_the_runs_share_leaves_one(monkeypatch, cores, environ, expected):
+    monkeypatch.setattr(W, "usable_cores", lambda: cores)
+    assert spare_core(environ) is expected
+
+
+def test_the_usable_cores_are_the_affinity():
+    if hasattr(os, "sched_getaffinity"):
+        assert W.usable_cores() == len(os.sched_getaffinity(0))
+    else:
+        assert W.usable_cores() == (os.cpu_count() or 1)
 
 
 PROBE = r"""
