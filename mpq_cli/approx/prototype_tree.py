@@ -208,9 +208,13 @@ class PrototypeTree:
         """One update of Q at ``point`` by ``delta`` (thesis 3.7 rules 2-6); True if it changed."""
         if not math.isfinite(delta):
             raise ValueError(f"delta must be finite, got {delta!r}")
+        return self._adjust_at(self._index(point), float(delta))
+
+    def _adjust_at(self, x: np.ndarray, delta: float) -> bool:
+        """The compiled update of Q at grid index ``x`` by ``delta`` (bound on first use)."""
         if self._adjust is None:
             self._adjust = K.bind(K.adjust, self._arrays, self._xbuf, 0.0)
-        return bool(self._adjust(self._arrays, self._index(point), float(delta)))
+        return bool(self._adjust(self._arrays, x, delta))
 
     def learn(self, state: np.ndarray, action: np.ndarray, reward: float,
               next_state: np.ndarray, terminal: bool, alpha: float,
@@ -260,14 +264,12 @@ class PrototypeTree:
                              f"{v.shape}")
         if not np.isfinite(v).all():
             raise ValueError(f"values must be finite, got {float(v[~np.isfinite(v)][0])!r}")
-        if self._adjust is None:
-            self._adjust = K.bind(K.adjust, self._arrays, self._xbuf, 0.0)
         t = self._arrays
         changed = 0
         for idx in np.ndindex(*v.shape):
             x = np.array(idx, dtype=np.int64)
             delta = float(v[idx]) - float(K.value_at(t.ni, t.pv, t.state, x))
-            changed += bool(self._adjust(t, x, delta))
+            changed += self._adjust_at(x, delta)
         return changed
 
     def merge_pass(self, budget: int | None = None) -> int:
