@@ -109,9 +109,6 @@ def test_the_seed_copying_loader_is_hydras_only_inside_mpq_run():
     assert hydra_module.ConfigLoaderImpl is original
 
 
-if __name__ == "__main__":  # .ci/run installs this pin to run the file again
-    print(lowest_hydra())
-
 
 @pytest.mark.parametrize("argv", [
     ["env=seller", "agent.experiences=300"],
@@ -182,3 +179,7 @@ def test_a_sweep_in_its_own_process_copies_the_jobs_pre_flight_composed(tmp_path
                  for d in ("ahead", "plain")]
         assert texts[0] == texts[1], rel
     capsys.readouterr()
+
+
+if __name__ == "__main__":  # .ci/run installs this pin to run the file again
+    print(lowest_hydra())
