@@ -667,7 +667,7 @@ def main(argv: Sequence[str]) -> int:
     import hydra
 
     from mpq_cli import sweep
-    from mpq_cli.hydra_hooks import checked_once, mode_known, seeds_copied
+    from mpq_cli.hydra_hooks import checked_once, mode_known, plugins_scanned_once, seeds_copied
     from mpq_cli.interrupts import interrupts
     from mpq_cli.resume import may_resume
     from mpq_cli.workers import forked_workers, freeze_start_up
@@ -703,8 +703,8 @@ def main(argv: Sequence[str]) -> int:
         try:
             # Hydra's own writes (.hydra/, multirun.yaml) reach us as exceptions, not as
             # its printed traceback: a full disk there is one line too
-            with checked_once(), seeds_copied(), mode_known(mode), stopping, \
-                    _hydra_raises(), forked_workers(workers):
+            with checked_once(), seeds_copied(), mode_known(mode), plugins_scanned_once(), \
+                    stopping, _hydra_raises(), forked_workers(workers):
                 app()
         finally:
             if echoing is not None:

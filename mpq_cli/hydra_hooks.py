@@ -1,6 +1,6 @@
 """Every use mpq makes of Hydra's private parts, in one module, each with why.
 
-Hydra 1.3 has no public API for these five things, and ``mpq run`` needs them:
+Hydra 1.3 has no public API for these six things, and ``mpq run`` needs them:
 
 - :func:`args_parser`: Hydra's own command-line parser (``hydra._internal.utils``), so
   pre-flight reads ``-m``, ``--cfg`` and the overrides exactly as ``@hydra.main`` will.
@@ -16,6 +16,10 @@ Hydra 1.3 has no public API for these five things, and ``mpq run`` needs them:
 - :func:`mode_known`: ``@hydra.main`` told the run mode (``hydra.mode``) that pre-flight
   read, instead of composing the whole config once more to read it
   (``Hydra.get_mode``).
+- :func:`plugins_scanned_once`: Hydra's scan of its plugin packages
+  (``Plugins._scan_all_plugins``) made once a process instead of once a job: a launcher's
+  worker sets up every job with ``Singleton.set_state``, which scans every ``hydra_plugins``
+  module again and runs its code once more.
 
 Each hook checks that the Hydra it meets has what it patches, and otherwise leaves Hydra as
 it is. ``tests/test_hydra_hooks.py`` runs against the lowest and the highest Hydra that
@@ -42,14 +46,15 @@ from hydra._internal.utils import (
 from hydra.core.config_loader import ConfigLoader
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import Override
+from hydra.core.plugins import Plugins
 from hydra.core.utils import JobRuntime
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 __all__ = ["SeedCopyingLoader", "args_parser", "checked_once", "compose_ahead", "mode_known",
-           "plain_seed", "seeds_copied", "split_sweep", "sweep_hydra_overrides", "task_name",
-           "task_overrides"]
+           "plain_seed", "plugins_scanned_once", "scan_plugins_once", "seeds_copied",
+           "split_sweep", "sweep_hydra_overrides", "task_name", "task_overrides"]
 
 
 def args_parser() -> argparse.ArgumentParser:
@@ -226,3 +231,54 @@ def mode_known(mode: Any) -> Iterator[None]:
         yield
     finally:
         _hydra_app.Hydra.get_mode = get_mode  # type: ignore[method-assign]
+
+
+# per process: what each scan of plugin packages found (their names and folders: the key)
+_SCANNED: dict[tuple[Any, ...], tuple[Any, Any]] = {}
+
+
+def _scan_kept(scan: Any) -> Any:
+    """``Plugins._scan_all_plugins`` that scans each set of packages once a process and then
+    answers with what it found (the plugin classes, and the scan's import times)."""
+    def _scan_all_plugins(modules: list[Any]) -> tuple[Any, Any]:
+        key = tuple((m.__name__, tuple(getattr(m, "__path__", ()))) for m in modules)
+        found = _SCANNED.get(key)
+        if found is None:
+            found = _SCANNED[key] = scan(modules)
+        return list(found[0]), found[1]
+
+    _scan_all_plugins.mpq_kept = True  # type: ignore[attr-defined]
+    return staticmethod(_scan_all_plugins)
+
+
+def scan_plugins_once() -> bool:
+    """From now on in this process, each scan of Hydra's plugin packages after the first
+    gives the classes the first found (:func:`plugins_scanned_once`, for good: a launcher's
+    worker). False if this Hydra has no such scan, or it is kept already."""
+    scan = Plugins.__dict__.get("_scan_all_plugins")
+    if not isinstance(scan, staticmethod) or getattr(scan.__func__, "mpq_kept", False):
+        return False
+    Plugins._scan_all_plugins = _scan_kept(scan.__func__)  # type: ignore[method-assign]
+    return True
+
+
+@contextlib.contextmanager
+def plugins_scanned_once() -> Iterator[None]:
+    """Within the block, Hydra scans its plugin packages once. Every job a launcher runs
+    starts with ``Singleton.set_state``, which sets Hydra's plugin registry up again: it
+    walks every ``hydra_plugins`` package and runs each module's code once more: 25 ms of
+    the 100 ms a joblib worker spends on each job of a sweep of short runs (seller table
+    runs of 1,000 experiences; D74). Nothing can differ from one scan to the next
+    within a process whose packages stay as they are, and a package added to
+    ``hydra_plugins``'s folders is scanned afresh. The fork server of
+    :mod:`mpq_cli.workers` keeps the scan for good (:func:`scan_plugins_once`), so each
+    worker forked from it scans once too."""
+    scan = Plugins.__dict__.get("_scan_all_plugins")
+    if not scan_plugins_once():  # another Hydra, or kept already (a forked command)
+        yield
+        return
+    try:
+        yield
+    finally:
+        Plugins._scan_all_plugins = scan  # type: ignore[method-assign,assignment]
+        _SCANNED.clear()

@@ -181,5 +181,51 @@ def test_a_sweep_in_its_own_process_copies_the_jobs_pre_flight_composed(tmp_path
     capsys.readouterr()
 
 
+def test_hydras_plugins_are_scanned_once_a_process_inside_mpq_run(monkeypatch):
+    # each job a launcher runs starts with Singleton.set_state, which sets Hydra's plugin
+    # registry up afresh: inside mpq run the scan of the plugin packages is made once, and
+    # every later registry holds what it found
+    from hydra.core.plugins import Plugins
+    from hydra.core.singleton import Singleton
+    from hydra.plugins.launcher import Launcher
+
+    from mpq_cli import hydra_hooks
+
+    scans = []
+    scan = Plugins.__dict__["_scan_all_plugins"].__func__
+
+    def counted(modules):
+        scans.append([m.__name__ for m in modules])
+        return scan(modules)
+
+    monkeypatch.setattr(Plugins, "_scan_all_plugins", staticmethod(counted))
+    counting = Plugins.__dict__["_scan_all_plugins"]
+    state = Singleton.get_state()
+
+    def job_state():  # a job's own copy of the state, as a worker unpickles it
+        return {**state, "instances": dict(state["instances"])}
+
+    try:
+        Singleton.set_state(job_state())
+        plain = dict(Plugins.instance().class_name_to_class)
+        with hydra_hooks.plugins_scanned_once():
+            Singleton.set_state(job_state())
+            first = Plugins.instance()
+            Singleton.set_state(job_state())
+            second = Plugins.instance()
+            assert first is not second and len(scans) == 2  # the plain one, then one
+            assert second.class_name_to_class == first.class_name_to_class
+            assert sorted(first.class_name_to_class) == sorted(plain)
+            launchers = second.discover(Launcher)
+            assert any(c.__name__ == "JoblibLauncher" for c in launchers), launchers
+            assert not hydra_hooks.scan_plugins_once()  # kept already: nothing more
+        assert Plugins.__dict__["_scan_all_plugins"] is counting
+        Singleton.set_state(job_state())
+        Plugins.instance()
+        assert len(scans) == 3  # outside mpq run, Hydra's own scan every time
+    finally:
+        Singleton.set_state(state)
+
+
 if __name__ == "__main__":  # .ci/run installs this pin to run the file again
     print(lowest_hydra())

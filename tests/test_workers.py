@@ -78,10 +78,14 @@ from joblib.externals.loky.backend import context
 from mpq_cli.workers import forked_workers
 
 def probe():
+    from hydra.core.plugins import Plugins
+
     batch = sys.modules.get("mpq_cli.approx.batch_tree")
+    scan = Plugins.__dict__["_scan_all_plugins"].__func__
     return {"preloaded": "mpq_cli._preload" in sys.modules,
             "kernels": batch is not None and bool(batch._fit_kernel.overloads),
             "frozen": gc.get_freeze_count() > 10_000,
+            "plugins": getattr(scan, "mpq_kept", False),
             "caps": [os.environ.get(v) for v in ("OMP_NUM_THREADS", "NUMBA_NUM_THREADS")]}
 
 with forked_workers(2):
@@ -99,8 +103,9 @@ def test_workers_start_from_the_preloaded_server_with_the_caps():
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
     share = str(max(joblib.cpu_count() // 2, 1))
+    # each worker scans Hydra's plugins once, not once a job (hydra_hooks.scan_plugins_once)
     assert got["inside"] == [{"preloaded": True, "kernels": True, "frozen": True,
-                              "caps": [share, share]}] * 4
+                              "plugins": True, "caps": [share, share]}] * 4
     assert got["after"] is None  # loky's own start method again
     assert got["caps_here"] is None  # the caps went to the server, not to this process
 
@@ -111,7 +116,8 @@ def test_none_leaves_the_workers_as_loky_starts_them():
         timeout=300)
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert not any(w["preloaded"] or w["kernels"] or w["frozen"] for w in got["inside"])
+    assert not any(w["preloaded"] or w["kernels"] or w["frozen"] or w["plugins"]
+                   for w in got["inside"])
 
 
 
