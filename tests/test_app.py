@@ -127,15 +127,32 @@ BAD = [
 ]
 
 
-@pytest.mark.parametrize("args, expected", BAD)
-def test_bad_overrides_are_one_line_and_exit_2(tmp_path, args, expected):
-    proc = mpq(*args, cwd=tmp_path)
-    assert proc.returncode == 2, (proc.stdout, proc.stderr)
-    assert "Traceback" not in proc.stderr + proc.stdout
-    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, proc.stderr
+def _one_line_exit_2(code: int, out: str, err: str, expected: str, tmp_path: Path) -> None:
+    assert code == 2, (out, err)
+    assert "Traceback" not in err + out
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
     assert lines[0].startswith("mpq run: error: ") and expected in lines[0], lines[0]
     assert not (tmp_path / "results").exists()  # nothing half-made
+
+
+@pytest.mark.parametrize("args, expected", BAD)
+def test_bad_overrides_are_one_line_and_exit_2(tmp_path, monkeypatch, capfd, args, expected):
+    # in this process (``mpq``'s own main, file descriptors captured): a new interpreter
+    # a case costs 2-3 s of start-up, which the console-script cases below pay once each
+    from mpq_cli.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    code = main(["run", *args])
+    out, err = capfd.readouterr()
+    _one_line_exit_2(code, out, err, expected, tmp_path)
+
+
+@pytest.mark.parametrize("args, expected", [BAD[0], BAD[3], BAD[14], BAD[-3]])
+def test_bad_overrides_through_the_console_script_are_one_line_and_exit_2(tmp_path, args,
+                                                                          expected):
+    proc = mpq(*args, cwd=tmp_path)
+    _one_line_exit_2(proc.returncode, proc.stdout, proc.stderr, expected, tmp_path)
 
 
 def test_a_config_file_with_an_unknown_or_old_key_is_one_line_naming_it(tmp_path):
