@@ -53,3 +53,21 @@ def _logging_restored() -> Iterator[None]:
     for lg, handlers, level in saved:
         lg.handlers[:] = handlers
         lg.setLevel(level)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _report_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """The report's cache (``mpq_cli/report/cache.py``) in one folder of this test session,
+    shared by its xdist workers and the commands the tests start, instead of the user's: a
+    report computes the capacity oracle once, not once a test."""
+    from mpq_cli.report.cache import CACHE_ENV
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    saved = os.environ.get(CACHE_ENV)
+    os.environ[CACHE_ENV] = str(root / "mpq-cache")
+    yield
+    if saved is None:
+        os.environ.pop(CACHE_ENV, None)
+    else:
+        os.environ[CACHE_ENV] = saved

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mpq_cli.report import cache
 from mpq_cli.report.kit import (
     CI_NOTE,
     LINESTYLES,
@@ -210,6 +211,24 @@ def _curve(gamma: float, thresholds: tuple[float, ...]) -> tuple[tuple[float, in
     return tuple(_oracle_point(gamma, m_th) for m_th in thresholds)
 
 
+def _kept(key: tuple[float, tuple[float, ...]]) -> tuple[tuple[float, int, float], ...] | None:
+    """The curve an earlier report made with this code (:mod:`mpq_cli.report.cache`)."""
+    got = cache.load("seller_oracle", [key[0], list(key[1])])
+    if got is None:
+        return None
+    try:
+        curve = tuple((float(m_th), int(n), float(f)) for m_th, n, f in got)
+    except (TypeError, ValueError):  # none, or not a curve
+        return None
+    return curve if tuple(p[0] for p in curve) == key[1] else None
+
+
+def _keep(key: tuple[float, tuple[float, ...]],
+          curve: tuple[tuple[float, int, float], ...]) -> None:
+    _CURVES[key] = curve
+    cache.store("seller_oracle", [key[0], list(key[1])], [list(p) for p in curve])
+
+
 def oracle_beside(runs: Sequence[Run]) -> None:
     """If the runs make the capacity figure, start its oracle curve (about 8 s on one core)
     in a forked process now, so that the report's tables and other figures are made beside
@@ -226,6 +245,10 @@ def oracle_beside(runs: Sequence[Run]) -> None:
     key = (float(moving[0].setting("agent.gamma", 0.7)), ORACLE_THRESHOLDS)
     if key in _BESIDE or key in _CURVES:  # coming, or made by an earlier report here
         return
+    kept = _kept(key)
+    if kept is not None:  # made by an earlier report of this code
+        _CURVES[key] = kept
+        return
     pool = ProcessPoolExecutor(1, mp_context=mp.get_context("fork"))
     _BESIDE[key] = pool.submit(_curve, *key)
     pool.shutdown(wait=False)
@@ -238,15 +261,20 @@ def seller_oracle_curve(gamma: float = 0.7,
     """``(m_th, prototypes, fraction of the DP best)`` for the exact Q* at ``gamma`` written
     into a tree (every grid point a corner) and merged at each threshold until nothing more
     merges: the fewest prototypes at which a policy that good is representable. Each point
-    is computed once a process; ``progress`` (the report's bar) is told of each, since
-    the curve is most of the report's time (about 10 s)."""
+    is computed once a process, and the curve once a version of the code: later reports
+    read it from :mod:`mpq_cli.report.cache`. ``progress`` (the report's bar) is told of
+    each point, since computing the curve is most of a small report's time (about 6 s)."""
     key = (float(gamma), tuple(thresholds))
     beside = _BESIDE.pop(key, None)
     if beside is not None and key not in _CURVES:
         try:
-            _CURVES[key] = beside.result()
+            _keep(key, beside.result())
         except Exception:  # noqa: BLE001 - the process failed (memory, a signal): here then
             pass
+    if key not in _CURVES:
+        kept = _kept(key)
+        if kept is not None:
+            _CURVES[key] = kept
     if key in _CURVES:
         if progress is not None:
             for m_th in thresholds:
@@ -257,7 +285,7 @@ def seller_oracle_curve(gamma: float = 0.7,
         if progress is not None:
             progress.step(f"capacity_seller: the oracle at m_th = {m_th:,.0f}")
         out.append(_oracle_point(gamma, m_th))
-    _CURVES[key] = tuple(out)
+    _keep(key, tuple(out))
     return _CURVES[key]
 
 

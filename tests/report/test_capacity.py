@@ -140,12 +140,15 @@ def test_the_progress_bar_is_told_of_every_figure_and_each_point_of_the_oracle(s
         f"capacity_seller: the oracle at m_th = {t:,.0f}" for t in ORACLE_THRESHOLDS]
 
 
-def test_the_oracle_made_beside_the_tables_is_the_oracle(monkeypatch):
+def test_the_oracle_made_beside_the_tables_is_the_oracle(monkeypatch, tmp_path):
     # the report starts the capacity oracle in a forked process before its tables; the curve
     # the figure then takes from it is the one computed here
     import sys
 
     from mpq_cli.report import capacity
+    from mpq_cli.report.cache import CACHE_ENV
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))  # no curve kept yet
 
     if not sys.platform.startswith("linux"):
         pytest.skip("the oracle is made beside the tables where fork is the default")
@@ -166,3 +169,45 @@ def test_the_oracle_made_beside_the_tables_is_the_oracle(monkeypatch):
     assert curve == future.result() == (capacity._oracle_point(0.7, 3000.0),)
     capacity.oracle_beside([])  # made already: nothing starts again
     assert not capacity._BESIDE
+
+
+def test_a_curve_one_report_made_is_read_by_the_next_of_the_same_code(monkeypatch, tmp_path):
+    # the oracle depends on the code alone: a later report (another process) reads it from
+    # the cache instead of computing it again, and other code computes it afresh
+    from mpq_cli import resume
+    from mpq_cli.report import capacity
+    from mpq_cli.report.cache import CACHE_ENV
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))
+    points = []
+    point = capacity._oracle_point
+
+    def counted(gamma, m_th):
+        points.append(m_th)
+        return point(gamma, m_th)
+
+    monkeypatch.setattr(capacity, "_oracle_point", counted)
+    monkeypatch.setattr(capacity, "_BESIDE", {})
+    thresholds = (3000.0,)
+    for _ in range(2):  # the second as a new process would: nothing kept in memory
+        monkeypatch.setattr(capacity, "_CURVES", {})
+        curve = capacity.seller_oracle_curve(0.7, thresholds)
+        assert curve == (point(0.7, 3000.0),) and isinstance(curve[0][1], int)
+    assert points == [3000.0]
+
+    class Moving:
+        @staticmethod
+        def setting(key, default):
+            return 0.7
+
+    monkeypatch.setattr(capacity, "ORACLE_THRESHOLDS", thresholds)
+    monkeypatch.setattr(capacity, "_figure_runs", lambda runs: ([], [Moving()]))
+    monkeypatch.setattr(capacity, "_CURVES", {})
+    capacity.oracle_beside([])  # kept: no process starts
+    assert not capacity._BESIDE and capacity._CURVES[(0.7, thresholds)] == curve
+
+    fingerprint = resume.fingerprint
+    monkeypatch.setattr(resume, "fingerprint", lambda conf: fingerprint(conf) + ".changed")
+    monkeypatch.setattr(capacity, "_CURVES", {})
+    assert capacity.seller_oracle_curve(0.7, thresholds) == curve
+    assert points == [3000.0, 3000.0]
