@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import importlib.resources
 import logging
 import re
@@ -190,6 +191,7 @@ def preflight(argv: Sequence[str]) -> Preflight:
     from mpq_cli.hydra_hooks import (
         args_parser,
         compose_ahead,
+        load_copying,
         plain_seed,
         sweep_hydra_overrides,
         task_name,
@@ -259,12 +261,17 @@ def preflight(argv: Sequence[str]) -> Preflight:
                     # only a valid seed differs from a job already composed and built: a
                     # composition costs 0.1-0.2 s, and most sweeps are over seeds
                     continue
+                # a job that differs from one composed already only by the values of plain
+                # key=value overrides is a copy of it with those applied (hydra_hooks)
                 if job is jobs[0]:  # composed already (0.1-0.2 s a composition)
-                    cfg = first
+                    cfg = first if ahead is not None else load_copying(
+                        loader, first, [], job, lambda: first)  # kept for the copies
                 elif ahead is not None:
-                    cfg = compose_ahead(loader, name, ahead, task_overrides(job), job_name)
+                    cfg = compose_ahead(loader, name, ahead, task_overrides(job), job_name,
+                                        first)
                 else:
-                    cfg = compose(name, overrides=job, return_hydra_config=True)
+                    cfg = load_copying(loader, first, [], job, functools.partial(
+                        compose, name, overrides=job, return_hydra_config=True))
                 if key in seen:
                     validate(cfg)
                     continue
@@ -667,7 +674,7 @@ def main(argv: Sequence[str]) -> int:
     import hydra
 
     from mpq_cli import sweep
-    from mpq_cli.hydra_hooks import checked_once, mode_known, plugins_scanned_once, seeds_copied
+    from mpq_cli.hydra_hooks import checked_once, mode_known, plugins_scanned_once, values_copied
     from mpq_cli.interrupts import interrupts
     from mpq_cli.resume import may_resume
     from mpq_cli.workers import forked_workers, freeze_start_up
@@ -703,7 +710,7 @@ def main(argv: Sequence[str]) -> int:
         try:
             # Hydra's own writes (.hydra/, multirun.yaml) reach us as exceptions, not as
             # its printed traceback: a full disk there is one line too
-            with checked_once(), seeds_copied(), mode_known(mode), plugins_scanned_once(), \
+            with checked_once(), values_copied(), mode_known(mode), plugins_scanned_once(), \
                     stopping, _hydra_raises(), forked_workers(workers):
                 app()
         finally:

@@ -8,11 +8,12 @@ Hydra 1.3 has no public API for these six things, and ``mpq run`` needs them:
   (``BasicSweeper.split_arguments``), so pre-flight checks the jobs Hydra will launch.
 - :func:`checked_once`: the sweeper without its second composition of every job
   (``Sweeper.validate_batch_is_legal``), which pre-flight has done already.
-- :func:`seeds_copied` with :class:`SeedCopyingLoader`: Hydra's config loader
-  (``hydra._internal.config_loader_impl.ConfigLoaderImpl``) copying jobs that differ only by
-  their seed instead of composing them again, and :func:`compose_ahead`: pre-flight's
-  composition of a job of a sweep that runs in its own process, which the sweep then
-  copies instead of composing it once more.
+- :func:`values_copied` with :class:`CopyingLoader`: Hydra's config loader
+  (``hydra._internal.config_loader_impl.ConfigLoaderImpl``) copying jobs that differ from
+  an earlier one only by the values of plain ``key=value`` overrides (a seed, a capacity)
+  instead of composing them again (:func:`load_copying`, which pre-flight's checks use as
+  well), and :func:`compose_ahead`: pre-flight's composition of a job of a sweep that runs
+  in its own process, which the sweep then copies instead of composing it once more.
 - :func:`mode_known`: ``@hydra.main`` told the run mode (``hydra.mode``) that pre-flight
   read, instead of composing the whole config once more to read it
   (``Hydra.get_mode``).
@@ -32,7 +33,7 @@ import argparse
 import contextlib
 import copy
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from hydra._internal import hydra as _hydra_app
@@ -45,16 +46,17 @@ from hydra._internal.utils import (
 )
 from hydra.core.config_loader import ConfigLoader
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from hydra.core.override_parser.types import Override
+from hydra.core.override_parser.types import Override, OverrideType
 from hydra.core.plugins import Plugins
 from hydra.core.utils import JobRuntime
 from hydra.plugins.sweeper import Sweeper
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, read_write
 
-__all__ = ["SeedCopyingLoader", "args_parser", "checked_once", "compose_ahead", "mode_known",
-           "plain_seed", "plugins_scanned_once", "scan_plugins_once", "seeds_copied",
-           "split_sweep", "sweep_hydra_overrides", "task_name", "task_overrides"]
+__all__ = ["CopyingLoader", "args_parser", "checked_once", "compose_ahead", "load_copying",
+           "mode_known", "plain_seed", "plugins_scanned_once", "scan_plugins_once",
+           "split_sweep", "sweep_hydra_overrides", "task_name", "task_overrides",
+           "values_copied"]
 
 
 def args_parser() -> argparse.ArgumentParser:
@@ -70,7 +72,7 @@ def split_sweep(overrides: Sequence[Override]) -> list[list[str]]:
 
 
 # per process (a joblib worker keeps it across the jobs it runs): the first job composed for
-# each set of overrides other than the seed
+# each set of overrides other than the values of free ones (_free)
 _COMPOSED: dict[tuple[Any, ...], DictConfig] = {}
 
 
@@ -106,77 +108,118 @@ def _those(hydra: bool, overrides: Sequence[str]) -> list[str]:
     return [str(o.input_line) for o in parsed if o.is_hydra_override() == hydra]
 
 
+def _free(loader: Any, parsed: Sequence[Override]) -> list[int] | None:
+    """Where the overrides a copy can take over are: each gives a config key a new plain
+    value (``key=value``: no ``+``, ``++`` or ``~``, a number, string, boolean or null, not
+    a config group or one of Hydra's own). Hydra applies those to the composed config
+    after everything else (``_apply_overrides_to_config``), so two jobs that differ only by
+    them compose to the same config but for those values. None where another override
+    changes the config itself (a key added, forced or deleted, a list or a dict merged):
+    such a job is composed as Hydra composes it."""
+    free = []
+    for k, o in enumerate(parsed):
+        if o.is_hydra_override() or o.package is not None:
+            continue
+        if loader.repository.group_exists(o.key_or_group):  # the defaults list's part
+            continue
+        if o.type != OverrideType.CHANGE or o.is_sweep_override():
+            return None
+        value = o.value()
+        if value is not None and not isinstance(value, (str, int, float, bool)):
+            return None
+        free.append(k)
+    return free
+
+
 def _composed_key(loader: ConfigLoader, config: DictConfig, hydra_overrides: Sequence[str],
-                  sweep_overrides: Sequence[str], k: int) -> tuple[Any, ...]:
-    """Everything a job's composition (``load_sweep_config``) reads but its seed (override
-    ``k``): the config name and search path, the sweep's Hydra overrides and the job's
-    others, and what Hydra reads from the process (its job name, working directory and the
-    variables of ``hydra.job.env_copy``). ``config``: the sweep's, or one of its jobs'."""
+                  sweep_overrides: Sequence[str], parsed: Sequence[Override],
+                  free: Sequence[int]) -> tuple[Any, ...]:
+    """Everything a job's composition (``load_sweep_config``) reads but the values of its
+    free overrides (:func:`_free`): the config name and search path, the sweep's Hydra
+    overrides, the job's other overrides and its free ones' keys, and what Hydra reads from
+    the process (its job name, working directory and the variables of
+    ``hydra.job.env_copy``). ``config``: the sweep's, or one of its jobs'."""
     job = config.hydra.job
+    shape = tuple(("=", parsed[k].key_or_group) if k in free else o
+                  for k, o in enumerate(sweep_overrides))
     return (job.config_name, tuple(repr(e) for e in loader.get_search_path().get_path()),
-            tuple(hydra_overrides), tuple(sweep_overrides[:k]), tuple(sweep_overrides[k + 1:]),
-            JobRuntime.instance().get("name"), os.getcwd(),
+            tuple(hydra_overrides), shape, JobRuntime.instance().get("name"), os.getcwd(),
             tuple((var, os.environ.get(var)) for var in job.env_copy))
 
 
-def _seed_at(sweep_overrides: Sequence[str]) -> int | None:
-    """Where the job's one plain seed override is (None: no such override, or several)."""
-    seeds = [k for k, o in enumerate(sweep_overrides) if o.startswith("seed=")]
-    return seeds[0] if len(seeds) == 1 and plain_seed(sweep_overrides[seeds[0]]) else None
+def _copied(first: DictConfig, parsed: Sequence[Override], free: Sequence[int]) -> DictConfig:
+    """``first`` (a composed job) with the free overrides of another job applied, and the
+    other job's overrides as Hydra records them: the other job, composed."""
+    cfg = copy.deepcopy(first)
+    task = [o for o in parsed if not o.is_hydra_override()]
+    # a composition sets these before it makes anything read-only (hydra.compose makes
+    # the hydra node so): the copy is changed with its flags lifted, which are then back
+    with read_write(cfg), read_write(cfg.hydra):
+        ConfigLoaderImpl._apply_overrides_to_config([parsed[k] for k in free], cfg)
+        cfg.hydra.overrides.task = [o.input_line for o in task]
+        names = cfg.hydra.job.config.override_dirname
+        cfg.hydra.job.override_dirname = get_overrides_dirname(
+            overrides=task, kv_sep=names.kv_sep, item_sep=names.item_sep,
+            exclude_keys=names.exclude_keys)
+    return cfg
+
+
+def load_copying(loader: Any, key_config: DictConfig, hydra_overrides: Sequence[str],
+                 sweep_overrides: Sequence[str], compose: Callable[[], DictConfig]
+                 ) -> DictConfig:
+    """A job's config: a copy of an earlier job's where only the values of free overrides
+    (:func:`_free`) differ, else ``compose()``, kept for the next. ``key_config``: the
+    sweep's config, or one of its jobs' (what :func:`_composed_key` reads of it is the
+    same in both); ``hydra_overrides``: the sweep's own, composed with every job."""
+    parsed = OverridesParser.create().parse_overrides(list(sweep_overrides))
+    free = _free(loader, parsed)
+    if not free:
+        return compose()
+    key = _composed_key(loader, key_config, hydra_overrides, sweep_overrides, parsed, free)
+    first = _COMPOSED.get(key)
+    if first is not None:
+        return _copied(first, parsed, free)
+    cfg = compose()
+    _COMPOSED[key] = copy.deepcopy(cfg)
+    return cfg
 
 
 def compose_ahead(loader: ConfigLoader, config_name: str, hydra_overrides: list[str],
-                  sweep_overrides: list[str], job_name: str) -> DictConfig:
+                  sweep_overrides: list[str], job_name: str,
+                  key_config: DictConfig) -> DictConfig:
     """A sweep's job composed as Hydra's sweep will compose it (``load_sweep_config`` with
     the sweep's Hydra overrides ``hydra_overrides``, under Hydra's job name ``job_name``),
-    and kept for :class:`SeedCopyingLoader`, which then copies it for every job of these
-    overrides but the seed instead of composing it again. For pre-flight, when the sweep's
-    jobs run in its own process. What it keeps is found only by a composition with all
-    the same inputs (:func:`_composed_key`); another one composes as before."""
+    or copied from one composed so (:func:`load_copying`), and kept for
+    :class:`CopyingLoader`, which then copies it instead of composing it again: for
+    pre-flight, when the sweep's jobs run in its own process. ``key_config``: a job of the
+    sweep composed already. What it keeps is found only by a composition with all the same
+    inputs (:func:`_composed_key`); another one composes as before."""
     runtime = JobRuntime.instance()
     before = runtime.get("name") if "name" in runtime.conf else None
     runtime.set("name", job_name)
     try:
-        cfg = loader.load_configuration(config_name=config_name,
-                                        overrides=[*hydra_overrides, *sweep_overrides],
-                                        run_mode=RunMode.RUN)
-        k = _seed_at(sweep_overrides)
-        if k is not None:
-            key = _composed_key(loader, cfg, hydra_overrides, sweep_overrides, k)
-            _COMPOSED.setdefault(key, copy.deepcopy(cfg))
+        return load_copying(loader, key_config, hydra_overrides, sweep_overrides,
+                            lambda: loader.load_configuration(
+                                config_name=config_name,
+                                overrides=[*hydra_overrides, *sweep_overrides],
+                                run_mode=RunMode.RUN))
     finally:
         if before is not None:
             runtime.set("name", before)
-    return cfg
 
 
-class SeedCopyingLoader(ConfigLoaderImpl):  # type: ignore[misc]
+class CopyingLoader(ConfigLoaderImpl):  # type: ignore[misc]
     """``ConfigLoaderImpl`` whose ``load_sweep_config`` copies a job that differs from an
-    earlier one only by a plain seed (module docstring)."""
+    earlier one only by the values of free overrides (module docstring)."""
 
     def load_sweep_config(self, master_config: DictConfig,
                           sweep_overrides: list[str]) -> DictConfig:
-        k = _seed_at(sweep_overrides)
-        if k is None:
-            return super().load_sweep_config(master_config, sweep_overrides)
-        key = _composed_key(self, master_config, list(master_config.hydra.overrides.hydra),
-                            sweep_overrides, k)
-        first = _COMPOSED.get(key)
-        if first is None:
-            cfg = super().load_sweep_config(master_config, sweep_overrides)
-            _COMPOSED[key] = copy.deepcopy(cfg)
-            return cfg
-        cfg = copy.deepcopy(first)
-        parser = OverridesParser.create()
-        ConfigLoaderImpl._apply_overrides_to_config(
-            parser.parse_overrides([sweep_overrides[k]]), cfg)
-        task = list(cfg.hydra.overrides.task)
-        task[next(j for j, o in enumerate(task) if o.startswith("seed="))] = sweep_overrides[k]
-        cfg.hydra.overrides.task = task
-        names = cfg.hydra.job.config.override_dirname
-        cfg.hydra.job.override_dirname = get_overrides_dirname(
-            overrides=parser.parse_overrides(task), kv_sep=names.kv_sep,
-            item_sep=names.item_sep, exclude_keys=names.exclude_keys)
+        def compose() -> DictConfig:
+            return super(CopyingLoader, self).load_sweep_config(master_config,
+                                                                sweep_overrides)
+
+        cfg = load_copying(self, master_config, list(master_config.hydra.overrides.hydra),
+                           sweep_overrides, compose)
         OmegaConf.copy_cache(from_config=master_config, to_config=cfg)
         return cfg
 
@@ -200,16 +243,16 @@ def checked_once() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def seeds_copied() -> Iterator[None]:
-    """Hydra's sweeps with each job that differs from an earlier one only by its seed
-    copied, not composed again (:class:`SeedCopyingLoader`). The
-    loader goes to the launcher's workers with each job (pickled by reference to its
-    module), so the copies are made there too."""
+def values_copied() -> Iterator[None]:
+    """Hydra's sweeps with each job that differs from an earlier one only by the values of
+    free overrides (:func:`_free`: most sweeps are over seeds and settings' values) copied,
+    not composed again (:class:`CopyingLoader`). The loader goes to the launcher's workers
+    with each job (pickled by reference to its module), so the copies are made there too."""
     loader = getattr(_hydra_app, "ConfigLoaderImpl", None)
-    if loader is None or not issubclass(SeedCopyingLoader, loader):  # another Hydra
+    if loader is None or not issubclass(CopyingLoader, loader):  # another Hydra
         yield
         return
-    _hydra_app.ConfigLoaderImpl = SeedCopyingLoader  # type: ignore[misc]
+    _hydra_app.ConfigLoaderImpl = CopyingLoader  # type: ignore[misc]
     try:
         yield
     finally:

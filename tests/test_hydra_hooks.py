@@ -62,17 +62,27 @@ def test_hydras_second_check_of_a_sweep_is_skipped_only_inside_mpq_run():
     assert Sweeper.validate_batch_is_legal is original
 
 
-@pytest.mark.parametrize("argv", [
-    ["experiment=capacity_pendulum", "env.preset=small,big", "approx.capacity=100,4000",
-     "seed=0,3,12"],
-    ["experiment=worm", "approx=moving,tiles", "seed=1,2", "agent.experiences=100",
-     "hydra.job.config.override_dirname.exclude_keys=[seed]"],
-    ["env=seller", "approx=moving", "seed=5,05,7", "approx.capacity=300,400"],
+@pytest.mark.parametrize("argv, composed", [
+    (["experiment=capacity_pendulum", "env.preset=small,big", "approx.capacity=100,4000",
+      "seed=0,3,12"], 1),
+    (["experiment=worm", "approx=moving,tiles", "seed=1,2", "agent.experiences=100",
+      "hydra.job.config.override_dirname.exclude_keys=[seed]"], 2),
+    (["env=seller", "approx=moving", "seed=5,05,7", "approx.capacity=300,400"], 1),
+    # a group added per job, and values: one composition a group choice
+    (["experiment=table4_2", "+batch_setting=b441_x46,b2601_x10", "approx.min_samples=2,6",
+      "seed=0,1"], 2),
+    # strings and null as values
+    (["env=seller", "logger.compression=lz4,zstd", "agent.experiences=null,300"], 1),
+    # a key forced in (++) changes the config itself: every job is composed
+    (["env=seller", "++agent.alpha=0.3", "seed=0,1"], 0),
 ])
-def test_a_job_copied_for_another_seed_is_the_job_composed(argv):
+def test_a_job_copied_for_other_values_is_the_job_composed(argv, composed):
     # mpq run composes the first job of each set of overrides and copies it for the others,
-    # which differ only by the seed: every copy must be what composing the job would make
-    from hydra import initialize_config_dir
+    # which differ only by the values of plain key=value overrides: every copy must be what
+    # composing the job would make
+    import functools
+
+    from hydra import compose, initialize_config_dir
     from hydra._internal.config_loader_impl import ConfigLoaderImpl
     from hydra.core.global_hydra import GlobalHydra
     from hydra.types import RunMode
@@ -86,7 +96,7 @@ def test_a_job_copied_for_another_seed_is_the_job_composed(argv):
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="mpq"):
         plain = GlobalHydra.instance().config_loader()
         assert type(plain) is ConfigLoaderImpl
-        copying = hydra_hooks.SeedCopyingLoader(config_search_path=plain.get_search_path())
+        copying = hydra_hooks.CopyingLoader(config_search_path=plain.get_search_path())
         master = plain.load_configuration("config", argv, run_mode=RunMode.MULTIRUN)
         jobs = _jobs(argv, True, "config")
         hydra_hooks._COMPOSED.clear()
@@ -95,17 +105,31 @@ def test_a_job_copied_for_another_seed_is_the_job_composed(argv):
             want = plain.load_sweep_config(master, job)
             assert OmegaConf.to_yaml(made) == OmegaConf.to_yaml(want), job
             assert made.seed == want.seed and type(made.seed) is int
-    assert len(jobs) > len(hydra_hooks._COMPOSED) >= 2  # some jobs were copies
+            for node in ("", "hydra", "approx"):
+                a, b = (OmegaConf.select(c, node) if node else c for c in (made, want))
+                assert [a._get_flag(f) for f in ("struct", "readonly")] == [
+                    b._get_flag(f) for f in ("struct", "readonly")], node
+        assert len(hydra_hooks._COMPOSED) == composed
+        # pre-flight's own checks copy the jobs of one sweep as well (hydra.compose's way)
+        hydra_hooks._COMPOSED.clear()
+        first = compose("config", overrides=jobs[0], return_hydra_config=True)
+        for job in jobs:
+            made = hydra_hooks.load_copying(plain, first, [], job, functools.partial(
+                compose, "config", overrides=job, return_hydra_config=True))
+            want = compose("config", overrides=job, return_hydra_config=True)
+            assert OmegaConf.to_yaml(made) == OmegaConf.to_yaml(want), job
+            assert made.hydra._get_flag("readonly") == want.hydra._get_flag("readonly")
+    assert len(jobs) > composed  # some jobs were copies
 
 
-def test_the_seed_copying_loader_is_hydras_only_inside_mpq_run():
+def test_the_copying_loader_is_hydras_only_inside_mpq_run():
     from hydra._internal import hydra as hydra_module
 
-    from mpq_cli.hydra_hooks import SeedCopyingLoader, seeds_copied
+    from mpq_cli.hydra_hooks import CopyingLoader, values_copied
 
     original = hydra_module.ConfigLoaderImpl
-    with seeds_copied():
-        assert hydra_module.ConfigLoaderImpl is SeedCopyingLoader
+    with values_copied():
+        assert hydra_module.ConfigLoaderImpl is CopyingLoader
     assert hydra_module.ConfigLoaderImpl is original
 
 
