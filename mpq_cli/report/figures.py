@@ -991,8 +991,64 @@ def group_figures(runs: list[Run], out: Path, progress: Progress | None = None
     if groups:
         out.mkdir(parents=True, exist_ok=True)
     with style():
-        _draw_groups(groups, out, progress, figures, problems, logs)
+        if not _drawn_beside(groups, out, progress, figures, problems, logs):
+            _draw_groups(groups, out, progress, figures, problems, logs)
     return figures, problems + logs.problems()
+
+
+_FORKED: dict[str, Any] = {}
+"""What the forked drawing processes of :func:`_drawn_beside` read: set before they fork."""
+
+
+def _group_in_fork(slug: str) -> tuple[list[Figure], list[Problem],
+                                       dict[tuple[Path, str], set[str]], dict[Path, str]]:
+    """One group's figures, drawn in a forked process: the figures, the problems, and what
+    its :class:`_Logs` left out and could not read."""
+    figures: list[Figure] = []
+    problems: list[Problem] = []
+    logs = _Logs()
+    _draw_groups({slug: _FORKED["groups"][slug]}, _FORKED["out"], None, figures, problems,
+                 logs)
+    return figures, problems, logs.left_out, logs.errors
+
+
+def _drawn_beside(groups: dict[str, tuple[str, str, list[Run]]], out: Path,
+                  progress: Progress | None, figures: list[Figure], problems: list[Problem],
+                  logs: _Logs) -> bool:
+    """Draw the groups' figures in forked processes, one per core this process may use (the
+    costliest groups first), and collect them in the order :func:`_draw_groups` makes them:
+    the same files, the same figures and problems. Rendering is most of a full report's
+    time (matplotlib, on one core). False where there is one core or fork is not the
+    default (macOS, Windows): then they are drawn here."""
+    import multiprocessing as mp
+    import sys
+    from concurrent.futures import ProcessPoolExecutor
+
+    from mpq_cli.workers import usable_cores
+
+    workers = min(usable_cores(), len(groups))
+    if workers < 2 or not sys.platform.startswith("linux"):
+        return False
+    slugs = sorted(groups)
+    cost = {slug: len(groups[slug][2]) * len(_draws(groups[slug][1])) for slug in slugs}
+    _FORKED.update(groups=groups, out=out)
+    try:
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+            futures = {slug: pool.submit(_group_in_fork, slug)
+                       for slug in sorted(slugs, key=lambda g: (-cost[g], g))}
+            for slug in slugs:
+                figs, probs, left_out, errors = futures[slug].result()
+                if progress is not None:
+                    for name in _draws(groups[slug][1]):
+                        progress.step(f"{name}_{slug}")
+                figures += figs
+                problems += probs
+                for key, names in left_out.items():
+                    logs.left_out.setdefault(key, set()).update(names)
+                logs.errors.update(errors)
+    finally:
+        _FORKED.clear()
+    return True
 
 
 def _draw_groups(groups: dict[str, tuple[str, str, list[Run]]], out: Path,

@@ -491,3 +491,38 @@ def test_configurations_under_different_protocols_are_not_set_side_by_side(
     assert problems == []
     names = {f.name for f in figures}
     assert "q_function_seller" in names and "partitions_seller" not in names
+
+
+def test_the_figures_drawn_in_forked_processes_are_the_ones_drawn_here(
+        runs_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # with two cores the groups' figures are drawn in forked processes: the same files byte
+    # for byte, the same figures in the same order, and the same problems (a damaged log)
+    import sys
+
+    from mpq_cli import workers
+    from mpq_cli.report import figures as F
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the figures are drawn in forked processes where fork is the default")
+    kept = [n for n in RUNS if not n.startswith("pendulum")]
+    root = _copy(runs_dir, tmp_path / "runs", kept)
+    mcap = root / "seller_moving_s0" / "run.mcap"
+    mcap.write_bytes(mcap.read_bytes()[: len(mcap.read_bytes()) * 2 // 5])
+    runs, _ = load_runs(root)
+    beside = F._drawn_beside
+    forked = []
+    monkeypatch.setattr(F, "_drawn_beside", lambda *a: forked.append(beside(*a)) or forked[-1])
+    made = {}
+    for cores in (1, 2):
+        monkeypatch.setattr(workers, "usable_cores", lambda cores=cores: cores)
+        out = tmp_path / f"on{cores}"
+        figures, problems = F.group_figures(runs, out)
+        made[cores] = ([(f.name, f.title, f.caption, [p.relative_to(out) for p in f.files])
+                        for f in figures], [(p.path, p.reason) for p in problems],
+                       {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*"))})
+    assert forked == [False, True]
+    assert made[1][1] and any("unreadable" in reason for _, reason in made[1][1])
+    assert made[1][0] == made[2][0] and made[1][1] == made[2][1]
+    assert made[1][2].keys() == made[2][2].keys()
+    for name, data in made[1][2].items():
+        assert made[2][2][name] == data, name
