@@ -33,7 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
@@ -281,6 +281,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     t0 = time.perf_counter()
     running: dict[str, tuple[Command | subprocess.Popen[bytes], IO[str], float]] = {}
     interrupted = False
+    beside = lanes < 2  # what the report needs of no table, started once a lane is free
     # SIGINT and SIGTERM as an interrupt even where the parent ignored them (a shell's
     # background job ignores SIGINT, and Python then installs no handler), as mpq run does
     with interrupts(_interrupt):
@@ -303,6 +304,9 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                                          {**base_env, resume.RESUME_ENV: str(sweep_dir)},
                                          err.name)
                     running[name] = (proc, err, time.perf_counter())
+                if not names and len(running) < lanes and not beside:
+                    beside = True  # a core the sweeps leave idle until the last one ends
+                    _start_beside(out, done)
                 time.sleep(0.05)
                 for name, (proc, err, started) in list(running.items()):
                     if proc.poll() is None:
@@ -356,6 +360,19 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
         print(f"mpq reproduce: failed: {', '.join(sorted(failed, key=chosen.index))}",
               file=sys.stderr)
     return 1 if failed or result is None or result.figure_error is not None else 0
+
+
+def _start_beside(out: Path, finished: Iterable[str]) -> None:
+    """Start, from the runs of the sweeps that have finished, what the report's figures need
+    that depends on no table (``report.catalog.start_beside``: the capacity oracle, about
+    6 s of one core), while a lane has nothing left to run: the report, made in this
+    process, then takes it instead of computing it beside its own figures."""
+    from mpq_cli.report import catalog
+    from mpq_cli.report.runs import load_runs
+
+    for name in finished:
+        runs, _ = load_runs(out / name)
+        catalog.start_beside(runs)
 
 
 def _interrupt() -> None:

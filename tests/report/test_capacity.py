@@ -211,3 +211,28 @@ def test_a_curve_one_report_made_is_read_by_the_next_of_the_same_code(monkeypatc
     monkeypatch.setattr(capacity, "_CURVES", {})
     assert capacity.seller_oracle_curve(0.7, thresholds) == curve
     assert points == [3000.0, 3000.0]
+
+
+def test_a_finished_capacity_sweep_starts_the_oracle_for_the_report_to_take(
+        study, monkeypatch, tmp_path):
+    # mpq reproduce starts the oracle from a finished sweep's runs while a lane is free;
+    # the report made later in the same process takes that curve instead of another
+    import sys
+
+    from mpq_cli.report import capacity
+    from mpq_cli.report.cache import CACHE_ENV
+    from mpq_cli.reproduce import _start_beside
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the oracle is made beside the tables where fork is the default")
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path / "cache"))  # no curve kept yet
+    monkeypatch.setattr(capacity, "ORACLE_THRESHOLDS", (3000.0,))
+    monkeypatch.setattr(capacity, "_CURVES", {})
+    monkeypatch.setattr(capacity, "_BESIDE", {})
+    _start_beside(study.parent, [study.name])
+    assert list(capacity._BESIDE) == [(0.7, (3000.0,))]
+    future = capacity._BESIDE[(0.7, (3000.0,))]
+    runs, _ = load_runs(study)
+    capacity.oracle_beside(runs)  # the report's own start: the one coming is kept
+    assert capacity._BESIDE == {(0.7, (3000.0,)): future}
+    assert capacity.seller_oracle_curve(0.7, (3000.0,)) == future.result()
