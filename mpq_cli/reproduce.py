@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -281,7 +282,6 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     t0 = time.perf_counter()
     running: dict[str, tuple[Command | subprocess.Popen[bytes], IO[str], float]] = {}
     interrupted = False
-    beside = lanes < 2  # what the report needs of no table, started once a lane is free
     # SIGINT and SIGTERM as an interrupt even where the parent ignored them (a shell's
     # background job ignores SIGINT, and Python then installs no handler), as mpq run does
     with interrupts(_interrupt):
@@ -304,9 +304,6 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                                          {**base_env, resume.RESUME_ENV: str(sweep_dir)},
                                          err.name)
                     running[name] = (proc, err, time.perf_counter())
-                if not names and len(running) < lanes and not beside:
-                    beside = True  # a core the sweeps leave idle until the last one ends
-                    _start_beside(out, done)
                 time.sleep(0.05)
                 for name, (proc, err, started) in list(running.items()):
                     if proc.poll() is None:
@@ -314,6 +311,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                     del running[name]
                     took = time.perf_counter() - started
                     done[name] = _settle(out / name)
+                    _start_beside(out, [name])
                     err.seek(0)
                     if proc.returncode != 0:
                         failed.append(name)
@@ -363,16 +361,20 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
 
 
 def _start_beside(out: Path, finished: Iterable[str]) -> None:
-    """Start, from the runs of the sweeps that have finished, what the report's figures need
-    that depends on no table (``report.catalog.start_beside``: the capacity oracle, about
-    6 s of one core), while a lane has nothing left to run: the report, made in this
-    process, then takes it instead of computing it beside its own figures."""
+    """Start, from the runs of sweeps that have just finished, what the report's figures
+    need that depends on no table (``report.catalog.start_beside``: the capacity oracle,
+    about 6 s of one core, from the capacity sweep's runs), beside the sweeps still running:
+    the report, made in this process at the end, then takes it instead of waiting for it
+    while its figures need the cores."""
     from mpq_cli.report import catalog
     from mpq_cli.report.runs import load_runs
 
     for name in finished:
-        runs, _ = load_runs(out / name)
-        catalog.start_beside(runs)
+        try:
+            runs, _ = load_runs(out / name)
+            catalog.start_beside(runs)
+        except Exception as exc:  # noqa: BLE001 - a head start only: the report makes it
+            logging.getLogger(__name__).debug("%s: nothing started beside: %s", name, exc)
 
 
 def _interrupt() -> None:

@@ -214,23 +214,18 @@ def sweeps_started(monkeypatch):
     return started, envs
 
 
-def test_a_lane_with_nothing_left_starts_what_the_report_needs_of_no_table(
+def test_each_finished_sweep_starts_what_the_report_needs_of_no_table(
         monkeypatch, tmp_path, sweeps_started):
-    # once every sweep has started and a lane is free, the runs of the finished sweeps start
-    # the report's own work beside the last sweeps (once); one lane has no core to spare
+    # as each sweep finishes, its runs start what the report needs of no table (the
+    # capacity oracle), beside the sweeps still running
     from mpq_cli import reproduce as R
 
     calls = []
-    monkeypatch.setattr(R, "_start_beside", lambda out, done: calls.append((out, set(done))))
+    monkeypatch.setattr(R, "_start_beside", lambda out, done: calls.append((out, list(done))))
     only = ["worm", "pendulum", "capacity", "table4_1"]
     assert R.reproduce_main(["--out", str(tmp_path / "a"), "--jobs", "3", "--only",
                              *only]) == 0
-    assert len(calls) == 1 and calls[0][0] == tmp_path / "a"
-    assert calls[0][1] and calls[0][1] <= set(only)
-    calls.clear()
-    assert R.reproduce_main(["--out", str(tmp_path / "b"), "--jobs", "1", "--only",
-                             *only]) == 0
-    assert calls == []
+    assert sorted(calls) == sorted((tmp_path / "a", [name]) for name in only)
 
 
 def test_lanes_split_the_jobs(monkeypatch, tmp_path, sweeps_started):
