@@ -230,11 +230,12 @@ def _keep(key: tuple[float, tuple[float, ...]],
 
 
 def oracle_beside(runs: Sequence[Run]) -> None:
-    """If the runs make the capacity figure, start its oracle curve (about 8 s on one core)
+    """If the runs make the capacity figure, start its oracle curve (about 6 s on one core)
     in a forked process now, so that the report's tables and other figures are made beside
-    it instead of before or after it; :func:`seller_oracle_curve` takes the result. Where
-    fork is not the default (macOS, Windows) nothing starts and the curve is computed when
-    needed, as before."""
+    it instead of before or after it (``mpq reproduce`` starts it when the capacity sweep
+    ends); :func:`seller_oracle_curve` takes the result. Nothing starts where a report of
+    this code kept the curve already, nor where fork is not the default (macOS, Windows):
+    the curve is then computed when needed, as before."""
     import multiprocessing as mp
     import sys
     from concurrent.futures import ProcessPoolExecutor
