@@ -34,7 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
@@ -311,7 +311,7 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
                     del running[name]
                     took = time.perf_counter() - started
                     done[name] = _settle(out / name)
-                    _start_beside(out, [name])
+                    _start_beside(out / name)
                     err.seek(0)
                     if proc.returncode != 0:
                         failed.append(name)
@@ -360,8 +360,8 @@ def _reproduce(args: argparse.Namespace, out: Path, found: dict[str, Experiment]
     return 1 if failed or result is None or result.figure_error is not None else 0
 
 
-def _start_beside(out: Path, finished: Iterable[str]) -> None:
-    """Start, from the runs of sweeps that have just finished, what the report's figures
+def _start_beside(sweep_dir: Path) -> None:
+    """Start, from the runs of a sweep that has just finished, what the report's figures
     need that depends on no table (``report.catalog.start_beside``: the capacity oracle,
     about 6 s of one core, from the capacity sweep's runs), beside the sweeps still running:
     the report, made in this process at the end, then takes it instead of waiting for it
@@ -369,12 +369,11 @@ def _start_beside(out: Path, finished: Iterable[str]) -> None:
     from mpq_cli.report import catalog
     from mpq_cli.report.runs import load_runs
 
-    for name in finished:
-        try:
-            runs, _ = load_runs(out / name)
-            catalog.start_beside(runs)
-        except Exception as exc:  # noqa: BLE001 - a head start only: the report makes it
-            logging.getLogger(__name__).debug("%s: nothing started beside: %s", name, exc)
+    try:
+        runs, _ = load_runs(sweep_dir)
+        catalog.start_beside(runs)
+    except Exception as exc:  # noqa: BLE001 - a head start only: the report makes it
+        logging.getLogger(__name__).debug("%s: nothing started beside: %s", sweep_dir, exc)
 
 
 def _interrupt() -> None:

@@ -221,11 +221,11 @@ def test_each_finished_sweep_starts_what_the_report_needs_of_no_table(
     from mpq_cli import reproduce as R
 
     calls = []
-    monkeypatch.setattr(R, "_start_beside", lambda out, done: calls.append((out, list(done))))
+    monkeypatch.setattr(R, "_start_beside", calls.append)
     only = ["worm", "pendulum", "capacity", "table4_1"]
     assert R.reproduce_main(["--out", str(tmp_path / "a"), "--jobs", "3", "--only",
                              *only]) == 0
-    assert sorted(calls) == sorted((tmp_path / "a", [name]) for name in only)
+    assert sorted(calls) == sorted(tmp_path / "a" / name for name in only)
 
 
 def test_lanes_split_the_jobs(monkeypatch, tmp_path, sweeps_started):

@@ -229,7 +229,7 @@ def test_a_finished_capacity_sweep_starts_the_oracle_for_the_report_to_take(
     monkeypatch.setattr(capacity, "ORACLE_THRESHOLDS", (3000.0,))
     monkeypatch.setattr(capacity, "_CURVES", {})
     monkeypatch.setattr(capacity, "_BESIDE", {})
-    _start_beside(study.parent, [study.name])
+    _start_beside(study)
     assert list(capacity._BESIDE) == [(0.7, (3000.0,))]
     future = capacity._BESIDE[(0.7, (3000.0,))]
     runs, _ = load_runs(study)
