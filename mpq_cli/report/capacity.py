@@ -211,16 +211,22 @@ def _curve(gamma: float, thresholds: tuple[float, ...]) -> tuple[tuple[float, in
     return tuple(_oracle_point(gamma, m_th) for m_th in thresholds)
 
 
-def _kept(key: tuple[float, tuple[float, ...]]) -> tuple[tuple[float, int, float], ...] | None:
-    """The curve an earlier report made with this code (:mod:`mpq_cli.report.cache`)."""
+def _kept(key: tuple[float, tuple[float, ...]]) -> bool:
+    """Whether this process has the curve, taking it from an earlier report of this code
+    (:mod:`mpq_cli.report.cache`) if it had none."""
+    if key in _CURVES:
+        return True
     got = cache.load("seller_oracle", [key[0], list(key[1])])
     if got is None:
-        return None
+        return False
     try:
         curve = tuple((float(m_th), int(n), float(f)) for m_th, n, f in got)
-    except (TypeError, ValueError):  # none, or not a curve
-        return None
-    return curve if tuple(p[0] for p in curve) == key[1] else None
+    except (TypeError, ValueError):  # not a curve
+        return False
+    if tuple(p[0] for p in curve) != key[1]:
+        return False
+    _CURVES[key] = curve
+    return True
 
 
 def _keep(key: tuple[float, tuple[float, ...]],
@@ -244,11 +250,7 @@ def oracle_beside(runs: Sequence[Run]) -> None:
     if not moving or not sys.platform.startswith("linux"):
         return
     key = (float(moving[0].setting("agent.gamma", 0.7)), ORACLE_THRESHOLDS)
-    if key in _BESIDE or key in _CURVES:  # coming, or made by an earlier report here
-        return
-    kept = _kept(key)
-    if kept is not None:  # made by an earlier report of this code
-        _CURVES[key] = kept
+    if key in _BESIDE or _kept(key):  # coming, or made by an earlier report of this code
         return
     pool = ProcessPoolExecutor(1, mp_context=mp.get_context("fork"))
     _BESIDE[key] = pool.submit(_curve, *key)
@@ -272,11 +274,7 @@ def seller_oracle_curve(gamma: float = 0.7,
             _keep(key, beside.result())
         except Exception:  # noqa: BLE001 - the process failed (memory, a signal): here then
             pass
-    if key not in _CURVES:
-        kept = _kept(key)
-        if kept is not None:
-            _CURVES[key] = kept
-    if key in _CURVES:
+    if _kept(key):
         if progress is not None:
             for m_th in thresholds:
                 progress.step(f"capacity_seller: the oracle at m_th = {m_th:,.0f}")
