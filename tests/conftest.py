@@ -64,10 +64,6 @@ def _report_cache(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
 
     base = tmp_path_factory.getbasetemp()
     root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
-    saved = os.environ.get(CACHE_ENV)
-    os.environ[CACHE_ENV] = str(root / "mpq-cache")
-    yield
-    if saved is None:
-        os.environ.pop(CACHE_ENV, None)
-    else:
-        os.environ[CACHE_ENV] = saved
+    with pytest.MonkeyPatch.context() as patch:  # the session's own, undone at its end
+        patch.setenv(CACHE_ENV, str(root / "mpq-cache"))
+        yield
