@@ -39,7 +39,7 @@ def blocks(rows: int) -> list[ExperienceBlock]:
     for k in range(0, rows, BATCH):
         sl = slice(k, k + BATCH)
         block = experience_block(k, 1, 0, s[sl], a[sl], r[sl], s[sl], np.zeros(len(r[sl]), bool),
-                                 d[sl], np.ones(len(r[sl]), bool), lambda i: 10**18 + i)
+                                 d[sl], np.ones(len(r[sl]), bool), lambda idx: 10**18 + idx)
         assert block is not None
         out.append(block)
     return out

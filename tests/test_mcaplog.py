@@ -20,6 +20,7 @@ from mpq_cli.log import (
     TOPIC_STATS,
     TREE_STATS,
     UNFINISHED_NOTE,
+    ProcessRunLog,
     RunLog,
     inspect_main,
     summarise,
@@ -143,6 +144,30 @@ def test_log_times(tmp_path):
     times = [m[2].log_time for rows in got.values() for m in rows]
     exp = [m[2].log_time for m in got[TOPIC_EXPERIENCE]]
     assert exp == sorted(exp) and min(times) > 10**18  # anchored at the wall clock (ns)
+
+
+@pytest.mark.parametrize("writer", [RunLog, ProcessRunLog])
+def test_a_blocks_rows_share_one_log_time_and_times_never_go_back(tmp_path, writer):
+    import time
+
+    n = 40
+    rows = (np.zeros((n, 1)), np.zeros((n, 1)), np.arange(n, dtype=float), np.zeros((n, 1)),
+            np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
+    before = time.time_ns()
+    with writer(tmp_path / "m.mcap") as log:
+        for lo in range(0, n, 10):
+            log.experiences(lo, 0, *(c[lo:lo + 10] for c in rows))
+            time.sleep(0.002)
+    after = time.time_ns()
+    exp = [m[2].log_time for m in _read(tmp_path / "m.mcap")[TOPIC_EXPERIENCE]]
+    # the rows of a block are logged at once, at one clock reading; blocks in order
+    assert [len(set(exp[k:k + 10])) for k in range(0, n, 10)] == [1] * 4
+    assert exp == sorted(exp) and len(set(exp)) == 4
+    assert before - 10**8 <= exp[0] and exp[-1] <= after + 10**8
+    with writer(tmp_path / "i.mcap", time_source="index") as log:
+        log.experiences(5, 0, *rows)
+    assert [m[2].log_time for m in _read(tmp_path / "i.mcap")[TOPIC_EXPERIENCE]] == list(
+        range(5, 5 + n))
 
 
 def test_non_finite_and_numpy_values_become_json(tmp_path):

@@ -118,3 +118,31 @@ def test_a_block_of_experiences_logs_as_one_at_a_time(tmp_path, writer, every):
     blocks, _ = contents(tmp_path / "blocks.mcap")
     assert blocks == one
     assert len([m for m in one if m[0] == "/experience"]) == len(range(0, 1500, every))
+
+
+def test_counters_go_with_the_experiences_not_in_a_send_of_their_own(tmp_path, monkeypatch):
+    sends = []
+    real = ProcessRunLog._send
+
+    def counted(self, item):
+        sends.append(item[0])
+        real(self, item)
+
+    monkeypatch.setattr(ProcessRunLog, "_send", counted)
+    s, a, r, s2, t, d, ap = _rows(1000)
+
+    def feed_blocks(log) -> None:
+        for lo in range(0, 1000, 100):  # as the runner logs: a block, then its counters
+            hi = lo + 100
+            log.experiences(lo, 0, s[lo:hi], a[lo:hi], r[lo:hi], s2[lo:hi], t[lo:hi],
+                            d[lo:hi], ap[lo:hi])
+            log.stats(hi - 1, {"tuples": hi - 1, "leaves": np.int64(3)})
+
+    kw = dict(time_source="index", flush_interval_s=1.0)
+    with ProcessRunLog(tmp_path / "process.mcap", **kw) as log:
+        feed_blocks(log)
+    with RunLog(tmp_path / "inline.mcap", **kw) as log:
+        feed_blocks(log)
+    # the counters rode along with the rows: no send of their own (one a block, before)
+    assert "msg" not in sends and sends.count("blocks") <= 4, sends
+    assert contents(tmp_path / "process.mcap")[0] == contents(tmp_path / "inline.mcap")[0]

@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["BATCH", "ExperienceBlock", "block_data", "experience_block",
+__all__ = ["BATCH", "ExperienceBlock", "LogClock", "LogTimes", "block_data", "experience_block",
            "experience_block_data", "experience_data", "experience_rows", "flatten", "floats",
            "indexed", "jsonable", "message_bytes", "to_container"]
 
@@ -57,14 +58,42 @@ def floats(v: Any) -> list[float]:
     return [float(x) for x in np.asarray(v, dtype=np.float64).ravel().tolist()]
 
 
+LogTimes = Callable[[np.ndarray], np.ndarray]
+"""The log times (ns, int64) of rows logged together, from their indices
+(:meth:`LogClock.times`)."""
+
+
+class LogClock:
+    """Log times as ``run.mcap`` stamps them: the experience index (``time_source="index"``),
+    else a monotonic clock in ns anchored at the wall clock when the clock was made."""
+
+    def __init__(self, time_source: str) -> None:
+        self.by_index = time_source == "index"
+        self.wall0 = time.time_ns()
+        self._mono0 = time.monotonic_ns()
+
+    def __call__(self, index: int) -> int:
+        """The log time of something logged now at experience ``index``."""
+        if self.by_index:
+            return int(index)
+        return self.wall0 + (time.monotonic_ns() - self._mono0)
+
+    def times(self, indices: np.ndarray) -> np.ndarray:
+        """The log times of rows logged together: their indices, or one clock reading for
+        all of them (one reading a row was a tenth of the log's cost in the run's process)."""
+        if self.by_index:
+            return np.array(indices, dtype=np.int64)
+        return np.full(len(indices), self(0), dtype=np.int64)
+
+
 def experience_rows(start: int, every: int, episode: Any, s: Any, a: Any, r: Any,
                     s_next: Any, terminal: Any, delta: Any, applied: Any,
-                    log_time: Callable[[int], int]) -> list[tuple[Any, ...]]:
+                    log_times: LogTimes) -> list[tuple[Any, ...]]:
     """The pending entries ``experience`` would make for rows ``start, start + 1, ...``:
     those whose index ``every`` selects, with the same Python values. ``episode`` is every
     row's episode, or an array of each row's."""
     block = experience_block(start, every, episode, s, a, r, s_next, terminal, delta, applied,
-                             log_time)
+                             log_times)
     return [] if block is None else block.rows()
 
 
@@ -105,20 +134,21 @@ def experience_data(pending: list[tuple[Any, ...]],
 
 def experience_block_data(start: int, every: int, episode: Any, s: Any, a: Any, r: Any,
                           s_next: Any, terminal: Any, delta: Any, applied: Any,
-                          log_time: Callable[[int], int],
+                          log_times: LogTimes,
                           templates: dict[tuple[int, int, int], str]) -> list[tuple[int, bytes]]:
     """``experience_data(experience_rows(...))`` in one pass over columns: the same
     messages, formatted without making each row's entry first."""
     block = experience_block(start, every, episode, s, a, r, s_next, terminal, delta, applied,
-                             log_time)
+                             log_times)
     return [] if block is None else block_data(block, templates)
 
 
 def experience_block(start: int, every: int, episode: Any, s: Any, a: Any, r: Any,
                      s_next: Any, terminal: Any, delta: Any, applied: Any,
-                     log_time: Callable[[int], int]) -> ExperienceBlock | None:
+                     log_times: LogTimes) -> ExperienceBlock | None:
     """The rows ``start, start + 1, ...`` that ``every`` selects, as an
-    :class:`ExperienceBlock` of copies (None if there are none)."""
+    :class:`ExperienceBlock` of copies (None if there are none), stamped by
+    ``log_times``."""
     n = len(r)
     if n == 0:
         return None
@@ -130,12 +160,13 @@ def experience_block(start: int, every: int, episode: Any, s: Any, a: Any, r: An
         shaped = np.asarray(v, dtype=dtype).reshape((n, -1) if width else n)
         return np.array(shaped[sel], dtype=dtype)  # a copy: the caller's arrays move on
 
+    idx = np.arange(indices.start, indices.stop, indices.step, dtype=np.int64)
+    times = np.array(log_times(idx), dtype=np.int64).reshape(len(idx))
     return ExperienceBlock(
-        np.fromiter(indices, np.int64, len(indices)), np.asarray(episodes, dtype=np.int64),
+        idx, np.asarray(episodes, dtype=np.int64),
         col(s, np.float64), col(a, np.float64), col(r, np.float64, False),
         col(s_next, np.float64), col(terminal, np.bool_, False), col(delta, np.float64, False),
-        col(applied, np.bool_, False),
-        np.fromiter((log_time(i) for i in indices), np.int64, len(indices)))
+        col(applied, np.bool_, False), times)
 
 
 class ExperienceBlock(NamedTuple):

@@ -18,11 +18,12 @@ import json
 import logging
 import socket
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 from mpq_cli.log.encoding import (
     BATCH,
+    LogClock,
     experience_data,
     experience_rows,
     floats,
@@ -107,7 +108,7 @@ class LiveView:
                 message_encoding="json", context=context)
             for topic, (name, schema) in SCHEMAS.items()}
         self._experience = self._channels[TOPIC_EXPERIENCE]
-        self._log_time = _clock(time_source)
+        self._log_time = LogClock(time_source)
         self._templates: dict[tuple[int, int, int], str] = {}
         self._pending: list[tuple[Any, ...]] = []
         self._last_send = time.monotonic()
@@ -155,7 +156,7 @@ class LiveView:
         selected = len(range(start + (-start) % self.every, start + n, self.every))
         if selected and self._watched(TOPIC_EXPERIENCE):
             self._pending.extend(experience_rows(start, self.every, episode, s, a, r, s_next,
-                                                 terminal, delta, applied, self._log_time))
+                                                 terminal, delta, applied, self._log_time.times))
             self._maybe_send()
         return selected
 
@@ -201,11 +202,3 @@ class LiveView:
                 channel.close()
             self._server.stop()
 
-
-def _clock(time_source: str) -> Callable[[int], int]:
-    """Log times as ``run.mcap`` stamps them: the index, or a monotonic clock in ns anchored
-    at the wall clock now."""
-    if time_source == "index":
-        return int
-    wall0, mono0 = time.time_ns(), time.monotonic_ns()
-    return lambda _index: wall0 + (time.monotonic_ns() - mono0)

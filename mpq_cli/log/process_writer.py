@@ -5,7 +5,8 @@ each experience's numbers (about 2 µs) while the formatting and the ``mcap`` wr
 :class:`ProcessRunLog` has the methods of :class:`~mpq_cli.log.writer.RunLog` the runner uses
 and produces the same file: the helper runs a ``RunLog``, and every message goes to it through
 one pipe, in order, stamped with its log time in this process. Experiences are sent in batches
-of up to 512 (``BATCH``), and at least every half ``flush_interval_s``; the helper closes the
+of up to 512 (``BATCH``), with the counters (``stats``) logged between them, and at least
+every half ``flush_interval_s``; the other messages go at once. The helper closes the
 open chunk at least every half ``flush_interval_s`` too (also when nothing arrives), so a run
 killed with SIGKILL loses at most about ``flush_interval_s`` of its log. If only the run is
 killed, the helper sees the pipe close, writes what it has and finishes the file (summary
@@ -27,6 +28,7 @@ from typing import Any
 from mpq_cli.log.encoding import (
     BATCH,
     ExperienceBlock,
+    LogClock,
     experience_block,
     floats,
     indexed,
@@ -67,18 +69,14 @@ def _serve(conn: Connection, run_end: Connection, path: str, kwargs: dict[str, A
             kind = item[0]
             if kind == "blocks":
                 for block in item[1]:
-                    if isinstance(block, list):
+                    if isinstance(block, ExperienceBlock):
+                        log.write_block(block)
+                    elif isinstance(block, list):
                         log.write_rows(block)  # rows whose vectors differ in length
                     else:
-                        log.write_block(block)
+                        _write_message(log, block)  # counters sent with the rows
             elif kind == "msg":
-                _, topic, index, message, t = item
-                if topic == TOPIC_SNAPSHOT:  # the partition is drawn here, not in the run
-                    log.write_snapshot(index, message, t)
-                else:
-                    log.write_message(topic, index, message, t)
-                if topic == TOPIC_EVAL:
-                    log.flush()
+                _write_message(log, item)
             elif kind == "meta":
                 log.metadata(item[1], item[2])
             elif kind == "flush":
@@ -103,6 +101,17 @@ def _context() -> Any:
     return mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
 
 
+def _write_message(log: RunLog, item: tuple[Any, ...]) -> None:
+    """Write a ``("msg", topic, index, message, log time)`` request."""
+    _, topic, index, message, t = item
+    if topic == TOPIC_SNAPSHOT:  # the partition is drawn here, not in the run
+        log.write_snapshot(index, message, t)
+    else:
+        log.write_message(topic, index, message, t)
+    if topic == TOPIC_EVAL:
+        log.flush()
+
+
 class ProcessRunLog:
     """A :class:`~mpq_cli.log.writer.RunLog` in a helper process (module docstring); same
     arguments. Raises :class:`LogWriterError` if the helper cannot open or write the file."""
@@ -119,10 +128,10 @@ class ProcessRunLog:
         self.time_source = time_source
         self.flush_interval_s = flush_interval_s
         self._send_every = (flush_interval_s or 2.0) / 2
-        self._wall0 = time.time_ns()
-        self._mono0 = time.monotonic_ns()
+        self._log_time = LogClock(time_source)
         self._pending: list[tuple[Any, ...]] = []  # rows of experience(), not yet a block
-        self._blocks: list[ExperienceBlock | list[tuple[Any, ...]]] = []
+        # what goes with the next send, in order: blocks, rows, and counters' messages
+        self._blocks: list[ExperienceBlock | list[tuple[Any, ...]] | tuple[Any, ...]] = []
         self._buffered = 0  # rows in _blocks
         self._last_send = time.monotonic()
         kwargs = dict(every=every, compression=compression, chunk_size=chunk_size,
@@ -150,11 +159,6 @@ class ProcessRunLog:
     @property
     def closed(self) -> bool:
         return not self._open
-
-    def _log_time(self, index: int) -> int:
-        if self.time_source == "index":
-            return int(index)
-        return self._wall0 + (time.monotonic_ns() - self._mono0)
 
     def _send(self, item: tuple[Any, ...]) -> None:
         if not self._open:
@@ -217,7 +221,7 @@ class ProcessRunLog:
         if not self._open:
             raise ValueError(f"{self.path}: the log is closed")
         block = experience_block(start, self.every, episode, s, a, r, s_next, terminal,
-                                 delta, applied, self._log_time)
+                                 delta, applied, self._log_time.times)
         if block is None:
             return 0
         self._block_pending()  # what came one by one before it goes first
@@ -237,7 +241,16 @@ class ProcessRunLog:
         self._message(TOPIC_SNAPSHOT, index, snapshot)
 
     def stats(self, index: int, counters: Mapping[str, Any]) -> None:
-        self._message(TOPIC_STATS, index, counters)
+        # Counters are flat numbers (Approximator.stats), so the dict indexed() makes is the
+        # message as it is now: it waits for the next send with the experiences instead of
+        # taking a send of its own. (A send for the counters after each block of 100
+        # experiences, and one for the block before them, were 0.6 of the run's 3.4 s of a
+        # 112,211-experience batch run, the run waiting on the pipe.)
+        message = indexed(TOPIC_STATS, index, counters)
+        self._block_pending()
+        self._blocks.append(("msg", TOPIC_STATS, int(index), message, self._log_time(index)))
+        if time.monotonic() - self._last_send >= self._send_every:
+            self._send_pending()
 
     def eval(self, index: int, results: Mapping[str, Any]) -> None:
         self._message(TOPIC_EVAL, index, results)

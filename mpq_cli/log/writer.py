@@ -33,6 +33,7 @@ from mpq_cli.log.bulk import add_messages
 from mpq_cli.log.encoding import (
     BATCH,
     ExperienceBlock,
+    LogClock,
     block_data,
     experience_block_data,
     experience_data,
@@ -115,8 +116,7 @@ class RunLog:
         self.every = int(every)
         self.time_source = time_source
         self.flush_interval_s = flush_interval_s
-        self._wall0 = time.time_ns()
-        self._mono0 = time.monotonic_ns()
+        self._log_time = LogClock(time_source)
         self._last_flush = time.monotonic()
         self._fh: io.BufferedWriter | None = open(self.path, "wb")
         self._writer = Writer(self._fh, chunk_size=int(chunk_size),
@@ -131,7 +131,7 @@ class RunLog:
                 self._register(topic)
         self.metadata(LOG_METADATA, {
             "time_source": "index" if time_source == "index" else "monotonic_ns",
-            "wall_start_ns": self._wall0, "every": self.every, "compression": compression,
+            "wall_start_ns": self._log_time.wall0, "every": self.every, "compression": compression,
             "chunk_size": int(chunk_size)})
         if config is not None:
             self.config(config)
@@ -177,11 +177,6 @@ class RunLog:
             self._fh = None
 
     # -- messages
-    def _log_time(self, index: int) -> int:
-        if self.time_source == "index":
-            return int(index)
-        return self._wall0 + (time.monotonic_ns() - self._mono0)
-
     def write_message(self, topic: str, index: int, message: Mapping[str, Any],
                       t: int | None = None) -> None:
         """Add ``message`` (with its index, as :func:`~mpq_cli.log.encoding.indexed` makes
@@ -260,7 +255,7 @@ class RunLog:
         if self._fh is None:
             raise ValueError(f"{self.path}: the log is closed")
         new = experience_block_data(start, self.every, episode, s, a, r, s_next, terminal,
-                                    delta, applied, self._log_time, self._templates)
+                                    delta, applied, self._log_time.times, self._templates)
         if new:
             self._drain()  # what came one by one before it goes first
             self._write_experiences(new)
