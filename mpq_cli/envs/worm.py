@@ -581,10 +581,34 @@ def best_fixed_gaits(env_kwargs: Mapping[str, Any] | None = None, cycles: int = 
     heading and swims ``cycles`` steps with the action fixed; its speed is the mean reward
     per step. Speeds are averaged over the start headings that fall into the same bin.
     Returns ``{bin: (best action, its speed)}`` for every bin with a start heading.
+
+    A reset to a given heading draws nothing at random, so the search is a function of its
+    arguments: its answer is kept in this process for each set of them (up to
+    ``_BEST_KEPT``), and every run of a sweep's worker on the same worm reuses it. (The search
+    takes 0.5-1 s, as long as a short run's learning; the final evaluation of every worm run
+    with a reference made it.)
     """
-    env = WormEnv(**dict(env_kwargs or {}))
+    kwargs = dict(env_kwargs or {})
     heads = (list(headings) if headings is not None
              else [BIN_WIDTH_DEG * k - 162.0 for k in range(N_BINS)])
+    key = repr((sorted(kwargs.items()), int(cycles), [float(h) for h in heads]))
+    found = _BEST.get(key)
+    if found is None:
+        found = _search_fixed_gaits(kwargs, int(cycles), heads)
+        if len(_BEST) >= _BEST_KEPT:
+            _BEST.clear()
+        _BEST[key] = found
+    return dict(found)
+
+
+_BEST: dict[str, dict[int, tuple[int, float]]] = {}
+_BEST_KEPT = 32
+
+
+def _search_fixed_gaits(kwargs: dict[str, Any], cycles: int,
+                        heads: list[float]) -> dict[int, tuple[int, float]]:
+    """:func:`best_fixed_gaits`'s search itself."""
+    env = WormEnv(**kwargs)
     totals: dict[int, np.ndarray] = {}
     counts: dict[int, int] = {}
     for rel in heads:

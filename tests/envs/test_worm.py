@@ -169,3 +169,27 @@ def test_best_fixed_gaits_finds_the_best_forward_gait():
     assert all(swim(env, a, 3, 18.0)[2] / 3 <= speed + 1e-12 for a in WAVES)
     assert swim(env, action, 3, 18.0)[2] / 3 == pytest.approx(speed)
     assert speed > 0.1
+
+
+def test_the_best_fixed_gaits_are_searched_once_a_process_for_each_worm(monkeypatch):
+    from mpq_cli.envs import worm as W
+
+    calls = []
+    search = W._search_fixed_gaits
+
+    def counted(*args):
+        calls.append(args)
+        return search(*args)
+
+    monkeypatch.setattr(W, "_search_fixed_gaits", counted)
+    monkeypatch.setattr(W, "_BEST", {})
+    first = W.best_fixed_gaits({}, cycles=2, headings=[18.0, -162.0])
+    again = W.best_fixed_gaits({}, cycles=2, headings=[18.0, -162.0])
+    assert again == first == search({}, 2, [18.0, -162.0]) and len(calls) == 1
+    first[0] = (0, 0.0)  # the caller's copy: what is kept stays as it was found
+    assert W.best_fixed_gaits({}, cycles=2, headings=[18.0, -162.0]) == again
+    # another worm, other cycles or other headings: a search of its own
+    other = W.best_fixed_gaits({"offset": 90.0}, cycles=2, headings=[18.0, -162.0])
+    W.best_fixed_gaits({}, cycles=3, headings=[18.0, -162.0])
+    W.best_fixed_gaits({}, cycles=2, headings=[18.0])
+    assert len(calls) == 4 and other == search({"offset": 90.0}, 2, [18.0, -162.0])
