@@ -177,15 +177,20 @@ def forked_workers(workers: int | None) -> Iterator[None]:
         context.set_start_method(before, force=True)
 
 
-def _command_main(module: str, args: list[str], environ: dict[str, str], stderr: str) -> None:
+def _command_main(module: str, args: list[str], environ: dict[str, str], stderr: str,
+                  stdout: str = os.devnull, cwd: str | None = None) -> None:
     """In the fork: ``python -m MODULE ARGS`` (its ``main(ARGS)``, the exit status it
-    returns), with ``environ`` as its environment, standard output to the null device and
-    standard error appended to the file ``stderr``."""
+    returns), with ``environ`` as its environment, in the folder ``cwd`` (default: the
+    server's), standard output and standard error appended to the files ``stdout`` (default:
+    the null device) and ``stderr``."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the server's SIG_IGN is not the command's
     os.environ.clear()
     os.environ.update(environ)
-    for fd, path, flags in ((1, os.devnull, os.O_WRONLY),
-                            (2, stderr, os.O_WRONLY | os.O_APPEND | os.O_CREAT)):
+    if cwd is not None:
+        os.chdir(cwd)
+    append = os.O_WRONLY | os.O_APPEND | os.O_CREAT
+    for fd, path, flags in ((1, stdout, os.O_WRONLY if stdout == os.devnull else append),
+                            (2, stderr, append)):
         opened = os.open(path, flags, 0o600)
         os.dup2(opened, fd)
         os.close(opened)
@@ -230,20 +235,31 @@ class Command:
         self._process.join(timeout)
         return self._process.exitcode
 
+    def kill(self) -> None:
+        """End the command at once (SIGKILL)."""
+        self._process.kill()
+
 
 def start_command(module: str, args: Sequence[str], env: Mapping[str, str],
-                  stderr: str) -> Command | subprocess.Popen[bytes]:
+                  stderr: str, stdout: str | None = None,
+                  cwd: str | None = None) -> Command | subprocess.Popen[bytes]:
     """Start ``python -m MODULE ARGS`` (``mpq_cli.cli``, ``["run", "-m", ...]``: a module
     whose ``main(args)`` returns the exit status) in a fork of the server: environment
-    ``env`` (whose thread caps the server is started with, if it is not running yet),
-    standard output to the null device, standard error appended to the file ``stderr``.
-    Without a fork server, that command in a process of its own."""
+    ``env`` (whose thread caps the server is started with, if it is not running yet), in the
+    folder ``cwd`` (default: this process's), standard output appended to the file
+    ``stdout`` (default: the null device), standard error to the file ``stderr``. Without a
+    fork server, that command in a process of its own."""
+    cwd = os.getcwd() if cwd is None else str(cwd)
     if not FORKSERVER:
-        with open(stderr, "ab") as err:
-            return subprocess.Popen([sys.executable, "-m", module, *args],
-                                    stdout=subprocess.DEVNULL, stderr=err, env=dict(env))
+        with contextlib.ExitStack() as files:
+            err = files.enter_context(open(stderr, "ab"))
+            out = (subprocess.DEVNULL if stdout is None
+                   else files.enter_context(open(stdout, "ab")))
+            return subprocess.Popen([sys.executable, "-m", module, *args], stdout=out,
+                                    stderr=err, env=dict(env), cwd=cwd)
     _serve(env, survive_term=True)
     process = multiprocessing.get_context("forkserver").Process(
-        target=_command_main, args=(module, list(args), dict(env), stderr), daemon=False)
+        target=_command_main,
+        args=(module, list(args), dict(env), stderr, stdout or os.devnull, cwd), daemon=False)
     process.start()
     return Command(process)

@@ -1,5 +1,7 @@
-"""``mpq run`` through the console script: Hydra flags, one-line errors with exit code 2,
-joblib sweeps, and what SIGKILL and SIGINT leave behind."""
+"""``mpq run`` as a command: Hydra flags, one-line errors with exit code 2, joblib sweeps,
+and what SIGKILL and SIGINT leave behind. Most commands here are forks of the fork server
+(tests/mpq_commands.py); those about the console script, signals and process groups start
+a new interpreter."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import mpq_commands
 import pytest
 import yaml
 from mcap.reader import make_reader
@@ -22,6 +25,13 @@ QUIET = ["logger.progress=off"]
 
 
 def mpq(*args: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    """``mpq run ARGS`` in ``cwd``, forked from the fork server (tests/mpq_commands.py)."""
+    return mpq_commands.mpq("run", *args, cwd=cwd, timeout=timeout)
+
+
+def console_script(*args: str, cwd: Path,
+                   timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    """``mpq run ARGS`` in ``cwd`` through the installed console script: a new interpreter."""
     return subprocess.run([*MPQ, "run", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout)
 
@@ -151,7 +161,7 @@ def test_bad_overrides_are_one_line_and_exit_2(tmp_path, monkeypatch, capfd, arg
 @pytest.mark.parametrize("args, expected", [BAD[0], BAD[3], BAD[14], BAD[-3]])
 def test_bad_overrides_through_the_console_script_are_one_line_and_exit_2(tmp_path, args,
                                                                           expected):
-    proc = mpq(*args, cwd=tmp_path)
+    proc = console_script(*args, cwd=tmp_path)
     _one_line_exit_2(proc.returncode, proc.stdout, proc.stderr, expected, tmp_path)
 
 
@@ -448,8 +458,7 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path, writer):
     lost_s = (killed_ns - max(times)) / 1e9
     assert lost_s < 1.5, f"the last logged experience is {lost_s:.2f} s old"
     assert json.loads((d / "summary.json").read_text())["status"] == "running"
-    inspected = subprocess.run([*MPQ, "inspect", str(d / "run.mcap")], capture_output=True,
-                               text=True)
+    inspected = mpq_commands.mpq("inspect", str(d / "run.mcap"))
     assert inspected.returncode == 0 and "unfinished" in inspected.stdout
 
 
@@ -516,7 +525,8 @@ COMMANDS = {
 
 @pytest.mark.parametrize("env", list(COMMANDS))
 def test_each_env_runs_through_the_console_script(tmp_path, env):
-    proc = mpq(f"env={env}", *COMMANDS[env], "hydra.run.dir=out", *QUIET, cwd=tmp_path)
+    proc = console_script(f"env={env}", *COMMANDS[env], "hydra.run.dir=out", *QUIET,
+                          cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["status"] == "complete" and s["env"] == env
@@ -565,10 +575,9 @@ def test_a_log_too_large_for_the_disk_is_one_line_and_keeps_what_was_written(tmp
     summary = json.loads((d / "summary.json").read_text())
     assert summary["status"] == f"failed: {d / 'run.mcap'}: OSError: [Errno 27] File too large"
     # what reached the disk is readable
-    seen = subprocess.run([*MPQ, "inspect", str(d)], capture_output=True, text=True, timeout=120)
+    seen = mpq_commands.mpq("inspect", str(d))
     assert seen.returncode == 0 and "/experience" in seen.stdout, seen.stderr
-    back = subprocess.run([*MPQ, "recover", str(d)], capture_output=True, text=True,
-                          timeout=120)
+    back = mpq_commands.mpq("recover", str(d))
     assert back.returncode == 0 and back.stdout.startswith(
         f"mpq recover: wrote {d / 'run.recovered.mcap'}: "), back.stdout + back.stderr
 

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 
+import mpq_commands
 import pytest
 
 from mpq_cli import __version__
@@ -56,8 +57,7 @@ def test_inspect_summarises_a_log(tmp_path, capsys):
 
 
 def test_inspect_of_a_missing_file_is_one_line_and_exit_2(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "mpq_cli.cli", "inspect",
-                           str(tmp_path / "nope.mcap")], capture_output=True, text=True)
+    proc = mpq_commands.mpq("inspect", str(tmp_path / "nope.mcap"))
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
 

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import jsonschema
+import mpq_commands
 import pytest
 
 from mpq_cli.log import SCHEMAS, TOPIC_PARTITION
@@ -156,10 +157,9 @@ def test_a_taken_port_is_one_line_naming_the_setting(tmp_path):
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        proc = subprocess.run(
-            _mpq("run", "env=seller", "approx=moving", "logger.live=true",
-                 f"logger.live_port={port}", f"hydra.run.dir={tmp_path / 'r'}"),
-            capture_output=True, text=True, env=_env(), timeout=120)
+        proc = mpq_commands.mpq("run", "env=seller", "approx=moving", "logger.live=true",
+                                f"logger.live_port={port}", f"hydra.run.dir={tmp_path / 'r'}",
+                                env=_env())
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [
         f"mpq run: error: logger.live_port: {port} is in use on 127.0.0.1; stop what holds "
@@ -168,10 +168,9 @@ def test_a_taken_port_is_one_line_naming_the_setting(tmp_path):
 
 
 def test_a_bad_host_is_one_line_without_the_warning_for_another_host(tmp_path):
-    proc = subprocess.run(
-        _mpq("run", "env=seller", "approx=moving", "logger.live=true",
-             "logger.live_host=no-such-host.invalid", f"hydra.run.dir={tmp_path / 'r'}"),
-        capture_output=True, text=True, env=_env(), timeout=120)
+    proc = mpq_commands.mpq("run", "env=seller", "approx=moving", "logger.live=true",
+                            "logger.live_host=no-such-host.invalid",
+                            f"hydra.run.dir={tmp_path / 'r'}", env=_env())
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     # the warning that it listens beyond this machine is for a view that listens
@@ -183,11 +182,10 @@ def test_a_bad_host_is_one_line_without_the_warning_for_another_host(tmp_path):
 def test_every_interface_warns_and_is_reached_by_this_machines_name(tmp_path):
     import socket
 
-    proc = subprocess.run(
-        _mpq("run", "env=seller", "approx=table", "agent.experiences=200", "logger.live=true",
-             "logger.live_host=0.0.0.0", "logger.live_port=0", "logger=off",
-             f"hydra.run.dir={tmp_path / 'r'}"),
-        capture_output=True, text=True, env=_env(), timeout=120)
+    proc = mpq_commands.mpq("run", "env=seller", "approx=table", "agent.experiences=200",
+                            "logger.live=true", "logger.live_host=0.0.0.0",
+                            "logger.live_port=0", "logger=off",
+                            f"hydra.run.dir={tmp_path / 'r'}", env=_env())
     assert proc.returncode == 0, proc.stderr
     assert "logger.live_host=0.0.0.0: the live view listens beyond this machine" in proc.stderr
     assert f"Foxglove WebSocket > ws://{socket.gethostname()}:" in proc.stderr, proc.stderr

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
+from mpq_commands import mpq
 
 from mpq_cli.runlock import CLAIM
 
@@ -55,8 +56,7 @@ def _files(root: Path) -> dict[str, bytes]:
 
 
 def _refused(args: list[str], cwd: Path, what: str) -> str:
-    second = subprocess.run([*MPQ, *args], cwd=cwd, capture_output=True, text=True,
-                            timeout=120)
+    second = mpq(*args, cwd=cwd)
     lines = [ln for ln in second.stderr.splitlines() if ln.strip()]
     assert second.returncode == 2, second.stderr
     assert len(lines) == 1 and "Traceback" not in second.stderr, second.stderr
@@ -104,10 +104,9 @@ def test_a_second_sweep_into_a_running_sweeps_folder_is_refused(tmp_path):
 
 def test_a_second_report_into_one_being_written_is_refused(tmp_path):
     runs = tmp_path / "runs"
-    done = subprocess.run([*MPQ, "run", "-m", "env=seller", "approx=table", "seed=0,1",
-                           "agent.experiences=200", f"hydra.sweep.dir={runs}",
-                           "hydra/launcher=basic", *SHORT], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=300)
+    done = mpq("run", "-m", "env=seller", "approx=table", "seed=0,1", "agent.experiences=200",
+               f"hydra.sweep.dir={runs}", "hydra/launcher=basic", *SHORT, cwd=tmp_path,
+               timeout=300)
     assert done.returncode == 0, done.stderr
     out = tmp_path / "OUT"
     first = _start(["report", str(runs), "--out", str(out)], tmp_path)

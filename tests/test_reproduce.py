@@ -11,6 +11,7 @@ import sys
 
 import pandas as pd
 import pytest
+from mpq_commands import mpq
 
 from mpq_cli.report.main import NoRunsError, ReportError, ReportResult
 from mpq_cli.reproduce import ExperimentFileError, experiments
@@ -24,8 +25,7 @@ MPQ = [sys.executable, "-m", "mpq_cli.cli"]
 
 def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
     out = tmp_path / "repro"
-    proc = subprocess.run([*MPQ, "reproduce", "--quick", "--out", str(out), "--jobs", "2"],
-                          capture_output=True, text=True, timeout=600)
+    proc = mpq("reproduce", "--quick", "--out", str(out), "--jobs", "2", timeout=600)
     assert proc.returncode == 0, proc.stderr
     # two lanes share the two jobs: the longest two sweeps start together, and each
     # experiment starts once and ends once
@@ -75,8 +75,7 @@ def test_bad_arguments_are_one_line(tmp_path):
     (tmp_path / "full" / "x").write_text("keep me")
     for args, expected in ((["--out", str(tmp_path / "full")], "never overwritten"),
                            (["--jobs", "0"], "--jobs")):
-        proc = subprocess.run([*MPQ, "reproduce", "--quick", *args], capture_output=True,
-                              text=True, cwd=tmp_path, timeout=60)
+        proc = mpq("reproduce", "--quick", *args, cwd=tmp_path, timeout=60)
         assert proc.returncode == 2
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0], proc.stderr
@@ -122,8 +121,8 @@ def test_a_read_only_out_is_one_line(tmp_path):
     ro.mkdir()
     ro.chmod(0o555)
     try:
-        proc = subprocess.run([*MPQ, "reproduce", "--quick", "--out", str(ro / "sub")],
-                              capture_output=True, text=True, cwd=tmp_path, timeout=60)
+        proc = mpq("reproduce", "--quick", "--out", str(ro / "sub"), cwd=tmp_path,
+                   timeout=60)
     finally:
         ro.chmod(0o755)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
@@ -181,8 +180,7 @@ def test_each_experiment_file_says_what_reproduce_does_with_it(tmp_path):
 
 
 def test_an_experiment_file_section_is_not_a_setting_of_mpq_run():
-    proc = subprocess.run([*MPQ, "run", "reproduce.include=false"], capture_output=True,
-                          text=True, timeout=120)
+    proc = mpq("run", "reproduce.include=false")
     assert proc.returncode == 2
     assert proc.stderr.startswith("mpq run: error: reproduce.include: read by mpq reproduce "
                                   "from the experiment file, not a setting of mpq run")
@@ -251,8 +249,7 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path, sweeps_started):
 
 # ---------------------------------------------------------------- running again into --out
 def _reproduce(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*MPQ, "reproduce", "--quick", "--jobs", "2", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    return mpq("reproduce", "--quick", "--jobs", "2", *args, timeout=timeout)
 
 
 def _tables(out) -> dict[str, pd.DataFrame]:
@@ -329,13 +326,11 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
     assert (out / "report" / "tables" / "capacity_seller.csv").read_bytes() != b""
 
     # mpq run -m itself never writes into a sweep that holds runs
-    proc = subprocess.run([*MPQ, "run", "-m", "experiment=capacity_table",
-                           f"hydra.sweep.dir={out / 'capacity_table'}"],
-                          capture_output=True, text=True, timeout=120)
+    proc = mpq("run", "-m", "experiment=capacity_table",
+               f"hydra.sweep.dir={out / 'capacity_table'}")
     assert proc.returncode == 2 and "never overwritten" in proc.stderr, proc.stderr
     # a quick reproduce's folder takes no full one (nor the other way round)
-    full = subprocess.run([*MPQ, "reproduce", "--out", str(out), "--only", "capacity_table"],
-                          capture_output=True, text=True, timeout=60)
+    full = mpq("reproduce", "--out", str(out), "--only", "capacity_table", timeout=60)
     assert full.returncode == 2
     assert full.stderr.strip().splitlines() == [
         f"mpq reproduce: error: --out: {out} holds a quick reproduce; run quick into it "

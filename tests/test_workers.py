@@ -140,6 +140,32 @@ def test_a_command_forked_from_the_server_runs_as_mpq_would(tmp_path):
     assert err.read_text().strip().splitlines()[-1].startswith("mpq run: error: ")
 
 
+@pytest.mark.parametrize("forkserver", [True, False])
+def test_a_commands_output_and_folder_are_the_ones_given(tmp_path, monkeypatch, forkserver):
+    from mpq_cli import workers
+
+    monkeypatch.setattr(workers, "FORKSERVER", forkserver and workers.FORKSERVER)
+    (tmp_path / "here").mkdir()
+    out, err = tmp_path / "out.txt", tmp_path / "err.txt"
+    cmd = workers.start_command("mpq_cli.cli", [
+        "run", "env=gridworld", "agent.experiences=10", "logger=off", "hydra.run.dir=r",
+        "--cfg", "job"], dict(os.environ), str(err), str(out), cwd=str(tmp_path / "here"))
+    assert cmd.wait(timeout=120) == 0, err.read_text()
+    assert "experiences: 10" in out.read_text()  # --cfg job prints the config to stdout
+    slow = workers.start_command("mpq_cli.cli", ["run", "env=gridworld", "logger=off",
+                                                 "agent.experiences=10", "hydra.run.dir=r"],
+                                 dict(os.environ), str(err), cwd=str(tmp_path / "here"))
+    assert slow.wait(timeout=120) == 0, err.read_text()
+    assert (tmp_path / "here" / "r" / "summary.json").is_file()  # run in the folder given
+    if forkserver:  # a command that does not end in time is ended
+        hung = workers.start_command("mpq_cli.cli", ["run", "env=worm", "logger=off",
+                                                     f"hydra.run.dir={tmp_path / 'w'}"],
+                                     dict(os.environ), str(err))
+        assert hung.wait(timeout=0.5) is None
+        hung.kill()
+        assert hung.wait(timeout=30) == -9
+
+
 def test_without_a_fork_server_a_command_is_a_process_of_its_own(tmp_path, monkeypatch):
     from mpq_cli import workers
 

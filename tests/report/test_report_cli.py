@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import mpq_commands
 import pytest
 
 from mpq_cli.cli import main
@@ -34,8 +35,8 @@ def no_figures(monkeypatch):
 
 
 def mpq(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "mpq_cli.cli", *args], capture_output=True,
-                          text=True, timeout=300)
+    """``mpq ARGS``, forked from the fork server (tests/mpq_commands.py)."""
+    return mpq_commands.mpq(*args, timeout=300)
 
 
 def links(md: Path) -> list[str]:
