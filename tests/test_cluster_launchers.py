@@ -221,6 +221,7 @@ def test_mpq_ray_composes_to_the_ray_launcher(tmp_path):
     assert launcher["ray"]["remote"]["num_cpus"] == 1
 
 
+@pytest.mark.slow  # Ray's start alone is most of it; .ci/run runs the slow tests on their own
 def test_mpq_ray_runs_a_two_job_sweep_on_a_local_ray(tmp_path):
     _needs_ray()
     # address: null starts a local Ray for the sweep, shut down when mpq exits; its dashboard

@@ -104,7 +104,7 @@ def test_a_wheel_installed_in_a_fresh_venv_runs_from_an_empty_folder(tmp_path):
         assert proc.returncode == 0, (args, proc.stderr[-3000:])
         assert "complete in" in proc.stderr, proc.stderr[-3000:]
     sweeps = list((empty / "results" / "sweeps").rglob("summary.json"))
-    assert len(sweeps) == 9  # 3 methods x 3 protocols, one seed
+    assert len(sweeps) == 12  # 4 methods (table, batch, moving, tiles) x 3 protocols, a seed
     # the installed package, not this checkout, did the work
     where = subprocess.run([str(py), "-c", "import mpq_cli; print(mpq_cli.__file__)"],
                            cwd=empty, env=env, capture_output=True, text=True, check=True)

@@ -6,15 +6,19 @@ the logs against the closed schemas."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 PLUGIN = Path(__file__).resolve().parent.parent / "examples" / "mpq-chain"
 
 
+@pytest.mark.slow  # a pip install and another test session; .ci/run runs the slow tests
 def test_a_plugin_package_adds_its_components(tmp_path):
     source = tmp_path / "src"
     shutil.copytree(PLUGIN, source, ignore=shutil.ignore_patterns("build", "*.egg-info",
@@ -32,6 +36,31 @@ def test_a_plugin_package_adds_its_components(tmp_path):
                           text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-4000:] + done.stderr[-2000:]
     assert " passed" in done.stdout and "skipped" not in done.stdout
+
+
+def test_the_plugins_source_on_the_path_adds_its_components_to_a_run(tmp_path):
+    # the quick form of the test above (which .ci/run runs): the example's own source and
+    # entry points, as its pyproject.toml declares them, put on the path without an install
+    import tomllib
+
+    project = tomllib.loads((PLUGIN / "pyproject.toml").read_text())["project"]
+    info = tmp_path / f"mpq_chain-{project['version']}.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {project['name']}\n"
+                                   f"Version: {project['version']}\n")
+    points = project["entry-points"]["mpq.components"]
+    (info / "entry_points.txt").write_text(
+        "[mpq.components]\n" + "".join(f"{k} = {v}\n" for k, v in points.items()))
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(PLUGIN / "src")])}
+    done = subprocess.run([sys.executable, "-m", "mpq_cli", "run", "env=chain",
+                           "approx=linear", "agent.experiences=300", "protocol.eval_every=150",
+                           "logger.progress=off", "hydra.run.dir=r"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert (summary["env"], summary["approx"], summary["status"]) == (
+        "chain", "linear", "complete")
+    assert "value_fraction" in summary["eval"]
 
 
 def test_a_broken_plugin_is_one_line_and_exit_2(tmp_path):

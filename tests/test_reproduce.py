@@ -23,9 +23,9 @@ LONGEST_FIRST = sorted(EXPERIMENTS, key=lambda n: (-FOUND[n].cost, n))
 MPQ = [sys.executable, "-m", "mpq_cli.cli"]
 
 
-def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path):
+def test_quick_reproduce_runs_every_experiment_and_reports(tmp_path, capsys):
     out = tmp_path / "repro"
-    proc = mpq("reproduce", "--quick", "--out", str(out), "--jobs", "2", timeout=600)
+    proc = _reproduce(capsys, "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     # two lanes share the two jobs: the longest two sweeps start together, and each
     # experiment starts once and ends once
@@ -248,8 +248,17 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path, sweeps_started):
 
 
 # ---------------------------------------------------------------- running again into --out
-def _reproduce(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return mpq("reproduce", "--quick", "--jobs", "2", *args, timeout=timeout)
+def _reproduce(capsys: pytest.CaptureFixture[str],
+               *args: str) -> subprocess.CompletedProcess[str]:
+    """``mpq reproduce --quick --jobs 2 ARGS`` in this process, its output captured: its
+    sweeps start as forks of this process's fork server, as they would of its own (a
+    command of its own would start a server again: 2.5 s of one core each time)."""
+    from mpq_cli.reproduce import reproduce_main
+
+    argv = ["--quick", "--jobs", "2", *args]
+    code = reproduce_main(argv)
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(["mpq", "reproduce", *argv], code, out, err)
 
 
 def _tables(out) -> dict[str, pd.DataFrame]:
@@ -272,18 +281,18 @@ def _job_dirs(sweep) -> list:
     return sorted(p for p in sweep.iterdir() if p.is_dir() and not p.name.startswith("."))
 
 
-def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_path):
+def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_path, capsys):
     from mpq_cli import resume
     from mpq_cli.app import CONF_DIR
 
     out = tmp_path / "repro"
-    first = _reproduce("--out", str(out), "--only", "capacity_table")
+    first = _reproduce(capsys, "--out", str(out), "--only", "capacity_table")
     assert first.returncode == 0, first.stderr
     assert "mpq reproduce: 2 jobs: 2 ran, 0 reused from an earlier invocation" in first.stdout
     csv = (out / "report" / "tables" / "capacity_seller.csv").read_bytes()
 
     # unchanged: no sweep starts and the report stands, byte for byte
-    again = _reproduce("--out", str(out), "--only", "capacity_table")
+    again = _reproduce(capsys, "--out", str(out), "--only", "capacity_table")
     assert again.returncode == 0, again.stderr
     assert "mpq reproduce: capacity_table: all 2 jobs done already, reused" in again.stdout
     assert "mpq reproduce: report kept" in again.stdout
@@ -296,7 +305,7 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
     # and a run of a grid larger once: no job has it, so it goes once the sweep has ended
     old = out / "capacity_table" / "7_seed=7"
     shutil.copytree(first_run, old)
-    partial = _reproduce("--out", str(out), "--only", "capacity_table")
+    partial = _reproduce(capsys, "--out", str(out), "--only", "capacity_table")
     assert partial.returncode == 0, partial.stderr
     assert ("mpq reproduce: 2 jobs: 1 ran, 1 reused from an earlier invocation; 1 runs no "
             "sweep has any more removed") in partial.stdout, partial.stdout
@@ -315,13 +324,13 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
             path = d / name
             if path.exists():
                 path.write_text(path.read_text().replace(fp, "0.0.0+old"))
-    stale = _reproduce("--out", str(out), "--only", "capacity_table")
+    stale = _reproduce(capsys, "--out", str(out), "--only", "capacity_table")
     assert "mpq reproduce: 2 jobs: 2 ran, 0 reused" in stale.stdout, stale.stdout
     # each sweep its own record (the unchanged invocation started none)
     assert sorted(p.name for p in (out / "capacity_table").glob("jobs*.jsonl")) == [
         "jobs.1.jsonl", "jobs.2.jsonl", "jobs.jsonl"]
 
-    fresh = _reproduce("--out", str(out), "--only", "capacity_table", "--fresh")
+    fresh = _reproduce(capsys, "--out", str(out), "--only", "capacity_table", "--fresh")
     assert "mpq reproduce: 2 jobs: 2 ran, 0 reused" in fresh.stdout, fresh.stdout
     assert (out / "report" / "tables" / "capacity_seller.csv").read_bytes() != b""
 
@@ -337,7 +346,7 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
         f"(with --quick), or choose another --out"]
 
 
-def test_an_interrupted_reproduce_finishes_only_what_was_left(tmp_path):
+def test_an_interrupted_reproduce_finishes_only_what_was_left(tmp_path, capsys):
     import signal
     import time
 
@@ -358,11 +367,11 @@ def test_an_interrupted_reproduce_finishes_only_what_was_left(tmp_path):
     done = jobs.read_text().count('"status": "complete"')
     assert 2 <= done < 8  # halfway
 
-    rest = _reproduce("--out", str(out), "--only", "capacity")
+    rest = _reproduce(capsys, "--out", str(out), "--only", "capacity")
     assert rest.returncode == 0, rest.stderr
     assert f"mpq reproduce: 8 jobs: {8 - done} ran, {done} reused" in rest.stdout, rest.stdout
     whole = tmp_path / "whole"
-    assert _reproduce("--out", str(whole), "--only", "capacity").returncode == 0
+    assert _reproduce(capsys, "--out", str(whole), "--only", "capacity").returncode == 0
     _same_tables(out, whole)
 
 
