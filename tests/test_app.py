@@ -411,7 +411,8 @@ def test_a_run_records_the_tuning_file_it_composed(tmp_path):
     assert yaml.safe_load((d / "config.yaml").read_text())["approx"]["fallback"] == "counts"
 
 
-def _start_long_run(tmp_path: Path, *more: str) -> tuple[subprocess.Popen[str], Path]:
+def _start_long_run(tmp_path: Path, *more: str,
+                    learn_s: float = 3.0) -> tuple[subprocess.Popen[str], Path]:
     # the worm learns about 1,000 steps/s: a 10^6-step budget runs until we stop it
     proc = subprocess.Popen(
         [*MPQ, "run", "env=worm", "approx=moving", "agent.experiences=1000000",
@@ -424,7 +425,7 @@ def _start_long_run(tmp_path: Path, *more: str) -> tuple[subprocess.Popen[str], 
         assert proc.poll() is None, proc.communicate()
         assert time.monotonic() < deadline, "the run did not start"
         time.sleep(0.1)
-    time.sleep(3.0)  # about three flush intervals of experiences
+    time.sleep(learn_s)  # 3 s: about three flush intervals of experiences
     return proc, tmp_path / "run"
 
 
@@ -484,7 +485,7 @@ def test_sigkill_of_the_run_alone_lets_the_writer_finish_the_file(tmp_path):
 
 
 def test_sigint_finishes_the_file_and_says_interrupted(tmp_path):
-    proc, d = _start_long_run(tmp_path)
+    proc, d = _start_long_run(tmp_path, learn_s=1.5)  # past the 500 experiences asked
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole foreground group
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -501,7 +502,7 @@ def test_sigint_finishes_the_file_and_says_interrupted(tmp_path):
 
 @pytest.mark.skipif(os.name != "posix", reason="signals")
 def test_sigterm_is_an_interrupt_too(tmp_path):
-    proc, d = _start_long_run(tmp_path)
+    proc, d = _start_long_run(tmp_path, learn_s=0.5)
     proc.send_signal(signal.SIGTERM)
     proc.communicate(timeout=60)
     assert json.loads((d / "summary.json").read_text())["status"] == "interrupted"

@@ -97,6 +97,7 @@ def launcher_cfg(tmp_path: Path, launcher: str) -> dict:
 
 
 # ------------------------------------------------------------------------------ submitit / SLURM
+@pytest.mark.slow  # submitit's processes start one by one; .ci/run runs the slow tests on their own
 def test_submitit_local_runs_a_two_job_sweep(tmp_path):
     _needs_submitit()
     proc = mpq("-m", "hydra/launcher=submitit_local", *SWEEP, cwd=tmp_path)
@@ -188,6 +189,7 @@ def stand_in_slurm(tmp_path: Path) -> tuple[dict[str, str], Path]:
     return env, state
 
 
+@pytest.mark.slow  # each job a submitit process of its own; .ci/run runs the slow tests
 def test_mpq_slurm_sweep_through_stand_in_slurm_commands(tmp_path):
     env, state = stand_in_slurm(tmp_path)
     proc = mpq("-m", "hydra/launcher=mpq_slurm", *SWEEP, cwd=tmp_path, env=env)

@@ -248,14 +248,14 @@ def test_lanes_split_the_jobs(monkeypatch, tmp_path, sweeps_started):
 
 
 # ---------------------------------------------------------------- running again into --out
-def _reproduce(capsys: pytest.CaptureFixture[str],
-               *args: str) -> subprocess.CompletedProcess[str]:
-    """``mpq reproduce --quick --jobs 2 ARGS`` in this process, its output captured: its
+def _reproduce(capsys: pytest.CaptureFixture[str], *args: str,
+               jobs: int = 2) -> subprocess.CompletedProcess[str]:
+    """``mpq reproduce --quick --jobs JOBS ARGS`` in this process, its output captured: its
     sweeps start as forks of this process's fork server, as they would of its own (a
     command of its own would start a server again: 2.5 s of one core each time)."""
     from mpq_cli.reproduce import reproduce_main
 
-    argv = ["--quick", "--jobs", "2", *args]
+    argv = ["--quick", "--jobs", str(jobs), *args]
     code = reproduce_main(argv)
     out, err = capsys.readouterr()
     return subprocess.CompletedProcess(["mpq", "reproduce", *argv], code, out, err)
@@ -286,13 +286,15 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
     from mpq_cli.app import CONF_DIR
 
     out = tmp_path / "repro"
-    first = _reproduce(capsys, "--out", str(out), "--only", "capacity_table")
+    # one job at a time: each sweep runs its jobs in its own process, with no workers to
+    # start (1.5-2 s a sweep); what is reused is the same with any number of lanes
+    first = _reproduce(capsys, "--out", str(out), "--only", "capacity_table", jobs=1)
     assert first.returncode == 0, first.stderr
     assert "mpq reproduce: 2 jobs: 2 ran, 0 reused from an earlier invocation" in first.stdout
     csv = (out / "report" / "tables" / "capacity_seller.csv").read_bytes()
 
     # unchanged: no sweep starts and the report stands, byte for byte
-    again = _reproduce(capsys, "--out", str(out), "--only", "capacity_table")
+    again = _reproduce(capsys, "--out", str(out), "--only", "capacity_table", jobs=1)
     assert again.returncode == 0, again.stderr
     assert "mpq reproduce: capacity_table: all 2 jobs done already, reused" in again.stdout
     assert "mpq reproduce: report kept" in again.stdout
@@ -305,7 +307,7 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
     # and a run of a grid larger once: no job has it, so it goes once the sweep has ended
     old = out / "capacity_table" / "7_seed=7"
     shutil.copytree(first_run, old)
-    partial = _reproduce(capsys, "--out", str(out), "--only", "capacity_table")
+    partial = _reproduce(capsys, "--out", str(out), "--only", "capacity_table", jobs=1)
     assert partial.returncode == 0, partial.stderr
     assert ("mpq reproduce: 2 jobs: 1 ran, 1 reused from an earlier invocation; 1 runs no "
             "sweep has any more removed") in partial.stdout, partial.stdout
@@ -324,13 +326,14 @@ def test_a_second_reproduce_reuses_what_is_finished_and_runs_what_is_not(tmp_pat
             path = d / name
             if path.exists():
                 path.write_text(path.read_text().replace(fp, "0.0.0+old"))
-    stale = _reproduce(capsys, "--out", str(out), "--only", "capacity_table")
+    stale = _reproduce(capsys, "--out", str(out), "--only", "capacity_table", jobs=1)
     assert "mpq reproduce: 2 jobs: 2 ran, 0 reused" in stale.stdout, stale.stdout
     # each sweep its own record (the unchanged invocation started none)
     assert sorted(p.name for p in (out / "capacity_table").glob("jobs*.jsonl")) == [
         "jobs.1.jsonl", "jobs.2.jsonl", "jobs.jsonl"]
 
-    fresh = _reproduce(capsys, "--out", str(out), "--only", "capacity_table", "--fresh")
+    fresh = _reproduce(capsys, "--out", str(out), "--only", "capacity_table", "--fresh",
+                       jobs=1)
     assert "mpq reproduce: 2 jobs: 2 ran, 0 reused" in fresh.stdout, fresh.stdout
     assert (out / "report" / "tables" / "capacity_seller.csv").read_bytes() != b""
 
@@ -367,11 +370,12 @@ def test_an_interrupted_reproduce_finishes_only_what_was_left(tmp_path, capsys):
     done = jobs.read_text().count('"status": "complete"')
     assert 2 <= done < 8  # halfway
 
-    rest = _reproduce(capsys, "--out", str(out), "--only", "capacity")
+    # the rest, and the whole for comparison, one job at a time (no workers to start)
+    rest = _reproduce(capsys, "--out", str(out), "--only", "capacity", jobs=1)
     assert rest.returncode == 0, rest.stderr
     assert f"mpq reproduce: 8 jobs: {8 - done} ran, {done} reused" in rest.stdout, rest.stdout
     whole = tmp_path / "whole"
-    assert _reproduce(capsys, "--out", str(whole), "--only", "capacity").returncode == 0
+    assert _reproduce(capsys, "--out", str(whole), "--only", "capacity", jobs=1).returncode == 0
     _same_tables(out, whole)
 
 

@@ -91,7 +91,8 @@ def test_a_run_killed_outright_reads_as_killed_and_its_log_recovers(tmp_path, ca
     d = tmp_path / "run"
     proc = subprocess.Popen(
         [sys.executable, "-m", "mpq_cli", "run", "env=seller", "approx=table",
-         "agent.experiences=100000000", "logger.progress=off", f"hydra.run.dir={d}"],
+         "agent.experiences=100000000", "logger.progress=off", "logger.every=50",
+         f"hydra.run.dir={d}"],
         start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120
@@ -131,5 +132,6 @@ def test_a_run_killed_outright_reads_as_killed_and_its_log_recovers(tmp_path, ca
                for _, ch, m in make_reader(fh).iter_messages(log_time_order=False)]
     assert len(got) == kept["messages"] > 0
     indices = [m["index"] for topic, m in got if topic == TOPIC_EXPERIENCE]
-    assert indices == list(range(kept["topics"][TOPIC_EXPERIENCE]["count"]))
+    # logger.every=50 keeps the log, and the reading of it, small: every 50th experience
+    assert indices == list(range(0, 50 * kept["topics"][TOPIC_EXPERIENCE]["count"], 50))
     assert summarise(d / "run.recovered.mcap")["finished"] is True

@@ -323,6 +323,7 @@ def _summary(tmp_path: Path, name: str, *flags: str) -> dict:
     return summary
 
 
+@pytest.mark.slow  # a new interpreter without asserts; .ci/run runs the slow tests
 def test_python_dash_O_runs_the_worm_as_a_normal_run(tmp_path):
     # no check of a runtime condition is an assert, which python -O would drop
     assert _summary(tmp_path, "O", "-O") == _summary(tmp_path, "plain")
