@@ -677,9 +677,12 @@ def main(argv: Sequence[str]) -> int:
     from mpq_cli.hydra_hooks import checked_once, mode_known, plugins_scanned_once, values_copied
     from mpq_cli.interrupts import interrupts
     from mpq_cli.resume import may_resume
-    from mpq_cli.workers import forked_workers, freeze_start_up
+    from mpq_cli.workers import forked_workers, freeze_start_up, guessed_workers, serve_ahead
 
     register()
+    ahead = guessed_workers(argv)
+    if ahead is not None:  # the workers' server starts while pre-flight runs
+        serve_ahead(ahead)
     try:
         n_jobs, multirun, dir_key, target, echo, workers, mode = preflight(argv)
     except SystemExit as exc:  # one line on stderr already

@@ -38,7 +38,8 @@ from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 __all__ = ["PRELOAD", "THREAD_VARS", "Command", "forked_workers", "freeze_start_up",
-           "in_process", "loky_processes", "start_command", "thread_caps"]
+           "guessed_workers", "in_process", "loky_processes", "serve_ahead", "start_command",
+           "thread_caps"]
 
 PRELOAD = "mpq_cli._preload"
 """The module the fork server imports before it forks the first process."""
@@ -143,9 +144,11 @@ def _serve(environ: Mapping[str, str], survive_term: bool = False) -> None:
     term = None
     if survive_term and threading.current_thread() is threading.main_thread():
         term = signal.signal(signal.SIGTERM, signal.SIG_IGN)  # an ignored signal stays so
+    global _SERVING
     try:
         multiprocessing.set_forkserver_preload([PRELOAD])
         multiprocessing.forkserver.ensure_running()
+        _SERVING = True
     finally:
         if term is not None:
             signal.signal(signal.SIGTERM, term)
@@ -156,19 +159,75 @@ def _serve(environ: Mapping[str, str], survive_term: bool = False) -> None:
                 os.environ[var] = value
 
 
+_SERVING = False
+"""Whether this process has started the fork server."""
+
+_AHEAD: dict[str, str] | None = None
+"""The thread caps of the server :func:`serve_ahead` started, until a sweep takes it."""
+
+
+def guessed_workers(argv: Sequence[str]) -> int | None:
+    """The loky workers ``mpq run ARGV`` will start, as far as its command line tells
+    without composing: a sweep (``-m``) on the default joblib launcher, with the
+    ``hydra.launcher.n_jobs`` it gives (default: every core); None where the command line
+    names another config folder, config or launcher, or sets any launcher setting but
+    ``n_jobs``, or runs one job at a time."""
+    args = list(argv)
+    if not FORKSERVER or not ({"-m", "--multirun"} & set(args)):
+        return None
+    n_jobs = -1
+    for arg in args:
+        key, _, value = arg.lstrip("+~").partition("=")
+        if arg.startswith("-") or key in ("hydra/launcher", "hydra.searchpath"):
+            if arg not in ("-m", "--multirun"):
+                return None  # --config-dir, -cn, ...: a launcher we cannot read from here
+        elif key == "hydra.launcher.n_jobs":
+            try:
+                n_jobs = int(value)
+            except ValueError:
+                return None
+        elif key.startswith("hydra.launcher"):
+            return None
+    import joblib
+
+    try:
+        workers = int(joblib.effective_n_jobs(n_jobs))
+    except ValueError:  # n_jobs=0: pre-flight says what is wrong with it
+        return None
+    return workers if workers > 1 else None
+
+
+def serve_ahead(workers: int) -> None:
+    """Start the fork server :func:`forked_workers` will want for ``workers`` workers now:
+    it imports and loads for 2-2.5 s, as long as pre-flight and Hydra's composition of a
+    sweep take, so a server started before them is ready when the first job is (started
+    after pre-flight, the first job waited about 1.5 s for it). A sweep that turns out to
+    want other thread caps stops it and starts its own."""
+    global _AHEAD
+    if not _SERVING:  # a server running already (a process's earlier sweep) stays as it is
+        _AHEAD = thread_caps(workers)
+        _serve(_AHEAD)
+
+
 @contextlib.contextmanager
 def forked_workers(workers: int | None) -> Iterator[None]:
     """Within the block, loky starts its workers as forks of a server that has imported and
-    loaded what jobs use (started here, so that it does so while the sweep is composed).
-    ``workers`` (:func:`loky_processes`) None changes nothing. The start method is restored
-    afterwards; the server stays for a later sweep of the same process (with the thread caps
-    of the first)."""
+    loaded what jobs use (started here, so that it does so while the sweep is composed, or
+    before pre-flight by :func:`serve_ahead`). ``workers`` (:func:`loky_processes`) None
+    changes nothing. The start method is restored afterwards; the server stays for a later
+    sweep of the same process (with the thread caps of the first)."""
+    global _AHEAD, _SERVING
     if workers is None:
         yield
         return
     from joblib.externals.loky.backend import context
 
-    _serve(thread_caps(workers))
+    caps = thread_caps(workers)
+    if _AHEAD is not None and _AHEAD != caps:  # started ahead for other caps: not this one
+        multiprocessing.forkserver._forkserver._stop()  # type: ignore[attr-defined]
+        _SERVING = False
+    _AHEAD = None
+    _serve(caps)
     before = context.get_start_method()
     context.set_start_method("forkserver", force=True)
     try:

@@ -231,3 +231,55 @@ print(gone() is None, count > 0, gc.get_freeze_count() == count)
                           timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["True", "True", "True"]
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["-m", "env=seller", "seed=0,1"], "cores"),
+    (["--multirun", "hydra.launcher.n_jobs=3", "seed=0,1"], 3),
+    (["env=seller"], None),  # one run: no workers
+    (["-m", "hydra.launcher.n_jobs=1", "seed=0,1"], None),  # one job at a time, in-process
+    (["-m", "hydra/launcher=mpq_ray", "seed=0,1"], None),  # another launcher
+    (["-m", "hydra.launcher.backend=threading", "seed=0,1"], None),
+    (["-m", "--config-dir", "mine", "seed=0,1"], None),  # a launcher we cannot read here
+    (["-m", "hydra.launcher.n_jobs=x"], None),
+    (["-m", "hydra.launcher.n_jobs=0"], None),  # refused by pre-flight, not here
+])
+def test_the_workers_a_sweep_will_start_are_guessed_from_its_command_line(argv, expected):
+    import joblib
+
+    from mpq_cli import workers
+
+    cores = joblib.cpu_count()
+    if expected == "cores":
+        expected = cores if cores > 1 else None
+    assert workers.guessed_workers(argv) == (expected if workers.FORKSERVER else None)
+
+
+AHEAD_SCRIPT = r"""
+import json, os
+import multiprocessing.forkserver as fs
+from mpq_cli import workers
+
+os.environ.pop("OMP_NUM_THREADS", None)
+workers.serve_ahead(2)
+first = fs._forkserver._forkserver_pid
+with workers.forked_workers(2):  # the same caps: the server started ahead
+    same = fs._forkserver._forkserver_pid
+workers._AHEAD = None
+workers.serve_ahead(2)  # a server runs already: nothing started
+again = fs._forkserver._forkserver_pid
+workers._AHEAD = workers.thread_caps(2)
+os.environ["OMP_NUM_THREADS"] = "7"  # the sweep wants other caps than the guess had
+with workers.forked_workers(2):
+    other = fs._forkserver._forkserver_pid
+print(json.dumps([first, same, again, other]))
+"""
+
+
+@pytest.mark.skipif(not W.FORKSERVER, reason="needs the fork server")
+def test_a_server_started_ahead_is_the_sweeps_unless_its_thread_caps_differ():
+    proc = subprocess.run([sys.executable, "-c", AHEAD_SCRIPT], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    first, same, again, other = json.loads(proc.stdout)
+    assert first == same == again and other not in (None, first)
