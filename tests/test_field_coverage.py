@@ -167,8 +167,10 @@ def _summary(path: Path) -> dict[str, Any]:
                                   "history", "stats", "trajectories", "status", "error")}
 
 
+# one case a problem and approximator, so that the test session's workers share them out
+@pytest.mark.parametrize("approx", list(R.APPROXES))
 @pytest.mark.parametrize("env", list(R.ENVS))
-def test_every_setting_changes_the_run_or_is_refused(env, tmp_path):
+def test_every_setting_changes_the_run_or_is_refused(env, approx, tmp_path):
     from hydra import compose, initialize_config_dir
 
     from mpq_cli.app import CONF_DIR
@@ -177,57 +179,56 @@ def test_every_setting_changes_the_run_or_is_refused(env, tmp_path):
     register()
     silent: list[str] = []
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3", job_name="t"):
-        for approx in R.APPROXES:
-            base = compose("config", overrides=[f"env={env}", f"approx={approx}", "logger=off",
-                                                *BASE[env], *BASE_APPROX.get(approx, []),
-                                                *BASE_APPROX.get(f"{env}:{approx}", [])])
-            preset = compose("config", overrides=[f"env={env}", f"approx={approx}"])
+        base = compose("config", overrides=[f"env={env}", f"approx={approx}", "logger=off",
+                                            *BASE[env], *BASE_APPROX.get(approx, []),
+                                            *BASE_APPROX.get(f"{env}:{approx}", [])])
+        preset = compose("config", overrides=[f"env={env}", f"approx={approx}"])
 
-            def runs(cfg: DictConfig, where: Path, preset: DictConfig = preset
-                     ) -> dict[str, Any] | str:
-                try:
-                    s = validate(cfg)
-                    check_unread(cfg, preset, s)
-                    build(s)
-                except ConfigError as exc:
-                    return str(exc)
-                run(cfg, where)
-                return _summary(where)
+        def runs(cfg: DictConfig, where: Path, preset: DictConfig = preset
+                 ) -> dict[str, Any] | str:
+            try:
+                s = validate(cfg)
+                check_unread(cfg, preset, s)
+                build(s)
+            except ConfigError as exc:
+                return str(exc)
+            run(cfg, where)
+            return _summary(where)
 
-            first = runs(base, tmp_path / f"{approx}_base")
-            if isinstance(first, str):  # this approx cannot run this problem at all
+        first = runs(base, tmp_path / f"{approx}_base")
+        if isinstance(first, str):  # this approx cannot run this problem at all
+            pytest.skip(f"approx={approx} does not run env={env}: {first}")
+        rows = [(k, f, o) for k, f, o in _fields("approx", APPROXES[approx])]
+        if approx == "moving":
+            for prefix, cls in (("env", ENVS[env]), ("protocol", PROTOCOLS[env]),
+                                ("agent", AgentConfig)):
+                rows += list(_fields(prefix, cls))
+        logged: list[tuple[str, Any]] | None = None  # the base run's log, if needed
+        for n, (key, f, owner) in enumerate(rows):
+            value = OmegaConf.select(base, key)
+            new = _changed(env, key, value, f, owner)
+            if new is None:
+                silent.append(f"{approx}: {key}: no value to change it to; add one")
                 continue
-            rows = [(k, f, o) for k, f, o in _fields("approx", APPROXES[approx])]
-            if approx == "moving":
-                for prefix, cls in (("env", ENVS[env]), ("protocol", PROTOCOLS[env]),
-                                    ("agent", AgentConfig)):
-                    rows += list(_fields(prefix, cls))
-            logged: list[tuple[str, Any]] | None = None  # the base run's log, if needed
-            for n, (key, f, owner) in enumerate(rows):
-                value = OmegaConf.select(base, key)
-                new = _changed(env, key, value, f, owner)
-                if new is None:
-                    silent.append(f"{approx}: {key}: no value to change it to; add one")
-                    continue
-                if f"{env}:{key}" in NO_EFFECT_SEEN:
-                    continue
-                cfg = base.copy()
-                also: dict[str, Any] = {}
-                if isinstance(new, tuple):  # a value that needs another setting with it
-                    new, also = new
-                for k, v in {key: new, **also}.items():
-                    OmegaConf.update(cfg, k, v, merge=False)
-                got = runs(cfg, tmp_path / f"{approx}_{n}")
-                if isinstance(got, str):
-                    # the line names the key the change set (first, or as what a grid
-                    # is made of)
-                    assert key in got, f"{key}={new!r}: refused without naming it: {got}"
-                    continue
-                if got == first:  # the same results: do the experiences or values differ?
-                    if logged is None:
-                        run(_logged(base), tmp_path / f"{approx}_base_log")
-                        logged = _messages(tmp_path / f"{approx}_base_log")
-                    run(_logged(cfg), tmp_path / f"{approx}_{n}_log")
-                    if _messages(tmp_path / f"{approx}_{n}_log") == logged:
-                        silent.append(f"{approx}: {key}={new!r}")
+            if f"{env}:{key}" in NO_EFFECT_SEEN:
+                continue
+            cfg = base.copy()
+            also: dict[str, Any] = {}
+            if isinstance(new, tuple):  # a value that needs another setting with it
+                new, also = new
+            for k, v in {key: new, **also}.items():
+                OmegaConf.update(cfg, k, v, merge=False)
+            got = runs(cfg, tmp_path / f"{approx}_{n}")
+            if isinstance(got, str):
+                # the line names the key the change set (first, or as what a grid
+                # is made of)
+                assert key in got, f"{key}={new!r}: refused without naming it: {got}"
+                continue
+            if got == first:  # the same results: do the experiences or values differ?
+                if logged is None:
+                    run(_logged(base), tmp_path / f"{approx}_base_log")
+                    logged = _messages(tmp_path / f"{approx}_base_log")
+                run(_logged(cfg), tmp_path / f"{approx}_{n}_log")
+                if _messages(tmp_path / f"{approx}_{n}_log") == logged:
+                    silent.append(f"{approx}: {key}={new!r}")
     assert not silent, f"env={env}: accepted and did not change the run: {silent}"

@@ -44,9 +44,16 @@ def links(md: Path) -> list[str]:
             if "://" not in t]
 
 
-def test_mpq_report_writes_the_report_and_every_link_resolves(root, tmp_path):
-    d = copy_sweep(root, tmp_path / "sweep")
-    proc = mpq("report", str(d))
+@pytest.fixture(scope="module")
+def reported(root, tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """``mpq report DIR`` (the command) on a copy of the sweep, made once for the tests that
+    read a whole report with its figures."""
+    d = copy_sweep(root, tmp_path_factory.mktemp("reported") / "sweep")
+    return d, mpq("report", str(d))
+
+
+def test_mpq_report_writes_the_report_and_every_link_resolves(reported):
+    d, proc = reported
     assert proc.returncode == EXIT_OK, proc.stderr
     md = d / "report" / "REPORT.md"
     assert md.is_file()
@@ -216,41 +223,42 @@ class TtyLike(io.StringIO):
         return True
 
 
-def test_the_progress_bar_is_drawn_on_a_terminal_only_and_changes_no_file(root, tmp_path,
+def test_the_progress_bar_is_drawn_on_a_terminal_only_and_changes_no_file(reported, tmp_path,
                                                                           monkeypatch, capsys):
-    # off a terminal (capsys's stderr is not one): nothing on stderr, one closing line
-    assert main(["report", str(root), "--out", str(tmp_path / "off")]) == EXIT_OK
-    captured = capsys.readouterr()
-    assert captured.err == "" and len(captured.out.splitlines()) == 1
+    # off a terminal (the command's stderr is a file): nothing on stderr, one closing line
+    d, proc = reported
+    off = d / "report"
+    assert proc.returncode == EXIT_OK and proc.stderr == "" and len(
+        proc.stdout.splitlines()) == 1, proc.stdout + proc.stderr
     tty = TtyLike()
     monkeypatch.setattr(sys, "stderr", tty)
-    assert main(["report", str(root), "--out", str(tmp_path / "tty")]) == EXIT_OK
+    assert main(["report", str(d), "--out", str(tmp_path / "tty")]) == EXIT_OK
     bar = tty.getvalue()
-    runs, problems = load_runs(root)
+    runs, problems = load_runs(d)
     total = 1 + len(catalog.TABLES) + catalog.figure_steps(runs)
     assert bar.startswith("\rmpq report:") and f"| {total}/{total} [" in bar, bar[-300:]
     for step in (f"{len(runs) + len(problems)} runs read", "table4_1", "q_function_seller",
                  "trajectories_worm", "done"):
         assert step in bar, step
-    assert capsys.readouterr().out == captured.out.replace(str(tmp_path / "off"),
-                                                           str(tmp_path / "tty"))
+    assert capsys.readouterr().out == proc.stdout.replace(str(off), str(tmp_path / "tty"))
     # the same files, byte for byte (REPORT.md up to its own directory; the SVGs up to the
     # random element ids matplotlib gives every drawing)
-    off = sorted(p.relative_to(tmp_path / "off") for p in (tmp_path / "off").rglob("*"))
-    assert off == sorted(p.relative_to(tmp_path / "tty") for p in (tmp_path / "tty").rglob("*"))
+    files = sorted(p.relative_to(off) for p in off.rglob("*"))
+    assert files == sorted(p.relative_to(tmp_path / "tty") for p in (tmp_path / "tty").rglob("*"))
     ids = re.compile(rb"\b(image|[a-z])[0-9a-f]{10}\b")
-    for rel in off:
-        a, b = tmp_path / "off" / rel, tmp_path / "tty" / rel
+    for rel in files:
+        a, b = off / rel, tmp_path / "tty" / rel
         if a.is_dir():
             continue
         if rel.name == "REPORT.md":
-            assert a.read_text().replace(str(tmp_path / "off"), "") == \
+            assert a.read_text().replace(str(off), "") == \
                 b.read_text().replace(str(tmp_path / "tty"), "")
         elif rel.suffix == ".svg":
             assert ids.sub(rb"\1", a.read_bytes()) == ids.sub(rb"\1", b.read_bytes()), rel
         else:
             assert a.read_bytes() == b.read_bytes(), rel
-    assert any(rel.suffix == ".png" for rel in off) and any(rel.suffix == ".csv" for rel in off)
+    assert any(rel.suffix == ".png" for rel in files) and any(
+        rel.suffix == ".csv" for rel in files)
 
 
 def test_the_progress_modes(tmp_path, monkeypatch, no_figures):
