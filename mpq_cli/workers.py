@@ -132,11 +132,19 @@ def thread_caps(workers: int, environ: Mapping[str, str] | None = None) -> dict[
     return {var: env.get(var, default) for var in THREAD_VARS}
 
 
+_SERVING = False
+"""Whether this process has started the fork server."""
+
+_AHEAD: dict[str, str] | None = None
+"""The thread caps of the server :func:`serve_ahead` started, until a sweep takes it."""
+
+
 def _serve(environ: Mapping[str, str], survive_term: bool = False) -> None:
     """Start the fork server (once a process), with the thread caps of ``environ`` in its
     environment: numpy's BLAS, loaded there, reads them once. ``survive_term``: the server
     ignores SIGTERM (as it ignores SIGINT), so that a signal to the whole process group
     stops the commands it forked but leaves it to tell their ends to the parent."""
+    global _SERVING
     saved = {var: os.environ.get(var) for var in THREAD_VARS}
     for var in THREAD_VARS:
         if var in environ:
@@ -144,7 +152,6 @@ def _serve(environ: Mapping[str, str], survive_term: bool = False) -> None:
     term = None
     if survive_term and threading.current_thread() is threading.main_thread():
         term = signal.signal(signal.SIGTERM, signal.SIG_IGN)  # an ignored signal stays so
-    global _SERVING
     try:
         multiprocessing.set_forkserver_preload([PRELOAD])
         multiprocessing.forkserver.ensure_running()
@@ -157,13 +164,6 @@ def _serve(environ: Mapping[str, str], survive_term: bool = False) -> None:
                 os.environ.pop(var, None)
             else:
                 os.environ[var] = value
-
-
-_SERVING = False
-"""Whether this process has started the fork server."""
-
-_AHEAD: dict[str, str] | None = None
-"""The thread caps of the server :func:`serve_ahead` started, until a sweep takes it."""
 
 
 def guessed_workers(argv: Sequence[str]) -> int | None:
