@@ -485,7 +485,7 @@ def test_sigkill_of_the_run_alone_lets_the_writer_finish_the_file(tmp_path):
 
 
 def test_sigint_finishes_the_file_and_says_interrupted(tmp_path):
-    proc, d = _start_long_run(tmp_path, learn_s=1.5)  # past the 500 experiences asked
+    proc, d = _start_long_run(tmp_path)  # 3 s: well past the 500 experiences asked, loaded
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole foreground group
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
