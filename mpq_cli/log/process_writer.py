@@ -208,9 +208,7 @@ class ProcessRunLog:
         self._pending.append((int(index), int(episode), floats(s), floats(a), float(r),
                               floats(s_next), bool(terminal), float(delta), bool(applied),
                               self._log_time(index)))
-        if (len(self._pending) + self._buffered >= BATCH
-                or time.monotonic() - self._last_send >= self._send_every):
-            self._send_pending()
+        self._send_if_due()
         return True
 
     def experiences(self, start: int, episode: Any, s: Any, a: Any, r: Any, s_next: Any,
@@ -227,15 +225,29 @@ class ProcessRunLog:
         self._block_pending()  # what came one by one before it goes first
         self._blocks.append(block)
         self._buffered += len(block.indices)
-        if (self._buffered >= BATCH
-                or time.monotonic() - self._last_send >= self._send_every):
-            self._send_pending()
+        self._send_if_due()
         return len(block.indices)
 
-    def _message(self, topic: str, index: int, data: Mapping[str, Any]) -> None:
+    def _send_if_due(self) -> None:
+        """Send what waits once it holds a batch of rows, or half a flush interval after the
+        last send."""
+        if (len(self._pending) + self._buffered >= BATCH
+                or time.monotonic() - self._last_send >= self._send_every):
+            self._send_pending()
+
+    def _message(self, topic: str, index: int, data: Mapping[str, Any],
+                 waits: bool = False) -> None:
+        """Send ``data`` on ``topic`` after what waits; ``waits``: it waits with the rows for
+        the next send instead."""
         message = indexed(topic, index, data)  # checked and made plain here
-        self._send_pending()
-        self._send(("msg", topic, int(index), message, self._log_time(index)))
+        item = ("msg", topic, int(index), message, self._log_time(index))
+        if waits:
+            self._block_pending()
+            self._blocks.append(item)
+            self._send_if_due()
+        else:
+            self._send_pending()
+            self._send(item)
 
     def snapshot(self, index: int, snapshot: Mapping[str, Any]) -> None:
         self._message(TOPIC_SNAPSHOT, index, snapshot)
@@ -246,11 +258,7 @@ class ProcessRunLog:
         # taking a send of its own. (A send for the counters after each block of 100
         # experiences, and one for the block before them, were 0.6 of the run's 3.4 s of a
         # 112,211-experience batch run, the run waiting on the pipe.)
-        message = indexed(TOPIC_STATS, index, counters)
-        self._block_pending()
-        self._blocks.append(("msg", TOPIC_STATS, int(index), message, self._log_time(index)))
-        if time.monotonic() - self._last_send >= self._send_every:
-            self._send_pending()
+        self._message(TOPIC_STATS, index, counters, waits=True)
 
     def eval(self, index: int, results: Mapping[str, Any]) -> None:
         self._message(TOPIC_EVAL, index, results)
