@@ -44,6 +44,9 @@ __all__ = ["PRELOAD", "THREAD_VARS", "Command", "forked_workers", "freeze_start_
 PRELOAD = "mpq_cli._preload"
 """The module the fork server imports before it forks the first process."""
 
+_JOBLIB_LAUNCHER = "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
+"""The ``_target_`` of Hydra's joblib launcher, ``mpq run``'s default."""
+
 FORKSERVER = "forkserver" in multiprocessing.get_all_start_methods()
 """Whether this platform has Python's fork server (not Windows): without it, workers and
 commands start as new interpreters, as before."""
@@ -172,29 +175,27 @@ def guessed_workers(argv: Sequence[str]) -> int | None:
     ``hydra.launcher.n_jobs`` it gives (default: every core); None where the command line
     names another config folder, config or launcher, or sets any launcher setting but
     ``n_jobs``, or runs one job at a time."""
-    args = list(argv)
-    if not FORKSERVER or not ({"-m", "--multirun"} & set(args)):
+    multirun = ("-m", "--multirun")
+    if not any(arg in multirun for arg in argv):
         return None
     n_jobs = -1
-    for arg in args:
+    for arg in argv:
         key, _, value = arg.lstrip("+~").partition("=")
+        if arg in multirun:
+            continue
         if arg.startswith("-") or key in ("hydra/launcher", "hydra.searchpath"):
-            if arg not in ("-m", "--multirun"):
-                return None  # --config-dir, -cn, ...: a launcher we cannot read from here
-        elif key == "hydra.launcher.n_jobs":
+            return None  # --config-dir, -cn, ...: a launcher we cannot read from here
+        if key == "hydra.launcher.n_jobs":
             try:
                 n_jobs = int(value)
             except ValueError:
                 return None
         elif key.startswith("hydra.launcher"):
             return None
-    import joblib
-
     try:
-        workers = int(joblib.effective_n_jobs(n_jobs))
+        return loky_processes({"_target_": _JOBLIB_LAUNCHER, "n_jobs": n_jobs})
     except ValueError:  # n_jobs=0: pre-flight says what is wrong with it
         return None
-    return workers if workers > 1 else None
 
 
 def serve_ahead(workers: int) -> None:
@@ -237,20 +238,16 @@ def forked_workers(workers: int | None) -> Iterator[None]:
 
 
 def _command_main(module: str, args: list[str], environ: dict[str, str], stderr: str,
-                  stdout: str = os.devnull, cwd: str | None = None) -> None:
+                  stdout: str, cwd: str) -> None:
     """In the fork: ``python -m MODULE ARGS`` (its ``main(ARGS)``, the exit status it
-    returns), with ``environ`` as its environment, in the folder ``cwd`` (default: the
-    server's), standard output and standard error appended to the files ``stdout`` (default:
-    the null device) and ``stderr``."""
+    returns), with ``environ`` as its environment, in the folder ``cwd``, standard output
+    and standard error appended to the files ``stdout`` and ``stderr``."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the server's SIG_IGN is not the command's
     os.environ.clear()
     os.environ.update(environ)
-    if cwd is not None:
-        os.chdir(cwd)
-    append = os.O_WRONLY | os.O_APPEND | os.O_CREAT
-    for fd, path, flags in ((1, stdout, os.O_WRONLY if stdout == os.devnull else append),
-                            (2, stderr, append)):
-        opened = os.open(path, flags, 0o600)
+    os.chdir(cwd)
+    for fd, path in ((1, stdout), (2, stderr)):
+        opened = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o600)
         os.dup2(opened, fd)
         os.close(opened)
     code = 1
