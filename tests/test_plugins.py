@@ -18,6 +18,16 @@ import pytest
 PLUGIN = Path(__file__).resolve().parent.parent / "examples" / "mpq-chain"
 
 
+def _dist_info(where: Path, name: str, version: str, points: dict[str, str]) -> None:
+    """An installed distribution's record in ``where``, as pip writes it: its name, version
+    and ``mpq.components`` entry points, for ``importlib.metadata`` to find on the path."""
+    info = where / f"{name.replace('-', '_')}-{version}.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n")
+    (info / "entry_points.txt").write_text(
+        "[mpq.components]\n" + "".join(f"{k} = {v}\n" for k, v in points.items()))
+
+
 @pytest.mark.slow  # a pip install and another test session; .ci/run runs the slow tests
 def test_a_plugin_package_adds_its_components(tmp_path):
     source = tmp_path / "src"
@@ -44,13 +54,8 @@ def test_the_plugins_source_on_the_path_adds_its_components_to_a_run(tmp_path):
     import tomllib
 
     project = tomllib.loads((PLUGIN / "pyproject.toml").read_text())["project"]
-    info = tmp_path / f"mpq_chain-{project['version']}.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {project['name']}\n"
-                                   f"Version: {project['version']}\n")
-    points = project["entry-points"]["mpq.components"]
-    (info / "entry_points.txt").write_text(
-        "[mpq.components]\n" + "".join(f"{k} = {v}\n" for k, v in points.items()))
+    _dist_info(tmp_path, project["name"], project["version"],
+               project["entry-points"]["mpq.components"])
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(PLUGIN / "src")])}
     done = subprocess.run([sys.executable, "-m", "mpq_cli", "run", "env=chain",
                            "approx=linear", "agent.experiences=300", "protocol.eval_every=150",
@@ -64,10 +69,7 @@ def test_the_plugins_source_on_the_path_adds_its_components_to_a_run(tmp_path):
 
 
 def test_a_broken_plugin_is_one_line_and_exit_2(tmp_path):
-    info = tmp_path / "badplug-0.1.dist-info"
-    info.mkdir()
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: badplug\nVersion: 0.1\n")
-    (info / "entry_points.txt").write_text("[mpq.components]\noops = badplug_gone.mod:SPEC\n")
+    _dist_info(tmp_path, "badplug", "0.1", {"oops": "badplug_gone.mod:SPEC"})
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
     done = subprocess.run([sys.executable, "-m", "mpq_cli", "run", "env=seller", "logger=off"],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
